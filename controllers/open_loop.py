@@ -1,0 +1,24 @@
+"""Open-loop sinusoidal force, for checks of the plant."""
+
+import math
+
+from .base import Controller
+
+
+class OpenLoop(Controller):
+    """F_m(t_k) = F0 sin(2 pi f t_k) [N], ignoring the measurement."""
+
+    signals = ()
+
+    def __init__(self, dt=1e-3, amplitude_n=20.0, frequency_hz=1.0):
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        self.dt = dt
+        self.amplitude_n = amplitude_n
+        self.frequency_hz = frequency_hz
+
+    def reset(self):
+        pass
+
+    def update(self, t, y, ref):
+        return self.amplitude_n * math.sin(2.0 * math.pi * self.frequency_hz * t)

@@ -1,0 +1,51 @@
+"""Time-delay-estimation (TDE) control in sampled-data form, paper eqs. (24)-(26).
+
+With the plant written as z1'''' = H + beta_bar F (eq. 22), the estimate of H at t_k uses the
+measured snap at t_k and the command held over [t_{k-1}, t_k) that produced it (eq. 24):
+
+    H_hat(k) = z1''''(k) - beta_bar F(k-1)
+    F(k)     = F(k-1) + (v(k) - z1''''(k)) / beta_bar                                  (25)
+    v(k)     = z_d'''' + c1 e''' + c2 e'' + c3 e' + c4 e,   e = z_d - z1               (26)
+
+(eq. 26 prints ``c4 e`` twice; the third term is c3 e'). The gains place the closed-loop error
+poles at (1 + tau_c s)^4.
+"""
+
+from .base import Controller, repeated_pole_gains
+
+
+class TDE(Controller):
+    signals = ("H_hat", "v")
+
+    def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 15.0):
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        if not beta_bar > 0:
+            raise ValueError(f"beta_bar must be > 0, got {beta_bar}")
+        self.dt = dt
+        self.beta_bar = beta_bar
+        self.tau_c = tau_c
+        self.gains = repeated_pole_gains(tau_c, 4)
+        self.reset()
+
+    def reset(self):
+        self.previous_command = 0.0
+        self._H_hat = 0.0
+        self._v = 0.0
+
+    def outer_loop(self, y, ref):
+        """v of eq. (26): desired snap plus error feedback [rad/s^4]."""
+        c1, c2, c3, c4 = self.gains
+        return (ref[4] + c1 * (ref[3] - y.jerk) + c2 * (ref[2] - y.acceleration)
+                + c3 * (ref[1] - y.velocity) + c4 * (ref[0] - y.position))
+
+    def update(self, t, y, ref):
+        v = self.outer_loop(y, ref)
+        self._H_hat = y.snap - self.beta_bar * self.previous_command
+        self._v = v
+        command = self.previous_command + (v - y.snap) / self.beta_bar
+        self.previous_command = command
+        return command
+
+    def signal_values(self):
+        return (self._H_hat, self._v)

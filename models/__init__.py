@@ -1,0 +1,1 @@
+"""Bundled MJCF models, one folder per model, installed as ``pneuseal_mj.models``."""

@@ -1,0 +1,1 @@
+"""pneuseal-mj: a pneumatic series elastic actuator simulated in MuJoCo."""

@@ -1,0 +1,46 @@
+"""Named exceptions. Each carries enough context for a one-line message."""
+
+
+class PneusealError(Exception):
+    """Base class for every error this package raises on purpose."""
+
+
+class ModelError(PneusealError):
+    """A model file or its pneumatic parameters are missing, malformed or unphysical."""
+
+
+class ParameterError(PneusealError):
+    """A simulation, controller or trajectory setting is out of its valid range."""
+
+
+class CallbackSlotError(PneusealError):
+    """The process-global MuJoCo passive-force callback slot is in an unexpected state."""
+
+
+class SimulationError(PneusealError):
+    """A run stopped early. ``result`` holds every sample computed before the stop."""
+
+    def __init__(self, message, result=None):
+        super().__init__(message)
+        self.result = result
+
+
+class ChamberCollapseError(SimulationError):
+    """A chamber volume reached zero or below: the gas law has no solution there."""
+
+    def __init__(self, unit, chamber, time_s, piston_position_m, volume_m3, result=None):
+        self.unit = unit
+        self.chamber = chamber
+        self.time_s = time_s
+        self.piston_position_m = piston_position_m
+        self.volume_m3 = volume_m3
+        super().__init__(
+            f"chamber {chamber} of pneumatic unit '{unit}' collapsed "
+            f"(volume {volume_m3:.3e} m^3) at t = {time_s:.4f} s, "
+            f"piston position x = {piston_position_m:.5f} m",
+            result,
+        )
+
+
+class DivergenceError(SimulationError):
+    """The state or the command became non-finite or left its plausible range."""

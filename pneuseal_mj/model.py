@@ -1,0 +1,156 @@
+"""Loading MJCF models and giving their pneumatic units named accessors.
+
+A ``PneumaticModel`` wraps one ``mujoco.MjModel`` and the units declared in its ``<custom>``
+section (format: ``params.py``). It knows, per unit, the qpos/dof addresses of the slide and the
+hinge and the actuator that drives the slide.
+"""
+
+import importlib.resources
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from .errors import ModelError
+from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_joint_text
+
+DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
+
+
+def models_dir():
+    """Folder holding the bundled MJCF models (checkout or installed package)."""
+    return Path(str(importlib.resources.files("pneuseal_mj.models")))
+
+
+def model_path(name=DEFAULT_MODEL):
+    """Path of a bundled model, e.g. ``model_path("pneumatic_sea/pneumatic_sea.xml")``."""
+    path = models_dir() / name
+    if not path.is_file():
+        raise ModelError(f"no bundled model {name!r} in {models_dir()}")
+    return path
+
+
+def bundled_models():
+    """Every MJCF file under ``models/`` (one folder per model)."""
+    return sorted(p for p in models_dir().glob("*/*.xml"))
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One pneumatic unit resolved against a compiled model."""
+
+    name: str
+    params: UnitParams
+    slide_qpos: int
+    slide_dof: int
+    hinge_qpos: int
+    hinge_dof: int
+    actuator: int
+
+
+def _text(m, i):
+    adr, size = int(m.text_adr[i]), int(m.text_size[i])
+    return bytes(m.text_data[adr:adr + size]).split(b"\0", 1)[0].decode()
+
+
+def _joint(m, name, kind, where):
+    jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+    if jid < 0:
+        raise ModelError(f"{where}: no joint named {name!r} in the model")
+    if m.jnt_type[jid] != kind:
+        raise ModelError(f"{where}: joint {name!r} must be a {kind.name[6:].lower()} joint")
+    return jid
+
+
+def find_units(m):
+    """Units declared in a compiled model, in declaration order."""
+    numerics = {}
+    for i in range(m.nnumeric):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_NUMERIC, i)
+        if name and name.startswith(PREFIX):
+            adr, size = int(m.numeric_adr[i]), int(m.numeric_size[i])
+            numerics[name] = m.numeric_data[adr:adr + size].copy()
+    units = []
+    for i in range(m.ntext):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TEXT, i)
+        if not name or not name.startswith(PREFIX) or ":" in name[len(PREFIX):]:
+            continue
+        unit_name = name[len(PREFIX):]
+        slide, hinge = parse_joint_text(_text(m, i), name)
+        groups = {g: numerics.get(f"{name}:{g}") for g in GROUPS}
+        params = from_groups(slide, hinge, groups, name)
+        sj = _joint(m, slide, mujoco.mjtJoint.mjJNT_SLIDE, name)
+        hj = _joint(m, hinge, mujoco.mjtJoint.mjJNT_HINGE, name)
+        act = [a for a in range(m.nu)
+               if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == sj]
+        if len(act) != 1:
+            raise ModelError(f"{name}: expected exactly one actuator on joint {slide!r}, found {len(act)}")
+        units.append(Unit(unit_name, params, int(m.jnt_qposadr[sj]), int(m.jnt_dofadr[sj]),
+                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0]))
+    used = [u.slide_dof for u in units] + [u.hinge_dof for u in units]
+    if len(set(used)) != len(used):
+        raise ModelError("two pneumatic units share a joint")
+    return units
+
+
+class PneumaticModel:
+    """An MjModel plus its pneumatic units.
+
+    ``PneumaticModel.load(path)`` reads an MJCF file; ``PneumaticModel(mjmodel, source=...)``
+    wraps a model built in memory (for instance with ``mujoco.MjSpec``).
+    """
+
+    def __init__(self, mjmodel, source="<in memory>"):
+        self.model = mjmodel
+        self.source = str(source)
+        self.units = find_units(mjmodel)
+        if not self.units:
+            raise ModelError(f"{self.source}: no pneumatic unit declared (<text name=\"{PREFIX}NAME\">)")
+        # The model's own name (<mujoco model="...">) is the first entry of the names buffer.
+        self.name = bytes(mjmodel.names).split(b"\0", 1)[0].decode() or "model"
+
+    @classmethod
+    def load(cls, path=None):
+        path = Path(path) if path is not None else model_path()
+        if not path.is_file():
+            raise ModelError(f"model file not found: {path}")
+        try:
+            m = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
+            raise ModelError(f"{path}: malformed MJCF: {first}") from None
+        return cls(m, source=path)
+
+    @property
+    def timestep(self):
+        return float(self.model.opt.timestep)
+
+    @property
+    def unit_names(self):
+        return [u.name for u in self.units]
+
+    def unit(self, name):
+        for u in self.units:
+            if u.name == name:
+                return u
+        raise KeyError(f"no pneumatic unit {name!r}; units: {self.unit_names}")
+
+    def make_data(self):
+        return mujoco.MjData(self.model)
+
+    def set_state(self, data, x=None, theta=None, qvel=None):
+        """Set each unit's piston position [m] and hinge angle [rad] (sequences, one per unit)."""
+        mujoco.mj_resetData(self.model, data)
+        for i, u in enumerate(self.units):
+            if x is not None:
+                data.qpos[u.slide_qpos] = x[i]
+            if theta is not None:
+                data.qpos[u.hinge_qpos] = theta[i]
+        if qvel is not None:
+            data.qvel[:] = qvel
+
+    def index_arrays(self):
+        """Integer arrays (slide_qpos, slide_dof, hinge_qpos, hinge_dof, actuator), one entry per unit."""
+        cols = zip(*[(u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, u.actuator) for u in self.units])
+        return tuple(np.array(c, dtype=np.intp) for c in cols)

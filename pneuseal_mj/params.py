@@ -1,0 +1,143 @@
+"""Parameters of one pneumatic unit, and how they are stored inside an MJCF model.
+
+A unit named ``U`` lives in the model's ``<custom>`` section, so a model file is complete:
+
+    <text    name="pneuseal:U"             data="slide=<slide joint> hinge=<hinge joint>"/>
+    <numeric name="pneuseal:U:gas"         data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm"/>
+    <numeric name="pneuseal:U:friction"    data="hinge_viscous hinge_coulomb piston_viscous piston_coulomb"/>
+    <numeric name="pneuseal:U:disturbance" data="hinge_amp hinge_omega hinge_phase piston_amp piston_omega piston_phase"/>
+
+Units (SI): areas m^2, volumes m^3, air masses kg, R J/(kg K), T K, lengths m, pressure Pa;
+hinge friction N m s/rad and N m, piston friction N s/m and N; disturbance amplitudes N m
+(hinge) and N (piston), angular frequencies rad/s, phases rad.
+"""
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+from . import gas
+from .errors import ModelError
+
+PREFIX = "pneuseal:"
+
+GAS_FIELDS = (
+    "area_front_m2", "area_back_m2", "volume_front_m3", "volume_back_m3",
+    "air_mass_front_kg", "air_mass_back_kg", "gas_constant_j_per_kg_k", "temperature_k",
+    "vane_thickness_m", "vane_outer_radius_m", "vane_inner_radius_m", "ambient_pressure_pa",
+)
+FRICTION_FIELDS = (
+    "hinge_viscous_nms_per_rad", "hinge_coulomb_nm", "piston_viscous_ns_per_m", "piston_coulomb_n",
+)
+DISTURBANCE_FIELDS = (
+    "hinge_disturbance_nm", "hinge_disturbance_omega_rad_s", "hinge_disturbance_phase_rad",
+    "piston_disturbance_n", "piston_disturbance_omega_rad_s", "piston_disturbance_phase_rad",
+)
+GROUPS = {"gas": GAS_FIELDS, "friction": FRICTION_FIELDS, "disturbance": DISTURBANCE_FIELDS}
+
+
+@dataclass(frozen=True)
+class UnitParams:
+    """One pneumatic unit. Defaults are Table 1 of the paper and the uncertainties of Section 4.
+
+    Table 1 lists the vane dimensions a = 0.04 m and b = 0.02 m as *diameters*; the radii are
+    half of that. Only with radii 0.02/0.01 m does the linearised plant reproduce the paper's
+    beta of about 152 (see README, "Choices where the paper is ambiguous").
+    """
+
+    slide_joint: str = "piston_slide"
+    hinge_joint: str = "link_hinge"
+    area_front_m2: float = 0.0011
+    area_back_m2: float = 0.0009
+    volume_front_m3: float = 0.0003
+    volume_back_m3: float = 0.0003
+    air_mass_front_kg: float = 3.6123e-4
+    air_mass_back_kg: float = 3.6123e-4
+    gas_constant_j_per_kg_k: float = 287.0
+    temperature_k: float = 293.0
+    vane_thickness_m: float = 0.03
+    vane_outer_radius_m: float = 0.02
+    vane_inner_radius_m: float = 0.01
+    ambient_pressure_pa: float = 101325.0
+    hinge_viscous_nms_per_rad: float = 0.02
+    hinge_coulomb_nm: float = 0.02
+    piston_viscous_ns_per_m: float = 2.0
+    piston_coulomb_n: float = 2.0
+    hinge_disturbance_nm: float = 0.61
+    hinge_disturbance_omega_rad_s: float = 60.0
+    hinge_disturbance_phase_rad: float = 0.0
+    piston_disturbance_n: float = 1.0
+    piston_disturbance_omega_rad_s: float = 60.0
+    piston_disturbance_phase_rad: float = math.pi / 2  # cos(60 t) = sin(60 t + pi/2)
+
+    # --- derived quantities -------------------------------------------------------------
+    @property
+    def swept_volume_m3_per_rad(self):
+        return gas.swept_volume_per_radian(
+            self.vane_thickness_m, self.vane_outer_radius_m, self.vane_inner_radius_m)
+
+    @property
+    def m1RT_j(self):
+        return self.air_mass_front_kg * self.gas_constant_j_per_kg_k * self.temperature_k
+
+    @property
+    def m2RT_j(self):
+        return self.air_mass_back_kg * self.gas_constant_j_per_kg_k * self.temperature_k
+
+    def geometry(self):
+        """(A1, A2, V10, V20, m1RT, m2RT, C): the arguments the ``gas`` functions share."""
+        return (self.area_front_m2, self.area_back_m2, self.volume_front_m3,
+                self.volume_back_m3, self.m1RT_j, self.m2RT_j, self.swept_volume_m3_per_rad)
+
+    def without_friction(self):
+        return replace(self, **{f: 0.0 for f in FRICTION_FIELDS})
+
+    def without_disturbance(self):
+        return replace(self, hinge_disturbance_nm=0.0, piston_disturbance_n=0.0)
+
+    def group(self, name):
+        return [float(getattr(self, f)) for f in GROUPS[name]]
+
+    def validate(self, where="unit"):
+        """Raise ModelError naming the first unphysical value."""
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.type is float or isinstance(v, float):
+                if not math.isfinite(v):
+                    raise ModelError(f"{where}: {f.name} = {v} is not finite")
+        for name in GAS_FIELDS:
+            if name != "ambient_pressure_pa" and getattr(self, name) <= 0:
+                raise ModelError(f"{where}: {name} = {getattr(self, name)} must be > 0")
+        if self.ambient_pressure_pa < 0:
+            raise ModelError(f"{where}: ambient_pressure_pa must be >= 0")
+        if self.vane_inner_radius_m >= self.vane_outer_radius_m:
+            raise ModelError(f"{where}: vane_inner_radius_m must be smaller than vane_outer_radius_m")
+        for name in FRICTION_FIELDS:
+            if getattr(self, name) < 0:
+                raise ModelError(f"{where}: {name} = {getattr(self, name)} must be >= 0")
+        return self
+
+    def as_dict(self):
+        return asdict(self)
+
+
+def parse_joint_text(text, where):
+    """Parse ``"slide=NAME hinge=NAME"`` into (slide, hinge)."""
+    pairs = dict(tok.split("=", 1) for tok in text.split() if "=" in tok)
+    try:
+        return pairs["slide"], pairs["hinge"]
+    except KeyError:
+        raise ModelError(f"{where}: expected data=\"slide=<joint> hinge=<joint>\", got {text!r}") from None
+
+
+def from_groups(slide, hinge, groups, where):
+    """Build UnitParams from the three numeric groups, checking their lengths."""
+    values = {}
+    for name, names in GROUPS.items():
+        data = groups.get(name)
+        if data is None:
+            raise ModelError(f"{where}: missing <numeric name=\"{where}:{name}\">")
+        if len(data) != len(names):
+            raise ModelError(
+                f"{where}:{name} has {len(data)} values, expected {len(names)} ({' '.join(names)})")
+        values.update(zip(names, (float(v) for v in data)))
+    return UnitParams(slide_joint=slide, hinge_joint=hinge, **values).validate(where)

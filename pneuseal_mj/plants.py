@@ -1,0 +1,160 @@
+"""Plants the sampled-data loop can drive: the MuJoCo model and an independent numpy RK4 model.
+
+Both expose the same small interface, so every controller runs unchanged on either:
+
+    plant.time                    current time [s]
+    plant.physics_dt              integration step [s]
+    plant.unit_names
+    with plant:                   acquire resources (the MuJoCo callback slot)
+    plant.observe() -> Observation of the true state at plant.time (arrays, one entry per unit)
+    plant.set_command(force_n)    motor forces [N], held until the next call
+    plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
+"""
+
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from . import gas
+from .callback import PneumaticForces
+from .errors import ChamberCollapseError, DivergenceError, ParameterError
+
+
+class Observation(NamedTuple):
+    """True state of every unit at one instant; arrays of shape (n_units,)."""
+
+    theta: np.ndarray        # hinge angle [rad]
+    theta_dot: np.ndarray    # [rad/s]
+    theta_ddot: np.ndarray   # [rad/s^2]
+    x: np.ndarray            # piston position [m]
+    x_dot: np.ndarray        # [m/s]
+
+
+class MuJoCoPlant:
+    """A ``PneumaticModel`` stepped by MuJoCo, with the gas coupling applied by the callback."""
+
+    def __init__(self, pmodel, friction=True, disturbance=True, initial_theta=None, initial_x=None):
+        self.pmodel = pmodel
+        self.model = pmodel.model
+        self.data = pmodel.make_data()
+        self.unit_names = pmodel.unit_names
+        self.physics_dt = pmodel.timestep
+        self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
+        self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
+        pmodel.set_state(self.data, x=initial_x, theta=initial_theta)
+
+    def __enter__(self):
+        self.forces.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.forces.__exit__(*exc)
+
+    @property
+    def time(self):
+        return self.data.time
+
+    def observe(self):
+        # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
+        # acceleration of the current state, which is what an accelerometer reads at t_k.
+        d = self.data
+        mujoco.mj_forward(self.model, d)
+        self.forces.check(d)
+        return Observation(d.qpos[self._hq], d.qvel[self._hd], d.qacc[self._hd],
+                           d.qpos[self._sq], d.qvel[self._sd])
+
+    def set_command(self, force_n):
+        self.data.ctrl[self._act] = force_n
+
+    def advance(self, nsteps):
+        d = self.data
+        mujoco.mj_step(self.model, d, nsteps)
+        self.forces.check(d)
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+            raise DivergenceError(f"non-finite state at t = {d.time:.4f} s")
+
+
+class NumpyPlant:
+    """Independent reference: the same plant integrated by a plain numpy RK4, no MuJoCo.
+
+    Units are independent single joints: piston inertia ``B`` [kg], link inertia about the
+    hinge ``I`` [kg m^2], gravity torque ``-mgh sin(theta)`` [N m]. Friction and disturbances
+    are evaluated at every RK4 stage, as in the MuJoCo callback.
+    """
+
+    def __init__(self, unit_params, piston_mass_kg=1.5, link_inertia_kgm2=0.04, mgh_nm=2.0,
+                 physics_dt=1e-4, friction=True, disturbance=True, initial_theta=None,
+                 initial_x=None, unit_names=None):
+        n = len(unit_params)
+        if not physics_dt > 0:
+            raise ParameterError(f"physics_dt must be > 0, got {physics_dt}")
+        ps = [p if friction else p.without_friction() for p in unit_params]
+        ps = [p if disturbance else p.without_disturbance() for p in ps]
+        col = lambda f: np.array([f(p) for p in ps], dtype=float)  # noqa: E731
+        self.geom = tuple(col(lambda p, i=i: p.geometry()[i]) for i in range(7))
+        self.p_atm = col(lambda p: p.ambient_pressure_pa)
+        self.fric_h = (col(lambda p: p.hinge_viscous_nms_per_rad), col(lambda p: p.hinge_coulomb_nm))
+        self.fric_p = (col(lambda p: p.piston_viscous_ns_per_m), col(lambda p: p.piston_coulomb_n))
+        self.dist_h = tuple(col(lambda p, f=f: getattr(p, f)) for f in (
+            "hinge_disturbance_nm", "hinge_disturbance_omega_rad_s", "hinge_disturbance_phase_rad"))
+        self.dist_p = tuple(col(lambda p, f=f: getattr(p, f)) for f in (
+            "piston_disturbance_n", "piston_disturbance_omega_rad_s", "piston_disturbance_phase_rad"))
+        self.B = np.broadcast_to(np.asarray(piston_mass_kg, float), (n,)).copy()
+        self.I = np.broadcast_to(np.asarray(link_inertia_kgm2, float), (n,)).copy()
+        self.mgh = np.broadcast_to(np.asarray(mgh_nm, float), (n,)).copy()
+        self.physics_dt = float(physics_dt)
+        self.unit_names = list(unit_names or [f"unit{i}" for i in range(n)])
+        # state rows: x, theta, x_dot, theta_dot
+        self.state = np.zeros((4, n))
+        if initial_x is not None:
+            self.state[0] = initial_x
+        if initial_theta is not None:
+            self.state[1] = initial_theta
+        self.time = 0.0
+        self.command = np.zeros(n)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def accelerations(self, t, s):
+        """(x_ddot [m/s^2], theta_ddot [rad/s^2]) at time t and state s, with the held command."""
+        x, th, xd, thd = s
+        F, tau, V1, V2 = gas.coupling(x, th, *self.geom, self.p_atm)
+        bad = (V1 <= 0) | (V2 <= 0)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            chamber, volume = (1, V1[i]) if V1[i] <= 0 else (2, V2[i])
+            raise ChamberCollapseError(self.unit_names[i], chamber, t, float(x[i]), float(volume))
+        f_piston = F + gas.friction(xd, *self.fric_p) + gas.disturbance(t, *self.dist_p) + self.command
+        t_hinge = (tau + gas.friction(thd, *self.fric_h) + gas.disturbance(t, *self.dist_h)
+                   - self.mgh * np.sin(th))
+        return f_piston / self.B, t_hinge / self.I
+
+    def _deriv(self, t, s):
+        xdd, thdd = self.accelerations(t, s)
+        return np.stack((s[2], s[3], xdd, thdd))
+
+    def observe(self):
+        x, th, xd, thd = self.state
+        _, thdd = self.accelerations(self.time, self.state)
+        return Observation(th.copy(), thd.copy(), thdd, x.copy(), xd.copy())
+
+    def set_command(self, force_n):
+        self.command = np.array(force_n, dtype=float)
+
+    def advance(self, nsteps):
+        h = self.physics_dt
+        for _ in range(nsteps):
+            t, s = self.time, self.state
+            k1 = self._deriv(t, s)
+            k2 = self._deriv(t + h / 2, s + h / 2 * k1)
+            k3 = self._deriv(t + h / 2, s + h / 2 * k2)
+            k4 = self._deriv(t + h, s + h * k3)
+            self.state = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            self.time = t + h
+        if not np.isfinite(self.state).all():
+            raise DivergenceError(f"non-finite state at t = {self.time:.4f} s")

@@ -1,0 +1,93 @@
+"""Reference trajectories with analytic derivatives up to the fourth.
+
+A trajectory is an object with ``derivatives(t) -> (q, q', q'', q''', q'''')`` [rad, rad/s, ...]
+and ``settings()``. The paper's trajectory was in its lost figures; the default here is
+``theta_d(t) = 0.5 (1 - cos(pi t))`` rad, which starts at rest.
+"""
+
+import math
+
+from .errors import ParameterError
+
+
+class Cosine:
+    """q(t) = offset + amplitude (1 - cos(omega t)) [rad]; starts at rest at q = offset."""
+
+    def __init__(self, amplitude_rad=0.5, omega_rad_s=math.pi, offset_rad=0.0):
+        self.amplitude_rad = float(amplitude_rad)
+        self.omega_rad_s = float(omega_rad_s)
+        self.offset_rad = float(offset_rad)
+
+    def derivatives(self, t):
+        a, w = self.amplitude_rad, self.omega_rad_s
+        c, s = math.cos(w * t), math.sin(w * t)
+        return (self.offset_rad + a * (1.0 - c), a * w * s, a * w * w * c,
+                -a * w**3 * s, -a * w**4 * c)
+
+    def settings(self):
+        return {"kind": "cosine", **vars(self)}
+
+
+class Constant:
+    """q(t) = value [rad]."""
+
+    def __init__(self, value_rad=0.0):
+        self.value_rad = float(value_rad)
+
+    def derivatives(self, t):
+        return (self.value_rad, 0.0, 0.0, 0.0, 0.0)
+
+    def settings(self):
+        return {"kind": "constant", **vars(self)}
+
+
+class MinimumSnap:
+    """Rest-to-rest move from ``start_rad`` to ``end_rad`` over ``duration_s`` starting at ``t0_s``.
+
+    A degree-9 polynomial in s = (t - t0)/T whose first four derivatives vanish at both ends,
+    so the reference and its snap are continuous everywhere (no initial-snap transient).
+    """
+
+    # coefficients of s^5..s^9 for 126 s^5 - 420 s^6 + 540 s^7 - 315 s^8 + 70 s^9
+    _C = (126.0, -420.0, 540.0, -315.0, 70.0)
+
+    def __init__(self, start_rad=0.0, end_rad=1.0, duration_s=2.0, t0_s=0.0):
+        if not duration_s > 0:
+            raise ParameterError(f"duration_s must be > 0, got {duration_s}")
+        self.start_rad, self.end_rad = float(start_rad), float(end_rad)
+        self.duration_s, self.t0_s = float(duration_s), float(t0_s)
+
+    def derivatives(self, t):
+        T = self.duration_s
+        s = min(max((t - self.t0_s) / T, 0.0), 1.0)
+        h = self.end_rad - self.start_rad
+        out = [0.0] * 5
+        for i, c in enumerate(self._C):
+            n = 5 + i
+            for d in range(5):
+                if n - d < 0:
+                    continue
+                fall = math.perm(n, d)
+                out[d] += c * fall * s ** (n - d)
+        inside = 0.0 < (t - self.t0_s) < T
+        return tuple([self.start_rad + h * out[0]]
+                     + [h * out[d] / T**d if inside else 0.0 for d in range(1, 5)])
+
+    def settings(self):
+        return {"kind": "minimum-snap", **vars(self)}
+
+
+def from_spec(spec):
+    """Build a trajectory from a short text spec, e.g. ``cosine:0.5:3.14159`` or ``constant:0.2``."""
+    kind, *args = spec.split(":")
+    try:
+        values = [float(a) for a in args]
+        if kind == "cosine":
+            return Cosine(*values)
+        if kind == "constant":
+            return Constant(*values)
+        if kind in ("minimum-snap", "minsnap"):
+            return MinimumSnap(*values)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"bad trajectory spec {spec!r}: {exc}") from None
+    raise ParameterError(f"unknown trajectory kind {kind!r} (cosine, constant, minimum-snap)")
