@@ -124,7 +124,7 @@ def _derived(pmodel_units, x, theta, out_p1, out_p2, out_kx, out_kt):
 
 
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
-             progress=None):
+             progress=None, metadata=None):
     """Run the closed loop and return a ``SimulationResult``.
 
     ``controllers`` and ``references`` have one entry per unit of ``plant`` (decentralised:
@@ -132,6 +132,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     unit) give the pressures and stiffnesses recorded alongside. ``logger``, if given, gets
     ``begin(result_info)``, ``chunk(result, start, stop)`` for every finished block of samples,
     and ``end(result)`` on every exit path. ``progress(k, n)`` is called once per chunk.
+    ``metadata`` (a dict, e.g. the model's name and path) is merged into ``result.settings``.
 
     On a collapse, divergence or Ctrl-C, raises ``SimulationError`` (or a subclass) whose
     ``result`` holds every sample computed before the stop.
@@ -161,7 +162,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     result = SimulationResult(
         list(plant.unit_names), t, series, signals,
         settings={**asdict(settings), "controllers": [dict(type=type(c).__name__, **c.settings()) for c in controllers],
-                  "references": [r.settings() for r in references]},
+                  "references": [r.settings() for r in references], **(metadata or {})},
         controller_seconds=np.zeros(n_units),
         xpos=np.zeros((n, nbody, 3)) if record_poses else None,
         xquat=np.zeros((n, nbody, 4)) if record_poses else None)

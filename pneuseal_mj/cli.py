@@ -1,0 +1,158 @@
+"""Command line: ``pneuseal simulate ...`` (also ``python -m pneuseal_mj simulate``).
+
+Bad input exits with status 2 and one line on stderr; a run that stops early (collapse,
+divergence, Ctrl-C) exits with status 1 after saving what was computed.
+"""
+
+import argparse
+import sys
+
+from . import runner
+from .errors import PneusealError, SimulationError
+from .results import check_writable, save_npz
+from .simulation import Settings
+
+# CLI option (argparse dest) -> controller keyword argument. Extend when adding a controller;
+# a controller that does not take a given option rejects it by name.
+CONTROLLER_OPTIONS = {
+    "tau_c": "tau_c",
+    "beta_bar": "beta_bar",
+    "force_amplitude": "amplitude_n",
+    "force_frequency": "frequency_hz",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"pneuseal: error: {message}\n")
+
+
+def _positive(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def add_simulate_arguments(p):
+    p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
+                   help="controller on every unit (default: tde)")
+    p.add_argument("--duration", type=_positive, default=10.0, help="simulated time [s] (default 10)")
+    p.add_argument("--model", default=None, help="MJCF file (default: bundled pneumatic_sea)")
+    p.add_argument("--tau-c", type=_positive, default=None, help="controller time constant [s] (default 1/15)")
+    p.add_argument("--beta-bar", type=_positive, default=None, help="TDE gain beta_bar (default 250)")
+    p.add_argument("--force-amplitude", type=float, default=None, help="open-loop F0 [N] (default 20)")
+    p.add_argument("--force-frequency", type=_positive, default=None, help="open-loop f [Hz] (default 1)")
+    p.add_argument("--reference", action="append", default=None, metavar="SPEC",
+                   help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
+                        "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
+    p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
+    p.add_argument("--no-friction", action="store_true", help="turn friction off")
+    p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def controller_options(args):
+    """The controller keywords given on the command line, checked against the controller."""
+    opts = {key: getattr(args, attr) for attr, key in CONTROLLER_OPTIONS.items()
+            if getattr(args, attr, None) is not None}
+    accepted = runner.controller_parameters(args.controller)
+    for attr, key in CONTROLLER_OPTIONS.items():
+        if key in opts and key not in accepted:
+            raise PneusealError(f"--{attr.replace('_', '-')} does not apply to --controller {args.controller}")
+    return opts
+
+
+def settings_from(args):
+    return Settings(duration_s=args.duration, friction=not args.no_friction,
+                    disturbance=not args.no_disturbance, noise=args.noise, seed=args.seed)
+
+
+class Progress:
+    """One self-overwriting line on stderr, for runs longer than a couple of seconds."""
+
+    def __init__(self, enabled):
+        self.enabled = enabled and sys.stderr.isatty()
+        self._last = -1
+
+    def __call__(self, k, n):
+        pct = int(100 * k / max(n, 1))
+        if self.enabled and pct != self._last:
+            self._last = pct
+            sys.stderr.write(f"\r  simulating {pct:3d}% ({k}/{n} samples)")
+            if k >= n:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def print_summary(result, out=sys.stdout):
+    sim_time = result.n_samples * result.settings["control_period_s"]
+    print(f"model {result.settings.get('model_name')} ({result.settings.get('model')}), "
+          f"controller {', '.join(c['type'] for c in result.settings['controllers'])}, "
+          f"{result.n_samples} samples, status: {result.status}", file=out)
+    for m in result.metrics():
+        print(f"  unit {m['unit']}: after {m['settle_time_s']:g} s: RMS error {m['rms_error_rad']:.3e} rad, "
+              f"max |error| {m['max_abs_error_rad']:.3e} rad, RMS |F_m| {m['rms_force_n']:.1f} N, "
+              f"max |F_m| {m['max_abs_force_n']:.1f} N", file=out)
+    rtf = sim_time / result.wall_time_s if result.wall_time_s > 0 else float("inf")
+    print(f"  wall time {result.wall_time_s:.2f} s for {sim_time:.2f} s simulated "
+          f"(real-time factor {rtf:.1f})", file=out)
+
+
+def cmd_simulate(args):
+    if args.out:
+        check_writable(args.out)
+    settings = settings_from(args)
+    refs = args.reference
+    if refs is not None and len(refs) == 1:
+        refs = refs[0]
+    try:
+        result = runner.run(model=args.model, controller=args.controller,
+                            controller_options=controller_options(args), references=refs,
+                            settings=settings, progress=Progress(not args.quiet))
+    except SimulationError as exc:
+        partial = exc.result
+        msg = f"pneuseal: simulation stopped: {exc}"
+        if partial is not None and args.out:
+            save_npz(partial, args.out)
+            msg += f" ({partial.n_samples} samples saved to {args.out})"
+        if partial is not None:
+            print_summary(partial)
+        print(msg, file=sys.stderr)
+        return 1
+    print_summary(result)
+    if args.out:
+        save_npz(result, args.out)
+        print(f"  saved {args.out}")
+    return 0
+
+
+def build_parser():
+    parser = _Parser(prog="pneuseal", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
+    add_simulate_arguments(sim)
+    sim.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except PneusealError as exc:
+        print(f"pneuseal: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pneuseal: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
