@@ -49,12 +49,23 @@ def add_simulate_arguments(p):
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
+    # --- per-joint controller settings (issue 5) ---
+    p.add_argument("--joint-option", action="append", default=None, metavar="UNIT:KEY=VALUE",
+                   help="controller setting for one unit (name or 0-based index), e.g. "
+                        "elbow:beta_bar=800; overrides the all-unit options; repeatable")
+    # --- end per-joint controller settings ---
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    # --- rerun (issue 4) ---
+    p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
+    p.add_argument("--rerun", nargs="+", default=None, metavar="MODE",
+                   help="stream to a Rerun viewer: 'spawn' starts one, 'connect [URL]' uses a running one "
+                        "(default URL rerun+http://127.0.0.1:9876/proxy)")
+    # --- end rerun ---
 
 
 def controller_options(args):
@@ -66,6 +77,35 @@ def controller_options(args):
         if key in opts and key not in accepted:
             raise PneusealError(f"--{attr.replace('_', '-')} does not apply to --controller {args.controller}")
     return opts
+
+
+# --- per-joint controller settings (issue 5) ---
+def joint_options(args, options):
+    """``options`` for every unit, updated per unit by ``--joint-option UNIT:KEY=VALUE``.
+
+    KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE a
+    number. Returns ``options`` itself when no --joint-option is given, else one dict per unit.
+    """
+    if not args.joint_option:
+        return options
+    from .model import PneumaticModel
+    names = PneumaticModel.load(args.model).unit_names
+    per_unit = [dict(options) for _ in names]
+    aliases = {attr.replace("_", "-"): key for attr, key in CONTROLLER_OPTIONS.items()}
+    for item in args.joint_option:
+        unit, sep, setting = item.partition(":")
+        key, eq, value = setting.partition("=")
+        if not (sep and eq and unit and key):
+            raise PneusealError(f"--joint-option {item!r}: expected UNIT:KEY=VALUE, e.g. elbow:beta_bar=800")
+        index = names.index(unit) if unit in names else (int(unit) if unit.isdigit() else -1)
+        if not 0 <= index < len(names):
+            raise PneusealError(f"--joint-option {item!r}: no unit {unit!r}; units: {', '.join(names)}")
+        try:
+            per_unit[index][aliases.get(key, key)] = float(value)
+        except ValueError:
+            raise PneusealError(f"--joint-option {item!r}: {value!r} is not a number") from None
+    return per_unit
+# --- end per-joint controller settings ---
 
 
 def settings_from(args):
@@ -90,12 +130,17 @@ class Progress:
             sys.stderr.flush()
 
 
-def print_summary(result, out=sys.stdout):
+def print_summary(result, out=None):
+    out = out or sys.stdout
     sim_time = result.n_samples * result.settings["control_period_s"]
     print(f"model {result.settings.get('model_name')} ({result.settings.get('model')}), "
           f"controller {', '.join(c['type'] for c in result.settings['controllers'])}, "
           f"{result.n_samples} samples, status: {result.status}", file=out)
     for m in result.metrics():
+        if not m["samples_after_settle"]:
+            print(f"  unit {m['unit']}: no samples after the {m['settle_time_s']:g} s settle time "
+                  f"(run longer for tracking metrics)", file=out)
+            continue
         print(f"  unit {m['unit']}: after {m['settle_time_s']:g} s: RMS error {m['rms_error_rad']:.3e} rad, "
               f"max |error| {m['max_abs_error_rad']:.3e} rad, RMS |F_m| {m['rms_force_n']:.1f} N, "
               f"max |F_m| {m['max_abs_force_n']:.1f} N", file=out)
@@ -104,17 +149,30 @@ def print_summary(result, out=sys.stdout):
           f"(real-time factor {rtf:.1f})", file=out)
 
 
+def rerun_logger(args):
+    """A ``RerunLogger`` for --rrd / --rerun, or None (headless: nothing is logged).
+
+    rerun is imported only when asked for, so plain runs do not pay its import time.
+    """
+    if not getattr(args, "rrd", None) and not getattr(args, "rerun", None):
+        return None
+    from .rerun_log import RerunLogger, parse_rerun_option
+
+    return RerunLogger(rrd=args.rrd, **parse_rerun_option(args.rerun))
+
+
 def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
+    logger = rerun_logger(args)  # rerun (issue 4): checks --rrd before the run
     settings = settings_from(args)
     refs = args.reference
     if refs is not None and len(refs) == 1:
         refs = refs[0]
     try:
         result = runner.run(model=args.model, controller=args.controller,
-                            controller_options=controller_options(args), references=refs,
-                            settings=settings, progress=Progress(not args.quiet))
+                            controller_options=joint_options(args, controller_options(args)), references=refs,
+                            settings=settings, progress=Progress(not args.quiet), logger=logger)
     except SimulationError as exc:
         partial = exc.result
         msg = f"pneuseal: simulation stopped: {exc}"
@@ -129,6 +187,8 @@ def cmd_simulate(args):
     if args.out:
         save_npz(result, args.out)
         print(f"  saved {args.out}")
+    if getattr(args, "rrd", None):
+        print(f"  saved Rerun recording {args.rrd}")  # rerun (issue 4)
     return 0
 
 

@@ -97,21 +97,24 @@ class SimulationResult:
             self.status, self.controller_seconds, self.wall_time_s, cut(self.xpos), cut(self.xquat))
 
     def metrics(self, settle_time_s=None):
-        """Per-unit tracking and effort metrics after the settle time."""
+        """Per-unit tracking and effort metrics over the samples at or after the settle time.
+
+        A run shorter than the settle time has no such samples: its error and force metrics are
+        None (not NaN), and ``samples_after_settle`` is 0.
+        """
         settle = self.settings.get("settle_time_s", 2.0) if settle_time_s is None else settle_time_s
         keep = self.t >= settle
+        rms = lambda a: float(np.sqrt(np.mean(a**2))) if a.size else None  # noqa: E731
+        peak = lambda a: float(np.max(np.abs(a))) if a.size else None  # noqa: E731
         out = []
         for i, name in enumerate(self.unit_names):
             e, f = self.error[keep, i], self.series["force"][keep, i]
-            out.append({
-                "unit": name, "samples_after_settle": int(keep.sum()), "settle_time_s": settle,
-                "rms_error_rad": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
-                "max_abs_error_rad": float(np.max(np.abs(e))) if e.size else float("nan"),
-                "rms_force_n": float(np.sqrt(np.mean(f**2))) if f.size else float("nan"),
-                "max_abs_force_n": float(np.max(np.abs(f))) if f.size else float("nan"),
-                "controller_us_per_sample": (float(self.controller_seconds[i]) / max(self.n_samples, 1) * 1e6
-                                             if self.controller_seconds is not None else float("nan")),
-            })
+            us = (float(self.controller_seconds[i]) / self.n_samples * 1e6
+                  if self.controller_seconds is not None and self.n_samples else None)
+            out.append({"unit": name, "samples_after_settle": int(keep.sum()), "settle_time_s": settle,
+                        "rms_error_rad": rms(e), "max_abs_error_rad": peak(e),
+                        "rms_force_n": rms(f), "max_abs_force_n": peak(f),
+                        "controller_us_per_sample": us})
         return out
 
 
@@ -203,6 +206,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         logger.begin(result)
     try:
         with plant:
+            wall0 = perf()  # after entering: excludes the one-off callback compilation
             for k in range(n):
                 tk = t[k]
                 obs = plant.observe()
@@ -236,7 +240,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                 if np.abs(th).max() > max_angle:
                     raise DivergenceError(
                         f"hinge angle {np.abs(th).max():.3g} rad exceeds {max_angle} rad at "
-                        f"t = {tk:.4f} s (closed loop diverged)")
+                        f"t = {tk:.4f} s (diverged)")
                 done = k + 1
                 plant.set_command(command)
                 plant.advance(nsub)

@@ -1,0 +1,110 @@
+"""The command line contract: options, npz layout, one-line errors, partial results."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pneuseal_mj.cli import main
+from pneuseal_mj.model import model_path
+from pneuseal_mj.results import load_npz
+
+CONTRACT = ("t", "theta", "theta_ref", "x", "force", "p1", "p2")
+
+
+def run_cli(capsys, *argv):
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:  # argparse rejects malformed options this way
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_simulate_writes_the_npz_contract(tmp_path, capsys):
+    out = tmp_path / "run.npz"
+    code, stdout, err = run_cli(capsys, "simulate", "--duration", "2.5", "--out", str(out), "--quiet")
+    assert code == 0, err
+    assert "RMS error" in stdout and "real-time factor" in stdout
+    z = load_npz(out)
+    for key in CONTRACT:
+        assert z[key].dtype == np.float64 and z[key].shape == (2500,), key
+    assert np.allclose(np.diff(z["t"]), 1e-3) and z["t"][0] == 0.0
+    assert z["status"] == "completed"
+    s = z["settings"]
+    assert s["duration_s"] == 2.5 and s["controllers"][0]["type"] == "TDE"
+    assert s["controllers"][0]["beta_bar"] == 250.0 and s["model_name"] == "pneumatic_sea"
+    # pressures are the gas law at the recorded state
+    assert z["p1"][0] == pytest.approx(3.6123e-4 * 287 * 293 / 3e-4)
+    assert np.all(z["p1"] > 5e4) and np.all(z["p2"] > 5e4)
+    # controller internals travel along
+    assert z["H_hat"].shape == (2500,) and "sea.H_hat" in z
+
+
+def test_module_entry_point_runs():
+    r = subprocess.run([sys.executable, "-m", "pneuseal_mj", "simulate", "--help"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "--controller" in r.stdout and "--no-friction" in r.stdout
+
+
+def test_options_reach_the_controller(tmp_path, capsys):
+    out = tmp_path / "ol.npz"
+    code, _, err = run_cli(capsys, "simulate", "--controller", "open-loop", "--force-amplitude", "5",
+                           "--force-frequency", "2", "--duration", "0.5", "--no-friction",
+                           "--no-disturbance", "--out", str(out), "--quiet")
+    assert code == 0, err
+    z = load_npz(out)
+    assert z["force"] == pytest.approx(5 * np.sin(2 * np.pi * 2 * z["t"]))
+    assert z["settings"]["friction"] is False and z["settings"]["disturbance"] is False
+
+
+def bad_model(tmp_path, edit):
+    p = tmp_path / "bad.xml"
+    p.write_text(edit(model_path().read_text()))
+    return str(p)
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["simulate", "--controller", "pid"], "invalid choice"),
+    (["simulate", "--duration", "-1"], "must be > 0"),
+    (["simulate", "--model", "/no/such/model.xml"], "not found"),
+    (["simulate", "--out", "/no/such/dir/run.npz"], "does not exist"),
+    (["simulate", "--controller", "open-loop", "--beta-bar", "100"], "does not apply"),
+    (["simulate", "--reference", "spiral:3"], "unknown trajectory"),
+])
+def test_bad_input_is_one_line(capsys, argv, needle):
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda s: s[: len(s) // 3], "malformed MJCF"),
+    (lambda s: s.replace('data="0.0011 0.0009 0.0003 0.0003', 'data="0.0011 0.0009 0 0.0003'), "volume_front_m3"),
+    (lambda s: s.replace("3.6123e-4 3.6123e-4", "-1 3.6123e-4"), "air_mass_front_kg"),
+])
+def test_bad_model_files(tmp_path, capsys, edit, needle):
+    code, _, err = run_cli(capsys, "simulate", "--model", bad_model(tmp_path, edit), "--duration", "0.1")
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and needle in err
+
+
+@pytest.mark.parametrize("path", ["/proc/pneuseal-run.npz", "/sys/pneuseal-run.npz"])
+def test_unwritable_output_fails_before_running(capsys, path):
+    # /proc and /sys refuse new files even to root, so this holds for CI's root user too
+    code, stdout, err = run_cli(capsys, "simulate", "--out", path)
+    assert code == 2 and "not writable" in err and stdout == ""
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_diverging_run_exits_1_and_keeps_its_samples(tmp_path, capsys):
+    out = tmp_path / "div.npz"
+    code, stdout, err = run_cli(capsys, "simulate", "--beta-bar", "40", "--out", str(out), "--quiet")
+    assert code == 1
+    assert len(err.strip().splitlines()) == 1 and "simulation stopped" in err and "saved" in err
+    z = load_npz(out)
+    assert 0 < len(z["t"]) < 10000 and z["status"] != "completed"
+    for key in CONTRACT:
+        assert np.isfinite(z[key]).all()

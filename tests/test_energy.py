@@ -1,0 +1,76 @@
+"""Energy conservation of the MuJoCo model with the gas callback (friction, disturbances, actuation off)."""
+
+import mujoco
+import numpy as np
+
+from pneuseal_mj import gas
+from pneuseal_mj.callback import PneumaticForces
+
+EPS = np.finfo(float).eps
+
+
+def energies(pm, d):
+    """(kinetic, gravity + gas + ambient potential) [J]."""
+    m = pm.model
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    mujoco.mj_energyPos(m, d)
+    pe = d.energy[0]
+    for u in pm.units:
+        p = u.params
+        pe += gas.potential_energy(d.qpos[u.slide_qpos], d.qpos[u.hinge_qpos], *p.geometry(),
+                                   p.ambient_pressure_pa)
+    return 0.5 * d.qvel @ M @ d.qvel, pe
+
+
+def fastest_mode_rad_s(p, x, theta, B=1.5, I=0.04, mgh=2.0):
+    g = p.geometry()
+    K = np.array([[gas.stiffness_x(x, theta, *g), -gas.stiffness_cross(x, theta, *g)],
+                  [-gas.stiffness_cross(x, theta, *g), gas.stiffness_theta(x, theta, *g) + mgh * np.cos(theta)]])
+    Minv = np.diag([1 / B, 1 / I])
+    return float(np.sqrt(np.max(np.abs(np.linalg.eigvals(Minv @ K)))))
+
+
+def drift_and_bound(pm, duration_s, force_scale=1.0):
+    """Max |E(t) - E(0)| [J] and its derived bound, stepping with the callback's m1RT scaled."""
+    m = pm.model
+    d = pm.make_data()
+    d.qpos[:] = (0.02, 0.6)
+    h = m.opt.timestep
+    n_blocks = 200
+    steps = int(round(duration_s / h)) // n_blocks
+    E, xs, ths, kes = [], [], [], []
+    with PneumaticForces(pm, friction=False, disturbance=False) as forces:
+        forces.table[0, 8] *= force_scale  # column m1RT: the physics the energy does not know of
+        for _ in range(n_blocks + 1):
+            mujoco.mj_forward(m, d)
+            ke, pe = energies(pm, d)
+            E.append(ke + pe)
+            kes.append(ke)
+            xs.append(d.qpos[0])
+            ths.append(d.qpos[1])
+            mujoco.mj_step(m, d, steps)
+        forces.check(d)
+    E = np.array(E)
+    exchanged = max(kes)  # energy that actually sloshes between kinetic and potential
+    assert exchanged > 0.1  # the test moves: 0.6 rad of swing against gravity
+    p = pm.units[0].params
+    w = max(fastest_mode_rad_s(p, x, t) for x, t in zip(xs, ths))
+    N = n_blocks * steps
+    # RK4 on an oscillator loses a relative (w h)^6 / 72 of its energy per step; over N steps
+    # that bounds the truncation drift. Round-off: each energy evaluation carries a few eps of
+    # the potential's magnitude (its arbitrary constant is ~500 J), and the state accumulates a
+    # random walk of ~ sqrt(N) eps relative error. Factor 10 of margin on the round-off terms.
+    truncation = N * (w * h) ** 6 / 72 * exchanged
+    roundoff = 10 * (4 * EPS * np.abs(E).max() + np.sqrt(N) * EPS * exchanged)
+    return np.abs(E - E[0]).max(), truncation + roundoff
+
+
+def test_energy_is_conserved_over_10_s(sea):
+    drift, bound = drift_and_bound(sea, 10.0)
+    assert drift <= bound, (drift, bound)
+
+
+def test_energy_check_detects_a_0p1_percent_force_error(sea):
+    drift, bound = drift_and_bound(sea, 2.0, force_scale=1.001)
+    assert drift > 100 * bound, (drift, bound)

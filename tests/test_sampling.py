@@ -1,0 +1,121 @@
+"""Sampled-data loop: zero-order hold, causality, sensors, noise, references."""
+
+import math
+
+import numpy as np
+import pytest
+
+import controllers
+from controllers.base import Controller, repeated_pole_gains
+from pneuseal_mj import runner
+from pneuseal_mj.errors import DivergenceError, ParameterError
+from pneuseal_mj.plants import NumpyPlant
+from pneuseal_mj.sensors import DifferentiatingSensor
+from pneuseal_mj.simulation import Settings, simulate
+from pneuseal_mj.trajectories import Constant, Cosine, MinimumSnap, from_spec
+
+
+class Recorder(Controller):
+    """Records what it is given; commands a step at sample 5."""
+
+    signals = ("seen_position",)
+
+    def __init__(self, dt=1e-3):
+        self.dt = dt
+        self.seen = []
+
+    def reset(self):
+        self.seen = []
+
+    def update(self, t, y, ref):
+        self.seen.append((t, y))
+        return 10.0 if len(self.seen) > 5 else 0.0
+
+    def signal_values(self):
+        return (self.seen[-1][1].position,)
+
+
+def test_zero_order_hold_and_causality(table1):
+    rec = Recorder()
+    r = simulate(NumpyPlant([table1], friction=False, disturbance=False), [rec], [Constant()],
+                 [table1], Settings(duration_s=0.02))
+    assert r.n_samples == 20 and r.t[1] == pytest.approx(1e-3)
+    # command computed at t_k is row k; it acts only from t_k on: the piston accelerates after
+    # sample 5 and samples 0..5 are unaffected (the plant is at rest with a 0.014 N residual)
+    assert r.force[5, 0] == 10.0 and r.force[4, 0] == 0.0
+    assert abs(r.x_dot[5, 0]) < 1e-4
+    # over one held sample 10 N gives the 1.5 kg piston 10 / 1.5 * 1e-3 m/s; the spring
+    # (k_x ~ 680 N/m, x ~ 1e-6 m) changes that by far less than 1 %
+    assert r.x_dot[6, 0] - r.x_dot[5, 0] == pytest.approx(10.0 / 1.5 * 1e-3, rel=0.01)
+    # the controller saw the state of row k at t_k
+    assert [t for t, _ in rec.seen] == pytest.approx(list(r.t))
+    assert np.array_equal(r.signals[0]["seen_position"], r.theta[:, 0])
+
+
+def test_sensor_differences_of_a_polynomial():
+    # exact for a cubic: backward differences of p(t) = t^3 and a(t) = 6 t
+    s = DifferentiatingSensor(0.01)
+    for k in range(5):
+        t = 0.01 * k
+        y = s.measure(t**3, 6 * t)
+    t = 0.04
+    assert y.velocity == pytest.approx((t**3 - (t - 0.01) ** 3) / 0.01)
+    assert y.jerk == pytest.approx(6.0) and y.snap == pytest.approx(0.0, abs=1e-9)
+
+
+def test_noise_is_seeded_and_has_the_paper_sigma():
+    s = Settings(duration_s=2.0, noise=True, seed=3)
+    a = runner.run(controller="tde", settings=s)
+    b = runner.run(controller="tde", settings=s)
+    c = runner.run(controller="tde", settings=Settings(duration_s=2.0, noise=True, seed=4))
+    assert np.array_equal(a.force, b.force) and not np.array_equal(a.force, c.force)
+    n = a.theta_meas - a.theta
+    # std of 2000 samples estimates sigma within ~3 / sqrt(2 * 2000) = 5 % (3 sigma)
+    assert n.std() == pytest.approx(0.005**2, rel=0.05)
+
+
+def test_references_have_consistent_derivatives():
+    for ref in (Cosine(), MinimumSnap(0.0, 1.0, 2.0, 0.5), from_spec("cosine:0.3:2:0.1")):
+        for t in (0.3, 0.9, 1.7):
+            h = 1e-5
+            d0 = np.array(ref.derivatives(t))
+            dp, dm = np.array(ref.derivatives(t + h)), np.array(ref.derivatives(t - h))
+            # central differences, error ~ h^2 |q^(5)| / 6 ~ 1e-9 for these amplitudes
+            assert (dp[:4] - dm[:4]) / (2 * h) == pytest.approx(d0[1:], rel=1e-6, abs=1e-6)
+    assert Cosine().derivatives(0.0)[:2] == (0.0, 0.0)
+    ms = MinimumSnap(0.0, 1.0, 2.0)
+    assert ms.derivatives(0.0) == (0.0, 0.0, 0.0, 0.0, 0.0)
+    assert ms.derivatives(2.0)[0] == pytest.approx(1.0) and ms.derivatives(3.0)[1:] == (0.0,) * 4
+    with pytest.raises(ParameterError):
+        from_spec("spiral:1")
+
+
+def test_pole_placement_gains():
+    assert repeated_pole_gains(1 / 15, 4) == pytest.approx((60, 1350, 13500, 50625))
+    g = repeated_pole_gains(0.05, 5)
+    roots = np.roots([1, *g])
+    assert np.allclose(roots, -20.0, rtol=1e-2)  # five-fold root: numerically spread ~ eps^(1/5)
+
+
+def test_diverging_controller_stops_with_partial_results(table1):
+    # beta_bar far below beta / 2 makes the TDE loop's discrete gain |1 - beta/beta_bar| > 1
+    c = controllers.TDE(beta_bar=40.0)
+    with pytest.raises(DivergenceError) as info:
+        simulate(NumpyPlant([table1]), [c], [Cosine()], [table1],
+                 Settings(duration_s=2.0, max_abs_force_n=1e5))
+    r = info.value.result
+    assert 2 < r.n_samples < 2000
+    assert np.isfinite(r.force).all() and np.abs(r.force).max() <= 1e5
+    assert "diverged" in str(info.value)
+
+
+def test_settings_validation():
+    with pytest.raises(ParameterError):
+        Settings(duration_s=-1).validate()
+    with pytest.raises(ParameterError, match="whole number"):
+        runner.run(settings=Settings(duration_s=0.1, control_period_s=1.5e-4))
+    with pytest.raises(ParameterError, match="unknown controller"):
+        runner.make_controller("pid", 1e-3)
+    with pytest.raises(ParameterError, match="takes no option"):
+        runner.make_controller("tde", 1e-3, {"gain": 1})
+    assert math.isfinite(runner.make_controller("tde", 1e-3).gains[0])
