@@ -19,6 +19,13 @@ CONTROLLER_OPTIONS = {
     "beta_bar": "beta_bar",
     "force_amplitude": "amplitude_n",
     "force_frequency": "frequency_hz",
+    # --- issue 3: learning, low-pass and ESO options
+    "gamma": "gamma",
+    "tau_l": "tau_l",
+    "lpf_cutoff": "lpf_cutoff_rad_s",
+    "tau_o": "tau_o",
+    "b0": "b0",
+    # --- end issue 3
 }
 
 
@@ -46,6 +53,15 @@ def add_simulate_arguments(p):
     p.add_argument("--beta-bar", type=_positive, default=None, help="TDE gain beta_bar (default 250)")
     p.add_argument("--force-amplitude", type=float, default=None, help="open-loop F0 [N] (default 20)")
     p.add_argument("--force-frequency", type=_positive, default=None, help="open-loop f [Hz] (default 1)")
+    # --- issue 3: learning, low-pass and ESO options
+    p.add_argument("--gamma", type=float, default=None,
+                   help="tde-learning/tde-lpf learning factor gamma >= 0 (default 0.1 / 0)")
+    p.add_argument("--tau-l", type=_positive, default=None, help="learning gains time constant [s] (default 1/20)")
+    p.add_argument("--lpf-cutoff", type=_positive, default=None,
+                   help="tde-lpf command low-pass cutoff lambda [rad/s] (default 1500)")
+    p.add_argument("--tau-o", type=_positive, default=None, help="ESO observer time constant [s] (default 1/30)")
+    p.add_argument("--b0", type=_positive, default=None, help="ESO nominal input gain [rad/s^4/N] (default 150)")
+    # --- end issue 3
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
@@ -192,12 +208,26 @@ def cmd_simulate(args):
     return 0
 
 
+def cmd_reproduce(args):  # issue 3
+    from .reproduce import main_reproduce
+    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers)):
+        print(path)
+    return 0
+
+
 def build_parser():
     parser = _Parser(prog="pneuseal", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
+    # --- issue 3: reproduction of the paper's Section 4
+    rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
+    rep.add_argument("study", choices=["fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "all"])
+    rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
+    rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
+    rep.set_defaults(func=cmd_reproduce)
+    # --- end issue 3
     return parser
 
 

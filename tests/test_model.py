@@ -131,3 +131,20 @@ def test_linearised_beta_at_origin_is_about_152(sea):
     g = p.geometry()
     lumped = gas.stiffness_theta(0, 0, *g) / (gas.transmission_ratio(p.area_front_m2, g[-1]) * 0.04 * 1.5)
     assert lumped == pytest.approx(167.0, rel=0.01)
+
+
+def test_every_model_file_is_packaged():
+    # An installed (non-editable) package only ships what package-data names; a model folder
+    # file outside those globs would be found in a checkout and missing after `pip install .`.
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert cfg["package-dir"]["pneuseal_mj.models"] == "models"
+    globs = cfg["package-data"]["pneuseal_mj.models"]
+    files = [p.relative_to(root / "models").as_posix() for p in (root / "models").rglob("*")
+             if p.is_file() and "__pycache__" not in p.parts and p.name != "__init__.py"]
+    assert files
+    missing = [f for f in files if not any(fnmatch.fnmatch(f, g) for g in globs)]
+    assert not missing, f"add globs to [tool.setuptools.package-data]: {missing}"

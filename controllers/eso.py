@@ -1,0 +1,175 @@
+"""Baseline: feedback linearisation with a fifth-order extended state observer (ref. [42]).
+
+Talole, Kolhe and Phadke (IEEE TIE 2010) treat the link as the chain z1' = z2, ..., z4' = z5 +
+b0 u, z5 = alpha + (beta - b0) u the lumped unknown (its derivative unmodelled). The observer on
+the measured link angle y [rad] is
+
+    zh' = A zh + b0 e4 u + g (y - zh1),   s^5 + g1 s^4 + ... + g5 = (s + 1/tau_o)^5,
+
+and the control cancels zh5 and places the error poles at (1 + tau_c s)^4:
+
+    u = (z_d'''' - zh5 + k1 (z_d''' - zh4) + k2 (z_d'' - zh3) + k3 (z_d' - zh2) + k4 (z_d - zh1)) / b0.
+
+Discretisation at the sampling period L: the observer ODE is integrated exactly over
+[t_{k-1}, t_k] for the inputs it actually had there: the command u(k-1) held by the zero-order
+hold, and the measured angle interpolated linearly from y(k-1) to y(k) (first-order hold).
+The matrices come from one matrix exponential of the augmented system (``zoh_discretise``), so
+zh(k) uses the newest measurement before u(k) is computed, as the continuous design does.
+"""
+
+import math
+
+import numpy as np
+
+from .base import Controller, repeated_pole_gains
+
+
+def _balance(M):
+    """Diagonal D (powers of two) making D^-1 M D better scaled (Parlett-Reinsch)."""
+    n = M.shape[0]
+    d = np.ones(n)
+    M = M.copy()
+    for _ in range(100):
+        done = True
+        for i in range(n):
+            c = np.abs(M[:, i]).sum() - abs(M[i, i])
+            r = np.abs(M[i, :]).sum() - abs(M[i, i])
+            if c == 0.0 or r == 0.0:
+                continue
+            f = 1.0
+            while c < r / 2.0:
+                c, r, f = c * 2.0, r / 2.0, f * 2.0
+            while c >= r * 2.0:
+                c, r, f = c / 2.0, r * 2.0, f / 2.0
+            if f != 1.0:
+                done = False
+                d[i] *= f
+                M[:, i] *= f
+                M[i, :] /= f
+        if done:
+            break
+    return d
+
+
+def expm(M):
+    """Matrix exponential by balancing, scaling and squaring, and a degree-20 Taylor series.
+
+    The observer matrices are far from normal (gains up to 1e7 against eigenvalues of -30 s^-1);
+    balancing first keeps the squaring accurate.
+    """
+    M = np.asarray(M, dtype=float)
+    d = _balance(M)
+    Mb = M * d[None, :] / d[:, None]
+    norm = np.abs(Mb).sum(axis=0).max()
+    s = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0 else 0
+    X = Mb / 2.0**s
+    E = np.eye(len(M))
+    term = np.eye(len(M))
+    for j in range(1, 21):
+        term = term @ X / j
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E * d[:, None] / d[None, :]
+
+
+def zoh_discretise(F, B_hold, G_ramp, dt):
+    """Exact discretisation of x' = F x + B_hold u + G_ramp y over one period dt [s].
+
+    ``u`` is held constant; ``y`` ramps linearly from y(k-1) to y(k). Returns
+    (Phi, Gamma_u, Gamma_y0, Gamma_y1) with
+    x(k) = Phi x(k-1) + Gamma_u u(k-1) + Gamma_y0 y(k-1) + Gamma_y1 y(k).
+    ``G_ramp`` may have zero columns (pure ZOH system).
+    """
+    F = np.atleast_2d(np.asarray(F, float))
+    n = F.shape[0]
+    Bu = np.asarray(B_hold, float).reshape(n, -1)
+    Gy = np.asarray(G_ramp, float).reshape(n, -1)
+    m, p = Bu.shape[1], Gy.shape[1]
+    # augmented state (x, u, y, y'): u' = 0, y' = r, r' = 0 with r = (y(k) - y(k-1)) / dt
+    N = n + m + 2 * p
+    M = np.zeros((N, N))
+    M[:n, :n] = F
+    M[:n, n:n + m] = Bu
+    M[:n, n + m:n + m + p] = Gy
+    M[n + m:n + m + p, n + m + p:] = np.eye(p)
+    E = expm(M * dt)
+    Phi = E[:n, :n]
+    Gu = E[:n, n:n + m]
+    G0 = E[:n, n + m:n + m + p]
+    Gr = E[:n, n + m + p:] / dt          # per unit of (y(k) - y(k-1))
+    return Phi, Gu, G0 - Gr, Gr
+
+
+class ESO(Controller):
+    """Feedback linearisation with a fifth-order ESO on the link angle, nominal gain b0 [rad/s^4/N]."""
+
+    signals = ("z1", "z2", "z3", "z4", "z5")
+
+    def __init__(self, dt=1e-3, b0=150.0, tau_c=1.0 / 15.0, tau_o=1.0 / 30.0):
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        if not b0 > 0:
+            raise ValueError(f"b0 must be > 0, got {b0}")
+        self.dt = dt
+        self.b0 = float(b0)
+        self.tau_c = tau_c
+        self.tau_o = tau_o
+        self.gains = repeated_pole_gains(tau_c, 4)
+        self.observer_gains = repeated_pole_gains(tau_o, 5)
+        A = np.diag(np.ones(4), 1)
+        g = np.array(self.observer_gains)
+        F = A.copy()
+        F[:, 0] -= g
+        b = np.zeros(5)
+        b[3] = self.b0
+        Phi, Gu, G0, G1 = zoh_discretise(F, b, g, dt)
+        # one (5, 8) matrix acting on (zh(k-1), u(k-1), y(k-1), y(k)): a single dot per sample
+        self._M = np.hstack((Phi, Gu, G0, G1))
+        self._w = np.zeros(8)
+        self._z = np.zeros(5)
+        self.reset()
+
+    def observer_matrices(self):
+        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer (see ``zoh_discretise``)."""
+        M = self._M
+        return M[:, :5].copy(), M[:, 5].copy(), M[:, 6].copy(), M[:, 7].copy()
+
+    def reset(self):
+        self._z[:] = 0.0
+        self._started = False
+        self._y_prev = 0.0
+        self.previous_command = 0.0
+
+    def observe(self, y):
+        """Advance the observer to the new measured angle y [rad]; returns the estimate (view)."""
+        z = self._z
+        if not self._started:
+            # at rest at t = 0: position known, derivatives and lumped term taken as zero
+            z[0] = y
+            self._started = True
+        else:
+            w = self._w
+            w[:5] = z
+            w[5] = self.previous_command
+            w[6] = self._y_prev
+            w[7] = y
+            np.dot(self._M, w, out=z)
+        self._y_prev = y
+        return z
+
+    def update(self, t, y, ref):
+        z1, z2, z3, z4, z5 = self.observe(y.position)
+        k1, k2, k3, k4 = self.gains
+        u = (ref[4] - z5 + k1 * (ref[3] - z4) + k2 * (ref[2] - z3) + k3 * (ref[1] - z2)
+             + k4 * (ref[0] - z1)) / self.b0
+        self.previous_command = u
+        return u
+
+    def signal_values(self):
+        return tuple(self._z)
+
+    def settings(self):
+        return {"dt": self.dt, "b0": self.b0, "tau_c": self.tau_c, "tau_o": self.tau_o,
+                "gains": list(self.gains), "observer_gains": list(self.observer_gains),
+                "discretisation": "exact: ZOH command, first-order-hold measurement"}

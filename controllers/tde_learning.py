@@ -1,0 +1,85 @@
+"""TDE control with learning compensation of the TDE error, paper eqs. (29)-(31).
+
+The TDE loop of eq. (25) leaves the error dynamics
+
+    e'''' + c1 e''' + c2 e'' + c3 e' + c4 e = eps - eps_hat,                           (57)
+
+where eps = H_hat - H (eq. 27) is the TDE error and eps_hat its running estimate, added to the
+command (eq. 31):
+
+    F(k)       = F(k-1) + (v(k) + eps_hat(k) - z1''''(k)) / beta_bar
+    eps_hat(k) = eps_hat(k-1) + gamma xi(k)
+    xi(k)      = k1 e'''' + k2 e''' + k3 e'' + k4 e' + k5 e,      e = z_d - z1.
+
+Conventions (the text leaves both open; see docs/REPRODUCTION.md):
+
+* Sign: **plus**. With e = z_d - z1 a positive TDE error drives e positive (eq. 57), so eps_hat
+  must grow while xi > 0. Lemma 2's proof uses exactly this: eq. (64) substitutes
+  ``xi = (eps_hat(k) - eps_hat(k-1)) / gamma`` and needs ``-m gamma xi eps~`` to cancel
+  ``+2 e^T D eps~`` with positive P2, P3 (eq. 69), i.e. xi a positive combination of e and
+  its derivatives. The minus sign printed in eq. (29) contradicts the proof's own substitution.
+* Gains: the five monic gains of ``(1 + tau_l s)^5`` (like the ESO's five observer gains),
+  divided by the first one, so that k1 = 1: xi = e'''' + (2/tau_l) e''' + (2/tau_l^2) e''
+  + (1/tau_l^3) e' + (1/(5 tau_l^4)) e. Lemma 2 fixes only the direction of (k1..k5), not its
+  scale (the free constants a, m of eqs. 55, 69), so a scale must be chosen; with k1 = 1, xi has
+  the units of eps [rad/s^4] and gamma is the dimensionless fraction of xi learned per sample.
+  In continuous time eps_hat' ~ (gamma / L) xi adds the zero polynomial
+  (gamma / L) (k1 s^4 + ... + k5) to s (s^4 + c1 s^3 + ... + c4): an integral action on e.
+"""
+
+from .base import repeated_pole_gains
+from .tde import TDE
+
+
+def learning_gains(tau_l):
+    """(k1..k5) of xi: monic gains of (1 + tau_l s)^5 scaled to k1 = 1 (see module docstring)."""
+    g = repeated_pole_gains(tau_l, 5)
+    return tuple(k / g[0] for k in g)
+
+
+class TDELearning(TDE):
+    """TDE (eq. 25) plus the learned TDE-error estimate eps_hat [rad/s^4] (eqs. 29-31)."""
+
+    signals = ("H_hat", "v", "xi", "eps_hat")
+
+    def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 20.0, gamma=0.1, tau_l=1.0 / 20.0):
+        if not gamma >= 0:
+            raise ValueError(f"gamma must be >= 0, got {gamma}")
+        self.gamma = float(gamma)
+        self.tau_l = tau_l
+        self.learning_gains = learning_gains(tau_l)
+        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c)
+
+    def reset(self):
+        super().reset()
+        self.eps_hat = 0.0
+        self._xi = 0.0
+
+    def learning_error(self, y, ref):
+        """xi of eq. (30) [rad/s^4]."""
+        k1, k2, k3, k4, k5 = self.learning_gains
+        return (k1 * (ref[4] - y.snap) + k2 * (ref[3] - y.jerk) + k3 * (ref[2] - y.acceleration)
+                + k4 * (ref[1] - y.velocity) + k5 * (ref[0] - y.position))
+
+    def increment(self, y, ref):
+        """w of eq. (32) [rad/s^4]: the command change times beta_bar; updates eps_hat."""
+        v = self.outer_loop(y, ref)
+        xi = self.learning_error(y, ref)
+        self.eps_hat += self.gamma * xi
+        self._v, self._xi = v, xi
+        self._H_hat = y.snap - self.beta_bar * self.previous_command
+        return v + self.eps_hat - y.snap
+
+    def update(self, t, y, ref):
+        command = self.previous_command + self.increment(y, ref) / self.beta_bar
+        self.previous_command = command
+        return command
+
+    def signal_values(self):
+        return (self._H_hat, self._v, self._xi, self.eps_hat)
+
+    def settings(self):
+        s = super().settings()
+        s["learning_gains"] = list(self.learning_gains)
+        s.pop("eps_hat", None)
+        return s

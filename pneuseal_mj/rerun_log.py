@@ -1,0 +1,396 @@
+"""Streaming a simulation to Rerun: time series per unit, the MuJoCo scene in 3D, a blueprint.
+
+``RerunLogger`` implements the ``simulate()`` logger protocol. The samples finished since the
+last send go out every ``flush_interval_s`` of wall time as one ``send_columns`` call per
+entity, so a live viewer updates while a long run is in progress and logging costs well under
+a microsecond per sample instead of tens per ``log`` call.
+
+Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0):
+
+    world/<body>                      body pose (translation, xyzw quaternion) per sample
+    world/<body>/<geom>               static shape in the body frame
+    units/<unit>/state/               hinge_angle_rad, piston_position_m
+    units/<unit>/reference/           desired_angle_rad
+    units/<unit>/command/             motor_force_n
+    units/<unit>/pneumatics/          p1_front_pa, p2_back_pa, k_x_n_per_m, k_theta_nm_per_rad
+    units/<unit>/controller/          tracking_error_rad (theta_d - theta), internal/<signal>
+    run/settings, run/status          static text (the run's settings as JSON, how it ended)
+
+The geoms of the body carrying a unit's slide joint (its piston) are coloured by the chamber
+pressure difference p1 - p2: red when the front chamber pushes harder, blue when the back one
+does, grey when balanced (full colour at |p1 - p2| = ambient pressure).
+"""
+
+import json
+import re
+import socket
+import sys
+import time
+import urllib.parse
+from pathlib import Path
+from time import perf_counter as _now
+
+import mujoco
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from . import runner
+from .errors import ParameterError
+from .model import PneumaticModel
+from .results import _jsonable, check_writable
+
+TIMELINE = "sim"
+DEFAULT_PORT = 9876
+DEFAULT_URL = f"rerun+http://127.0.0.1:{DEFAULT_PORT}/proxy"
+SPAWN_RECHECK_S = 0.5  # after rr.spawn's own wait for the port (several seconds)
+
+# series key in SimulationResult -> (group/leaf entity name, legend label)
+SERIES_ENTITIES = (
+    ("theta", "state/hinge_angle_rad", "hinge angle θ [rad]"),
+    ("x", "state/piston_position_m", "piston position x [m]"),
+    ("theta_ref", "reference/desired_angle_rad", "desired angle θ_d [rad]"),
+    ("force", "command/motor_force_n", "motor force F_m [N]"),
+    ("p1", "pneumatics/p1_front_pa", "front chamber p1 [Pa]"),
+    ("p2", "pneumatics/p2_back_pa", "back chamber p2 [Pa]"),
+    ("k_x", "pneumatics/k_x_n_per_m", "stiffness k_x [N/m]"),
+    ("k_theta", "pneumatics/k_theta_nm_per_rad", "stiffness k_θ [N m/rad]"),
+)
+ERROR_ENTITY = "controller/tracking_error_rad"
+SIGNAL_GROUP = "controller/internal"
+
+_G = mujoco.mjtGeom
+_SOLID = rr.components.FillMode.Solid
+_FALLBACK_PLANE_HALF_M = 1.0  # MuJoCo size 0 means an infinite plane; draw a finite patch
+_PLANE_HALF_THICKNESS_M = 1e-3
+
+
+def _safe(name, fallback):
+    """An entity-path part: letters, digits, '_' and '-' only (no escaping needed)."""
+    s = re.sub(r"[^A-Za-z0-9_-]+", "_", name or "").strip("_")
+    return s or fallback
+
+
+def _unique(names):
+    seen, out = {}, []
+    for n in names:
+        k = seen.get(n, 0)
+        seen[n] = k + 1
+        out.append(n if k == 0 else f"{n}_{k}")
+    return out
+
+
+def _xyzw(q_wxyz):
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    return q[..., [1, 2, 3, 0]]
+
+
+def _rgba8(rgba):
+    return (np.clip(np.asarray(rgba, dtype=np.float64), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def pressure_colors(p1_pa, p2_pa, ambient_pa):
+    """(n, 4) uint8 RGBA from the chamber pressure difference (see module docstring)."""
+    s = np.clip((np.asarray(p1_pa) - np.asarray(p2_pa)) / ambient_pa, -1.0, 1.0)[:, None]
+    grey, red, blue = np.array([200.0, 200.0, 200.0]), np.array([220.0, 40.0, 30.0]), np.array([30.0, 80.0, 230.0])
+    rgb = np.where(s >= 0, grey + s * (red - grey), grey - s * (blue - grey))
+    out = np.empty((len(s), 4), dtype=np.uint8)
+    out[:, :3] = (rgb + 0.5).astype(np.uint8)
+    out[:, 3] = 255
+    return out
+
+
+def geom_archetype(m, g, with_color=True):
+    """The Rerun archetype drawing geom ``g`` in its own frame, or None for types not drawn
+    (height fields, SDFs). MuJoCo capsules and cylinders run along the geom's z axis."""
+    t, size = int(m.geom_type[g]), m.geom_size[g]
+    rgba = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]
+    color = {"colors": [_rgba8(rgba)]} if with_color else {}
+    if t == _G.mjGEOM_BOX:
+        return rr.Boxes3D, dict(half_sizes=[size], fill_mode=_SOLID, **color)
+    if t == _G.mjGEOM_SPHERE:
+        return rr.Ellipsoids3D, dict(half_sizes=[[size[0]] * 3], fill_mode=_SOLID, **color)
+    if t == _G.mjGEOM_ELLIPSOID:
+        return rr.Ellipsoids3D, dict(half_sizes=[size], fill_mode=_SOLID, **color)
+    if t == _G.mjGEOM_CAPSULE:
+        # Rerun's capsule runs from its origin to +z * length; MuJoCo's is centred.
+        return rr.Capsules3D, dict(lengths=[2 * size[1]], radii=[size[0]],
+                                   translations=[[0.0, 0.0, -size[1]]], fill_mode=_SOLID, **color)
+    if t == _G.mjGEOM_CYLINDER:
+        return rr.Cylinders3D, dict(lengths=[2 * size[1]], radii=[size[0]], fill_mode=_SOLID, **color)
+    if t == _G.mjGEOM_PLANE:
+        half = [size[0] or _FALLBACK_PLANE_HALF_M, size[1] or _FALLBACK_PLANE_HALF_M, _PLANE_HALF_THICKNESS_M]
+        return rr.Boxes3D, dict(half_sizes=[half], centers=[[0.0, 0.0, -_PLANE_HALF_THICKNESS_M]],
+                                fill_mode=_SOLID, **color)
+    if t == _G.mjGEOM_MESH:
+        mid = int(m.geom_dataid[g])
+        va, vn = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
+        fa, fn = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
+        return rr.Mesh3D, dict(vertex_positions=m.mesh_vert[va:va + vn],
+                               triangle_indices=m.mesh_face[fa:fa + fn],
+                               **({"albedo_factor": _rgba8(rgba)} if with_color else {}))
+    return None
+
+
+class RerunLogger:
+    """Logger for ``simulate()`` / ``runner.run(logger=...)`` that streams to Rerun.
+
+    ``rrd``: path of a recording file to write; checked now, before any simulation, so a bad
+    path fails at once (``ParameterError``). ``spawn``: start a viewer (needs the ``rerun``
+    executable of rerun-sdk) and stream to it. ``connect``: URL of a running viewer, e.g.
+    ``rerun+http://127.0.0.1:9876/proxy``. Any combination may be given, at least one.
+
+    ``model``: the ``PneumaticModel`` (or MJCF path) being simulated, for the 3D scene; by
+    default the model file named in the result's settings is loaded. One recording is written
+    per run: ``begin`` opens it, ``end`` closes it (a second run with the same logger
+    overwrites the file). ``flush_interval_s``: wall time [s] between sends while running;
+    samples computed in between are sent together, as one column per entity.
+    """
+
+    record_body_poses = True
+
+    def __init__(self, rrd=None, spawn=False, connect=None, model=None, application_id="pneuseal",
+                 spawn_port=DEFAULT_PORT, flush_interval_s=0.2):
+        if rrd is None and not spawn and not connect:
+            raise ParameterError("RerunLogger needs a destination: rrd=PATH, spawn=True or connect=URL")
+        if rrd is not None:
+            check_writable(rrd)
+        self.rrd = None if rrd is None else str(rrd)
+        self.connect = connect
+        self.model = model
+        self.flush_interval_s = float(flush_interval_s)
+        self.application_id = application_id
+        self.spawn_url = None
+        if spawn:
+            try:
+                # rr.spawn ignores the call unless given an enabled recording; the viewer of
+                # this interpreter's environment is preferred over whatever is first on PATH.
+                own = Path(sys.executable).with_name("rerun")
+                rr.spawn(port=spawn_port, connect=False, recording=rr.RecordingStream(application_id),
+                         executable_path=str(own) if own.is_file() else None)
+            except Exception as exc:  # the viewer binary is missing or failed to start
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                raise ParameterError(f"cannot start the Rerun viewer: {first}") from None
+            self.spawn_url = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
+            # rr.spawn waits for the port but only warns when a viewer without a display exits.
+            _probe_viewer(self.spawn_url, wait_s=SPAWN_RECHECK_S,
+                          what="the spawned Rerun viewer (it needs a display) is not listening")
+        if connect:
+            _probe_viewer(connect)
+        self.rec = None
+        self.blueprint = None
+
+    # -- the logger protocol ------------------------------------------------------------
+    def begin(self, result):
+        pmodel = self._pmodel(result)
+        self._plan(pmodel, result)
+        self.blueprint = self._blueprint(result)
+        self.rec = rr.RecordingStream(self.application_id, send_properties=True)
+        sinks = []
+        if self.rrd is not None:
+            sinks.append(rr.FileSink(self.rrd))
+        for url in dict.fromkeys(u for u in (self.spawn_url, self.connect) if u):
+            sinks.append(rr.GrpcSink(url))
+        try:
+            self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
+        except Exception as exc:
+            raise ParameterError(f"cannot open the Rerun recording: {exc}") from None
+        self._log_static(pmodel, result)
+        self._sent = 0
+        self._last_send = _now()
+
+    def chunk(self, result, start, stop):
+        # Rows [0, stop) are final. Each send_columns costs ~0.1 ms whatever its length, so
+        # rows are held back until flush_interval_s of wall time has passed: a live viewer
+        # still updates several times a second, and a 1 kHz run pays a few sends per second.
+        if _now() - self._last_send >= self.flush_interval_s:
+            self._send(result, stop)
+
+    def _send(self, result, stop):
+        start = self._sent
+        self._last_send = _now()
+        if stop <= start:
+            return
+        self._sent = stop
+        rec = self.rec
+        sl = slice(start, stop)
+        # Exact integer nanoseconds; float seconds * 1e9 would truncate k*L to 1 ns below.
+        ns = np.rint(result.t[sl] * 1e9).astype(np.int64).astype("timedelta64[ns]")
+        index = [rr.TimeColumn(TIMELINE, duration=ns)]
+        send, scalars = rec.send_columns, rr.Scalars.columns
+        for i, unit in enumerate(self._unit_paths):
+            for key, leaf, _ in SERIES_ENTITIES:
+                send(f"{unit}/{leaf}", index, scalars(scalars=result.series[key][sl, i]))
+            send(f"{unit}/{ERROR_ENTITY}", index,
+                 scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))
+            for name, path in self._signal_paths[i]:
+                send(path, index, scalars(scalars=result.signals[i][name][sl]))
+        if result.xpos is not None:
+            for b, path in self._body_paths:
+                send(path, index, rr.Transform3D.columns(
+                    translation=result.xpos[sl, b], quaternion=result.xquat[sl, b][:, [1, 2, 3, 0]]))
+        for i, path, archetype in self._piston_geoms:
+            colors = pressure_colors(result.series["p1"][sl, i], result.series["p2"][sl, i],
+                                     self._ambient_pa[i])
+            send(path, index, archetype.columns(colors=colors))
+
+    def end(self, result):
+        if self.rec is None:
+            return
+        self._send(result, result.n_samples)
+        self.rec.log("run/status", rr.TextDocument(
+            f"{result.status}: {result.n_samples} samples, wall time {result.wall_time_s:.3f} s"), static=True)
+        self.rec.send_property("outcome", rr.AnyValues(status=result.status, samples=result.n_samples))
+        # disconnect() flushes and writes the file footer; the reader sees no rows without it.
+        self.rec.disconnect()
+        self.rec = None
+
+    # -- setup ----------------------------------------------------------------------------
+    def _pmodel(self, result):
+        model = self.model
+        if model is None:
+            model = result.settings.get("model")
+            if not model or model.startswith("<"):
+                raise ParameterError("RerunLogger needs model= for a model built in memory")
+        if isinstance(model, PneumaticModel):
+            return model
+        if isinstance(model, mujoco.MjModel):
+            return PneumaticModel(model)
+        return PneumaticModel.load(model)
+
+    def _plan(self, pmodel, result):
+        """Entity paths for everything logged per chunk."""
+        m = pmodel.model
+        if result.xpos is not None and result.xpos.shape[1] != m.nbody:
+            raise ParameterError(f"RerunLogger model has {m.nbody} bodies, the run records {result.xpos.shape[1]}")
+        unit_parts = _unique([_safe(n, f"unit{i}") for i, n in enumerate(result.unit_names)])
+        self._unit_paths = [f"units/{u}" for u in unit_parts]
+        self._signal_paths = [
+            [(name, f"{unit}/{SIGNAL_GROUP}/{leaf}")
+             for name, leaf in zip(sig, _unique([_safe(n, "signal") for n in sig]))]
+            for unit, sig in zip(self._unit_paths, result.signals)]
+        body_names = _unique([_safe(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b), f"body{b}")
+                              for b in range(m.nbody)])
+        self._body_entity = [f"world/{n}" for n in body_names]
+        self._geoms = []  # (geom id, entity path, archetype class, kwargs)
+        geom_names = {}
+        for g in range(m.ngeom):
+            b = int(m.geom_bodyid[g])
+            drawn = geom_archetype(m, g)
+            if drawn is None:
+                continue
+            name = _safe(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g), f"geom{g}")
+            k = geom_names.setdefault((b, name), 0)
+            geom_names[(b, name)] = k + 1
+            self._geoms.append((g, f"{self._body_entity[b]}/{name if k == 0 else f'{name}_{k}'}", *drawn))
+        with_geoms = sorted({int(m.geom_bodyid[g]) for g, *_ in self._geoms})
+        self._body_paths = [(b, self._body_entity[b]) for b in with_geoms if b != 0]
+        # A unit's piston is the body its slide joint moves.
+        slide_body = {i: int(m.jnt_bodyid[np.flatnonzero(m.jnt_qposadr == u.slide_qpos)[0]])
+                      for i, u in enumerate(pmodel.units)}
+        self._ambient_pa = [u.params.ambient_pressure_pa for u in pmodel.units]
+        self._piston_geoms = [(i, path, arch) for i in slide_body for g, path, arch, _ in self._geoms
+                              if int(m.geom_bodyid[g]) == slide_body[i] and arch is not rr.Mesh3D]
+
+    def _blueprint(self, result):
+        units = self._unit_paths
+
+        def plot(name, leaves):
+            return rrb.TimeSeriesView(origin="/units", name=name,
+                                      contents=[f"/{u}/{leaf}" for u in units for leaf in leaves])
+
+        main = rrb.Vertical(
+            plot("Hinge angle θ and reference θ_d [rad]", ["state/hinge_angle_rad", "reference/desired_angle_rad"]),
+            plot("Tracking error θ_d - θ [rad]", [ERROR_ENTITY]),
+            plot("Motor force F_m [N]", ["command/motor_force_n"]),
+            plot("Chamber pressures p1, p2 [Pa]", ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]),
+        )
+        more = rrb.Tabs(
+            plot("Piston position x [m]", ["state/piston_position_m"]),
+            plot("Stiffness k_x [N/m]", ["pneumatics/k_x_n_per_m"]),
+            plot("Stiffness k_θ [N m/rad]", ["pneumatics/k_theta_nm_per_rad"]),
+            plot("Controller internals", [f"{SIGNAL_GROUP}/**"]),
+            rrb.TextDocumentView(origin="/run", name="Run"),
+        )
+        left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="MuJoCo scene"), more, row_shares=[2, 1])
+        return rrb.Blueprint(rrb.Horizontal(left, main, column_shares=[1, 1]), collapse_panels=True)
+
+    def _log_static(self, pmodel, result):
+        rec, m = self.rec, pmodel.model
+        settings = _jsonable(result.settings)
+        controllers = ", ".join(c.get("type", "?") for c in settings.get("controllers", []))
+        rec.send_recording_name(f"{pmodel.name}: {controllers}, {settings.get('duration_s')} s")
+        rec.send_property("run", rr.AnyValues(
+            model_name=pmodel.name, model=pmodel.source, units=list(result.unit_names),
+            controllers=controllers, duration_s=float(settings.get("duration_s", 0.0)),
+            control_period_s=float(settings.get("control_period_s", 0.0)),
+            settings_json=json.dumps(settings)))
+        rec.log("run/settings", rr.TextDocument(
+            f"# {pmodel.name}\n\nModel file: `{pmodel.source}`\n\n```json\n{json.dumps(settings, indent=2)}\n```\n",
+            media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        series_style = {
+            "state/hinge_angle_rad": (40, 110, 230), "reference/desired_angle_rad": (120, 120, 120),
+            ERROR_ENTITY: (220, 60, 40), "command/motor_force_n": (40, 160, 80),
+            "pneumatics/p1_front_pa": (220, 60, 40), "pneumatics/p2_back_pa": (30, 80, 230),
+        }
+        for i, (unit, uname) in enumerate(zip(self._unit_paths, result.unit_names)):
+            for _, leaf, label in SERIES_ENTITIES + ((None, ERROR_ENTITY, "tracking error θ_d - θ [rad]"),):
+                style = {"colors": [series_style[leaf]]} if leaf in series_style and len(self._unit_paths) == 1 else {}
+                rec.log(f"{unit}/{leaf}", rr.SeriesLines(names=[f"{uname}: {label}"], **style), static=True)
+            units_of = _signal_units(settings, i)
+            for name, path in self._signal_paths[i]:
+                label = f"{uname}: {name}" + (f" [{units_of[name]}]" if name in units_of else "")
+                rec.log(path, rr.SeriesLines(names=[label]), static=True)
+        for g, path, archetype, kwargs in self._geoms:
+            rec.log(path, rr.Transform3D(translation=m.geom_pos[g], quaternion=_xyzw(m.geom_quat[g])), static=True)
+            if any(path == p for _, p, _ in self._piston_geoms):
+                kwargs = {k: v for k, v in kwargs.items() if k != "colors"}  # colours are per sample
+            rec.log(path, archetype(**kwargs), static=True)
+        if result.xpos is None:
+            # No recorded poses (e.g. the numpy plant): show the scene at the model's qpos0.
+            d = mujoco.MjData(m)
+            mujoco.mj_kinematics(m, d)
+            for b, path in self._body_paths:
+                rec.log(path, rr.Transform3D(translation=d.xpos[b], quaternion=_xyzw(d.xquat[b])), static=True)
+
+
+def _signal_units(settings, i):
+    """Units of controller i's signals, if its class declares ``signal_units`` (name -> unit)."""
+    try:
+        ctype = settings["controllers"][i]["type"]
+    except (KeyError, IndexError, TypeError):
+        return {}
+    for cls in runner.CONTROLLERS.values():
+        if cls.__name__ == ctype:
+            return dict(getattr(cls, "signal_units", {}) or {})
+    return {}
+
+
+def _probe_viewer(url, wait_s=0.0, what="no Rerun viewer reachable"):
+    """Fail now if nothing listens at a viewer URL: rerun would otherwise retry in the
+    background during the whole run, then wait at the end and drop the data."""
+    parsed = urllib.parse.urlparse(url.split("+", 1)[-1] if url.startswith("rerun") else url)
+    if not parsed.hostname:
+        raise ParameterError(f"--rerun connect: {url!r} is not a URL like {DEFAULT_URL}")
+    deadline = _now() + wait_s
+    while True:
+        try:
+            socket.create_connection((parsed.hostname, parsed.port or DEFAULT_PORT), timeout=2.0).close()
+            return
+        except OSError as exc:
+            if _now() >= deadline:
+                raise ParameterError(f"{what} at {url} ({exc.strerror or exc})") from None
+            time.sleep(0.1)
+
+
+def parse_rerun_option(values):
+    """``--rerun spawn`` or ``--rerun connect [URL]`` -> keyword arguments of ``RerunLogger``."""
+    if not values:
+        return {}
+    mode, rest = values[0], values[1:]
+    if mode == "spawn" and not rest:
+        return {"spawn": True}
+    if mode == "connect" and len(rest) <= 1:
+        return {"connect": rest[0] if rest else DEFAULT_URL}
+    raise ParameterError(f"--rerun takes 'spawn' or 'connect [URL]', got {' '.join(values)!r}")

@@ -1,0 +1,9 @@
+#!/usr/bin/env python
+"""Same as ``pneuseal reproduce``: python scripts/reproduce.py {fig1b,fig4,fig5,fig6,lpf,linear,all} --outdir DIR"""
+
+import sys
+
+from pneuseal_mj.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main(["reproduce", *sys.argv[1:]]))

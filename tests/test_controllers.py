@@ -1,0 +1,152 @@
+"""TDE with learning, the low-pass form and the ESO baseline, on both plants and in the CLI."""
+
+import numpy as np
+import pytest
+
+import controllers as ctl
+from controllers.base import Measurement
+from controllers.tde_lpf import equivalent_beta_bar
+from pneuseal_mj import cli, runner
+from pneuseal_mj.results import load_npz
+from pneuseal_mj.simulation import Settings
+
+CASES = {
+    # name, options, bound on the RMS error after 2 s [rad]: 1.5x the value measured on the
+    # default cosine with all uncertainties (6.41e-4, 2.60e-4, 6.41e-4, 5.90e-3 rad)
+    "tde": ({}, 9.6e-4),
+    "tde-learning": ({"gamma": 0.01}, 3.9e-4),
+    "tde-lpf": ({}, 9.6e-4),
+    "eso": ({"tau_o": 1 / 400}, 8.9e-3),
+}
+
+
+@pytest.fixture(scope="module")
+def both_plants():
+    out = {}
+    for name, (opts, _) in CASES.items():
+        for plant in ("numpy", "mujoco"):
+            out[name, plant] = runner.run(controller=name, controller_options=opts, plant=plant,
+                                          settings=Settings(duration_s=3.0))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("plant", ["numpy", "mujoco"])
+def test_tracks_on_both_plants(both_plants, name, plant):
+    r = both_plants[name, plant]
+    assert r.status == "completed"
+    m = r.metrics()[0]
+    assert m["rms_error_rad"] < CASES[name][1]
+    assert np.isfinite(r.force).all()
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_plants_agree(both_plants, name):
+    a, b = both_plants[name, "numpy"], both_plants[name, "mujoco"]
+    # the same RK4 on the same equations: measured agreement 5 digits; 1 % allows a Coulomb
+    # sign flip landing one step apart
+    np.testing.assert_allclose(a.metrics()[0]["rms_error_rad"], b.metrics()[0]["rms_error_rad"], rtol=1e-2)
+    np.testing.assert_allclose(a.metrics()[0]["rms_force_n"], b.metrics()[0]["rms_force_n"], rtol=1e-2)
+
+
+def test_learning_with_zero_gamma_is_plain_tde():
+    s = Settings(duration_s=1.0)
+    a = runner.run(controller="tde", controller_options={"tau_c": 0.05}, settings=s)
+    b = runner.run(controller="tde-learning", controller_options={"tau_c": 0.05, "gamma": 0.0}, settings=s)
+    np.testing.assert_array_equal(a.force, b.force)
+    assert np.all(b.signals[0]["eps_hat"] == 0.0)
+
+
+# --- low-pass form: eqs. (33)-(35) ------------------------------------------------------
+def test_lpf_equals_plain_form_on_the_same_measurements():
+    """Condition: the filtered command F_f is applied and both start from F(-1) = 0; then
+    F_f(k) = F_f(k-1) + w(k) / b_bar exactly, b_bar = beta_bar (1 + lambda L) / (lambda L)."""
+    rng = np.random.default_rng(3)
+    L, bb, lam = 1e-3, 150.0, 1500.0
+    lpf = ctl.TDELowPass(dt=L, beta_bar=bb, lpf_cutoff_rad_s=lam, gamma=0.02)
+    plain = ctl.TDELearning(dt=L, beta_bar=equivalent_beta_bar(bb, lam, L), tau_c=1 / 15, gamma=0.02)
+    assert plain.beta_bar == pytest.approx(250.0)
+    ref = (0.1, 0.2, 0.3, 0.4, 0.5)
+    f_lpf, f_plain, f_unf = [], [], []
+    for m in rng.normal(size=(2000, 5)) * np.array([1e-2, 1e-1, 1.0, 10.0, 100.0]):
+        y = Measurement(*m)
+        f_lpf.append(lpf.update(0.0, y, ref))
+        f_unf.append(lpf.signal_values()[-1])
+        f_plain.append(plain.update(0.0, y, ref))
+    f_lpf, f_plain = np.array(f_lpf), np.array(f_plain)
+    # two algebraically equal recursions; rounding only (measured ~1e-14 relative)
+    assert np.abs(f_lpf - f_plain).max() <= 1e-9 * np.abs(f_plain).max()
+    # the condition matters: the unfiltered F(k) of eq. (33) is a different sequence,
+    # F(k) - F_f(k) = (1 - a) w / beta_bar = ((1 - a) / a) (F_f(k) - F_f(k-1)), a = lambda L / (1 + lambda L)
+    a = lam * L / (1 + lam * L)
+    step = np.diff(np.concatenate(([0.0], f_plain)))
+    np.testing.assert_allclose(np.array(f_unf) - f_plain, (1 - a) / a * step, rtol=1e-6, atol=1e-9 * np.abs(f_plain).max())
+    assert np.abs((1 - a) / a * step).max() > 1.0   # N: not a negligible difference
+
+
+def test_lpf_equals_plain_form_in_closed_loop():
+    s = Settings(duration_s=3.0)
+    a = runner.run(controller="tde-lpf", controller_options={"beta_bar": 150.0, "lpf_cutoff_rad_s": 1500.0}, settings=s)
+    b = runner.run(controller="tde", controller_options={"beta_bar": 250.0}, settings=s)
+    # rounding differences fed back through the loop stay at ~1e-13 relative over 1e4 samples
+    # (measured 3e-13 over 10 s); 1e-9 relative is the issue's tolerance
+    assert np.abs(a.force - b.force).max() <= 1e-9 * np.abs(b.force).max()
+
+
+# --- learning compensation: the paper's Fig. 6 claim ------------------------------------
+GAMMAS = (0.0, 0.01, 0.05, 0.1)
+
+
+@pytest.fixture(scope="module")
+def learning_runs():
+    s = Settings(duration_s=6.0)   # two periods of the cosine after the 2 s settle time
+    return {g: runner.run(controller="tde-learning",
+                          controller_options={"gamma": g, "tau_c": 0.05, "tau_l": 0.05}, settings=s).metrics()[0]
+            for g in GAMMAS}
+
+
+def test_learning_reduces_error_at_small_gamma(learning_runs):
+    m0, m1 = learning_runs[0.0], learning_runs[0.01]
+    # measured: error x0.72, RMS force x1.04; thresholds 0.8 and 1.10 ("no significant increase")
+    assert m1["rms_error_rad"] < 0.8 * m0["rms_error_rad"]
+    assert m1["rms_force_n"] < 1.10 * m0["rms_force_n"]
+
+
+@pytest.mark.xfail(strict=True, reason="does not reproduce: RMS error 3.81e-4, 2.76e-4, 3.38e-4, "
+                   "3.67e-4 rad and RMS force 396, 413, 496, 681 N for gamma 0, 0.01, 0.05, 0.1 "
+                   "(see docs/REPRODUCTION.md)")
+def test_paper_claim_larger_gamma_more_accurate(learning_runs):
+    e = [learning_runs[g]["rms_error_rad"] for g in GAMMAS]
+    f = [learning_runs[g]["rms_force_n"] for g in GAMMAS]
+    assert all(b <= a for a, b in zip(e, e[1:]))
+    assert e[-1] < 0.8 * e[0]
+    assert f[-1] < 1.10 * f[0]
+
+
+def test_learning_rejects_negative_gamma():
+    with pytest.raises(ValueError):
+        ctl.TDELearning(gamma=-0.1)
+
+
+# --- CLI ------------------------------------------------------------------------------
+def test_cli_eso_and_learning_options(tmp_path, capsys):
+    out = tmp_path / "l.npz"
+    assert cli.main(["simulate", "--controller", "tde-learning", "--gamma", "0.01", "--tau-l", "0.05",
+                     "--duration", "0.3", "--quiet", "--out", str(out)]) == 0
+    d = load_npz(out)
+    assert "eps_hat" in d and "sea.eps_hat" in d
+    assert cli.main(["simulate", "--controller", "eso", "--tau-o", "0.0025", "--b0", "150",
+                     "--duration", "0.3", "--quiet"]) == 0
+    assert cli.main(["simulate", "--controller", "tde-lpf", "--lpf-cutoff", "1500", "--duration", "0.3",
+                     "--quiet"]) == 0
+    assert cli.main(["simulate", "--controller", "tde", "--tau-o", "0.01", "--duration", "0.3"]) == 2
+    assert "--tau-o does not apply" in capsys.readouterr().err
+
+
+def test_cli_paper_eso_stops_and_keeps_data(tmp_path, capsys):
+    out = tmp_path / "eso.npz"
+    assert cli.main(["simulate", "--controller", "eso", "--duration", "2", "--quiet", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "simulation stopped" in err and "saved" in err
+    d = load_npz(out)
+    assert 0 < len(d["t"]) < 2000

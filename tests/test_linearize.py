@@ -1,0 +1,122 @@
+"""Linearisation of the MuJoCo model and the sampled-data loop matrices."""
+
+import numpy as np
+import pytest
+
+import controllers as ctl
+from controllers.base import Measurement
+from pneuseal_mj import gas
+from pneuseal_mj import linearize as lz
+from pneuseal_mj import runner
+from pneuseal_mj.errors import SimulationError
+from pneuseal_mj.simulation import Settings
+from pneuseal_mj.trajectories import Constant
+
+I_LINK, B_PISTON, MGH = 0.04, 1.5, 2.0
+
+
+@pytest.fixture(scope="module")
+def plant0():
+    return lz.linearize()
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.5])
+def test_jacobian_matches_gas_stiffnesses(theta, table1):
+    P = lz.linearize(theta=theta, viscous=False)
+    x0 = P.x0[0]
+    g = table1.geometry()
+    # state (x, theta, x', theta'): rows 2, 3 are the accelerations
+    expected = {
+        (3, 1): (-gas.stiffness_theta(x0, theta, *g) - MGH * np.cos(theta)) / I_LINK,
+        (3, 0): gas.stiffness_cross(x0, theta, *g) / I_LINK,
+        (2, 0): -gas.stiffness_x(x0, theta, *g) / B_PISTON,
+        (2, 1): gas.stiffness_cross(x0, theta, *g) / B_PISTON,
+    }
+    # central differences with a 1e-6 step: truncation ~1e-12 and rounding ~1e-10 relative;
+    # 1e-6 leaves room for MuJoCo's own arithmetic, far below any modelling difference.
+    for (i, j), v in expected.items():
+        assert P.A[i, j] == pytest.approx(v, rel=1e-6)
+    assert P.B[2, 0] == pytest.approx(1 / B_PISTON, rel=1e-9)
+    # equilibrium: gas torque holds gravity at theta
+    _, tau, _, _ = gas.coupling(x0, theta, *g, table1.ambient_pressure_pa)
+    assert tau == pytest.approx(MGH * np.sin(theta), abs=1e-7)
+
+
+def test_beta_at_origin_is_the_papers(plant0, table1):
+    beta = plant0.beta()[0]
+    analytic = gas.stiffness_cross(0.0, 0.0, *table1.geometry()) / (I_LINK * B_PISTON)
+    assert beta == pytest.approx(analytic, rel=1e-6)
+    assert beta == pytest.approx(152.0, abs=0.5)   # "the real value of b is around 152"
+
+
+def _lti_outputs(Ac, Bc, Cc, Dc, x0, ms):
+    x, out = x0.copy(), []
+    for m in ms:
+        out.append(float(Cc[0] @ x + Dc[0] @ m))
+        x = Ac @ x + Bc @ m
+    return np.array(out)
+
+
+@pytest.mark.parametrize("make", [lambda: ctl.TDE(), lambda: ctl.TDELearning(gamma=0.05),
+                                  lambda: ctl.TDELowPass(gamma=0.02), lambda: ctl.TDELowPass(),
+                                  lambda: ctl.ESO(tau_o=1 / 100)])
+def test_controller_state_space_matches_update(make):
+    rng = np.random.default_rng(1)
+    ms = rng.normal(size=(200, 5)) * np.array([1e-2, 1e-1, 1.0, 10.0, 100.0])
+    c = make()
+    c.reset()
+    zero = (0.0,) * 5
+    actual = np.array([c.update(0.0, Measurement(*m), zero) for m in ms])
+    Ac, Bc, Cc, Dc = lz.controller_state_space(c)
+    if isinstance(c, ctl.ESO):
+        # the ESO initialises zh = (y0, 0, 0, 0, 0) at its first sample; start the LTI after it
+        x0 = np.zeros(7)
+        x0[0], x0[5], x0[6] = ms[0, 0], ms[0, 0], actual[0]
+        lin = _lti_outputs(Ac, Bc, Cc, Dc, x0, ms[1:])
+        actual = actual[1:]
+    else:
+        lin = _lti_outputs(Ac, Bc, Cc, Dc, np.zeros(len(Ac)), ms)
+    # same arithmetic in a different order: agreement to rounding (1e-9 relative is generous)
+    np.testing.assert_allclose(lin, actual, rtol=1e-9, atol=1e-9 * np.abs(actual).max())
+
+
+def test_paper_eso_gains_unstable_printed_tde_stable(plant0):
+    assert not lz.closed_loop(plant0, ctl.ESO(tau_o=1 / 30), 1e-3).stable
+    assert lz.closed_loop(plant0, ctl.ESO(tau_o=1 / 400), 1e-3).stable
+    assert lz.closed_loop(plant0, ctl.TDE(), 1e-3).stable
+    # too fast an observer for 1 kHz sampling is unstable again
+    assert not lz.closed_loop(plant0, ctl.ESO(tau_o=1 / 1000), 1e-3).stable
+    lim = lz.largest_stable(lambda t: ctl.ESO(tau_o=t), plant0, 1e-3, 1 / 400, 1 / 10)
+    assert 1 / 40 < lim < 1 / 30
+
+
+def test_learning_sign_convention(plant0):
+    """With the printed minus sign (gamma < 0 here) the learning loop is unstable."""
+    c = ctl.TDELearning(gamma=0.01)
+    assert lz.closed_loop(plant0, c, 1e-3).stable
+    c.gamma = -0.01
+    assert not lz.closed_loop(plant0, c, 1e-3).stable
+
+
+def _growth_rate(plant, opts):
+    """Envelope growth rate [1/s] of |theta| between 1.5 s and 4.5 s from a 1e-5 rad offset."""
+    s = Settings(duration_s=5.0, friction=False, disturbance=False)
+    try:
+        r = runner.run(controller="eso" if "tau_o" in opts else "tde", controller_options=opts,
+                       references=Constant(0.0), settings=s, initial_theta=[1e-5], plant=plant)
+    except SimulationError as exc:   # pragma: no cover - would itself be a failure below
+        r = exc.result
+    th, t = np.abs(r.theta[:, 0]), r.t
+    peak = lambda a: th[(t >= a) & (t < a + 0.5)].max()  # noqa: E731
+    return np.log(peak(4.0) / peak(1.5)) / 2.5
+
+
+@pytest.mark.parametrize("plant", ["numpy", "mujoco"])
+def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
+    P = lz.linearize(viscous=False)   # friction off in the run below
+    rate = lz.closed_loop(P, ctl.ESO(tau_o=1 / 30), 1e-3).continuous_rates[0].real
+    measured = _growth_rate(plant, {"tau_o": 1 / 30})
+    # envelope peaks over half-second windows of a 38 rad/s oscillation (4 cycles each) and
+    # a slower decaying mode: 15 % covers the sampling of the envelope (measured: 3 %)
+    assert rate > 1.0
+    assert measured == pytest.approx(rate, rel=0.15)
