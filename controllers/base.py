@@ -25,11 +25,12 @@ class Controller(abc.ABC):
     ``y`` is a ``Measurement``; ``ref`` is the tuple (theta_d, theta_d', theta_d'', theta_d''',
     theta_d'''') at t_k. The returned motor force [N] is held over [t_k, t_k + dt).
     ``signals`` names the internal quantities ``signal_values()`` returns after each update
-    (recorded and logged by the simulation).
+    (recorded and logged by the simulation); ``signal_units`` gives their units.
     """
 
     dt: float
     signals: tuple = ()
+    signal_units: dict = {}   # signal name -> SI unit, for labels (e.g. {"H_hat": "rad/s^4"})
 
     @abc.abstractmethod
     def reset(self):

@@ -105,6 +105,7 @@ class ESO(Controller):
     """Feedback linearisation with a fifth-order ESO on the link angle, nominal gain b0 [rad/s^4/N]."""
 
     signals = ("z1", "z2", "z3", "z4", "z5")
+    signal_units = {"z1": "rad", "z2": "rad/s", "z3": "rad/s^2", "z4": "rad/s^3", "z5": "rad/s^4"}
 
     def __init__(self, dt=1e-3, b0=150.0, tau_c=1.0 / 15.0, tau_o=1.0 / 30.0):
         if not dt > 0:

@@ -16,6 +16,7 @@ from .base import Controller, repeated_pole_gains
 
 class TDE(Controller):
     signals = ("H_hat", "v")
+    signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4"}
 
     def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 15.0):
         if not dt > 0:

@@ -41,6 +41,7 @@ class TDELearning(TDE):
     """TDE (eq. 25) plus the learned TDE-error estimate eps_hat [rad/s^4] (eqs. 29-31)."""
 
     signals = ("H_hat", "v", "xi", "eps_hat")
+    signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4", "xi": "rad/s^4", "eps_hat": "rad/s^4"}
 
     def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 20.0, gamma=0.1, tau_l=1.0 / 20.0):
         if not gamma >= 0:

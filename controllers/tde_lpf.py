@@ -30,6 +30,7 @@ class TDELowPass(TDELearning):
     """Eqs. (33)-(34): TDE (with optional learning, gamma = 0 by default) behind a digital LPF."""
 
     signals = ("H_hat", "v", "xi", "eps_hat", "F_unfiltered")
+    signal_units = {**TDELearning.signal_units, "F_unfiltered": "N"}
 
     def __init__(self, dt=1e-3, beta_bar=150.0, tau_c=1.0 / 15.0, lpf_cutoff_rad_s=1500.0,
                  gamma=0.0, tau_l=1.0 / 20.0):

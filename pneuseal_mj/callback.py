@@ -45,12 +45,13 @@ _active = {}       # model address -> PneumaticForces
 
 
 def unit_table(units, friction=True, disturbance=True):
-    """The float64 table the callback reads, one row per unit (columns: ``COLUMNS``)."""
+    """The float64 table the callback reads, one row per unit (columns: ``COLUMNS``).
+
+    ``friction``: True, False or "viscous" (no Coulomb term, e.g. for linearisation).
+    """
     table = np.zeros((len(units), NCOL))
     for i, u in enumerate(units):
-        p = u.params
-        if not friction:
-            p = p.without_friction()
+        p = u.params.with_friction(friction)
         if not disturbance:
             p = p.without_disturbance()
         table[i] = (u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof,

@@ -10,6 +10,7 @@ import sys
 from . import runner
 from .errors import PneusealError, SimulationError
 from .results import check_writable, save_npz
+from .sensors import VELOCITY_ESTIMATES
 from .simulation import Settings
 
 # CLI option (argparse dest) -> controller keyword argument. Extend when adding a controller;
@@ -74,6 +75,9 @@ def add_simulate_arguments(p):
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
+                   help="backward difference of position (the paper's, default) or lag-compensated "
+                        "(+ L/2 times the measured acceleration)")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     # --- rerun (issue 4) ---
@@ -126,7 +130,8 @@ def joint_options(args, options):
 
 def settings_from(args):
     return Settings(duration_s=args.duration, friction=not args.no_friction,
-                    disturbance=not args.no_disturbance, noise=args.noise, seed=args.seed)
+                    disturbance=not args.no_disturbance, noise=args.noise, seed=args.seed,
+                    velocity_estimate=args.velocity_estimate)
 
 
 class Progress:

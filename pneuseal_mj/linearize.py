@@ -24,7 +24,7 @@ import numpy as np
 import controllers as ctl
 from controllers.eso import zoh_discretise
 
-from .callback import COLUMNS, PneumaticForces
+from .callback import PneumaticForces
 from .errors import ParameterError
 from .model import PneumaticModel
 
@@ -91,12 +91,8 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
     qpos[hq] = theta
     qvel = np.zeros(nv)
     ctrl = np.zeros(nu)
-    forces = PneumaticForces(pmodel, friction=True, disturbance=False)
-    forces.table[:, COLUMNS.index("hinge_coulomb")] = 0.0
-    forces.table[:, COLUMNS.index("piston_coulomb")] = 0.0
-    if not viscous:
-        forces.table[:, COLUMNS.index("hinge_viscous")] = 0.0
-        forces.table[:, COLUMNS.index("piston_viscous")] = 0.0
+    # sgn(v) has no derivative at rest: linearise with viscous friction only (or none)
+    forces = PneumaticForces(pmodel, friction="viscous" if viscous else False, disturbance=False)
     h = rel_step
     with forces:
         # equilibrium: hinge and piston accelerations zero with theta fixed; unknowns x, F

@@ -91,6 +91,19 @@ class UnitParams:
     def without_friction(self):
         return replace(self, **{f: 0.0 for f in FRICTION_FIELDS})
 
+    def without_coulomb_friction(self):
+        return replace(self, hinge_coulomb_nm=0.0, piston_coulomb_n=0.0)
+
+    def with_friction(self, friction):
+        """``friction``: True (as given), False (none) or "viscous" (no Coulomb term)."""
+        if friction == "viscous":
+            return self.without_coulomb_friction()
+        if friction is True:
+            return self
+        if friction is False:
+            return self.without_friction()
+        raise ValueError(f"friction must be True, False or 'viscous', got {friction!r}")
+
     def without_disturbance(self):
         return replace(self, hinge_disturbance_nm=0.0, piston_disturbance_n=0.0)
 

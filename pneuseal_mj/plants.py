@@ -89,7 +89,7 @@ class NumpyPlant:
         n = len(unit_params)
         if not physics_dt > 0:
             raise ParameterError(f"physics_dt must be > 0, got {physics_dt}")
-        ps = [p if friction else p.without_friction() for p in unit_params]
+        ps = [p.with_friction(friction) for p in unit_params]
         ps = [p if disturbance else p.without_disturbance() for p in ps]
         col = lambda f: np.array([f(p) for p in ps], dtype=float)  # noqa: E731
         self.geom = tuple(col(lambda p, i=i: p.geometry()[i]) for i in range(7))

@@ -35,7 +35,6 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from . import runner
 from .errors import ParameterError
 from .model import PneumaticModel
 from .results import _jsonable, check_writable
@@ -338,7 +337,7 @@ class RerunLogger:
             for _, leaf, label in SERIES_ENTITIES + ((None, ERROR_ENTITY, "tracking error θ_d - θ [rad]"),):
                 style = {"colors": [series_style[leaf]]} if leaf in series_style and len(self._unit_paths) == 1 else {}
                 rec.log(f"{unit}/{leaf}", rr.SeriesLines(names=[f"{uname}: {label}"], **style), static=True)
-            units_of = _signal_units(settings, i)
+            units_of = result.signal_units[i] if result.signal_units else {}
             for name, path in self._signal_paths[i]:
                 label = f"{uname}: {name}" + (f" [{units_of[name]}]" if name in units_of else "")
                 rec.log(path, rr.SeriesLines(names=[label]), static=True)
@@ -353,18 +352,6 @@ class RerunLogger:
             mujoco.mj_kinematics(m, d)
             for b, path in self._body_paths:
                 rec.log(path, rr.Transform3D(translation=d.xpos[b], quaternion=_xyzw(d.xquat[b])), static=True)
-
-
-def _signal_units(settings, i):
-    """Units of controller i's signals, if its class declares ``signal_units`` (name -> unit)."""
-    try:
-        ctype = settings["controllers"][i]["type"]
-    except (KeyError, IndexError, TypeError):
-        return {}
-    for cls in runner.CONTROLLERS.values():
-        if cls.__name__ == ctype:
-            return dict(getattr(cls, "signal_units", {}) or {})
-    return {}
 
 
 def _probe_viewer(url, wait_s=0.0, what="no Rerun viewer reachable"):

@@ -14,7 +14,8 @@ import numpy as np
 
 from . import gas
 from .errors import DivergenceError, ParameterError, SimulationError
-from .sensors import ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, DifferentiatingSensor
+from .sensors import (ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, VELOCITY_ESTIMATES,
+                      DifferentiatingSensor)
 
 
 @dataclass
@@ -28,6 +29,7 @@ class Settings:
     noise: bool = False
     position_noise_rad: float = POSITION_NOISE_RAD
     acceleration_noise_rad_s2: float = ACCELERATION_NOISE_RAD_S2
+    velocity_estimate: str = "backward"   # or "lag-compensated" (sensors.VELOCITY_ESTIMATES)
     seed: int = 0
     settle_time_s: float = 2.0
     max_abs_angle_rad: float = 50.0
@@ -41,6 +43,9 @@ class Settings:
             raise ParameterError(f"control period must be > 0, got {self.control_period_s}")
         if self.position_noise_rad < 0 or self.acceleration_noise_rad_s2 < 0:
             raise ParameterError("noise standard deviations must be >= 0")
+        if self.velocity_estimate not in VELOCITY_ESTIMATES:
+            raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
+                                 f"got {self.velocity_estimate!r}")
         if self.chunk_samples < 1:
             raise ParameterError("chunk_samples must be >= 1")
         return self
@@ -73,6 +78,7 @@ class SimulationResult:
     wall_time_s: float = 0.0
     xpos: np.ndarray = None                 # (n, nbody, 3) body positions, when recorded
     xquat: np.ndarray = None                # (n, nbody, 4) body quaternions (w x y z)
+    signal_units: list = None               # per unit: signal name -> unit
 
     def __getattr__(self, name):
         series = self.__dict__.get("series")
@@ -94,7 +100,8 @@ class SimulationResult:
         return SimulationResult(
             self.unit_names, self.t[:n].copy(), {k: v[:n].copy() for k, v in self.series.items()},
             [{k: v[:n].copy() for k, v in s.items()} for s in self.signals], dict(self.settings),
-            self.status, self.controller_seconds, self.wall_time_s, cut(self.xpos), cut(self.xquat))
+            self.status, self.controller_seconds, self.wall_time_s, cut(self.xpos), cut(self.xquat),
+            self.signal_units)
 
     def metrics(self, settle_time_s=None):
         """Per-unit tracking and effort metrics over the samples at or after the settle time.
@@ -168,7 +175,8 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                   "references": [r.settings() for r in references], **(metadata or {})},
         controller_seconds=np.zeros(n_units),
         xpos=np.zeros((n, nbody, 3)) if record_poses else None,
-        xquat=np.zeros((n, nbody, 4)) if record_poses else None)
+        xquat=np.zeros((n, nbody, 4)) if record_poses else None,
+        signal_units=[dict(c.signal_units) for c in controllers])
 
     rng = np.random.default_rng(settings.seed)
     if settings.noise:
@@ -176,7 +184,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         noise_acc = rng.normal(0.0, settings.acceleration_noise_rad_s2, (n, n_units))
     else:
         noise_pos = noise_acc = np.zeros((n, n_units))
-    sensors = [DifferentiatingSensor(L) for _ in range(n_units)]
+    sensors = [DifferentiatingSensor(L, settings.velocity_estimate) for _ in range(n_units)]
     for c in controllers:
         c.reset()
     command = np.zeros(n_units)

@@ -119,3 +119,20 @@ def test_settings_validation():
     with pytest.raises(ParameterError, match="takes no option"):
         runner.make_controller("tde", 1e-3, {"gain": 1})
     assert math.isfinite(runner.make_controller("tde", 1e-3).gains[0])
+
+
+def test_lag_compensated_velocity_is_second_order():
+    # theta = sin(w t): the backward difference lags by (L/2) a; adding (L/2) a leaves O(L^2)
+    w, L = 3.0, 1e-3
+    errs = {}
+    for kind in ("backward", "lag-compensated"):
+        s = DifferentiatingSensor(L, kind)
+        for k in range(50):
+            t = k * L
+            y = s.measure(math.sin(w * t), -w * w * math.sin(w * t))
+        errs[kind] = abs(y.velocity - w * math.cos(w * t))
+    a = w * w * abs(math.sin(w * t))
+    assert errs["backward"] == pytest.approx(L / 2 * a, rel=0.01)
+    assert errs["lag-compensated"] < L**2 * w**3  # the O(L^2) remainder, here ~ L^2 w^3 / 6
+    with pytest.raises(ParameterError):
+        DifferentiatingSensor(L, "central")
