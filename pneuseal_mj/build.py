@@ -29,7 +29,8 @@ import mujoco
 import numpy as np
 
 from .errors import ModelError
-from .params import GROUPS, PREFIX, UnitParams, parse_joint_text
+from .params import (GROUPS, PREFIX, UnitParams, controller_text, parse_controller_text,
+                     parse_joint_text)
 
 PISTON_MASS_KG = 1.5          # paper Section 2: B = 1.5 kg
 PISTON_INERTIA_KGM2 = 1e-3    # irrelevant for a slide; only keeps the body's inertia valid
@@ -89,7 +90,8 @@ def _hinge_anchor(spec, hinge):
 
 
 def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
-                       piston_axis=(1.0, 0.0, 0.0), piston_mass_kg=PISTON_MASS_KG):
+                       piston_axis=(1.0, 0.0, 0.0), piston_mass_kg=PISTON_MASS_KG,
+                       controller_defaults=None):
     """Make the hinge ``hinge_joint`` of ``spec`` pneumatic; returns the stored ``UnitParams``.
 
     ``name``: the unit's name (no ':' or spaces); the slide, piston body and motor are named
@@ -98,6 +100,8 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     ``piston_pos`` [m]: where the piston body sits in the world (default: 0.4 m behind and
     0.2 m above the hinge anchor, shifted 0.15 m sideways per unit already in the spec);
     ``piston_axis``: its slide direction in the world; ``piston_mass_kg``: B.
+    ``controller_defaults``: recommended controller settings for this joint (e.g.
+    ``{"beta_bar": 400}``), stored in the model and used unless the user overrides them.
     The spec's options are left alone; see ``use_paper_options``.
     """
     if not name or any(c in name for c in ": \t\n"):
@@ -153,13 +157,18 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     for group in GROUPS:
         values = params.group(group)
         spec.add_numeric(name=f"{PREFIX}{name}:{group}", data=values, size=len(values))
+    if controller_defaults:
+        text = controller_text(controller_defaults)
+        parse_controller_text(text, f"{PREFIX}{name}:controller")  # same check as on loading
+        spec.add_text(name=f"{PREFIX}{name}:controller", data=text)
     return params
 
 
 # --- planar chains from a parameter file -------------------------------------------------
 
 _TOP_KEYS = {"name", "timestep_s", "gravity_m_s2", "base_pos_m", "unit", "link"}
-_LINK_KEYS = {"name", "joint", "length_m", "mass_kg", "com_m", "inertia_kgm2", "radius_m", "unit"}
+_LINK_KEYS = {"name", "joint", "length_m", "mass_kg", "com_m", "inertia_kgm2", "radius_m", "unit",
+              "controller"}
 _UNIT_EXTRA = {"size_factor", "piston_mass_kg"}
 
 
@@ -225,6 +234,7 @@ def planar_chain(source):
     the hinge axis y second), optional ``radius_m`` (drawing only) and ``[link.unit]``:
     ``UnitParams`` field overrides plus ``size_factor`` (see ``scaled``) and ``piston_mass_kg``;
     ``unit = false`` leaves the joint passive. Unspecified unit fields are Table 1.
+    ``[link.controller]``: recommended controller settings for the joint (numbers).
     Raises ``ModelError`` naming the file and the offending key.
     """
     table, where = read_parameters(source)
@@ -287,14 +297,19 @@ def planar_chain(source):
                 params = scaled(UnitParams(**over), size)
             except ModelError as exc:
                 raise ModelError(f"{lw}: {exc}") from None
-            units.append((link["joint"], params, piston_mass))
+            ctl = link.get("controller", {})
+            if not isinstance(ctl, dict):
+                raise ModelError(f"{lw}: [link.controller] must be a table of numbers, got {ctl!r}")
+            ctl = {k: _number(v, f"{lw}: [link.controller].{k}") for k, v in ctl.items()}
+            units.append((link["joint"], params, piston_mass, ctl))
         parent, pos = body, [0.0, 0.0, -length]
     if not units:
         raise ModelError(f"{where}: no pneumatic unit (every link has unit = false)")
-    for k, (joint, params, piston_mass) in enumerate(units):
+    for k, (joint, params, piston_mass, ctl) in enumerate(units):
         # Master cylinders in a column behind the base, off the body (visual placement only).
         add_pneumatic_unit(spec, joint, joint, params, piston_mass_kg=piston_mass,
-                           piston_pos=[base[0] - 0.5, 0.0, base[2] + 0.3 - 0.15 * k])
+                           piston_pos=[base[0] - 0.5, 0.0, base[2] + 0.3 - 0.15 * k],
+                           controller_defaults=ctl)
     return spec
 
 

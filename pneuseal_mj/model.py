@@ -6,14 +6,14 @@ hinge and the actuator that drives the slide.
 """
 
 import importlib.resources
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from .errors import ModelError
-from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_joint_text
+from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
 
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
 
@@ -47,6 +47,7 @@ class Unit:
     hinge_qpos: int
     hinge_dof: int
     actuator: int
+    controller_defaults: dict = field(default_factory=dict)  # from <text name="pneuseal:U:controller">
 
 
 def _text(m, i):
@@ -65,6 +66,7 @@ def _joint(m, name, kind, where):
 
 def find_units(m):
     """Units declared in a compiled model, in declaration order."""
+    texts = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TEXT, i): i for i in range(m.ntext)}
     numerics = {}
     for i in range(m.nnumeric):
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_NUMERIC, i)
@@ -86,8 +88,10 @@ def find_units(m):
                if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == sj]
         if len(act) != 1:
             raise ModelError(f"{name}: expected exactly one actuator on joint {slide!r}, found {len(act)}")
+        ctl_name = f"{name}:controller"
+        ctl = parse_controller_text(_text(m, texts[ctl_name]), ctl_name) if ctl_name in texts else {}
         units.append(Unit(unit_name, params, int(m.jnt_qposadr[sj]), int(m.jnt_dofadr[sj]),
-                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0]))
+                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0], ctl))
     used = [u.slide_dof for u in units] + [u.hinge_dof for u in units]
     if len(set(used)) != len(used):
         raise ModelError("two pneumatic units share a joint")

@@ -6,6 +6,10 @@ A unit named ``U`` lives in the model's ``<custom>`` section, so a model file is
     <numeric name="pneuseal:U:gas"         data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm"/>
     <numeric name="pneuseal:U:friction"    data="hinge_viscous hinge_coulomb piston_viscous piston_coulomb"/>
     <numeric name="pneuseal:U:disturbance" data="hinge_amp hinge_omega hinge_phase piston_amp piston_omega piston_phase"/>
+    <text    name="pneuseal:U:controller"  data="beta_bar=400 tau_c=0.05"/>   (optional)
+
+The optional controller text holds the model author's recommended controller settings for that
+joint (keyword=value, numbers); command-line or Python options override them.
 
 Units (SI): areas m^2, volumes m^3, air masses kg, R J/(kg K), T K, lengths m, pressure Pa;
 hinge friction N m s/rad and N m, piston friction N s/m and N; disturbance amplitudes N m
@@ -140,6 +144,27 @@ def parse_joint_text(text, where):
         return pairs["slide"], pairs["hinge"]
     except KeyError:
         raise ModelError(f"{where}: expected data=\"slide=<joint> hinge=<joint>\", got {text!r}") from None
+
+
+def parse_controller_text(text, where):
+    """Parse ``"key=value key=value"`` (numbers) into a dict of recommended controller settings."""
+    out = {}
+    for tok in text.split():
+        key, sep, value = tok.partition("=")
+        try:
+            if not sep or not key:
+                raise ValueError
+            out[key] = float(value)
+        except ValueError:
+            raise ModelError(f"{where}: expected key=number pairs, got {tok!r}") from None
+        if not math.isfinite(out[key]):
+            raise ModelError(f"{where}: {key} = {value} is not finite")
+    return out
+
+
+def controller_text(settings):
+    """Inverse of ``parse_controller_text``."""
+    return " ".join(f"{k}={float(v)!r}" for k, v in settings.items())
 
 
 def from_groups(slide, hinge, groups, where):

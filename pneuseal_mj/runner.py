@@ -59,6 +59,17 @@ def make_controller(name, dt, options=None):
     return _build(_lookup(name), dt, dict(options or {}))
 
 
+def _with_model_defaults(unit, name, options):
+    """The unit's recommended settings (from the model) that ``name`` takes, under ``options``."""
+    known = set().union(*(_accepted(c) for c in CONTROLLERS.values()))
+    unknown = sorted(set(unit.controller_defaults) - known)
+    if unknown:
+        raise ParameterError(f"unit '{unit.name}': the model recommends unknown controller "
+                             f"setting(s) {unknown}; known: {sorted(known)}")
+    accepted = controller_parameters(name)
+    return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
+
+
 def _per_unit(value, n, what):
     """Broadcast one value to n units, or check a list has one entry per unit."""
     if isinstance(value, (list, tuple)):
@@ -74,7 +85,9 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
     ``controller`` / ``controller_options``: a name from ``CONTROLLERS`` and its options, or
-    lists with one entry per unit (decentralised control with per-joint settings).
+    lists with one entry per unit (decentralised control with per-joint settings). Settings a
+    model recommends for a unit (``<text name="pneuseal:U:controller">``) fill in whatever
+    ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
     ``plant``: "mujoco", or "numpy" for the independent RK4 reference (single-joint units).
@@ -86,6 +99,7 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     options = _per_unit(controller_options or {}, n, "controller options")
     refs = _per_unit(references if references is not None else Cosine(), n, "references")
     refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
+    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
     controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
     params = [u.params for u in pmodel.units]
     if plant == "mujoco":

@@ -207,3 +207,31 @@ def test_joint_options_override_the_all_unit_options():
     assert cli.joint_options(args, {"tau_c": 0.1}) == [{"tau_c": 0.1}, {"tau_c": 0.05}]
     args.joint_option = None
     assert cli.joint_options(args, {"tau_c": 0.1}) == {"tau_c": 0.1}
+
+
+def test_model_recommended_controller_settings_apply_unless_overridden():
+    from pneuseal_mj import runner
+    from pneuseal_mj.model import PneumaticModel, model_path
+    from pneuseal_mj.simulation import Settings
+    arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
+    assert [u.controller_defaults for u in arm.units] == [{"beta_bar": 400.0}, {"beta_bar": 800.0}]
+    s = Settings(duration_s=0.3)
+    r = runner.run(arm, settings=s)
+    assert [c["beta_bar"] for c in r.settings["controllers"]] == [400.0, 800.0]
+    r = runner.run(arm, controller_options=[{}, {"beta_bar": 900.0}], settings=s)
+    assert [c["beta_bar"] for c in r.settings["controllers"]] == [400.0, 900.0]
+    # a controller that takes no beta_bar ignores the recommendation
+    r = runner.run(arm, controller="open-loop", settings=s)
+    assert r.status == "completed"
+
+
+@pytest.mark.parametrize("data,error", [("beta_bar=fast", "key=number"), ("beta_bra=400", "unknown controller setting")])
+def test_bad_controller_recommendation_is_named(data, error):
+    import mujoco
+    from pneuseal_mj import runner
+    from pneuseal_mj.errors import ModelError, ParameterError
+    from pneuseal_mj.model import PneumaticModel, model_path
+    xml = model_path().read_text().replace(
+        "<custom>", f'<custom><text name="pneuseal:sea:controller" data="{data}"/>')
+    with pytest.raises((ModelError, ParameterError), match=error):
+        runner.run(PneumaticModel(mujoco.MjModel.from_xml_string(xml)), settings=None)

@@ -47,6 +47,8 @@
     <numeric name="pneuseal:elbow:friction" size="4" data="0.02 0.02 2.0 2.0" />
     <numeric name="pneuseal:elbow:disturbance" size="6" data="0.61 60.0 0.0 1.0 60.0 1.5707963267948966" />
     <text name="pneuseal:shoulder" data="slide=shoulder_slide hinge=shoulder" />
+    <text name="pneuseal:shoulder:controller" data="beta_bar=400.0" />
     <text name="pneuseal:elbow" data="slide=elbow_slide hinge=elbow" />
+    <text name="pneuseal:elbow:controller" data="beta_bar=800.0" />
   </custom>
 </mujoco>
