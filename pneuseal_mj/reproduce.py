@@ -5,6 +5,11 @@
 ``.md``. Runs use ``runner.run`` on the bundled MuJoCo model with the default trajectory
 ``theta_d = 0.5 (1 - cos(pi t))`` rad (the paper's own was in its lost figures), 10 s, all
 uncertainties on. Independent runs go to a small process pool (2 workers by default).
+
+``fig6`` also runs, as a deviation from the paper, the learning sweep with the lag-compensated
+velocity estimate (``fig6_lagcomp.png``, ``fig6_lagcomp_metrics``), and splits the plain TDE
+residual into its velocity-lag part and the rest for several sample periods
+(``fig6_tde_error``): the outcome of Fig. 6 depends on that split.
 """
 
 import csv
@@ -28,12 +33,20 @@ TRAJECTORY = "cosine:0.5:3.141592653589793"
 STUDIES = ("fig1b", "fig4", "fig5", "fig6", "lpf", "linear")
 
 
+LAGCOMP = "lag-compensated"
+LAGCOMP_LABEL = " (deviation: lag-compensated velocity)"
+# sample periods of the TDE-error split [s]: the paper's 1 ms, twice it and two shorter ones
+SPLIT_PERIODS_S = (2e-3, 1e-3, 5e-4, 2e-4)
+
+
 @dataclass
 class Run:
     label: str
     controller: str
     options: dict = field(default_factory=dict)
     noise: bool = False
+    settings: dict = field(default_factory=dict)   # Settings overrides besides duration and noise
+    group: str = ""                                 # which table/figure of the study it belongs to
 
 
 def study_runs(study):
@@ -45,9 +58,12 @@ def study_runs(study):
     if study == "fig5":
         return [Run(r.label, r.controller, r.options, True) for r in (tde, eso, eso_s)]
     if study == "fig6":
-        return [Run(f"TDE + learning, gamma {g:g}", "tde-learning",
-                    {"gamma": g, "tau_c": 1 / 20, "tau_l": 1 / 20, "beta_bar": 250.0})
-                for g in (0.0, 0.01, 0.05, 0.1)]
+        learn = [Run(f"TDE + learning, gamma {g:g}", "tde-learning",
+                     {"gamma": g, "tau_c": 1 / 20, "tau_l": 1 / 20, "beta_bar": 250.0}, group="paper")
+                 for g in (0.0, 0.01, 0.05, 0.1)]
+        lagcomp = [Run(r.label + LAGCOMP_LABEL, r.controller, r.options,
+                       settings={"velocity_estimate": LAGCOMP}, group="lagcomp") for r in learn]
+        return learn + lagcomp + tde_error_runs()
     if study == "lpf":
         runs = [Run("TDE-LPF (beta_bar 150, lambda 1500 rad/s)", "tde-lpf",
                     {"beta_bar": 150.0, "lpf_cutoff_rad_s": 1500.0})]
@@ -58,11 +74,26 @@ def study_runs(study):
     return []
 
 
+def tde_error_runs():
+    """Plain TDE (Fig. 4 gains) with both velocity estimates: at the paper's L with all
+    uncertainties, and over ``SPLIT_PERIODS_S`` without friction and disturbances, where the
+    residual is the discretisation error alone."""
+    runs = []
+    cases = [(1e-3, True)] + [(L, False) for L in SPLIT_PERIODS_S]
+    for L, unc in cases:
+        for vel in ("backward", LAGCOMP):
+            runs.append(Run(f"TDE L {L * 1e3:g} ms, uncertainties {'on' if unc else 'off'}, {vel} velocity",
+                            "tde", {"beta_bar": 250.0, "tau_c": 1 / 15}, group="tde-error",
+                            settings={"velocity_estimate": vel, "control_period_s": L,
+                                      "friction": unc, "disturbance": unc}))
+    return runs
+
+
 def _execute(run, duration_s):
     """Worker: one simulation; returns plain arrays (picklable) and metrics."""
     from . import runner
     from .simulation import Settings
-    settings = Settings(duration_s=duration_s, noise=run.noise)
+    settings = Settings(duration_s=duration_s, noise=run.noise, **run.settings)
     try:
         r = runner.run(controller=run.controller, controller_options=run.options,
                        references=TRAJECTORY, settings=settings)
@@ -71,26 +102,25 @@ def _execute(run, duration_s):
     # a run stopped before the settle time has no samples after it: report its whole span
     m = r.metrics()[0] if r.status == "completed" else r.metrics(settle_time_s=0.0)[0]
     return {"label": run.label, "controller": run.controller, "options": run.options,
-            "noise": run.noise, "status": r.status, "t": r.t, "theta": r.theta[:, 0],
+            "noise": run.noise, "settings": run.settings, "group": run.group, "status": r.status, "t": r.t, "theta": r.theta[:, 0],
             "theta_ref": r.theta_ref[:, 0], "force": r.force[:, 0], "metrics": m}
 
 
 def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr):
-    out = {}
+    """Results in the order of ``runs``."""
+    out = [None] * len(runs)
     t0 = time.perf_counter()
     if workers <= 1:
-        done = ((r, _execute(r, duration_s)) for r in runs)
-        for i, (r, res) in enumerate(done, 1):
-            out[r.label + ("|noise" if r.noise else "")] = res
-            _log(log, i, len(runs), res, t0)
+        for i, r in enumerate(runs):
+            out[i] = _execute(r, duration_s)
+            _log(log, i + 1, len(runs), out[i], t0)
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(_execute, r, duration_s): r for r in runs}
-            for i, f in enumerate(as_completed(futs), 1):
-                r = futs[f]
-                out[r.label + ("|noise" if r.noise else "")] = f.result()
-                _log(log, i, len(runs), out[r.label + ("|noise" if r.noise else "")], t0)
-    return [out[r.label + ("|noise" if r.noise else "")] for r in runs]
+            futs = {pool.submit(_execute, r, duration_s): i for i, r in enumerate(runs)}
+            for n, f in enumerate(as_completed(futs), 1):
+                out[futs[f]] = f.result()
+                _log(log, n, len(runs), out[futs[f]], t0)
+    return out
 
 
 def _log(log, i, n, res, t0):
@@ -137,6 +167,38 @@ def _fmt(v):
             return "n/a"
         return f"{v:.3g}" if abs(v) >= 1e-2 or v == 0 else f"{v:.3e}"
     return str(v)
+
+
+def tde_error_split(results, settle_time_s=2.0):
+    """Per (L, uncertainties): the backward-velocity error e_b, the lag-compensated one e_c and
+    their difference e_b - e_c, the part due to the velocity lag. e_c and the difference are
+    nearly uncorrelated, so their RMS add in quadrature and removing the lag lowers the total
+    RMS far less than the size of its part suggests."""
+    rows = []
+    for b, c in zip(results[0::2], results[1::2]):
+        L = b["settings"]["control_period_s"]
+        base = {"period_ms": L * 1e3, "uncertainties": "on" if b["settings"]["friction"] else "off"}
+        if not (b["status"] == c["status"] == "completed"):
+            rows.append({**base, "status": f"stopped: {b['status']}, {c['status']}"})
+            continue
+        w = b["t"] >= settle_time_s
+        eb = (b["theta_ref"] - b["theta"])[w]
+        ec = (c["theta_ref"] - c["theta"])[w]
+        lag = eb - ec
+        rms_b, rms_c, rms_lag = (float(np.sqrt(np.mean(e ** 2))) for e in (eb, ec, lag))
+        rows.append({**base, "status": "completed", "rms_error_backward_rad": rms_b,
+                     "rms_error_lag_compensated_rad": rms_c, "rms_velocity_lag_part_rad": rms_lag,
+                     "corr_lag_part_vs_rest": float(np.corrcoef(lag, ec)[0, 1]),
+                     "rms_reduction_by_compensation": 1.0 - rms_c / rms_b,
+                     "rms_error_backward_per_L_rad_per_s": rms_b / L,
+                     "rms_error_lag_compensated_per_L_rad_per_s": rms_c / L})
+    return rows
+
+
+SPLIT_COLUMNS = ("period_ms", "uncertainties", "status", "rms_error_backward_rad",
+                 "rms_error_lag_compensated_rad", "rms_velocity_lag_part_rad", "corr_lag_part_vs_rest",
+                 "rms_reduction_by_compensation", "rms_error_backward_per_L_rad_per_s",
+                 "rms_error_lag_compensated_per_L_rad_per_s")
 
 
 # --- figures ---------------------------------------------------------------------------
@@ -278,6 +340,8 @@ def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
         linear_study(outdir)
         return [os.path.join(outdir, "linear_spectral_radius.md")]
     results = simulate_runs(study_runs(study), duration_s, workers, log)
+    if study == "fig6":
+        return _fig6(results, outdir)
     rows = metrics_rows(results)
     write_tables(rows, os.path.join(outdir, f"{study}_metrics"), list(COLUMNS))
     paths = [os.path.join(outdir, f"{study}_metrics.md")]
@@ -289,10 +353,6 @@ def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
     elif study == "fig5":
         p = os.path.join(outdir, "fig5.png")
         _fig5(results, p)
-        paths.append(p)
-    elif study == "fig6":
-        p = os.path.join(outdir, "fig6.png")
-        _panels(results, p, "Fig. 6: TDE with learning, tau_c = tau_l = 1/20, no noise")
         paths.append(p)
     elif study == "lpf":
         clean = {r["label"]: r for r in results if not r["noise"]}
@@ -310,6 +370,25 @@ def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
                       "rms_force_n": float("nan"), "rms_error_rad": float("nan")})
         write_tables(extra, os.path.join(outdir, "lpf_noise"))
     return paths
+
+
+def _fig6(results, outdir):
+    by = {g: [r for r in results if r["group"] == g] for g in ("paper", "lagcomp", "tde-error")}
+    paths = []
+    for group, stem, title in (
+            ("paper", "fig6", "Fig. 6: TDE with learning, tau_c = tau_l = 1/20, no noise"),
+            ("lagcomp", "fig6_lagcomp", "Fig. 6, deviation: lag-compensated velocity (backward diff. "
+                                        "+ (L/2) a), tau_c = tau_l = 1/20, no noise")):
+        write_tables(metrics_rows(by[group]), os.path.join(outdir, f"{stem}_metrics"), list(COLUMNS))
+        p = os.path.join(outdir, f"{stem}.png")
+        # the title names the deviation; the legend keeps the short labels
+        short = [{**r, "label": r["label"].replace(LAGCOMP_LABEL, "")} for r in by[group]]
+        # one error and force scale for both figures, so that they compare by eye
+        _panels(short, p, title, error_ylim_from=by["paper"] + by["lagcomp"])
+        paths += [os.path.join(outdir, f"{stem}_metrics.md"), p]
+    stem = os.path.join(outdir, "fig6_tde_error")
+    write_tables(tde_error_split(by["tde-error"]), stem, list(SPLIT_COLUMNS))
+    return paths + [stem + ".md"]
 
 
 def main_reproduce(which, outdir, workers=2, log=sys.stderr):

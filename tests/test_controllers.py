@@ -123,6 +123,38 @@ def test_paper_claim_larger_gamma_more_accurate(learning_runs):
     assert f[-1] < 1.10 * f[0]
 
 
+@pytest.fixture(scope="module")
+def lagcomp_learning_runs():
+    # the 10 s runs of `pneuseal reproduce fig6` (fig6_lagcomp_metrics), so the numbers match the docs
+    s = Settings(duration_s=10.0, velocity_estimate="lag-compensated")
+    return {g: runner.run(controller="tde-learning",
+                          controller_options={"gamma": g, "tau_c": 0.05, "tau_l": 0.05}, settings=s).metrics()[0]
+            for g in GAMMAS}
+
+
+def test_learning_accuracy_claim_with_lag_compensated_velocity(lagcomp_learning_runs):
+    """Deviation from the paper's sensor: without the half-sample velocity lag in xi, larger
+    gamma gives a smaller error, as Fig. 6 claims."""
+    e = [lagcomp_learning_runs[g]["rms_error_rad"] for g in GAMMAS]
+    # measured 2.21e-4, 2.06e-4, 1.19e-4, 7.77e-5 rad: each step lowers the error (the smallest
+    # step, 0 -> 0.01, by 7 %), x2.85 from gamma 0 to 0.1. The runs are deterministic (same
+    # numbers on every run), so the margin is not for scatter but for small model edits: a factor
+    # 2 leaves 42 % of the error at 0.1 (or 30 % of the one at 0) to change before it fails and
+    # is still a clear "more accurate"
+    assert all(b <= a for a, b in zip(e, e[1:]))
+    assert e[-1] <= 0.5 * e[0]
+
+
+def test_learning_control_effort_claim_fails_with_lag_compensated_velocity(lagcomp_learning_runs):
+    """The other half of the claim, "without significant increase in control input", does not
+    reproduce even with the lag-compensated velocity: the friction spikes in the differenced
+    snap are integrated into eps_hat (docs/REPRODUCTION.md, Fig. 6)."""
+    f0, f1 = lagcomp_learning_runs[0.0]["rms_force_n"], lagcomp_learning_runs[0.1]["rms_force_n"]
+    # measured 351 -> 533 N (+52 %); +25 % is half the measured rise and 2.5x the +10 % this file
+    # takes as "no significant increase"
+    assert f1 > 1.25 * f0
+
+
 def test_learning_rejects_negative_gamma():
     with pytest.raises(ValueError):
         ctl.TDELearning(gamma=-0.1)
