@@ -105,21 +105,19 @@ def _compile():
     REG_ADDR = _REGISTRY.ctypes.data
     CNT_ADDR = _COUNTERS.ctypes.data
 
-    @intrinsic
-    def f64ptr(typingctx, address):
-        sig = types.CPointer(types.float64)(types.int64)
+    def pointer_cast(element):
+        """An intrinsic turning an int64 address into a typed pointer (numba has no such cast)."""
+        ptr = types.CPointer(element)
 
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
-        return sig, codegen
+        @intrinsic
+        def cast(typingctx, address):
+            def codegen(context, builder, signature, args):
+                return builder.inttoptr(args[0], context.get_value_type(ptr))
+            return ptr(types.int64), codegen
+        return cast
 
-    @intrinsic
-    def i64ptr(typingctx, address):
-        sig = types.CPointer(types.int64)(types.int64)
-
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
-        return sig, codegen
+    f64ptr = pointer_cast(types.float64)
+    i64ptr = pointer_cast(types.int64)
 
     @intrinsic
     def address_of(typingctx, pointer):
