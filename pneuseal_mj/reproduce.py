@@ -102,8 +102,8 @@ def _execute(run, duration_s):
     # a run stopped before the settle time has no samples after it: report its whole span
     m = r.metrics()[0] if r.status == "completed" else r.metrics(settle_time_s=0.0)[0]
     return {"label": run.label, "controller": run.controller, "options": run.options,
-            "noise": run.noise, "settings": run.settings, "group": run.group, "status": r.status, "t": r.t, "theta": r.theta[:, 0],
-            "theta_ref": r.theta_ref[:, 0], "force": r.force[:, 0], "metrics": m}
+            "noise": run.noise, "settings": run.settings, "group": run.group, "status": r.status,
+            "t": r.t, "theta": r.theta[:, 0], "theta_ref": r.theta_ref[:, 0], "force": r.force[:, 0], "metrics": m}
 
 
 def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr):

@@ -2,10 +2,11 @@
 
 import csv
 
+import numpy as np
 import pytest
 
 from pneuseal_mj import cli
-from pneuseal_mj.reproduce import run_study
+from pneuseal_mj.reproduce import run_study, study_runs, tde_error_split
 
 
 def _rows(path):
@@ -58,3 +59,30 @@ def test_lpf_beta_bar_acts_as_low_pass(outdir):
     # measured 2.39, 1.14, 0.70 N: roughly proportional to 1 / beta_bar
     assert noise[0] > noise[1] > noise[2]
     assert float(rows[3]["rms_noise_induced_force_n"]) < 1e-6   # LPF form == plain form [N]
+
+
+def test_fig6_runs_both_sensors_and_the_tde_error_split():
+    runs = study_runs("fig6")
+    lag = [r for r in runs if r.group == "lagcomp"]
+    assert len(lag) == 4 and all(r.settings == {"velocity_estimate": "lag-compensated"} for r in lag)
+    assert all("deviation: lag-compensated velocity" in r.label for r in lag)
+    split = [r for r in runs if r.group == "tde-error"]
+    # pairs (backward, lag-compensated) at one period, as tde_error_split reads them
+    assert [r.settings["velocity_estimate"] for r in split] == ["backward", "lag-compensated"] * (len(split) // 2)
+    assert all(a.settings["control_period_s"] == b.settings["control_period_s"] for a, b in zip(split[::2], split[1::2]))
+
+
+def test_tde_error_split_adds_uncorrelated_parts_in_quadrature():
+    # synthetic: backward error = lag part (cos) + rest (sin), orthogonal over whole periods
+    t = np.arange(0.0, 10.0, 1e-3)
+    lag, rest = 3e-4 * np.cos(np.pi * t), 4e-4 * np.sin(np.pi * t)
+    def res(err, vel):
+        return {"t": t, "theta_ref": err, "theta": np.zeros_like(t), "status": "completed",
+                "settings": {"control_period_s": 1e-3, "friction": False, "velocity_estimate": vel}}
+    (row,) = tde_error_split([res(lag + rest, "backward"), res(rest, "lag-compensated")])
+    # RMS of A cos = A / sqrt(2); the window t >= 2 s holds 4 whole periods
+    assert row["rms_velocity_lag_part_rad"] == pytest.approx(3e-4 / np.sqrt(2), rel=1e-6)
+    assert row["rms_error_backward_rad"] == pytest.approx(5e-4 / np.sqrt(2), rel=1e-3)
+    assert abs(row["corr_lag_part_vs_rest"]) < 1e-3
+    assert row["rms_reduction_by_compensation"] == pytest.approx(1 - 4 / 5, rel=1e-3)
+    assert row["rms_error_lag_compensated_per_L_rad_per_s"] == pytest.approx(4e-4 / np.sqrt(2) / 1e-3, rel=1e-3)

@@ -136,3 +136,13 @@ def test_lag_compensated_velocity_is_second_order():
     assert errs["lag-compensated"] < L**2 * w**3  # the O(L^2) remainder, here ~ L^2 w^3 / 6
     with pytest.raises(ParameterError):
         DifferentiatingSensor(L, "central")
+
+
+def test_controllers_package_imports_without_mujoco():
+    import subprocess
+    import sys
+    code = ("import sys, controllers, controllers.eso, controllers.tde_learning, controllers.tde_lpf; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('mujoco', 'pneuseal_mj', 'numba', 'rerun')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
