@@ -1,6 +1,7 @@
 """The controller interface and pole-placement helpers."""
 
 import abc
+import inspect
 import math
 from typing import NamedTuple
 
@@ -44,8 +45,20 @@ class Controller(abc.ABC):
         return ()
 
     def settings(self):
-        """Plain dict of the controller's parameters, saved with the results."""
-        return {k: v for k, v in vars(self).items() if not k.startswith("_")}
+        """The constructor arguments (every tunable is one), saved with the results.
+
+        Read from the constructor's signature, so running state never leaks into them.
+        """
+        names = [n for n in inspect.signature(type(self)).parameters if n != "dt"]
+        return {n: getattr(self, n) for n in names if hasattr(self, n)}
+
+
+def require(name, value, minimum=0.0, strict=True):
+    """``value`` as a float, or ValueError unless it is finite and > (>= if not strict) minimum."""
+    v = float(value)
+    if not math.isfinite(v) or not (v > minimum if strict else v >= minimum):
+        raise ValueError(f"{name} must be a finite number {'>' if strict else '>='} {minimum:g}, got {value}")
+    return v
 
 
 def poly_gains(coeffs):
@@ -65,7 +78,8 @@ def repeated_pole_gains(tau, order):
     (1 + tau s)^n = sum_k binom(n, k) tau^k s^k, so the monic gain of s^(n-i) is
     binom(n, i) / tau^i. For tau = 1/15, order 4: (60, 1350, 13500, 50625).
     """
-    if not tau > 0:
-        raise ValueError(f"tau must be > 0, got {tau}")
-    coeffs = [math.comb(order, k) * tau**k for k in range(order, -1, -1)]
-    return poly_gains(coeffs)
+    require("pole time constant", tau)
+    gains = tuple(math.comb(order, i) / tau**i for i in range(1, order + 1))
+    if not all(math.isfinite(g) for g in gains):
+        raise ValueError(f"pole time constant {tau} s is too small: gains overflow")
+    return gains

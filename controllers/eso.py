@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .base import Controller, repeated_pole_gains
+from .base import Controller, repeated_pole_gains, require
 
 
 def _balance(M):
@@ -58,6 +58,8 @@ def expm(M):
     balancing first keeps the squaring accurate.
     """
     M = np.asarray(M, dtype=float)
+    if not np.isfinite(M).all():
+        raise ValueError("matrix exponential of a non-finite matrix (observer gains overflow?)")
     d = _balance(M)
     Mb = M * d[None, :] / d[:, None]
     norm = np.abs(Mb).sum(axis=0).max()
@@ -108,14 +110,10 @@ class ESO(Controller):
     signal_units = {"z1": "rad", "z2": "rad/s", "z3": "rad/s^2", "z4": "rad/s^3", "z5": "rad/s^4"}
 
     def __init__(self, dt=1e-3, b0=150.0, tau_c=1.0 / 15.0, tau_o=1.0 / 30.0):
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        if not b0 > 0:
-            raise ValueError(f"b0 must be > 0, got {b0}")
-        self.dt = dt
-        self.b0 = float(b0)
-        self.tau_c = tau_c
-        self.tau_o = tau_o
+        self.dt = require("dt", dt)
+        self.b0 = require("b0", b0)
+        self.tau_c = require("tau_c", tau_c)
+        self.tau_o = require("tau_o", tau_o)
         self.gains = repeated_pole_gains(tau_c, 4)
         self.observer_gains = repeated_pole_gains(tau_o, 5)
         A = np.diag(np.ones(4), 1)

@@ -2,7 +2,7 @@
 
 import math
 
-from .base import Controller
+from .base import Controller, require
 
 
 class OpenLoop(Controller):
@@ -11,11 +11,9 @@ class OpenLoop(Controller):
     signals = ()
 
     def __init__(self, dt=1e-3, amplitude_n=20.0, frequency_hz=1.0):
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        self.dt = dt
-        self.amplitude_n = amplitude_n
-        self.frequency_hz = frequency_hz
+        self.dt = require("dt", dt)
+        self.amplitude_n = require("amplitude_n", amplitude_n, -math.inf)
+        self.frequency_hz = require("frequency_hz", frequency_hz, 0.0, strict=False)
 
     def reset(self):
         pass

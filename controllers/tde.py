@@ -11,7 +11,7 @@ measured snap at t_k and the command held over [t_{k-1}, t_k) that produced it (
 poles at (1 + tau_c s)^4.
 """
 
-from .base import Controller, repeated_pole_gains
+from .base import Controller, repeated_pole_gains, require
 
 
 class TDE(Controller):
@@ -19,13 +19,9 @@ class TDE(Controller):
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4"}
 
     def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 15.0):
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt}")
-        if not beta_bar > 0:
-            raise ValueError(f"beta_bar must be > 0, got {beta_bar}")
-        self.dt = dt
-        self.beta_bar = beta_bar
-        self.tau_c = tau_c
+        self.dt = require("dt", dt)
+        self.beta_bar = require("beta_bar", beta_bar)
+        self.tau_c = require("tau_c", tau_c)
         self.gains = repeated_pole_gains(tau_c, 4)
         self.reset()
 

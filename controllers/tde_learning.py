@@ -27,7 +27,7 @@ Conventions (the text leaves both open; see docs/REPRODUCTION.md):
   (gamma / L) (k1 s^4 + ... + k5) to s (s^4 + c1 s^3 + ... + c4): an integral action on e.
 """
 
-from .base import repeated_pole_gains
+from .base import repeated_pole_gains, require
 from .tde import TDE
 
 
@@ -44,10 +44,8 @@ class TDELearning(TDE):
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4", "xi": "rad/s^4", "eps_hat": "rad/s^4"}
 
     def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 20.0, gamma=0.1, tau_l=1.0 / 20.0):
-        if not gamma >= 0:
-            raise ValueError(f"gamma must be >= 0, got {gamma}")
-        self.gamma = float(gamma)
-        self.tau_l = tau_l
+        self.gamma = require("gamma", gamma, 0.0, strict=False)
+        self.tau_l = require("tau_l", tau_l)
         self.learning_gains = learning_gains(tau_l)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c)
 

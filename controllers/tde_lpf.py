@@ -17,6 +17,7 @@ as the signal ``F_unfiltered``. Defaults: beta_bar = 150 with lambda = 1500 rad/
 b_bar = 250, the paper's TDE gain.
 """
 
+from .base import require
 from .tde_learning import TDELearning
 
 
@@ -34,9 +35,7 @@ class TDELowPass(TDELearning):
 
     def __init__(self, dt=1e-3, beta_bar=150.0, tau_c=1.0 / 15.0, lpf_cutoff_rad_s=1500.0,
                  gamma=0.0, tau_l=1.0 / 20.0):
-        if not lpf_cutoff_rad_s > 0:
-            raise ValueError(f"lpf_cutoff_rad_s must be > 0, got {lpf_cutoff_rad_s}")
-        self.lpf_cutoff_rad_s = float(lpf_cutoff_rad_s)
+        self.lpf_cutoff_rad_s = require("lpf_cutoff_rad_s", lpf_cutoff_rad_s)
         lam_l = self.lpf_cutoff_rad_s * dt
         self._a = lam_l / (1.0 + lam_l)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l)

@@ -28,7 +28,8 @@ from xml.etree import ElementTree
 import mujoco
 import numpy as np
 
-from .errors import ModelError
+from .errors import ModelError, ParameterError
+from .results import check_writable
 from .params import (GROUPS, PREFIX, UnitParams, controller_text, parse_controller_text,
                      parse_joint_text)
 
@@ -369,8 +370,9 @@ def main(argv=None):
     p.add_argument("-o", "--out", required=True, help="MJCF file to write")
     args = p.parse_args(argv)
     try:
+        check_writable(args.out)
         text = chain_xml(args.parameters)
-    except ModelError as exc:
+    except (ModelError, ParameterError) as exc:
         print(f"pneuseal: error: {exc}", file=sys.stderr)
         return 2
     Path(args.out).write_text(text)

@@ -25,8 +25,8 @@ from .errors import CallbackSlotError, ChamberCollapseError
 MAX_MODELS = 64
 # Registry row: [mjModel address, table address, number of units, status address].
 _REGISTRY = np.zeros((MAX_MODELS, 4), dtype=np.int64)
-# [0]: calls for unregistered models, [1]: total calls (for tests and benchmarks).
-_COUNTERS = np.zeros(2, dtype=np.int64)
+# [0]: calls for unregistered models (checked by PneumaticForces.check).
+_COUNTERS = np.zeros(1, dtype=np.int64)
 
 # Unit table columns.
 COLUMNS = (
@@ -135,7 +135,6 @@ def _compile():
     def passive(mp, dp):
         reg = i64ptr(REG_ADDR)
         counters = i64ptr(CNT_ADDR)
-        counters[1] += 1
         maddr = address_of(mp)
         row = -1
         for r in range(MAX_MODELS):
@@ -184,11 +183,6 @@ def compiled_callback():
         if _compiled is None:
             _compiled = _compile()
         return _compiled
-
-
-def calls():
-    """(calls for unregistered models, total calls) since import."""
-    return int(_COUNTERS[0]), int(_COUNTERS[1])
 
 
 class PneumaticForces:
@@ -244,7 +238,9 @@ class PneumaticForces:
                 _REGISTRY[self._row] = 0
                 _active.pop(self.pmodel.model._address, None)
                 self._row = None
-            if not _active:
+            # Empty the slot only if it still holds ours: leave alone a callback someone
+            # else installed meanwhile.
+            if not _active and mujoco.get_mjcb_passive() is _compiled.ctypes:
                 mujoco.set_mjcb_passive(None)
         return False
 
@@ -258,6 +254,3 @@ class PneumaticForces:
             raise CallbackSlotError(
                 "the pneumatic callback was called for a model without active PneumaticForces; "
                 "enter PneumaticForces(model) for every model you step")
-
-    def reset_status(self):
-        self.status[:] = 0.0

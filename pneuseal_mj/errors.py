@@ -37,7 +37,7 @@ class ChamberCollapseError(SimulationError):
         super().__init__(
             f"chamber {chamber} of pneumatic unit '{unit}' collapsed "
             f"(volume {volume_m3:.3e} m^3) at t = {time_s:.4f} s, "
-            f"piston position x = {piston_position_m:.5f} m",
+            f"piston position x = {piston_position_m:.5g} m",
             result,
         )
 

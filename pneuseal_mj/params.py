@@ -17,7 +17,7 @@ hinge friction N m s/rad and N m, piston friction N s/m and N; disturbance ampli
 """
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 
 from . import gas
 from .errors import ModelError
@@ -133,8 +133,6 @@ class UnitParams:
                 raise ModelError(f"{where}: {name} = {getattr(self, name)} must be >= 0")
         return self
 
-    def as_dict(self):
-        return asdict(self)
 
 
 def parse_joint_text(text, where):

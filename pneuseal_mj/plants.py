@@ -69,10 +69,16 @@ class MuJoCoPlant:
 
     def advance(self, nsteps):
         d = self.data
+        t_end = d.time + nsteps * self.physics_dt
         mujoco.mj_step(self.model, d, nsteps)
         self.forces.check(d)
-        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
-            raise DivergenceError(f"non-finite state at t = {d.time:.4f} s")
+        # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0) and
+        # only warns; the clock not arriving where it should is the cheap way to notice.
+        if not abs(d.time - t_end) <= 1e-9 * max(1.0, t_end):
+            bad = [w.name[7:] for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                                        mujoco.mjtWarning.mjWARN_BADQVEL) if d.warning[int(w)].number]
+            raise DivergenceError(f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
+                                  f"before t = {t_end:.4f} s: the state blew up")
 
 
 class NumpyPlant:
@@ -113,6 +119,36 @@ class NumpyPlant:
             self.state[1] = initial_theta
         self.time = 0.0
         self.command = np.zeros(n)
+
+    @classmethod
+    def from_model(cls, pmodel, **kwargs):
+        """The numpy twin of a MuJoCo model whose units are independent single joints.
+
+        B, I and mgh are read from the model (mass matrix, gravity torque at theta = pi/2); a
+        model with inertial or gravity coupling between joints (an arm), or anything else the
+        numpy plant does not model, raises ``ParameterError``.
+        """
+        m = pmodel.model
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        dofs = [(u.slide_dof, u.hinge_dof) for u in pmodel.units]
+        if m.nv != 2 * len(dofs) or not np.allclose(M, np.diag(np.diag(M)), rtol=0, atol=1e-12):
+            raise ParameterError(f"{pmodel.source}: the numpy plant models independent single "
+                                 "joints only; this model couples its joints (use the MuJoCo plant)")
+        mgh = []
+        for u in pmodel.units:
+            mujoco.mj_resetData(m, d)
+            d.qpos[u.hinge_qpos] = np.pi / 2
+            mujoco.mj_forward(m, d)
+            mgh.append(d.qfrc_bias[u.hinge_dof])
+            if abs(d.qfrc_bias[u.slide_dof]) > 1e-12:
+                raise ParameterError(f"{pmodel.source}: gravity acts on slide {u.params.slide_joint!r}; "
+                                     "the numpy plant does not model that")
+        return cls([u.params for u in pmodel.units], piston_mass_kg=[M[s, s] for s, _ in dofs],
+                   link_inertia_kgm2=[M[h, h] for _, h in dofs], mgh_nm=mgh,
+                   physics_dt=pmodel.timestep, unit_names=pmodel.unit_names, **kwargs)
 
     def __enter__(self):
         return self

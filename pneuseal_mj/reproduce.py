@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import gas
-from .errors import SimulationError
+from .errors import ParameterError, SimulationError
+from .results import check_writable
 
 DURATION_S = 10.0
 # Deviation from the paper, chosen by the linear analysis (``linear`` study): the largest round
@@ -332,8 +333,17 @@ def linear_study(outdir):
 
 
 # --- studies ---------------------------------------------------------------------------
+def prepare_outdir(outdir):
+    """Create ``outdir`` if needed and check it takes files: ParameterError otherwise."""
+    try:
+        os.makedirs(outdir, exist_ok=True)
+    except OSError as exc:
+        raise ParameterError(f"cannot create output directory {outdir}: {exc.strerror}") from None
+    check_writable(os.path.join(outdir, ".pneuseal-write-test"))
+
+
 def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
-    os.makedirs(outdir, exist_ok=True)
+    prepare_outdir(outdir)
     if study == "fig1b":
         return fig1b(outdir)
     if study == "linear":
@@ -393,6 +403,7 @@ def _fig6(results, outdir):
 
 def main_reproduce(which, outdir, workers=2, log=sys.stderr):
     studies = STUDIES if which == "all" else (which,)
+    prepare_outdir(outdir)  # before any progress line: a bad directory is one line of error
     t0 = time.perf_counter()
     paths = []
     for s in studies:

@@ -90,7 +90,8 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
-    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (single-joint units).
+    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
+    units only; its inertias and gravity torque are read from the model).
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
@@ -105,9 +106,8 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     if plant == "mujoco":
         p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x)
     elif plant == "numpy":
-        p = NumpyPlant(params, physics_dt=pmodel.timestep, friction=settings.friction,
-                       disturbance=settings.disturbance, initial_theta=initial_theta,
-                       initial_x=initial_x, unit_names=pmodel.unit_names)
+        p = NumpyPlant.from_model(pmodel, friction=settings.friction, disturbance=settings.disturbance,
+                                  initial_theta=initial_theta, initial_x=initial_x)
     else:
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
     return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,

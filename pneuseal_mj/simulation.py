@@ -37,12 +37,22 @@ class Settings:
     chunk_samples: int = 250
 
     def validate(self):
-        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
-            raise ParameterError(f"duration must be a positive number of seconds, got {self.duration_s}")
-        if not self.control_period_s > 0:
-            raise ParameterError(f"control period must be > 0, got {self.control_period_s}")
-        if self.position_noise_rad < 0 or self.acceleration_noise_rad_s2 < 0:
-            raise ParameterError("noise standard deviations must be >= 0")
+        finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
+        if not (finite(self.control_period_s) and self.control_period_s > 0):
+            raise ParameterError(f"control period must be a finite number > 0, got {self.control_period_s}")
+        if not (finite(self.duration_s) and self.duration_s >= self.control_period_s):
+            raise ParameterError(f"duration must be at least one control period "
+                                 f"({self.control_period_s} s), got {self.duration_s}")
+        for name in ("position_noise_rad", "acceleration_noise_rad_s2", "settle_time_s"):
+            if not (finite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ParameterError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+        for name in ("max_abs_angle_rad", "max_abs_force_n"):
+            if not getattr(self, name) > 0:  # inf allowed: no bound
+                raise ParameterError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.friction not in (True, False, "viscous"):
+            raise ParameterError(f"friction must be True, False or 'viscous', got {self.friction!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ParameterError(f"seed must be an integer >= 0, got {self.seed!r}")
         if self.velocity_estimate not in VELOCITY_ESTIMATES:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
                                  f"got {self.velocity_estimate!r}")
@@ -54,9 +64,6 @@ class Settings:
 # Per-unit series, each (n_samples, n_units).
 SERIES = ("theta", "theta_dot", "theta_ddot", "theta_ref", "theta_meas", "x", "x_dot", "force",
           "p1", "p2", "k_x", "k_theta")
-UNITS = {"t": "s", "theta": "rad", "theta_dot": "rad/s", "theta_ddot": "rad/s^2",
-         "theta_ref": "rad", "theta_meas": "rad", "x": "m", "x_dot": "m/s", "force": "N",
-         "p1": "Pa", "p2": "Pa", "k_x": "N/m", "k_theta": "N m/rad", "error": "rad"}
 
 
 @dataclass
@@ -229,6 +236,10 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                         raise DivergenceError(
                             f"unit '{plant.unit_names[i]}': command {f:.4g} N at t = {tk:.4f} s "
                             f"exceeds {max_force:.3g} N (controller diverged)")
+                    if not abs(th[i]) <= max_angle:  # also catches NaN
+                        raise DivergenceError(
+                            f"unit '{plant.unit_names[i]}': hinge angle {th[i]:.3g} rad at t = {tk:.4f} s "
+                            f"exceeds {max_angle} rad (diverged)")
                     command[i] = f
                     ref_s[k, i] = ref[0]
                     meas_s[k, i] = y.position
@@ -245,10 +256,6 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                 if record_poses:
                     result.xpos[k] = plant.data.xpos
                     result.xquat[k] = plant.data.xquat
-                if np.abs(th).max() > max_angle:
-                    raise DivergenceError(
-                        f"hinge angle {np.abs(th).max():.3g} rad exceeds {max_angle} rad at "
-                        f"t = {tk:.4f} s (diverged)")
                 done = k + 1
                 plant.set_command(command)
                 plant.advance(nsub)
@@ -266,9 +273,17 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
             raise SimulationError(message, partial) from None
         exc.result = partial
         raise
-    except BaseException:
+    except BaseException as exc:
+        # A bug or a failing logger: still hand the logger what was computed, with the reason.
+        partial = result.truncated(done)
+        partial.status = f"{type(exc).__name__}: {exc}"
         if logger is not None:
-            logger.end(result.truncated(done))
+            try:
+                _derived(unit_params, partial.x, partial.theta, partial.p1, partial.p2,
+                         partial.k_x, partial.k_theta)
+                logger.end(partial)
+            except Exception:  # noqa: BLE001  the original error matters more
+                pass
         raise
     flush(done)
     result.wall_time_s = perf() - wall0

@@ -10,13 +10,19 @@ import math
 from .errors import ParameterError
 
 
+def _finite(**values):
+    for name, v in values.items():
+        if not math.isfinite(float(v)):
+            raise ParameterError(f"trajectory {name} must be finite, got {v}")
+        yield float(v)
+
+
 class Cosine:
     """q(t) = offset + amplitude (1 - cos(omega t)) [rad]; starts at rest at q = offset."""
 
     def __init__(self, amplitude_rad=0.5, omega_rad_s=math.pi, offset_rad=0.0):
-        self.amplitude_rad = float(amplitude_rad)
-        self.omega_rad_s = float(omega_rad_s)
-        self.offset_rad = float(offset_rad)
+        self.amplitude_rad, self.omega_rad_s, self.offset_rad = _finite(
+            amplitude_rad=amplitude_rad, omega_rad_s=omega_rad_s, offset_rad=offset_rad)
 
     def derivatives(self, t):
         a, w = self.amplitude_rad, self.omega_rad_s
@@ -32,7 +38,7 @@ class Constant:
     """q(t) = value [rad]."""
 
     def __init__(self, value_rad=0.0):
-        self.value_rad = float(value_rad)
+        (self.value_rad,) = _finite(value_rad=value_rad)
 
     def derivatives(self, t):
         return (self.value_rad, 0.0, 0.0, 0.0, 0.0)
@@ -52,10 +58,10 @@ class MinimumSnap:
     _C = (126.0, -420.0, 540.0, -315.0, 70.0)
 
     def __init__(self, start_rad=0.0, end_rad=1.0, duration_s=2.0, t0_s=0.0):
-        if not duration_s > 0:
+        self.start_rad, self.end_rad, self.duration_s, self.t0_s = _finite(
+            start_rad=start_rad, end_rad=end_rad, duration_s=duration_s, t0_s=t0_s)
+        if not self.duration_s > 0:
             raise ParameterError(f"duration_s must be > 0, got {duration_s}")
-        self.start_rad, self.end_rad = float(start_rad), float(end_rad)
-        self.duration_s, self.t0_s = float(duration_s), float(t0_s)
 
     def derivatives(self, t):
         T = self.duration_s

@@ -26,7 +26,9 @@ from pneuseal_mj.simulation import Settings
 from pneuseal_mj.trajectories import Constant, Cosine
 
 ARM = model_path("arm2/arm2.toml")
-BETA_BAR = {"shoulder": 400.0, "elbow": 800.0}   # per joint; see docs/MULTIJOINT.md
+# per joint, as the model recommends it (arm2.toml [link.controller]); see docs/MULTIJOINT.md
+BETA_BAR = {u.name: u.controller_defaults["beta_bar"]
+            for u in PneumaticModel.load(model_path("arm2/arm2.xml")).units}
 CONTROLLERS = {"tde": {}, "tde-learning": {"gamma": 0.1}}
 PAPER_RATIO = 152.0 / 250.0   # beta / beta_bar of the paper's single joint
 

@@ -123,3 +123,14 @@ def test_chamber_collapse_is_named_and_keeps_the_samples():
     V1, V2 = gas.volumes(r.x[-1, 0], r.theta[-1, 0], *p.geometry()[:4], p.geometry()[6])
     assert V1 > 0 and V2 > 0
     assert math.isfinite(r.p1[-1, 0])
+
+
+def test_exit_leaves_a_callback_installed_meanwhile_by_someone_else(sea):
+    def other(m, d):
+        pass
+    try:
+        with PneumaticForces(sea):
+            mujoco.set_mjcb_passive(other)
+        assert mujoco.get_mjcb_passive() is other
+    finally:
+        mujoco.set_mjcb_passive(None)

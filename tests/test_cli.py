@@ -67,7 +67,13 @@ def bad_model(tmp_path, edit):
 
 @pytest.mark.parametrize("argv,needle", [
     (["simulate", "--controller", "pid"], "invalid choice"),
-    (["simulate", "--duration", "-1"], "must be > 0"),
+    (["simulate", "--duration", "-1"], "must be a finite number > 0"),
+    (["simulate", "--beta-bar", "inf"], "must be a finite number > 0"),
+    (["simulate", "--seed", "-1"], "must be >= 0"),
+    (["simulate", "--duration", "0.00001"], "at least one control period"),
+    (["simulate", "--controller", "open-loop", "--force-amplitude", "inf"], "amplitude_n must be a finite number"),
+    (["simulate", "--controller", "tde-learning", "--gamma", "nan"], "gamma must be a finite number"),
+    (["simulate", "--reference", "cosine:nan"], "must be finite"),
     (["simulate", "--model", "/no/such/model.xml"], "not found"),
     (["simulate", "--out", "/no/such/dir/run.npz"], "does not exist"),
     (["simulate", "--controller", "open-loop", "--beta-bar", "100"], "does not apply"),
@@ -108,3 +114,16 @@ def test_diverging_run_exits_1_and_keeps_its_samples(tmp_path, capsys):
     assert 0 < len(z["t"]) < 10000 and z["status"] != "completed"
     for key in CONTRACT:
         assert np.isfinite(z[key]).all()
+
+
+@pytest.mark.parametrize("outdir", ["/proc/pneuseal-out", "/etc/hostname"])
+def test_reproduce_bad_outdir_is_one_line(capsys, outdir):
+    code, stdout, err = run_cli(capsys, "reproduce", "fig1b", "--outdir", outdir)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "output directory" in err
+
+
+def test_build_to_unwritable_path_is_one_line(capsys):
+    from pneuseal_mj import build
+    code = build.main([str(model_path("arm2/arm2.toml")), "-o", "/proc/x.xml"])
+    err = capsys.readouterr().err
+    assert code == 2 and "not writable" in err and len(err.strip().splitlines()) == 1

@@ -35,3 +35,14 @@ def test_numpy_plant_detects_a_different_model():
     p = replace(pm.units[0].params, air_mass_front_kg=pm.units[0].params.air_mass_front_kg * 1.01)
     b = simulate(NumpyPlant([p]), [controllers.OpenLoop()], [Cosine()], [p], s)
     assert np.abs(a.theta - b.theta).max() > 1e-4
+
+
+def test_numpy_plant_takes_its_inertias_from_the_model_and_refuses_coupled_ones():
+    from pneuseal_mj.errors import ParameterError
+    from pneuseal_mj.model import model_path
+    from pneuseal_mj.plants import NumpyPlant
+    p = NumpyPlant.from_model(PneumaticModel.load())
+    assert p.B == pytest.approx([1.5], abs=1e-12) and p.I == pytest.approx([0.04], abs=1e-12)
+    assert p.mgh == pytest.approx([2.0], abs=1e-12)
+    with pytest.raises(ParameterError, match="couples its joints"):
+        runner.run(str(model_path("arm2/arm2.xml")), plant="numpy", settings=Settings(duration_s=0.01))

@@ -146,3 +146,57 @@ def test_controllers_package_imports_without_mujoco():
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_mujoco_autoreset_is_a_divergence(sea):
+    from pneuseal_mj.plants import MuJoCoPlant
+    plant = MuJoCoPlant(sea)
+    with plant:
+        plant.advance(10)
+        plant.data.qfrc_applied[sea.units[0].hinge_dof] = 1e200  # MuJoCo resets on huge qacc
+        with pytest.raises(DivergenceError, match="reset the simulation.*QACC"):
+            plant.advance(10)
+
+
+class FailingAt(Controller):
+    def __init__(self, dt=1e-3, sample=300):
+        self.dt, self.sample = dt, sample
+
+    def reset(self):
+        self.k = 0
+
+    def update(self, t, y, ref):
+        self.k += 1
+        if self.k > self.sample:
+            raise RuntimeError("controller bug")
+        return 1.0
+
+
+class EndRecorder:
+    record_body_poses = False
+
+    def begin(self, result):
+        pass
+
+    def chunk(self, result, start, stop):
+        pass
+
+    def end(self, result):
+        self.final = result
+
+
+def test_unexpected_error_still_reaches_the_logger_with_its_reason(sea, table1):
+    from pneuseal_mj.plants import MuJoCoPlant
+    log = EndRecorder()
+    with pytest.raises(RuntimeError, match="controller bug"):
+        simulate(MuJoCoPlant(sea), [FailingAt()], [Constant()], [table1], Settings(duration_s=1.0),
+                 logger=log)
+    r = log.final
+    assert r.n_samples == 300 and r.status == "RuntimeError: controller bug"
+    assert np.all(r.p1 > 5e4)  # derived series filled for the rows after the last chunk too
+
+
+def test_controller_settings_are_constructor_arguments():
+    c = controllers.TDE(beta_bar=300.0)
+    c.update(0.0, controllers.Measurement(0, 0, 0, 0, 1e3), (0.1, 0, 0, 0, 0))
+    assert c.settings() == {"beta_bar": 300.0, "tau_c": 1 / 15}
