@@ -45,9 +45,13 @@ class LinearPlant:
     acc_rows: np.ndarray
     unit_names: list
 
+    def input_matrix(self):
+        """d theta_i''''/dF_j [rad/s^4/N], (n_units, n_units): C_acc A B. Diagonal on one joint."""
+        return self.A[self.acc_rows] @ self.A @ self.B
+
     def beta(self):
-        """beta = d theta''''/dF_m per unit [rad/s^4/N]: C_acc A B (eq. 20, linearised)."""
-        return np.array([self.A[r] @ self.A @ self.B[:, i] for i, r in enumerate(self.acc_rows)])
+        """beta = d theta''''/dF_m per unit [rad/s^4/N] (eq. 20, linearised): the diagonal."""
+        return np.diag(self.input_matrix()).copy()
 
     def output_matrices(self):
         """(C_pos, C_acc): hinge angles and hinge accelerations as linear maps of x, shape (n_units, nx)."""

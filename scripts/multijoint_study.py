@@ -70,8 +70,7 @@ def run(model, name, opts, refs, duration):
 def linear_analysis(arm):
     """Input matrix at theta = 0 and closed-loop spectral radii for beta_bar choices."""
     plant = linearize.linearize(arm)
-    A, B = plant.A, plant.B
-    beta = A[plant.acc_rows] @ A @ B          # d theta_i''''/dF_j [rad/s^4/N]
+    beta = plant.input_matrix()               # d theta_i''''/dF_j [rad/s^4/N]
     rows = []
     for bb in ((250.0, 250.0), (500.0, 500.0), (BETA_BAR["shoulder"], BETA_BAR["elbow"]), (300.0, 600.0)):
         cs = [runner.make_controller("tde", 1e-3, {"beta_bar": b}) for b in bb]

@@ -94,40 +94,19 @@ def test_malformed_and_missing_files(tmp_path):
         PneumaticModel.load(no_units)
 
 
-def linearise(pm, h=1e-6):
-    """Continuous-time (A, b) of [x, theta, x', theta'] and F_m by central differences of mj_forward."""
-    m, d = pm.model, pm.make_data()
-    u = pm.units[0]
-    q = [u.slide_qpos, u.hinge_qpos]
-    v = [u.slide_dof, u.hinge_dof]
-
-    def f(s, F):
-        mujoco.mj_resetData(m, d)
-        d.qpos[q], d.qvel[v], d.ctrl[u.actuator] = s[:2], s[2:], F
-        mujoco.mj_forward(m, d)
-        return np.concatenate([s[2:], d.qacc[v]])
-
-    A = np.zeros((4, 4))
-    for j in range(4):
-        e = np.zeros(4)
-        e[j] = h
-        A[:, j] = (f(e, 0.0) - f(-e, 0.0)) / (2 * h)
-    b = (f(np.zeros(4), 1.0) - f(np.zeros(4), -1.0)) / 2
-    return A, b
-
-
 def test_linearised_beta_at_origin_is_about_152(sea):
-    # Friction is off for the linearisation: sgn(v) has no derivative at v = 0.
-    with PneumaticForces(sea, friction=False, disturbance=False):
-        A, b = linearise(sea)
-    c = np.array([0, 1, 0, 0.0])
-    # relative degree four: theta'''' = c A^4 s + (c A^3 b) F_m
+    from pneuseal_mj import gas
+    from pneuseal_mj.linearize import linearize
+    plant = linearize(sea, theta=0.0, viscous=False)  # sgn(v) has no derivative at v = 0
+    A, b = plant.A, plant.B[:, 0]
+    c = plant.output_matrices()[0][0]
+    # relative degree four: theta'''' = c A^4 s + (c A^3 b) F_m, the lower ones vanish
     assert abs(c @ b) < 1e-12 and abs(c @ A @ b) < 1e-9 and abs(c @ A @ A @ b) < 1e-6
     beta = c @ np.linalg.matrix_power(A, 3) @ b
     assert beta == pytest.approx(151.9, rel=0.01)
+    assert plant.beta()[0] == pytest.approx(beta, rel=1e-12)
     # and it is not the lumped k_theta / (r I B) of eq. (20), which assumes A2 = A1
     p = sea.units[0].params
-    from pneuseal_mj import gas
     g = p.geometry()
     lumped = gas.stiffness_theta(0, 0, *g) / (gas.transmission_ratio(p.area_front_m2, g[-1]) * 0.04 * 1.5)
     assert lumped == pytest.approx(167.0, rel=0.01)
