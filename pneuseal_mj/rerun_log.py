@@ -143,13 +143,15 @@ class RerunLogger:
     default the model file named in the result's settings is loaded. One recording is written
     per run: ``begin`` opens it, ``end`` closes it (a second run with the same logger
     overwrites the file). ``flush_interval_s``: wall time [s] between sends while running;
-    samples computed in between are sent together, as one column per entity.
+    samples computed in between are sent together, as one column per entity. Each send costs
+    ~0.2 ms per entity whatever its length; 0.5 s keeps a live viewer updating twice a second
+    for about 1.5 % of a 10 s run's time (0.2 s cost about 3 %).
     """
 
     record_body_poses = True
 
     def __init__(self, rrd=None, spawn=False, connect=None, model=None, application_id="pneuseal",
-                 spawn_port=DEFAULT_PORT, flush_interval_s=0.2):
+                 spawn_port=DEFAULT_PORT, flush_interval_s=0.5):
         if rrd is None and not spawn and not connect:
             raise ParameterError("RerunLogger needs a destination: rrd=PATH, spawn=True or connect=URL")
         if rrd is not None:
