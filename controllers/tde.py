@@ -36,11 +36,14 @@ class TDE(Controller):
         return (ref[4] + c1 * (ref[3] - y.jerk) + c2 * (ref[2] - y.acceleration)
                 + c3 * (ref[1] - y.velocity) + c4 * (ref[0] - y.position))
 
-    def update(self, t, y, ref):
-        v = self.outer_loop(y, ref)
+    def increment(self, y, ref):
+        """beta_bar times the command change, v - z1'''' [rad/s^4] (w of eq. 32 without learning)."""
+        self._v = self.outer_loop(y, ref)
         self._H_hat = y.snap - self.beta_bar * self.previous_command
-        self._v = v
-        command = self.previous_command + (v - y.snap) / self.beta_bar
+        return self._v - y.snap
+
+    def update(self, t, y, ref):
+        command = self.previous_command + self.increment(y, ref) / self.beta_bar
         self.previous_command = command
         return command
 

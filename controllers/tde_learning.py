@@ -62,17 +62,9 @@ class TDELearning(TDE):
 
     def increment(self, y, ref):
         """w of eq. (32) [rad/s^4]: the command change times beta_bar; updates eps_hat."""
-        v = self.outer_loop(y, ref)
-        xi = self.learning_error(y, ref)
-        self.eps_hat += self.gamma * xi
-        self._v, self._xi = v, xi
-        self._H_hat = y.snap - self.beta_bar * self.previous_command
-        return v + self.eps_hat - y.snap
-
-    def update(self, t, y, ref):
-        command = self.previous_command + self.increment(y, ref) / self.beta_bar
-        self.previous_command = command
-        return command
+        self._xi = self.learning_error(y, ref)
+        self.eps_hat += self.gamma * self._xi
+        return super().increment(y, ref) + self.eps_hat
 
     def signal_values(self):
         return (self._H_hat, self._v, self._xi, self.eps_hat)
@@ -80,5 +72,4 @@ class TDELearning(TDE):
     def settings(self):
         s = super().settings()
         s["learning_gains"] = list(self.learning_gains)
-        s.pop("eps_hat", None)
         return s

@@ -185,10 +185,11 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         xquat=np.zeros((n, nbody, 4)) if record_poses else None,
         signal_units=[dict(c.signal_units) for c in controllers])
 
-    rng = np.random.default_rng(settings.seed)
     if settings.noise:
-        noise_pos = rng.normal(0.0, settings.position_noise_rad, (n, n_units))
-        noise_acc = rng.normal(0.0, settings.acceleration_noise_rad_s2, (n, n_units))
+        # one stream per sensor kind: the first k samples' noise does not depend on the duration
+        pos_rng, acc_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(2))
+        noise_pos = pos_rng.normal(0.0, settings.position_noise_rad, (n, n_units))
+        noise_acc = acc_rng.normal(0.0, settings.acceleration_noise_rad_s2, (n, n_units))
     else:
         noise_pos = noise_acc = np.zeros((n, n_units))
     sensors = [DifferentiatingSensor(L, settings.velocity_estimate) for _ in range(n_units)]

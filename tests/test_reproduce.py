@@ -56,7 +56,7 @@ def test_fig5_tde_less_affected_by_noise(outdir):
 def test_lpf_beta_bar_acts_as_low_pass(outdir):
     rows = list(csv.DictReader(open(outdir / "lpf_noise.csv")))
     noise = [float(r["rms_noise_induced_force_n"]) for r in rows[:3]]   # beta_bar 250, 400, 600
-    # measured 2.39, 1.14, 0.70 N: roughly proportional to 1 / beta_bar
+    # measured 2.42, 1.16, 0.71 N: roughly proportional to 1 / beta_bar
     assert noise[0] > noise[1] > noise[2]
     assert float(rows[3]["rms_noise_induced_force_n"]) < 1e-6   # LPF form == plain form [N]
 

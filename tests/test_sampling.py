@@ -200,3 +200,9 @@ def test_controller_settings_are_constructor_arguments():
     c = controllers.TDE(beta_bar=300.0)
     c.update(0.0, controllers.Measurement(0, 0, 0, 0, 1e3), (0.1, 0, 0, 0, 0))
     assert c.settings() == {"beta_bar": 300.0, "tau_c": 1 / 15}
+
+
+def test_noise_prefix_does_not_depend_on_the_duration():
+    a = runner.run(settings=Settings(duration_s=0.5, noise=True, seed=7))
+    b = runner.run(settings=Settings(duration_s=1.0, noise=True, seed=7))
+    assert np.array_equal(a.force, b.force[:500]) and np.array_equal(a.theta_meas, b.theta_meas[:500])
