@@ -27,6 +27,7 @@ from controllers.eso import zoh_discretise
 from .callback import PneumaticForces
 from .errors import ParameterError
 from .model import PneumaticModel
+from .sensors import VELOCITY_ESTIMATES
 
 
 @dataclass
@@ -142,16 +143,21 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
 # --- sensors and controllers as discrete LTI systems -----------------------------------
 # Measurement vector m = (position, velocity, acceleration, jerk, snap); sensor input (pos, acc).
 
-def sensor_state_space(dt):
+def sensor_state_space(dt, velocity_estimate="backward"):
     """DifferentiatingSensor as x_s(k+1) = As x_s + Bs (pos, acc), m = Cs x_s + Ds (pos, acc).
 
-    x_s = (previous position, previous acceleration, previous jerk).
+    x_s = (previous position, previous acceleration, previous jerk). ``velocity_estimate`` as in
+    ``sensors.VELOCITY_ESTIMATES``: "lag-compensated" adds (dt/2) acc to the velocity.
     """
+    if velocity_estimate not in VELOCITY_ESTIMATES:
+        raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}")
     inv = 1.0 / dt
     As = np.array([[0, 0, 0], [0, 0, 0], [0, -inv, 0]], float)
     Bs = np.array([[1, 0], [0, 1], [0, inv]], float)
     Cs = np.array([[0, 0, 0], [-inv, 0, 0], [0, 0, 0], [0, -inv, 0], [0, -inv * inv, -inv]], float)
     Ds = np.array([[1, 0], [inv, 0], [0, 1], [0, inv], [0, inv * inv]], float)
+    if velocity_estimate == "lag-compensated":
+        Ds[1, 1] = dt / 2
     return As, Bs, Cs, Ds
 
 
@@ -226,7 +232,7 @@ class LoopAnalysis:
         return s[np.argsort(-s.real)]
 
 
-def closed_loop(plant, controllers, dt):
+def closed_loop(plant, controllers, dt, velocity_estimate="backward"):
     """Closed-loop transition matrix of plant + sensors + one controller per unit.
 
     ``plant`` is a ``LinearPlant``; ``controllers`` a list of controller objects (one per unit,
@@ -240,7 +246,7 @@ def closed_loop(plant, controllers, dt):
     Ad, Bd = plant.discretise(dt)
     C_pos, C_acc = plant.output_matrices()
     nx = len(Ad)
-    As, Bs, Cs, Ds = sensor_state_space(dt)
+    As, Bs, Cs, Ds = sensor_state_space(dt, velocity_estimate)
     blocks = [controller_state_space(c) for c in cs]
     nc = [len(b[0]) for b in blocks]
     N = nx + 3 * n + sum(nc)

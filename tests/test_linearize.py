@@ -120,3 +120,21 @@ def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
     # a slower decaying mode: 15 % covers the sampling of the envelope (measured: 3 %)
     assert rate > 1.0
     assert measured == pytest.approx(rate, rel=0.15)
+
+
+@pytest.mark.parametrize("kind", ["backward", "lag-compensated"])
+def test_sensor_state_space_matches_the_sensor(kind):
+    from pneuseal_mj.linearize import sensor_state_space
+    from pneuseal_mj.sensors import DifferentiatingSensor
+    L = 1e-3
+    As, Bs, Cs, Ds = sensor_state_space(L, kind)
+    sensor = DifferentiatingSensor(L, kind)
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(40, 2)) * (1e-2, 5.0)
+    sensor.measure(*u[0])                 # the first sample primes the history with itself,
+    x = np.array([u[0, 0], u[0, 1], 0.0])  # so: previous position, acceleration, zero jerk
+    for k in range(1, len(u)):
+        m = Cs @ x + Ds @ u[k]
+        # identical arithmetic up to ordering: agreement to round-off of the 1/L^2 terms
+        assert np.allclose(m, sensor.measure(*u[k]), rtol=1e-12, atol=1e-6)
+        x = As @ x + Bs @ u[k]
