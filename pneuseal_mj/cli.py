@@ -21,13 +21,11 @@ CONTROLLER_OPTIONS = {
     "beta_bar": "beta_bar",
     "force_amplitude": "amplitude_n",
     "force_frequency": "frequency_hz",
-    # --- issue 3: learning, low-pass and ESO options
     "gamma": "gamma",
     "tau_l": "tau_l",
     "lpf_cutoff": "lpf_cutoff_rad_s",
     "tau_o": "tau_o",
     "b0": "b0",
-    # --- end issue 3
 }
 
 
@@ -65,7 +63,6 @@ def add_simulate_arguments(p):
     p.add_argument("--beta-bar", type=_positive, default=None, help="TDE gain beta_bar (default 250)")
     p.add_argument("--force-amplitude", type=float, default=None, help="open-loop F0 [N] (default 20)")
     p.add_argument("--force-frequency", type=_positive, default=None, help="open-loop f [Hz] (default 1)")
-    # --- issue 3: learning, low-pass and ESO options
     p.add_argument("--gamma", type=float, default=None,
                    help="tde-learning/tde-lpf learning factor gamma >= 0 (default 0.1 / 0)")
     p.add_argument("--tau-l", type=_positive, default=None, help="learning gains time constant [s] (default 1/20)")
@@ -73,15 +70,12 @@ def add_simulate_arguments(p):
                    help="tde-lpf command low-pass cutoff lambda [rad/s] (default 1500)")
     p.add_argument("--tau-o", type=_positive, default=None, help="ESO observer time constant [s] (default 1/30)")
     p.add_argument("--b0", type=_positive, default=None, help="ESO nominal input gain [rad/s^4/N] (default 150)")
-    # --- end issue 3
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
-    # --- per-joint controller settings (issue 5) ---
     p.add_argument("--joint-option", action="append", default=None, metavar="UNIT:KEY=VALUE",
                    help="controller setting for one unit (name or 0-based index), e.g. "
                         "elbow:beta_bar=800; overrides the all-unit options; repeatable")
-    # --- end per-joint controller settings ---
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
@@ -91,12 +85,10 @@ def add_simulate_arguments(p):
                         "(+ L/2 times the measured acceleration)")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    # --- rerun (issue 4) ---
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
     p.add_argument("--rerun", nargs="+", default=None, metavar="MODE",
                    help="stream to a Rerun viewer: 'spawn' starts one, 'connect [URL]' uses a running one "
                         "(default URL rerun+http://127.0.0.1:9876/proxy)")
-    # --- end rerun ---
 
 
 def controller_options(args):
@@ -110,7 +102,6 @@ def controller_options(args):
     return opts
 
 
-# --- per-joint controller settings (issue 5) ---
 def joint_options(args, options):
     """``options`` for every unit, updated per unit by ``--joint-option UNIT:KEY=VALUE``.
 
@@ -136,7 +127,6 @@ def joint_options(args, options):
         except ValueError:
             raise PneusealError(f"--joint-option {item!r}: {value!r} is not a number") from None
     return per_unit
-# --- end per-joint controller settings ---
 
 
 def settings_from(args):
@@ -196,7 +186,7 @@ def rerun_logger(args):
 def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
-    logger = rerun_logger(args)  # rerun (issue 4): checks --rrd before the run
+    logger = rerun_logger(args)  # checks --rrd before the run
     settings = settings_from(args)
     refs = args.reference
     if refs is not None and len(refs) == 1:
@@ -220,11 +210,11 @@ def cmd_simulate(args):
         save_npz(result, args.out)
         print(f"  saved {args.out}")
     if getattr(args, "rrd", None):
-        print(f"  saved Rerun recording {args.rrd}")  # rerun (issue 4)
+        print(f"  saved Rerun recording {args.rrd}")
     return 0
 
 
-def cmd_reproduce(args):  # issue 3
+def cmd_reproduce(args):
     from .reproduce import main_reproduce
     for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers)):
         print(path)
@@ -237,13 +227,11 @@ def build_parser():
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
-    # --- issue 3: reproduction of the paper's Section 4
     rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
     rep.add_argument("study", choices=["fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.set_defaults(func=cmd_reproduce)
-    # --- end issue 3
     return parser
 
 

@@ -50,9 +50,9 @@ def _build(cls, dt, options):
 
 register("tde", ctl.TDE)
 register("open-loop", ctl.OpenLoop)
-register("tde-learning", ctl.TDELearning)  # issue 3
-register("tde-lpf", ctl.TDELowPass)  # issue 3
-register("eso", ctl.ESO)  # issue 3
+register("tde-learning", ctl.TDELearning)
+register("tde-lpf", ctl.TDELowPass)
+register("eso", ctl.ESO)
 
 
 def make_controller(name, dt, options=None):
