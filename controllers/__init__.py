@@ -7,9 +7,9 @@ Every controller is a plain object with ``dt`` [s] (> 0: discrete time), ``reset
 from .base import Controller, Measurement, poly_gains, repeated_pole_gains
 from .open_loop import OpenLoop
 from .tde import TDE
-from .eso import ESO  # noqa: E402
-from .tde_learning import TDELearning  # noqa: E402
-from .tde_lpf import TDELowPass  # noqa: E402
+from .eso import ESO
+from .tde_learning import TDELearning
+from .tde_lpf import TDELowPass
 
 __all__ = ["Controller", "Measurement", "poly_gains", "repeated_pole_gains", "OpenLoop", "TDE",
            "TDELearning", "TDELowPass", "ESO"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import controllers
-from controllers.base import Controller, repeated_pole_gains
+from controllers.base import Controller, poly_gains, repeated_pole_gains
 from pneuseal_mj import runner
 from pneuseal_mj.errors import DivergenceError, ParameterError
 from pneuseal_mj.plants import NumpyPlant
@@ -92,6 +92,13 @@ def test_references_have_consistent_derivatives():
 
 def test_pole_placement_gains():
     assert repeated_pole_gains(1 / 15, 4) == pytest.approx((60, 1350, 13500, 50625))
+    # any pole polynomial, highest power first: (1 + s/15)^4 expanded, not monic
+    tau = 1 / 15
+    assert poly_gains([tau**4, 4 * tau**3, 6 * tau**2, 4 * tau, 1]) == pytest.approx(
+        repeated_pole_gains(tau, 4), rel=1e-12)
+    assert poly_gains([1, 3, 2]) == (3, 2)  # poles at -1, -2
+    with pytest.raises(ValueError):
+        repeated_pole_gains(1e-90, 5)  # gains overflow: a named error, not inf
     g = repeated_pole_gains(0.05, 5)
     roots = np.roots([1, *g])
     assert np.allclose(roots, -20.0, rtol=1e-2)  # five-fold root: numerically spread ~ eps^(1/5)
