@@ -79,7 +79,10 @@ def repeated_pole_gains(tau, order):
     binom(n, i) / tau^i. For tau = 1/15, order 4: (60, 1350, 13500, 50625).
     """
     require("pole time constant", tau)
-    gains = tuple(math.comb(order, i) / tau**i for i in range(1, order + 1))
+    try:
+        gains = tuple(math.comb(order, i) * (1.0 / tau) ** i for i in range(1, order + 1))
+    except OverflowError:
+        gains = (math.inf,)
     if not all(math.isfinite(g) for g in gains):
         raise ValueError(f"pole time constant {tau} s is too small: gains overflow")
     return gains
