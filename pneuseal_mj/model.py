@@ -74,8 +74,7 @@ def find_units(m):
             adr, size = int(m.numeric_adr[i]), int(m.numeric_size[i])
             numerics[name] = m.numeric_data[adr:adr + size].copy()
     units = []
-    for i in range(m.ntext):
-        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TEXT, i)
+    for name, i in texts.items():
         if not name or not name.startswith(PREFIX) or ":" in name[len(PREFIX):]:
             continue
         unit_name = name[len(PREFIX):]

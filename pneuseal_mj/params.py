@@ -134,7 +134,6 @@ class UnitParams:
         return self
 
 
-
 def parse_joint_text(text, where):
     """Parse ``"slide=NAME hinge=NAME"`` into (slide, hinge)."""
     pairs = dict(tok.split("=", 1) for tok in text.split() if "=" in tok)

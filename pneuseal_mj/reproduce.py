@@ -269,11 +269,15 @@ def _fig5(results, path):
     plt.close(fig)
 
 
+# Fig. 1: air mass [kg], R [J/(kg K)], T [K], cylinder length l [m] (0.001 m^3 at A = 0.0025 m^2)
+FIG1_AIR = (0.0012, 287.0, 293.0, 0.4)
+
+
 def fig1b(outdir):
     """Eq. (5): stiffness of 0.001 m^3 of air (A = 0.0025 m^2, l = 0.4 m, 0.0012 kg, 293 K)."""
     plt = _plt()
     x = np.linspace(-0.3, 0.4, 400)
-    k = gas.cylinder_stiffness(x, 0.0012, 287.0, 293.0, 0.4)
+    k = gas.cylinder_stiffness(x, *FIG1_AIR)
     fig, ax = plt.subplots(figsize=(5.5, 3.5))
     ax.plot(x, k / 1e3, color="tab:blue")
     ax.set_xlabel("piston position x [m]")
@@ -284,7 +288,7 @@ def fig1b(outdir):
     path = os.path.join(outdir, "fig1b.png")
     fig.savefig(path, dpi=72)
     plt.close(fig)
-    rows = [{"x_m": xi, "stiffness_n_per_m": float(gas.cylinder_stiffness(xi, 0.0012, 287.0, 293.0, 0.4))}
+    rows = [{"x_m": xi, "stiffness_n_per_m": float(gas.cylinder_stiffness(xi, *FIG1_AIR))}
             for xi in (-0.3, -0.2, -0.1, 0.0, 0.2, 0.4)]
     write_tables(rows, os.path.join(outdir, "fig1b_points"))
     return [path]

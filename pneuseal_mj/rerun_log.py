@@ -37,7 +37,7 @@ import rerun.blueprint as rrb
 
 from .errors import ParameterError
 from .model import PneumaticModel
-from .results import _jsonable, check_writable
+from .results import check_writable, jsonable
 
 TIMELINE = "sim"
 DEFAULT_PORT = 9876
@@ -201,9 +201,9 @@ class RerunLogger:
         self._last_send = _now()
 
     def chunk(self, result, start, stop):
-        # Rows [0, stop) are final. Each send_columns costs ~0.1 ms whatever its length, so
-        # rows are held back until flush_interval_s of wall time has passed: a live viewer
-        # still updates several times a second, and a 1 kHz run pays a few sends per second.
+        # Rows [0, stop) are final. Each send_columns costs ~0.1-0.2 ms whatever its length,
+        # so rows are held back until flush_interval_s of wall time has passed: a live viewer
+        # still updates during the run, and a 1 kHz run pays a couple of sends per second.
         if _now() - self._last_send >= self.flush_interval_s:
             self._send(result, stop)
 
@@ -229,7 +229,7 @@ class RerunLogger:
         if result.xpos is not None:
             for b, path in self._body_paths:
                 send(path, index, rr.Transform3D.columns(
-                    translation=result.xpos[sl, b], quaternion=result.xquat[sl, b][:, [1, 2, 3, 0]]))
+                    translation=result.xpos[sl, b], quaternion=_xyzw(result.xquat[sl, b])))
         for i, path, archetype in self._piston_geoms:
             colors = pressure_colors(result.series["p1"][sl, i], result.series["p2"][sl, i],
                                      self._ambient_pa[i])
@@ -318,7 +318,7 @@ class RerunLogger:
 
     def _log_static(self, pmodel, result):
         rec, m = self.rec, pmodel.model
-        settings = _jsonable(result.settings)
+        settings = jsonable(result.settings)
         controllers = ", ".join(c.get("type", "?") for c in settings.get("controllers", []))
         rec.send_recording_name(f"{pmodel.name}: {controllers}, {settings.get('duration_s')} s")
         rec.send_property("run", rr.AnyValues(

@@ -38,11 +38,12 @@ def check_writable(path):
         path.unlink()
 
 
-def _jsonable(obj):
+def jsonable(obj):
+    """``obj`` with numpy scalars/arrays and other values turned into JSON types."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, (np.floating, np.integer)):
         return obj.item()
     if isinstance(obj, np.ndarray):
@@ -64,9 +65,9 @@ def save_npz(result, path):
             if single:
                 arrays.setdefault(name, arr)
     arrays["unit_names"] = np.array(result.unit_names)
-    arrays["settings_json"] = np.array(json.dumps(_jsonable(result.settings)))
+    arrays["settings_json"] = np.array(json.dumps(jsonable(result.settings)))
     arrays["status"] = np.array(result.status)
-    arrays["metrics_json"] = np.array(json.dumps(_jsonable(result.metrics())))
+    arrays["metrics_json"] = np.array(json.dumps(jsonable(result.metrics())))
     try:
         with open(path, "wb") as fh:
             np.savez(fh, **arrays)
