@@ -10,6 +10,7 @@ import sys
 
 from . import runner
 from .errors import PneusealError, SimulationError
+from .model import PneumaticModel
 from .results import check_writable, save_npz
 from .sensors import VELOCITY_ESTIMATES
 from .simulation import Settings
@@ -102,16 +103,15 @@ def controller_options(args):
     return opts
 
 
-def joint_options(args, options):
+def joint_options(args, options, names):
     """``options`` for every unit, updated per unit by ``--joint-option UNIT:KEY=VALUE``.
 
     KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE a
-    number. Returns ``options`` itself when no --joint-option is given, else one dict per unit.
+    number; ``names`` the model's unit names. Returns ``options`` itself when no --joint-option
+    is given, else one dict per unit.
     """
     if not args.joint_option:
         return options
-    from .model import PneumaticModel
-    names = PneumaticModel.load(args.model).unit_names
     per_unit = [dict(options) for _ in names]
     aliases = {attr.replace("_", "-"): key for attr, key in CONTROLLER_OPTIONS.items()}
     for item in args.joint_option:
@@ -171,7 +171,7 @@ def print_summary(result, out=None):
           f"(real-time factor {rtf:.1f})", file=out)
 
 
-def rerun_logger(args):
+def rerun_logger(args, pmodel=None):
     """A ``RerunLogger`` for --rrd / --rerun, or None (headless: nothing is logged).
 
     rerun is imported only when asked for, so plain runs do not pay its import time.
@@ -180,20 +180,22 @@ def rerun_logger(args):
         return None
     from .rerun_log import RerunLogger, parse_rerun_option
 
-    return RerunLogger(rrd=args.rrd, **parse_rerun_option(args.rerun))
+    return RerunLogger(rrd=args.rrd, model=pmodel, **parse_rerun_option(args.rerun))
 
 
 def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
-    logger = rerun_logger(args)  # checks --rrd before the run
+    pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
+    logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     settings = settings_from(args)
     refs = args.reference
     if refs is not None and len(refs) == 1:
         refs = refs[0]
     try:
-        result = runner.run(model=args.model, controller=args.controller,
-                            controller_options=joint_options(args, controller_options(args)), references=refs,
+        result = runner.run(model=pmodel, controller=args.controller,
+                            controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
+                            references=refs,
                             settings=settings, progress=Progress(not args.quiet), logger=logger)
     except SimulationError as exc:
         partial = exc.result

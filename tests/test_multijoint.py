@@ -197,16 +197,17 @@ def test_cli_per_joint_references_and_options(tmp_path, capsys):
     ("elbow:beta_bar=big", "'big' is not a number"),
 ])
 def test_joint_option_errors(item, match):
-    args = argparse.Namespace(joint_option=[item], model=str(ARM_XML))
+    args = argparse.Namespace(joint_option=[item])
     with pytest.raises(PneusealError, match=match):
-        cli.joint_options(args, {})
+        cli.joint_options(args, {}, ["shoulder", "elbow"])
 
 
 def test_joint_options_override_the_all_unit_options():
-    args = argparse.Namespace(joint_option=["elbow:tau-c=0.05"], model=str(ARM_XML))
-    assert cli.joint_options(args, {"tau_c": 0.1}) == [{"tau_c": 0.1}, {"tau_c": 0.05}]
+    names = ["shoulder", "elbow"]
+    args = argparse.Namespace(joint_option=["elbow:tau-c=0.05"])
+    assert cli.joint_options(args, {"tau_c": 0.1}, names) == [{"tau_c": 0.1}, {"tau_c": 0.05}]
     args.joint_option = None
-    assert cli.joint_options(args, {"tau_c": 0.1}) == {"tau_c": 0.1}
+    assert cli.joint_options(args, {"tau_c": 0.1}, names) == {"tau_c": 0.1}
 
 
 def test_model_recommended_controller_settings_apply_unless_overridden():
