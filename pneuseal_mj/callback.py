@@ -244,6 +244,11 @@ class PneumaticForces:
                 mujoco.set_mjcb_passive(None)
         return False
 
+    def forgive_stray_calls(self):
+        """Forget the calls for unregistered models made so far, e.g. by loading another model
+        (compiling runs MuJoCo's passive stage) between two steps of a long-lived holder."""
+        self._stray_at_enter = int(_COUNTERS[0])
+
     def check(self, data):
         """Raise if a chamber collapsed or the callback served a model it does not know."""
         if self.status[0] != 0.0:

@@ -1,0 +1,284 @@
+"""The Gymnasium environments: API conformance, equality with `pneuseal simulate`, bad input."""
+
+import math
+import warnings
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from pneuseal_mj import envs, perturb
+from pneuseal_mj.cli import main
+from pneuseal_mj.errors import ModelError, ParameterError
+from pneuseal_mj.model import PneumaticModel, bundled_models, model_path
+from pneuseal_mj.results import load_npz
+
+SEA_ID = "pneuseal/PneumaticSEA-v0"
+
+
+def rollout(env, policy, seed):
+    """Run one episode; returns (times, errors (n, units), thetas, forces, last info)."""
+    obs, info = env.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset()
+    t, err, theta, force = [], [], [], []
+    while True:
+        t.append(info["time_s"])
+        err.append(info["error_rad"])
+        theta.append(info["theta_rad"])
+        action = policy(obs, info)
+        obs, reward, terminated, truncated, info = env.step(action)
+        force.append(info["force_n"])
+        if terminated or truncated:
+            return np.array(t), np.array(err), np.array(theta), np.array(force), info
+
+
+def test_one_id_per_bundled_model_is_registered():
+    ids = envs.registered_ids()
+    assert SEA_ID in ids and "pneuseal/Arm2-v0" in ids
+    assert len(ids) == len(bundled_models())
+    assert all(i in gym.registry for i in ids)
+    arm = gym.make("pneuseal/Arm2-v0")
+    assert arm.action_space.shape == (2,) and arm.observation_space.shape == (20,)
+    assert arm.unwrapped.unit_names == ["shoulder", "elbow"]
+
+
+# check_env's recommendations that do not apply: the action is a force in newtons (rescale it
+# with gymnasium.wrappers.RescaleAction if your agent wants [-1, 1]), and differentiated sensor
+# signals have no finite bound. Any other warning of the checker fails the test.
+EXPECTED_CHECKER_ADVICE = ("symmetric and normalized space", "minimum value is -infinity",
+                           "maximum value is infinity")
+
+
+def checked(env):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    unexpected = [str(w.message) for w in caught
+                  if not any(a in str(w.message) for a in EXPECTED_CHECKER_ADVICE)]
+    assert not unexpected
+
+
+@pytest.mark.parametrize("env_id", sorted(envs.registered_ids()))
+def test_check_env_passes_for_every_registered_id(env_id):
+    env = gym.make(env_id, duration_s=0.05, noise=True)
+    checked(env)
+    env.close()
+
+
+@pytest.mark.parametrize("extra", [{"extra_observations": True},
+                                   {"perturb": {"sea.air_mass_front_kg": {"relative": 0.1}}}])
+def test_check_env_passes_with_the_options(extra):
+    checked(gym.make(SEA_ID, duration_s=0.05, noise=True, **extra))
+
+
+@pytest.mark.parametrize("model,noise", [(None, True), ("arm2/arm2.xml", True), (None, False)])
+def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, noise):
+    path = model_path(model) if model else model_path()
+    argv = ["simulate", "--duration", "2.5", "--seed", "7", "--model", str(path),
+            "--out", str(tmp_path / "r.npz"), "--quiet"] + (["--noise"] if noise else [])
+    assert main(argv) == 0, capsys.readouterr().err
+    z = load_npz(tmp_path / "r.npz")
+    env = envs.PneumaticSEAEnv(model=path, duration_s=2.5, noise=noise)
+    t, err, theta, force, info = rollout(env, envs.ControllerPolicy(env), seed=7)
+    assert info["status"] == "completed"
+    n_units = len(env.unit_names)
+    ref_theta = z["theta"].reshape(len(z["t"]), n_units)
+    assert np.array_equal(t, z["t"])
+    # the same arithmetic in the same order: equal, not merely close
+    assert np.abs(theta - ref_theta).max() <= 1e-12
+    assert np.abs(force - z["force"].reshape(theta.shape)).max() <= 1e-9
+    keep = t >= 2.0
+    for i, m in enumerate(z["metrics"]):
+        rms = math.sqrt(np.mean(err[keep, i] ** 2))
+        assert abs(rms - m["rms_error_rad"]) <= 1e-9, (m["unit"], rms, m["rms_error_rad"])
+
+
+def test_reward_is_minus_weighted_squared_error_and_force():
+    env = envs.PneumaticSEAEnv(duration_s=0.02, error_weight=3.0, force_weight=2e-3)
+    obs, info = env.reset(seed=0)
+    for a in (10.0, -40.0, 25.0):
+        obs, reward, _, _, info = env.step([a])
+        e = info["theta_ref_rad"] - info["theta_rad"]
+        assert e == pytest.approx(info["error_rad"])
+        assert reward == pytest.approx(-3.0 * float(e @ e) - 2e-3 * a * a, rel=1e-12)
+        assert obs[5] == info["theta_ref_rad"][0]
+
+
+def test_observation_layout_is_the_sensor_and_the_reference():
+    env = envs.PneumaticSEAEnv(duration_s=0.01, noise=False, reference="cosine:0.3:2.0")
+    obs, info = env.reset(seed=0)
+    obs, *_ , info = env.step([50.0])
+    obs, *_, info = env.step([50.0])
+    L = 1e-3
+    assert obs[0] == info["theta_rad"][0]                        # measured = true without noise
+    assert obs[2] == info["theta_ddot_rad_s2"][0]
+    assert obs[5:10] == pytest.approx(env.references[0].derivatives(2 * L), rel=1e-15)
+    assert len(envs.OBSERVATION_FIELDS) == envs.OBS_PER_UNIT
+
+
+def test_truncation_at_the_episode_duration():
+    env = envs.PneumaticSEAEnv(duration_s=0.01)
+    env.reset(seed=1)
+    for k in range(10):
+        _, _, terminated, truncated, info = env.step([0.0])
+        assert not terminated and truncated == (k == 9)
+    assert info["status"] == "completed" and info["time_s"] == pytest.approx(0.01)
+    with pytest.raises(ParameterError, match="reset"):
+        env.step([0.0])
+
+
+def test_chamber_collapse_terminates_with_its_status():
+    env = envs.PneumaticSEAEnv(duration_s=5.0, termination_penalty=77.0, max_force_n=5000.0)
+    obs, info = env.reset(seed=0)
+    for _ in range(5000):
+        previous = obs
+        obs, reward, terminated, truncated, info = env.step([5000.0])
+        if terminated:
+            break
+    assert terminated and not truncated
+    assert "collapsed" in info["status"]
+    assert np.array_equal(obs, previous) and np.isfinite(obs).all()  # the last valid sample
+    assert reward == pytest.approx(-1e-6 * 5000.0**2 - 77.0)
+    with pytest.raises(ParameterError):
+        env.step([0.0])
+    assert not env._plant.forces.active  # the callback slot was given back
+
+
+def test_angle_limit_terminates_as_a_divergence():
+    env = envs.PneumaticSEAEnv(duration_s=2.0, max_abs_angle_rad=0.05)
+    t, err, theta, force, info = rollout(env, envs.ControllerPolicy(env), seed=0)
+    assert "diverged" in info["status"] and np.abs(theta).max() <= 0.05
+    assert t[-1] < 2.0
+
+
+def test_nan_action_is_refused_before_anything_is_integrated():
+    env = envs.PneumaticSEAEnv(duration_s=0.1)
+    ref = envs.PneumaticSEAEnv(duration_s=0.1)
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    for bad in ([np.nan], [np.inf], [-np.inf]):
+        with pytest.raises(ParameterError, match="finite"):
+            env.step(bad)
+    with pytest.raises(ParameterError, match="one force"):
+        env.step([1.0, 2.0])
+    a, b = env.step([30.0]), ref.step([30.0])
+    assert np.array_equal(a[0], b[0]) and a[4]["time_s"] == b[4]["time_s"] == pytest.approx(1e-3)
+
+
+def test_out_of_bounds_action_is_clipped():
+    env = envs.PneumaticSEAEnv(duration_s=0.1, max_force_n=100.0)
+    ref = envs.PneumaticSEAEnv(duration_s=0.1, max_force_n=100.0)
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    for a in (250.0, -1e9):
+        got, want = env.step([a]), ref.step([math.copysign(100.0, a)])
+        assert got[4]["action_clipped"] and not want[4]["action_clipped"]
+        assert got[4]["force_n"][0] == math.copysign(100.0, a)
+        assert np.array_equal(got[0], want[0]) and got[1] == want[1]
+    assert env.action_space.high[0] == 100.0
+
+
+def test_reset_seed_determines_the_noise():
+    env = envs.PneumaticSEAEnv(duration_s=0.05, noise=True)
+    policy = lambda obs, info: np.array([20.0])  # noqa: E731
+    run = lambda seed: rollout(env, policy, seed)  # noqa: E731
+    first, again, other = run(5), run(5), run(6)
+    obs5 = env.reset(seed=5)[0]
+    assert np.array_equal(first[1], again[1])
+    assert not np.array_equal(env.reset(seed=6)[0], obs5)
+    env.reset(seed=11)
+    _, info = env.reset()  # unseeded: drawn from the seeded generator, reported in info
+    replay = rollout(env, policy, info["seed"])
+    env.reset(seed=11)
+    assert rollout(env, policy, None)[1].tolist() == replay[1].tolist()
+
+
+def test_loading_another_model_between_steps_does_not_break_the_episode(sea):
+    env = envs.PneumaticSEAEnv(duration_s=0.05)
+    ref = envs.PneumaticSEAEnv(duration_s=0.05)
+    env.reset(seed=0)
+    ref.reset(seed=0)
+    for k in range(20):
+        if k % 5 == 0:
+            PneumaticModel.load()  # compiling runs MuJoCo's passive stage for the new model
+        a, b = env.step([40.0]), ref.step([40.0])
+        assert np.array_equal(a[0], b[0])
+    env.close()
+    env.close()
+    ref.close()
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_perturbation_draws_table1_values_at_reset():
+    spec = {"sea.air_mass_front_kg": {"relative": 0.2, "distribution": "uniform"},
+            "sea.piston_coulomb_n": {"relative": 0.5, "distribution": "normal"}}
+    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb=spec, friction=True)
+    _, info = env.reset(seed=4)
+    drawn = info["parameters"]
+    assert list(drawn) == list(spec)
+    assert abs(drawn["sea.air_mass_front_kg"] / 3.6123e-4 - 1) <= 0.2
+    # the same draw as perturb.draw with the env's documented stream
+    rng = np.random.default_rng(np.random.SeedSequence(4).spawn(3)[2])
+    assert drawn == perturb.draw(perturb.parse_spec(spec), {"sea.air_mass_front_kg": 3.6123e-4,
+                                                            "sea.piston_coulomb_n": 2.0}, rng)
+    # the plant uses it: P1 at rest is the drawn m1 R T / V10
+    assert info["pressure_front_pa"][0] == pytest.approx(drawn["sea.air_mass_front_kg"] * 287 * 293 / 3e-4)
+    assert env.reset(seed=4)[1]["parameters"] == drawn
+    assert env.reset(seed=5)[1]["parameters"] != drawn
+    assert env.pmodel.units[0].params.air_mass_front_kg == 3.6123e-4  # the nominal model is untouched
+
+
+def test_extra_observations_are_the_true_pressures_and_piston_state():
+    env = envs.PneumaticSEAEnv(model=model_path("arm2/arm2.xml"), duration_s=0.01, extra_observations=True)
+    obs, info = env.reset(seed=0)
+    obs, *_, info = env.step([30.0, -30.0])
+    assert env.observation_space.contains(obs)
+    assert obs["pressure_pa"][0::2] == pytest.approx(info["pressure_front_pa"])
+    assert obs["pressure_pa"][1::2] == pytest.approx(info["pressure_back_pa"])
+    assert np.array_equal(obs["piston"][0::2], info["x_m"]) and np.array_equal(obs["piston"][1::2], info["x_dot_m_s"])
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"control_period_s": 0.0}, "control period"),
+    ({"control_period_s": 1.5e-4}, "whole number"),
+    ({"duration_s": -1.0}, "duration"),
+    ({"max_force_n": 0.0}, "max_force_n"),
+    ({"max_force_n": float("nan")}, "max_force_n"),
+    ({"error_weight": -1.0}, "error_weight"),
+    ({"force_weight": "x"}, "force_weight"),
+    ({"termination_penalty": float("inf")}, "termination_penalty"),
+    ({"noise": "yes"}, "noise"),
+    ({"friction": "sticky"}, "friction"),
+    ({"velocity_estimate": "forward"}, "velocity estimate"),
+    ({"reference": "sine:1"}, "trajectory"),
+    ({"reference": ["constant:0", "constant:1"]}, "reference"),
+    ({"initial_theta": [0.1, 0.2]}, "initial_theta"),
+    ({"max_abs_angle_rad": 0.0}, "max_abs_angle_rad"),
+    ({"perturb": {"sea.nope": {"relative": 0.1}}}, "nope"),
+    ({"perturb": {"knee.air_mass_front_kg": {"relative": 0.1}}}, "knee"),
+    ({"perturb": {"air_mass_front_kg": {"relative": 0.1}}}, "UNIT.FIELD"),
+    ({"perturb": {"sea.air_mass_front_kg": {"relative": -0.1}}}, "relative"),
+    ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "distribution": "cauchy"}}}, "distribution"),
+    ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "sigma": 1}}}, "sigma"),
+    ({"perturb": {"samples": 10}}, "UNIT.FIELD"),
+    ({"render_mode": "human"}, "render"),
+])
+def test_bad_constructor_arguments_are_one_line_errors(kwargs, match):
+    with pytest.raises(ParameterError, match=match) as exc:
+        envs.PneumaticSEAEnv(**kwargs)
+    assert "\n" not in str(exc.value)
+
+
+def test_bad_model_is_a_model_error(tmp_path):
+    with pytest.raises(ModelError, match="not found"):
+        envs.PneumaticSEAEnv(model=tmp_path / "missing.xml")
+
+
+def test_unphysical_draw_is_a_model_error():
+    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb={"sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}})
+    with pytest.raises(ModelError, match="volume_front_m3"):
+        for seed in range(50):  # a normal with sigma = 50 x nominal goes negative about half the time
+            env.reset(seed=seed)
