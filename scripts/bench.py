@@ -1,7 +1,9 @@
 """Speed of the default closed-loop simulation relative to bare MuJoCo stepping, in one run.
 
-Also runs the Rerun logging overhead (``bench_rerun.py``: ``rerun_overhead_ratio``) and the
-scaling with the number of units (``bench_units.py``) unless ``--core-only`` is given.
+Also runs the Rerun logging overhead (``bench_rerun.py``: ``rerun_overhead_ratio``), the
+scaling with the number of units (``bench_units.py``) and the Gymnasium environment's speed
+(``bench_envs.py``: ``env_steps_per_s``, ``env_step_to_simulate_sample_ratio``) unless
+``--core-only`` is given.
 
 Prints us/step for bare ``mujoco.mj_step`` on the bundled model (no callback, same number of
 steps, stepped in the same blocks of ten) and for the full closed-loop ``simulate`` of the
@@ -39,7 +41,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--core-only", action="store_true", help="skip the Rerun and N-unit benchmarks")
+    ap.add_argument("--core-only", action="store_true", help="skip the Rerun, N-unit and environment benchmarks")
     args = ap.parse_args(argv)
     pm = PneumaticModel.load()
     compiled_callback()
@@ -57,12 +59,15 @@ def main(argv=None):
     print(f"closed_loop_real_time_factor {args.duration / c:.2f}")
     print(f"overhead_ratio {c / b:.3f}")
     if not args.core_only:
+        import bench_envs
         import bench_rerun
         import bench_units
         print()
         bench_rerun.measure_rerun_overhead()
         print()
         bench_units.main([])
+        print()
+        bench_envs.main([])
 
 
 if __name__ == "__main__":
