@@ -1,7 +1,9 @@
 """The Gymnasium environments: API conformance, equality with `pneuseal simulate`, bad input."""
 
 import math
+import re
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import mujoco
@@ -282,3 +284,37 @@ def test_unphysical_draw_is_a_model_error():
     with pytest.raises(ModelError, match="volume_front_m3"):
         for seed in range(50):  # a normal with sigma = 50 x nominal goes negative about half the time
             env.reset(seed=seed)
+
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "ENVS.md"
+
+
+def test_the_docs_examples_run_and_print_what_they_say(capsys):
+    blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
+    runnable = [b for b in blocks if "make_vec" not in b]  # the RL sketch names no real library
+    assert len(runnable) == 3
+    namespace = {}
+    for block in runnable:
+        exec(compile(block, str(DOC), "exec"), namespace)
+    out = capsys.readouterr().out
+    expected = [line[2:].split("...")[0].rstrip(", ") for b in runnable for line in b.splitlines()
+                if line.startswith("# ")]
+    assert len(expected) == 3 and all(e in out for e in expected), (expected, out)
+    # ... and the TDE number is the one `pneuseal simulate` prints for the same settings
+    assert main(["simulate", "--duration", "4", "--noise", "--seed", "0"]) == 0
+    assert "RMS error 6.404e-04 rad" in capsys.readouterr().out
+    assert "RMS error after 2 s: 6.403990e-04 rad" in out
+
+
+def test_gymnasium_sync_vectorisation_autoresets_in_the_next_step():
+    vec = gym.make_vec(SEA_ID, num_envs=3, vectorization_mode="sync", duration_s=0.005, noise=True)
+    single = envs.PneumaticSEAEnv(duration_s=0.005, noise=True)
+    obs, info = vec.reset(seed=10)
+    assert np.array_equal(obs[1], single.reset(seed=11)[0])  # int seed s: env i gets s + i
+    for k in range(5):
+        obs, reward, terminated, truncated, info = vec.step(np.full((3, 1), 25.0))
+        assert np.array_equal(obs[1], single.step([25.0])[0])
+    assert truncated.all() and not terminated.any() and (info["status"] == "completed").all()
+    obs, reward, terminated, truncated, info = vec.step(np.full((3, 1), 25.0))  # the reset step
+    assert (info["time_s"] == 0.0).all() and (reward == 0.0).all()
+    vec.close()
