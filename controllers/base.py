@@ -1,9 +1,12 @@
 """The controller interface and pole-placement helpers."""
 
 import abc
+import copy
 import inspect
 import math
 from typing import NamedTuple
+
+import numpy as np
 
 
 class Measurement(NamedTuple):
@@ -32,6 +35,18 @@ class Controller(abc.ABC):
     dt: float
     signals: tuple = ()
     signal_units: dict = {}   # signal name -> SI unit, for labels (e.g. {"H_hat": "rad/s^4"})
+    batch_shape: tuple = ()   # () for one joint; (nsim,) for a stack (see ``stack``)
+
+    @classmethod
+    def stack(cls, controllers):
+        """One controller over a leading simulation axis, from same-class instances.
+
+        The same ``update`` serves both: its arithmetic works on floats and on (nsim,) arrays,
+        so ``Measurement`` fields and references of shape (nsim,) give (nsim,) commands.
+        """
+        if any(type(c) is not cls for c in controllers):
+            raise ValueError(f"stack needs {cls.__name__} instances only")
+        return stack(controllers)
 
     @abc.abstractmethod
     def reset(self):
@@ -86,3 +101,38 @@ def repeated_pole_gains(tau, order):
     if not all(math.isfinite(g) for g in gains):
         raise ValueError(f"pole time constant {tau} s is too small: gains overflow")
     return gains
+
+
+def stack(objects):
+    """A copy of ``objects[0]`` whose settings are arrays over a leading axis, one row each.
+
+    Every attribute the constructors computed (gains, matrices) is stacked: equal values stay
+    as they are (scalars broadcast), numbers become (n,) arrays, tuples of numbers tuples of
+    (n,) arrays, arrays (n, ...) arrays. The stack is then reset, so its running state starts
+    from the single object's initial values and takes the batch shape on the first update.
+    """
+    if not objects:
+        raise ValueError("nothing to stack")
+    first = objects[0]
+    if any(o.dt != first.dt for o in objects):
+        raise ValueError("stacked controllers and sensors need one sampling period")
+    out = copy.copy(first)
+    for name, value in vars(first).items():
+        values = [vars(o)[name] for o in objects]
+        if all(_same(v, value) for v in values[1:]):
+            continue
+        if isinstance(value, tuple):
+            out.__dict__[name] = tuple(np.array(col, dtype=float) for col in zip(*values))
+        elif isinstance(value, (int, float, np.ndarray, np.floating)) and not isinstance(value, bool):
+            out.__dict__[name] = np.stack([np.asarray(v, dtype=float) for v in values])
+        else:
+            out.__dict__[name] = list(values)   # settings that never enter the arithmetic
+    out.batch_shape = (len(objects),)
+    out.reset()
+    return out
+
+
+def _same(a, b):
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(a, b)
+    return type(a) is type(b) and a == b

@@ -123,19 +123,22 @@ class ESO(Controller):
         b = np.zeros(5)
         b[3] = self.b0
         Phi, Gu, G0, G1 = zoh_discretise(F, b, g, dt)
-        # one (5, 8) matrix acting on (zh(k-1), u(k-1), y(k-1), y(k)): a single dot per sample
+        # one (5, 8) matrix acting on (zh(k-1), u(k-1), y(k-1), y(k)): a single product per sample
         self._M = np.hstack((Phi, Gu, G0, G1))
-        self._w = np.zeros(8)
-        self._z = np.zeros(5)
         self.reset()
 
     def observer_matrices(self):
-        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer (see ``zoh_discretise``)."""
+        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer (see ``zoh_discretise``).
+
+        Stacked over simulations (``stack``): shapes (nsim, 5, 5) and (nsim, 5).
+        """
         M = self._M
-        return M[:, :5].copy(), M[:, 5].copy(), M[:, 6].copy(), M[:, 7].copy()
+        return M[..., :5].copy(), M[..., 5].copy(), M[..., 6].copy(), M[..., 7].copy()
 
     def reset(self):
-        self._z[:] = 0.0
+        # fresh arrays: a stack (a shallow copy) must not share its state with the original
+        self._z = np.zeros(self.batch_shape + (5,))
+        self._w = np.zeros(self.batch_shape + (8,))
         self._started = False
         self._y_prev = 0.0
         self.previous_command = 0.0
@@ -145,20 +148,20 @@ class ESO(Controller):
         z = self._z
         if not self._started:
             # at rest at t = 0: position known, derivatives and lumped term taken as zero
-            z[0] = y
+            z[..., 0] = y
             self._started = True
         else:
             w = self._w
-            w[:5] = z
-            w[5] = self.previous_command
-            w[6] = self._y_prev
-            w[7] = y
-            np.dot(self._M, w, out=z)
+            w[..., :5] = z
+            w[..., 5] = self.previous_command
+            w[..., 6] = self._y_prev
+            w[..., 7] = y
+            np.matmul(self._M, w[..., None], out=z[..., None])
         self._y_prev = y
         return z
 
     def update(self, t, y, ref):
-        z1, z2, z3, z4, z5 = self.observe(y.position)
+        z1, z2, z3, z4, z5 = np.moveaxis(self.observe(y.position), -1, 0)
         k1, k2, k3, k4 = self.gains
         u = (ref[4] - z5 + k1 * (ref[3] - z4) + k2 * (ref[2] - z3) + k3 * (ref[1] - z2)
              + k4 * (ref[0] - z1)) / self.b0
@@ -166,7 +169,27 @@ class ESO(Controller):
         return u
 
     def signal_values(self):
-        return tuple(self._z)
+        return tuple(np.moveaxis(self._z, -1, 0))
+
+    def state_space(self):
+        """(Ac, Bc, Cc, Dc) with zero reference: x_c(k+1) = Ac x_c + Bc m, u = Cc x_c + Dc m.
+
+        m = (position, velocity, acceleration, jerk, snap); state (zh(k-1), y(k-1), u(k-1)).
+        """
+        Phi, Gu, G0, G1 = self.observer_matrices()
+        k = np.array(self.gains)
+        # u(k) = -(zh5 + k1 zh4 + k2 zh3 + k3 zh2 + k4 zh1) / b0 = K zh(k)
+        K = -np.array([k[3], k[2], k[1], k[0], 1.0]) / self.b0
+        Ac = np.zeros((7, 7))
+        Bc = np.zeros((7, 5))
+        Ac[:5, :5] = Phi
+        Ac[:5, 5] = G0
+        Ac[:5, 6] = Gu
+        Bc[:5, 0] = G1
+        Bc[5, 0] = 1.0
+        Ac[6] = K @ Ac[:5]
+        Bc[6] = K @ Bc[:5]
+        return Ac, Bc, Ac[6:7].copy(), Bc[6:7].copy()
 
     def settings(self):
         return {"dt": self.dt, "b0": self.b0, "tau_c": self.tau_c, "tau_o": self.tau_o,

@@ -2,6 +2,8 @@
 
 import math
 
+import numpy as np
+
 from .base import Controller, require
 
 
@@ -19,4 +21,8 @@ class OpenLoop(Controller):
         pass
 
     def update(self, t, y, ref):
-        return self.amplitude_n * math.sin(2.0 * math.pi * self.frequency_hz * t)
+        return self.amplitude_n * np.sin(2.0 * math.pi * self.frequency_hz * t)
+
+    def state_space(self):
+        """No state, no feedback: u = 0 with zero reference (the drive is an input)."""
+        return np.zeros((0, 0)), np.zeros((0, 5)), np.zeros((1, 0)), np.zeros((1, 5))

@@ -11,6 +11,8 @@ measured snap at t_k and the command held over [t_{k-1}, t_k) that produced it (
 poles at (1 + tau_c s)^4.
 """
 
+import numpy as np
+
 from .base import Controller, repeated_pole_gains, require
 
 
@@ -49,3 +51,17 @@ class TDE(Controller):
 
     def signal_values(self):
         return (self._H_hat, self._v)
+
+    def feedback_row(self):
+        """v - snap as a row over m = (position, velocity, acceleration, jerk, snap), zero reference."""
+        c1, c2, c3, c4 = self.gains
+        return -np.array([c4, c3, c2, c1, 1.0])
+
+    def state_space(self):
+        """(Ac, Bc, Cc, Dc) with zero reference: x_c(k+1) = Ac x_c + Bc m, u = Cc x_c + Dc m.
+
+        State: the previous command F(k-1).
+        """
+        Ac = np.array([[1.0]])
+        Bc = (self.feedback_row() / self.beta_bar)[None, :]
+        return Ac, Bc, Ac.copy(), Bc.copy()

@@ -27,6 +27,8 @@ Conventions (the text leaves both open; see docs/REPRODUCTION.md):
   (gamma / L) (k1 s^4 + ... + k5) to s (s^4 + c1 s^3 + ... + c4): an integral action on e.
 """
 
+import numpy as np
+
 from .base import repeated_pole_gains, require
 from .tde import TDE
 
@@ -73,3 +75,22 @@ class TDELearning(TDE):
         s = super().settings()
         s["learning_gains"] = list(self.learning_gains)
         return s
+
+    command_filter = 1.0   # a of eq. (34): the share of the new command that reaches the motor
+
+    def state_space(self):
+        """(Ac, Bc, Cc, Dc) with zero reference; state (F(k-1), eps_hat(k-1)).
+
+        With gamma = 0, eps_hat stays 0: its uncoupled (lambda = 1) state is dropped.
+        """
+        k1, k2, k3, k4, k5 = self.learning_gains
+        xi = -np.array([k5, k4, k3, k2, k1])
+        w = self.feedback_row()
+        a, g, bb = self.command_filter, self.gamma, self.beta_bar
+        if g == 0.0:
+            Ac = np.array([[1.0]])
+            Bc = (a * w / bb)[None, :]
+            return Ac, Bc, Ac.copy(), Bc.copy()
+        Ac = np.array([[1.0, a / bb], [0.0, 1.0]])
+        Bc = np.vstack((a * (w + g * xi) / bb, g * xi))
+        return Ac, Bc, Ac[:1].copy(), Bc[:1].copy()

@@ -37,7 +37,7 @@ class TDELowPass(TDELearning):
                  gamma=0.0, tau_l=1.0 / 20.0):
         self.lpf_cutoff_rad_s = require("lpf_cutoff_rad_s", lpf_cutoff_rad_s)
         lam_l = self.lpf_cutoff_rad_s * dt
-        self._a = lam_l / (1.0 + lam_l)
+        self.command_filter = lam_l / (1.0 + lam_l)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l)
         self.equivalent_beta_bar = equivalent_beta_bar(beta_bar, self.lpf_cutoff_rad_s, dt)
 
@@ -49,7 +49,7 @@ class TDELowPass(TDELearning):
         # previous_command holds F_f(k-1): the command applied to the plant, as TDE needs.
         filtered_prev = self.previous_command
         unfiltered = filtered_prev + self.increment(y, ref) / self.beta_bar
-        filtered = self._a * unfiltered + (1.0 - self._a) * filtered_prev
+        filtered = self.command_filter * unfiltered + (1.0 - self.command_filter) * filtered_prev
         self._unfiltered = unfiltered
         self.previous_command = filtered
         return filtered

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 
 from .errors import ModelError, ParameterError
+from .model import reserve_userdata
 from .results import check_writable
 from .params import (GROUPS, PREFIX, UnitParams, controller_text, parse_controller_text,
                      parse_joint_text)
@@ -158,6 +159,7 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     for group in GROUPS:
         values = params.group(group)
         spec.add_numeric(name=f"{PREFIX}{name}:{group}", data=values, size=len(values))
+    reserve_userdata(spec)
     if controller_defaults:
         text = controller_text(controller_defaults)
         parse_controller_text(text, f"{PREFIX}{name}:controller")  # same check as on loading

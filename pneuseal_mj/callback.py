@@ -1,16 +1,40 @@
 """The MuJoCo passive-force callback that applies the gas coupling, friction and disturbances.
 
 MuJoCo has one process-global ``mjcb_passive`` slot. This module is the only place that
-touches it. ``PneumaticForces(pmodel)`` is a context manager: entering registers the model and
-installs the callback if the slot is empty, leaving unregisters and restores the empty slot on
-every exit path. The callback serves only registered models: it looks the ``mjModel`` pointer
-up in a registry, uses that model's own parameter table, and counts any call for an
-unregistered model so the caller fails loudly instead of stepping the wrong physics.
+touches it. ``PneumaticForces(pmodel)`` is a context manager: entering registers the model's
+*layout* and installs the callback if the slot is empty, leaving unregisters and restores the
+empty slot on every exit path.
+
+What the callback reads, and from where:
+
+* **Parameters** (Table 1, friction, disturbances) are read live from the ``mjModel`` it is
+  called with: the unit's ``<custom>`` numerics, ``m->numeric_data``. A per-simulation model copy
+  (``mujoco.batch.Batch.expand('numeric_data')``) therefore runs with its own values, and a
+  write to ``model.numeric_data`` takes effect at the next step. Offsets inside each numeric
+  group are the positions of the field names in ``params.GAS_FIELDS`` etc.
+* **Layout** (qpos/dof addresses of each unit's joints, numeric addresses) is looked up in a
+  registry keyed on ``mjModel.signature``, a hash of the model's structure that MuJoCo's copies
+  (``copy.copy``, ``Batch`` copies) keep and that differs between structurally different models.
+  The model's ``nuserdata`` must match too. Two registered models with one signature but a
+  different unit layout are refused.
+* **Switches and status** live in the last ``NUSERDATA`` entries of ``mjData.userdata``
+  (``USERDATA`` names them): a "prepared" mark, friction mode, disturbance switch, and the first
+  collapsed chamber. ``userdata`` is part of the simulation state, so ``Batch`` keeps one copy
+  per simulation and threads never share it. ``prepare(data)`` writes it; ``mj_resetData``
+  zeroes it, and the callback refuses (counts as stray) a data without the mark rather than
+  guess its switches.
+
+The callback writes only into the ``mjData`` it is given, with one exception on an error path:
+a call for a model it does not know (another signature, or a model without the userdata block)
+or for an unprepared data increments a process-wide counter that ``check()`` reports. Concurrent increments may lose
+counts, but never turn a non-zero count into zero, which is all ``check()`` needs. Calls for a
+model whose signature is still 0 come from the compiler (``mj_setConst`` while another thread
+compiles a model) and are ignored: counting them broke every active run whenever any model
+was loaded meanwhile.
 
 The callback is a numba ``cfunc`` compiled from the same pure functions as ``gas.py``; a
 Python callback costs about 6 us per step under RK4 (four calls per step), the compiled one
-about 0.2 us. It cannot raise, so it records the first collapsed chamber of each model in a
-status array that ``check()`` turns into ``ChamberCollapseError``.
+about 0.2 us. It cannot raise: ``check(data)`` turns the status into ``ChamberCollapseError``.
 """
 
 import ctypes
@@ -21,49 +45,63 @@ import numpy as np
 
 from . import gas
 from .errors import CallbackSlotError, ChamberCollapseError
+from .params import DISTURBANCE_FIELDS, FRICTION_FIELDS, GAS_FIELDS, GROUPS, PREFIX
 
 MAX_MODELS = 64
-# Registry row: [mjModel address, table address, number of units, status address].
-_REGISTRY = np.zeros((MAX_MODELS, 4), dtype=np.int64)
-# [0]: calls for unregistered models (checked by PneumaticForces.check).
+# Registry row: [signature, layout address, number of units, userdata base, nuserdata, in use].
+_REGISTRY = np.zeros((MAX_MODELS, 6), dtype=np.int64)
+# [0]: calls for models the callback does not know (checked by PneumaticForces.check).
 _COUNTERS = np.zeros(1, dtype=np.int64)
 
-# Unit table columns.
-COLUMNS = (
-    "slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof",
-    "A1", "A2", "V10", "V20", "m1RT", "m2RT", "C", "P_atm",
-    "hinge_viscous", "hinge_coulomb", "piston_viscous", "piston_coulomb",
-    "d1_amp", "d1_omega", "d1_phase", "d2_amp", "d2_omega", "d2_phase",
-)
-NCOL = len(COLUMNS)
-# Status: [collapsed (0/1), unit index, chamber (1/2), time s, piston x m, volume m^3].
-NSTATUS = 6
+# Per-unit layout columns (int64).
+LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof", "gas_adr", "friction_adr",
+          "disturbance_adr")
+NLAYOUT = len(LAYOUT)
+
+# The pneumatic block at the end of mjData.userdata (float64 values).
+USERDATA = ("prepared", "friction_mode", "disturbance_off",
+            "collapsed", "collapsed_unit", "collapsed_chamber", "collapsed_time_s",
+            "collapsed_piston_x_m", "collapsed_volume_m3")
+NUSERDATA = len(USERDATA)
+UD = {name: i for i, name in enumerate(USERDATA)}
+# friction_mode values
+FRICTION_MODES = {True: 0.0, False: 1.0, "viscous": 2.0}
+
+_G = {name: i for i, name in enumerate(GAS_FIELDS)}
+_F = {name: i for i, name in enumerate(FRICTION_FIELDS)}
+_D = {name: i for i, name in enumerate(DISTURBANCE_FIELDS)}
 
 _lock = threading.Lock()
 _compiled = None   # the numba cfunc, compiled on first use
-_active = {}       # model address -> PneumaticForces
+_active = {}       # id(mjModel) -> PneumaticForces, to refuse the same model twice
+_rows = {}         # signature -> [registry row, reference count, layout array]
 
 
-def unit_table(units, friction=True, disturbance=True):
-    """The float64 table the callback reads, one row per unit (columns: ``COLUMNS``).
-
-    ``friction``: True, False or "viscous" (no Coulomb term, e.g. for linearisation).
-    """
-    table = np.zeros((len(units), NCOL))
-    for i, u in enumerate(units):
-        p = u.params.with_friction(friction)
-        if not disturbance:
-            p = p.without_disturbance()
-        table[i] = (u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof,
-                    *p.geometry()[:6], p.swept_volume_m3_per_rad, p.ambient_pressure_pa,
-                    p.hinge_viscous_nms_per_rad, p.hinge_coulomb_nm,
-                    p.piston_viscous_ns_per_m, p.piston_coulomb_n,
-                    p.hinge_disturbance_nm, p.hinge_disturbance_omega_rad_s, p.hinge_disturbance_phase_rad,
-                    p.piston_disturbance_n, p.piston_disturbance_omega_rad_s, p.piston_disturbance_phase_rad)
-    return table
+def numeric_address(m, name):
+    """Start of numeric ``name`` in ``m.numeric_data``."""
+    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name)
+    if i < 0:
+        raise CallbackSlotError(f"the model has no numeric {name!r}")
+    return int(m.numeric_adr[i])
 
 
-# --- locating mjData fields from compiled code ------------------------------------------
+def layout_table(pmodel):
+    """The int64 table the callback reads, one row per unit (columns: ``LAYOUT``)."""
+    m = pmodel.model
+    rows = []
+    for u in pmodel.units:
+        adr = [numeric_address(m, f"{PREFIX}{u.name}:{g}") for g in GROUPS]
+        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *adr))
+    return np.array(rows, dtype=np.int64).reshape(len(rows), NLAYOUT)
+
+
+def userdata_block(m):
+    """Slice of ``data.userdata`` holding the pneumatic block of model ``m``."""
+    base = int(m.nuserdata) - NUSERDATA
+    return slice(base, base + NUSERDATA)
+
+
+# --- locating struct fields from compiled code ---------------------------------------------
 
 def _word_where(struct_address, predicate, limit_words=1 << 20):
     """Index of the first 8-byte word of a struct for which ``predicate(words)`` is true."""
@@ -73,25 +111,32 @@ def _word_where(struct_address, predicate, limit_words=1 << 20):
         hits = np.flatnonzero(predicate(words))
         if hits.size:
             return start + int(hits[0])
-    raise CallbackSlotError("could not locate an mjData field; unsupported mujoco build")
+    raise CallbackSlotError("could not locate an mjModel/mjData field; unsupported mujoco build")
 
 
-def _data_layout():
-    """Word offsets of time, qpos, qvel and qfrc_passive inside mjData, found and cross-checked."""
-    m = mujoco.MjModel.from_xml_string(
-        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
+def _struct_layout():
+    """Word offsets of the fields the callback reads, found in two models and cross-checked.
+
+    mjData: time, qpos, qvel, qfrc_passive, userdata. mjModel: nuserdata, numeric_data, signature.
+    """
+    xml = ("<mujoco><size nuserdata='{}'/><custom><numeric name='n' data='{}'/></custom><worldbody>"
+           "<body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
     offsets = []
-    for sentinel in (8765.4321, 1234.5678):
+    for sentinel, nud in ((8765.4321, 12345), (1234.5678, 23456)):
+        m = mujoco.MjModel.from_xml_string(xml.format(nud, sentinel))
         d = mujoco.MjData(m)
         d.time = sentinel
         bits = np.float64(sentinel).view(np.uint64)
         words = {"time": _word_where(d._address, lambda w: w == bits)}
-        for field in ("qpos", "qvel", "qfrc_passive"):
+        for field in ("qpos", "qvel", "qfrc_passive", "userdata"):
             addr = np.uint64(getattr(d, field).ctypes.data)
             words[field] = _word_where(d._address, lambda w: w == addr)
+        words["m.nuserdata"] = _word_where(m._address, lambda w: w == np.uint64(nud))
+        words["m.numeric_data"] = _word_where(m._address, lambda w: w == np.uint64(m.numeric_data.ctypes.data))
+        words["m.signature"] = _word_where(m._address, lambda w: w == np.uint64(m.signature))
         offsets.append(words)
     if offsets[0] != offsets[1]:
-        raise CallbackSlotError(f"inconsistent mjData layout: {offsets}")
+        raise CallbackSlotError(f"inconsistent mjModel/mjData layout: {offsets}")
     return offsets[0]
 
 
@@ -100,10 +145,22 @@ def _compile():
     from numba import types
     from numba.extending import intrinsic
 
-    layout = _data_layout()
-    W_TIME, W_QPOS, W_QVEL, W_QFRC = (layout[k] for k in ("time", "qpos", "qvel", "qfrc_passive"))
+    w = _struct_layout()
+    W_TIME, W_QPOS, W_QVEL, W_QFRC, W_UD = (w[k] for k in ("time", "qpos", "qvel", "qfrc_passive", "userdata"))
+    W_NUD, W_NUM, W_SIG = (w[k] for k in ("m.nuserdata", "m.numeric_data", "m.signature"))
     REG_ADDR = _REGISTRY.ctypes.data
     CNT_ADDR = _COUNTERS.ctypes.data
+    NCOLS = _REGISTRY.shape[1]
+    # named offsets, frozen into the compiled code as constants
+    A1, A2, V10, V20 = (_G[k] for k in ("area_front_m2", "area_back_m2", "volume_front_m3", "volume_back_m3"))
+    M1, M2, R, T = (_G[k] for k in ("air_mass_front_kg", "air_mass_back_kg", "gas_constant_j_per_kg_k",
+                                    "temperature_k"))
+    DELTA, RO, RI, PATM = (_G[k] for k in ("vane_thickness_m", "vane_outer_radius_m",
+                                           "vane_inner_radius_m", "ambient_pressure_pa"))
+    HV, HC, PV, PC = (_F[k] for k in FRICTION_FIELDS)
+    HA, HW, HP, PA, PW, PP = (_D[k] for k in DISTURBANCE_FIELDS)
+    SQ, SD, HQ, HD, GA, FA, DA = range(NLAYOUT)
+    U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH, U_T, U_X, U_V = (UD[k] for k in USERDATA)
 
     def pointer_cast(element):
         """An intrinsic turning an int64 address into a typed pointer (numba has no such cast)."""
@@ -128,6 +185,7 @@ def _compile():
         return sig, codegen
 
     coupling = numba.njit(inline="always")(gas.coupling)
+    swept = numba.njit(inline="always")(gas.swept_volume_per_radian)
     friction = numba.njit(inline="always")(gas.friction)
     disturbance = numba.njit(inline="always")(gas.disturbance)
 
@@ -135,43 +193,67 @@ def _compile():
     def passive(mp, dp):
         reg = i64ptr(REG_ADDR)
         counters = i64ptr(CNT_ADDR)
-        maddr = address_of(mp)
+        signature = mp[W_SIG]
+        if signature == 0:
+            # A model being compiled (mj_setConst runs the passive stage before the compiler
+            # has hashed the structure): nobody steps it, so it is neither served nor a stray.
+            return
+        nuserdata = mp[W_NUD]
         row = -1
         for r in range(MAX_MODELS):
-            if reg[4 * r] == maddr:
+            o = NCOLS * r
+            if reg[o + 5] == 1 and reg[o] == signature and reg[o + 4] == nuserdata:
                 row = r
                 break
         if row < 0:
             counters[0] += 1
             return
-        table = f64ptr(reg[4 * row + 1])
-        nunits = reg[4 * row + 2]
-        status = f64ptr(reg[4 * row + 3])
+        layout = i64ptr(reg[NCOLS * row + 1])
+        nunits = reg[NCOLS * row + 2]
+        ud = f64ptr(dp[W_UD] + 8 * reg[NCOLS * row + 3])
+        if ud[U_PREP] != 1.0:   # switches unknown: never guess them
+            counters[0] += 1
+            return
+        num = f64ptr(mp[W_NUM])
         t = f64ptr(address_of(dp) + 8 * W_TIME)[0]
         qpos = f64ptr(dp[W_QPOS])
         qvel = f64ptr(dp[W_QVEL])
         qfrc = f64ptr(dp[W_QFRC])
+        fmode = ud[U_FRIC]
+        dist_on = ud[U_DIST] == 0.0
         for u in range(nunits):
-            o = u * NCOL
-            sq, sd = int(table[o]), int(table[o + 1])
-            hq, hd = int(table[o + 2]), int(table[o + 3])
-            x = qpos[sq]
-            th = qpos[hq]
-            fx, tau, v1, v2 = coupling(x, th, table[o + 4], table[o + 5], table[o + 6], table[o + 7],
-                                       table[o + 8], table[o + 9], table[o + 10], table[o + 11])
+            lo = u * NLAYOUT
+            g = layout[lo + GA]
+            x = qpos[layout[lo + SQ]]
+            th = qpos[layout[lo + HQ]]
+            # m_i R T in the order of UnitParams.m1RT_j, so the product rounds identically
+            m1RT = num[g + M1] * num[g + R] * num[g + T]
+            m2RT = num[g + M2] * num[g + R] * num[g + T]
+            C = swept(num[g + DELTA], num[g + RO], num[g + RI])
+            fx, tau, v1, v2 = coupling(x, th, num[g + A1], num[g + A2], num[g + V10], num[g + V20],
+                                       m1RT, m2RT, C, num[g + PATM])
             if v1 <= 0.0 or v2 <= 0.0:
-                if status[0] == 0.0:
-                    status[0] = 1.0
-                    status[1] = u
-                    status[2] = 1.0 if v1 <= 0.0 else 2.0
-                    status[3] = t
-                    status[4] = x
-                    status[5] = v1 if v1 <= 0.0 else v2
+                if ud[U_COL] == 0.0:
+                    ud[U_COL] = 1.0
+                    ud[U_UNIT] = u
+                    ud[U_CH] = 1.0 if v1 <= 0.0 else 2.0
+                    ud[U_T] = t
+                    ud[U_X] = x
+                    ud[U_V] = v1 if v1 <= 0.0 else v2
                 continue
-            qfrc[hd] += (tau + friction(qvel[hd], table[o + 12], table[o + 13])
-                         + disturbance(t, table[o + 16], table[o + 17], table[o + 18]))
-            qfrc[sd] += (fx + friction(qvel[sd], table[o + 14], table[o + 15])
-                         + disturbance(t, table[o + 19], table[o + 20], table[o + 21]))
+            hd = layout[lo + HD]
+            sd = layout[lo + SD]
+            if fmode != 1.0:
+                f = layout[lo + FA]
+                coulomb = 0.0 if fmode == 2.0 else 1.0
+                tau += friction(qvel[hd], num[f + HV], coulomb * num[f + HC])
+                fx += friction(qvel[sd], num[f + PV], coulomb * num[f + PC])
+            if dist_on:
+                dd = layout[lo + DA]
+                tau += disturbance(t, num[dd + HA], num[dd + HW], num[dd + HP])
+                fx += disturbance(t, num[dd + PA], num[dd + PW], num[dd + PP])
+            qfrc[hd] += tau
+            qfrc[sd] += fx
 
     return passive
 
@@ -185,48 +267,90 @@ def compiled_callback():
         return _compiled
 
 
+def switches(friction=True, disturbance=True):
+    """(friction_mode, disturbance_off) userdata values for the given switches."""
+    if friction not in FRICTION_MODES or isinstance(friction, (int, float)) and not isinstance(friction, bool):
+        raise ValueError(f"friction must be True, False or 'viscous', got {friction!r}")
+    return FRICTION_MODES[friction], 0.0 if disturbance else 1.0
+
+
+def collapse_error(pmodel, block):
+    """ChamberCollapseError from one simulation's userdata block, or None."""
+    if block[UD["collapsed"]] == 0.0:
+        return None
+    u = pmodel.units[int(block[UD["collapsed_unit"]])]
+    return ChamberCollapseError(u.name, int(block[UD["collapsed_chamber"]]),
+                                float(block[UD["collapsed_time_s"]]),
+                                float(block[UD["collapsed_piston_x_m"]]),
+                                float(block[UD["collapsed_volume_m3"]]))
+
+
 class PneumaticForces:
     """Context manager that applies a model's pneumatic units while it is active.
 
     >>> with PneumaticForces(pmodel) as forces:
+    ...     data = pmodel.make_data(); forces.prepare(data)   # switches into data.userdata
     ...     mujoco.mj_step(pmodel.model, data, 10)
     ...     forces.check(data)          # raises ChamberCollapseError if a chamber collapsed
 
-    Several models may be active at once (each served with its own parameters); the same model
-    twice, or a slot held by someone else's callback, raises ``CallbackSlotError``.
+    Several models may be active at once (each served with its own parameters, read from the
+    model being stepped); the same model object twice, or a slot held by someone else's
+    callback, raises ``CallbackSlotError``. ``friction``/``disturbance`` are what ``prepare``
+    writes into a data's userdata; a data never prepared gets no pneumatic forces, and
+    ``check`` says so.
     """
 
     def __init__(self, pmodel, friction=True, disturbance=True):
         self.pmodel = pmodel
-        self.table = unit_table(pmodel.units, friction, disturbance)
-        self.status = np.zeros(NSTATUS)
-        self._row = None
+        self.switches = switches(friction, disturbance)
+        self.layout = layout_table(pmodel)
+        self.block = userdata_block(pmodel.model)
+        self._entered = False
         self._stray_at_enter = 0
 
     @property
     def active(self):
-        return self._row is not None
+        return self._entered
+
+    def prepare(self, data):
+        """Write the switches into ``data``'s userdata and clear its collapse status."""
+        ud = data.userdata[self.block]
+        ud[:] = 0.0
+        ud[UD["prepared"]] = 1.0
+        ud[UD["friction_mode"]], ud[UD["disturbance_off"]] = self.switches
 
     def __enter__(self):
         cb = compiled_callback()
         m = self.pmodel.model
+        sig = np.uint64(m.signature).view(np.int64)
         with _lock:
-            if m._address in _active:
+            if id(m) in _active:
                 raise CallbackSlotError(f"{self.pmodel.source}: pneumatic forces already active for this model")
             current = mujoco.get_mjcb_passive()
             if current is not None and not _active:
                 raise CallbackSlotError(
                     f"the MuJoCo passive callback slot is taken by {current!r}; remove it first")
-            free = np.flatnonzero(_REGISTRY[:, 0] == 0)
-            if not free.size:
-                raise CallbackSlotError(f"more than {MAX_MODELS} models with active pneumatic forces")
-            row = int(free[0])
-            self.status[:] = 0.0
-            # Write the addresses before the model address: the callback matches on column 0.
-            _REGISTRY[row, 1:] = (self.table.ctypes.data, len(self.table), self.status.ctypes.data)
-            _REGISTRY[row, 0] = m._address
-            self._row = row
-            _active[m._address] = self
+            entry = _rows.get(int(sig))
+            if entry is not None:
+                row, _, layout = entry
+                if (not np.array_equal(layout, self.layout)
+                        or _REGISTRY[row, 4] != m.nuserdata):
+                    raise CallbackSlotError(
+                        f"{self.pmodel.source}: another active model has the same structure "
+                        "(mjModel.signature) but a different pneumatic layout; run them one at a time")
+                entry[1] += 1
+            else:
+                free = np.flatnonzero(_REGISTRY[:, 5] == 0)
+                if not free.size:
+                    raise CallbackSlotError(f"more than {MAX_MODELS} model structures with active pneumatic forces")
+                row = int(free[0])
+                # Everything before the in-use flag: a concurrent callback matches on it.
+                _REGISTRY[row, :5] = (sig, self.layout.ctypes.data, len(self.layout),
+                                      self.block.start, m.nuserdata)
+                _REGISTRY[row, 5] = 1
+                _rows[int(sig)] = [row, 1, self.layout]
+            _active[id(m)] = self
+            self._entered = True
             if not current:
                 mujoco.set_mjcb_passive(cb.ctypes)
             self._stray_at_enter = int(_COUNTERS[0])
@@ -234,23 +358,37 @@ class PneumaticForces:
 
     def __exit__(self, *exc):
         with _lock:
-            if self._row is not None:
-                _REGISTRY[self._row] = 0
-                _active.pop(self.pmodel.model._address, None)
-                self._row = None
+            if self._entered:
+                m = self.pmodel.model
+                sig = int(np.uint64(m.signature).view(np.int64))
+                entry = _rows[sig]
+                entry[1] -= 1
+                if entry[1] == 0:
+                    _REGISTRY[entry[0], 5] = 0
+                    _REGISTRY[entry[0], :5] = 0
+                    del _rows[sig]
+                _active.pop(id(m), None)
+                self._entered = False
             # Empty the slot only if it still holds ours: leave alone a callback someone
             # else installed meanwhile.
             if not _active and mujoco.get_mjcb_passive() is _compiled.ctypes:
                 mujoco.set_mjcb_passive(None)
         return False
 
+    def stray_calls(self):
+        """Calls for unknown models since this context was entered (any thread)."""
+        return int(_COUNTERS[0]) - self._stray_at_enter
+
     def check(self, data):
         """Raise if a chamber collapsed or the callback served a model it does not know."""
-        if self.status[0] != 0.0:
-            u = self.pmodel.units[int(self.status[1])]
-            raise ChamberCollapseError(u.name, int(self.status[2]), float(self.status[3]),
-                                       float(self.status[4]), float(self.status[5]))
-        if _COUNTERS[0] != self._stray_at_enter:
+        block = data.userdata[self.block]
+        err = collapse_error(self.pmodel, block)
+        if err is not None:
+            raise err
+        if block[UD["prepared"]] != 1.0:
+            raise CallbackSlotError("this data was not prepared: call PneumaticForces.prepare(data) after "
+                                    "creating or resetting it (mj_resetData clears the switches)")
+        if self.stray_calls():
             raise CallbackSlotError(
                 "the pneumatic callback was called for a model without active PneumaticForces; "
                 "enter PneumaticForces(model) for every model you step")

@@ -21,13 +21,12 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-import controllers as ctl
 from controllers.eso import zoh_discretise
 
 from .callback import PneumaticForces
 from .errors import ParameterError
 from .model import PneumaticModel
-from .sensors import VELOCITY_ESTIMATES
+from .sensors import DifferentiatingSensor
 
 
 @dataclass
@@ -98,6 +97,7 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
     ctrl = np.zeros(nu)
     # sgn(v) has no derivative at rest: linearise with viscous friction only (or none)
     forces = PneumaticForces(pmodel, friction="viscous" if viscous else False, disturbance=False)
+    forces.prepare(d)
     h = rel_step
     with forces:
         # equilibrium: hinge and piston accelerations zero with theta fixed; unknowns x, F
@@ -142,72 +142,8 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
 
 # --- sensors and controllers as discrete LTI systems -----------------------------------
 # Measurement vector m = (position, velocity, acceleration, jerk, snap); sensor input (pos, acc).
-
-def sensor_state_space(dt, velocity_estimate="backward"):
-    """DifferentiatingSensor as x_s(k+1) = As x_s + Bs (pos, acc), m = Cs x_s + Ds (pos, acc).
-
-    x_s = (previous position, previous acceleration, previous jerk). ``velocity_estimate`` as in
-    ``sensors.VELOCITY_ESTIMATES``: "lag-compensated" adds (dt/2) acc to the velocity.
-    """
-    if velocity_estimate not in VELOCITY_ESTIMATES:
-        raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}")
-    inv = 1.0 / dt
-    As = np.array([[0, 0, 0], [0, 0, 0], [0, -inv, 0]], float)
-    Bs = np.array([[1, 0], [0, 1], [0, inv]], float)
-    Cs = np.array([[0, 0, 0], [-inv, 0, 0], [0, 0, 0], [0, -inv, 0], [0, -inv * inv, -inv]], float)
-    Ds = np.array([[1, 0], [inv, 0], [0, 1], [0, inv], [0, inv * inv]], float)
-    if velocity_estimate == "lag-compensated":
-        Ds[1, 1] = dt / 2
-    return As, Bs, Cs, Ds
-
-
-def controller_state_space(c):
-    """(Ac, Bc, Cc, Dc) of a controller with zero reference: x_c(k+1) = Ac x_c + Bc m, u = Cc x_c + Dc m.
-
-    Built from the controller's own gains; ``tests/test_linearize.py`` checks it against
-    ``update()`` sample by sample. Supported: TDE, TDELearning, TDELowPass, ESO.
-    """
-    if isinstance(c, ctl.ESO):
-        Phi, Gu, G0, G1 = c.observer_matrices()
-        k = np.array(c.gains)
-        # u(k) = -(zh5 + k1 zh4 + k2 zh3 + k3 zh2 + k4 zh1) / b0 = K zh(k)
-        K = -np.array([k[3], k[2], k[1], k[0], 1.0]) / c.b0
-        # state (zh(k-1), y(k-1), u(k-1)); zh(k) = Phi zh + Gu u + G0 y_prev + G1 y
-        Ac = np.zeros((7, 7))
-        Bc = np.zeros((7, 5))
-        Ac[:5, :5] = Phi
-        Ac[:5, 5] = G0
-        Ac[:5, 6] = Gu
-        Bc[:5, 0] = G1
-        Bc[5, 0] = 1.0
-        # u(k) = K zh(k) -> next u-state
-        Ac[6] = K @ Ac[:5]
-        Bc[6] = K @ Bc[:5]
-        Cc = Ac[6:7].copy()
-        Dc = Bc[6:7].copy()
-        return Ac, Bc, Cc, Dc
-    if isinstance(c, ctl.TDE):
-        c1, c2, c3, c4 = c.gains
-        # v - snap with zero reference: -(c4 pos + c3 vel + c2 acc + c1 jerk) - snap
-        w = -np.array([c4, c3, c2, c1, 1.0])
-        if isinstance(c, ctl.TDELearning):
-            k1, k2, k3, k4, k5 = c.learning_gains
-            xi = -np.array([k5, k4, k3, k2, k1])
-            g = c.gamma
-            # state (F_prev, eps_hat_prev); eps_hat = eps_prev + g xi; F = F_prev + (w + eps_hat)/bb
-            a = c._a if isinstance(c, ctl.TDELowPass) else 1.0
-            bb = c.beta_bar
-            if g == 0.0:   # eps_hat stays 0: drop its (uncoupled, lambda = 1) state
-                Ac = np.array([[1.0]])
-                Bc = (a * w / bb)[None, :]
-                return Ac, Bc, Ac.copy(), Bc.copy()
-            Ac = np.array([[1.0, a / bb], [0.0, 1.0]])
-            Bc = np.vstack((a * (w + g * xi) / bb, g * xi))
-            return Ac, Bc, Ac[:1].copy(), Bc[:1].copy()
-        Ac = np.array([[1.0]])
-        Bc = (w / c.beta_bar)[None, :]
-        return Ac, Bc, Ac.copy(), Bc.copy()
-    raise ParameterError(f"no linear model for controller {type(c).__name__}")
+# Each controller and the sensor give their own form (``state_space()``), next to the update
+# it linearises; ``tests/test_linearize.py`` checks each against its update sample by sample.
 
 
 @dataclass
@@ -246,8 +182,12 @@ def closed_loop(plant, controllers, dt, velocity_estimate="backward"):
     Ad, Bd = plant.discretise(dt)
     C_pos, C_acc = plant.output_matrices()
     nx = len(Ad)
-    As, Bs, Cs, Ds = sensor_state_space(dt, velocity_estimate)
-    blocks = [controller_state_space(c) for c in cs]
+    As, Bs, Cs, Ds = DifferentiatingSensor(dt, velocity_estimate).state_space()
+    blocks = []
+    for c in cs:
+        if not hasattr(c, "state_space"):
+            raise ParameterError(f"no linear model for controller {type(c).__name__}")
+        blocks.append(c.state_space())
     nc = [len(b[0]) for b in blocks]
     N = nx + 3 * n + sum(nc)
     M = np.zeros((N, N))

@@ -12,6 +12,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from .callback import NUSERDATA
 from .errors import ModelError
 from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
 
@@ -97,16 +98,40 @@ def find_units(m):
     return units
 
 
+def reserve_userdata(spec):
+    """Make ``spec`` compile to a model with room for the pneumatic userdata block."""
+    spec.nuserdata = max(spec.nuserdata, NUSERDATA)
+    return spec
+
+
+def _compile(make_spec, where):
+    try:
+        return reserve_userdata(make_spec()).compile()
+    except ValueError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
+        raise ModelError(f"{where}: malformed MJCF: {first}") from None
+
+
 class PneumaticModel:
     """An MjModel plus its pneumatic units.
 
-    ``PneumaticModel.load(path)`` reads an MJCF file; ``PneumaticModel(mjmodel, source=...)``
-    wraps a model built in memory (for instance with ``mujoco.MjSpec``).
+    ``PneumaticModel.load(path)`` reads an MJCF file and ``from_xml_string(xml)`` a text;
+    ``PneumaticModel(mjmodel, source=...)`` wraps a model built in memory (for instance with
+    ``mujoco.MjSpec``; ``build.add_pneumatic_unit`` reserves the userdata it needs).
+
+    The compiled callback keeps each simulation's switches and collapse status in the last
+    ``callback.NUSERDATA`` entries of ``mjData.userdata``, so the model needs ``nuserdata`` at
+    least that large; loading through this class adds them when the file has fewer.
     """
 
     def __init__(self, mjmodel, source="<in memory>"):
         self.model = mjmodel
         self.source = str(source)
+        if mjmodel.nuserdata < NUSERDATA:
+            raise ModelError(
+                f"{self.source}: the model needs nuserdata >= {NUSERDATA} (<size nuserdata=\"{NUSERDATA}\"/>) "
+                f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
+                "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit")
         self.units = find_units(mjmodel)
         if not self.units:
             raise ModelError(f"{self.source}: no pneumatic unit declared (<text name=\"{PREFIX}NAME\">)")
@@ -118,12 +143,12 @@ class PneumaticModel:
         path = Path(path) if path is not None else model_path()
         if not path.is_file():
             raise ModelError(f"model file not found: {path}")
-        try:
-            m = mujoco.MjModel.from_xml_path(str(path))
-        except ValueError as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
-            raise ModelError(f"{path}: malformed MJCF: {first}") from None
-        return cls(m, source=path)
+        return cls(_compile(lambda: mujoco.MjSpec.from_file(str(path)), path), source=path)
+
+    @classmethod
+    def from_xml_string(cls, xml, source="<in memory>"):
+        """A model from MJCF text (the userdata it needs added, as ``load`` does)."""
+        return cls(_compile(lambda: mujoco.MjSpec.from_string(xml), source), source=source)
 
     @property
     def timestep(self):

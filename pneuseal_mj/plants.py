@@ -43,6 +43,7 @@ class MuJoCoPlant:
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta)
+        self.forces.prepare(self.data)
 
     def __enter__(self):
         self.forces.__enter__()
@@ -71,14 +72,15 @@ class MuJoCoPlant:
         d = self.data
         t_end = d.time + nsteps * self.physics_dt
         mujoco.mj_step(self.model, d, nsteps)
-        self.forces.check(d)
-        # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0) and
-        # only warns; the clock not arriving where it should is the cheap way to notice.
+        # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0,
+        # userdata zeroed: checked before the callback's status) and only warns; the clock not
+        # arriving where it should is the cheap way to notice.
         if not abs(d.time - t_end) <= 1e-9 * max(1.0, t_end):
             bad = [w.name[7:] for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                                         mujoco.mjtWarning.mjWARN_BADQVEL) if d.warning[int(w)].number]
             raise DivergenceError(f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
                                   f"before t = {t_end:.4f} s: the state blew up")
+        self.forces.check(d)
 
 
 class NumpyPlant:

@@ -6,7 +6,9 @@ second backward differences of the measured acceleration. Noise is zero-mean Gau
 paper writes "sigma = 0.005^2" and "0.01^2", taken literally here: 2.5e-5 rad and 1e-4 rad/s^2.
 """
 
-from controllers.base import Measurement
+import numpy as np
+
+from controllers.base import Measurement, stack
 
 from .errors import ParameterError
 
@@ -16,35 +18,76 @@ ACCELERATION_NOISE_RAD_S2 = 0.01**2
 #   it equals v - (L/2) a + O(L^2). "lag-compensated" adds (L/2) a_k from the accelerometer,
 #   making the estimate second-order accurate at t_k. Not in the paper: an option for studies.
 VELOCITY_ESTIMATES = ("backward", "lag-compensated")
+# What the differences are before the samples they need exist: "difference" takes the missing
+# previous values equal to the first ones (velocity = lead * acceleration, jerk = snap = 0 at
+# sample 0; snap = jerk / dt at sample 1); "zero" reports velocity, jerk and snap as 0 until
+# they can be formed (all three at sample 0, snap at sample 1).
+SENSOR_STARTUPS = ("difference", "zero")
 
 
 class DifferentiatingSensor:
     """Turns (position, acceleration) samples into a ``Measurement`` (one instance per joint).
 
-    At the first sample there is no history: the previous values are taken equal to the current
-    ones and the previous jerk is zero, so the differences start at zero (the plant starts at rest).
+    At the first sample there is no history: with ``startup="difference"`` (default) the
+    previous values are taken equal to the current ones and the previous jerk is zero, so the
+    differences start at zero (the plant starts at rest); ``"zero"``: see ``SENSOR_STARTUPS``.
+    ``stack(sensors)`` gives one sensor over a leading simulation axis: ``measure`` then takes
+    and returns (nsim,) arrays, with the same arithmetic.
     """
 
-    def __init__(self, dt, velocity_estimate="backward"):
+    batch_shape = ()
+
+    def __init__(self, dt, velocity_estimate="backward", startup="difference"):
         if not dt > 0:
             raise ParameterError(f"sensor period must be > 0, got {dt}")
         if velocity_estimate not in VELOCITY_ESTIMATES:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}")
+        if startup not in SENSOR_STARTUPS:
+            raise ParameterError(f"sensor startup must be one of {SENSOR_STARTUPS}, got {startup!r}")
         self.dt = dt
+        self.velocity_estimate = velocity_estimate
+        self.startup = startup
         self._lead = 0.5 * dt if velocity_estimate == "lag-compensated" else 0.0
+        self._keep_startup = 0.0 if startup == "zero" else 1.0   # numeric, so it can be stacked
         self.reset()
 
+    @staticmethod
+    def stack(sensors):
+        return stack(sensors)
+
     def reset(self):
-        self._first = True
+        self._k = 0
         self._pos = self._acc = self._jerk = 0.0
 
     def measure(self, position, acceleration):
-        if self._first:
-            self._pos, self._acc, self._first = position, acceleration, False
+        k = self._k
+        if k == 0:
+            self._pos, self._acc = position, acceleration
         inv = 1.0 / self.dt
         velocity = (position - self._pos) * inv + self._lead * acceleration
         jerk = (acceleration - self._acc) * inv
         snap = (jerk - self._jerk) * inv
+        if k < 2:
+            keep = self._keep_startup
+            if k == 0:
+                velocity, jerk = velocity * keep, jerk * keep
+            snap = snap * keep
+            self._k = k + 1
         self._pos, self._acc, self._jerk = position, acceleration, jerk
         return Measurement(position, velocity, acceleration, jerk, snap)
+
+    def state_space(self):
+        """(As, Bs, Cs, Ds): x_s(k+1) = As x_s + Bs (pos, acc), m = Cs x_s + Ds (pos, acc).
+
+        x_s = (previous position, previous acceleration, previous jerk); the steady-state
+        form (the start-up samples are a transient the eigenvalues do not see).
+        """
+        dt = self.dt
+        inv = 1.0 / dt
+        As = np.array([[0, 0, 0], [0, 0, 0], [0, -inv, 0]], float)
+        Bs = np.array([[1, 0], [0, 1], [0, inv]], float)
+        Cs = np.array([[0, 0, 0], [-inv, 0, 0], [0, 0, 0], [0, -inv, 0], [0, -inv * inv, -inv]], float)
+        Ds = np.array([[1, 0], [inv, 0], [0, 1], [0, inv], [0, inv * inv]], float)
+        Ds[1, 1] = self._lead
+        return As, Bs, Cs, Ds
 

@@ -56,6 +56,7 @@ def main(argv=None):
             pm.set_state(d, theta=[0.1] * n)
             if with_gas:
                 with PneumaticForces(pm) as forces:
+                    forces.prepare(d)
                     mujoco.mj_step(m, d, steps)
                     forces.check(d)
             else:

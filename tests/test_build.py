@@ -35,6 +35,7 @@ def open_loop(pmodel, seconds=0.3):
     u = pmodel.units[0]
     out = []
     with PneumaticForces(pmodel) as forces:
+        forces.prepare(d)
         for _ in range(int(round(seconds / 1e-3))):
             d.ctrl[u.actuator] = 20.0 * math.sin(2 * math.pi * d.time)
             mujoco.mj_step(pmodel.model, d, 10)
@@ -70,14 +71,14 @@ def test_round_trip_in_memory_and_through_xml():
     stored = build.add_pneumatic_unit(spec, "link_hinge", "u1", params)
     assert stored == replace(params, slide_joint="u1_slide", hinge_joint="link_hinge")
     compiled = PneumaticModel(spec.compile())
-    reloaded = PneumaticModel(mujoco.MjModel.from_xml_string(build.to_xml(spec)))
+    reloaded = PneumaticModel.from_xml_string(build.to_xml(spec))
     for pm in (compiled, reloaded):
         (u,) = pm.units
         assert u.name == "u1" and u.params == stored   # exact: full precision survives the XML
         assert pm.model.actuator_ctrllimited[u.actuator] == 0
         assert pm.model.body_mass[pm.model.jnt_bodyid[pm.model.dof_jntid[u.slide_dof]]] == 1.5
     # MuJoCo's own writer rounds to 6 digits: the reason build.to_xml exists.
-    rounded = PneumaticModel(mujoco.MjModel.from_xml_string(spec.to_xml())).units[0].params
+    rounded = PneumaticModel.from_xml_string(spec.to_xml()).units[0].params
     assert rounded.hinge_disturbance_phase_rad != stored.hinge_disturbance_phase_rad
 
 
@@ -165,7 +166,7 @@ def test_arm2_xml_is_the_generated_chain():
         for part in field.split("."):
             obj_a, obj_b = getattr(obj_a, part), getattr(obj_b, part)
         assert np.array_equal(np.asarray(obj_a), np.asarray(obj_b)), f"{field} differs: regenerate arm2.xml"
-    assert PneumaticModel(from_file).units == PneumaticModel(generated).units
+    assert PneumaticModel.load(ARM_XML).units == PneumaticModel(generated).units
 
 
 def arm_dict():

@@ -28,7 +28,8 @@ def test_compiled_forces_equal_the_pure_functions(sea):
     m, d = sea.model, sea.make_data()
     u = sea.units[0]
     rng = np.random.default_rng(1)
-    with PneumaticForces(sea):
+    with PneumaticForces(sea) as forces:
+        forces.prepare(d)
         for _ in range(20):
             t, x, th, xd, thd = rng.uniform([0, -0.05, -1, -1, -3], [5, 0.05, 1, 1, 3])
             d.time, d.qpos[[0, 1]], d.qvel[[0, 1]] = t, (x, th), (xd, thd)
@@ -73,10 +74,12 @@ def test_same_model_twice_is_refused(sea):
 def test_two_models_each_get_their_own_parameters(sea):
     # model B: twice the air in circuit 1 -> a different force at the same state
     xml = model_path().read_text().replace("3.6123e-4 3.6123e-4", "7.2246e-4 3.6123e-4")
-    other = PneumaticModel(mujoco.MjModel.from_xml_string(xml), source="B")
+    other = PneumaticModel.from_xml_string(xml, source="B")
     da, db = sea.make_data(), other.make_data()
-    with PneumaticForces(sea, friction=False, disturbance=False), \
-            PneumaticForces(other, friction=False, disturbance=False):
+    with PneumaticForces(sea, friction=False, disturbance=False) as fa, \
+            PneumaticForces(other, friction=False, disturbance=False) as fb:
+        fa.prepare(da)
+        fb.prepare(db)
         for pm, d in ((sea, da), (other, db)):
             d.qpos[:] = (0.01, 0.2)
             mujoco.mj_forward(pm.model, d)
@@ -88,17 +91,51 @@ def test_two_models_each_get_their_own_parameters(sea):
     assert mujoco.get_mjcb_passive() is None
 
 
-def test_stepping_an_unregistered_model_is_detected(sea):
-    stray = PneumaticModel(mujoco.MjModel.from_xml_path(str(model_path())), source="stray")
+@pytest.mark.parametrize("stray_kind", ["other structure", "no userdata block", "unprepared data"])
+def test_stepping_an_unregistered_model_is_detected(sea, stray_kind):
+    if stray_kind == "other structure":   # another signature: a model with one more body
+        xml = model_path().read_text().replace("</worldbody>", "<body><geom size='.1'/></body></worldbody>")
+        stray = PneumaticModel.from_xml_string(xml).model
+    elif stray_kind == "no userdata block":  # same structure, loaded without the userdata block
+        stray = mujoco.MjModel.from_xml_path(str(model_path()))
+        assert stray.signature == sea.model.signature
+    else:
+        stray = sea.model
     d = sea.make_data()
-    ds = stray.make_data()
+    ds = mujoco.MjData(stray)
     with PneumaticForces(sea) as forces:
+        forces.prepare(d)
         mujoco.mj_step(sea.model, d)
         forces.check(d)
-        mujoco.mj_step(stray.model, ds)   # served by nobody: must not pass silently
+        mujoco.mj_step(stray, ds)   # served by nobody: must not pass silently
         with pytest.raises(CallbackSlotError, match="without active PneumaticForces"):
             forces.check(d)
         assert np.all(ds.qfrc_passive == 0.0)
+
+
+def test_an_unprepared_data_is_named(sea):
+    d = sea.make_data()
+    with PneumaticForces(sea) as forces:
+        with pytest.raises(CallbackSlotError, match="not prepared"):
+            forces.check(d)
+
+
+def test_same_structure_other_layout_is_refused(sea):
+    # the friction numeric declared last: same mjModel.signature, other numeric addresses
+    xml = model_path().read_text()
+    fr = '    <numeric name="pneuseal:sea:friction" data="0.02 0.02 2 2"/>\n'
+    other = PneumaticModel.from_xml_string(xml.replace(fr, "").replace("  </custom>", fr + "  </custom>"))
+    assert other.model.signature == sea.model.signature
+    assert list(other.model.numeric_adr) != list(sea.model.numeric_adr)
+    same = PneumaticModel.load()
+    with PneumaticForces(sea):
+        with PneumaticForces(same):   # same layout: shares the registry row
+            pass
+        with pytest.raises(CallbackSlotError, match="different pneumatic layout"):
+            with PneumaticForces(other):
+                pass
+        assert mujoco.get_mjcb_passive() is not None
+    assert mujoco.get_mjcb_passive() is None
 
 
 def test_chamber_collapse_is_named_and_keeps_the_samples():
@@ -134,3 +171,92 @@ def test_exit_leaves_a_callback_installed_meanwhile_by_someone_else(sea):
         assert mujoco.get_mjcb_passive() is other
     finally:
         mujoco.set_mjcb_passive(None)
+
+
+# --- per simulation: threads, other models meanwhile, Batch model copies -------------------
+
+def test_two_runs_in_two_threads_equal_the_same_runs_in_sequence():
+    import threading
+    jobs = [dict(settings=Settings(duration_s=0.6, noise=True, seed=3)),
+            dict(controller="tde-learning", settings=Settings(duration_s=0.6, friction=False))]
+    sequential = [runner.run(**j) for j in jobs]
+    out = [None, None]
+
+    def work(i):
+        out[i] = runner.run(**jobs[i])
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for a, b in zip(sequential, out):
+        assert b is not None and b.status == "completed"
+        for k in a.series:
+            assert np.array_equal(a.series[k], b.series[k]), k
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_loading_and_stepping_other_models_during_a_run_does_not_break_it():
+    import threading
+    reference = runner.run(settings=Settings(duration_s=0.5))
+    stop = threading.Event()
+
+    def churn():
+        xml = model_path().read_text().replace("</worldbody>", "<body><geom size='.1'/></body></worldbody>")
+        while not stop.is_set():
+            pm = PneumaticModel.from_xml_string(xml)   # another structure, compiled meanwhile
+            with PneumaticForces(pm) as forces:
+                d = pm.make_data()
+                forces.prepare(d)
+                mujoco.mj_step(pm.model, d, 20)
+                forces.check(d)
+    t = threading.Thread(target=churn)
+    t.start()
+    try:
+        during = runner.run(settings=Settings(duration_s=0.5))
+    finally:
+        stop.set()
+        t.join()
+    assert np.array_equal(reference.theta, during.theta)
+
+
+def test_batch_model_copies_read_their_own_table1_values(sea):
+    """Batch.expand('numeric_data'): each simulation runs with its own values, as alone."""
+    from mujoco import batch as mjbatch
+
+    from pneuseal_mj.params import GAS_FIELDS
+    m = sea.model
+    adr = m.numeric_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "pneuseal:sea:gas")]
+    m1 = adr + GAS_FIELDS.index("air_mass_front_kg")
+    scales = [1.0, 1.2, 0.8, 1.5]
+    with PneumaticForces(sea, disturbance=False) as forces:
+        b = mjbatch.Batch(m, len(scales), nthread=2)
+        numeric = b.expand("numeric_data")
+        numeric[:, m1] *= scales
+        ud = b.bind("userdata")
+        for i in range(len(scales)):
+            forces.prepare(_DataView(ud[i]))
+        b.bind("ctrl")[:] = 30.0
+        b.step(nstep=500)
+        qpos = b.bind("qpos").copy()
+        ud_after = b.bind("userdata").copy()
+        assert forces.stray_calls() == 0
+        for i, s in enumerate(scales):
+            alone = PneumaticModel.from_xml_string(model_path().read_text()).model
+            alone.numeric_data[m1] *= s
+            with PneumaticForces(PneumaticModel(alone), disturbance=False) as f1:
+                d = mujoco.MjData(alone)
+                f1.prepare(d)
+                d.ctrl[:] = 30.0
+                mujoco.mj_step(alone, d, 500)
+                f1.check(d)
+            assert np.array_equal(qpos[i], d.qpos), i
+        assert np.array_equal(ud_after[:, forces.block], np.repeat(ud_after[:1, forces.block], 4, 0))
+    assert len({tuple(q) for q in qpos}) == len(scales)   # the values made a difference
+
+
+class _DataView:
+    """Just enough of an MjData for PneumaticForces.prepare: a userdata row of a batch."""
+
+    def __init__(self, row):
+        self.userdata = row

@@ -4,7 +4,8 @@ import mujoco
 import numpy as np
 
 from pneuseal_mj import gas
-from pneuseal_mj.callback import PneumaticForces
+from pneuseal_mj.callback import PneumaticForces, numeric_address
+from pneuseal_mj.params import GAS_FIELDS
 
 EPS = np.finfo(float).eps
 
@@ -40,17 +41,24 @@ def drift_and_bound(pm, duration_s, force_scale=1.0):
     n_blocks = 200
     steps = int(round(duration_s / h)) // n_blocks
     E, xs, ths, kes = [], [], [], []
-    with PneumaticForces(pm, friction=False, disturbance=False) as forces:
-        forces.table[0, 8] *= force_scale  # column m1RT: the physics the energy does not know of
-        for _ in range(n_blocks + 1):
-            mujoco.mj_forward(m, d)
-            ke, pe = energies(pm, d)
-            E.append(ke + pe)
-            kes.append(ke)
-            xs.append(d.qpos[0])
-            ths.append(d.qpos[1])
-            mujoco.mj_step(m, d, steps)
-        forces.check(d)
+    # m1 scaled in the model the callback reads: physics the energy (from pm.units) does not know of
+    adr = numeric_address(m, f"pneuseal:{pm.units[0].name}:gas") + GAS_FIELDS.index("air_mass_front_kg")
+    saved = m.numeric_data[adr]
+    m.numeric_data[adr] = saved * force_scale
+    try:
+        with PneumaticForces(pm, friction=False, disturbance=False) as forces:
+            forces.prepare(d)
+            for _ in range(n_blocks + 1):
+                mujoco.mj_forward(m, d)
+                ke, pe = energies(pm, d)
+                E.append(ke + pe)
+                kes.append(ke)
+                xs.append(d.qpos[0])
+                ths.append(d.qpos[1])
+                mujoco.mj_step(m, d, steps)
+            forces.check(d)
+    finally:
+        m.numeric_data[adr] = saved
     E = np.array(E)
     exchanged = max(kes)  # energy that actually sloshes between kinetic and potential
     assert exchanged > 0.1  # the test moves: 0.6 rad of swing against gravity

@@ -61,13 +61,14 @@ def _lti_outputs(Ac, Bc, Cc, Dc, x0, ms):
                                   lambda: ctl.TDELowPass(gamma=0.02), lambda: ctl.TDELowPass(),
                                   lambda: ctl.ESO(tau_o=1 / 100)])
 def test_controller_state_space_matches_update(make):
+    """Each controller's own state_space() against its update(), sample by sample."""
     rng = np.random.default_rng(1)
     ms = rng.normal(size=(200, 5)) * np.array([1e-2, 1e-1, 1.0, 10.0, 100.0])
     c = make()
     c.reset()
     zero = (0.0,) * 5
     actual = np.array([c.update(0.0, Measurement(*m), zero) for m in ms])
-    Ac, Bc, Cc, Dc = lz.controller_state_space(c)
+    Ac, Bc, Cc, Dc = c.state_space()
     if isinstance(c, ctl.ESO):
         # the ESO initialises zh = (y0, 0, 0, 0, 0) at its first sample; start the LTI after it
         x0 = np.zeros(7)
@@ -124,11 +125,10 @@ def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
 
 @pytest.mark.parametrize("kind", ["backward", "lag-compensated"])
 def test_sensor_state_space_matches_the_sensor(kind):
-    from pneuseal_mj.linearize import sensor_state_space
     from pneuseal_mj.sensors import DifferentiatingSensor
     L = 1e-3
-    As, Bs, Cs, Ds = sensor_state_space(L, kind)
     sensor = DifferentiatingSensor(L, kind)
+    As, Bs, Cs, Ds = sensor.state_space()
     rng = np.random.default_rng(0)
     u = rng.normal(size=(40, 2)) * (1e-2, 5.0)
     sensor.measure(*u[0])                 # the first sample primes the history with itself,

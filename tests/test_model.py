@@ -51,6 +51,7 @@ def test_every_model_loads_and_steps_without_warnings(path):
     pm = PneumaticModel.load(path)
     m, d = pm.model, pm.make_data()
     with PneumaticForces(pm) as forces:
+        forces.prepare(d)
         d.ctrl[:] = 1.0
         mujoco.mj_step(m, d, 5000)
         forces.check(d)

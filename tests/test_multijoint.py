@@ -76,6 +76,7 @@ def test_each_unit_acts_only_on_its_own_slide_and_hinge(arm):
     d.time = 0.123
     own = {i: {u.slide_dof, u.hinge_dof} for i, u in enumerate(arm.units)}
     with PneumaticForces(arm) as forces:
+        forces.prepare(d)
         mujoco.mj_forward(m, d)
         before = d.qfrc_passive.copy()
         for i, u in enumerate(arm.units):
@@ -119,6 +120,7 @@ def energy_drift(arm, h, seconds=1.0):
 
     try:
         with PneumaticForces(arm, friction=False, disturbance=False) as forces:
+            forces.prepare(d)
             e0, scale = energy()
             drift = 0.0
             swing = 0.0
@@ -235,4 +237,4 @@ def test_bad_controller_recommendation_is_named(data, error):
     xml = model_path().read_text().replace(
         "<custom>", f'<custom><text name="pneuseal:sea:controller" data="{data}"/>')
     with pytest.raises((ModelError, ParameterError), match=error):
-        runner.run(PneumaticModel(mujoco.MjModel.from_xml_string(xml)), settings=None)
+        runner.run(PneumaticModel.from_xml_string(xml), settings=None)
