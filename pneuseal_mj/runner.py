@@ -79,8 +79,21 @@ def _per_unit(value, n, what):
     return [value] * n
 
 
+def build_loop(pmodel, controller="tde", controller_options=None, references=None, settings=None):
+    """(controllers, references) of a run, one per unit, as ``run`` builds them."""
+    settings = settings or Settings()
+    n = len(pmodel.units)
+    names = _per_unit(controller, n, "controller")
+    options = _per_unit(controller_options or {}, n, "controller options")
+    refs = _per_unit(references if references is not None else Cosine(), n, "references")
+    refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
+    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
+    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    return controllers, refs
+
+
 def run(model=None, controller="tde", controller_options=None, references=None, settings=None,
-        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None):
+        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None, overrides=None):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -92,16 +105,15 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     per unit or one for all; default ``Cosine()`` on every joint.
     ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
     units only; its inertias and gravity torque are read from the model).
+    ``overrides``: ``{"UNIT.FIELD": value}`` written into a copy of the model first
+    (``batch.apply_overrides``), so any batch simulation can be rerun alone.
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
-    n = len(pmodel.units)
-    names = _per_unit(controller, n, "controller")
-    options = _per_unit(controller_options or {}, n, "controller options")
-    refs = _per_unit(references if references is not None else Cosine(), n, "references")
-    refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
-    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
-    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    if overrides:
+        from .batch import apply_overrides
+        pmodel = apply_overrides(pmodel, overrides)
+    controllers, refs = build_loop(pmodel, controller, controller_options, references, settings)
     params = [u.params for u in pmodel.units]
     if plant == "mujoco":
         p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x)

@@ -1,0 +1,128 @@
+"""The batched engine: each simulation equals its single run; failures stay per simulation."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from pneuseal_mj import batch, runner
+from pneuseal_mj.errors import ChamberCollapseError, ModelError, ParameterError
+from pneuseal_mj.model import PneumaticModel
+from pneuseal_mj.simulation import Settings
+
+S = dict(duration_s=0.8, settle_time_s=0.3)
+JOBS = [
+    batch.BatchJob(settings=Settings(**S)),
+    batch.BatchJob(controller_options={"beta_bar": 300.0}, settings=Settings(**S, noise=True, seed=1),
+                   overrides={"sea.air_mass_front_kg": 4.0e-4}),
+    batch.BatchJob(controller="tde-learning", settings=Settings(**S, noise=True, seed=2),
+                   overrides={"sea.area_back_m2": 0.00085, "sea.piston_mass_kg": 1.8}),
+    batch.BatchJob(controller="tde-lpf", settings=Settings(**S, friction=False),
+                   overrides={"sea.hinge_coulomb_nm": 0.05}),
+    batch.BatchJob(controller="eso", controller_options={"tau_o": 1 / 300}, settings=Settings(**S, seed=3)),
+    batch.BatchJob(controller="open-loop", controller_options={"amplitude_n": 1e4, "frequency_hz": 0.1},
+                   settings=Settings(**S, friction=False, disturbance=False), label="collapses"),
+    batch.BatchJob(controller_options={"tau_c": 0.05}, references="cosine:0.3:2.0",
+                   settings=Settings(duration_s=0.5, settle_time_s=0.3, disturbance=False, noise=True, seed=4),
+                   overrides={"sea.link_inertia_kgm2": 0.05, "sea.mgh_nm": 1.5}),
+    batch.BatchJob(controller="tde-learning", controller_options={"gamma": 0.05},
+                   settings=Settings(**S, velocity_estimate="lag-compensated", sensor_startup="zero"),
+                   overrides={"sea.temperature_k": 310.0}),
+]
+
+
+def single(job):
+    s = job.settings
+    try:
+        return runner.run(controller=job.controller, controller_options=job.controller_options,
+                          references=job.references, settings=s, overrides=job.overrides)
+    except ChamberCollapseError as exc:
+        return exc.result
+
+
+@pytest.fixture(scope="module")
+def outcomes():
+    return batch.run_batch(None, JOBS, nthread=2, keep_series=True)
+
+
+def test_each_simulation_equals_its_single_run(outcomes):
+    assert len(outcomes) == len(JOBS)
+    for job, o in zip(JOBS, outcomes):
+        r = single(job)
+        assert o.status == r.status, job.label
+        assert o.n_samples == r.n_samples
+        assert np.abs(o.result.theta - r.theta).max() <= 1e-10
+        for k in ("x", "theta_dot", "theta_ddot", "theta_meas", "force", "theta_ref"):
+            np.testing.assert_allclose(o.result.series[k], r.series[k], rtol=1e-9, atol=1e-9, err_msg=k)
+        for a, b in zip(o.metrics, r.metrics()):
+            for key in ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n"):
+                assert (a[key] is None) == (b[key] is None)
+                if a[key] is not None:
+                    assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12), key
+            assert a["samples_after_settle"] == b["samples_after_settle"]
+
+
+def test_the_collapsing_simulation_stops_alone(outcomes):
+    o = outcomes[5]
+    assert o.error_type == "ChamberCollapseError" and "chamber 1 of pneumatic unit 'sea'" in o.status
+    assert 0 < o.n_samples < 800 and o.result.n_samples == o.n_samples
+    assert all(x.status == "completed" for j, x in enumerate(outcomes) if j != 5)
+    assert outcomes[6].n_samples == 500    # its own duration
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_without_series_the_metrics_are_the_same(outcomes):
+    lean = batch.run_batch(None, JOBS, nthread=1)
+    for a, b in zip(lean, outcomes):
+        assert a.result is None and a.status == b.status and a.n_samples == b.n_samples
+        for ma, mb in zip(a.metrics, b.metrics):
+            assert {k: v for k, v in ma.items() if k != "controller_us_per_sample"} == \
+                   {k: v for k, v in mb.items() if k != "controller_us_per_sample"}
+
+
+def test_overrides_write_what_they_name(sea):
+    names = batch.parameter_names(sea)
+    assert "sea.air_mass_front_kg" in names and "sea.mgh_nm" in names
+    pm = batch.apply_overrides(sea, {"sea.air_mass_front_kg": 4e-4, "sea.piston_mass_kg": 2.0,
+                                     "sea.link_inertia_kgm2": 0.06, "sea.mgh_nm": 1.0})
+    assert pm.units[0].params.air_mass_front_kg == 4e-4
+    B, I, mgh = batch.unit_dynamics(pm.model, pm.units[0])
+    assert (B, I, mgh) == pytest.approx((2.0, 0.06, 1.0), rel=1e-12)
+    assert sea.units[0].params.air_mass_front_kg == 3.6123e-4   # the original is untouched
+    with pytest.raises(ParameterError, match="sea.bogus"):
+        batch.apply_overrides(sea, {"sea.bogus": 1.0})
+    with pytest.raises(ModelError, match="volume_front_m3"):
+        batch.apply_overrides(sea, {"sea.volume_front_m3": -1.0})
+    with pytest.raises(ModelError, match="piston_mass_kg"):
+        batch.apply_overrides(sea, {"sea.piston_mass_kg": 0.0})
+
+
+def test_noise_drawn_per_chunk_equals_one_draw():
+    a = np.random.default_rng(5).normal(0.0, 2.0, (700, 2))
+    r = np.random.default_rng(5)
+    b = np.concatenate([r.normal(0.0, 2.0, (n, 2)) for n in (250, 250, 200)])
+    assert np.array_equal(a, b)
+
+
+def test_batch_plant_interface(sea):
+    plant = batch.BatchPlant(sea, 3, nthread=1, friction=[True, False, "viscous"],
+                             overrides=[None, {"sea.air_mass_back_kg": 4e-4}, None], initial_theta=[0.1])
+    with plant:
+        obs = plant.observe()
+        assert obs.theta.shape == (3, 1) and np.all(obs.theta == 0.1)
+        plant.set_command(np.full((3, 1), 5.0))
+        plant.advance(10)
+        plant.advance(10, ids=[0])
+        assert plant.time.tolist() == pytest.approx([2e-3, 1e-3, 1e-3])
+        assert not plant.failed()
+        assert len({tuple(r) for r in plant.observe().x}) == 3
+        plant.reset([0])
+        assert plant.time[0] == 0.0 and plant.observe().theta[0, 0] == 0.1
+    with pytest.raises(ParameterError, match="2 entries for 3"):
+        batch.BatchPlant(sea, 3, friction=[True, False])
+
+
+def test_bad_batches_raise_before_simulating():
+    with pytest.raises(ParameterError, match="one control period"):
+        batch.run_batch(None, [batch.BatchJob(), batch.BatchJob(settings=Settings(control_period_s=2e-3))])
+    with pytest.raises(ParameterError, match="unknown controller"):
+        batch.run_batch(None, [batch.BatchJob(controller="pid")])
