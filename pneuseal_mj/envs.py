@@ -52,13 +52,17 @@ import numbers
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
 
 from controllers.base import Measurement
 
 from . import gas, runner
+from .batch import DYNAMICS, BatchPlant, apply_overrides
 from .errors import DivergenceError, ParameterError, SimulationError
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
-from .perturb import draw, parse_spec, unit_nominal_values, with_unit_values
+from .perturb import draw, nominal_values, parse_spec
 from .plants import MuJoCoPlant
 from .sensors import ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, DifferentiatingSensor
 from .simulation import Settings
@@ -76,6 +80,7 @@ OBSERVATION_FIELDS = (
 # Covers the TDE's largest command on the bundled models (4.56 kN in the first samples of the
 # default SEA run, 1.97 kN on the arm's elbow), so the TDE policy is never clipped.
 DEFAULT_MAX_FORCE_N = 5000.0
+NOISE_CHUNK = 1000  # sensor noise is drawn this many samples at a time (same values as all at once)
 
 
 def _finite_number(name, value, minimum=None, strict=False):
@@ -88,6 +93,109 @@ def _finite_number(name, value, minimum=None, strict=False):
     return float(value)
 
 
+def _episode_seed(seed, rng):
+    """The noise seed of an episode: ``seed`` if given, else one drawn from the env's generator."""
+    if seed is None:
+        return int(rng.integers(0, 2**63 - 1))
+    if not (isinstance(seed, numbers.Integral) and seed >= 0):
+        raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
+def _reward(error, force, error_weight, force_weight):
+    """Reward of a step from the errors [rad] and forces [N] over the last axis (units)."""
+    return -error_weight * np.sum(error * error, axis=-1) - force_weight * np.sum(force * force, axis=-1)
+
+
+def _check_actions(action, shape, max_force_n, unit_names):
+    """(forces [N] to apply, clipped mask per environment) from an action of ``shape``.
+
+    Finite values beyond the bound are clipped; a NaN or an infinity, or a wrong size, raises
+    ``ParameterError`` before anything is integrated.
+    """
+    a = np.array(action, dtype=np.float64)
+    if a.shape != shape:
+        if a.size != math.prod(shape):
+            raise ParameterError(f"action must hold one force [N] per unit ({', '.join(unit_names)})"
+                                 f"{' per environment' if len(shape) > 1 else ''}: shape {shape}, got {a.shape}")
+        a = a.reshape(shape)
+    if (np.abs(a) <= max_force_n).all():  # the usual case; False for NaN
+        return a, np.zeros(shape[:-1], dtype=bool)
+    if not np.isfinite(a).all():
+        where = np.argwhere(~np.isfinite(a))[0]
+        env = f"environment {where[0]}, " if len(shape) > 1 else ""
+        raise ParameterError(f"action for {env}unit '{unit_names[where[-1]]}' is {a[tuple(where)]}: "
+                             "forces must be finite (nothing was integrated)")
+    clipped = np.minimum(np.maximum(a, -max_force_n), max_force_n)
+    return clipped, (clipped != a).any(axis=-1)
+
+
+class _Episode:
+    """One environment's episode: its seed and what is drawn from it (the perturbed parameters,
+    the sensor noise), its sensors and its sample index k.
+
+    The single and the vector environment both keep one per environment, so an environment of
+    either kind started with the same seed sees the same plant and the same noise. The noise
+    streams are those of ``simulate``: ``SeedSequence(seed).spawn(3)`` gives position noise,
+    acceleration noise and (third, unused by ``simulate``) the perturbation draw.
+    """
+
+    def __init__(self, env, seed):
+        s = env.settings
+        self.seed, self.k = seed, 0
+        pos_ss, acc_ss, perturb_ss = np.random.SeedSequence(seed).spawn(3)
+        self.parameters = {}
+        self.pmodel = env.pmodel
+        if env.perturbations:
+            self.parameters = draw(env.perturbations, env._nominal, np.random.default_rng(perturb_ss))
+            self.pmodel = apply_overrides(env.pmodel, self.parameters)
+        # (A1, A2, V10, V20, m1RT, m2RT, C) as arrays over units, for the pressures
+        self.geometry = tuple(np.array(g) for g in zip(*(u.params.geometry() for u in self.pmodel.units)))
+        self._L = s.control_period_s
+        self._references = env.references
+        self._sensors = [DifferentiatingSensor(s.control_period_s, s.velocity_estimate, s.sensor_startup)
+                         for _ in env.unit_names]
+        nu = len(env.unit_names)
+        self._noise = None
+        if s.noise:
+            self._noise = ((np.random.default_rng(pos_ss), s.position_noise_rad),
+                           (np.random.default_rng(acc_ss), s.acceleration_noise_rad_s2))
+            self._draw_start = -NOISE_CHUNK
+        self._zeros = np.zeros(nu)
+
+    def _noise_at(self, k):
+        if self._noise is None:
+            return self._zeros, self._zeros
+        if k - self._draw_start >= NOISE_CHUNK:   # k only grows by one: the next chunk
+            self._draw_start += NOISE_CHUNK
+            self._pos, self._acc = (rng.normal(0.0, sigma, (NOISE_CHUNK, len(self._zeros)))
+                                    for rng, sigma in self._noise)
+        j = k - self._draw_start
+        return self._pos[j], self._acc[j]
+
+    def measure(self, theta, theta_ddot):
+        """The observation vector at sample k from the true angles and accelerations (per unit)."""
+        k = self.k
+        t = k * self._L
+        noise_pos, noise_acc = self._noise_at(k)
+        obs = np.empty(OBS_PER_UNIT * len(self._sensors))
+        for i, sensor in enumerate(self._sensors):
+            j = OBS_PER_UNIT * i
+            obs[j:j + 5] = sensor.measure(theta[i] + noise_pos[i], theta_ddot[i] + noise_acc[i])
+            obs[j + 5:j + 10] = self._references[i].derivatives(t)
+        return obs
+
+
+def _angle_error(theta, max_angle, unit_names, t):
+    """DivergenceError for the first unit whose |angle| exceeds the limit (or is NaN), else None."""
+    bad = ~(np.abs(theta) <= max_angle)
+    if not bad.any():
+        return None
+    i = int(np.flatnonzero(bad)[0])
+    return DivergenceError(f"unit '{unit_names[i]}': hinge angle {theta[i]:.3g} rad at t = {t:.4f} s "
+                           f"exceeds {max_angle} rad (diverged)")
+
+
 class PneumaticSEAEnv(gym.Env):
     """The closed loop of ``pneuseal simulate`` with the controller replaced by the agent.
 
@@ -97,14 +205,14 @@ class PneumaticSEAEnv(gym.Env):
       duration_s: episode length; truncation after round(duration_s / L) steps.
       reference: a trajectory (object or text spec such as "cosine:0.5:3.14159") for every
         unit, or a list with one per unit; default ``Cosine()``.
-      noise, position_noise_rad, acceleration_noise_rad_s2, velocity_estimate: the sensors.
+      noise, position_noise_rad, acceleration_noise_rad_s2, velocity_estimate, sensor_startup:
+        the sensors, as in ``Settings``.
       friction (True, False or "viscous"), disturbance: the plant's uncertainties.
       max_force_n: action bound [N] (same for every unit).
       error_weight [1/rad^2], force_weight [1/N^2], termination_penalty: the reward.
       max_abs_angle_rad: |theta| above this terminates (divergence), as in ``simulate``.
       perturb: None or a spec like a sweep's ``[perturb]`` entries (``perturb.parse_spec``):
-        every reset draws those parameters anew (domain randomisation). Only ``UnitParams``
-        fields for now.
+        every reset draws those parameters anew (domain randomisation).
       extra_observations: add true pressures and piston state (Dict observation).
       initial_theta, initial_x: per-unit initial hinge angle [rad] and piston position [m].
     """
@@ -114,7 +222,7 @@ class PneumaticSEAEnv(gym.Env):
     def __init__(self, model=None, control_period_s=1e-3, duration_s=10.0, reference=None,
                  noise=False, position_noise_rad=POSITION_NOISE_RAD,
                  acceleration_noise_rad_s2=ACCELERATION_NOISE_RAD_S2, velocity_estimate="backward",
-                 friction=True, disturbance=True, max_force_n=DEFAULT_MAX_FORCE_N,
+                 sensor_startup="difference", friction=True, disturbance=True, max_force_n=DEFAULT_MAX_FORCE_N,
                  error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
                  max_abs_angle_rad=50.0, perturb=None, extra_observations=False,
                  initial_theta=None, initial_x=None, render_mode=None):
@@ -130,7 +238,7 @@ class PneumaticSEAEnv(gym.Env):
             duration_s=duration_s, control_period_s=control_period_s, friction=friction,
             disturbance=disturbance, noise=noise, position_noise_rad=position_noise_rad,
             acceleration_noise_rad_s2=acceleration_noise_rad_s2, velocity_estimate=velocity_estimate,
-            max_abs_angle_rad=max_abs_angle_rad).validate()
+            sensor_startup=sensor_startup, max_abs_angle_rad=max_abs_angle_rad).validate()
         L = self.settings.control_period_s
         ratio = L / self.pmodel.timestep
         self.frame_skip = int(round(ratio))
@@ -150,7 +258,7 @@ class PneumaticSEAEnv(gym.Env):
         self.initial_theta = self._per_unit_state("initial_theta", initial_theta, n)
         self.initial_x = self._per_unit_state("initial_x", initial_x, n)
         self.perturbations = parse_spec(perturb) if perturb is not None else ()
-        self._nominal = unit_nominal_values(self.pmodel, self.perturbations)
+        self._nominal = nominal_values(self.pmodel, self.perturbations)
         self.extra_observations = bool(extra_observations)
 
         self.action_space = spaces.Box(-self.max_force_n, self.max_force_n, (n,), np.float64)
@@ -163,8 +271,8 @@ class PneumaticSEAEnv(gym.Env):
         else:
             self.observation_space = measured
         self._plant = None
+        self._episode = None
         self._done = True
-        self.parameters = {}
 
     @staticmethod
     def _per_unit_state(name, value, n):
@@ -175,37 +283,30 @@ class PneumaticSEAEnv(gym.Env):
             raise ParameterError(f"{name} must be one finite value or one per unit ({n}), got {value!r}")
         return v.copy()
 
+    @staticmethod
+    def _per_unit_state(name, value, n):
+        if value is None:
+            return None
+        v = np.broadcast_to(np.asarray(value, dtype=float), (n,)) if np.ndim(value) == 0 else np.asarray(value, float)
+        if v.shape != (n,) or not np.isfinite(v).all():
+            raise ParameterError(f"{name} must be one finite value or one per unit ({n}), got {value!r}")
+        return v.copy()
+
+    @property
+    def parameters(self):
+        """The perturbed parameters of the current episode ("UNIT.FIELD" -> absolute value)."""
+        return {} if self._episode is None else dict(self._episode.parameters)
+
     # --- episode ---------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         if options:
             raise ParameterError(f"reset takes no options, got {sorted(options)}")
-        if seed is None:
-            seed = int(self.np_random.integers(0, 2**63 - 1))
-        elif not (isinstance(seed, numbers.Integral) and seed >= 0):
-            raise ParameterError(f"seed must be an integer >= 0, got {seed!r}")
-        self.seed_used = seed = int(seed)
-        pos_ss, acc_ss, perturb_ss = np.random.SeedSequence(seed).spawn(3)
-        pmodel = self.pmodel
-        self.parameters = {}
-        if self.perturbations:
-            self.parameters = draw(self.perturbations, self._nominal, np.random.default_rng(perturb_ss))
-            pmodel = with_unit_values(self.pmodel, self.parameters)
+        episode = _Episode(self, _episode_seed(seed, self.np_random))
         s = self.settings
         self._release()
-        self._plant = MuJoCoPlant(pmodel, s.friction, s.disturbance, self.initial_theta, self.initial_x)
-        # The geometry for the pressures in info, as arrays over units.
-        self._geometry = tuple(np.array(g) for g in zip(*(u.params.geometry() for u in pmodel.units)))
-        n, nu = self.n_steps + 1, len(self.unit_names)
-        if s.noise:
-            # Same streams and draw order as simulate: sample k gets the same noise there.
-            self._noise_pos = np.random.default_rng(pos_ss).normal(0.0, s.position_noise_rad, (n, nu))
-            self._noise_acc = np.random.default_rng(acc_ss).normal(0.0, s.acceleration_noise_rad_s2, (n, nu))
-        else:
-            self._noise_pos = self._noise_acc = np.zeros((n, nu))
-        self._sensors = [DifferentiatingSensor(s.control_period_s, s.velocity_estimate) for _ in range(nu)]
-        self._k = 0
-        self._done = False
+        self._episode = episode
+        self._plant = MuJoCoPlant(episode.pmodel, s.friction, s.disturbance, self.initial_theta, self.initial_x)
         # The plant holds its slot in the MuJoCo callback while the episode runs (entering and
         # leaving it at every step would cost a third of the step).
         self._plant.__enter__()
@@ -214,74 +315,46 @@ class PneumaticSEAEnv(gym.Env):
         except BaseException:
             self._release()
             raise
+        self._done = False
         self._true, self._pressure = true, None
-        self._observation = self._measure(true)
-        return self._output(), self._info(np.zeros(nu), False, "running")
+        self._observation = episode.measure(true.theta, true.theta_ddot)
+        return self._output(), self._info(np.zeros(len(self.unit_names)), False, "running")
 
     def step(self, action):
         if self._done:
             raise ParameterError("the episode has ended (or never started): call reset() first")
-        force, clipped = self._check_action(action)
-        plant, max_angle = self._plant, self.settings.max_abs_angle_rad
-        # Loading another model between two steps runs MuJoCo's passive stage for it; that is
-        # harmless here (this plant's physics is registered), so it must not trip the check.
+        force, clipped = _check_actions(action, self.action_space.shape, self.max_force_n, self.unit_names)
+        clipped = bool(clipped)
+        plant, episode = self._plant, self._episode
+        # Stepping a model the callback does not serve between two steps (say, another MuJoCo
+        # environment) is harmless here: this plant's physics is registered.
         plant.forces.forgive_stray_calls()
         try:
             plant.set_command(force)
             plant.advance(self.frame_skip)
             true = plant.observe()
-            if not (np.abs(true.theta) <= max_angle).all():  # also catches NaN
-                i = int(np.flatnonzero(~(np.abs(true.theta) <= max_angle))[0])
-                raise DivergenceError(
-                    f"unit '{self.unit_names[i]}': hinge angle {true.theta[i]:.3g} rad at "
-                    f"t = {(self._k + 1) * self.settings.control_period_s:.4f} s exceeds "
-                    f"{max_angle} rad (diverged)")
+            err = _angle_error(true.theta, self.settings.max_abs_angle_rad, self.unit_names,
+                               (episode.k + 1) * self.settings.control_period_s)
+            if err is not None:
+                raise err
         except SimulationError as exc:
             self._release()
-            reward = -self.force_weight * float(force @ force) - self.termination_penalty
+            reward = float(_reward(0.0, force, 0.0, self.force_weight)) - self.termination_penalty
             return self._output(), reward, True, False, self._info(force, clipped, str(exc))
-        self._k += 1
-        self._true = true
-        self._pressure = None
-        self._observation = obs = self._measure(true)
-        e = obs[5::OBS_PER_UNIT] - true.theta
-        reward = -self.error_weight * float(e @ e) - self.force_weight * float(force @ force)
-        truncated = self._k >= self.n_steps
+        episode.k += 1
+        self._true, self._pressure = true, None
+        self._observation = obs = episode.measure(true.theta, true.theta_ddot)
+        reward = float(_reward(obs[5::OBS_PER_UNIT] - true.theta, force, self.error_weight, self.force_weight))
+        truncated = episode.k >= self.n_steps
         if truncated:
             self._release()
         return (self._output(), reward, False, truncated,
                 self._info(force, clipped, "completed" if truncated else "running"))
 
-    def _check_action(self, action):
-        """(force [N] to apply, whether it was clipped); refuses what cannot be integrated."""
-        a = np.array(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            if a.size != self.action_space.shape[0]:
-                raise ParameterError(f"action must hold one force [N] per unit ({len(self.unit_names)}), "
-                                     f"got shape {a.shape}")
-            a = a.reshape(-1)
-        if (np.abs(a) <= self.max_force_n).all():  # the usual case; False for NaN
-            return a, False
-        if not np.isfinite(a).all():
-            i = int(np.flatnonzero(~np.isfinite(a))[0])
-            raise ParameterError(f"action for unit '{self.unit_names[i]}' is {a[i]}: forces must be "
-                                 "finite (nothing was integrated)")
-        return np.minimum(np.maximum(a, -self.max_force_n), self.max_force_n), True
-
-    def _measure(self, true):
-        k, t = self._k, self._k * self.settings.control_period_s
-        obs = np.empty(OBS_PER_UNIT * len(self.unit_names))
-        for i, sensor in enumerate(self._sensors):
-            y = sensor.measure(true.theta[i] + self._noise_pos[k, i], true.theta_ddot[i] + self._noise_acc[k, i])
-            j = OBS_PER_UNIT * i
-            obs[j:j + 5] = y
-            obs[j + 5:j + 10] = self.references[i].derivatives(t)
-        return obs
-
     def _pressures(self):
         """True chamber pressures (P1, P2) [Pa] at the last valid sample, computed once."""
         if self._pressure is None:
-            self._pressure = gas.pressures(self._true.x, self._true.theta, *self._geometry)
+            self._pressure = gas.pressures(self._true.x, self._true.theta, *self._episode.geometry)
         return self._pressure
 
     def _output(self):
@@ -296,13 +369,13 @@ class PneumaticSEAEnv(gym.Env):
         true = self._true  # fresh arrays from observe(), never written to afterwards
         ref = self._observation[5::OBS_PER_UNIT].copy()
         p1, p2 = self._pressures()
-        return {"time_s": self._k * self.settings.control_period_s,
+        return {"time_s": self._episode.k * self.settings.control_period_s,
                 "theta_rad": true.theta, "theta_dot_rad_s": true.theta_dot,
                 "theta_ddot_rad_s2": true.theta_ddot, "x_m": true.x, "x_dot_m_s": true.x_dot,
                 "theta_ref_rad": ref, "error_rad": ref - true.theta,
                 "pressure_front_pa": p1, "pressure_back_pa": p2, "force_n": force,
-                "action_clipped": clipped, "status": status, "seed": self.seed_used,
-                "parameters": dict(self.parameters)}
+                "action_clipped": clipped, "status": status, "seed": self._episode.seed,
+                "parameters": dict(self._episode.parameters)}
 
     def _release(self):
         """End the episode: give the plant's slot in the MuJoCo callback back."""
@@ -321,6 +394,207 @@ class PneumaticSEAEnv(gym.Env):
             pass
 
 
+class PneumaticSEAVectorEnv(VectorEnv):
+    """``num_envs`` environments stepped together on one ``batch.BatchPlant``.
+
+    ``PneumaticSEAVectorEnv(num_envs, nthread=None, **kwargs)``: ``kwargs`` are
+    ``PneumaticSEAEnv``'s arguments (validated by constructing one); ``nthread`` the batch's
+    threads (None: the machine's cores). Each member environment behaves as a
+    ``PneumaticSEAEnv`` with the same arguments and seed, to 1e-10 (tested against Gymnasium's
+    ``SyncVectorEnv`` of single environments): the same observations, rewards, terminations and
+    info, batched with a leading environment axis. Finished environments reset automatically in
+    Gymnasium's next-step mode (``metadata["autoreset_mode"]``): the ``step`` after the one that
+    ended an episode returns that environment's reset observation with reward 0 and ignores its
+    action. ``reset(seed=s)`` seeds environment i with s + i (a list gives one seed each);
+    ``options={"reset_mask": mask}`` resets only the masked ones.
+
+    ``perturb`` may list ``UnitParams`` fields only: the batch shares one mass matrix structure,
+    so the piston mass, link inertia and mgh are perturbed in the single environment.
+    ``info`` holds the single environment's keys as arrays over environments (with Gymnasium's
+    ``_key`` masks); ``status`` and ``parameters`` are object arrays.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs, nthread=None, **kwargs):
+        if not (isinstance(num_envs, numbers.Integral) and not isinstance(num_envs, bool) and num_envs >= 1):
+            raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.config = config = PneumaticSEAEnv(**kwargs)
+        dynamics = [p.name for p in config.perturbations if p.field in DYNAMICS]
+        if dynamics:
+            raise ParameterError(f"the vector environment perturbs UnitParams fields only; {dynamics} "
+                                 "change the mass matrix: use PneumaticSEAEnv for them")
+        if nthread is not None and not (isinstance(nthread, numbers.Integral) and nthread >= 1):
+            raise ParameterError(f"nthread must be None or an integer >= 1, got {nthread!r}")
+        self.num_envs = n = int(num_envs)
+        self.unit_names = config.unit_names
+        self.single_observation_space = config.observation_space
+        self.single_action_space = config.action_space
+        self.observation_space = batch_space(config.observation_space, n)
+        self.action_space = batch_space(config.action_space, n)
+        s = config.settings
+        self.plant = BatchPlant(config.pmodel, n, nthread, friction=s.friction, disturbance=s.disturbance,
+                                initial_theta=config.initial_theta, initial_x=config.initial_x)
+        # per-simulation parameter rows: written at each reset of a perturbed environment
+        self._numeric = self.plant.batch.expand("numeric_data") if config.perturbations else None
+        nu = len(self.unit_names)
+        self._rngs = [None] * n
+        self._episodes = [None] * n
+        self._obs = np.zeros((n, OBS_PER_UNIT * nu))
+        self._state = {k: np.zeros((n, nu)) for k in ("theta", "theta_dot", "theta_ddot", "x", "x_dot")}
+        self._geometry = np.zeros((7, n, nu))
+        self._force = np.zeros((n, nu))
+        self._clipped = np.zeros(n, dtype=bool)
+        self._status = np.full(n, "running", dtype=object)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._entered = False
+        self._started = False
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed if isinstance(seed, numbers.Integral) else None)
+        n = self.num_envs
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if options:
+            raise ParameterError(f"reset takes no options but reset_mask, got {sorted(options)}")
+        if seed is None or isinstance(seed, numbers.Integral):
+            seeds = [None if seed is None else int(seed) + i for i in range(n)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != n:
+                raise ParameterError(f"seed: got {len(seeds)} seeds for {n} environments")
+        ids = np.arange(n)
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
+                raise ParameterError(f"reset_mask must be a boolean array of shape ({n},) with a True entry")
+            ids = np.flatnonzero(mask)
+            if not self._started and ids.size < n:
+                raise ParameterError("the first reset must reset every environment (no reset_mask)")
+        if not self._entered:
+            self.plant.__enter__()
+            self._entered = True
+        self._reset_envs(ids, [seeds[i] for i in ids])
+        self._autoreset[ids] = False
+        self._started = True
+        return self._output(), self._info(ids)
+
+    def _reset_envs(self, ids, seeds):
+        config = self.config
+        for i, seed in zip(ids, seeds):
+            if seed is not None or self._rngs[i] is None:
+                # as gymnasium.Env.reset does: a seed makes a new generator, else keep the old one
+                self._rngs[i], _ = seeding.np_random(None if seed is None else _episode_seed(seed, None))
+            episode = _Episode(config, _episode_seed(seed, self._rngs[i]))
+            self._episodes[i] = episode
+            if self._numeric is not None:
+                self._numeric[i] = episode.pmodel.model.numeric_data
+            self._geometry[:, i] = episode.geometry
+        self.plant.reset(np.asarray(ids, dtype=np.int32))   # ctrl back to 0, as in a new MjData
+        true = self.plant.observe()
+        for i in ids:
+            self._store(i, true)
+            self._obs[i] = self._episodes[i].measure(true.theta[i], true.theta_ddot[i])
+        self._force[ids] = 0.0
+        self._clipped[ids] = False
+        self._status[ids] = "running"
+
+    def _store(self, i, true):
+        for key, value in zip(("theta", "theta_dot", "theta_ddot", "x", "x_dot"), true):
+            self._state[key][i] = value[i]
+
+    def step(self, actions):
+        if not self._started:
+            raise ParameterError("call reset() before step()")
+        config, n = self.config, self.num_envs
+        force, clipped = _check_actions(actions, self.action_space.shape, config.max_force_n, self.unit_names)
+        rewards = np.zeros(n)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        reset_ids = np.flatnonzero(self._autoreset)
+        step_ids = np.flatnonzero(~self._autoreset)
+        if reset_ids.size:
+            self._reset_envs(reset_ids, [None] * reset_ids.size)
+        if step_ids.size:
+            plant = self.plant
+            command = np.zeros_like(force)
+            command[step_ids] = force[step_ids]
+            plant.set_command(command)
+            plant.advance(config.frame_skip, step_ids.astype(np.int32))
+            failed = plant.failed()
+            true = plant.observe()
+            L, max_angle = config.settings.control_period_s, config.settings.max_abs_angle_rad
+            ok = []
+            for i in step_ids:
+                episode = self._episodes[i]
+                err = failed.get(int(i)) or _angle_error(true.theta[i], max_angle, self.unit_names,
+                                                         (episode.k + 1) * L)
+                if err is not None:
+                    plant.fail(i, err)
+                    terminated[i] = True
+                    self._status[i] = str(err)
+                    rewards[i] = float(_reward(0.0, force[i], 0.0, config.force_weight)) - config.termination_penalty
+                    continue
+                episode.k += 1
+                self._store(i, true)
+                self._obs[i] = episode.measure(true.theta[i], true.theta_ddot[i])
+                truncated[i] = episode.k >= config.n_steps
+                self._status[i] = "completed" if truncated[i] else "running"
+                ok.append(i)
+            ok = np.array(ok, dtype=np.intp)
+            if ok.size:
+                e = self._obs[ok, 5::OBS_PER_UNIT] - self._state["theta"][ok]
+                rewards[ok] = _reward(e, force[ok], config.error_weight, config.force_weight)
+            self._force[step_ids] = force[step_ids]
+            self._clipped[step_ids] = clipped[step_ids]
+        self._autoreset = terminated | truncated
+        return self._output(), rewards, terminated, truncated, self._info(np.arange(n))
+
+    def _pressures(self):
+        return gas.pressures(self._state["x"], self._state["theta"], *self._geometry)
+
+    def _output(self):
+        obs = self._obs.copy()
+        if not self.config.extra_observations:
+            return obs
+        p1, p2 = self._pressures()
+        n = self.num_envs
+        return {"measured": obs, "pressure_pa": np.stack((p1, p2), axis=-1).reshape(n, -1),
+                "piston": np.stack((self._state["x"], self._state["x_dot"]), axis=-1).reshape(n, -1)}
+
+    def _info(self, ids):
+        """The single environment's info keys batched as ``SyncVectorEnv`` batches them: arrays
+        over environments, each with its ``_key`` mask (True for ``ids``); ``parameters`` is a
+        dict of such arrays."""
+        st = self._state
+        ref = self._obs[:, 5::OBS_PER_UNIT].copy()
+        p1, p2 = self._pressures()
+        t = np.array([e.k for e in self._episodes]) * self.config.settings.control_period_s
+        info = {"time_s": t, "theta_rad": st["theta"].copy(), "theta_dot_rad_s": st["theta_dot"].copy(),
+                "theta_ddot_rad_s2": st["theta_ddot"].copy(), "x_m": st["x"].copy(),
+                "x_dot_m_s": st["x_dot"].copy(), "theta_ref_rad": ref, "error_rad": ref - st["theta"],
+                "pressure_front_pa": p1, "pressure_back_pa": p2, "force_n": self._force.copy(),
+                "action_clipped": self._clipped.copy(), "status": self._status.copy(),
+                "seed": np.array([e.seed for e in self._episodes], dtype=np.int64),
+                "parameters": {name: np.array([e.parameters[name] for e in self._episodes])
+                               for name in self._episodes[0].parameters}}
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[ids] = True
+        for group in (info, info["parameters"]):
+            group.update({f"_{k}": mask.copy() for k in list(group)})
+        return info
+
+    def close_extras(self, **kwargs):
+        if self._entered:
+            self._entered = False
+            self.plant.__exit__(None, None, None)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001  interpreter shutdown: the module may be half gone
+            pass
+
 class ControllerPolicy:
     """One of the package's controllers per unit (``runner.CONTROLLERS``) acting on the env.
 
@@ -333,12 +607,8 @@ class ControllerPolicy:
 
     def __init__(self, env, controller="tde", controller_options=None):
         env = env.unwrapped
-        n = len(env.unit_names)
-        names = runner._per_unit(controller, n, "controller")
-        options = runner._per_unit(controller_options or {}, n, "controller options")
-        options = [runner._with_model_defaults(u, c, o) for u, c, o in zip(env.pmodel.units, names, options)]
-        dt = env.settings.control_period_s
-        self.controllers = [runner.make_controller(c, dt, o) for c, o in zip(names, options)]
+        self.controllers, _ = runner.build_loop(env.pmodel, controller, controller_options,
+                                                settings=env.settings)
         self._extra = env.extra_observations
         self.reset()
 
@@ -377,6 +647,7 @@ def register():
     for env_id, rel in registered_ids().items():
         if env_id not in gym.registry:
             gym.register(env_id, entry_point="pneuseal_mj.envs:PneumaticSEAEnv",
+                         vector_entry_point="pneuseal_mj.envs:PneumaticSEAVectorEnv",
                          kwargs={"model": str(models_dir() / rel)})
 
 

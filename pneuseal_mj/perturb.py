@@ -1,7 +1,7 @@
 """Random perturbations of a model's parameters, from a spec shaped like a sweep's ``[perturb]``.
 
 A spec maps a parameter name ``"UNIT.FIELD"`` (``FIELD`` a ``UnitParams`` field, e.g.
-``"sea.air_mass_front_kg"``) to ``{relative = r, distribution = "uniform" | "normal"}``:
+``"sea.air_mass_front_kg"``, or ``piston_mass_kg``, ``link_inertia_kgm2``, ``mgh_nm``) to ``{relative = r, distribution = "uniform" | "normal"}``:
 
     uniform: value = nominal * (1 + r * u),  u ~ U(-1, 1)    (+-r, e.g. r = 0.1 is +-10 %)
     normal:  value = nominal * (1 + r * z),  z ~ N(0, 1)     (sigma = r nominal)
@@ -15,7 +15,7 @@ Values are absolute and SI, ready for ``UNIT.FIELD = value`` overrides.
 import math
 from dataclasses import dataclass, fields
 
-from .errors import ModelError, ParameterError
+from .errors import ParameterError
 from .params import UnitParams
 
 DISTRIBUTIONS = ("uniform", "normal")
@@ -74,57 +74,35 @@ def parse_spec(spec):
     return tuple(out)
 
 
-def unit_nominal_values(pmodel, perturbations):
-    """Nominal value of each perturbation's ``UNIT.FIELD`` (a ``UnitParams`` field) in ``pmodel``.
+def nominal_values(pmodel, perturbations):
+    """Nominal value of each perturbed parameter in ``pmodel``: a ``UnitParams`` field, or a
+    unit's ``piston_mass_kg``, ``link_inertia_kgm2`` or ``mgh_nm`` (``batch.parameter_names``).
 
-    Unknown units or fields raise ``ParameterError`` naming them.
+    Unknown names raise ``ParameterError`` naming them.
     """
+    from .batch import DYNAMICS, parameter_names, unit_dynamics
+
+    known = set(parameter_names(pmodel))
     out = {}
     for p in perturbations:
-        if p.unit not in pmodel.unit_names:
-            raise ParameterError(f"perturbation {p.name!r}: no pneumatic unit {p.unit!r}; "
-                                 f"units: {pmodel.unit_names}")
-        if p.field not in UNIT_FIELDS:
-            raise ParameterError(f"perturbation {p.name!r}: {p.field!r} is not a parameter of a unit; "
-                                 f"choose from {list(UNIT_FIELDS)}")
-        out[p.name] = float(getattr(pmodel.unit(p.unit).params, p.field))
+        if p.name not in known:
+            raise ParameterError(f"perturbation {p.name!r}: no such parameter; units are "
+                                 f"{pmodel.unit_names}, fields {list(UNIT_FIELDS) + list(DYNAMICS)}")
+        unit = pmodel.unit(p.unit)
+        if p.field in DYNAMICS:
+            out[p.name] = float(unit_dynamics(pmodel.model, unit)[DYNAMICS.index(p.field)])
+        else:
+            out[p.name] = float(getattr(unit.params, p.field))
     return out
 
 
 def draw(perturbations, nominal, rng):
-    """``{name: absolute value}``: one draw from ``rng`` (a numpy Generator) per perturbation."""
+    """``{name: absolute value}``: one draw from ``rng`` (a numpy Generator) per perturbation.
+
+    Apply the values with ``batch.apply_overrides(pmodel, values)``.
+    """
     out = {}
     for p in perturbations:
         u = rng.uniform(-1.0, 1.0) if p.distribution == "uniform" else rng.standard_normal()
         out[p.name] = nominal[p.name] * (1.0 + p.relative * float(u))
     return out
-
-
-def with_unit_values(pmodel, values):
-    # Temporary stand-in for batch.apply_overrides (issue 8, branch h-batch): replace it by that
-    # once merged, which also covers the piston mass, link inertia and mgh.
-    """A new ``PneumaticModel`` (own MjModel copy) whose units' parameters are ``values``.
-
-    ``values`` maps "UNIT.FIELD" (``UnitParams`` fields only) to absolute values; the result is
-    validated like a loaded model, so an unphysical value (a negative air mass drawn from a wide
-    normal) raises ``ModelError`` naming it.
-    """
-    import copy
-
-    import mujoco
-
-    from .model import PneumaticModel
-    from .params import GROUPS, PREFIX
-
-    m = copy.copy(pmodel.model)
-    for name, value in values.items():
-        unit, _, field = name.partition(".")
-        group = next((g for g, names in GROUPS.items() if field in names), None)
-        if group is None or unit not in pmodel.unit_names:
-            raise ParameterError(f"cannot set {name!r}: not a UNIT.FIELD of this model's units")
-        nid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"{PREFIX}{unit}:{group}")
-        m.numeric_data[int(m.numeric_adr[nid]) + GROUPS[group].index(field)] = value
-    try:
-        return PneumaticModel(m, source=pmodel.source)
-    except ModelError as exc:
-        raise ModelError(f"perturbed parameters are unphysical: {exc}") from None

@@ -318,3 +318,114 @@ def test_gymnasium_sync_vectorisation_autoresets_in_the_next_step():
     obs, reward, terminated, truncated, info = vec.step(np.full((3, 1), 25.0))  # the reset step
     assert (info["time_s"] == 0.0).all() and (reward == 0.0).all()
     vec.close()
+
+
+# --- the vector environment ------------------------------------------------------------------
+
+def assert_same(got, want, what):
+    """Equal structure; numbers equal to 1e-10 (absolute), everything else exactly."""
+    if isinstance(want, dict):
+        assert set(got) == set(want), (what, sorted(set(got) ^ set(want)))
+        for k in want:
+            assert_same(got[k], want[k], f"{what}[{k!r}]")
+        return
+    if isinstance(want, tuple):
+        assert isinstance(got, tuple) and len(got) == len(want), what
+        for i, (g, w) in enumerate(zip(got, want)):
+            assert_same(g, w, f"{what}[{i}]")
+        return
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.shape == want.shape, (what, got.shape, want.shape)
+    if want.dtype.kind == "f":
+        assert got.dtype.kind == "f" and np.abs(got - want).max(initial=0.0) <= 1e-10, (what, got, want)
+    else:
+        assert got.tolist() == want.tolist(), (what, got, want)
+
+
+def compare_vector_with_single_envs(kwargs, actions_of, n_envs, n_steps, seed):
+    """Step PneumaticSEAVectorEnv and Gymnasium's SyncVectorEnv of PneumaticSEAEnv side by side."""
+    vec = envs.PneumaticSEAVectorEnv(n_envs, nthread=2, **kwargs)
+    ref = gym.vector.SyncVectorEnv([lambda: envs.PneumaticSEAEnv(**kwargs) for _ in range(n_envs)])
+    assert vec.metadata["autoreset_mode"] == ref.metadata["autoreset_mode"]
+    assert vec.observation_space == ref.observation_space and vec.action_space == ref.action_space
+    got, want = vec.reset(seed=seed), ref.reset(seed=seed)
+    assert_same(got, want, "reset")
+    ended = np.zeros(n_envs, dtype=int)
+    statuses = set()
+    for k in range(n_steps):
+        a = actions_of(k)
+        got, want = vec.step(a), ref.step(a)
+        for name, g, w in zip(("obs", "reward", "terminated", "truncated", "info"), got, want):
+            assert_same(g, w, f"step {k} {name}")
+        ended += got[2] | got[3]
+        statuses.update(s.split(" ")[0] for s, t in zip(got[4]["status"], got[2]) if t)
+    vec.close()
+    ref.close()
+    return ended, statuses
+
+
+def test_vector_env_equals_single_envs_through_resets_collapses_and_divergences():
+    kwargs = dict(duration_s=0.06, noise=True, max_abs_angle_rad=0.05,
+                  perturb={"sea.air_mass_front_kg": {"relative": 0.1},
+                           "sea.piston_coulomb_n": {"relative": 0.3, "distribution": "normal"}})
+    rng = np.random.default_rng(1)
+
+    def actions(k):
+        a = rng.uniform(-30.0, 30.0, (4, 1))
+        a[2] = 5000.0        # crushes chamber 1 within 13 steps
+        a[3] = 600.0         # drives the angle past 0.05 rad in about 41 steps
+        return a
+    ended, statuses = compare_vector_with_single_envs(kwargs, actions, 4, 200, seed=5)
+    # every path was taken: truncations (envs 0, 1), collapses (2), divergences (3), resets
+    assert ended[0] == ended[1] == 3 and ended[2] >= 10 and ended[3] >= 4
+    assert statuses == {"chamber", "unit"}
+
+
+def test_vector_env_equals_single_envs_on_the_arm():
+    kwargs = dict(model=model_path("arm2/arm2.xml"), duration_s=0.03, noise=True)
+    rng = np.random.default_rng(2)
+
+    def actions(k):
+        a = rng.uniform(-50.0, 50.0, (3, 2))
+        a[1] = (-5000.0, 5000.0)
+        return a
+    ended, statuses = compare_vector_with_single_envs(kwargs, actions, 3, 70, seed=[3, 9, 4])
+    assert ended[0] == 2 and ended[1] >= 4 and statuses == {"chamber"}
+
+
+def test_vector_env_is_made_by_make_vec_and_resets_by_mask():
+    vec = gym.make_vec(SEA_ID, num_envs=3, duration_s=0.01)
+    assert isinstance(vec.unwrapped, envs.PneumaticSEAVectorEnv) and vec.num_envs == 3
+    obs, info = vec.reset(seed=0)
+    for _ in range(4):
+        obs, *_ = vec.step(np.full((3, 1), 40.0))
+    mask = np.array([False, True, False])
+    obs2, info2 = vec.reset(options={"reset_mask": mask})
+    assert (info2["time_s"] == [0.004, 0.0, 0.004]).all() and info2["_time_s"].tolist() == mask.tolist()
+    assert np.array_equal(obs2[0], obs[0]) and not np.array_equal(obs2[1], obs[1])
+    vec.close()
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_vector_env_refuses_bad_input():
+    with pytest.raises(ParameterError, match="num_envs"):
+        envs.PneumaticSEAVectorEnv(0)
+    with pytest.raises(ParameterError, match="max_force_n"):
+        envs.PneumaticSEAVectorEnv(2, max_force_n=-1.0)
+    with pytest.raises(ParameterError, match="mass matrix"):
+        envs.PneumaticSEAVectorEnv(2, perturb={"sea.piston_mass_kg": {"relative": 0.1}})
+    vec = envs.PneumaticSEAVectorEnv(2, duration_s=0.01)
+    with pytest.raises(ParameterError, match="reset"):
+        vec.step(np.zeros((2, 1)))
+    with pytest.raises(ParameterError, match="first reset"):
+        vec.reset(options={"reset_mask": np.array([True, False])})
+    vec.reset(seed=0)
+    with pytest.raises(ParameterError, match="environment 1, unit 'sea'.*finite"):
+        vec.step(np.array([[1.0], [np.nan]]))
+    with pytest.raises(ParameterError, match="per environment"):
+        vec.step(np.zeros(3))
+    with pytest.raises(ParameterError, match="seeds for 2"):
+        vec.reset(seed=[1, 2, 3])
+    obs, reward, *_ , info = vec.step(np.array([[1e6], [10.0]]))   # clipped, as in the single env
+    assert info["action_clipped"].tolist() == [True, False] and info["force_n"][0, 0] == 5000.0
+    vec.close()
