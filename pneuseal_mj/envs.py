@@ -1,8 +1,10 @@
 """Gymnasium environments of the pneumatic SEA, on the plant, sensors and timing of ``simulate``.
 
 Importing this module registers ``pneuseal/PneumaticSEA-v0`` (the bundled single-joint SEA)
-and one id per other bundled model (``pneuseal/Arm2-v0``: the two-joint arm). Needs the
-``envs`` extra (gymnasium). See docs/ENVS.md.
+and one id per other bundled model (``pneuseal/Arm2-v0``: the two-joint arm), each with
+``PneumaticSEAEnv`` for ``gym.make`` and ``PneumaticSEAVectorEnv`` (many environments on one
+``batch.BatchPlant``) for ``gym.make_vec``. Needs the ``envs`` extra (gymnasium). See
+docs/ENVS.md.
 
 Timing is that of ``simulation.simulate``: ``reset`` observes the plant at t_0 = 0; ``step(a)``
 holds the motor forces ``a`` [N] over [t_k, t_k + L) (``L / physics_dt`` physics steps, 10 at
@@ -46,6 +48,7 @@ time t), true ``theta_rad``, ``theta_dot_rad_s``, ``theta_ddot_rad_s2``, ``x_m``
 values drawn at reset, "UNIT.FIELD" -> absolute value).
 """
 
+import copy
 import math
 import numbers
 
@@ -104,7 +107,8 @@ def _episode_seed(seed, rng):
 
 def _reward(error, force, error_weight, force_weight):
     """Reward of a step from the errors [rad] and forces [N] over the last axis (units)."""
-    return -error_weight * np.sum(error * error, axis=-1) - force_weight * np.sum(force * force, axis=-1)
+    error, force = np.asarray(error), np.asarray(force)
+    return -error_weight * (error * error).sum(axis=-1) - force_weight * (force * force).sum(axis=-1)
 
 
 def _check_actions(action, shape, max_force_n, unit_names):
@@ -228,7 +232,12 @@ class PneumaticSEAEnv(gym.Env):
                  initial_theta=None, initial_x=None, render_mode=None):
         if render_mode is not None:
             raise ParameterError(f"render_mode: this environment does not render, got {render_mode!r}")
-        self.pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
+        if isinstance(model, PneumaticModel):
+            # An own MjModel: the callback takes one holder per model object, and several
+            # environments (a SyncVectorEnv) may be made from one PneumaticModel.
+            self.pmodel = PneumaticModel(copy.copy(model.model), source=model.source)
+        else:
+            self.pmodel = PneumaticModel.load(model)
         n = len(self.pmodel.units)
         self.unit_names = list(self.pmodel.unit_names)
         if not isinstance(noise, bool) or not isinstance(disturbance, bool):
@@ -492,16 +501,17 @@ class PneumaticSEAVectorEnv(VectorEnv):
             self._geometry[:, i] = episode.geometry
         self.plant.reset(np.asarray(ids, dtype=np.int32))   # ctrl back to 0, as in a new MjData
         true = self.plant.observe()
+        self._store(ids, true)
         for i in ids:
-            self._store(i, true)
             self._obs[i] = self._episodes[i].measure(true.theta[i], true.theta_ddot[i])
         self._force[ids] = 0.0
         self._clipped[ids] = False
         self._status[ids] = "running"
 
-    def _store(self, i, true):
+    def _store(self, ids, true):
+        """Keep the true state of environments ``ids`` (their last valid sample)."""
         for key, value in zip(("theta", "theta_dot", "theta_ddot", "x", "x_dot"), true):
-            self._state[key][i] = value[i]
+            self._state[key][ids] = value[ids]
 
     def step(self, actions):
         if not self._started:
@@ -524,25 +534,27 @@ class PneumaticSEAVectorEnv(VectorEnv):
             failed = plant.failed()
             true = plant.observe()
             L, max_angle = config.settings.control_period_s, config.settings.max_abs_angle_rad
+            bad_angle = ~(np.abs(true.theta[step_ids]) <= max_angle).all(axis=1)   # also NaN
             ok = []
-            for i in step_ids:
+            for i, angle_bad in zip(step_ids, bad_angle):
                 episode = self._episodes[i]
-                err = failed.get(int(i)) or _angle_error(true.theta[i], max_angle, self.unit_names,
-                                                         (episode.k + 1) * L)
-                if err is not None:
+                err = failed.get(int(i))
+                if err is None and angle_bad:
+                    err = _angle_error(true.theta[i], max_angle, self.unit_names, (episode.k + 1) * L)
                     plant.fail(i, err)
+                if err is not None:
                     terminated[i] = True
                     self._status[i] = str(err)
                     rewards[i] = float(_reward(0.0, force[i], 0.0, config.force_weight)) - config.termination_penalty
                     continue
                 episode.k += 1
-                self._store(i, true)
                 self._obs[i] = episode.measure(true.theta[i], true.theta_ddot[i])
-                truncated[i] = episode.k >= config.n_steps
-                self._status[i] = "completed" if truncated[i] else "running"
                 ok.append(i)
             ok = np.array(ok, dtype=np.intp)
             if ok.size:
+                self._store(ok, true)
+                truncated[ok] = [self._episodes[i].k >= config.n_steps for i in ok]
+                self._status[ok] = np.where(truncated[ok], "completed", "running")
                 e = self._obs[ok, 5::OBS_PER_UNIT] - self._state["theta"][ok]
                 rewards[ok] = _reward(e, force[ok], config.error_weight, config.force_weight)
             self._force[step_ids] = force[step_ids]

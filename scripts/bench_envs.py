@@ -9,7 +9,10 @@ Prints:
   env_step_to_simulate_sample_ratio   env_tde_us_per_step / simulate_us_per_sample: the same
                                physics, sensors and controller, so the ratio is the
                                environment's own overhead (issue 12 requires <= 1.5)
-  vector_env_steps_per_s       not printed: the vector environment does not exist yet
+  vector_env_steps_per_s       ``PneumaticSEAVectorEnv`` with ``--num-envs`` (256) environments on
+                               one batch (all threads), actions precomputed: environment steps
+                               (environments x vector steps) per second
+  vector_to_single_speedup     vector_env_steps_per_s / env_steps_per_s
 
 Best of ``--repeats`` for each, interleaved, so a busy machine affects all alike.
 """
@@ -52,10 +55,20 @@ def env_seconds_per_step(env, actions):
     return (time.perf_counter() - t0) / len(actions)
 
 
+def vector_seconds_per_env_step(vec, actions):
+    vec.reset(seed=0)
+    t0 = time.perf_counter()
+    for a in actions:
+        vec.step(a)
+    return (time.perf_counter() - t0) / (len(actions) * vec.num_envs)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=4.0, help="simulated seconds per measurement")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--num-envs", type=int, default=256, help="environments of the vector environment")
+    ap.add_argument("--vector-steps", type=int, default=200, help="vector steps per measurement")
     args = ap.parse_args(argv)
     pm = PneumaticModel.load()
     compiled_callback()
@@ -64,18 +77,24 @@ def main(argv=None):
     n = env.n_steps
     # Small random forces around the TDE's holding force: the plant stays in its range.
     actions = np.random.default_rng(0).uniform(-20.0, 20.0, (n, 1))
-    sim, tde, bare = [], [], []
+    # no episode ends inside the measurement: every step is a physics step
+    vec = envs.PneumaticSEAVectorEnv(args.num_envs, model=pm, duration_s=args.vector_steps * 1e-3 + 1.0)
+    vec_actions = np.random.default_rng(0).uniform(-20.0, 20.0, (args.vector_steps, args.num_envs, 1))
+    sim, tde, bare, vector = [], [], [], []
     for _ in range(args.repeats):
         sim.append(simulate_seconds_per_sample(pm, args.duration))
         tde.append(env_tde_seconds_per_step(env, policy))
         bare.append(env_seconds_per_step(env, actions))
-    s, t, b = min(sim), min(tde), min(bare)
+        vector.append(vector_seconds_per_env_step(vec, vec_actions))
+    vec.close()
+    s, t, b, v = min(sim), min(tde), min(bare), min(vector)
     print(f"samples {n} per measurement, best of {args.repeats}")
     print(f"simulate_us_per_sample {s * 1e6:.2f}")
     print(f"env_tde_us_per_step {t * 1e6:.2f}")
     print(f"env_steps_per_s {1.0 / b:.0f}")
     print(f"env_step_to_simulate_sample_ratio {t / s:.3f}")
-    print("vector_env_steps_per_s n/a (no vector environment yet: it waits for the batch engine)")
+    print(f"vector_env_steps_per_s {1.0 / v:.0f} ({args.num_envs} environments, {vec.plant.batch.nthread} threads)")
+    print(f"vector_to_single_speedup {b / v:.2f}")
 
 
 if __name__ == "__main__":

@@ -214,6 +214,15 @@ def test_loading_another_model_between_steps_does_not_break_the_episode(sea):
     assert mujoco.get_mjcb_passive() is None
 
 
+def test_envs_made_from_one_model_object_run_side_by_side(sea):
+    a, b = envs.PneumaticSEAEnv(model=sea, duration_s=0.01), envs.PneumaticSEAEnv(model=sea, duration_s=0.01)
+    vec = envs.PneumaticSEAVectorEnv(2, model=sea, duration_s=0.01)
+    a.reset(seed=0), b.reset(seed=0), vec.reset(seed=0)
+    got = a.step([10.0]), b.step([10.0]), vec.step(np.full((2, 1), 10.0))
+    assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[2][0][0], got[0][0])
+    a.close(), b.close(), vec.close()
+
+
 def test_perturbation_draws_table1_values_at_reset():
     spec = {"sea.air_mass_front_kg": {"relative": 0.2, "distribution": "uniform"},
             "sea.piston_coulomb_n": {"relative": 0.5, "distribution": "normal"}}
@@ -290,16 +299,17 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "ENVS.md"
 
 
 def test_the_docs_examples_run_and_print_what_they_say(capsys):
-    blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
-    runnable = [b for b in blocks if "make_vec" not in b]  # the RL sketch names no real library
-    assert len(runnable) == 3
+    runnable = re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S)
+    assert len(runnable) == 5
     namespace = {}
     for block in runnable:
         exec(compile(block, str(DOC), "exec"), namespace)
     out = capsys.readouterr().out
-    expected = [line[2:].split("...")[0].rstrip(", ") for b in runnable for line in b.splitlines()
-                if line.startswith("# ")]
-    assert len(expected) == 3 and all(e in out for e in expected), (expected, out)
+    # the printed output is the comment line right after each print
+    expected = [line[2:].split("...")[0].rstrip(", ") for b in runnable
+                for before, line in zip(b.splitlines(), b.splitlines()[1:])
+                if before.startswith("print(") and line.startswith("# ")]
+    assert len(expected) == 5 and all(e in out for e in expected), (expected, out)
     # ... and the TDE number is the one `pneuseal simulate` prints for the same settings
     assert main(["simulate", "--duration", "4", "--noise", "--seed", "0"]) == 0
     assert "RMS error 6.404e-04 rad" in capsys.readouterr().out
