@@ -242,6 +242,20 @@ def test_perturbation_draws_table1_values_at_reset():
     assert env.pmodel.units[0].params.air_mass_front_kg == 3.6123e-4  # the nominal model is untouched
 
 
+def test_perturbing_the_dynamics_changes_the_mass_matrix():
+    from pneuseal_mj.batch import unit_dynamics
+
+    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb={"sea.piston_mass_kg": {"relative": 0.3},
+                                                        "sea.link_inertia_kgm2": {"relative": 0.3}})
+    nominal = unit_dynamics(env.pmodel.model, env.pmodel.units[0])
+    _, info = env.reset(seed=2)
+    drawn = info["parameters"]
+    assert abs(drawn["sea.piston_mass_kg"] / nominal[0] - 1) <= 0.3 and drawn["sea.piston_mass_kg"] != nominal[0]
+    got = unit_dynamics(env._plant.model, env._plant.pmodel.units[0])
+    assert got[0] == pytest.approx(drawn["sea.piston_mass_kg"], rel=1e-12)
+    assert got[1] == pytest.approx(drawn["sea.link_inertia_kgm2"], rel=1e-12)
+
+
 def test_extra_observations_are_the_true_pressures_and_piston_state():
     env = envs.PneumaticSEAEnv(model=model_path("arm2/arm2.xml"), duration_s=0.01, extra_observations=True)
     obs, info = env.reset(seed=0)
@@ -392,7 +406,7 @@ def test_vector_env_equals_single_envs_through_resets_collapses_and_divergences(
 
 
 def test_vector_env_equals_single_envs_on_the_arm():
-    kwargs = dict(model=model_path("arm2/arm2.xml"), duration_s=0.03, noise=True)
+    kwargs = dict(model=model_path("arm2/arm2.xml"), duration_s=0.03, noise=True, extra_observations=True)
     rng = np.random.default_rng(2)
 
     def actions(k):
