@@ -308,6 +308,8 @@ class PneumaticSEAEnv(gym.Env):
 
     # --- episode ---------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            seed = _episode_seed(seed, None)   # a named error for a bad seed, before Gymnasium's
         super().reset(seed=seed)
         if options:
             raise ParameterError(f"reset takes no options, got {sorted(options)}")
@@ -460,18 +462,20 @@ class PneumaticSEAVectorEnv(VectorEnv):
         self._started = False
 
     def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed if isinstance(seed, numbers.Integral) else None)
         n = self.num_envs
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if options:
             raise ParameterError(f"reset takes no options but reset_mask, got {sorted(options)}")
         if seed is None or isinstance(seed, numbers.Integral):
-            seeds = [None if seed is None else int(seed) + i for i in range(n)]
+            seeds = [None if seed is None else _episode_seed(seed, None) + i for i in range(n)]
+        elif isinstance(seed, (list, tuple, np.ndarray)):
+            if len(seed) != n:
+                raise ParameterError(f"seed: got {len(seed)} seeds for {n} environments")
+            seeds = [None if x is None else _episode_seed(x, None) for x in seed]
         else:
-            seeds = list(seed)
-            if len(seeds) != n:
-                raise ParameterError(f"seed: got {len(seeds)} seeds for {n} environments")
+            raise ParameterError(f"seed must be None, an integer >= 0 or one per environment, got {seed!r}")
+        super().reset(seed=seeds[0])
         ids = np.arange(n)
         if mask is not None:
             mask = np.asarray(mask)

@@ -297,6 +297,14 @@ def test_bad_constructor_arguments_are_one_line_errors(kwargs, match):
     assert "\n" not in str(exc.value)
 
 
+@pytest.mark.parametrize("seed", [-1, 1.5, "7"])
+def test_bad_seed_is_a_parameter_error(seed):
+    with pytest.raises(ParameterError, match="seed"):
+        envs.PneumaticSEAEnv(duration_s=0.01).reset(seed=seed)
+    with pytest.raises(ParameterError, match="seed"):
+        envs.PneumaticSEAVectorEnv(2, duration_s=0.01).reset(seed=seed if seed != -1 else [0, -1])
+
+
 def test_bad_model_is_a_model_error(tmp_path):
     with pytest.raises(ModelError, match="not found"):
         envs.PneumaticSEAEnv(model=tmp_path / "missing.xml")
