@@ -198,14 +198,18 @@ def test_reset_seed_determines_the_noise():
     assert rollout(env, policy, None)[1].tolist() == replay[1].tolist()
 
 
-def test_loading_another_model_between_steps_does_not_break_the_episode(sea):
+def test_other_models_between_steps_do_not_break_the_episode(sea):
     env = envs.PneumaticSEAEnv(duration_s=0.05)
     ref = envs.PneumaticSEAEnv(duration_s=0.05)
     env.reset(seed=0)
     ref.reset(seed=0)
+    other = mujoco.MjModel.from_xml_string(  # a model without pneumatic units, say another env's
+        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
+    other_data = mujoco.MjData(other)
     for k in range(20):
         if k % 5 == 0:
             PneumaticModel.load()  # compiling runs MuJoCo's passive stage for the new model
+        mujoco.mj_step(other, other_data)  # the callback is called for it, and leaves it alone
         a, b = env.step([40.0]), ref.step([40.0])
         assert np.array_equal(a[0], b[0])
     env.close()
