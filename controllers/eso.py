@@ -139,6 +139,8 @@ class ESO(Controller):
         # fresh arrays: a stack (a shallow copy) must not share its state with the original
         self._z = np.zeros(self.batch_shape + (5,))
         self._w = np.zeros(self.batch_shape + (8,))
+        # column views for the in-place product (made once: views cost as much as the product)
+        self._z_col, self._w_col = self._z[..., None], self._w[..., None]
         self._started = False
         self._y_prev = 0.0
         self.previous_command = 0.0
@@ -156,12 +158,12 @@ class ESO(Controller):
             w[..., 5] = self.previous_command
             w[..., 6] = self._y_prev
             w[..., 7] = y
-            np.matmul(self._M, w[..., None], out=z[..., None])
+            np.matmul(self._M, self._w_col, out=self._z_col)
         self._y_prev = y
         return z
 
     def update(self, t, y, ref):
-        z1, z2, z3, z4, z5 = np.moveaxis(self.observe(y.position), -1, 0)
+        z1, z2, z3, z4, z5 = self.observe(y.position).T   # scalars, or (nsim,) rows of a stack
         k1, k2, k3, k4 = self.gains
         u = (ref[4] - z5 + k1 * (ref[3] - z4) + k2 * (ref[2] - z3) + k3 * (ref[1] - z2)
              + k4 * (ref[0] - z1)) / self.b0
@@ -169,7 +171,7 @@ class ESO(Controller):
         return u
 
     def signal_values(self):
-        return tuple(np.moveaxis(self._z, -1, 0))
+        return tuple(self._z.T)
 
     def state_space(self):
         """(Ac, Bc, Cc, Dc) with zero reference: x_c(k+1) = Ac x_c + Bc m, u = Cc x_c + Dc m.

@@ -27,7 +27,7 @@ from mujoco import batch as mjbatch
 
 from . import gas
 from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
-from .errors import DivergenceError, ModelError, ParameterError, SimulationError
+from .errors import ChamberCollapseError, DivergenceError, ModelError, ParameterError, SimulationError
 from .model import PneumaticModel
 from .params import GROUPS
 from .plants import Observation
@@ -193,6 +193,7 @@ class BatchPlant:
         self._time, self._userdata = b.bind("time"), b.bind("userdata")
         self._qacc, self._actuator_force = b.bind("qacc"), b.bind("actuator_force")
         self._failed = {}
+        self._alive = np.ones(self.nsim, dtype=bool)
         self._expected_time = np.zeros(self.nsim)
         self._initial = (initial_theta, initial_x)
         self.reset(None, initial_theta, initial_x, forward=False)
@@ -216,7 +217,7 @@ class BatchPlant:
 
     def live(self):
         """Ids of the simulations that have not failed."""
-        return np.array([i for i in range(self.nsim) if i not in self._failed], dtype=np.int32)
+        return np.flatnonzero(self._alive).astype(np.int32)
 
     def failed(self):
         """Per simulation, the error that stopped it."""
@@ -225,6 +226,7 @@ class BatchPlant:
     def fail(self, sim, error):
         """Stop simulation ``sim`` with ``error`` (e.g. a diverged controller)."""
         self._failed.setdefault(int(sim), error)
+        self._alive[sim] = False
 
     def observe(self):
         return Observation(self._qpos[:, self._hq], self._qvel[:, self._hd], self._qacc[:, self._hd],
@@ -256,12 +258,13 @@ class BatchPlant:
         self._expected_time[ids] = self._time[ids]
         for i in ids:
             self._failed.pop(int(i), None)
+        self._alive[ids] = True
         if forward and self.forces.active:
             self._forward(ids)
 
     def advance(self, nsteps, ids=None):
         ids = self.live() if ids is None else np.asarray(ids, dtype=np.int32)
-        ids = np.array([i for i in ids if i not in self._failed], dtype=np.int32)
+        ids = ids[self._alive[ids]]
         if not ids.size:
             return
         self._expected_time[ids] += nsteps * self.physics_dt
@@ -288,7 +291,7 @@ class BatchPlant:
         blocks = self._userdata[ids, self._block]
         for j in np.flatnonzero(reset | (blocks[:, UD["collapsed"]] != 0.0)):
             i = int(ids[j])
-            if i in self._failed:
+            if not self._alive[i]:
                 continue
             if reset[j]:
                 w = self.batch.warning[i]
@@ -425,6 +428,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     command = np.zeros((nsim, n_units))
     ref = np.zeros((5, nsim, n_units))
     stopped = {}
+    running = np.ones(nsim, dtype=bool)
     perf = _time.perf_counter
     wall0 = perf()
     total = int(n_of.sum())
@@ -438,8 +442,10 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                     m = max(0, min(rows, n_of[i] - k))
                     noise_pos[:m, i] = pr.normal(0.0, s.position_noise_rad, (m, n_units))
                     noise_acc[:m, i] = ar.normal(0.0, s.acceleration_noise_rad_s2, (m, n_units))
-            active = np.array([i for i in range(nsim) if done[i] == k and k < n_of[i] and i not in stopped],
-                              dtype=np.intp)
+            for i in np.flatnonzero(running & ~plant._alive):   # failed in the initial forward
+                stopped[int(i)] = plant.failed()[int(i)]
+                running[i] = False
+            active = np.flatnonzero(running & (n_of > k))
             if not active.size:
                 break
             tk = k * L
@@ -468,20 +474,21 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                     err = DivergenceError(f"unit '{name}': hinge angle {th[i, u]:.3g} rad at t = {tk:.4f} s "
                                           f"exceeds {max_angle[i]} rad (diverged)")
                 stopped[i] = err
+                running[i] = False
                 plant.fail(i, err)
-            active = np.array([i for i in active if i not in stopped], dtype=np.intp)
+            active = active[running[active]]
             state = (th[active].copy(), obs.theta_dot[active].copy(), thdd[active].copy(),
                      obs.x[active].copy(), obs.x_dot[active].copy())
             plant.set_command(command)
             plant.advance(nsub, active.astype(np.int32))
             force = plant.applied_force()[active]
-            failed_now = plant.failed()
-            for i in active:   # an error in this step: row k is still complete, as in simulate
-                if i in failed_now and i not in stopped:
-                    stopped[int(i)] = failed_now[i]
-            # a simulation reset by MuJoCo has no meaningful applied force: keep its command
-            reset_now = np.array([i in stopped and isinstance(stopped[i], DivergenceError) for i in active], bool)
-            force[reset_now] = command[active][reset_now]
+            # an error in this step: row k is still complete, as in simulate
+            for j in np.flatnonzero(~plant._alive[active]):
+                i = int(active[j])
+                stopped[i] = plant.failed()[i]
+                running[i] = False
+                if not isinstance(stopped[i], ChamberCollapseError):
+                    force[j] = command[i]   # reset or MuJoCo error: no meaningful applied force
             metrics.add(active, tk, ref[0, active] - state[0], force.copy())
             done[active] = k + 1
             if series is not None:

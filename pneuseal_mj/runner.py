@@ -5,6 +5,7 @@
 ``register(name, cls)`` here; the CLI's ``--controller`` choices come from this table.
 """
 
+import functools
 import inspect
 
 import controllers as ctl
@@ -33,8 +34,13 @@ def register(name, cls):
     CONTROLLERS[name] = cls
 
 
+@functools.lru_cache(maxsize=None)
+def _signature_names(cls):
+    return frozenset(inspect.signature(cls).parameters) - {"dt"}
+
+
 def _accepted(cls):
-    return set(inspect.signature(cls).parameters) - {"dt"}
+    return set(_signature_names(cls))
 
 
 def _build(cls, dt, options):

@@ -8,14 +8,20 @@ steps, stepped in the same blocks of ten) and for the full closed-loop ``simulat
 default scenario (TDE, 10 s, friction + disturbances, sensors, recording), then
 ``overhead_ratio X`` = closed-loop seconds / bare seconds. Best of ``--repeats`` for each,
 interleaved, so a busy machine affects both alike. The callback is compiled before timing.
+
+Then the batched engine (``batch.run_batch``): ``batch_ratio X`` = seconds per simulation-step
+of the batched closed loop (default scenario, ``--batch-sims`` simulations, all cores,
+controllers and sensors included) over seconds per step of bare single-threaded ``mj_step``,
+and the same ratio for nthread = 1 .. cores (``batch_scaling``).
 """
 
 import argparse
+import os
 import time
 
 import mujoco
 
-from pneuseal_mj import runner
+from pneuseal_mj import batch, runner
 from pneuseal_mj.callback import compiled_callback
 from pneuseal_mj.model import PneumaticModel
 from pneuseal_mj.simulation import Settings
@@ -35,11 +41,64 @@ def closed_loop_seconds(pm, settings):
     return time.perf_counter() - t0
 
 
+def batch_seconds(pm, settings, nsim, nthread):
+    jobs = [batch.BatchJob(settings=settings) for _ in range(nsim)]
+    t0 = time.perf_counter()
+    out = batch.run_batch(pm, jobs, nthread=nthread)
+    elapsed = time.perf_counter() - t0
+    assert all(o.status == "completed" for o in out), {o.status for o in out}
+    return elapsed
+
+
+def raw_batch_seconds(pm, nsim, nthread, nsamples, block):
+    """The physics alone: Batch.step with the callback, a constant command, no controllers."""
+    from mujoco import batch as mjbatch
+
+    from pneuseal_mj.callback import PneumaticForces, UD, userdata_block
+    b = mjbatch.Batch(pm.model, nsim, nthread=nthread)
+    ud = b.bind("userdata")
+    ud[:, userdata_block(pm.model).start + UD["prepared"]] = 1.0
+    b.bind("ctrl")[:] = 1.0
+    with PneumaticForces(pm):
+        t0 = time.perf_counter()
+        for _ in range(nsamples):
+            b.step(nstep=block, stage=mujoco.mjtStage.mjSTAGE_ACC)
+        return time.perf_counter() - t0
+
+
+def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
+    """Print batch_ratio (all cores) and the scaling with nthread, each against bare mj_step."""
+    settings = Settings(duration_s=duration)
+    block = int(round(settings.control_period_s / pm.timestep))
+    nsteps = int(round(duration / pm.timestep))
+    cores = os.cpu_count()
+    threads = list(range(1, cores + 1))
+    bare, runs, raw = [], {n: [] for n in threads}, {n: [] for n in threads}
+    for _ in range(repeats):
+        for n in threads:
+            bare.append(bare_seconds(pm, nsteps, block))
+            runs[n].append(batch_seconds(pm, settings, nsim, n))
+            raw[n].append(raw_batch_seconds(pm, nsim, n, nsteps // block, block))
+    b = min(bare) / nsteps
+    print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores")
+    for n in threads:
+        per = min(runs[n]) / (nsim * nsteps)
+        per_raw = min(raw[n]) / (nsim * nsteps)
+        print(f"batch_scaling nthread {n} us_per_sim_step {per * 1e6:.3f} ratio {per / b:.3f} "
+              f"raw_step_ratio {per_raw / b:.3f}")
+    per = min(runs[cores]) / (nsim * nsteps)
+    print(f"batch_raw_step_ratio {min(raw[cores]) / (nsim * nsteps) / b:.3f}  (physics alone, same threads)")
+    print(f"batch_ratio {per / b:.3f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--core-only", action="store_true", help="skip the Rerun and N-unit benchmarks")
+    ap.add_argument("--batch-sims", type=int, default=256)
+    ap.add_argument("--batch-duration", type=float, default=1.0, help="simulated seconds per batch run")
+    ap.add_argument("--no-batch", action="store_true", help="skip the batched-engine benchmark")
     args = ap.parse_args(argv)
     pm = PneumaticModel.load()
     compiled_callback()
@@ -56,6 +115,9 @@ def main(argv=None):
     print(f"closed_loop_us_per_step {c / nsteps * 1e6:.3f}")
     print(f"closed_loop_real_time_factor {args.duration / c:.2f}")
     print(f"overhead_ratio {c / b:.3f}")
+    if not args.no_batch:
+        print()
+        measure_batch(pm, args.batch_sims, args.batch_duration, max(1, args.repeats - 1))
     if not args.core_only:
         import bench_rerun
         import bench_units
