@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from . import gas
+from . import gas, runner
 from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
 from .errors import ChamberCollapseError, DivergenceError, ModelError, ParameterError, SimulationError
 from .model import PneumaticModel
@@ -143,11 +143,7 @@ def _set_axis_inertia(m, u, jid, body, target, name):
 # --- the plant over a simulation axis ------------------------------------------------------
 
 def _per_sim(value, nsim, what):
-    if isinstance(value, (list, tuple)):
-        if len(value) != nsim:
-            raise ParameterError(f"{what}: got {len(value)} entries for {nsim} simulations")
-        return list(value)
-    return [value] * nsim
+    return runner.per_item(value, nsim, what, "simulations")
 
 
 class BatchPlant:
@@ -378,7 +374,6 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     control periods) raises ``ParameterError``/``ModelError`` before any simulation. Ctrl-C
     raises KeyboardInterrupt after restoring the callback slot.
     """
-    from . import runner
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     jobs = list(jobs)
     if not jobs:

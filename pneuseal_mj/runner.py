@@ -76,11 +76,11 @@ def _with_model_defaults(unit, name, options):
     return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
 
 
-def _per_unit(value, n, what):
-    """Broadcast one value to n units, or check a list has one entry per unit."""
+def per_item(value, n, what, items="pneumatic units"):
+    """Broadcast one value to n items (units, simulations), or check a list has one entry each."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
-            raise ParameterError(f"{what}: got {len(value)} entries for {n} pneumatic units")
+            raise ParameterError(f"{what}: got {len(value)} entries for {n} {items}")
         return list(value)
     return [value] * n
 
@@ -89,9 +89,9 @@ def build_loop(pmodel, controller="tde", controller_options=None, references=Non
     """(controllers, references) of a run, one per unit, as ``run`` builds them."""
     settings = settings or Settings()
     n = len(pmodel.units)
-    names = _per_unit(controller, n, "controller")
-    options = _per_unit(controller_options or {}, n, "controller options")
-    refs = _per_unit(references if references is not None else Cosine(), n, "references")
+    names = per_item(controller, n, "controller")
+    options = per_item(controller_options or {}, n, "controller options")
+    refs = per_item(references if references is not None else Cosine(), n, "references")
     refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
     options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
     controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
