@@ -126,3 +126,19 @@ def test_bad_batches_raise_before_simulating():
         batch.run_batch(None, [batch.BatchJob(), batch.BatchJob(settings=Settings(control_period_s=2e-3))])
     with pytest.raises(ParameterError, match="unknown controller"):
         batch.run_batch(None, [batch.BatchJob(controller="pid")])
+
+
+def test_a_two_unit_arm_batch_equals_single_runs():
+    from pneuseal_mj.model import model_path
+    arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
+    names = arm.unit_names
+    jobs = [batch.BatchJob(controller=["tde", "tde-learning"], settings=Settings(duration_s=0.3, noise=True, seed=9)),
+            batch.BatchJob(controller=["tde-lpf", "tde"], controller_options=[{}, {"beta_bar": 300.0}],
+                           settings=Settings(duration_s=0.3), overrides={f"{names[0]}.air_mass_back_kg": 4e-4})]
+    outs = batch.run_batch(arm, jobs, keep_series=True)
+    for job, o in zip(jobs, outs):
+        r = runner.run(arm, controller=job.controller, controller_options=job.controller_options,
+                       settings=job.settings, overrides=job.overrides)
+        assert o.status == r.status == "completed"
+        assert np.abs(o.result.theta - r.theta).max() <= 1e-10
+        assert o.result.theta.shape == (300, 2)
