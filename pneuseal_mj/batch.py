@@ -29,7 +29,7 @@ from . import gas, runner
 from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
 from .errors import ChamberCollapseError, DivergenceError, ModelError, ParameterError, SimulationError
 from .model import PneumaticModel
-from .params import GROUPS
+from .params import GAS_FIELDS, GROUPS, POLYTROPIC_FIELD
 from .plants import Observation
 from .sensors import DifferentiatingSensor
 from .simulation import SERIES, Settings, SimulationResult
@@ -41,8 +41,18 @@ _BODY_FIELDS = ("body_mass", "body_inertia", "body_ipos")
 # --- parameters by name ------------------------------------------------------------------
 
 def parameter_names(pmodel):
-    """Every name ``apply_overrides`` accepts: ``UNIT.FIELD`` per UnitParams field, plus dynamics."""
-    return [f"{u.name}.{f}" for u in pmodel.units for f in (*sum(GROUPS.values(), ()), *DYNAMICS)]
+    """Every name ``apply_overrides`` accepts: ``UNIT.FIELD`` per UnitParams field, plus dynamics.
+
+    ``UNIT.polytropic_exponent`` only where the model stores it (a 13th gas value): the size of
+    a numeric is structure, the same in every model copy.
+    """
+    return [f"{u.name}.{f}" for u in pmodel.units
+            for f in (*sum(GROUPS.values(), ()), *_stored_optional(pmodel.model, u), *DYNAMICS)]
+
+
+def _stored_optional(m, u):
+    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"pneuseal:{u.name}:gas")
+    return (POLYTROPIC_FIELD,) if m.numeric_size[i] > len(GAS_FIELDS) else ()
 
 
 def unit_dynamics(m, u):
@@ -87,9 +97,10 @@ def apply_overrides(pmodel, overrides):
             raise ModelError(f"{name} = {value} is not finite")
         if field in DYNAMICS:
             continue
-        group = next(g for g, names in GROUPS.items() if field in names)
+        group, names = next((g, (*names, POLYTROPIC_FIELD) if g == "gas" else names)
+                            for g, names in GROUPS.items() if field in names or g == "gas" and field == POLYTROPIC_FIELD)
         i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"pneuseal:{unit}:{group}")
-        m.numeric_data[m.numeric_adr[i] + GROUPS[group].index(field)] = v
+        m.numeric_data[m.numeric_adr[i] + names.index(field)] = v
     for u in pmodel.units:
         mgh = overrides.get(f"{u.name}.mgh_nm")
         inertia = overrides.get(f"{u.name}.link_inertia_kgm2")
@@ -526,8 +537,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
 
 def _derived_all(pm, sr):
     for u, unit in enumerate(pm.units):
-        g = unit.params.geometry()
+        g, n = unit.params.geometry(), unit.params.polytropic_exponent
         x, th = sr["x"][:, u], sr["theta"][:, u]
-        sr["p1"][:, u], sr["p2"][:, u] = gas.pressures(x, th, *g)
-        sr["k_x"][:, u] = gas.stiffness_x(x, th, *g)
-        sr["k_theta"][:, u] = gas.stiffness_theta(x, th, *g)
+        sr["p1"][:, u], sr["p2"][:, u] = gas.pressures(x, th, *g, n)
+        sr["k_x"][:, u] = gas.stiffness_x(x, th, *g, n)
+        sr["k_theta"][:, u] = gas.stiffness_theta(x, th, *g, n)

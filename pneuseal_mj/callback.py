@@ -55,7 +55,7 @@ _COUNTERS = np.zeros(1, dtype=np.int64)
 
 # Per-unit layout columns (int64).
 LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof", "gas_adr", "friction_adr",
-          "disturbance_adr")
+          "disturbance_adr", "gas_size")
 NLAYOUT = len(LAYOUT)
 
 # The pneumatic block at the end of mjData.userdata (float64 values).
@@ -91,7 +91,8 @@ def layout_table(pmodel):
     rows = []
     for u in pmodel.units:
         adr = [numeric_address(m, f"{PREFIX}{u.name}:{g}") for g in GROUPS]
-        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *adr))
+        gas_size = int(m.numeric_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"{PREFIX}{u.name}:gas")])
+        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *adr, gas_size))
     return np.array(rows, dtype=np.int64).reshape(len(rows), NLAYOUT)
 
 
@@ -159,7 +160,8 @@ def _compile():
                                            "vane_inner_radius_m", "ambient_pressure_pa"))
     HV, HC, PV, PC = (_F[k] for k in FRICTION_FIELDS)
     HA, HW, HP, PA, PW, PP = (_D[k] for k in DISTURBANCE_FIELDS)
-    SQ, SD, HQ, HD, GA, FA, DA = range(NLAYOUT)
+    SQ, SD, HQ, HD, GA, FA, DA, GS = range(NLAYOUT)
+    NPOLY = len(GAS_FIELDS)   # the optional polytropic exponent follows the gas group
     U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH, U_T, U_X, U_V = (UD[k] for k in USERDATA)
 
     def pointer_cast(element):
@@ -230,8 +232,9 @@ def _compile():
             m1RT = num[g + M1] * num[g + R] * num[g + T]
             m2RT = num[g + M2] * num[g + R] * num[g + T]
             C = swept(num[g + DELTA], num[g + RO], num[g + RI])
+            n = num[g + NPOLY] if layout[lo + GS] > NPOLY else 1.0
             fx, tau, v1, v2 = coupling(x, th, num[g + A1], num[g + A2], num[g + V10], num[g + V20],
-                                       m1RT, m2RT, C, num[g + PATM])
+                                       m1RT, m2RT, C, num[g + PATM], n)
             if v1 <= 0.0 or v2 <= 0.0:
                 if ud[U_COL] == 0.0:
                     ud[U_COL] = 1.0

@@ -18,6 +18,11 @@ of the ambient pressure on the rod cross-section ``A1 - A2``::
     F_piston = -P1 A1 + P2 A2 + P_atm (A1 - A2)   [N]       tau_hinge = C (P1 - P2)   [N m]
 
 (eq. 11 prints ``P1 + P2``; only the difference is consistent with its own derivative, eq. 12).
+
+Beyond the paper, each circuit may be polytropic with exponent ``n`` (1 = isothermal, the
+paper's gas and the default; 1.4 = adiabatic air): ``P_i = (m_i R T / V_i0) (V_i0 / V_i)^n``,
+i.e. ``P_i V_i = m_i R T (V_i0 / V_i)^(n - 1)`` (``gas_product``). For n = 1 the factor is
+exactly 1.0, so every value is bit-identical to the isothermal formulas.
 """
 
 import numpy as np
@@ -33,51 +38,63 @@ def volumes(x, theta, A1, A2, V10, V20, C):
     return V10 - A1 * x + C * theta, V20 + A2 * x - C * theta
 
 
-def coupling(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, P_atm):
+def gas_product(mRT, V0, V, n=1.0):
+    """P V [J] of a polytropic circuit: m R T (V0 / V)^(n - 1); m R T for n = 1."""
+    return mRT * (V0 / V) ** (n - 1.0)
+
+
+def coupling(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, P_atm, n=1.0):
     """Exact gas coupling of one unit.
 
-    ``m1RT``, ``m2RT`` are the products m_i R T [J] of each circuit. Returns
+    ``m1RT``, ``m2RT`` are the products m_i R T [J] of each circuit at the reference volumes
+    V10, V20; ``n`` the polytropic exponent. Returns
     ``(F_piston [N], tau_hinge [N m], V1 [m^3], V2 [m^3])``. Volumes are returned so the caller
     can detect a crushed chamber: for ``V <= 0`` the forces are meaningless.
     """
     V1 = V10 - A1 * x + C * theta
     V2 = V20 + A2 * x - C * theta
-    P1 = m1RT / V1
-    P2 = m2RT / V2
+    P1 = m1RT * (V10 / V1) ** (n - 1.0) / V1
+    P2 = m2RT * (V20 / V2) ** (n - 1.0) / V2
     return -P1 * A1 + P2 * A2 + P_atm * (A1 - A2), C * (P1 - P2), V1, V2
 
 
-def pressures(x, theta, A1, A2, V10, V20, m1RT, m2RT, C):
-    """Absolute chamber pressures (P1, P2) [Pa], P_i = m_i R T / V_i."""
+def pressures(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
+    """Absolute chamber pressures (P1, P2) [Pa], P_i = m_i R T (V_i0 / V_i)^(n - 1) / V_i."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return m1RT / V1, m2RT / V2
+    return gas_product(m1RT, V10, V1, n) / V1, gas_product(m2RT, V20, V2, n) / V2
 
 
-def potential_energy(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, P_atm):
-    """Gas potential -sum m_i R T ln V_i minus the ambient work P_atm (A1 - A2) x [J].
+def potential_energy(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, P_atm, n=1.0):
+    """Gas potential minus the ambient work P_atm (A1 - A2) x [J], defined up to a constant.
 
-    Defined up to a constant; its negative gradient is exactly ``coupling``'s forces.
+    Isothermal (n = 1): -sum m_i R T ln V_i. Polytropic: sum m_i R T (V_i0 / V_i)^(n-1) / (n - 1).
+    Its negative gradient is exactly ``coupling``'s forces.
     """
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return -m1RT * np.log(V1) - m2RT * np.log(V2) - P_atm * (A1 - A2) * x
+    if np.all(np.asarray(n) == 1.0):
+        gas_part = -m1RT * np.log(V1) - m2RT * np.log(V2)
+    else:
+        gas_part = (gas_product(m1RT, V10, V1, n) + gas_product(m2RT, V20, V2, n)) / (n - 1.0)
+    return gas_part - P_atm * (A1 - A2) * x
 
 
-def stiffness_x(x, theta, A1, A2, V10, V20, m1RT, m2RT, C):
-    """Translational stiffness k_x = -dF_piston/dx [N/m] (eq. 10)."""
+def stiffness_x(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
+    """Translational stiffness k_x = -dF_piston/dx [N/m] (eq. 10; n P_i A_i^2 / V_i summed)."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return m1RT * A1**2 / V1**2 + m2RT * A2**2 / V2**2
+    return (n * gas_product(m1RT, V10, V1, n) * A1**2 / V1**2
+            + n * gas_product(m2RT, V20, V2, n) * A2**2 / V2**2)
 
 
-def stiffness_theta(x, theta, A1, A2, V10, V20, m1RT, m2RT, C):
+def stiffness_theta(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
     """Rotational stiffness k_theta = -dtau_hinge/dtheta [N m/rad] (eqs. 12-13)."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return C**2 * (m1RT / V1**2 + m2RT / V2**2)
+    return C**2 * (n * gas_product(m1RT, V10, V1, n) / V1**2 + n * gas_product(m2RT, V20, V2, n) / V2**2)
 
 
-def stiffness_cross(x, theta, A1, A2, V10, V20, m1RT, m2RT, C):
+def stiffness_cross(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
     """Cross stiffness dtau_hinge/dx = dF_piston/dtheta [N/rad]: how the piston drives the hinge."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return C * (m1RT * A1 / V1**2 + m2RT * A2 / V2**2)
+    return C * (n * gas_product(m1RT, V10, V1, n) * A1 / V1**2 + n * gas_product(m2RT, V20, V2, n) * A2 / V2**2)
 
 
 def transmission_ratio(A1, C):

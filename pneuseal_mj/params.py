@@ -3,12 +3,13 @@
 A unit named ``U`` lives in the model's ``<custom>`` section, so a model file is complete:
 
     <text    name="pneuseal:U"             data="slide=<slide joint> hinge=<hinge joint>"/>
-    <numeric name="pneuseal:U:gas"         data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm"/>
+    <numeric name="pneuseal:U:gas"         data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [n]"/>
     <numeric name="pneuseal:U:friction"    data="hinge_viscous hinge_coulomb piston_viscous piston_coulomb"/>
     <numeric name="pneuseal:U:disturbance" data="hinge_amp hinge_omega hinge_phase piston_amp piston_omega piston_phase"/>
     <text    name="pneuseal:U:controller"  data="beta_bar=400 tau_c=0.05"/>   (optional)
 
-The optional controller text holds the model author's recommended controller settings for that
+The optional 13th gas value ``n`` is the polytropic exponent (absent: 1, isothermal, the
+paper's gas; 1.4: adiabatic air). The optional controller text holds the model author's recommended controller settings for that
 joint (keyword=value, numbers); command-line or Python options override them.
 
 Units (SI): areas m^2, volumes m^3, air masses kg, R J/(kg K), T K, lengths m, pressure Pa;
@@ -37,6 +38,9 @@ DISTURBANCE_FIELDS = (
     "piston_disturbance_n", "piston_disturbance_omega_rad_s", "piston_disturbance_phase_rad",
 )
 GROUPS = {"gas": GAS_FIELDS, "friction": FRICTION_FIELDS, "disturbance": DISTURBANCE_FIELDS}
+# An optional value after the gas group: stored only when it differs from 1 (isothermal), so
+# models without it keep their layout.
+POLYTROPIC_FIELD = "polytropic_exponent"
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,7 @@ class UnitParams:
     piston_disturbance_n: float = 1.0
     piston_disturbance_omega_rad_s: float = 60.0
     piston_disturbance_phase_rad: float = math.pi / 2  # cos(60 t) = sin(60 t + pi/2)
+    polytropic_exponent: float = 1.0   # n of P V^n = const; 1 = isothermal (the paper)
 
     # --- derived quantities -------------------------------------------------------------
     @property
@@ -112,7 +117,10 @@ class UnitParams:
         return replace(self, hinge_disturbance_nm=0.0, piston_disturbance_n=0.0)
 
     def group(self, name):
-        return [float(getattr(self, f)) for f in GROUPS[name]]
+        values = [float(getattr(self, f)) for f in GROUPS[name]]
+        if name == "gas" and self.polytropic_exponent != 1.0:
+            values.append(float(self.polytropic_exponent))
+        return values
 
     def validate(self, where="unit"):
         """Raise ModelError naming the first unphysical value."""
@@ -124,6 +132,8 @@ class UnitParams:
         for name in GAS_FIELDS:
             if name != "ambient_pressure_pa" and getattr(self, name) <= 0:
                 raise ModelError(f"{where}: {name} = {getattr(self, name)} must be > 0")
+        if not self.polytropic_exponent > 0:
+            raise ModelError(f"{where}: polytropic_exponent = {self.polytropic_exponent} must be > 0")
         if self.ambient_pressure_pa < 0:
             raise ModelError(f"{where}: ambient_pressure_pa must be >= 0")
         if self.vane_inner_radius_m >= self.vane_outer_radius_m:
@@ -171,8 +181,10 @@ def from_groups(slide, hinge, groups, where):
         data = groups.get(name)
         if data is None:
             raise ModelError(f"{where}: missing <numeric name=\"{where}:{name}\">")
-        if len(data) != len(names):
+        optional = (POLYTROPIC_FIELD,) if name == "gas" else ()
+        if len(data) not in (len(names), len(names) + len(optional)):
             raise ModelError(
-                f"{where}:{name} has {len(data)} values, expected {len(names)} ({' '.join(names)})")
-        values.update(zip(names, (float(v) for v in data)))
+                f"{where}:{name} has {len(data)} values, expected {len(names)} ({' '.join(names)})"
+                + (f" or {len(names) + 1} (... {optional[0]})" if optional else ""))
+        values.update(zip(names + optional, (float(v) for v in data)))
     return UnitParams(slide_joint=slide, hinge_joint=hinge, **values).validate(where)

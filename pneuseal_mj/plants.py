@@ -102,6 +102,7 @@ class NumpyPlant:
         col = lambda f: np.array([f(p) for p in ps], dtype=float)  # noqa: E731
         self.geom = tuple(col(lambda p, i=i: p.geometry()[i]) for i in range(7))
         self.p_atm = col(lambda p: p.ambient_pressure_pa)
+        self.n = col(lambda p: p.polytropic_exponent)
         self.fric_h = (col(lambda p: p.hinge_viscous_nms_per_rad), col(lambda p: p.hinge_coulomb_nm))
         self.fric_p = (col(lambda p: p.piston_viscous_ns_per_m), col(lambda p: p.piston_coulomb_n))
         self.dist_h = tuple(col(lambda p, f=f: getattr(p, f)) for f in (
@@ -161,7 +162,7 @@ class NumpyPlant:
     def accelerations(self, t, s):
         """(x_ddot [m/s^2], theta_ddot [rad/s^2]) at time t and state s, with the held command."""
         x, th, xd, thd = s
-        F, tau, V1, V2 = gas.coupling(x, th, *self.geom, self.p_atm)
+        F, tau, V1, V2 = gas.coupling(x, th, *self.geom, self.p_atm, self.n)
         bad = (V1 <= 0) | (V2 <= 0)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])

@@ -138,10 +138,10 @@ class SimulationResult:
 
 def _derived(pmodel_units, x, theta, out_p1, out_p2, out_kx, out_kt):
     for i, p in enumerate(pmodel_units):
-        g = p.geometry()
-        out_p1[:, i], out_p2[:, i] = gas.pressures(x[:, i], theta[:, i], *g)
-        out_kx[:, i] = gas.stiffness_x(x[:, i], theta[:, i], *g)
-        out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g)
+        g, n = p.geometry(), p.polytropic_exponent
+        out_p1[:, i], out_p2[:, i] = gas.pressures(x[:, i], theta[:, i], *g, n)
+        out_kx[:, i] = gas.stiffness_x(x[:, i], theta[:, i], *g, n)
+        out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g, n)
 
 
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,

@@ -260,3 +260,24 @@ class _DataView:
 
     def __init__(self, row):
         self.userdata = row
+
+
+def test_the_callback_reads_the_polytropic_exponent():
+    xml = model_path().read_text().replace("0.03 0.02 0.01 101325\"", "0.03 0.02 0.01 101325 1.4\"")
+    pm = PneumaticModel.from_xml_string(xml, source="adiabatic")
+    p = pm.units[0].params
+    assert p.polytropic_exponent == 1.4
+    d = pm.make_data()
+    with PneumaticForces(pm, friction=False, disturbance=False) as forces:
+        forces.prepare(d)
+        d.qpos[:] = (0.03, -0.4)
+        mujoco.mj_forward(pm.model, d)
+        F, tau, _, _ = gas.coupling(0.03, -0.4, *p.geometry(), p.ambient_pressure_pa, 1.4)
+        F1, _, _, _ = gas.coupling(0.03, -0.4, *p.geometry(), p.ambient_pressure_pa)
+        assert d.qfrc_passive[0] == pytest.approx(F, rel=1e-13)
+        assert d.qfrc_passive[1] == pytest.approx(tau, rel=1e-13)
+        assert abs(F - F1) > 1.0   # the exponent matters at this state
+    from pneuseal_mj import batch
+    assert "sea.polytropic_exponent" in batch.parameter_names(pm)
+    assert "sea.polytropic_exponent" not in batch.parameter_names(PneumaticModel.load())
+    assert batch.apply_overrides(pm, {"sea.polytropic_exponent": 1.2}).units[0].params.polytropic_exponent == 1.2

@@ -13,30 +13,32 @@ def central_diff(f, z, h):
     return (f(z + h) - f(z - h)) / (2 * h)
 
 
+@pytest.mark.parametrize("n", [1.0, 1.4])
 @pytest.mark.parametrize("x,theta", POINTS)
-def test_stiffnesses_are_minus_the_force_gradient(table1, x, theta):
+def test_stiffnesses_are_minus_the_force_gradient(table1, x, theta, n):
     g = table1.geometry()
     patm = table1.ambient_pressure_pa
-    Fx = lambda xx: gas.coupling(xx, theta, *g, patm)[0]  # noqa: E731
-    Tth = lambda tt: gas.coupling(x, tt, *g, patm)[1]  # noqa: E731
-    Tx = lambda xx: gas.coupling(xx, theta, *g, patm)[1]  # noqa: E731
+    Fx = lambda xx: gas.coupling(xx, theta, *g, patm, n)[0]  # noqa: E731
+    Tth = lambda tt: gas.coupling(x, tt, *g, patm, n)[1]  # noqa: E731
+    Tx = lambda xx: gas.coupling(xx, theta, *g, patm, n)[1]  # noqa: E731
     # Central differences have error ~ h^2 f'''/6; with h = 1e-5 m (1e-5 rad) and the stroke scale
     # V/A ~ 0.3 m that is ~1e-9 relative, and round-off ~ eps |F| / h ~ 1e-11 relative: 1e-6 is
     # a thousand-fold margin over both.
-    kx = gas.stiffness_x(x, theta, *g)
-    kt = gas.stiffness_theta(x, theta, *g)
-    kc = gas.stiffness_cross(x, theta, *g)
+    kx = gas.stiffness_x(x, theta, *g, n)
+    kt = gas.stiffness_theta(x, theta, *g, n)
+    kc = gas.stiffness_cross(x, theta, *g, n)
     assert kx == pytest.approx(-central_diff(Fx, x, 1e-5), rel=1e-6)
     assert kt == pytest.approx(-central_diff(Tth, theta, 1e-5), rel=1e-6)
     assert kc == pytest.approx(central_diff(Tx, x, 1e-5), rel=1e-6)
 
 
+@pytest.mark.parametrize("n", [1.0, 1.4])
 @pytest.mark.parametrize("x,theta", POINTS)
-def test_forces_are_minus_the_potential_gradient(table1, x, theta):
+def test_forces_are_minus_the_potential_gradient(table1, x, theta, n):
     g = table1.geometry()
     patm = table1.ambient_pressure_pa
-    U = lambda xx, tt: gas.potential_energy(xx, tt, *g, patm)  # noqa: E731
-    F, tau, _, _ = gas.coupling(x, theta, *g, patm)
+    U = lambda xx, tt: gas.potential_energy(xx, tt, *g, patm, n)  # noqa: E731
+    F, tau, _, _ = gas.coupling(x, theta, *g, patm, n)
     # U ~ 2 m R T ln V ~ 1e2 J: round-off eps*U/h ~ 2e-9 N against forces of tens of N.
     assert F == pytest.approx(-central_diff(lambda xx: U(xx, theta), x, 1e-5), rel=1e-6, abs=1e-6)
     assert tau == pytest.approx(-central_diff(lambda tt: U(x, tt), theta, 1e-5), rel=1e-6, abs=1e-6)
@@ -85,3 +87,18 @@ def test_vectorised_matches_scalar(table1):
     for i, (x, t) in enumerate(POINTS):
         sc = gas.coupling(x, t, *g, 101325.0)
         assert [v[i] for v in vec] == pytest.approx(list(sc), rel=1e-15)
+
+
+def test_polytropic_pressure_law_and_isothermal_bits(table1):
+    g = table1.geometry()
+    A1, A2, V10, V20, m1RT, m2RT, C = g
+    x, th = 0.02, 0.3
+    V1, V2 = gas.volumes(x, th, A1, A2, V10, V20, C)
+    P1, P2 = gas.pressures(x, th, *g, 1.4)
+    assert P1 == pytest.approx(m1RT / V10 * (V10 / V1) ** 1.4, rel=1e-14)
+    assert P2 == pytest.approx(m2RT / V20 * (V20 / V2) ** 1.4, rel=1e-14)
+    # n = 1 is the isothermal formula to the bit (existing results unchanged)
+    assert gas.pressures(x, th, *g) == (m1RT / V1, m2RT / V2)
+    assert gas.stiffness_x(x, th, *g, 1.0) == m1RT * A1**2 / V1**2 + m2RT * A2**2 / V2**2
+    # adiabatic air is stiffer at the same state: n P / V against P / V
+    assert gas.stiffness_x(0.0, 0.0, *g, 1.4) == pytest.approx(1.4 * gas.stiffness_x(0.0, 0.0, *g), rel=1e-14)
