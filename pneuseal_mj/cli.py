@@ -77,6 +77,9 @@ def add_simulate_arguments(p):
     p.add_argument("--joint-option", action="append", default=None, metavar="UNIT:KEY=VALUE",
                    help="controller setting for one unit (name or 0-based index), e.g. "
                         "elbow:beta_bar=800; overrides the all-unit options; repeatable")
+    p.add_argument("--param", action="append", default=None, metavar="UNIT.FIELD=VALUE",
+                   help="set a model parameter (absolute, SI), e.g. sea.air_mass_front_kg=4e-4; repeatable "
+                        "(names: UnitParams fields, piston_mass_kg, link_inertia_kgm2, mgh_nm)")
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
@@ -127,6 +130,20 @@ def joint_options(args, options, names):
         except ValueError:
             raise PneusealError(f"--joint-option {item!r}: {value!r} is not a number") from None
     return per_unit
+
+
+def param_overrides(args):
+    """``--param UNIT.FIELD=VALUE`` items as a dict (names checked by batch.apply_overrides)."""
+    out = {}
+    for item in args.param or ():
+        name, eq, value = item.partition("=")
+        if not (eq and "." in name):
+            raise PneusealError(f"--param {item!r}: expected UNIT.FIELD=VALUE, e.g. sea.air_mass_front_kg=4e-4")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise PneusealError(f"--param {item!r}: {value!r} is not a number") from None
+    return out
 
 
 def settings_from(args):
@@ -187,6 +204,7 @@ def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
+    overrides = param_overrides(args)
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     settings = settings_from(args)
     refs = args.reference
@@ -196,7 +214,8 @@ def cmd_simulate(args):
         result = runner.run(model=pmodel, controller=args.controller,
                             controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
                             references=refs,
-                            settings=settings, progress=Progress(not args.quiet), logger=logger)
+                            settings=settings, progress=Progress(not args.quiet), logger=logger,
+                            overrides=overrides)
     except SimulationError as exc:
         partial = exc.result
         msg = f"pneuseal: simulation stopped: {exc}"

@@ -129,4 +129,5 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     else:
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
     return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,
-                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant})
+                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
+                              **({"overrides": dict(overrides)} if overrides else {})})

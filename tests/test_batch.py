@@ -142,3 +142,22 @@ def test_a_two_unit_arm_batch_equals_single_runs():
         assert o.status == r.status == "completed"
         assert np.abs(o.result.theta - r.theta).max() <= 1e-10
         assert o.result.theta.shape == (300, 2)
+
+
+def test_cli_param_reruns_a_batch_simulation(tmp_path, capsys):
+    from pneuseal_mj.cli import main
+    from pneuseal_mj.results import load_npz
+    job = batch.BatchJob(settings=Settings(duration_s=0.4, noise=True, seed=5),
+                         overrides={"sea.air_mass_front_kg": 3.9e-4, "sea.piston_mass_kg": 1.7})
+    o = batch.run_batch(None, [job], keep_series=True)[0]
+    out = tmp_path / "r.npz"
+    code = main(["simulate", "--duration", "0.4", "--noise", "--seed", "5", "--quiet", "--out", str(out),
+                 *[f"--param={k}={v!r}" for k, v in job.overrides.items()]])
+    assert code == 0
+    z = load_npz(out)
+    assert np.abs(z["theta"] - o.result.theta[:, 0]).max() <= 1e-10
+    assert z["settings"]["overrides"] == job.overrides
+    for bad, match in ((["--param", "sea.bogus=1"], "sea.bogus"), (["--param", "nonsense"], "UNIT.FIELD"),
+                       (["--param", "sea.air_mass_front_kg=abc"], "not a number")):
+        assert main(["simulate", "--duration", "0.1", "--quiet", *bad]) == 2
+        assert match in capsys.readouterr().err
