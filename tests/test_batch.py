@@ -161,3 +161,34 @@ def test_cli_param_reruns_a_batch_simulation(tmp_path, capsys):
                        (["--param", "sea.air_mass_front_kg=abc"], "not a number")):
         assert main(["simulate", "--duration", "0.1", "--quiet", *bad]) == 2
         assert match in capsys.readouterr().err
+
+
+def test_ctrl_c_raises_and_restores_the_slot():
+    def interrupt(done, total):
+        raise KeyboardInterrupt
+    jobs = [batch.BatchJob(settings=Settings(duration_s=1.0, chunk_samples=50)) for _ in range(3)]
+    with pytest.raises(KeyboardInterrupt):
+        batch.run_batch(None, jobs, progress=interrupt)
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_progress_once_per_chunk():
+    seen = []
+    jobs = [batch.BatchJob(settings=Settings(duration_s=0.2, chunk_samples=50)),
+            batch.BatchJob(settings=Settings(duration_s=0.1, chunk_samples=50))]
+    batch.run_batch(None, jobs, progress=lambda d, t: seen.append((d, t)))
+    assert seen == [(100, 300), (200, 300), (250, 300), (300, 300)]
+
+
+def test_a_mujoco_reset_stops_only_its_simulation(sea):
+    plant = batch.BatchPlant(sea, 3, nthread=2)
+    with plant:
+        plant.advance(10)
+        plant.batch.bind("qfrc_applied")[1, sea.units[0].hinge_dof] = 1e200   # MuJoCo resets on huge qacc
+        plant.advance(10)
+        failed = plant.failed()
+        assert list(failed) == [1]
+        assert "reset the simulation" in str(failed[1]) and "QACC" in str(failed[1])
+        assert plant.time[[0, 2]].tolist() == pytest.approx([2e-3, 2e-3])
+        plant.advance(10)
+        assert plant.live().tolist() == [0, 2] and plant.time[0] == pytest.approx(3e-3)
