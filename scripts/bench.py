@@ -67,28 +67,37 @@ def raw_batch_seconds(pm, nsim, nthread, nsamples, block):
 
 
 def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
-    """Print batch_ratio (all cores) and the scaling with nthread, each against bare mj_step."""
+    """Print batch_ratio (all cores) and the scaling with nthread, each against bare mj_step.
+
+    Each batch run is bracketed by two bare runs (their mean is its reference), so a load that
+    changes during the benchmark affects both sides of each ratio alike; the median ratio over
+    the repeats is printed.
+    """
     settings = Settings(duration_s=duration)
     block = int(round(settings.control_period_s / pm.timestep))
     nsteps = int(round(duration / pm.timestep))
     cores = os.cpu_count()
     threads = list(range(1, cores + 1))
-    bare, runs, raw = [], {n: [] for n in threads}, {n: [] for n in threads}
+    loop, raw = {n: [] for n in threads}, {n: [] for n in threads}
+
+    def ratio(seconds_of_batch):
+        before = bare_seconds(pm, nsteps, block)
+        t = seconds_of_batch()
+        after = bare_seconds(pm, nsteps, block)
+        return (t / (nsim * nsteps)) / ((before + after) / 2 / nsteps), t / (nsim * nsteps)
+
     for _ in range(repeats):
         for n in threads:
-            bare.append(bare_seconds(pm, nsteps, block))
-            runs[n].append(batch_seconds(pm, settings, nsim, n))
-            raw[n].append(raw_batch_seconds(pm, nsim, n, nsteps // block, block))
-    b = min(bare) / nsteps
-    print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores")
+            loop[n].append(ratio(lambda: batch_seconds(pm, settings, nsim, n)))
+            raw[n].append(ratio(lambda: raw_batch_seconds(pm, nsim, n, nsteps // block, block)))
+    med = lambda pairs: sorted(pairs)[len(pairs) // 2]  # noqa: E731
+    print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores, median of {repeats}")
     for n in threads:
-        per = min(runs[n]) / (nsim * nsteps)
-        per_raw = min(raw[n]) / (nsim * nsteps)
-        print(f"batch_scaling nthread {n} us_per_sim_step {per * 1e6:.3f} ratio {per / b:.3f} "
-              f"raw_step_ratio {per_raw / b:.3f}")
-    per = min(runs[cores]) / (nsim * nsteps)
-    print(f"batch_raw_step_ratio {min(raw[cores]) / (nsim * nsteps) / b:.3f}  (physics alone, same threads)")
-    print(f"batch_ratio {per / b:.3f}")
+        r, per = med(loop[n])
+        print(f"batch_scaling nthread {n} us_per_sim_step {per * 1e6:.3f} ratio {r:.3f} "
+              f"raw_step_ratio {med(raw[n])[0]:.3f}")
+    print(f"batch_raw_step_ratio {med(raw[cores])[0]:.3f}  (Batch.step alone with the callback, all cores)")
+    print(f"batch_ratio {med(loop[cores])[0]:.3f}")
 
 
 def main(argv=None):
@@ -117,7 +126,7 @@ def main(argv=None):
     print(f"overhead_ratio {c / b:.3f}")
     if not args.no_batch:
         print()
-        measure_batch(pm, args.batch_sims, args.batch_duration, max(1, args.repeats - 1))
+        measure_batch(pm, args.batch_sims, args.batch_duration, args.repeats)
     if not args.core_only:
         import bench_rerun
         import bench_units
