@@ -153,8 +153,9 @@ class _Episode:
         if env.perturbations:
             self.parameters = draw(env.perturbations, env._nominal, np.random.default_rng(perturb_ss))
             self.pmodel = apply_overrides(env.pmodel, self.parameters)
-        # (A1, A2, V10, V20, m1RT, m2RT, C) as arrays over units, for the pressures
-        self.geometry = tuple(np.array(g) for g in zip(*(u.params.geometry() for u in self.pmodel.units)))
+        # gas.pressures' arguments after (x, theta): (A1, A2, V10, V20, m1RT, m2RT, C, n), per unit
+        self.geometry = tuple(np.array(g) for g in zip(*((*u.params.geometry(), u.params.polytropic_exponent)
+                                                          for u in self.pmodel.units)))
         self._L = s.control_period_s
         self._references = env.references
         self._sensors = [DifferentiatingSensor(s.control_period_s, s.velocity_estimate, s.sensor_startup)
@@ -259,7 +260,7 @@ class PneumaticSEAEnv(gym.Env):
         self.error_weight = _finite_number("error_weight", error_weight, 0.0)
         self.force_weight = _finite_number("force_weight", force_weight, 0.0)
         self.termination_penalty = _finite_number("termination_penalty", termination_penalty)
-        refs = runner._per_unit(reference if reference is not None else Cosine(), n, "reference")
+        refs = runner.per_item(reference if reference is not None else Cosine(), n, "reference")
         self.references = [from_spec(r) if isinstance(r, str) else r for r in refs]
         for r in self.references:
             if not callable(getattr(r, "derivatives", None)):
@@ -282,15 +283,6 @@ class PneumaticSEAEnv(gym.Env):
         self._plant = None
         self._episode = None
         self._done = True
-
-    @staticmethod
-    def _per_unit_state(name, value, n):
-        if value is None:
-            return None
-        v = np.broadcast_to(np.asarray(value, dtype=float), (n,)) if np.ndim(value) == 0 else np.asarray(value, float)
-        if v.shape != (n,) or not np.isfinite(v).all():
-            raise ParameterError(f"{name} must be one finite value or one per unit ({n}), got {value!r}")
-        return v.copy()
 
     @staticmethod
     def _per_unit_state(name, value, n):
@@ -453,7 +445,7 @@ class PneumaticSEAVectorEnv(VectorEnv):
         self._episodes = [None] * n
         self._obs = np.zeros((n, OBS_PER_UNIT * nu))
         self._state = {k: np.zeros((n, nu)) for k in ("theta", "theta_dot", "theta_ddot", "x", "x_dot")}
-        self._geometry = np.zeros((7, n, nu))
+        self._geometry = np.zeros((8, n, nu))   # _Episode.geometry of each environment
         self._force = np.zeros((n, nu))
         self._clipped = np.zeros(n, dtype=bool)
         self._status = np.full(n, "running", dtype=object)

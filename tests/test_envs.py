@@ -26,10 +26,12 @@ def rollout(env, policy, seed):
     if hasattr(policy, "reset"):
         policy.reset()
     t, err, theta, force = [], [], [], []
+    rollout.pressures = []
     while True:
         t.append(info["time_s"])
         err.append(info["error_rad"])
         theta.append(info["theta_rad"])
+        rollout.pressures.append((info["pressure_front_pa"], info["pressure_back_pa"]))
         action = policy(obs, info)
         obs, reward, terminated, truncated, info = env.step(action)
         force.append(info["force_n"])
@@ -92,6 +94,9 @@ def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, n
     # the same arithmetic in the same order: equal, not merely close
     assert np.abs(theta - ref_theta).max() <= 1e-12
     assert np.abs(force - z["force"].reshape(theta.shape)).max() <= 1e-9
+    p = np.array(rollout.pressures)   # (n, 2, units)
+    for j, key in enumerate(("p1", "p2")):
+        assert p[:, j] == pytest.approx(z[key].reshape(theta.shape), rel=1e-12)
     keep = t >= 2.0
     for i, m in enumerate(z["metrics"]):
         rms = math.sqrt(np.mean(err[keep, i] ** 2))
@@ -185,11 +190,11 @@ def test_out_of_bounds_action_is_clipped():
 
 def test_reset_seed_determines_the_noise():
     env = envs.PneumaticSEAEnv(duration_s=0.05, noise=True)
-    policy = lambda obs, info: np.array([20.0])  # noqa: E731
+    policy = envs.ControllerPolicy(env)  # acts on the noisy measurements: the noise moves the plant
     run = lambda seed: rollout(env, policy, seed)  # noqa: E731
     first, again, other = run(5), run(5), run(6)
     obs5 = env.reset(seed=5)[0]
-    assert np.array_equal(first[1], again[1])
+    assert np.array_equal(first[1], again[1]) and not np.array_equal(first[1], other[1])
     assert not np.array_equal(env.reset(seed=6)[0], obs5)
     env.reset(seed=11)
     _, info = env.reset()  # unseeded: drawn from the seeded generator, reported in info
