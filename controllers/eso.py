@@ -10,97 +10,25 @@ and the control cancels zh5 and places the error poles at (1 + tau_c s)^4:
 
     u = (z_d'''' - zh5 + k1 (z_d''' - zh4) + k2 (z_d'' - zh3) + k3 (z_d' - zh2) + k4 (z_d - zh1)) / b0.
 
-Discretisation at the sampling period L: the observer ODE is integrated exactly over
-[t_{k-1}, t_k] for the inputs it actually had there: the command u(k-1) held by the zero-order
-hold, and the measured angle interpolated linearly from y(k-1) to y(k) (first-order hold).
-The matrices come from one matrix exponential of the augmented system (``zoh_discretise``), so
-zh(k) uses the newest measurement before u(k) is computed, as the continuous design does.
-"""
+Discretisation at the sampling period L (``discretization``; ref. [42] designs in continuous
+time, the paper does not say how its ESO was sampled, and the choice decides its stability):
 
-import math
+* ``"foh"`` (default): the observer ODE integrated exactly over [t_{k-1}, t_k] for the inputs
+  it actually had there: the command u(k-1) held by the zero-order hold and the measured angle
+  interpolated linearly from y(k-1) to y(k) (first-order hold). zh(k) uses the newest
+  measurement before u(k) is computed, as the continuous design does.
+* ``"zoh"``: integrated exactly with the angle y(k-1) held over the sample, like the command:
+  zh(k) does not yet see y(k) (one sample of extra delay in the output injection).
+* ``"euler"``: forward Euler with ``euler_substeps`` steps per sample (10 = the physics steps per
+  sample at the defaults, L = 1 ms, 0.1 ms), fed the held u(k-1) and y(k-1).
+
+Each is one linear map per sample (``linsys.observer_matrices``); the update is the same dot.
+"""
 
 import numpy as np
 
 from .base import Controller, repeated_pole_gains, require
-
-
-def _balance(M):
-    """Diagonal D (powers of two) making D^-1 M D better scaled (Parlett-Reinsch)."""
-    n = M.shape[0]
-    d = np.ones(n)
-    M = M.copy()
-    for _ in range(100):
-        done = True
-        for i in range(n):
-            c = np.abs(M[:, i]).sum() - abs(M[i, i])
-            r = np.abs(M[i, :]).sum() - abs(M[i, i])
-            if c == 0.0 or r == 0.0:
-                continue
-            f = 1.0
-            while c < r / 2.0:
-                c, r, f = c * 2.0, r / 2.0, f * 2.0
-            while c >= r * 2.0:
-                c, r, f = c / 2.0, r * 2.0, f / 2.0
-            if f != 1.0:
-                done = False
-                d[i] *= f
-                M[:, i] *= f
-                M[i, :] /= f
-        if done:
-            break
-    return d
-
-
-def expm(M):
-    """Matrix exponential by balancing, scaling and squaring, and a degree-20 Taylor series.
-
-    The observer matrices are far from normal (gains up to 1e7 against eigenvalues of -30 s^-1);
-    balancing first keeps the squaring accurate.
-    """
-    M = np.asarray(M, dtype=float)
-    if not np.isfinite(M).all():
-        raise ValueError("matrix exponential of a non-finite matrix (observer gains overflow?)")
-    d = _balance(M)
-    Mb = M * d[None, :] / d[:, None]
-    norm = np.abs(Mb).sum(axis=0).max()
-    s = max(0, int(math.ceil(math.log2(norm))) + 1) if norm > 0 else 0
-    X = Mb / 2.0**s
-    E = np.eye(len(M))
-    term = np.eye(len(M))
-    for j in range(1, 21):
-        term = term @ X / j
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E * d[:, None] / d[None, :]
-
-
-def zoh_discretise(F, B_hold, G_ramp, dt):
-    """Exact discretisation of x' = F x + B_hold u + G_ramp y over one period dt [s].
-
-    ``u`` is held constant; ``y`` ramps linearly from y(k-1) to y(k). Returns
-    (Phi, Gamma_u, Gamma_y0, Gamma_y1) with
-    x(k) = Phi x(k-1) + Gamma_u u(k-1) + Gamma_y0 y(k-1) + Gamma_y1 y(k).
-    ``G_ramp`` may have zero columns (pure ZOH system).
-    """
-    F = np.atleast_2d(np.asarray(F, float))
-    n = F.shape[0]
-    Bu = np.asarray(B_hold, float).reshape(n, -1)
-    Gy = np.asarray(G_ramp, float).reshape(n, -1)
-    m, p = Bu.shape[1], Gy.shape[1]
-    # augmented state (x, u, y, y'): u' = 0, y' = r, r' = 0 with r = (y(k) - y(k-1)) / dt
-    N = n + m + 2 * p
-    M = np.zeros((N, N))
-    M[:n, :n] = F
-    M[:n, n:n + m] = Bu
-    M[:n, n + m:n + m + p] = Gy
-    M[n + m:n + m + p, n + m + p:] = np.eye(p)
-    E = expm(M * dt)
-    Phi = E[:n, :n]
-    Gu = E[:n, n:n + m]
-    G0 = E[:n, n + m:n + m + p]
-    Gr = E[:n, n + m + p:] / dt          # per unit of (y(k) - y(k-1))
-    return Phi, Gu, G0 - Gr, Gr
+from .linsys import OBSERVER_DISCRETISATIONS, observer_matrices
 
 
 class ESO(Controller):
@@ -109,7 +37,14 @@ class ESO(Controller):
     signals = ("z1", "z2", "z3", "z4", "z5")
     signal_units = {"z1": "rad", "z2": "rad/s", "z3": "rad/s^2", "z4": "rad/s^3", "z5": "rad/s^4"}
 
-    def __init__(self, dt=1e-3, b0=150.0, tau_c=1.0 / 15.0, tau_o=1.0 / 30.0):
+    def __init__(self, dt=1e-3, b0=150.0, tau_c=1.0 / 15.0, tau_o=1.0 / 30.0, discretization="foh",
+                 euler_substeps=10):
+        if discretization not in OBSERVER_DISCRETISATIONS:
+            raise ValueError(f"discretization must be one of {OBSERVER_DISCRETISATIONS}, got {discretization!r}")
+        self.discretization = discretization
+        if not (isinstance(euler_substeps, int) and euler_substeps >= 1):
+            raise ValueError(f"euler_substeps must be an integer >= 1, got {euler_substeps!r}")
+        self.euler_substeps = euler_substeps
         self.dt = require("dt", dt)
         self.b0 = require("b0", b0)
         self.tau_c = require("tau_c", tau_c)
@@ -122,15 +57,15 @@ class ESO(Controller):
         F[:, 0] -= g
         b = np.zeros(5)
         b[3] = self.b0
-        Phi, Gu, G0, G1 = zoh_discretise(F, b, g, dt)
+        Phi, Gu, G0, G1 = observer_matrices(F, b, g, dt, discretization, self.euler_substeps)
         # one (5, 8) matrix acting on (zh(k-1), u(k-1), y(k-1), y(k)): a single dot per sample
-        self._M = np.hstack((Phi, Gu, G0, G1))
+        self._M = np.column_stack((Phi, Gu, G0, G1))
         self._w = np.zeros(8)
         self._z = np.zeros(5)
         self.reset()
 
     def observer_matrices(self):
-        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer (see ``zoh_discretise``)."""
+        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer (see ``linsys.observer_matrices``)."""
         M = self._M
         return M[:, :5].copy(), M[:, 5].copy(), M[:, 6].copy(), M[:, 7].copy()
 
@@ -171,4 +106,4 @@ class ESO(Controller):
     def settings(self):
         return {"dt": self.dt, "b0": self.b0, "tau_c": self.tau_c, "tau_o": self.tau_o,
                 "gains": list(self.gains), "observer_gains": list(self.observer_gains),
-                "discretisation": "exact: ZOH command, first-order-hold measurement"}
+                "discretization": self.discretization, "euler_substeps": self.euler_substeps}

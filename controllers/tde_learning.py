@@ -18,23 +18,55 @@ Conventions (the text leaves both open; see docs/REPRODUCTION.md):
   ``xi = (eps_hat(k) - eps_hat(k-1)) / gamma`` and needs ``-m gamma xi eps~`` to cancel
   ``+2 e^T D eps~`` with positive P2, P3 (eq. 69), i.e. xi a positive combination of e and
   its derivatives. The minus sign printed in eq. (29) contradicts the proof's own substitution.
-* Gains: the five monic gains of ``(1 + tau_l s)^5`` (like the ESO's five observer gains),
-  divided by the first one, so that k1 = 1: xi = e'''' + (2/tau_l) e''' + (2/tau_l^2) e''
-  + (1/tau_l^3) e' + (1/(5 tau_l^4)) e. Lemma 2 fixes only the direction of (k1..k5), not its
-  scale (the free constants a, m of eqs. 55, 69), so a scale must be chosen; with k1 = 1, xi has
-  the units of eps [rad/s^4] and gamma is the dimensionless fraction of xi learned per sample.
+* Gains (``learning_gains``): "k1..k5 selected by placing the poles (1 + tau_l s)^5" admits
+  several readings. With g1..g5 the monic gains of (1 + tau_l s)^5 (s^5 + g1 s^4 + ... + g5):
+
+  - ``"normalized"``: (g1, ..., g5) / g1, so k1 = 1: xi = e'''' + (2/tau_l) e''' +
+    (2/tau_l^2) e'' + (1/tau_l^3) e' + (1/(5 tau_l^4)) e; xi has the units of eps [rad/s^4]
+    and gamma is the dimensionless fraction of xi learned per sample;
+  - ``"all-monic"``: k_i = g_i as they are (k1 = 5/tau_l): the direction of "normalized",
+    5/tau_l times larger (gamma x 100 at tau_l = 1/20);
+  - ``"unit-lead"``: k1 = 1 on e'''', then (k2, k3, k4, k5) = (g1, g2, g3, g4);
+  - five numbers (k1, ..., k5).
+
+  Lemma 2 fixes only the direction of (k1..k5) (Remark 1: the coefficients of eq. 55, scaled
+  by the free constants a, m of eqs. 55 and 69), so the scale is a choice; the default reading
+  and why it is the default are in docs/REPRODUCTION.md ("The learning gains of eq. 30").
   In continuous time eps_hat' ~ (gamma / L) xi adds the zero polynomial
   (gamma / L) (k1 s^4 + ... + k5) to s (s^4 + c1 s^3 + ... + c4): an integral action on e.
 """
 
+import math
+
 from .base import repeated_pole_gains, require
 from .tde import TDE
 
+LEARNING_GAIN_READINGS = ("normalized", "all-monic", "unit-lead")
+DEFAULT_LEARNING_GAINS = "unit-lead"
 
-def learning_gains(tau_l):
-    """(k1..k5) of xi: monic gains of (1 + tau_l s)^5 scaled to k1 = 1 (see module docstring)."""
-    g = repeated_pole_gains(tau_l, 5)
-    return tuple(k / g[0] for k in g)
+
+def learning_gains(tau_l, reading=DEFAULT_LEARNING_GAINS):
+    """(k1..k5) of xi: a reading of ``LEARNING_GAIN_READINGS`` or five numbers (module docstring)."""
+    if isinstance(reading, str):
+        g = repeated_pole_gains(tau_l, 5)
+        if reading == "normalized":
+            return tuple(k / g[0] for k in g)
+        if reading == "all-monic":
+            return tuple(g)
+        if reading == "unit-lead":
+            return (1.0, *g[:4])
+        raise ValueError(f"learning_gains must be one of {LEARNING_GAIN_READINGS} or five numbers, "
+                         f"got {reading!r}")
+    try:
+        ks = tuple(float(k) for k in reading)
+    except (TypeError, ValueError):
+        raise ValueError(f"learning_gains must be a reading name or five numbers, got {reading!r}") from None
+    if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
+        raise ValueError(f"learning_gains needs five finite numbers k1..k5, got {reading!r}")
+    return ks
+
+
+_gains = learning_gains   # the constructor's argument of the same name shadows it
 
 
 class TDELearning(TDE):
@@ -43,10 +75,12 @@ class TDELearning(TDE):
     signals = ("H_hat", "v", "xi", "eps_hat")
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4", "xi": "rad/s^4", "eps_hat": "rad/s^4"}
 
-    def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 20.0, gamma=0.1, tau_l=1.0 / 20.0):
+    def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 20.0, gamma=0.1, tau_l=1.0 / 20.0,
+                 learning_gains=DEFAULT_LEARNING_GAINS):
         self.gamma = require("gamma", gamma, 0.0, strict=False)
         self.tau_l = require("tau_l", tau_l)
-        self.learning_gains = learning_gains(tau_l)
+        self.learning_gains_reading = learning_gains if isinstance(learning_gains, str) else "explicit"
+        self.learning_gains = _gains(tau_l, learning_gains)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c)
 
     def reset(self):
@@ -72,4 +106,5 @@ class TDELearning(TDE):
     def settings(self):
         s = super().settings()
         s["learning_gains"] = list(self.learning_gains)
+        s["learning_gains_reading"] = self.learning_gains_reading
         return s

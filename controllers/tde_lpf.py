@@ -18,7 +18,7 @@ b_bar = 250, the paper's TDE gain.
 """
 
 from .base import require
-from .tde_learning import TDELearning
+from .tde_learning import DEFAULT_LEARNING_GAINS, TDELearning
 
 
 def equivalent_beta_bar(beta_bar, cutoff_rad_s, dt):
@@ -34,11 +34,12 @@ class TDELowPass(TDELearning):
     signal_units = {**TDELearning.signal_units, "F_unfiltered": "N"}
 
     def __init__(self, dt=1e-3, beta_bar=150.0, tau_c=1.0 / 15.0, lpf_cutoff_rad_s=1500.0,
-                 gamma=0.0, tau_l=1.0 / 20.0):
+                 gamma=0.0, tau_l=1.0 / 20.0, learning_gains=DEFAULT_LEARNING_GAINS):
         self.lpf_cutoff_rad_s = require("lpf_cutoff_rad_s", lpf_cutoff_rad_s)
         lam_l = self.lpf_cutoff_rad_s * dt
         self._a = lam_l / (1.0 + lam_l)
-        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l)
+        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l,
+                         learning_gains=learning_gains)
         self.equivalent_beta_bar = equivalent_beta_bar(beta_bar, self.lpf_cutoff_rad_s, dt)
 
     def reset(self):

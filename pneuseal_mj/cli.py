@@ -8,11 +8,14 @@ import argparse
 import math
 import sys
 
+from controllers.linsys import OBSERVER_DISCRETISATIONS
+from controllers.tde_learning import LEARNING_GAIN_READINGS
+
 from . import runner
 from .errors import PneusealError, SimulationError
 from .model import PneumaticModel
 from .results import check_writable, save_npz
-from .sensors import VELOCITY_ESTIMATES
+from .sensors import SENSOR_STARTUPS, VELOCITY_ESTIMATES
 from .simulation import Settings
 
 # CLI option (argparse dest) -> controller keyword argument. Extend when adding a controller;
@@ -27,6 +30,8 @@ CONTROLLER_OPTIONS = {
     "lpf_cutoff": "lpf_cutoff_rad_s",
     "tau_o": "tau_o",
     "b0": "b0",
+    "learning_gains": "learning_gains",
+    "eso_discretization": "discretization",
 }
 
 
@@ -55,6 +60,20 @@ def _nonnegative_int(text):
     return v
 
 
+def _learning_gains(text):
+    """A reading name of eq. (30)'s gains or five numbers k1,k2,k3,k4,k5."""
+    if text in LEARNING_GAIN_READINGS:
+        return text
+    try:
+        ks = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        ks = ()
+    if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} or five numbers k1,k2,k3,k4,k5")
+    return ks
+
+
 def add_simulate_arguments(p):
     p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
                    help="controller on every unit (default: tde)")
@@ -71,6 +90,10 @@ def add_simulate_arguments(p):
                    help="tde-lpf command low-pass cutoff lambda [rad/s] (default 1500)")
     p.add_argument("--tau-o", type=_positive, default=None, help="ESO observer time constant [s] (default 1/30)")
     p.add_argument("--b0", type=_positive, default=None, help="ESO nominal input gain [rad/s^4/N] (default 150)")
+    p.add_argument("--learning-gains", type=_learning_gains, default=None, metavar="READING|K1,...,K5",
+                   help="gains k1..k5 of eq. (30): normalized (default), all-monic, unit-lead, or five numbers")
+    p.add_argument("--eso-discretization", choices=OBSERVER_DISCRETISATIONS, default=None,
+                   help="ESO observer sampling: foh (default), zoh or euler (see controllers/eso.py)")
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
@@ -84,6 +107,8 @@ def add_simulate_arguments(p):
     p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
                    help="backward difference of position (the paper's, default) or lag-compensated "
                         "(+ L/2 times the measured acceleration)")
+    p.add_argument("--sensor-startup", choices=SENSOR_STARTUPS, default="difference",
+                   help="derivatives before their history exists: difference (default) or zero")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
@@ -132,7 +157,7 @@ def joint_options(args, options, names):
 def settings_from(args):
     return Settings(duration_s=args.duration, friction=not args.no_friction,
                     disturbance=not args.no_disturbance, noise=args.noise, seed=args.seed,
-                    velocity_estimate=args.velocity_estimate)
+                    velocity_estimate=args.velocity_estimate, sensor_startup=args.sensor_startup)
 
 
 class Progress:

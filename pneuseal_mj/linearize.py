@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 import controllers as ctl
-from controllers.eso import zoh_discretise
+from controllers.linsys import zoh_discretise
 
 from .callback import PneumaticForces
 from .errors import ParameterError

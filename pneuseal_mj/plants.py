@@ -1,4 +1,4 @@
-"""Plants the sampled-data loop can drive: the MuJoCo model and an independent numpy RK4 model.
+"""Plants the sampled-data loop can drive: the MuJoCo model and the independent numpy reference.
 
 Both expose the same small interface, so every controller runs unchanged on either:
 
@@ -16,9 +16,9 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from . import gas
 from .callback import PneumaticForces
-from .errors import ChamberCollapseError, DivergenceError, ParameterError
+from .errors import DivergenceError
+from .reference_plant import ReferencePlant
 
 
 class Observation(NamedTuple):
@@ -81,116 +81,5 @@ class MuJoCoPlant:
                                   f"before t = {t_end:.4f} s: the state blew up")
 
 
-class NumpyPlant:
-    """Independent reference: the same plant integrated by a plain numpy RK4, no MuJoCo.
-
-    Units are independent single joints: piston inertia ``B`` [kg], link inertia about the
-    hinge ``I`` [kg m^2], gravity torque ``-mgh sin(theta)`` [N m]. Friction and disturbances
-    are evaluated at every RK4 stage, as in the MuJoCo callback.
-    """
-
-    def __init__(self, unit_params, piston_mass_kg=1.5, link_inertia_kgm2=0.04, mgh_nm=2.0,
-                 physics_dt=1e-4, friction=True, disturbance=True, initial_theta=None,
-                 initial_x=None, unit_names=None):
-        n = len(unit_params)
-        if not physics_dt > 0:
-            raise ParameterError(f"physics_dt must be > 0, got {physics_dt}")
-        ps = [p.with_friction(friction) for p in unit_params]
-        ps = [p if disturbance else p.without_disturbance() for p in ps]
-        col = lambda f: np.array([f(p) for p in ps], dtype=float)  # noqa: E731
-        self.geom = tuple(col(lambda p, i=i: p.geometry()[i]) for i in range(7))
-        self.p_atm = col(lambda p: p.ambient_pressure_pa)
-        self.fric_h = (col(lambda p: p.hinge_viscous_nms_per_rad), col(lambda p: p.hinge_coulomb_nm))
-        self.fric_p = (col(lambda p: p.piston_viscous_ns_per_m), col(lambda p: p.piston_coulomb_n))
-        self.dist_h = tuple(col(lambda p, f=f: getattr(p, f)) for f in (
-            "hinge_disturbance_nm", "hinge_disturbance_omega_rad_s", "hinge_disturbance_phase_rad"))
-        self.dist_p = tuple(col(lambda p, f=f: getattr(p, f)) for f in (
-            "piston_disturbance_n", "piston_disturbance_omega_rad_s", "piston_disturbance_phase_rad"))
-        self.B = np.broadcast_to(np.asarray(piston_mass_kg, float), (n,)).copy()
-        self.I = np.broadcast_to(np.asarray(link_inertia_kgm2, float), (n,)).copy()
-        self.mgh = np.broadcast_to(np.asarray(mgh_nm, float), (n,)).copy()
-        self.physics_dt = float(physics_dt)
-        self.unit_names = list(unit_names or [f"unit{i}" for i in range(n)])
-        # state rows: x, theta, x_dot, theta_dot
-        self.state = np.zeros((4, n))
-        if initial_x is not None:
-            self.state[0] = initial_x
-        if initial_theta is not None:
-            self.state[1] = initial_theta
-        self.time = 0.0
-        self.command = np.zeros(n)
-
-    @classmethod
-    def from_model(cls, pmodel, **kwargs):
-        """The numpy twin of a MuJoCo model whose units are independent single joints.
-
-        B, I and mgh are read from the model (mass matrix, gravity torque at theta = pi/2); a
-        model with inertial or gravity coupling between joints (an arm), or anything else the
-        numpy plant does not model, raises ``ParameterError``.
-        """
-        m = pmodel.model
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
-        dofs = [(u.slide_dof, u.hinge_dof) for u in pmodel.units]
-        if m.nv != 2 * len(dofs) or not np.allclose(M, np.diag(np.diag(M)), rtol=0, atol=1e-12):
-            raise ParameterError(f"{pmodel.source}: the numpy plant models independent single "
-                                 "joints only; this model couples its joints (use the MuJoCo plant)")
-        mgh = []
-        for u in pmodel.units:
-            mujoco.mj_resetData(m, d)
-            d.qpos[u.hinge_qpos] = np.pi / 2
-            mujoco.mj_forward(m, d)
-            mgh.append(d.qfrc_bias[u.hinge_dof])
-            if abs(d.qfrc_bias[u.slide_dof]) > 1e-12:
-                raise ParameterError(f"{pmodel.source}: gravity acts on slide {u.params.slide_joint!r}; "
-                                     "the numpy plant does not model that")
-        return cls([u.params for u in pmodel.units], piston_mass_kg=[M[s, s] for s, _ in dofs],
-                   link_inertia_kgm2=[M[h, h] for _, h in dofs], mgh_nm=mgh,
-                   physics_dt=pmodel.timestep, unit_names=pmodel.unit_names, **kwargs)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def accelerations(self, t, s):
-        """(x_ddot [m/s^2], theta_ddot [rad/s^2]) at time t and state s, with the held command."""
-        x, th, xd, thd = s
-        F, tau, V1, V2 = gas.coupling(x, th, *self.geom, self.p_atm)
-        bad = (V1 <= 0) | (V2 <= 0)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            chamber, volume = (1, V1[i]) if V1[i] <= 0 else (2, V2[i])
-            raise ChamberCollapseError(self.unit_names[i], chamber, t, float(x[i]), float(volume))
-        f_piston = F + gas.friction(xd, *self.fric_p) + gas.disturbance(t, *self.dist_p) + self.command
-        t_hinge = (tau + gas.friction(thd, *self.fric_h) + gas.disturbance(t, *self.dist_h)
-                   - self.mgh * np.sin(th))
-        return f_piston / self.B, t_hinge / self.I
-
-    def _deriv(self, t, s):
-        xdd, thdd = self.accelerations(t, s)
-        return np.stack((s[2], s[3], xdd, thdd))
-
-    def observe(self):
-        x, th, xd, thd = self.state
-        _, thdd = self.accelerations(self.time, self.state)
-        return Observation(th.copy(), thd.copy(), thdd, x.copy(), xd.copy())
-
-    def set_command(self, force_n):
-        self.command = np.array(force_n, dtype=float)
-
-    def advance(self, nsteps):
-        h = self.physics_dt
-        for _ in range(nsteps):
-            t, s = self.time, self.state
-            k1 = self._deriv(t, s)
-            k2 = self._deriv(t + h / 2, s + h / 2 * k1)
-            k3 = self._deriv(t + h / 2, s + h / 2 * k2)
-            k4 = self._deriv(t + h, s + h * k3)
-            self.state = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            self.time = t + h
-        if not np.isfinite(self.state).all():
-            raise DivergenceError(f"non-finite state at t = {self.time:.4f} s")
+# The independent reference (its own MJCF reading and equations), under its historical name.
+NumpyPlant = ReferencePlant

@@ -90,8 +90,8 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
-    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
-    units only; its inertias and gravity torque are read from the model).
+    ``plant``: "mujoco", or "numpy" for the independent reference (``reference_plant``: its own
+    reading of the model's MJCF file and its own equations; independent single-joint units only).
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)

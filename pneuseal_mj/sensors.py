@@ -16,35 +16,55 @@ ACCELERATION_NOISE_RAD_S2 = 0.01**2
 #   it equals v - (L/2) a + O(L^2). "lag-compensated" adds (L/2) a_k from the accelerometer,
 #   making the estimate second-order accurate at t_k. Not in the paper: an option for studies.
 VELOCITY_ESTIMATES = ("backward", "lag-compensated")
+# Start-up, before the history a difference needs exists (the paper does not say):
+#   "difference": the missing past samples are taken equal to the first one and the missing
+#     jerk as zero, so differences are formed from sample 1 on: snap(1) = (a1 - a0) / L^2;
+#   "zero": a derivative is 0 until the samples it needs exist: velocity, jerk and snap are 0
+#     at sample 0, snap is 0 at sample 1; from sample 2 on both conventions are identical.
+SENSOR_STARTUPS = ("difference", "zero")
 
 
 class DifferentiatingSensor:
     """Turns (position, acceleration) samples into a ``Measurement`` (one instance per joint).
 
-    At the first sample there is no history: the previous values are taken equal to the current
-    ones and the previous jerk is zero, so the differences start at zero (the plant starts at rest).
+    ``startup`` (``SENSOR_STARTUPS``) says what the derivatives are before their history exists.
+    "difference" (default): at sample 0 the previous values are taken equal to the current ones
+    and the previous jerk as zero, so velocity (backward) and jerk are 0 there and the snap at
+    sample 1 is the jerk's first difference from that zero, (a1 - a0) / L^2. "zero": velocity,
+    jerk and snap are exactly 0 at sample 0 and the snap is 0 at sample 1; identical from
+    sample 2 on.
     """
 
-    def __init__(self, dt, velocity_estimate="backward"):
+    def __init__(self, dt, velocity_estimate="backward", startup="difference"):
         if not dt > 0:
             raise ParameterError(f"sensor period must be > 0, got {dt}")
         if velocity_estimate not in VELOCITY_ESTIMATES:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}")
+        if startup not in SENSOR_STARTUPS:
+            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {startup!r}")
         self.dt = dt
+        self.startup = startup
         self._lead = 0.5 * dt if velocity_estimate == "lag-compensated" else 0.0
         self.reset()
 
     def reset(self):
-        self._first = True
+        self._samples = 0
         self._pos = self._acc = self._jerk = 0.0
 
     def measure(self, position, acceleration):
-        if self._first:
-            self._pos, self._acc, self._first = position, acceleration, False
+        k = self._samples
+        if k == 0:
+            self._pos, self._acc = position, acceleration
         inv = 1.0 / self.dt
         velocity = (position - self._pos) * inv + self._lead * acceleration
         jerk = (acceleration - self._acc) * inv
         snap = (jerk - self._jerk) * inv
         self._pos, self._acc, self._jerk = position, acceleration, jerk
+        if k < 2:
+            self._samples = k + 1
+            if self.startup == "zero":
+                snap = 0.0
+                if k == 0:
+                    velocity = 0.0
         return Measurement(position, velocity, acceleration, jerk, snap)
 

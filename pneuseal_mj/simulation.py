@@ -14,8 +14,8 @@ import numpy as np
 
 from . import gas
 from .errors import DivergenceError, ParameterError, SimulationError
-from .sensors import (ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, VELOCITY_ESTIMATES,
-                      DifferentiatingSensor)
+from .sensors import (ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, SENSOR_STARTUPS,
+                      VELOCITY_ESTIMATES, DifferentiatingSensor)
 
 
 @dataclass
@@ -30,6 +30,7 @@ class Settings:
     position_noise_rad: float = POSITION_NOISE_RAD
     acceleration_noise_rad_s2: float = ACCELERATION_NOISE_RAD_S2
     velocity_estimate: str = "backward"   # or "lag-compensated" (sensors.VELOCITY_ESTIMATES)
+    sensor_startup: str = "difference"    # or "zero" (sensors.SENSOR_STARTUPS)
     seed: int = 0
     settle_time_s: float = 2.0
     max_abs_angle_rad: float = 50.0
@@ -56,6 +57,8 @@ class Settings:
         if self.velocity_estimate not in VELOCITY_ESTIMATES:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
                                  f"got {self.velocity_estimate!r}")
+        if self.sensor_startup not in SENSOR_STARTUPS:
+            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {self.sensor_startup!r}")
         if self.chunk_samples < 1:
             raise ParameterError("chunk_samples must be >= 1")
         return self
@@ -192,7 +195,8 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         noise_acc = acc_rng.normal(0.0, settings.acceleration_noise_rad_s2, (n, n_units))
     else:
         noise_pos = noise_acc = np.zeros((n, n_units))
-    sensors = [DifferentiatingSensor(L, settings.velocity_estimate) for _ in range(n_units)]
+    sensors = [DifferentiatingSensor(L, settings.velocity_estimate, settings.sensor_startup)
+               for _ in range(n_units)]
     for c in controllers:
         c.reset()
     command = np.zeros(n_units)

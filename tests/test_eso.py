@@ -7,7 +7,7 @@ import pytest
 
 import controllers as ctl
 from controllers.base import Measurement
-from controllers.eso import expm, zoh_discretise
+from controllers.linsys import expm, zoh_discretise
 
 
 def test_expm_matches_nilpotent_closed_form():

@@ -1,11 +1,86 @@
-"""The MuJoCo model against the independent numpy RK4 model of the same plant."""
+"""The MuJoCo model against the independent reference plant, and both against hand values."""
 
+import math
+
+import mujoco
 import numpy as np
 import pytest
 
-from pneuseal_mj import runner
-from pneuseal_mj.model import PneumaticModel
-from pneuseal_mj.simulation import Settings
+import controllers
+from pneuseal_mj import gas, runner
+from pneuseal_mj.callback import PneumaticForces
+from pneuseal_mj.errors import ParameterError
+from pneuseal_mj.model import PneumaticModel, model_path
+from pneuseal_mj.plants import NumpyPlant
+from pneuseal_mj.reference_plant import ReferencePlant
+from pneuseal_mj.simulation import Settings, simulate
+from pneuseal_mj.trajectories import Cosine
+
+# Table 1 as written in models/pneumatic_sea/pneumatic_sea.xml, copied here by hand
+A1, A2, V0, M_AIR, R, T, PATM = 0.0011, 0.0009, 0.0003, 3.6123e-4, 287.0, 293.0, 101325.0
+C = 3 * 0.03 * (0.02**2 - 0.01**2) / 2          # three vane chambers, delta (r_out^2 - r_in^2) / 2
+STATES = [(0.0, 0.0), (0.01, 0.2), (-0.02, 0.5), (0.03, -0.4)]   # (x [m], theta [rad])
+
+
+def boyle(x, theta, n=1.0):
+    """Pressures, piston force and hinge torque from P V^n = const with the initial air masses."""
+    V1, V2 = V0 - A1 * x + C * theta, V0 + A2 * x - C * theta
+    P0 = M_AIR * R * T / V0                      # both circuits start at V0 with the same mass
+    P1, P2 = P0 * (V0 / V1) ** n, P0 * (V0 / V2) ** n
+    # circuit 1 pushes the piston's front face back, circuit 2 its back face forward, the
+    # atmosphere the rod's cross-section A1 - A2 forward; the vanes see P1 - P2 over C per rad
+    return P1, P2, -P1 * A1 + P2 * A2 + PATM * (A1 - A2), C * (P1 - P2)
+
+
+def test_hand_values_at_rest():
+    P1, P2, F, tau = boyle(0.0, 0.0)
+    # m R T = 3.6123e-4 * 287 * 293 = 30.3762 J over 3e-4 m^3: 101254 Pa, just below ambient,
+    # so the atmosphere pushes the rod in with (101325 - 101254) Pa * 2e-4 m^2 = 0.0142 N
+    assert P1 == P2 == pytest.approx(101253.97, abs=0.01)
+    assert F == pytest.approx(0.014205, abs=1e-6) and tau == 0.0
+
+
+@pytest.mark.parametrize("x,theta", STATES)
+def test_both_paths_match_boyles_law(x, theta, sea):
+    P1, P2, F, tau = boyle(x, theta)
+    ref = ReferencePlant(str(model_path()), friction=False, disturbance=False)
+    rP1, rP2 = ref.pressures(np.array([x]), np.array([theta]))
+    rF, rtau = ref.gas_forces(np.array([x]), np.array([theta]))
+    cP1, cP2 = gas.pressures(x, theta, *sea.units[0].params.geometry())
+    m = sea.model
+    d = mujoco.MjData(m)
+    u = sea.units[0]
+    d.qpos[u.slide_qpos], d.qpos[u.hinge_qpos] = x, theta
+    with PneumaticForces(sea, friction=False, disturbance=False) as forces:
+        mujoco.mj_forward(m, d)
+        forces.check(d)
+    # the same arithmetic in another order: agreement to rounding of 1e5 Pa terms
+    for got in (rP1[0], cP1):
+        assert got == pytest.approx(P1, rel=1e-12)
+    for got in (rP2[0], cP2):
+        assert got == pytest.approx(P2, rel=1e-12)
+    # F is a difference of ~100 N terms (P A): 1e-9 N absolute is far below any modelling error
+    for got in (rF[0], d.qfrc_passive[u.slide_dof]):
+        assert got == pytest.approx(F, abs=1e-9)
+    for got in (rtau[0], d.qfrc_passive[u.hinge_dof]):
+        assert got == pytest.approx(tau, abs=1e-9)
+
+
+def test_reference_plant_polytropic_exponent():
+    text = open(model_path()).read().replace(
+        'data="0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325"',
+        'data="0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325 1.4"')
+    assert " 1.4\"" in text
+    ref = ReferencePlant(text)
+    for x, theta in STATES:
+        P1, P2, F, tau = boyle(x, theta, n=1.4)
+        rF, rtau = ref.gas_forces(np.array([x]), np.array([theta]))
+        assert ref.pressures(np.array([x]), np.array([theta]))[0][0] == pytest.approx(P1, rel=1e-12)
+        assert rF[0] == pytest.approx(F, abs=1e-9) and rtau[0] == pytest.approx(tau, abs=1e-9)
+    # compressing circuit 1 by 10 %: (1/0.9)^1.4 = 1.1589 against 1/0.9 = 1.1111 for Boyle
+    x = 0.1 * V0 / A1
+    assert ref.pressures(np.array([x]), np.array([0.0]))[0][0] / boyle(0, 0)[0] == pytest.approx(
+        (1 / 0.9) ** 1.4, rel=1e-12)
 
 
 @pytest.mark.parametrize("uncertain", [True, False], ids=["friction+disturbance", "ideal"])
@@ -23,26 +98,35 @@ def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
 
 
 def test_numpy_plant_detects_a_different_model():
-    # the cross-check is sensitive: 1 % more air in circuit 1 is visible within 3 s
-    pm = PneumaticModel.load()
+    # the cross-check is sensitive: 1 % more air in circuit 1 (in the reference's MJCF text
+    # only) is visible within 3 s
     s = Settings(duration_s=3.0)
-    a = runner.run(pm, controller="open-loop", settings=s, plant="mujoco")
-    from dataclasses import replace
-    from pneuseal_mj.plants import NumpyPlant
-    from pneuseal_mj.simulation import simulate
-    from pneuseal_mj.trajectories import Cosine
-    import controllers
-    p = replace(pm.units[0].params, air_mass_front_kg=pm.units[0].params.air_mass_front_kg * 1.01)
-    b = simulate(NumpyPlant([p]), [controllers.OpenLoop()], [Cosine()], [p], s)
+    a = runner.run(controller="open-loop", settings=s, plant="mujoco")
+    text = open(model_path()).read().replace("3.6123e-4 3.6123e-4", f"{3.6123e-4 * 1.01!r} 3.6123e-4")
+    b = simulate(ReferencePlant(text), [controllers.OpenLoop()], [Cosine()],
+                 [PneumaticModel.load().units[0].params], s)
     assert np.abs(a.theta - b.theta).max() > 1e-4
 
 
-def test_numpy_plant_takes_its_inertias_from_the_model_and_refuses_coupled_ones():
-    from pneuseal_mj.errors import ParameterError
-    from pneuseal_mj.model import model_path
-    from pneuseal_mj.plants import NumpyPlant
+def test_numpy_plant_reads_its_inertias_from_the_mjcf_and_refuses_coupled_ones():
     p = NumpyPlant.from_model(PneumaticModel.load())
-    assert p.B == pytest.approx([1.5], abs=1e-12) and p.I == pytest.approx([0.04], abs=1e-12)
-    assert p.mgh == pytest.approx([2.0], abs=1e-12)
+    assert p.p["B"] == pytest.approx([1.5], abs=1e-12) and p.p["I"] == pytest.approx([0.04], abs=1e-12)
+    # torque -mgh sin(theta), mgh = 2.0387 kg * 9.81 m/s^2 * 0.1 m = 2 N m
+    assert p.p["g_sin"] == pytest.approx([-2.0], abs=1e-12) and p.p["g_cos"] == pytest.approx([0.0], abs=1e-15)
+    assert p.physics_dt == 1e-4 and p.unit_names == ["sea"]
     with pytest.raises(ParameterError, match="couples its joints"):
         runner.run(str(model_path("arm2/arm2.xml")), plant="numpy", settings=Settings(duration_s=0.01))
+    with pytest.raises(ParameterError, match="values, expected 12 or 13"):
+        ReferencePlant(open(model_path()).read().replace(" 101325\"", "\""))
+
+
+def test_reference_plant_gravity_torque_of_a_tilted_arm():
+    # COM 0.1 m along +x of the hinge (arm horizontal at theta = 0), axis +y, gravity -z:
+    # r x m g = (0.1, 0, 0) x (0, 0, -9.81 m) = (0, 0.981 m, 0), torque m g h cos(theta)
+    # (checked against MuJoCo's qfrc_bias: 2.0 N m at 0, 1.5297 N m at 0.7 rad)
+    text = open(model_path()).read().replace('<inertial pos="0 0 -0.1"', '<inertial pos="0.1 0 0"')
+    p = ReferencePlant(text)
+    m = 2.038735983690112
+    assert p.p["g_cos"][0] == pytest.approx(m * 9.81 * 0.1, rel=1e-12)
+    assert abs(p.p["g_sin"][0]) < 1e-15
+    assert math.isclose(p.p["I"][0], 0.04, rel_tol=1e-12)

@@ -9,6 +9,7 @@ import controllers
 from controllers.base import Controller, poly_gains, repeated_pole_gains
 from pneuseal_mj import runner
 from pneuseal_mj.errors import DivergenceError, ParameterError
+from pneuseal_mj.model import model_path
 from pneuseal_mj.plants import NumpyPlant
 from pneuseal_mj.sensors import DifferentiatingSensor
 from pneuseal_mj.simulation import Settings, simulate
@@ -37,7 +38,7 @@ class Recorder(Controller):
 
 def test_zero_order_hold_and_causality(table1):
     rec = Recorder()
-    r = simulate(NumpyPlant([table1], friction=False, disturbance=False), [rec], [Constant()],
+    r = simulate(NumpyPlant(str(model_path()), friction=False, disturbance=False), [rec], [Constant()],
                  [table1], Settings(duration_s=0.02))
     assert r.n_samples == 20 and r.t[1] == pytest.approx(1e-3)
     # command computed at t_k is row k; it acts only from t_k on: the piston accelerates after
@@ -108,7 +109,7 @@ def test_diverging_controller_stops_with_partial_results(table1):
     # beta_bar far below beta / 2 makes the TDE loop's discrete gain |1 - beta/beta_bar| > 1
     c = controllers.TDE(beta_bar=40.0)
     with pytest.raises(DivergenceError) as info:
-        simulate(NumpyPlant([table1]), [c], [Cosine()], [table1],
+        simulate(NumpyPlant(str(model_path())), [c], [Cosine()], [table1],
                  Settings(duration_s=2.0, max_abs_force_n=1e5))
     r = info.value.result
     assert 2 < r.n_samples < 2000
