@@ -6,13 +6,20 @@
 ``theta_d = 0.5 (1 - cos(pi t))`` rad (the paper's own was in its lost figures), 10 s, all
 uncertainties on. Independent runs go to a small process pool (2 workers by default).
 
-``fig6`` also runs, as a deviation from the paper, the learning sweep with the lag-compensated
-velocity estimate (``fig6_lagcomp.png``, ``fig6_lagcomp_metrics``), and splits the plain TDE
-residual into its velocity-lag part and the rest for several sample periods
-(``fig6_tde_error``): the outcome of Fig. 6 depends on that split.
+``fig4`` also runs the Fig. 4 comparison for every ESO discretisation that has an observer time
+constant stable along the whole trajectory (``fig4_<scheme>``), and the two sensor start-up
+conventions (``fig4_startup``). ``fig6`` runs the learning sweep for every named reading of
+eq. (30)'s gains (``fig6`` and ``fig6_lagcomp`` are the default reading, ``fig6_<reading>`` and
+``fig6_<reading>_lagcomp`` the others), with the paper's sensor and, as a deviation, with the
+lag-compensated velocity, and splits the plain TDE residual into its velocity-lag part and the
+rest for several sample periods (``fig6_tde_error``). ``linear`` adds the spectral radius of
+each reading against gamma (``linear_learning_gains``) and the ESO stability map over tau_o and
+the operating angle for each discretisation (``eso_stability_map``). Every study returns the
+list of every file it wrote; ``pneuseal reproduce`` prints it.
 """
 
 import csv
+import functools
 import math
 import os
 import sys
@@ -33,6 +40,13 @@ ESO_STABLE_TAU_O = 1.0 / 400.0
 TRAJECTORY = "cosine:0.5:3.141592653589793"
 STUDIES = ("fig1b", "fig4", "fig5", "fig6", "lpf", "linear")
 
+
+LEARNING_READINGS = ("unit-lead", "normalized", "all-monic")   # the first is the default
+LEARNING_GAMMAS = (0.0, 0.01, 0.05, 0.1)
+# ESO stability map: observer time constants 1/30 ... 1/1000 s and operating angles 0 ... 1 rad
+MAP_INV_TAU_O = tuple(float(v) for v in np.round(np.geomspace(30.0, 1000.0, 31), 1))
+MAP_THETA = tuple(float(v) for v in np.round(np.linspace(0.0, 1.0, 11), 2))
+STARTUP_WINDOW_S = 0.05
 
 LAGCOMP = "lag-compensated"
 LAGCOMP_LABEL = " (deviation: lag-compensated velocity)"
@@ -55,16 +69,29 @@ def study_runs(study):
     eso = Run("ESO (paper: tau_o 1/30)", "eso", {"b0": 150.0, "tau_c": 1 / 15, "tau_o": 1 / 30})
     eso_s = Run("ESO (deviation: tau_o 1/400)", "eso", {"b0": 150.0, "tau_c": 1 / 15, "tau_o": ESO_STABLE_TAU_O})
     if study == "fig4":
-        return [tde, eso, eso_s]
+        runs = [tde, eso, eso_s]
+        for scheme, tau_o in whole_trajectory_tau_o().items():
+            if scheme != "foh" and tau_o is not None:
+                runs.append(Run(f"ESO {scheme} (tau_o 1/{1 / tau_o:.3g})", "eso",
+                                {**eso.options, "tau_o": tau_o, "discretization": scheme}, group=f"scheme-{scheme}"))
+        for r in (tde, eso_s):
+            runs.append(Run(r.label + ", start-up zero", r.controller, r.options,
+                            settings={"sensor_startup": "zero"}, group="startup"))
+        return runs
     if study == "fig5":
         return [Run(r.label, r.controller, r.options, True) for r in (tde, eso, eso_s)]
     if study == "fig6":
-        learn = [Run(f"TDE + learning, gamma {g:g}", "tde-learning",
-                     {"gamma": g, "tau_c": 1 / 20, "tau_l": 1 / 20, "beta_bar": 250.0}, group="paper")
-                 for g in (0.0, 0.01, 0.05, 0.1)]
-        lagcomp = [Run(r.label + LAGCOMP_LABEL, r.controller, r.options,
-                       settings={"velocity_estimate": LAGCOMP}, group="lagcomp") for r in learn]
-        return learn + lagcomp + tde_error_runs()
+        runs = []
+        for reading in LEARNING_READINGS:
+            tag = "" if reading == LEARNING_READINGS[0] else f"{reading}:"
+            learn = [Run(f"TDE + learning, gamma {g:g}" + (f", {reading} gains" if tag else ""), "tde-learning",
+                         {"gamma": g, "tau_c": 1 / 20, "tau_l": 1 / 20, "beta_bar": 250.0,
+                          "learning_gains": reading}, group=tag + "paper")
+                     for g in LEARNING_GAMMAS]
+            lagcomp = [Run(r.label + LAGCOMP_LABEL, r.controller, r.options,
+                           settings={"velocity_estimate": LAGCOMP}, group=tag + "lagcomp") for r in learn]
+            runs += learn + lagcomp
+        return runs + tde_error_runs()
     if study == "lpf":
         runs = [Run("TDE-LPF (beta_bar 150, lambda 1500 rad/s)", "tde-lpf",
                     {"beta_bar": 150.0, "lpf_cutoff_rad_s": 1500.0})]
@@ -150,16 +177,18 @@ def metrics_rows(results):
 
 
 def write_tables(rows, stem, columns=None):
+    """``stem``.csv and ``stem``.md; returns both paths."""
     columns = columns or list(rows[0])
     with open(stem + ".csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r[k] for k in columns})
+            w.writerow({k: r.get(k, "") for k in columns})
     with open(stem + ".md", "w") as f:
         f.write("| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n")
         for r in rows:
-            f.write("| " + " | ".join(_fmt(r[k]) for k in columns) + " |\n")
+            f.write("| " + " | ".join(_fmt(r.get(k, "")) for k in columns) + " |\n")
+    return [stem + ".csv", stem + ".md"]
 
 
 def _fmt(v):
@@ -213,7 +242,7 @@ def _plt():
 COLORS = ("tab:red", "black", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 
 
-def _panels(results, path, title, error_ylim_from=None):
+def _panels(results, path, title, force_ylim_from=None):
     plt = _plt()
     fig, ax = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
     ref = results[0]
@@ -223,17 +252,17 @@ def _panels(results, path, title, error_ylim_from=None):
         ax[0].plot(r["t"], r["theta"], color=c, lw=1, label=lab)
         ax[1].plot(r["t"], 1e3 * (r["theta_ref"] - r["theta"]), color=c, lw=0.8, label=lab)
         ax[2].plot(r["t"], r["force"], color=c, lw=0.6, label=lab)
-    finished = [r for r in (error_ylim_from or results) if r["status"] == "completed"]
+    # every run's error, whole span: linear within +-0.1 mrad, logarithmic beyond, so a
+    # 1 mrad TDE error, a 10 mrad ESO error and a diverging run all stay readable
+    ax[1].set_yscale("symlog", linthresh=0.1)
+    finished = [r for r in (force_ylim_from or results) if r["status"] == "completed"]
     if finished:
-        # scale the error panel to the steady part (t >= 2 s, as the metrics); the start
-        # transient is clipped
-        lim = max(np.abs((r["theta_ref"] - r["theta"])[r["t"] >= 2.0]).max() for r in finished) * 1.5e3
-        ax[1].set_ylim(-lim, lim)
+        # the force scale of the finished runs (a diverging run would flatten them)
         flim = max(np.abs(r["force"]).max() for r in finished) * 1.1
         ax[2].set_ylim(-flim, flim)
     ax[0].set_ylim(-0.2, 1.3)
     ax[0].set_ylabel("position theta [rad]")
-    ax[1].set_ylabel("error theta_d - theta [mrad]\n(clipped to t >= 2 s range)", fontsize=8)
+    ax[1].set_ylabel("error theta_d - theta [mrad]\n(symmetric log scale)", fontsize=8)
     ax[2].set_ylabel("control input F_m [N]")
     ax[2].set_xlabel("time [s]")
     for a in ax:
@@ -243,6 +272,42 @@ def _panels(results, path, title, error_ylim_from=None):
     fig.tight_layout()
     fig.savefig(path, dpi=72)
     plt.close(fig)
+    return path
+
+
+def _startup(results, path):
+    """First STARTUP_WINDOW_S of force and error, both sensor start-ups; returns the table rows."""
+    plt = _plt()
+    fig, ax = plt.subplots(2, 1, figsize=(7.5, 5), sharex=True)
+    rows = []
+    for c, r in zip(COLORS, results):
+        w = r["t"] < STARTUP_WINDOW_S
+        ax[0].plot(1e3 * r["t"][w], r["force"][w], color=c, lw=1, marker=".", ms=3, label=r["label"])
+        ax[1].plot(1e3 * r["t"][w], 1e3 * (r["theta_ref"] - r["theta"])[w], color=c, lw=1, label=r["label"])
+        m = r["metrics"]
+        rows.append({"run": r["label"], "startup": r["settings"].get("sensor_startup", "difference"),
+                     "force_at_sample_1_n": float(r["force"][1]),
+                     "max_abs_force_first_50ms_n": float(np.abs(r["force"][w]).max()),
+                     "max_abs_error_first_50ms_rad": float(np.abs((r["theta_ref"] - r["theta"])[w]).max()),
+                     "rms_error_rad": m["rms_error_rad"], "max_abs_error_rad": m["max_abs_error_rad"],
+                     "rms_force_n": m["rms_force_n"], "max_abs_force_n": m["max_abs_force_n"]})
+    ax[0].set_ylabel("F_m [N]")
+    ax[1].set_ylabel("error [mrad]")
+    ax[1].set_xlabel("time [ms]")
+    ax[0].set_yscale("symlog", linthresh=10.0)
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("Fig. 4, first 50 ms: sensor start-up 'difference' (default) vs 'zero'", fontsize=9)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=72)
+    plt.close(fig)
+    return rows
+
+
+STARTUP_COLUMNS = ("run", "startup", "force_at_sample_1_n", "max_abs_force_first_50ms_n",
+                   "max_abs_error_first_50ms_rad", "rms_error_rad", "max_abs_error_rad", "rms_force_n",
+                   "max_abs_force_n")
 
 
 def _fig5(results, path):
@@ -290,8 +355,7 @@ def fig1b(outdir):
     plt.close(fig)
     rows = [{"x_m": xi, "stiffness_n_per_m": float(gas.cylinder_stiffness(xi, *FIG1_AIR))}
             for xi in (-0.3, -0.2, -0.1, 0.0, 0.2, 0.4)]
-    write_tables(rows, os.path.join(outdir, "fig1b_points"))
-    return [path]
+    return [path] + write_tables(rows, os.path.join(outdir, "fig1b_points"))
 
 
 # --- linear analysis -------------------------------------------------------------------
@@ -328,12 +392,111 @@ def linear_study(outdir):
         limits.append({"theta_rad": th, "beta": float(plants[th].beta()[0]),
                        "largest_stable_tau_o_s": lim if lim is not None else float("nan"),
                        "as_1_over": 1 / lim if lim else float("nan")})
-    write_tables(rows, os.path.join(outdir, "linear_spectral_radius"))
-    write_tables(limits, os.path.join(outdir, "linear_eso_tau_o_limit"))
-    with open(os.path.join(outdir, "linear_summary.md"), "w") as f:
+    paths = write_tables(rows, os.path.join(outdir, "linear_spectral_radius"))
+    paths += write_tables(limits, os.path.join(outdir, "linear_eso_tau_o_limit"))
+    summary = os.path.join(outdir, "linear_summary.md")
+    with open(summary, "w") as f:
         f.write(f"Paper ESO (tau_o 1/30, b0 150) at theta = 0: least stable rate "
                 f"{paper.real:+.3f} {paper.imag:+.2f}j 1/s\n")
-    return rows, limits, paper
+    paths.append(summary)
+    paths += learning_gains_study(plants, dt, outdir)
+    paths += eso_map_study(outdir)
+    return paths
+
+
+LEARNING_MAP_GAMMAS = (0.0, 0.001, 0.01, 0.05, 0.1, 0.2, 0.5)
+
+
+def learning_gains_study(plants, dt, outdir):
+    """Spectral radius of TDE + learning (tau_c = tau_l = 1/20) per gains reading against gamma,
+    worst over the operating angles of ``THETA_GRID``."""
+    import controllers as ctl
+
+    from . import linearize as lz
+    rows = []
+    for reading in LEARNING_READINGS:
+        gains = ctl.TDELearning(dt, learning_gains=reading).learning_gains
+        row = {"reading": reading, "k1..k5": " ".join(f"{k:.4g}" for k in gains)}
+        for g in LEARNING_MAP_GAMMAS:
+            c = ctl.TDELearning(dt, gamma=g, learning_gains=reading)
+            row[f"rho(gamma={g:g})"] = f"{max(lz.closed_loop(P, c, dt).spectral_radius for P in plants.values()):.5f}"
+        rows.append(row)
+    return write_tables(rows, os.path.join(outdir, "linear_learning_gains"))
+
+
+@functools.lru_cache(maxsize=1)
+def eso_stability_map(dt=1e-3):
+    """{scheme: spectral radius, shape (len(MAP_THETA), len(MAP_INV_TAU_O))} of the ESO loop
+    (b0 150, tau_c 1/15) linearised at each operating angle."""
+    import controllers as ctl
+    from controllers.linsys import OBSERVER_DISCRETISATIONS
+
+    from . import linearize as lz
+    plants = [lz.linearize(theta=th) for th in MAP_THETA]
+    return {scheme: np.array([[lz.closed_loop(P, ctl.ESO(dt, tau_o=1 / inv, discretization=scheme), dt).spectral_radius
+                               for inv in MAP_INV_TAU_O] for P in plants])
+            for scheme in OBSERVER_DISCRETISATIONS}
+
+
+def whole_trajectory_tau_o():
+    """{scheme: tau_o [s] or None}: the map's tau_o stable at every operating angle with the
+    smallest worst-case spectral radius (foh: the round 1/400 s used since the first pass)."""
+    out = {}
+    for scheme, rho in eso_stability_map().items():
+        worst = rho.max(axis=0)
+        ok = np.flatnonzero(worst < 1.0)
+        if scheme == "foh" and ok.size:
+            out[scheme] = ESO_STABLE_TAU_O
+        else:
+            out[scheme] = 1.0 / MAP_INV_TAU_O[ok[np.argmin(worst[ok])]] if ok.size else None
+    return out
+
+
+def eso_map_study(outdir):
+    rho_map = eso_stability_map()
+    rows = []
+    for scheme, rho in rho_map.items():
+        for i, th in enumerate(MAP_THETA):
+            stable = [inv for inv, r in zip(MAP_INV_TAU_O, rho[i]) if r < 1.0]
+            rows.append({"scheme": scheme, "theta_rad": th,
+                         "stable_1_over_tau_o": f"{min(stable):g} ... {max(stable):g}" if stable else "none",
+                         "n_stable_of_grid": f"{len(stable)}/{len(MAP_INV_TAU_O)}",
+                         "min_rho": float(rho[i].min()),
+                         "best_1_over_tau_o": MAP_INV_TAU_O[int(np.argmin(rho[i]))]})
+        worst = rho.max(axis=0)
+        stable = [inv for inv, r in zip(MAP_INV_TAU_O, worst) if r < 1.0]
+        rows.append({"scheme": scheme, "theta_rad": "all 0 ... 1",
+                     "stable_1_over_tau_o": f"{min(stable):g} ... {max(stable):g}" if stable else "none",
+                     "n_stable_of_grid": f"{len(stable)}/{len(MAP_INV_TAU_O)}",
+                     "min_rho": float(worst.min()), "best_1_over_tau_o": MAP_INV_TAU_O[int(np.argmin(worst))]})
+    paths = write_tables(rows, os.path.join(outdir, "eso_stability_map"))
+    grid = os.path.join(outdir, "eso_stability_grid.csv")
+    with open(grid, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["scheme", "theta_rad", "one_over_tau_o", "spectral_radius"])
+        for scheme, rho in rho_map.items():
+            for i, th in enumerate(MAP_THETA):
+                for j, inv in enumerate(MAP_INV_TAU_O):
+                    w.writerow([scheme, th, inv, f"{rho[i, j]:.6f}"])
+    plt = _plt()
+    fig, ax = plt.subplots(1, len(rho_map), figsize=(11, 4), sharey=True)
+    for a, (scheme, rho) in zip(ax, rho_map.items()):
+        im = a.pcolormesh(MAP_INV_TAU_O, MAP_THETA, np.log10(rho), cmap="RdBu_r", vmin=-0.004, vmax=0.004,
+                          shading="nearest")
+        a.contour(MAP_INV_TAU_O, MAP_THETA, rho, levels=[1.0], colors="k", linewidths=1.2)
+        a.set_xscale("log")
+        a.set_title(f"ESO discretised by {scheme}", fontsize=9)
+        a.set_xlabel("1 / tau_o [1/s]")
+    ax[0].set_ylabel("operating angle theta0 [rad]")
+    fig.suptitle("ESO (b0 150, tau_c 1/15) loop stability, L = 1 ms: blue stable, red unstable, "
+                 "black line rho = 1", fontsize=9)
+    fig.colorbar(im, ax=ax, label="log10 spectral radius (clipped)")
+    p = os.path.join(outdir, "eso_stability_map.png")
+    fig.savefig(p, dpi=72)
+    plt.close(fig)
+    return paths + [grid, p]
+
+
 
 
 # --- studies ---------------------------------------------------------------------------
@@ -347,22 +510,30 @@ def prepare_outdir(outdir):
 
 
 def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
+    """Run one study into ``outdir``; returns the path of every file it wrote."""
     prepare_outdir(outdir)
     if study == "fig1b":
         return fig1b(outdir)
     if study == "linear":
-        linear_study(outdir)
-        return [os.path.join(outdir, "linear_spectral_radius.md")]
+        return linear_study(outdir)
     results = simulate_runs(study_runs(study), duration_s, workers, log)
     if study == "fig6":
         return _fig6(results, outdir)
-    rows = metrics_rows(results)
-    write_tables(rows, os.path.join(outdir, f"{study}_metrics"), list(COLUMNS))
-    paths = [os.path.join(outdir, f"{study}_metrics.md")]
+    main = [r for r in results if not r["group"]]
+    paths = write_tables(metrics_rows(main), os.path.join(outdir, f"{study}_metrics"), list(COLUMNS))
     if study == "fig4":
-        p = os.path.join(outdir, "fig4.png")
-        _panels(results, p, "Fig. 4: TDE vs ESO, no measurement noise, all uncertainties",
-                error_ylim_from=[results[0]])
+        paths.append(_panels(main, os.path.join(outdir, "fig4.png"),
+                             "Fig. 4: TDE vs ESO (foh), no measurement noise, all uncertainties",
+                             force_ylim_from=[main[0]]))
+        for scheme in sorted({r["group"][7:] for r in results if r["group"].startswith("scheme-")}):
+            runs = [main[0]] + [r for r in results if r["group"] == f"scheme-{scheme}"]
+            paths += write_tables(metrics_rows(runs), os.path.join(outdir, f"fig4_{scheme}_metrics"), list(COLUMNS))
+            paths.append(_panels(runs, os.path.join(outdir, f"fig4_{scheme}.png"),
+                                 f"Fig. 4 with the ESO discretised by {scheme}", force_ylim_from=[main[0]]))
+        startup = [main[0], *[r for r in results if r["group"] == "startup"][:1], main[2],
+                   *[r for r in results if r["group"] == "startup"][1:]]
+        p = os.path.join(outdir, "fig4_startup.png")
+        paths += write_tables(_startup(startup, p), os.path.join(outdir, "fig4_startup"), list(STARTUP_COLUMNS))
         paths.append(p)
     elif study == "fig5":
         p = os.path.join(outdir, "fig5.png")
@@ -382,27 +553,33 @@ def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
         extra.append({"run": "max |F(TDE-LPF 150, 1500 rad/s) - F(TDE 250)| [N]",
                       "rms_noise_induced_force_n": float(np.abs(lpf["force"] - plain["force"]).max()),
                       "rms_force_n": float("nan"), "rms_error_rad": float("nan")})
-        write_tables(extra, os.path.join(outdir, "lpf_noise"))
+        paths += write_tables(extra, os.path.join(outdir, "lpf_noise"))
     return paths
 
 
 def _fig6(results, outdir):
-    by = {g: [r for r in results if r["group"] == g] for g in ("paper", "lagcomp", "tde-error")}
+    groups = sorted({r["group"] for r in results})
+    by = {g: [r for r in results if r["group"] == g] for g in groups}
     paths = []
-    for group, stem, title in (
-            ("paper", "fig6", "Fig. 6: TDE with learning, tau_c = tau_l = 1/20, no noise"),
-            ("lagcomp", "fig6_lagcomp", "Fig. 6, deviation: lag-compensated velocity (backward diff. "
-                                        "+ (L/2) a), tau_c = tau_l = 1/20, no noise")):
-        write_tables(metrics_rows(by[group]), os.path.join(outdir, f"{stem}_metrics"), list(COLUMNS))
-        p = os.path.join(outdir, f"{stem}.png")
-        # the title names the deviation; the legend keeps the short labels
-        short = [{**r, "label": r["label"].replace(LAGCOMP_LABEL, "")} for r in by[group]]
-        # one error and force scale for both figures, so that they compare by eye
-        _panels(short, p, title, error_ylim_from=by["paper"] + by["lagcomp"])
-        paths += [os.path.join(outdir, f"{stem}_metrics.md"), p]
-    stem = os.path.join(outdir, "fig6_tde_error")
-    write_tables(tde_error_split(by["tde-error"]), stem, list(SPLIT_COLUMNS))
-    return paths + [stem + ".md"]
+    for reading in LEARNING_READINGS:
+        tag = "" if reading == LEARNING_READINGS[0] else f"{reading}:"
+        stem0 = "fig6" if not tag else f"fig6_{reading}"
+        what = f"{reading} gains" + (" (default)" if not tag else "")
+        both = by[tag + "paper"] + by[tag + "lagcomp"]
+        for group, stem, title in (
+                ("paper", stem0, f"Fig. 6: TDE with learning, {what}, tau_c = tau_l = 1/20, no noise"),
+                ("lagcomp", stem0 + "_lagcomp", f"Fig. 6, {what}, deviation: lag-compensated velocity "
+                                                "(backward diff. + (L/2) a), no noise")):
+            paths += write_tables(metrics_rows(by[tag + group]), os.path.join(outdir, f"{stem}_metrics"),
+                                  list(COLUMNS))
+            # the title names the deviation and the reading; the legend keeps the short labels
+            short = [{**r, "label": r["label"].replace(LAGCOMP_LABEL, "").replace(f", {reading} gains", "")}
+                     for r in by[tag + group]]
+            # one force scale for both sensors of a reading, so that they compare by eye
+            paths.append(_panels(short, os.path.join(outdir, f"{stem}.png"), title, force_ylim_from=both))
+    paths += write_tables(tde_error_split(by["tde-error"]), os.path.join(outdir, "fig6_tde_error"),
+                          list(SPLIT_COLUMNS))
+    return paths
 
 
 def main_reproduce(which, outdir, workers=2, log=sys.stderr):

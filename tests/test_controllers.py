@@ -12,7 +12,8 @@ from pneuseal_mj.simulation import Settings
 
 CASES = {
     # name, options, bound on the RMS error after 2 s [rad]: 1.5x the value measured on the
-    # default cosine with all uncertainties (6.41e-4, 2.60e-4, 6.41e-4, 5.90e-3 rad)
+    # default cosine with all uncertainties (6.41e-4, 2.60e-4 with the normalized gains and less
+    # with the default unit-lead ones, 6.41e-4, 5.90e-3 rad)
     "tde": ({}, 9.6e-4),
     "tde-learning": ({"gamma": 0.01}, 3.9e-4),
     "tde-lpf": ({}, 9.6e-4),
@@ -97,50 +98,76 @@ def test_lpf_equals_plain_form_in_closed_loop():
 GAMMAS = (0.0, 0.01, 0.05, 0.1)
 
 
+def _sweep(reading, velocity_estimate="backward"):
+    # the 10 s runs of `pneuseal reproduce fig6`, so the numbers match the docs
+    s = Settings(duration_s=10.0, velocity_estimate=velocity_estimate)
+    return {g: runner.run(controller="tde-learning", settings=s,
+                          controller_options={"gamma": g, "tau_c": 0.05, "tau_l": 0.05,
+                                              "learning_gains": reading}).metrics()[0]
+            for g in GAMMAS}
+
+
 @pytest.fixture(scope="module")
 def learning_runs():
-    s = Settings(duration_s=6.0)   # two periods of the cosine after the 2 s settle time
-    return {g: runner.run(controller="tde-learning",
-                          controller_options={"gamma": g, "tau_c": 0.05, "tau_l": 0.05}, settings=s).metrics()[0]
-            for g in GAMMAS}
+    """Default gains (unit-lead), the paper's sensor."""
+    return _sweep("unit-lead")
+
+
+def test_default_learning_gains_are_unit_lead():
+    c = ctl.TDELearning(tau_l=0.05)
+    assert c.learning_gains == pytest.approx((1.0, 100.0, 4000.0, 80000.0, 800000.0), rel=1e-12)
+    assert ctl.TDELearning(learning_gains="normalized").learning_gains == pytest.approx(
+        (1.0, 40.0, 800.0, 8000.0, 32000.0), rel=1e-12)
+    assert ctl.TDELearning(learning_gains="all-monic").learning_gains[0] == pytest.approx(100.0, rel=1e-12)
+    assert ctl.TDELearning(learning_gains=[1, 2, 3, 4, 5]).settings()["learning_gains_reading"] == "explicit"
+    assert ctl.TDELowPass(learning_gains="normalized").learning_gains[1] == pytest.approx(40.0)
+    for bad in ("monic", (1, 2, 3), (1, 2, 3, 4, float("nan"))):
+        with pytest.raises(ValueError):
+            ctl.TDELearning(learning_gains=bad)
 
 
 def test_learning_reduces_error_at_small_gamma(learning_runs):
     m0, m1 = learning_runs[0.0], learning_runs[0.01]
-    # measured: error x0.72, RMS force x1.04; thresholds 0.8 and 1.10 ("no significant increase")
+    # measured: error x0.59, RMS force x1.04; thresholds 0.8 and 1.10 ("no significant increase")
     assert m1["rms_error_rad"] < 0.8 * m0["rms_error_rad"]
     assert m1["rms_force_n"] < 1.10 * m0["rms_force_n"]
 
 
-@pytest.mark.xfail(strict=True, reason="does not reproduce: RMS error 3.81e-4, 2.76e-4, 3.38e-4, "
-                   "3.67e-4 rad and RMS force 396, 413, 496, 681 N for gamma 0, 0.01, 0.05, 0.1 "
-                   "(see docs/REPRODUCTION.md)")
 def test_paper_claim_larger_gamma_more_accurate(learning_runs):
+    """With the default (unit-lead) gains the accuracy half of Fig. 6 reproduces with the paper's sensor."""
     e = [learning_runs[g]["rms_error_rad"] for g in GAMMAS]
-    f = [learning_runs[g]["rms_force_n"] for g in GAMMAS]
+    # measured 3.81e-4, 2.23e-4, 2.12e-4, 1.89e-4 rad (x0.50 at 0.1); the smallest step
+    # (0.01 -> 0.05) is 5 %, deterministic runs; 0.8 is the "clearly more accurate" bound above
     assert all(b <= a for a, b in zip(e, e[1:]))
     assert e[-1] < 0.8 * e[0]
+
+
+@pytest.mark.xfail(strict=True, reason="does not reproduce with any reading: RMS force 350, 363, 415, "
+                   "535 N for gamma 0, 0.01, 0.05, 0.1 (+53 %, see docs/REPRODUCTION.md)")
+def test_paper_claim_no_significant_increase_in_control_input(learning_runs):
+    f = [learning_runs[g]["rms_force_n"] for g in GAMMAS]
     assert f[-1] < 1.10 * f[0]
+
+
+def test_normalized_gains_do_not_reproduce_the_accuracy_trend():
+    """Why normalized is not the default: with the paper's sensor the error rises again past 0.01."""
+    e = [m["rms_error_rad"] for m in _sweep("normalized").values()]
+    # measured 3.81e-4, 2.80e-4, 3.39e-4, 3.63e-4 rad: +21 % from 0.01 to 0.05
+    assert e[2] > 1.1 * e[1] and e[3] > e[1]
 
 
 @pytest.fixture(scope="module")
 def lagcomp_learning_runs():
-    # the 10 s runs of `pneuseal reproduce fig6` (fig6_lagcomp_metrics), so the numbers match the docs
-    s = Settings(duration_s=10.0, velocity_estimate="lag-compensated")
-    return {g: runner.run(controller="tde-learning",
-                          controller_options={"gamma": g, "tau_c": 0.05, "tau_l": 0.05}, settings=s).metrics()[0]
-            for g in GAMMAS}
+    return _sweep("unit-lead", "lag-compensated")
 
 
 def test_learning_accuracy_claim_with_lag_compensated_velocity(lagcomp_learning_runs):
     """Deviation from the paper's sensor: without the half-sample velocity lag in xi, larger
-    gamma gives a smaller error, as Fig. 6 claims."""
+    gamma gives a smaller error, as Fig. 6 claims (and by more than with the paper's sensor)."""
     e = [lagcomp_learning_runs[g]["rms_error_rad"] for g in GAMMAS]
-    # measured 2.21e-4, 2.06e-4, 1.19e-4, 7.77e-5 rad: each step lowers the error (the smallest
-    # step, 0 -> 0.01, by 7 %), x2.85 from gamma 0 to 0.1. The runs are deterministic (same
-    # numbers on every run), so the margin is not for scatter but for small model edits: a factor
-    # 2 leaves 42 % of the error at 0.1 (or 30 % of the one at 0) to change before it fails and
-    # is still a clear "more accurate"
+    # measured 2.21e-4, 1.49e-4, 1.24e-4, 7.80e-5 rad: each step lowers the error (the smallest
+    # step, 0.01 -> 0.05, by 16 %), x2.84 from gamma 0 to 0.1. The runs are deterministic, so
+    # the margin is for small model edits: a factor 2 leaves 42 % of the error at 0.1 to change
     assert all(b <= a for a, b in zip(e, e[1:]))
     assert e[-1] <= 0.5 * e[0]
 
@@ -150,7 +177,7 @@ def test_learning_control_effort_claim_fails_with_lag_compensated_velocity(lagco
     reproduce even with the lag-compensated velocity: the friction spikes in the differenced
     snap are integrated into eps_hat (docs/REPRODUCTION.md, Fig. 6)."""
     f0, f1 = lagcomp_learning_runs[0.0]["rms_force_n"], lagcomp_learning_runs[0.1]["rms_force_n"]
-    # measured 351 -> 533 N (+52 %); +25 % is half the measured rise and 2.5x the +10 % this file
+    # measured 351 -> 536 N (+53 %); +25 % is half the measured rise and 2.5x the +10 % this file
     # takes as "no significant increase"
     assert f1 > 1.25 * f0
 
@@ -173,6 +200,24 @@ def test_cli_eso_and_learning_options(tmp_path, capsys):
                      "--quiet"]) == 0
     assert cli.main(["simulate", "--controller", "tde", "--tau-o", "0.01", "--duration", "0.3"]) == 2
     assert "--tau-o does not apply" in capsys.readouterr().err
+    out = tmp_path / "k.npz"
+    assert cli.main(["simulate", "--controller", "tde-learning", "--learning-gains", "1,40,800,8000,32000",
+                     "--duration", "0.3", "--quiet", "--out", str(out)]) == 0
+    assert cli.main(["simulate", "--controller", "tde-learning", "--learning-gains", "normalized",
+                     "--duration", "0.3", "--quiet"]) == 0
+    for bad in ("1,2,3", "monic", "1,2,3,4,nan"):
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as info:   # argparse rejects it before any simulation
+            cli.main(["simulate", "--controller", "tde-learning", "--learning-gains", bad])
+        assert info.value.code == 2 and "--learning-gains" in capsys.readouterr().err
+    assert cli.main(["simulate", "--controller", "eso", "--tau-o", "0.01", "--eso-discretization", "euler",
+                     "--duration", "0.3", "--quiet"]) == 0
+    with pytest.raises(SystemExit) as info:
+        cli.main(["simulate", "--controller", "eso", "--eso-discretization", "rk4"])
+    assert info.value.code == 2
+    capsys.readouterr()
+    assert cli.main(["simulate", "--controller", "tde", "--eso-discretization", "zoh", "--duration", "0.3"]) == 2
+    assert "--eso-discretization does not apply" in capsys.readouterr().err
 
 
 def test_cli_paper_eso_stops_and_keeps_data(tmp_path, capsys):

@@ -138,3 +138,61 @@ def test_sensor_state_space_matches_the_sensor(kind):
         # identical arithmetic up to ordering: agreement to round-off of the 1/L^2 terms
         assert np.allclose(m, sensor.measure(*u[k]), rtol=1e-12, atol=1e-6)
         x = As @ x + Bs @ u[k]
+
+
+# --- ESO discretisations: the linear map checked against nonlinear runs ----------------
+@pytest.mark.parametrize("scheme,inv_tau_o,stable", [
+    ("foh", 400, True), ("foh", 1000, False),     # linear rho at theta = 0: 0.9939, 1.054
+    ("zoh", 100, True), ("zoh", 400, False),      # 0.9977, 1.095
+    ("euler", 100, True), ("euler", 400, False),  # 0.9977, 1.098
+])
+def test_eso_discretisation_stability_map_matches_nonlinear_runs(plant0, scheme, inv_tau_o, stable):
+    c = ctl.ESO(tau_o=1 / inv_tau_o, discretization=scheme)
+    assert lz.closed_loop(plant0, c, 1e-3).stable == stable
+    s = Settings(duration_s=3.0, friction=False, disturbance=False)
+    try:
+        r = runner.run(controller="eso", controller_options={"tau_o": 1 / inv_tau_o, "discretization": scheme},
+                       references=Constant(0.0), settings=s, initial_theta=[1e-5])
+    except SimulationError as exc:
+        r = exc.result
+    th = np.abs(r.theta[:, 0])
+    if stable:
+        # measured: the 1e-5 rad offset decays to 6e-12 (foh) and 7e-8 rad (zoh, euler:
+        # slowest mode -2.3 1/s) over the last 0.5 s; unstable runs collapse within 0.3 s
+        assert r.status == "completed" and th[r.t >= 2.5].max() < 1e-6
+    else:
+        assert r.status != "completed" and r.t[-1] < 1.0
+
+
+def test_zoh_and_euler_leave_no_stable_tau_o_beyond_half_a_radian():
+    """The stability map's verdict (docs/REPRODUCTION.md): only the first-order hold keeps a
+    tau_o stable along the whole 0 ... 1 rad trajectory."""
+    P = lz.linearize(theta=0.7)
+    for inv in (50, 100, 122, 154, 200, 400):
+        for scheme in ("zoh", "euler"):
+            assert not lz.closed_loop(P, ctl.ESO(tau_o=1 / inv, discretization=scheme), 1e-3).stable
+    assert lz.closed_loop(P, ctl.ESO(tau_o=1 / 400), 1e-3).stable
+
+
+def test_euler_observer_converges_to_the_zoh_one():
+    from controllers.linsys import observer_matrices
+    F = np.diag(np.ones(4), 1)
+    g = np.array(ctl.repeated_pole_gains(1 / 100, 5))
+    F[:, 0] -= g
+    b = np.zeros(5)
+    b[3] = 150.0
+    zoh = observer_matrices(F, b, g, 1e-3, "zoh")
+    # forward Euler's error is O(h): 10x the substeps, about 10x closer
+    errs = [max(np.abs(e - z).max() / np.abs(z).max() for e, z in
+                zip(observer_matrices(F, b, g, 1e-3, "euler", n)[:3], zoh[:3])) for n in (100, 1000)]
+    assert errs[1] < errs[0] / 8 and errs[1] < 1e-2
+    assert np.all(zoh[3] == 0.0)
+
+
+def test_learning_gain_readings_against_gamma(plant0):
+    """all-monic (100x the normalized gains) is unstable from gamma = 0.01 on; the other two
+    readings are stable over the paper's gammas (linear_learning_gains in the docs)."""
+    for g in (0.01, 0.05, 0.1, 0.2):
+        assert not lz.closed_loop(plant0, ctl.TDELearning(gamma=g, learning_gains="all-monic"), 1e-3).stable
+        for reading in ("unit-lead", "normalized"):
+            assert lz.closed_loop(plant0, ctl.TDELearning(gamma=g, learning_gains=reading), 1e-3).stable

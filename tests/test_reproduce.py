@@ -1,6 +1,7 @@
 """`pneuseal reproduce`: outputs exist and the paper's comparative claims hold where documented."""
 
 import csv
+import os
 
 import numpy as np
 import pytest
@@ -15,11 +16,49 @@ def _rows(path):
 
 
 @pytest.fixture(scope="module")
-def outdir(tmp_path_factory):
+def studies(tmp_path_factory):
     d = tmp_path_factory.mktemp("rep")
-    for s in ("fig4", "fig5", "lpf"):
-        run_study(s, str(d), workers=2, log=None)
-    return d
+    return d, {s: run_study(s, str(d), workers=2, log=None) for s in ("fig4", "fig5", "lpf")}
+
+
+@pytest.fixture(scope="module")
+def outdir(studies):
+    return studies[0]
+
+
+def test_every_written_file_is_listed(studies, tmp_path, capsys):
+    d, listed = studies
+    paths = [p for ps in listed.values() for p in ps]
+    assert len(paths) == len(set(paths))
+    assert sorted(os.path.basename(p) for p in paths) == sorted(os.listdir(d))
+    assert {"fig4_startup.md", "fig4_startup.csv", "fig4_startup.png", "fig4_metrics.csv"} <= set(os.listdir(d))
+    # and the CLI prints them, one per line (fig1b and linear: the studies without simulations)
+    for study in ("fig1b", "linear"):
+        out = tmp_path / study
+        assert cli.main(["reproduce", study, "--outdir", str(out)]) == 0
+        printed = capsys.readouterr().out.split()
+        assert sorted(os.path.basename(p) for p in printed) == sorted(os.listdir(out))
+        assert all(os.path.dirname(p) == str(out) for p in printed)
+    assert "eso_stability_map.png" in os.listdir(tmp_path / "linear")
+
+
+def test_fig4_has_no_figure_for_schemes_without_a_whole_trajectory_tau_o(outdir):
+    from pneuseal_mj.reproduce import whole_trajectory_tau_o
+    assert whole_trajectory_tau_o() == {"foh": 1 / 400, "zoh": None, "euler": None}
+    assert not [f for f in os.listdir(outdir) if f.startswith(("fig4_zoh", "fig4_euler"))]
+
+
+def test_sensor_startup_changes_only_the_first_samples(outdir):
+    rows = list(csv.DictReader(open(outdir / "fig4_startup.csv")))
+    tde_d, tde_z, eso_d, eso_z = rows
+    # measured F(1) = -1.71 kN (difference) against -49 N (zero)
+    assert float(tde_d["force_at_sample_1_n"]) < -1000 and abs(float(tde_z["force_at_sample_1_n"])) < 100
+    # after 2 s the start-up is forgotten (metrics to the table's 4 digits); the ESO uses only
+    # the position and is unaffected
+    for a, b in ((tde_d, tde_z), (eso_d, eso_z)):
+        assert float(a["rms_error_rad"]) == pytest.approx(float(b["rms_error_rad"]), rel=1e-4)
+        assert float(a["rms_force_n"]) == pytest.approx(float(b["rms_force_n"]), rel=1e-4)
+    assert eso_d["max_abs_force_first_50ms_n"] == eso_z["max_abs_force_first_50ms_n"]
 
 
 def test_fig1b_cli(tmp_path, capsys):
@@ -66,6 +105,9 @@ def test_fig6_runs_both_sensors_and_the_tde_error_split():
     lag = [r for r in runs if r.group == "lagcomp"]
     assert len(lag) == 4 and all(r.settings == {"velocity_estimate": "lag-compensated"} for r in lag)
     assert all("deviation: lag-compensated velocity" in r.label for r in lag)
+    readings = {r.options["learning_gains"] for r in runs if r.controller == "tde-learning"}
+    assert readings == {"unit-lead", "normalized", "all-monic"}
+    assert all(r.options["learning_gains"] == "unit-lead" for r in runs if r.group in ("paper", "lagcomp"))
     split = [r for r in runs if r.group == "tde-error"]
     # pairs (backward, lag-compensated) at one period, as tde_error_split reads them
     assert [r.settings["velocity_estimate"] for r in split] == ["backward", "lag-compensated"] * (len(split) // 2)

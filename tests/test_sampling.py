@@ -214,3 +214,27 @@ def test_noise_prefix_does_not_depend_on_the_duration():
     a = runner.run(settings=Settings(duration_s=0.5, noise=True, seed=7))
     b = runner.run(settings=Settings(duration_s=1.0, noise=True, seed=7))
     assert np.array_equal(a.force, b.force[:500]) and np.array_equal(a.theta_meas, b.theta_meas[:500])
+
+
+def test_sensor_startup_conventions():
+    L = 1e-3
+    acc = [0.0, 2.0, 5.0, 9.0]
+    pos = [0.0, 1e-6, 4e-6, 9e-6]
+    d, z = DifferentiatingSensor(L), DifferentiatingSensor(L, startup="zero")
+    md = [d.measure(p, a) for p, a in zip(pos, acc)]
+    mz = [z.measure(p, a) for p, a in zip(pos, acc)]
+    # difference: snap(1) = (a1 - a0) / L^2 from the zero jerk assumed before sample 0
+    assert md[1].snap == pytest.approx((acc[1] - acc[0]) / L**2)
+    # zero: nothing derived at sample 0, no snap at sample 1, identical from sample 2 on
+    assert mz[0].velocity == mz[0].jerk == mz[0].snap == 0.0
+    assert mz[1].snap == 0.0 and mz[1].jerk == pytest.approx((acc[1] - acc[0]) / L)
+    assert mz[1].velocity == md[1].velocity
+    assert mz[2:] == md[2:]
+    lag = DifferentiatingSensor(L, "lag-compensated", startup="zero").measure(0.0, 3.0)
+    assert lag.velocity == 0.0   # even the (L/2) a lead waits for a position difference
+    with pytest.raises(ParameterError):
+        DifferentiatingSensor(L, startup="none")
+    with pytest.raises(ParameterError):
+        Settings(sensor_startup="none").validate()
+    r = runner.run(settings=Settings(duration_s=0.01, sensor_startup="zero"))
+    assert r.settings["sensor_startup"] == "zero"
