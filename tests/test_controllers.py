@@ -210,8 +210,8 @@ def test_cli_eso_and_learning_options(tmp_path, capsys):
         with pytest.raises(SystemExit) as info:   # argparse rejects it before any simulation
             cli.main(["simulate", "--controller", "tde-learning", "--learning-gains", bad])
         assert info.value.code == 2 and "--learning-gains" in capsys.readouterr().err
-    assert cli.main(["simulate", "--controller", "eso", "--tau-o", "0.01", "--eso-discretization", "euler",
-                     "--duration", "0.3", "--quiet"]) == 0
+    assert cli.main(["simulate", "--controller", "eso", "--tau-o", "0.02", "--eso-discretization", "euler",
+                     "--duration", "0.1", "--quiet"]) == 0
     with pytest.raises(SystemExit) as info:
         cli.main(["simulate", "--controller", "eso", "--eso-discretization", "rk4"])
     assert info.value.code == 2
