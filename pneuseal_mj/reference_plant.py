@@ -221,7 +221,8 @@ class ReferencePlant:
                 if friction is True:
                     c["cc_h"][i], c["cc_p"][i] = fr[1], fr[3]
             if disturbance:
-                c["a_h"][i], c["w_h"][i], c["ph_h"][i], c["a_p"][i], c["w_p"][i], c["ph_p"][i] = di
+                c["a_h"][i], c["w_h"][i], c["ph_h"][i] = di[:3]
+                c["a_p"][i], c["w_p"][i], c["ph_p"][i] = di[3:]
             sbody, sj = doc.joint(slide, "slide")
             hbody, hj = doc.joint(hinge, "hinge")
             ms, _, _ = doc.inertial(sbody, slide)

@@ -130,3 +130,21 @@ def test_reference_plant_gravity_torque_of_a_tilted_arm():
     assert p.p["g_cos"][0] == pytest.approx(m * 9.81 * 0.1, rel=1e-12)
     assert abs(p.p["g_sin"][0]) < 1e-15
     assert math.isclose(p.p["I"][0], 0.04, rel_tol=1e-12)
+
+
+def test_open_loop_matches_with_every_parameter_distinct():
+    """Table 1 repeats values (V10 = V20, m1 = m2, equal friction pairs, equal frequencies), so a
+    swap of two such slots is invisible on the bundled model; here every value differs."""
+    from pneuseal_mj.plants import MuJoCoPlant
+    text = (open(model_path()).read()
+            .replace("0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325",
+                     "0.0011 0.0009 0.00031 0.00029 3.7e-4 3.5e-4 288 292 0.031 0.021 0.009 101000")
+            .replace('data="0.02 0.02 2 2"', 'data="0.021 0.018 2.2 1.7"')
+            .replace('data="0.61 60 0 1 60 1.5707963267948966"', 'data="0.61 61 0.3 1.1 57 1.4"'))
+    pm = PneumaticModel(mujoco.MjModel.from_xml_string(text))
+    s = Settings(duration_s=2.0)
+    run = lambda plant: simulate(plant, [controllers.OpenLoop()], [Cosine()], [pm.units[0].params], s)  # noqa: E731
+    a, b = run(MuJoCoPlant(pm)), run(ReferencePlant(text))
+    assert np.abs(a.theta).max() > 0.3
+    # as in the 3 s comparison above: the same RK4 on the same equations, round-off only
+    assert np.abs(a.theta - b.theta).max() <= 1e-8 and np.abs(a.x - b.x).max() <= 1e-8
