@@ -374,7 +374,7 @@ def linear_study(outdir):
         return lz.closed_loop(plants[th], c, dt).spectral_radius
 
     cases = [("TDE beta_bar 250, tau_c 1/15", lambda: ctl.TDE(dt)),
-             ("TDE + learning gamma 0.1, tau_c = tau_l = 1/20", lambda: ctl.TDELearning(dt, gamma=0.1)),
+             ("TDE + learning gamma 0.1, tau_c = tau_l = 1/20 (unit-lead gains)", lambda: ctl.TDELearning(dt, gamma=0.1)),
              ("TDE-LPF beta_bar 150, lambda 1500 rad/s", lambda: ctl.TDELowPass(dt)),
              ("ESO b0 150, tau_o 1/30 (paper)", lambda: ctl.ESO(dt, tau_o=1 / 30)),
              ("ESO b0 150, tau_o 1/100", lambda: ctl.ESO(dt, tau_o=1 / 100)),
