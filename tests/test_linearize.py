@@ -59,7 +59,10 @@ def _lti_outputs(Ac, Bc, Cc, Dc, x0, ms):
 
 @pytest.mark.parametrize("make", [lambda: ctl.TDE(), lambda: ctl.TDELearning(gamma=0.05),
                                   lambda: ctl.TDELowPass(gamma=0.02), lambda: ctl.TDELowPass(),
-                                  lambda: ctl.ESO(tau_o=1 / 100)])
+                                  lambda: ctl.ESO(tau_o=1 / 100),
+                                  lambda: ctl.ESO(tau_o=1 / 100, discretization="zoh"),
+                                  lambda: ctl.ESO(tau_o=1 / 100, discretization="euler"),
+                                  lambda: ctl.TDELearning(gamma=0.05, learning_gains="normalized")])
 def test_controller_state_space_matches_update(make):
     rng = np.random.default_rng(1)
     ms = rng.normal(size=(200, 5)) * np.array([1e-2, 1e-1, 1.0, 10.0, 100.0])
