@@ -58,8 +58,7 @@ class Settings:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
                                  f"got {self.velocity_estimate!r}")
         if self.sensor_startup not in SENSOR_STARTUPS:
-            raise ParameterError(f"sensor startup must be one of {SENSOR_STARTUPS}, "
-                                 f"got {self.sensor_startup!r}")
+            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {self.sensor_startup!r}")
         if self.chunk_samples < 1:
             raise ParameterError("chunk_samples must be >= 1")
         return self
