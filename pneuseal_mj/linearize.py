@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from controllers.eso import zoh_discretise
+from controllers.linsys import zoh_discretise
 
 from .callback import PneumaticForces
 from .errors import ParameterError

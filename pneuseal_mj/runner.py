@@ -109,14 +109,17 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
-    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
-    units only; its inertias and gravity torque are read from the model).
+    ``plant``: "mujoco", or "numpy" for the independent reference (``reference_plant``: its own
+    reading of the model's MJCF file and its own equations; independent single-joint units only).
     ``overrides``: ``{"UNIT.FIELD": value}`` written into a copy of the model first
     (``batch.apply_overrides``), so any batch simulation can be rerun alone.
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     if overrides:
+        if plant != "mujoco":
+            raise ParameterError("parameter overrides apply to the MuJoCo plant; the reference plant "
+                                 "reads the model file on its own")
         from .batch import apply_overrides
         pmodel = apply_overrides(pmodel, overrides)
     controllers, refs = build_loop(pmodel, controller, controller_options, references, settings)

@@ -14,6 +14,10 @@ MAKERS = {
     "tde-lpf": lambda i: ctl.TDELowPass(lpf_cutoff_rad_s=1000.0 + 200 * i, gamma=0.01 * (i % 2)),
     "eso": lambda i: ctl.ESO(b0=140.0 + 5 * i, tau_o=1 / (100 + 50 * i)),
     "open-loop": lambda i: ctl.OpenLoop(amplitude_n=5.0 + i, frequency_hz=0.5 * i),
+    # constructor-time options: whatever they compute is stacked as computed
+    "eso-mixed-discretisations": lambda i: ctl.ESO(tau_o=1 / (100 + 50 * i),
+                                                   discretization=("foh", "zoh", "euler")[i % 3]),
+    "tde-learning-readings": lambda i: ctl.TDELearning(gamma=0.03, learning_gains=("normalized", "all-monic")[i % 2]),
 }
 
 
@@ -82,5 +86,5 @@ def test_zero_startup_semantics():
     assert m2.jerk == 0.0 and m2.snap == (0.0 - 4.0) / 0.5
     d = DifferentiatingSensor(0.5, "lag-compensated")
     assert d.measure(1.0, 2.0).velocity == 0.25 * 2.0       # "difference": lead * acceleration
-    with pytest.raises(ParameterError, match="startup"):
+    with pytest.raises(ParameterError, match="start-up"):
         DifferentiatingSensor(0.5, startup="guess")
