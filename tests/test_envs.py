@@ -78,14 +78,17 @@ def test_check_env_passes_with_the_options(extra):
     checked(gym.make(SEA_ID, duration_s=0.05, noise=True, **extra))
 
 
-@pytest.mark.parametrize("model,noise", [(None, True), ("arm2/arm2.xml", True), (None, False)])
-def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, noise):
+@pytest.mark.parametrize("model,noise,sensor", [
+    (None, True, {}), ("arm2/arm2.xml", True, {}), (None, False, {}),
+    (None, True, {"velocity_estimate": "lag-compensated", "sensor_startup": "zero"})])
+def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, noise, sensor):
     path = model_path(model) if model else model_path()
     argv = ["simulate", "--duration", "2.5", "--seed", "7", "--model", str(path),
             "--out", str(tmp_path / "r.npz"), "--quiet"] + (["--noise"] if noise else [])
+    argv += [f"--{k.replace('_', '-')}={v}" for k, v in sensor.items()]
     assert main(argv) == 0, capsys.readouterr().err
     z = load_npz(tmp_path / "r.npz")
-    env = envs.PneumaticSEAEnv(model=path, duration_s=2.5, noise=noise)
+    env = envs.PneumaticSEAEnv(model=path, duration_s=2.5, noise=noise, **sensor)
     t, err, theta, force, info = rollout(env, envs.ControllerPolicy(env), seed=7)
     assert info["status"] == "completed"
     n_units = len(env.unit_names)
