@@ -52,6 +52,7 @@ def test_both_paths_match_boyles_law(x, theta, sea):
     u = sea.units[0]
     d.qpos[u.slide_qpos], d.qpos[u.hinge_qpos] = x, theta
     with PneumaticForces(sea, friction=False, disturbance=False) as forces:
+        forces.prepare(d)
         mujoco.mj_forward(m, d)
         forces.check(d)
     # the same arithmetic in another order: agreement to rounding of 1e5 Pa terms
@@ -141,7 +142,7 @@ def test_open_loop_matches_with_every_parameter_distinct():
                      "0.0011 0.0009 0.00031 0.00029 3.7e-4 3.5e-4 288 292 0.031 0.021 0.009 101000")
             .replace('data="0.02 0.02 2 2"', 'data="0.021 0.018 2.2 1.7"')
             .replace('data="0.61 60 0 1 60 1.5707963267948966"', 'data="0.61 61 0.3 1.1 57 1.4"'))
-    pm = PneumaticModel(mujoco.MjModel.from_xml_string(text))
+    pm = PneumaticModel.from_xml_string(text)
     s = Settings(duration_s=2.0)
     run = lambda plant: simulate(plant, [controllers.OpenLoop()], [Cosine()], [pm.units[0].params], s)  # noqa: E731
     a, b = run(MuJoCoPlant(pm)), run(ReferencePlant(text))
