@@ -107,7 +107,6 @@ def _episode_seed(seed, rng):
 
 def _reward(error, force, error_weight, force_weight):
     """Reward of a step from the errors [rad] and forces [N] over the last axis (units)."""
-    error, force = np.asarray(error), np.asarray(force)
     return -error_weight * (error * error).sum(axis=-1) - force_weight * (force * force).sum(axis=-1)
 
 
@@ -124,7 +123,7 @@ def _check_actions(action, shape, max_force_n, unit_names):
                                  f"{' per environment' if len(shape) > 1 else ''}: shape {shape}, got {a.shape}")
         a = a.reshape(shape)
     if (np.abs(a) <= max_force_n).all():  # the usual case; False for NaN
-        return a, np.zeros(shape[:-1], dtype=bool)
+        return a, np.zeros(shape[:-1], dtype=bool) if len(shape) > 1 else False
     if not np.isfinite(a).all():
         where = np.argwhere(~np.isfinite(a))[0]
         env = f"environment {where[0]}, " if len(shape) > 1 else ""
@@ -153,9 +152,10 @@ class _Episode:
         if env.perturbations:
             self.parameters = draw(env.perturbations, env._nominal, np.random.default_rng(perturb_ss))
             self.pmodel = apply_overrides(env.pmodel, self.parameters)
-        # gas.pressures' arguments after (x, theta): (A1, A2, V10, V20, m1RT, m2RT, C, n), per unit
-        self.geometry = tuple(np.array(g) for g in zip(*((*u.params.geometry(), u.params.polytropic_exponent)
-                                                          for u in self.pmodel.units)))
+        # gas.pressures' arguments after (x, theta): (A1, A2, V10, V20, m1RT, m2RT, C, n) of each
+        # unit, and the same as arrays over units
+        self.unit_geometry = [(*u.params.geometry(), u.params.polytropic_exponent) for u in self.pmodel.units]
+        self.geometry = tuple(np.array(g) for g in zip(*self.unit_geometry))
         self._L = s.control_period_s
         self._references = env.references
         self._sensors = [DifferentiatingSensor(s.control_period_s, s.velocity_estimate, s.sensor_startup)
@@ -327,7 +327,7 @@ class PneumaticSEAEnv(gym.Env):
         if self._done:
             raise ParameterError("the episode has ended (or never started): call reset() first")
         force, clipped = _check_actions(action, self.action_space.shape, self.max_force_n, self.unit_names)
-        clipped = bool(clipped)
+        clipped = bool(clipped)  # a 0-d array when clipped
         plant, episode = self._plant, self._episode
         # Stepping a model the callback does not serve between two steps (say, another MuJoCo
         # environment) is harmless here: this plant's physics is registered.
@@ -342,7 +342,7 @@ class PneumaticSEAEnv(gym.Env):
                 raise err
         except SimulationError as exc:
             self._release()
-            reward = float(_reward(0.0, force, 0.0, self.force_weight)) - self.termination_penalty
+            reward = float(_reward(np.zeros_like(force), force, 0.0, self.force_weight)) - self.termination_penalty
             return self._output(), reward, True, False, self._info(force, clipped, str(exc))
         episode.k += 1
         self._true, self._pressure = true, None
@@ -357,7 +357,11 @@ class PneumaticSEAEnv(gym.Env):
     def _pressures(self):
         """True chamber pressures (P1, P2) [Pa] at the last valid sample, computed once."""
         if self._pressure is None:
-            self._pressure = gas.pressures(self._true.x, self._true.theta, *self._episode.geometry)
+            # unit by unit on floats: numpy's per-call overhead on arrays of one or two units
+            # would be the largest cost of a step
+            per_unit = [gas.pressures(x, theta, *g) for x, theta, g in zip(
+                self._true.x.tolist(), self._true.theta.tolist(), self._episode.unit_geometry)]
+            self._pressure = tuple(np.array(p) for p in zip(*per_unit))
         return self._pressure
 
     def _output(self):
@@ -541,7 +545,7 @@ class PneumaticSEAVectorEnv(VectorEnv):
                 if err is not None:
                     terminated[i] = True
                     self._status[i] = str(err)
-                    rewards[i] = float(_reward(0.0, force[i], 0.0, config.force_weight)) - config.termination_penalty
+                    rewards[i] = float(_reward(np.zeros_like(force[i]), force[i], 0.0, config.force_weight)) - config.termination_penalty
                     continue
                 episode.k += 1
                 self._obs[i] = episode.measure(true.theta[i], true.theta_ddot[i])
