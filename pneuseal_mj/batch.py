@@ -178,13 +178,14 @@ class BatchPlant:
         self.physics_dt = pmodel.timestep
         nthread = os.cpu_count() if nthread is None else int(nthread)
         self.batch = mjbatch.Batch(pmodel.model, self.nsim, nthread=nthread)
-        self.models = [apply_overrides(pmodel, o) if o else pmodel
-                       for o in _per_sim(overrides, self.nsim, "overrides")]
+        # model copies only to read their values from: not kept (memory grows with nsim)
+        models = [apply_overrides(pmodel, o) if o else pmodel
+                  for o in _per_sim(overrides, self.nsim, "overrides")]
         base = pmodel.model
         for field in ("numeric_data", *_BODY_FIELDS):
-            if any(not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in self.models):
+            if any(not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in models):
                 rows = self.batch.expand(field)
-                for i, p in enumerate(self.models):
+                for i, p in enumerate(models):
                     rows[i] = getattr(p.model, field)
         if self.batch.expanded("body_mass") is not None or self.batch.expanded("body_inertia") is not None \
                 or self.batch.expanded("body_ipos") is not None:
@@ -398,6 +399,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     models = [apply_overrides(pmodel, j.overrides) if j.overrides else pmodel for j in jobs]
     built = [runner.build_loop(pm, j.controller, j.controller_options, j.references, s)
              for pm, j, s in zip(models, jobs, settings)]
+    # keep of each job's model only what the results need
+    models = [(pm.units, pm.source, pm.name) for pm in models]
     plant = BatchPlant(pmodel, nsim, nthread, overrides=[j.overrides for j in jobs],
                        friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
     ratio = L / plant.physics_dt
@@ -515,18 +518,18 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                 progress(int(done.sum()), total)
     wall = perf() - wall0
     outcomes = []
-    for i, (job, s, (ctls, refs), pm) in enumerate(zip(jobs, settings, built, models)):
+    for i, (job, s, (ctls, refs), (units, source, model_name)) in enumerate(zip(jobs, settings, built, models)):
         err = stopped.get(i)
         status = "completed" if err is None else str(err)
         n = int(done[i])
         result = None
         if series is not None:
             sr = {k: v[:n] for k, v in series[i].items()}
-            _derived_all(pm, sr)
+            _derived_all(units, sr)
             result = SimulationResult(
                 list(plant.unit_names), np.arange(n) * L, sr, [{k: v[:n] for k, v in sig.items()} for sig in signals[i]],
                 settings={**asdict(s), "controllers": [dict(type=type(c).__name__, **c.settings()) for c in ctls],
-                          "references": [r.settings() for r in refs], "model": pm.source, "model_name": pm.name,
+                          "references": [r.settings() for r in refs], "model": source, "model_name": model_name,
                           "plant": "mujoco-batch", "overrides": dict(job.overrides or {}), "label": job.label},
                 status=status, controller_seconds=controller_s / nsim, wall_time_s=wall / nsim,
                 signal_units=[dict(c.signal_units) for c in ctls])
@@ -535,8 +538,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     return outcomes
 
 
-def _derived_all(pm, sr):
-    for u, unit in enumerate(pm.units):
+def _derived_all(units, sr):
+    for u, unit in enumerate(units):
         g, n = unit.params.geometry(), unit.params.polytropic_exponent
         x, th = sr["x"][:, u], sr["theta"][:, u]
         sr["p1"][:, u], sr["p2"][:, u] = gas.pressures(x, th, *g, n)
