@@ -122,7 +122,8 @@ def apply_overrides(pmodel, overrides):
                 m.body_ipos[body] = m.jnt_pos[jid] + along + (r - along) * (mgh / mgh0)
             target = I0 if inertia is None else inertia
             _set_axis_inertia(m, u, jid, body, target, f"{u.name}.{'link_inertia_kgm2' if inertia is not None else 'mgh_nm'}")
-        mujoco.mj_setConst(m, mujoco.MjData(m))
+        if mass is not None or mgh is not None or inertia is not None:
+            mujoco.mj_setConst(m, mujoco.MjData(m))
     out = PneumaticModel(m, source=pmodel.source)
     for u in out.units:
         u.params.validate(f"{u.name}")
@@ -160,7 +161,8 @@ def _per_sim(value, nsim, what):
 class BatchPlant:
     """``nsim`` simulations of one model on ``mujoco.batch.Batch``, each with its own parameters.
 
-    ``overrides``: None or one dict per simulation (``apply_overrides`` names);
+    ``overrides``: None or one dict per simulation (``apply_overrides`` names), or the
+    PneumaticModel ``apply_overrides`` made of one;
     ``friction``/``disturbance``: one value or one per simulation. ``advance`` steps the
     listed (default: all live) simulations and ends with ``mj_forward``'s stages, so
     ``observe`` reads exact accelerations; a simulation that fails is recorded in ``failed()``
@@ -179,7 +181,7 @@ class BatchPlant:
         nthread = os.cpu_count() if nthread is None else int(nthread)
         self.batch = mjbatch.Batch(pmodel.model, self.nsim, nthread=nthread)
         # model copies only to read their values from: not kept (memory grows with nsim)
-        models = [apply_overrides(pmodel, o) if o else pmodel
+        models = [o if isinstance(o, PneumaticModel) else apply_overrides(pmodel, o) if o else pmodel
                   for o in _per_sim(overrides, self.nsim, "overrides")]
         base = pmodel.model
         for field in ("numeric_data", *_BODY_FIELDS):
@@ -399,10 +401,10 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     models = [apply_overrides(pmodel, j.overrides) if j.overrides else pmodel for j in jobs]
     built = [runner.build_loop(pm, j.controller, j.controller_options, j.references, s)
              for pm, j, s in zip(models, jobs, settings)]
+    plant = BatchPlant(pmodel, nsim, nthread, overrides=models,
+                       friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
     # keep of each job's model only what the results need
     models = [(pm.units, pm.source, pm.name) for pm in models]
-    plant = BatchPlant(pmodel, nsim, nthread, overrides=[j.overrides for j in jobs],
-                       friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
     ratio = L / plant.physics_dt
     nsub = int(round(ratio))
     if nsub < 1 or abs(ratio - nsub) > 1e-9 * ratio:
