@@ -473,3 +473,18 @@ def test_vector_env_refuses_bad_input():
     obs, reward, *_ , info = vec.step(np.array([[1e6], [10.0]]))   # clipped, as in the single env
     assert info["action_clipped"].tolist() == [True, False] and info["force_n"][0, 0] == 5000.0
     vec.close()
+
+
+def test_bench_envs_prints_its_keys(capsys):
+    """The benchmark script runs (tiny sizes; the numbers themselves are not judged here)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_envs.py"
+    spec = importlib.util.spec_from_file_location("bench_envs", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    bench.main(["--duration", "0.05", "--repeats", "1", "--num-envs", "3", "--vector-steps", "5"])
+    out = capsys.readouterr().out
+    for key in ("env_steps_per_s", "env_step_to_simulate_sample_ratio", "vector_env_steps_per_s",
+                "vector_to_single_speedup"):
+        assert re.search(rf"^{key} [0-9.]+", out, re.M), (key, out)
