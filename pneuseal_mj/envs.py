@@ -110,6 +110,11 @@ def _reward(error, force, error_weight, force_weight):
     return -error_weight * (error * error).sum(axis=-1) - force_weight * (force * force).sum(axis=-1)
 
 
+def _terminal_reward(force, force_weight, termination_penalty):
+    """Reward of a step that ended its episode: no error term (that state does not exist)."""
+    return -force_weight * float((force * force).sum()) - termination_penalty
+
+
 def _check_actions(action, shape, max_force_n, unit_names):
     """(forces [N] to apply, clipped mask per environment) from an action of ``shape``.
 
@@ -227,8 +232,8 @@ class PneumaticSEAEnv(gym.Env):
     def __init__(self, model=None, control_period_s=1e-3, duration_s=10.0, reference=None,
                  noise=False, position_noise_rad=POSITION_NOISE_RAD,
                  acceleration_noise_rad_s2=ACCELERATION_NOISE_RAD_S2, velocity_estimate="backward",
-                 sensor_startup="difference", friction=True, disturbance=True, max_force_n=DEFAULT_MAX_FORCE_N,
-                 error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
+                 sensor_startup="difference", friction=True, disturbance=True,
+                 max_force_n=DEFAULT_MAX_FORCE_N, error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
                  max_abs_angle_rad=50.0, perturb=None, extra_observations=False,
                  initial_theta=None, initial_x=None, render_mode=None):
         if render_mode is not None:
@@ -288,7 +293,11 @@ class PneumaticSEAEnv(gym.Env):
     def _per_unit_state(name, value, n):
         if value is None:
             return None
-        v = np.broadcast_to(np.asarray(value, dtype=float), (n,)) if np.ndim(value) == 0 else np.asarray(value, float)
+        try:
+            v = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            v = np.full(n + 1, np.nan)   # refused below
+        v = np.broadcast_to(v, (n,)) if v.ndim == 0 else v
         if v.shape != (n,) or not np.isfinite(v).all():
             raise ParameterError(f"{name} must be one finite value or one per unit ({n}), got {value!r}")
         return v.copy()
@@ -342,7 +351,7 @@ class PneumaticSEAEnv(gym.Env):
                 raise err
         except SimulationError as exc:
             self._release()
-            reward = float(_reward(np.zeros_like(force), force, 0.0, self.force_weight)) - self.termination_penalty
+            reward = _terminal_reward(force, self.force_weight, self.termination_penalty)
             return self._output(), reward, True, False, self._info(force, clipped, str(exc))
         episode.k += 1
         self._true, self._pressure = true, None
@@ -545,7 +554,7 @@ class PneumaticSEAVectorEnv(VectorEnv):
                 if err is not None:
                     terminated[i] = True
                     self._status[i] = str(err)
-                    rewards[i] = float(_reward(np.zeros_like(force[i]), force[i], 0.0, config.force_weight)) - config.termination_penalty
+                    rewards[i] = _terminal_reward(force[i], config.force_weight, config.termination_penalty)
                     continue
                 episode.k += 1
                 self._obs[i] = episode.measure(true.theta[i], true.theta_ddot[i])

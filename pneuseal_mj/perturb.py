@@ -1,7 +1,8 @@
 """Random perturbations of a model's parameters, from a spec shaped like a sweep's ``[perturb]``.
 
 A spec maps a parameter name ``"UNIT.FIELD"`` (``FIELD`` a ``UnitParams`` field, e.g.
-``"sea.air_mass_front_kg"``, or ``piston_mass_kg``, ``link_inertia_kgm2``, ``mgh_nm``) to ``{relative = r, distribution = "uniform" | "normal"}``:
+``"sea.air_mass_front_kg"``, or ``piston_mass_kg``, ``link_inertia_kgm2``, ``mgh_nm``) to
+``{relative = r, distribution = "uniform" | "normal"}``:
 
     uniform: value = nominal * (1 + r * u),  u ~ U(-1, 1)    (+-r, e.g. r = 0.1 is +-10 %)
     normal:  value = nominal * (1 + r * z),  z ~ N(0, 1)     (sigma = r nominal)

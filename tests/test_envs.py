@@ -275,7 +275,8 @@ def test_extra_observations_are_the_true_pressures_and_piston_state():
     assert env.observation_space.contains(obs)
     assert obs["pressure_pa"][0::2] == pytest.approx(info["pressure_front_pa"])
     assert obs["pressure_pa"][1::2] == pytest.approx(info["pressure_back_pa"])
-    assert np.array_equal(obs["piston"][0::2], info["x_m"]) and np.array_equal(obs["piston"][1::2], info["x_dot_m_s"])
+    assert np.array_equal(obs["piston"][0::2], info["x_m"])
+    assert np.array_equal(obs["piston"][1::2], info["x_dot_m_s"])
 
 
 @pytest.mark.parametrize("kwargs,match", [
@@ -293,6 +294,7 @@ def test_extra_observations_are_the_true_pressures_and_piston_state():
     ({"reference": "sine:1"}, "trajectory"),
     ({"reference": ["constant:0", "constant:1"]}, "reference"),
     ({"initial_theta": [0.1, 0.2]}, "initial_theta"),
+    ({"initial_x": "left"}, "initial_x"),
     ({"max_abs_angle_rad": 0.0}, "max_abs_angle_rad"),
     ({"perturb": {"sea.nope": {"relative": 0.1}}}, "nope"),
     ({"perturb": {"knee.air_mass_front_kg": {"relative": 0.1}}}, "knee"),
@@ -323,7 +325,8 @@ def test_bad_model_is_a_model_error(tmp_path):
 
 
 def test_unphysical_draw_is_a_model_error():
-    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb={"sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}})
+    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb={
+        "sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}})
     with pytest.raises(ModelError, match="volume_front_m3"):
         for seed in range(50):  # a normal with sigma = 50 x nominal goes negative about half the time
             env.reset(seed=seed)
