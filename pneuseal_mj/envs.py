@@ -489,6 +489,8 @@ class PneumaticSEAVectorEnv(VectorEnv):
             ids = np.flatnonzero(mask)
             if not self._started and ids.size < n:
                 raise ParameterError("the first reset must reset every environment (no reset_mask)")
+        if self.plant is None:
+            raise ParameterError("the vector environment is closed")
         if not self._entered:
             self.plant.__enter__()
             self._entered = True
@@ -523,8 +525,8 @@ class PneumaticSEAVectorEnv(VectorEnv):
             self._state[key][ids] = value[ids]
 
     def step(self, actions):
-        if not self._started:
-            raise ParameterError("call reset() before step()")
+        if not self._started or self.plant is None:
+            raise ParameterError("call reset() before step() (and do not step a closed environment)")
         config, n = self.config, self.num_envs
         force, clipped = _check_actions(actions, self.action_space.shape, config.max_force_n, self.unit_names)
         rewards = np.zeros(n)
@@ -609,6 +611,10 @@ class PneumaticSEAVectorEnv(VectorEnv):
         if self._entered:
             self._entered = False
             self.plant.__exit__(None, None, None)
+        # Free the mujoco.batch.Batch now: one left to the garbage collector (an env in a
+        # reference cycle, as some wrappers make) and freed in a forked child hangs that child.
+        self.plant = None
+        self._numeric = None
 
     def __del__(self):
         try:

@@ -86,6 +86,7 @@ def main(argv=None):
         tde.append(env_tde_seconds_per_step(env, policy))
         bare.append(env_seconds_per_step(env, actions))
         vector.append(vector_seconds_per_env_step(vec, vec_actions))
+    nthread = vec.plant.batch.nthread
     vec.close()
     s, t, b, v = min(sim), min(tde), min(bare), min(vector)
     print(f"samples {n} per measurement, best of {args.repeats}")
@@ -93,7 +94,7 @@ def main(argv=None):
     print(f"env_tde_us_per_step {t * 1e6:.2f}")
     print(f"env_steps_per_s {1.0 / b:.0f}")
     print(f"env_step_to_simulate_sample_ratio {t / s:.3f}")
-    print(f"vector_env_steps_per_s {1.0 / v:.0f} ({args.num_envs} environments, {vec.plant.batch.nthread} threads)")
+    print(f"vector_env_steps_per_s {1.0 / v:.0f} ({args.num_envs} environments, {nthread} threads)")
     print(f"vector_to_single_speedup {b / v:.2f}")
 
 

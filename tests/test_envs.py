@@ -341,6 +341,9 @@ def test_the_docs_examples_run_and_print_what_they_say(capsys):
     namespace = {}
     for block in runnable:
         exec(compile(block, str(DOC), "exec"), namespace)
+    for value in namespace.values():   # the examples that do not end their episodes
+        if isinstance(value, (gym.Env, gym.vector.VectorEnv)):
+            value.close()
     out = capsys.readouterr().out
     # the printed output is the comment line right after each print
     expected = [line[2:].split("...")[0].rstrip(", ") for b in runnable
@@ -452,6 +455,8 @@ def test_vector_env_is_made_by_make_vec_and_resets_by_mask():
     assert np.array_equal(obs2[0], obs[0]) and not np.array_equal(obs2[1], obs[1])
     vec.close()
     assert mujoco.get_mjcb_passive() is None
+    with pytest.raises(ParameterError, match="closed"):
+        vec.reset(seed=0)
 
 
 def test_vector_env_refuses_bad_input():
