@@ -41,6 +41,14 @@ class Controller(abc.ABC):
     def update(self, t, y, ref):
         """One sample: the command [N] to hold until the next sample."""
 
+    def start_from(self, command_n):
+        """Start (after ``reset``) as if ``command_n`` [N] had been held at rest before t_0.
+
+        For a run that begins at a static equilibrium: the first increment then builds on the
+        force that holds it, so there is no start-up kick. Default: the previous-command state.
+        """
+        self.previous_command = float(command_n)
+
     def signal_values(self):
         return ()
 

@@ -140,6 +140,11 @@ class ESO(Controller):
         self._y_prev = 0.0
         self.previous_command = 0.0
 
+    def start_from(self, command_n):
+        # at rest the snap z5 + b0 u is zero: the lumped term balances the held force
+        self.previous_command = float(command_n)
+        self._z[4] = -self.b0 * self.previous_command
+
     def observe(self, y):
         """Advance the observer to the new measured angle y [rad]; returns the estimate (view)."""
         z = self._z

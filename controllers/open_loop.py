@@ -18,5 +18,8 @@ class OpenLoop(Controller):
     def reset(self):
         pass
 
+    def start_from(self, command_n):
+        pass  # its command is a fixed function of time
+
     def update(self, t, y, ref):
         return self.amplitude_n * math.sin(2.0 * math.pi * self.frequency_hz * t)

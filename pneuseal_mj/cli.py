@@ -84,6 +84,9 @@ def add_simulate_arguments(p):
     p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
                    help="backward difference of position (the paper's, default) or lag-compensated "
                         "(+ L/2 times the measured acceleration)")
+    p.add_argument("--initial", choices=("rest", "equilibrium"), default="rest",
+                   help="start at rest (default) or at each unit's static equilibrium at its "
+                        "reference's initial angle, the motor already holding it")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
@@ -196,7 +199,8 @@ def cmd_simulate(args):
         result = runner.run(model=pmodel, controller=args.controller,
                             controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
                             references=refs,
-                            settings=settings, progress=Progress(not args.quiet), logger=logger)
+                            settings=settings, progress=Progress(not args.quiet), logger=logger,
+                            initial=args.initial)
     except SimulationError as exc:
         partial = exc.result
         msg = f"pneuseal: simulation stopped: {exc}"

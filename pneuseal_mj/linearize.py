@@ -24,6 +24,7 @@ import numpy as np
 import controllers as ctl
 from controllers.eso import zoh_discretise
 
+from . import equilibrium
 from .callback import PneumaticForces
 from .errors import ParameterError
 from .model import PneumaticModel
@@ -75,12 +76,13 @@ def _qacc(m, d, qpos, qvel, ctrl):
     return d.qacc.copy()
 
 
-def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
+def linearize(model=None, theta=None, viscous=True, rel_step=1e-6, ctrl=None):
     """Linearise the model about static equilibrium at hinge angles ``theta`` [rad] (default 0).
 
-    The piston positions and motor forces of the equilibrium are solved for (Newton on the
-    finite-difference Jacobian). Central differences with step ``rel_step`` times a state scale
-    (1e-6 of 1 rad, 1 m, 1 rad/s ...) keep the truncation error of the stiff gas terms below 1e-8
+    The equilibrium (piston positions, motor forces, and the positions of every other joint
+    under its own actuator at the held ``ctrl``, default zero) is ``equilibrium.solve``'s.
+    Central differences with step ``rel_step`` times a state scale (1e-6 of 1 rad, 1 m,
+    1 rad/s ...) keep the truncation error of the stiff gas terms below 1e-8
     relative. Returns a ``LinearPlant``.
     """
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
@@ -89,39 +91,14 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
         raise ParameterError("linearize supports models with hinge/slide joints only (nq == nv)")
     nv, nu = m.nv, m.nu
     sq, sd, hq, hd, act = pmodel.index_arrays()
-    n = len(pmodel.units)
-    theta = np.zeros(n) if theta is None else np.broadcast_to(np.asarray(theta, float), (n,)).copy()
-    d = mujoco.MjData(m)
-    qpos = m.qpos0.copy()
-    qpos[hq] = theta
+    eq = equilibrium.solve(pmodel, theta, ctrl=ctrl)
+    qpos, ctrl = eq.qpos, eq.ctrl
     qvel = np.zeros(nv)
-    ctrl = np.zeros(nu)
+    d = mujoco.MjData(m)
     # sgn(v) has no derivative at rest: linearise with viscous friction only (or none)
     forces = PneumaticForces(pmodel, friction="viscous" if viscous else False, disturbance=False)
     h = rel_step
     with forces:
-        # equilibrium: hinge and piston accelerations zero with theta fixed; unknowns x, F
-        for _ in range(20):
-            a = _qacc(m, d, qpos, qvel, ctrl)
-            forces.check(d)
-            res = np.concatenate((a[hd], a[sd]))
-            if np.abs(res).max() < 1e-10:
-                break
-            J = np.zeros((2 * n, 2 * n))
-            for j in range(n):
-                dq = np.zeros(nv)
-                dq[sq[j]] = h
-                da = (_qacc(m, d, qpos + dq, qvel, ctrl) - _qacc(m, d, qpos - dq, qvel, ctrl)) / (2 * h)
-                J[:, j] = np.concatenate((da[hd], da[sd]))
-                du = np.zeros(nu)
-                du[act[j]] = h * 1e3
-                da = (_qacc(m, d, qpos, qvel, ctrl + du) - _qacc(m, d, qpos, qvel, ctrl - du)) / (2 * h * 1e3)
-                J[:, n + j] = np.concatenate((da[hd], da[sd]))
-            step = np.linalg.solve(J, -res)
-            qpos[sq] += step[:n]
-            ctrl[act] += step[n:]
-        else:
-            raise ParameterError(f"no static equilibrium found at theta = {theta} rad")
         A = np.zeros((2 * nv, 2 * nv))
         A[:nv, nv:] = np.eye(nv)
         for j in range(nv):

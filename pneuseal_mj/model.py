@@ -142,9 +142,12 @@ class PneumaticModel:
     def make_data(self):
         return mujoco.MjData(self.model)
 
-    def set_state(self, data, x=None, theta=None, qvel=None):
-        """Set each unit's piston position [m] and hinge angle [rad] (sequences, one per unit)."""
+    def set_state(self, data, x=None, theta=None, qvel=None, qpos=None):
+        """Set each unit's piston position [m] and hinge angle [rad] (sequences, one per unit),
+        after the full configuration ``qpos`` if given."""
         mujoco.mj_resetData(self.model, data)
+        if qpos is not None:
+            data.qpos[:] = qpos
         for i, u in enumerate(self.units):
             if x is not None:
                 data.qpos[u.slide_qpos] = x[i]

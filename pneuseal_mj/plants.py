@@ -34,7 +34,10 @@ class Observation(NamedTuple):
 class MuJoCoPlant:
     """A ``PneumaticModel`` stepped by MuJoCo, with the gas coupling applied by the callback."""
 
-    def __init__(self, pmodel, friction=True, disturbance=True, initial_theta=None, initial_x=None):
+    def __init__(self, pmodel, friction=True, disturbance=True, initial_theta=None, initial_x=None,
+                 initial_qpos=None):
+        """``initial_qpos``: the full configuration to start from (e.g. ``equilibrium.solve``'s,
+        which also places the joints that are not pneumatic); applied before the units' values."""
         self.pmodel = pmodel
         self.model = pmodel.model
         self.data = pmodel.make_data()
@@ -42,7 +45,7 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
-        pmodel.set_state(self.data, x=initial_x, theta=initial_theta)
+        pmodel.set_state(self.data, x=initial_x, theta=initial_theta, qpos=initial_qpos)
 
     def __enter__(self):
         self.forces.__enter__()

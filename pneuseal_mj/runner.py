@@ -9,6 +9,7 @@ import inspect
 
 import controllers as ctl
 
+from . import equilibrium
 from .errors import ParameterError
 from .model import PneumaticModel
 from .plants import MuJoCoPlant, NumpyPlant
@@ -80,7 +81,8 @@ def _per_unit(value, n, what):
 
 
 def run(model=None, controller="tde", controller_options=None, references=None, settings=None,
-        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None):
+        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None,
+        initial="rest"):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -92,6 +94,11 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     per unit or one for all; default ``Cosine()`` on every joint.
     ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
     units only; its inertias and gravity torque are read from the model).
+    ``initial``: "rest" (default, the paper's study: hinges at ``initial_theta`` or 0, pistons at
+    ``initial_x`` or 0, no force) or "equilibrium": every unit at the static equilibrium of its
+    reference's initial angle (``equilibrium.solve``: hinge angle, piston position, the other
+    joints as their actuators hold them, and the motor force, which every controller starts
+    from, so the first held command is that force: no start-up kick).
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
@@ -103,12 +110,23 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
     controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
     params = [u.params for u in pmodel.units]
+    qpos = command = None
+    if initial == "equilibrium":
+        if initial_theta is not None or initial_x is not None:
+            raise ParameterError("initial='equilibrium' solves the initial angles and piston "
+                                 "positions; do not give initial_theta or initial_x")
+        eq = equilibrium.solve(pmodel, [r.derivatives(0.0)[0] for r in refs])
+        qpos, command, initial_theta, initial_x = eq.qpos, eq.force, eq.theta, eq.x
+    elif initial != "rest":
+        raise ParameterError(f"unknown initial state {initial!r} (rest, equilibrium)")
     if plant == "mujoco":
-        p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x)
+        p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x, qpos)
     elif plant == "numpy":
         p = NumpyPlant.from_model(pmodel, friction=settings.friction, disturbance=settings.disturbance,
                                   initial_theta=initial_theta, initial_x=initial_x)
     else:
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
     return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,
-                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant})
+                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
+                              "initial": initial},
+                    initial_command=command)

@@ -141,7 +141,7 @@ def _derived(pmodel_units, x, theta, out_p1, out_p2, out_kx, out_kt):
 
 
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
-             progress=None, metadata=None):
+             progress=None, metadata=None, initial_command=None):
     """Run the closed loop and return a ``SimulationResult``.
 
     ``controllers`` and ``references`` have one entry per unit of ``plant`` (decentralised:
@@ -150,6 +150,9 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     ``begin(result_info)``, ``chunk(result, start, stop)`` for every finished block of samples,
     and ``end(result)`` on every exit path. ``progress(k, n)`` is called once per chunk.
     ``metadata`` (a dict, e.g. the model's name and path) is merged into ``result.settings``.
+    ``initial_command`` [N] (one per unit): the motor forces held before t_0, e.g. those of a
+    static equilibrium the plant starts at; every controller starts from its own unit's
+    (``Controller.start_from``). Default: zero, the plant at rest with no force.
 
     On a collapse, divergence or Ctrl-C, raises ``SimulationError`` (or a subclass) whose
     ``result`` holds every sample computed before the stop.
@@ -193,9 +196,14 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     else:
         noise_pos = noise_acc = np.zeros((n, n_units))
     sensors = [DifferentiatingSensor(L, settings.velocity_estimate) for _ in range(n_units)]
-    for c in controllers:
-        c.reset()
     command = np.zeros(n_units)
+    if initial_command is not None:
+        command[:] = initial_command
+    for c, f0 in zip(controllers, command):
+        c.reset()
+        if initial_command is not None:
+            c.start_from(f0)
+    plant.set_command(command)
     theta_s, thd_s, thdd_s = series["theta"], series["theta_dot"], series["theta_ddot"]
     ref_s, meas_s, x_s, xd_s, f_s = (series[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force"))
     ctl_time = result.controller_seconds
