@@ -165,6 +165,33 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     return params
 
 
+def remove_pneumatic_unit(spec, name):
+    """Remove unit ``name`` from ``spec``: its piston body (with its slide), its motor, its
+    drawn cylinder and its ``<custom>`` entries; the hinge it drove stays, passive."""
+    units = _existing_units(spec)
+    if name not in units:
+        raise ModelError(f"the model has no pneumatic unit named {name!r}")
+    slide = None
+    for t in list(spec.texts):
+        if t.name == f"{PREFIX}{name}":
+            slide = parse_joint_text(t.data, t.name)[0]
+        if t.name == f"{PREFIX}{name}" or t.name.startswith(f"{PREFIX}{name}:"):
+            spec.delete(t)
+    for nm in list(spec.numerics):
+        if nm.name.startswith(f"{PREFIX}{name}:"):
+            spec.delete(nm)
+    for a in list(spec.actuators):
+        if a.target == slide:
+            spec.delete(a)
+    joint = spec.joint(slide)
+    if joint is not None:
+        spec.delete(joint.parent)   # the piston body and everything on it
+    geom = spec.geom(f"{name}_cylinder")
+    if geom is not None:
+        spec.delete(geom)
+    return units[name]
+
+
 # --- planar chains from a parameter file -------------------------------------------------
 
 _TOP_KEYS = {"name", "timestep_s", "gravity_m_s2", "base_pos_m", "unit", "link"}

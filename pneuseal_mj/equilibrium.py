@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from . import gas
 from .callback import PneumaticForces
 from .errors import ChamberCollapseError, ParameterError
 from .model import PneumaticModel
@@ -33,6 +34,40 @@ class Equilibrium:
     x: np.ndarray
     force: np.ndarray
     residual: float          # max |qacc| at the solution [rad/s^2 or m/s^2]
+
+
+def piston_for_torque(params, theta, torque, x_lo, x_hi):
+    """Piston position [m] in [x_lo, x_hi] where the gas torque on the hinge equals ``torque``
+    [N m] at angle ``theta`` (the torque grows monotonically with x: bisection)."""
+    g = params.geometry()
+    lo, hi = x_lo, x_hi
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if gas.coupling(mid, theta, *g, params.ambient_pressure_pa)[1] < torque:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _piston_guess(pmodel, qpos, floor=1e-3):
+    """Each unit's piston where the gas alone carries its hinge's static load at ``qpos``.
+
+    Newton from x = 0 stalls when the load needs a deep compression (a small unit on a heavy
+    joint); the exact gas law gives this start in one bisection per unit.
+    """
+    m = pmodel.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_inverse(m, d)   # at rest, qacc = 0; called outside the gas callback
+    q = qpos.copy()
+    for u in pmodel.units:
+        A1, A2, V10, V20, _, _, C = u.params.geometry()
+        th = qpos[u.hinge_qpos]
+        x_lo, x_hi = (C * th - (1 - floor) * V20) / A2, ((1 - floor) * V10 + C * th) / A1
+        if x_lo < x_hi:
+            q[u.slide_qpos] = piston_for_torque(u.params, th, d.qfrc_inverse[u.hinge_dof], x_lo, x_hi)
+    return q
 
 
 def _qacc(m, d, forces, qpos, ctrl):
@@ -62,6 +97,8 @@ def solve(model, theta=None, ctrl=None, qpos=None, tol=1e-10, max_iter=50, step=
     theta = np.zeros(n) if theta is None else np.broadcast_to(np.asarray(theta, float), (n,)).copy()
     q = (m.qpos0 if qpos is None else np.asarray(qpos, float)).copy()
     q[hq] = theta
+    if qpos is None:
+        q = _piston_guess(pmodel, q)
     u = np.zeros(m.nu) if ctrl is None else np.asarray(ctrl, float).copy()
     # unknowns: qpos of every dof but the units' hinges, then the units' motor forces
     free = np.array([j for j in range(nv) if j not in set(hq.tolist())], dtype=np.intp)

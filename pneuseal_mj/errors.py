@@ -44,3 +44,15 @@ class ChamberCollapseError(SimulationError):
 
 class DivergenceError(SimulationError):
     """The state or the command became non-finite or left its plausible range."""
+
+
+class FitError(PneusealError):
+    """No unit size or controller setting meets the fit's conditions.
+
+    ``condition`` names the failing one ("range", "size", "gain" or "check"); the message says
+    where and by how much.
+    """
+
+    def __init__(self, condition, message):
+        self.condition = condition
+        super().__init__(f"fit: {condition}: {message}")

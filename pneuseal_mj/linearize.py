@@ -86,14 +86,26 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6, ctrl=None):
     relative. Returns a ``LinearPlant``.
     """
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
+    eq = equilibrium.solve(pmodel, theta, ctrl=ctrl)
+    return linearize_at(pmodel, eq.qpos, ctrl=eq.ctrl, viscous=viscous, rel_step=rel_step)
+
+
+def linearize_at(model, qpos, qvel=None, ctrl=None, viscous=True, rel_step=1e-6):
+    """Linearise the model about any state (``qpos``, ``qvel`` default 0, ``ctrl`` default 0).
+
+    Not necessarily an equilibrium: along a trajectory the piston sits where the gas torque
+    carries the dynamic load as well as the static one, and the stiffnesses (hence beta) are
+    those of that compression. Returns a ``LinearPlant`` whose ``x0``/``u0`` are that state.
+    """
+    pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     m = pmodel.model
     if m.nq != m.nv:
         raise ParameterError("linearize supports models with hinge/slide joints only (nq == nv)")
     nv, nu = m.nv, m.nu
     sq, sd, hq, hd, act = pmodel.index_arrays()
-    eq = equilibrium.solve(pmodel, theta, ctrl=ctrl)
-    qpos, ctrl = eq.qpos, eq.ctrl
-    qvel = np.zeros(nv)
+    qpos = np.asarray(qpos, float).copy()
+    qvel = np.zeros(nv) if qvel is None else np.asarray(qvel, float).copy()
+    ctrl = np.zeros(nu) if ctrl is None else np.asarray(ctrl, float).copy()
     d = mujoco.MjData(m)
     # sgn(v) has no derivative at rest: linearise with viscous friction only (or none)
     forces = PneumaticForces(pmodel, friction="viscous" if viscous else False, disturbance=False)
