@@ -220,6 +220,49 @@ def cmd_simulate(args):
     return 0
 
 
+def add_fit_arguments(p):
+    p.add_argument("model", help="MJCF file holding the hinge (any model that loads in MuJoCo)")
+    p.add_argument("--joint", required=True, help="the hinge to make pneumatic")
+    p.add_argument("--name", required=True, help="the unit's name")
+    p.add_argument("--range", nargs=2, type=float, default=None, metavar=("LO", "HI"),
+                   help="operating range [rad] (default: the joint's limits)")
+    p.add_argument("--reference", default=None, metavar="SPEC",
+                   help="reference to fit and check on (default: cosine over the range, period 2 s)")
+    p.add_argument("-o", "--out", required=True, metavar="OUT.xml", help="fitted model to write")
+    p.add_argument("--report", default=None, metavar="PREFIX",
+                   help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)")
+    p.add_argument("--check-duration", type=_positive, default=4.0,
+                   help="nonlinear check on the reference [s] (default 4)")
+    p.add_argument("--volume-floor", type=_positive, default=0.4,
+                   help="smallest chamber volume allowed, fraction of its trapped volume (default 0.4)")
+    p.add_argument("--torque-margin", type=float, default=0.25,
+                   help="reachable torque >= (1 + margin) x demand (default 0.25)")
+    p.add_argument("--gain-margin", type=_positive, default=1.5,
+                   help="loop stable with the unit's input gain x this at every point (default 1.5)")
+    p.add_argument("--min-decay-rate", type=float, default=2.0,
+                   help="slowest closed-loop mode at least this fast [1/s] (default 2)")
+
+
+def cmd_fit(args):
+    from . import fit
+    from pathlib import Path
+    prefix = args.report or str(Path(args.out).with_suffix(""))
+    for path in (args.out, f"{prefix}.fit.md", f"{prefix}.fit.csv"):
+        check_writable(path)
+    opts = fit.FitOptions(volume_floor=args.volume_floor, torque_margin=args.torque_margin,
+                          gain_margin=args.gain_margin, min_decay_rate_1_s=args.min_decay_rate,
+                          check_duration_s=args.check_duration)
+    result = fit.fit(args.model, args.joint, args.name, args.range, args.reference, opts)
+    for path in fit.write(result, args.out, prefix):
+        print(f"  wrote {path}")
+    c = result.check
+    print(f"unit {result.unit} on {result.joint}: size {result.size_factor:g}x Table 1, "
+          f"beta_bar {result.beta_bar:g}, tau_c {result.tau_c_s:.4g} s, start {result.start} "
+          f"(piston {result.piston_rest_m:.4g} m, motor {result.start_force_n:.4g} N); check: {c['status']}, "
+          f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad")
+    return 0
+
+
 def cmd_reproduce(args):
     from .reproduce import main_reproduce
     for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers)):
@@ -233,6 +276,9 @@ def build_parser():
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
+    fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
+    add_fit_arguments(fit)
+    fit.set_defaults(func=cmd_fit)
     rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
     rep.add_argument("study", choices=["fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")

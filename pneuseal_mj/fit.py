@@ -218,7 +218,7 @@ def load_spec(path):
         spec.copy().compile()
     except (ValueError, OSError) as exc:
         text = str(exc).strip()
-        first = text.splitlines()[0] if text else "unknown error"
+        first = " ".join(text.split())[:200] if text else "unknown error"
         raise ModelError(f"{path}: the model does not load: {first}") from None
     return spec
 
@@ -502,7 +502,7 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
             break
         bests.append((tc, best))
     if bb is None:
-        raise FitError("gain", _gain_failure(bests, points, opts, pm, index))
+        raise FitError("gain", _gain_failure(bests, points, plants, opts, pm, index))
     cs = _controllers(pm, index, bb, tau_c, dt)
     for p, plant in zip(points, plants):
         p.spectral_radius = _rho(plant, cs, dt, index)
@@ -526,7 +526,24 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
                      notes, th0, final_spec)
 
 
-def _gain_failure(bests, points, opts, pm, index):
+def _slow_model_mode(plant, pm, index, rate_min):
+    """(rate [1/s], joint name) of the slowest open-loop mode not on the unit's own joints, if it
+    decays slower than ``rate_min``: no controller on this joint can speed it up."""
+    m = pm.model
+    nv = m.nv
+    u = pm.units[index]
+    w, V = np.linalg.eig(plant.A)
+    for i in np.argsort(-w.real):
+        if -w[i].real >= rate_min:
+            return None
+        amp = np.abs(V[:nv, i]) + np.abs(V[nv:, i])
+        dof = int(np.argmax(amp))
+        if dof not in (u.hinge_dof, u.slide_dof):
+            return -float(w[i].real), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[dof]))
+    return None
+
+
+def _gain_failure(bests, points, plants, opts, pm, index):
     tried = ", ".join(f"1/{1 / c:.3g}" for c in opts.tau_c_candidates_s)
     head = (f"no beta_bar <= {opts.beta_bar_max:g} with tau_c in {tried} s keeps every operating "
             f"point stable with gain margin {opts.gain_margin:g} and its slowest mode faster than "
@@ -535,6 +552,14 @@ def _gain_failure(bests, points, opts, pm, index):
     m = pm.model
     dof = pm.units[index].hinge_dof
     joint = f" (the joint's damping {m.dof_damping[dof]:.3g} N m s/rad, armature {m.dof_armature[dof]:.3g} kg m^2)"
+    slow = _slow_model_mode(plants[0], pm, index, opts.min_decay_rate_1_s)
+    if slow is not None:
+        joint += (f"; the model itself has a mode decaying at {slow[0]:.3g} 1/s, mostly joint "
+                  f"{slow[1]!r}, which no controller on this joint can speed up")
+    others = [u.name for i, u in enumerate(pm.units) if i != index]
+    if others:
+        joint += (f"; its loop is coupled to unit(s) {', '.join(others)} under their recommended "
+                  "settings (decentralised TDE loops interact through the mass matrix)")
     if not stable:
         return head + ": none is stable with that margin" + joint
     tc, (rate, bb, k) = max(stable, key=lambda item: item[1][0])
