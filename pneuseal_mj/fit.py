@@ -178,7 +178,9 @@ class FitResult:
             f"{_fmt(self.check.get('rms_error_rad'))} rad after {self.check['settle_s']:g} s, "
             f"max |error| {_fmt(self.check.get('max_abs_error_rad'))} rad, smallest chamber "
             f"{_fmt(self.check.get('min_volume_ratio'))} of its volume, RMS |F_m| "
-            f"{_fmt(self.check.get('rms_force_n'))} N.", ""]
+            f"{_fmt(self.check.get('rms_force_n'))} N. Linearised at the states it visited "
+            f"(every 0.2 s): beta/beta_bar up to {_fmt(self.check.get('max_beta_over_beta_bar'))}, "
+            f"spectral radius up to {_fmt(self.check.get('max_spectral_radius'))}.", ""]
         for n in self.notes:
             lines.append(f"- {n}")
         if self.notes:
@@ -306,6 +308,15 @@ def demand(pmodel, index, theta, theta_dot, theta_ddot, qpos):
     p = u.params
     return float(d.qfrc_inverse[u.hinge_dof] + p.hinge_viscous_nms_per_rad * theta_dot
                  + p.hinge_coulomb_nm * np.sign(theta_dot))
+
+
+def _breakdown(pmodel, index, theta, theta_dot, theta_ddot, qpos, disturbance):
+    """Text splitting a demand into its static, velocity (damping, Coriolis) and inertial parts."""
+    static = demand(pmodel, index, theta, 0.0, 0.0, qpos)
+    moving = demand(pmodel, index, theta, theta_dot, 0.0, qpos)
+    total = demand(pmodel, index, theta, theta_dot, theta_ddot, qpos)
+    return (f"static {static:+.3g}, velocity (damping, friction) {moving - static:+.3g}, "
+            f"inertial {total - moving:+.3g}, disturbance D1 {disturbance:+.3g} N m")
 
 
 def stroke(params, theta, floor):
@@ -466,7 +477,8 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
                                f"{reach_lo:.3g} to {reach_hi:.3g} N m per unit size)")
             s = (1 + opts.torque_margin) * tau_d / reach
             if s > need:
-                need, where = s, f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s"
+                need, where = s, (f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: "
+                                  + _breakdown(pm1, index, th, thd, thdd, eq.qpos, tau_d - tau))
         refpts.append((t, th, tau, eq))
     size = _round_up(need)
     if size > opts.max_size_factor:
@@ -600,7 +612,47 @@ def run_check(pmodel, index, ref, rest, opts, params):
                    rms_force_n=met["rms_force_n"], max_abs_force_n=met["max_abs_force_n"],
                    min_volume_ratio=float(min((V1 / V10).min(), (V2 / V20).min())),
                    samples=res.n_samples)
+        cfg = pmodel.units[index].controller_defaults
+        cs = _controllers(pmodel, index, cfg["beta_bar"], cfg["tau_c"], opts.control_period_s)
+        rows = along_run(pmodel, index, res, cs, every_s=0.2)
+        if rows:
+            out.update(max_beta_over_beta_bar=max(r[5] for r in rows) / cfg["beta_bar"],
+                       max_spectral_radius=max(r[6] for r in rows))
     return out
+
+
+def along_run(pmodel, index, result, controllers, every_s=0.1, max_points=60):
+    """Linearised loop at states a run visited: (t, theta, x, V1/V10, V2/V20, beta, rho) rows.
+
+    The recorded hinge angle and piston position of unit ``index`` (the other joints placed at
+    their equilibrium for that angle, velocities zero) are linearised by ``linearize_at`` and
+    closed with ``controllers``. This is where a loop stable at rest loses stability: beta
+    follows the compression the motion needs, not the static one.
+    """
+    dt = result.settings["control_period_s"]
+    step = max(1, int(round(every_s / dt)))
+    ks = list(range(0, result.n_samples, step))[:max_points]
+    u = pmodel.units[index]
+    rest = _rest_angles(pmodel, index)
+    A1, A2, V10, V20, _, _, C = u.params.geometry()
+    rows = []
+    for k in ks:
+        th, x = float(result.theta[k, index]), float(result.x[k, index])
+        a = rest.copy()
+        a[index] = th
+        try:
+            eq = equilibrium.solve(pmodel, a)
+        except ParameterError:
+            continue
+        q = eq.qpos.copy()
+        q[u.slide_qpos] = x
+        V1, V2 = gas.volumes(x, th, A1, A2, V10, V20, C)
+        if min(V1, V2) <= 0:
+            break
+        plant = linearize_at(pmodel, q, ctrl=eq.ctrl)
+        rho = closed_loop(plant, controllers, dt).spectral_radius
+        rows.append((float(result.t[k]), th, x, V1 / V10, V2 / V20, float(plant.beta()[index]), rho))
+    return rows
 
 
 def write(result, out_path, report_prefix=None):
