@@ -500,6 +500,14 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
         q = eq1.qpos.copy()
         q[pm.units[index].slide_qpos] = piston_for_torque(params, th, tau, x_lo, x_hi)
         points.append(_point(pm, index, params, "reference", t, th, q, eq1.ctrl))
+    # the other units' loops change with this one's settings: their ranges are checked too
+    for i, (vlo, vhi) in other_ranges(pm, index).items():
+        for th in np.linspace(vlo, vhi, min(5, opts.static_points)):
+            a = rest.copy()
+            a[i] = th
+            eq = equilibrium.solve(pm, a)
+            points.append(_point(pm, index, params, f"static, {pm.units[i].name} at {th:.3g} rad",
+                                 math.nan, float(rest[index]), eq.qpos, eq.ctrl))
     plants = [linearize_at(pm, p.qpos, ctrl=p.ctrl) for p in points]
     for p, plant in zip(points, plants):
         p.beta = float(plant.beta()[index])
@@ -539,18 +547,19 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
 
 
 def _slow_model_mode(plant, pm, index, rate_min):
-    """(rate [1/s], joint name) of the slowest open-loop mode not on the unit's own joints, if it
-    decays slower than ``rate_min``: no controller on this joint can speed it up."""
+    """(rate [1/s], joint name) of the slowest open-loop mode not on any unit's joints (those
+    have their controllers), if it decays slower than ``rate_min``: no controller on this joint
+    can speed it up."""
     m = pm.model
     nv = m.nv
-    u = pm.units[index]
+    units = {d for u in pm.units for d in (u.hinge_dof, u.slide_dof)}
     w, V = np.linalg.eig(plant.A)
     for i in np.argsort(-w.real):
         if -w[i].real >= rate_min:
             return None
         amp = np.abs(V[:nv, i]) + np.abs(V[nv:, i])
         dof = int(np.argmax(amp))
-        if dof not in (u.hinge_dof, u.slide_dof):
+        if dof not in units:
             return -float(w[i].real), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[dof]))
     return None
 
@@ -579,6 +588,30 @@ def _gain_failure(bests, points, plants, opts, pm, index):
     return (head + f"; best: tau_c = 1/{1 / tc:.3g} s, beta_bar = {bb:.3g}: slowest mode "
             f"{rate:.3g} 1/s at theta = {p.theta_rad:.3g} rad ({p.kind}), short by "
             f"{opts.min_decay_rate_1_s - rate:.2g} 1/s" + joint)
+
+
+def other_ranges(pm, index):
+    """{unit index: (lo, hi) [rad]} of the model's other units: the range recorded by their own
+    fit (``pneuseal:V:fit``), else their hinge's limits, else only their rest angle (omitted)."""
+    from .model import _text
+    m = pm.model
+    out = {}
+    for i, v in enumerate(pm.units):
+        if i == index:
+            continue
+        tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXT, f"{PREFIX}{v.name}:fit")
+        rng = None
+        if tid >= 0:
+            pairs = dict(tok.split("=", 1) for tok in _text(m, tid).split() if "=" in tok)
+            if "range_rad" in pairs:
+                rng = tuple(float(x) for x in pairs["range_rad"].split(","))
+        if rng is None:
+            jid = int(m.dof_jntid[v.hinge_dof])
+            rest = float(m.qpos0[v.hinge_qpos])
+            rng = tuple(float(x) for x in m.jnt_range[jid]) if m.jnt_limited[jid] else (rest, rest)
+        if rng[1] > rng[0]:
+            out[i] = rng
+    return out
 
 
 def _point(pm, index, params, kind, t, th, qpos, ctrl):

@@ -205,3 +205,18 @@ def test_initial_equilibrium_rejects_explicit_initial_state(sea):
         runner.run(sea, settings=Settings(duration_s=0.01), initial="equilibrium", initial_theta=[0.1])
     with pytest.raises(ParameterError, match="unknown initial state"):
         runner.run(sea, settings=Settings(duration_s=0.01), initial="standing")
+
+
+def test_sequential_fits_keep_the_first_units_range_stable(tmp_path):
+    """Fitting the elbow of arm2 after its shoulder checks the shoulder's recorded range too:
+    without that, the elbow's settings left the shoulder's loop unstable at 1 rad (radius 1.16)."""
+    from pneuseal_mj.model import models_dir
+    opts = fit.FitOptions(**{**FAST, "check_duration_s": 1.0})
+    first = fit.fit(models_dir() / "arm2" / "arm2.xml", "shoulder", "shoulder", (0.0, 1.0), options=opts)
+    path, _, _ = fit.write(first, tmp_path / "s.xml")
+    second = fit.fit(path, "elbow", "elbow", (0.0, 1.0), options=opts)
+    assert any(p.kind == "static, shoulder at 1 rad" for p in second.points)
+    pm = PneumaticModel.load(fit.write(second, tmp_path / "se.xml")[0])
+    cs = [runner.make_controller("tde", 1e-3, u.controller_defaults) for u in pm.units]
+    for angles in ([1.0, 0.0], [0.0, 1.0], [0.0, 0.0]):
+        assert closed_loop(linearize(pm, angles), cs, 1e-3).spectral_radius < 1
