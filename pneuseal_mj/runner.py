@@ -92,8 +92,8 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
-    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
-    units only; its inertias and gravity torque are read from the model).
+    ``plant``: "mujoco", or "numpy" for the independent reference (``reference_plant``: its own
+    reading of the model's MJCF file and its own equations; independent single-joint units only).
     ``initial``: "rest" (default, the paper's study: hinges at ``initial_theta`` or 0, pistons at
     ``initial_x`` or 0, no force) or "equilibrium": every unit at the static equilibrium of its
     reference's initial angle (``equilibrium.solve``: hinge angle, piston position, the other
