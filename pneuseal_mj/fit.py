@@ -433,7 +433,10 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
     opts = (options or FitOptions()).validate()
     spec = load_spec(model_path)
     notes = prepare(spec, joint, name)
-    spec1, pm1 = _with_unit(spec, joint, name, 1.0)
+    # The other joints' configuration at each angle does not depend on the unit's size; a unit of
+    # the largest allowed size holds any load it can hold without deep compression, so Newton
+    # finds the equilibria even where Table 1's unit could not. Reach is Table 1's times s.
+    _, pm1 = _with_unit(spec, joint, name, opts.max_size_factor)
     m = pm1.model
     lo, hi = joint_range(m, joint, range_rad)
     if reference is None:
@@ -441,7 +444,7 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
     else:
         ref = from_spec(reference) if isinstance(reference, str) else reference
     index = pm1.unit_names.index(name)
-    p1 = pm1.units[index].params
+    p1 = replace(UnitParams(), slide_joint=pm1.units[index].params.slide_joint, hinge_joint=joint)
     dt = opts.control_period_s
     t_check = np.arange(0.0, opts.check_duration_s, dt)
     q_check = np.array([ref.derivatives(t)[0] for t in t_check])
@@ -483,8 +486,8 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
     size = _round_up(need)
     if size > opts.max_size_factor:
         raise FitError("size", f"the unit would have to be {need:.3g}x Table 1 (limit "
-                       f"{opts.max_size_factor:g}x) to reach {1 + opts.torque_margin:g} x {where} "
-                       f"with both chambers above {opts.volume_floor:.0%} of their volume")
+                       f"{opts.max_size_factor:g}x) to reach, with both chambers above "
+                       f"{opts.volume_floor:.0%} of their volume, {1 + opts.torque_margin:g} x {where}")
 
     # 2. the fitted unit; static and reference operating points
     spec_s, pm = _with_unit(spec, joint, name, size)

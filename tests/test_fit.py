@@ -132,6 +132,14 @@ def test_unmeetable_range_is_refused_naming_the_condition(tmp_path, capsys):
     assert err.count("\n") == 1 and "fit: size:" in err and "limit 100x" in err
 
 
+def test_static_load_beyond_any_size_is_a_size_refusal(tmp_path):
+    heavy = tmp_path / "heavy.xml"    # a 300 kg forearm: ~440 N m of gravity at 1.2 rad
+    heavy.write_text(ARM.format(damping=0.1, rail_damping=20.0).replace('mass="1.5"', 'mass="300"'))
+    with pytest.raises(FitError) as exc:
+        fit.fit(heavy, "elbow", "elbow", options=fit.FitOptions(**FAST))
+    assert exc.value.condition == "size" and "static +" in str(exc.value)
+
+
 def test_gain_that_cannot_be_met_is_refused(arm):
     opts = fit.FitOptions(**{**FAST, "min_decay_rate_1_s": 200.0,
                              "tau_c_candidates_s": (1 / 15,)})
