@@ -62,6 +62,7 @@ class FitOptions:
     min_decay_rate_1_s: float = 2.0     # slowest closed-loop mode at least this fast [1/s]
     tau_c_candidates_s: tuple = (1 / 15, 1 / 30, 1 / 60, 1 / 10, 1 / 5)   # paper's first
     max_size_factor: float = 100.0
+    min_size_factor: float = 0.1        # floor for joints that need (almost) no torque
     beta_bar_max: float = 1e5
     static_points: int = 9              # equilibria across the range
     reference_points: int = 40          # samples of the reference (over its first period or check)
@@ -74,6 +75,9 @@ class FitOptions:
         for name in ("torque_margin",):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ParameterError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.min_size_factor <= self.max_size_factor:
+            raise ParameterError(f"need 0 < min_size_factor <= max_size_factor, got "
+                                 f"{self.min_size_factor}, {self.max_size_factor}")
         if not self.gain_margin >= 1:
             raise ParameterError(f"gain_margin must be >= 1, got {self.gain_margin}")
         if not self.min_decay_rate_1_s >= 0:
@@ -94,7 +98,7 @@ class OperatingPoint:
     v2_ratio: float
     p1_pa: float
     p2_pa: float
-    force_n: float             # motor force holding the static part [N]
+    force_n: float             # motor force balancing the gas on the piston there [N]
     qpos: np.ndarray = field(repr=False, default=None)
     ctrl: np.ndarray = field(repr=False, default=None)
     beta: float = math.nan
@@ -483,21 +487,21 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
                 need, where = s, (f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: "
                                   + _breakdown(pm1, index, th, thd, thdd, eq.qpos, tau_d - tau))
         refpts.append((t, th, tau, eq))
-    size = _round_up(need)
+    size = max(_round_up(need), opts.min_size_factor)
     if size > opts.max_size_factor:
         raise FitError("size", f"the unit would have to be {need:.3g}x Table 1 (limit "
                        f"{opts.max_size_factor:g}x) to reach, with both chambers above "
                        f"{opts.volume_floor:.0%} of their volume, {1 + opts.torque_margin:g} x {where}")
 
     # 2. the fitted unit; static and reference operating points
-    spec_s, pm = _with_unit(spec, joint, name, size)
+    _, pm = _with_unit(spec, joint, name, size)
     params = pm.units[index].params
     points = []
     for th in np.linspace(lo, hi, opts.static_points):
         eq = equilibrium.solve(pm, angles(th))
         points.append(_point(pm, index, params, "static", math.nan, th, eq.qpos, eq.ctrl))
     for t, th, tau, eq1 in refpts:
-        # the other joints sit as at size 1 (the unit only holds its own hinge); the piston
+        # the other joints sit as with any unit (it only holds its own hinge); the piston
         # where the gas carries the whole demand, dynamic part included
         x_lo, x_hi = stroke(params, th, opts.volume_floor)
         q = eq1.qpos.copy()
@@ -623,8 +627,13 @@ def _point(pm, index, params, kind, t, th, qpos, ctrl):
     A1, A2, V10, V20, _, _, C = params.geometry()
     V1, V2 = gas.volumes(x, th, A1, A2, V10, V20, C)
     P1, P2 = gas.pressures(x, th, *params.geometry())
+    # the motor force that balances the gas on the piston there (at a static point: the
+    # equilibrium's; along the reference it carries the dynamic load too)
+    force = -float(gas.coupling(x, th, *params.geometry(), params.ambient_pressure_pa)[0])
+    ctrl = ctrl.copy()
+    ctrl[u.actuator] = force
     return OperatingPoint(kind, float(t), float(th), gas_torque(params, x, th), x, V1 / V10, V2 / V20,
-                          float(P1), float(P2), float(ctrl[u.actuator]), qpos.copy(), ctrl.copy())
+                          float(P1), float(P2), force, qpos.copy(), ctrl)
 
 
 def run_check(pmodel, index, ref, rest, opts, params):
