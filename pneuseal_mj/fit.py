@@ -65,7 +65,7 @@ class FitOptions:
     min_size_factor: float = 0.1        # floor for joints that need (almost) no torque
     beta_bar_max: float = 1e5
     static_points: int = 9              # equilibria across the range
-    reference_points: int = 40          # samples of the reference (over its first period or check)
+    reference_points: int = 40          # samples of the reference (a cosine's whole period, else the check)
     check_duration_s: float = 4.0       # nonlinear check on the reference
     control_period_s: float = 1e-3
 
@@ -118,6 +118,7 @@ class FitResult:
     size_factor: float
     size_needed: float          # before rounding
     size_where: str             # where the demand binds
+    size_diagnosis: str         # what sets the size
     beta_bar: float
     tau_c_s: float
     piston_rest_m: float
@@ -168,6 +169,7 @@ class FitResult:
             f"| start | **{self.start}**: piston at {self.piston_rest_m:.4g} m, motor force "
             f"{self.start_force_n:.4g} N at theta = {self.start_theta_rad:.4g} rad |",
             "",
+            self.size_diagnosis, "",
             f"Margins: chambers >= {o.volume_floor:.0%} of their trapped volume; reach >= "
             f"{1 + o.torque_margin:g} x demand; at every operating point the sampled loop (L = "
             f"{o.control_period_s * 1e3:g} ms) stays stable with the unit's input gain x "
@@ -284,10 +286,11 @@ def _with_unit(spec, joint, name, size, controller_defaults=None):
 # --- torque demand and reach --------------------------------------------------------------------
 
 def _sample_times(ref, opts):
-    """Reference sample times: one period of a cosine, else the check's span."""
+    """Reference sample times: one whole period of a cosine (whatever the check's length), else
+    the check's span."""
     span = opts.check_duration_s
     if isinstance(ref, Cosine) and ref.omega_rad_s > 0:
-        span = min(span, 2 * math.pi / ref.omega_rad_s)
+        span = 2 * math.pi / ref.omega_rad_s
     return np.linspace(0.0, span, opts.reference_points, endpoint=False)
 
 
@@ -315,12 +318,30 @@ def demand(pmodel, index, theta, theta_dot, theta_ddot, qpos):
 
 
 def _breakdown(pmodel, index, theta, theta_dot, theta_ddot, qpos, disturbance):
-    """Text splitting a demand into its static, velocity (damping, Coriolis) and inertial parts."""
+    """A demand split into its static, velocity (damping, friction) and inertial parts [N m],
+    plus D1: (text, {part: torque})."""
     static = demand(pmodel, index, theta, 0.0, 0.0, qpos)
     moving = demand(pmodel, index, theta, theta_dot, 0.0, qpos)
     total = demand(pmodel, index, theta, theta_dot, theta_ddot, qpos)
-    return (f"static {static:+.3g}, velocity (damping, friction) {moving - static:+.3g}, "
-            f"inertial {total - moving:+.3g}, disturbance D1 {disturbance:+.3g} N m")
+    parts = {"static": static, "velocity (damping, friction)": moving - static,
+             "inertial": total - moving, "disturbance D1": disturbance}
+    return ", ".join(f"{k} {v:+.3g}" for k, v in parts.items()) + " N m", parts
+
+
+def _diagnosis(pmodel, index, parts, total, theta_dot):
+    """One sentence naming what sets the size (the largest part of the binding demand)."""
+    name, value = max(parts.items(), key=lambda kv: abs(kv[1]))
+    share = abs(value) / max(abs(total), 1e-300)
+    text = f"The size is set by the {name} torque: {value:+.3g} of {total:+.3g} N m ({share:.0%})"
+    if name.startswith("velocity"):
+        m = pmodel.model
+        b = m.dof_damping[pmodel.units[index].hinge_dof]
+        text += (f"; the joint's own damping is {b:.3g} N m s/rad, at {abs(theta_dot):.3g} rad/s. "
+                 "A slower reference, or a model without that damping (a gearbox's, not an "
+                 "exoskeleton's), needs a smaller unit")
+    elif name == "inertial":
+        text += "; a slower reference needs a smaller unit"
+    return text + "."
 
 
 def stroke(params, theta, floor):
@@ -465,7 +486,7 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
     # 1. size: demand along the reference against the Table 1 unit's reach
     times = _sample_times(ref, opts)
     refpts = []
-    need, where = 0.0, ""
+    need, where, diagnosis = 0.0, "", ""
     d1 = p1.hinge_disturbance_nm
     for t in times:
         th, thd, thdd = ref.derivatives(t)[:3]
@@ -484,8 +505,9 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
                                f"{reach_lo:.3g} to {reach_hi:.3g} N m per unit size)")
             s = (1 + opts.torque_margin) * tau_d / reach
             if s > need:
-                need, where = s, (f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: "
-                                  + _breakdown(pm1, index, th, thd, thdd, eq.qpos, tau_d - tau))
+                text, parts = _breakdown(pm1, index, th, thd, thdd, eq.qpos, tau_d - tau)
+                need, where = s, f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: {text}"
+                diagnosis = _diagnosis(pm1, index, parts, tau_d, thd)
         refpts.append((t, th, tau, eq))
     size = max(_round_up(need), opts.min_size_factor)
     if size > opts.max_size_factor:
@@ -549,7 +571,7 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
         raise FitError("check", f"the nonlinear run on the reference from the equilibrium stopped: "
                        f"{check['status']}")
     return FitResult(str(model_path), joint, name, (lo, hi), ref.settings(), opts, size, need, where,
-                     bb, tau_c, float(eq0.x[index]), float(eq0.force[index]), START, points, check,
+                     diagnosis, bb, tau_c, float(eq0.x[index]), float(eq0.force[index]), START, points, check,
                      notes, th0, final_spec)
 
 

@@ -25,9 +25,9 @@ from pneuseal_mj.simulation import Settings
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def fit_case(label, model, joint, name, rng, outdir, reference=None):
+def fit_case(label, model, joint, name, rng, outdir, reference=None, options=None):
     try:
-        r = fit.fit(model, joint, name, rng, reference)
+        r = fit.fit(model, joint, name, rng, reference, options)
     except PneusealError as exc:
         print(f"| {label} | refused: {exc} |")
         return None
@@ -105,7 +105,7 @@ def main(argv=None):
     if args.ur5e:
         fit_case("ur5e_elbow", args.ur5e, "elbow_joint", "elbow", (0.0, 0.3), args.outdir)
         fit_case("ur5e_elbow_slow", args.ur5e, "elbow_joint", "elbow", (0.0, 0.3), args.outdir,
-                 "cosine:0.15:0.314159")
+                 "cosine:0.15:0.314159", fit.FitOptions(check_duration_s=20.0))
         issue_scenario(args.ur5e)
     return 0
 

@@ -228,3 +228,16 @@ def test_sequential_fits_keep_the_first_units_range_stable(tmp_path):
     cs = [runner.make_controller("tde", 1e-3, u.controller_defaults) for u in pm.units]
     for angles in ([1.0, 0.0], [0.0, 1.0], [0.0, 0.0]):
         assert closed_loop(linearize(pm, angles), cs, 1e-3).spectral_radius < 1
+
+
+def test_a_cosine_is_sampled_over_its_whole_period_even_with_a_short_check():
+    times = fit._sample_times(fit.Cosine(0.5, math.pi), fit.FitOptions(check_duration_s=1.0))
+    assert times.max() > 1.9   # the way back (t in 1..2 s) loads the joint the other way
+
+
+def test_report_names_the_joint_damping_when_it_sets_the_size(tmp_path):
+    damped = tmp_path / "damped.xml"
+    damped.write_text(ARM.format(damping=20.0, rail_damping=20.0))   # 20 N m s/rad x 1.9 rad/s
+    r = fit.fit(damped, "elbow", "elbow", options=fit.FitOptions(**FAST))
+    assert "set by the velocity (damping, friction) torque" in r.size_diagnosis
+    assert "damping is 20 N m s/rad" in r.size_diagnosis and r.size_diagnosis in r.to_markdown()
