@@ -72,7 +72,7 @@ def issue_scenario(path):
     tau = fit.demand(pm1, 0, th, thd, thdd, eq.qpos)
     x_lo, x_hi = fit.stroke(p1, th, 0.4)
     print(f"\nat t = {t:.3g} s (theta {th:.3g} rad, {thd:.3g} rad/s): demand {tau:.4g} N m = "
-          + fit._breakdown(pm1, 0, th, thd, thdd, eq.qpos, 0.0)
+          + fit._breakdown(pm1, 0, th, thd, thdd, eq.qpos, 0.0)[0]
           + f"; a 9x unit reaches {9 * fit.gas_torque(p1, x_lo, th):.4g} to {9 * fit.gas_torque(p1, x_hi, th):.4g} N m "
           f"with both chambers >= 40 %")
     # from rest: the first state is not an equilibrium; beta there
