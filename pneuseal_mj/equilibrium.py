@@ -104,6 +104,7 @@ def solve(model, theta=None, ctrl=None, qpos=None, tol=1e-10, max_iter=50, step=
     free = np.array([j for j in range(nv) if j not in set(hq.tolist())], dtype=np.intp)
     d = mujoco.MjData(m)
     forces = PneumaticForces(pmodel, friction=False, disturbance=False)
+    forces.prepare(d)
 
     def residual(z):
         qq, uu = q.copy(), u.copy()

@@ -6,7 +6,9 @@ second backward differences of the measured acceleration. Noise is zero-mean Gau
 paper writes "sigma = 0.005^2" and "0.01^2", taken literally here: 2.5e-5 rad and 1e-4 rad/s^2.
 """
 
-from controllers.base import Measurement
+import numpy as np
+
+from controllers.base import Measurement, stack
 
 from .errors import ParameterError
 
@@ -33,7 +35,11 @@ class DifferentiatingSensor:
     sample 1 is the jerk's first difference from that zero, (a1 - a0) / L^2. "zero": velocity,
     jerk and snap are exactly 0 at sample 0 and the snap is 0 at sample 1; identical from
     sample 2 on.
+    ``stack(sensors)`` gives one sensor over a leading simulation axis: ``measure`` then takes
+    and returns (nsim,) arrays, with the same arithmetic.
     """
+
+    batch_shape = ()
 
     def __init__(self, dt, velocity_estimate="backward", startup="difference"):
         if not dt > 0:
@@ -43,28 +49,49 @@ class DifferentiatingSensor:
         if startup not in SENSOR_STARTUPS:
             raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {startup!r}")
         self.dt = dt
+        self.velocity_estimate = velocity_estimate
         self.startup = startup
         self._lead = 0.5 * dt if velocity_estimate == "lag-compensated" else 0.0
+        self._keep_startup = 0.0 if startup == "zero" else 1.0   # numeric, so it can be stacked
         self.reset()
 
+    @staticmethod
+    def stack(sensors):
+        return stack(sensors)
+
     def reset(self):
-        self._samples = 0
+        self._k = 0
         self._pos = self._acc = self._jerk = 0.0
 
     def measure(self, position, acceleration):
-        k = self._samples
+        k = self._k
         if k == 0:
             self._pos, self._acc = position, acceleration
         inv = 1.0 / self.dt
         velocity = (position - self._pos) * inv + self._lead * acceleration
         jerk = (acceleration - self._acc) * inv
         snap = (jerk - self._jerk) * inv
-        self._pos, self._acc, self._jerk = position, acceleration, jerk
         if k < 2:
-            self._samples = k + 1
-            if self.startup == "zero":
-                snap = 0.0
-                if k == 0:
-                    velocity = 0.0
+            keep = self._keep_startup
+            if k == 0:
+                velocity, jerk = velocity * keep, jerk * keep
+            snap = snap * keep
+            self._k = k + 1
+        self._pos, self._acc, self._jerk = position, acceleration, jerk
         return Measurement(position, velocity, acceleration, jerk, snap)
+
+    def state_space(self):
+        """(As, Bs, Cs, Ds): x_s(k+1) = As x_s + Bs (pos, acc), m = Cs x_s + Ds (pos, acc).
+
+        x_s = (previous position, previous acceleration, previous jerk); the steady-state
+        form (the start-up samples are a transient the eigenvalues do not see).
+        """
+        dt = self.dt
+        inv = 1.0 / dt
+        As = np.array([[0, 0, 0], [0, 0, 0], [0, -inv, 0]], float)
+        Bs = np.array([[1, 0], [0, 1], [0, inv]], float)
+        Cs = np.array([[0, 0, 0], [-inv, 0, 0], [0, 0, 0], [0, -inv, 0], [0, -inv * inv, -inv]], float)
+        Ds = np.array([[1, 0], [inv, 0], [0, 1], [0, inv], [0, inv * inv]], float)
+        Ds[1, 1] = self._lead
+        return As, Bs, Cs, Ds
 
