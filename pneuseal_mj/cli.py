@@ -84,6 +84,9 @@ def add_simulate_arguments(p):
     p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
                    help="backward difference of position (the paper's, default) or lag-compensated "
                         "(+ L/2 times the measured acceleration)")
+    p.add_argument("--param", action="append", default=None, metavar="UNIT.FIELD=VALUE",
+                   help="model parameter (absolute, SI), e.g. sea.air_mass_front_kg=3.9e-4: a UnitParams "
+                        "field, or piston_mass_kg, link_inertia_kgm2, mgh_nm; repeatable")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
@@ -127,6 +130,31 @@ def joint_options(args, options, names):
         except ValueError:
             raise PneusealError(f"--joint-option {item!r}: {value!r} is not a number") from None
     return per_unit
+
+
+def parameter_overrides(args):
+    """``--param UNIT.FIELD=VALUE`` items as {"UNIT.FIELD": float} (names checked by the run)."""
+    out = {}
+    for item in args.param or []:
+        name, eq, value = item.partition("=")
+        try:
+            if not (eq and name):
+                raise ValueError
+            out[name] = float(value)
+        except ValueError:
+            raise PneusealError(f"--param {item!r}: expected UNIT.FIELD=NUMBER, e.g. "
+                                "sea.air_mass_front_kg=3.9e-4") from None
+    return out
+
+
+def run_arguments(args, pmodel):
+    """The ``runner.run`` keyword arguments (besides the model) that the simulate options give."""
+    refs = args.reference
+    if refs is not None and len(refs) == 1:
+        refs = refs[0]
+    return dict(controller=args.controller,
+                controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
+                references=refs, settings=settings_from(args), overrides=parameter_overrides(args))
 
 
 def settings_from(args):
@@ -188,15 +216,9 @@ def cmd_simulate(args):
         check_writable(args.out)
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
-    settings = settings_from(args)
-    refs = args.reference
-    if refs is not None and len(refs) == 1:
-        refs = refs[0]
     try:
-        result = runner.run(model=pmodel, controller=args.controller,
-                            controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
-                            references=refs,
-                            settings=settings, progress=Progress(not args.quiet), logger=logger)
+        result = runner.run(model=pmodel, **run_arguments(args, pmodel),
+                            progress=Progress(not args.quiet), logger=logger)
     except SimulationError as exc:
         partial = exc.result
         msg = f"pneuseal: simulation stopped: {exc}"

@@ -79,8 +79,22 @@ def _per_unit(value, n, what):
     return [value] * n
 
 
+def prepare(pmodel, controller="tde", controller_options=None, references=None, settings=None):
+    """(validated settings, one controller per unit, one trajectory per unit) as ``run`` builds
+    them; raises ``ParameterError`` on bad input, so a caller can check a run without running it."""
+    settings = (settings or Settings()).validate()
+    n = len(pmodel.units)
+    names = _per_unit(controller, n, "controller")
+    options = _per_unit(controller_options or {}, n, "controller options")
+    refs = _per_unit(references if references is not None else Cosine(), n, "references")
+    refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
+    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
+    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    return settings, controllers, refs
+
+
 def run(model=None, controller="tde", controller_options=None, references=None, settings=None,
-        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None):
+        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None, overrides=None):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -92,16 +106,14 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     per unit or one for all; default ``Cosine()`` on every joint.
     ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
     units only; its inertias and gravity torque are read from the model).
+    ``overrides``: model parameters {"UNIT.FIELD": value} (absolute, SI) written into a copy of
+    the model first (``batch.apply_overrides``), so any simulation of a batch reruns alone.
     """
-    settings = (settings or Settings()).validate()
+    from .batch import apply_overrides  # batch builds on this module
+
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
-    n = len(pmodel.units)
-    names = _per_unit(controller, n, "controller")
-    options = _per_unit(controller_options or {}, n, "controller options")
-    refs = _per_unit(references if references is not None else Cosine(), n, "references")
-    refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
-    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
-    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    pmodel = apply_overrides(pmodel, overrides or {})
+    settings, controllers, refs = prepare(pmodel, controller, controller_options, references, settings)
     params = [u.params for u in pmodel.units]
     if plant == "mujoco":
         p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x)
@@ -111,4 +123,5 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     else:
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
     return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,
-                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant})
+                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
+                              "overrides": dict(overrides or {})})
