@@ -256,6 +256,8 @@ def build_parser():
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.set_defaults(func=cmd_reproduce)
+    from . import sweep  # noqa: PLC0415  sweep builds on this module
+    sweep.add_arguments(sub)
     return parser
 
 

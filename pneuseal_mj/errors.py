@@ -13,6 +13,10 @@ class ParameterError(PneusealError):
     """A simulation, controller or trajectory setting is out of its valid range."""
 
 
+class SweepSpecError(ParameterError):
+    """A sweep file (or a sweep option) is malformed; the message names the key."""
+
+
 class CallbackSlotError(PneusealError):
     """The process-global MuJoCo passive-force callback slot is in an unexpected state."""
 

@@ -1,0 +1,714 @@
+"""``pneuseal sweep SPEC.toml --out DIR``: many simulations from one TOML file.
+
+The file has up to three sections (format and examples: docs/SWEEP.md):
+
+    [base]      settings shared by every run: any ``pneuseal simulate`` option under its long
+                name with ``_`` for ``-`` (duration, controller, beta_bar, noise, reference, ...),
+                and model parameters ``UNIT.FIELD`` (absolute, SI; see ``batch.parameter_names``)
+    [grid]      axes: the same keys, each with a list of values; every combination runs
+    [perturb]   ``samples`` (>= 1) and ``seed``, and per model parameter
+                ``{ relative = R, distribution = "uniform" | "normal" }``: each sample draws
+                nominal x (1 + R u), u uniform on [-1, 1) or standard normal
+
+Run r is grid point ``r // samples`` (grid points in the order of ``itertools.product`` over
+the axes as written) with perturbation sample ``r % samples``. Sample s draws the same u at
+every grid point (common random numbers: grid points are compared on the same perturbed
+plants), and each parameter has its own stream seeded by (seed, name), so the drawn values
+depend only on the spec and the seed. Any row reruns alone as one ``pneuseal simulate``:
+``simulate_command(DIR, run)`` (CLI: ``pneuseal sweep-command DIR RUN``) gives it.
+
+Runs go in chunks to ``batch.run_batch``: on this machine's threads (``backend="local"``) or
+as Ray tasks (``backend="ray"``), each task building its model and batch in its own process.
+Only metrics come back unless series are kept, so memory is bounded by the chunk, not the sweep.
+"""
+
+import argparse
+import csv
+import itertools
+import json
+import math
+import os
+import pickle
+import sys
+import time
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import batch, cli, runner
+from .errors import PneusealError, SweepSpecError
+from .model import PneumaticModel
+from .params import FRICTION_FIELDS, GAS_FIELDS
+from .results import save_npz
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+SECTIONS = ("base", "grid", "perturb")
+DISTRIBUTIONS = ("uniform", "normal")
+# simulate options that are about output, not about the run
+NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
+# model parameters whose value must stay > 0 (volumes, masses, areas, ...) or >= 0 (friction)
+POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + batch.BODY_FIELDS
+NONNEGATIVE = FRICTION_FIELDS + ("ambient_pressure_pa",)
+METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
+RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'
+
+
+class _SpecParser(argparse.ArgumentParser):
+    """The simulate options, raising instead of exiting, to check spec values one by one."""
+
+    def error(self, message):
+        raise SweepSpecError(message)
+
+
+def _simulate_parser():
+    p = _SpecParser(prog="pneuseal simulate", add_help=False)
+    cli.add_simulate_arguments(p)
+    return p
+
+
+def simulate_options(parser=None):
+    """{setting name: argparse action} for every simulate option a sweep may set."""
+    parser = parser or _simulate_parser()
+    return {a.dest: a for a in parser._actions if a.option_strings and a.dest not in NOT_SETTINGS}
+
+
+def _long_option(action):
+    return next(o for o in action.option_strings if o.startswith("--"))
+
+
+def setting_tokens(action, value, where):
+    """The simulate command-line tokens for one setting value (floats at full precision)."""
+    opt = _long_option(action)
+    if isinstance(action, argparse._StoreTrueAction):
+        if not isinstance(value, bool):
+            raise SweepSpecError(f"{where}: expected true or false, got {value!r}")
+        return [opt] if value else []
+    if isinstance(action, argparse._AppendAction):
+        values = value if isinstance(value, list) else [value]
+        if not values or not all(isinstance(v, str) for v in values):
+            raise SweepSpecError(f"{where}: expected a string or a list of strings, got {value!r}")
+        return [t for v in values for t in (opt, v)]
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise SweepSpecError(f"{where}: expected a number or a string, got {value!r}")
+    return [opt, repr(value) if isinstance(value, float) else str(value)]
+
+
+def cell(value):
+    """A CSV cell: floats as repr (round-trips exactly), None as empty, bools as TOML."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, list):
+        return json.dumps(value)
+    return str(value)
+
+
+@dataclass
+class Perturbation:
+    name: str
+    relative: float
+    distribution: str
+
+
+@dataclass
+class Plan:
+    """A validated sweep: everything needed to expand, run and rerun it."""
+
+    spec_path: str
+    spec: dict
+    base: dict                    # setting -> value
+    base_params: dict             # UNIT.FIELD -> value
+    axes: list                    # [(key, [values])]
+    perturb: list                 # [Perturbation]
+    samples: int
+    seed: int
+    models: dict                  # resolved model path (str or None) -> PneumaticModel
+    unit_names: list
+    points: list = field(default_factory=list)   # per grid point: dict of runner.run kwargs + tokens
+    draws: dict = field(default_factory=dict)    # parameter -> (samples,) standard draws
+
+    @property
+    def n_runs(self):
+        return len(self.points) * self.samples
+
+    def columns(self):
+        per_unit = [f"{u}.{m}" for u in self.unit_names for m in METRICS]
+        return ["run", "status"] + [k for k, _ in self.axes] + [p.name for p in self.perturb] + per_unit
+
+
+def _is_param(key):
+    return "." in key
+
+
+def load_spec(path):
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SweepSpecError(f"{path}: cannot read the sweep file ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepSpecError(f"{path}: not a TOML file ({exc})") from None
+
+
+def _resolve_model(value, spec_dir, where):
+    if value is None:
+        return None
+    if not isinstance(value, str):
+        raise SweepSpecError(f"{where}: expected a path string, got {value!r}")
+    p = Path(value)
+    return str(p if p.is_absolute() else (spec_dir / p).resolve())
+
+
+def plan(spec_path, spec=None):
+    """Read and check a sweep file; raises ``SweepSpecError`` naming the offending key.
+
+    Everything is checked here, before any simulation: sections and keys, every value against
+    the simulate option it sets, every grid point's controller options and references, and
+    every run's model parameters.
+    """
+    spec_path = Path(spec_path)
+    spec = load_spec(spec_path) if spec is None else spec
+    for key in spec:
+        if key not in SECTIONS:
+            raise SweepSpecError(f"unknown section [{key}]; a sweep file has {', '.join(f'[{s}]' for s in SECTIONS)}")
+        if not isinstance(spec[key], dict):
+            raise SweepSpecError(f"{key}: must be a table [{key}]")
+    parser = _simulate_parser()
+    options = simulate_options(parser)
+    base_all, grid, perturb = (spec.get(s, {}) for s in SECTIONS)
+
+    # model(s) first: parameter names depend on the units
+    spec_dir = spec_path.resolve().parent
+    if "model" in grid:
+        model_values = grid["model"] if isinstance(grid["model"], list) else None
+        if not model_values:
+            raise SweepSpecError("grid.model: expected a non-empty list of model paths")
+        paths = [_resolve_model(v, spec_dir, "grid.model") for v in model_values]
+    else:
+        paths = [_resolve_model(base_all.get("model"), spec_dir, "base.model")]
+    models = {}
+    for p in paths:
+        if p not in models:
+            models[p] = PneumaticModel.load(p)
+    names = set.intersection(*(set(batch.parameter_names(m)) for m in models.values()))
+    unit_names = list(dict.fromkeys(u for m in models.values() for u in m.unit_names))
+
+    def check_key(section, key):
+        if _is_param(key):
+            if key not in names:
+                raise SweepSpecError(f"{section}.{key}: unknown model parameter; parameters are UNIT.FIELD "
+                                     f"with UNIT in {unit_names} and FIELD a UnitParams field or one of "
+                                     f"{list(batch.BODY_FIELDS)}")
+        elif key not in options:
+            raise SweepSpecError(f"{section}.{key}: unknown setting; settings are the long `pneuseal simulate` "
+                                 f"options with _ for - ({', '.join(sorted(options))}) and model "
+                                 f"parameters UNIT.FIELD")
+
+    def check_value(section, key, value):
+        where = f"{section}.{key}"
+        if _is_param(key):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise SweepSpecError(f"{where}: expected a finite number, got {value!r}")
+            return float(value)
+        if key == "model":
+            return value
+        try:
+            parser.parse_args(setting_tokens(options[key], value, where))
+        except SweepSpecError as exc:
+            raise SweepSpecError(f"{where} = {value!r}: {exc}") from None
+        return value
+
+    base, base_params = {}, {}
+    for key, value in base_all.items():
+        check_key("base", key)
+        value = check_value("base", key, value)
+        (base_params if _is_param(key) else base)[key] = value
+    axes = []
+    for key, values in grid.items():
+        check_key("grid", key)
+        if key in base_all:
+            raise SweepSpecError(f"grid.{key}: also set in [base]; give it in one place")
+        if not isinstance(values, list):
+            raise SweepSpecError(f"grid.{key}: expected a list of values, got {values!r}")
+        if not values:
+            raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
+        axes.append((key, [check_value("grid", key, v) for v in values]))
+
+    samples, seed, perturbations = _perturbations(perturb, names, dict(axes), check_key)
+    p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names)
+    p.draws = {q.name: _standard_draws(seed, q, samples) for q in perturbations}
+    for values in itertools.product(*(v for _, v in axes)) if axes else [()]:
+        p.points.append(_grid_point(p, dict(zip((k for k, _ in axes), values)), parser, options, spec_dir))
+    _check_overrides(p)
+    return p
+
+
+def _perturbations(perturb, names, axes, check_key):
+    if not perturb:
+        return 1, 0, []
+    samples = perturb.get("samples")
+    if isinstance(samples, bool) or not isinstance(samples, int):
+        raise SweepSpecError(f"perturb.samples: expected an integer >= 1, got {samples!r}")
+    if samples < 1:
+        raise SweepSpecError(f"perturb.samples = {samples}: must be >= 1")
+    seed = perturb.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SweepSpecError(f"perturb.seed: expected an integer >= 0, got {seed!r}")
+    out = []
+    for key, entry in perturb.items():
+        if key in ("samples", "seed"):
+            continue
+        where = f"perturb.{key}"
+        if not _is_param(key):
+            raise SweepSpecError(f"{where}: not a model parameter (UNIT.FIELD); only model parameters are "
+                                 f"perturbed, put settings in [grid]")
+        check_key("perturb", key)
+        if key in axes:
+            raise SweepSpecError(f"{where}: also a [grid] axis; a parameter is either swept or perturbed")
+        if not isinstance(entry, dict):
+            raise SweepSpecError(f'{where}: expected {{ relative = R, distribution = "uniform" }}, got {entry!r}')
+        for k in entry:
+            if k not in ("relative", "distribution"):
+                raise SweepSpecError(f"{where}.{k}: unknown key (relative, distribution)")
+        rel = entry.get("relative")
+        if isinstance(rel, bool) or not isinstance(rel, (int, float)) or not (math.isfinite(rel) and rel > 0):
+            raise SweepSpecError(f"{where}.relative: expected a finite number > 0, got {rel!r}")
+        dist = entry.get("distribution", "uniform")
+        if dist not in DISTRIBUTIONS:
+            raise SweepSpecError(f"{where}.distribution: {dist!r}; choose from {', '.join(DISTRIBUTIONS)}")
+        field_name = key.split(".", 1)[1]
+        if field_name in POSITIVE + NONNEGATIVE:
+            strict = field_name in POSITIVE
+            what = "non-positive" if strict else "negative"
+            if dist == "normal":
+                raise SweepSpecError(f"{where}: a normal distribution can make {field_name} {what}; "
+                                     f"use a uniform one with relative < 1")
+            if rel > 1 or (strict and rel == 1):
+                raise SweepSpecError(f"{where}: relative = {rel} can make {field_name} {what}; "
+                                     f"use relative < 1")
+        out.append(Perturbation(key, float(rel), dist))
+    if not out:
+        raise SweepSpecError("perturb: no model parameter to perturb (samples alone would repeat the same run)")
+    return samples, seed, out
+
+
+def _standard_draws(seed, pert, samples):
+    """u for every sample: a stream per (seed, parameter name), independent of the others."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(pert.name.encode())]))
+    return rng.uniform(-1.0, 1.0, samples) if pert.distribution == "uniform" else rng.standard_normal(samples)
+
+
+def _grid_point(p, values, parser, options, spec_dir):
+    """One grid point: runner.run keyword arguments, simulate tokens and nominal parameters."""
+    settings = {**p.base, **{k: v for k, v in values.items() if not _is_param(k)}}
+    params = {**p.base_params, **{k: v for k, v in values.items() if _is_param(k)}}
+    model_path = _resolve_model(settings.pop("model", None), spec_dir, "model")
+    pmodel = p.models[model_path]
+    tokens = ["--model", model_path] if model_path else []
+    for key, value in settings.items():
+        tokens += setting_tokens(options[key], value, key)
+    where = "grid point " + (", ".join(f"{k}={v!r}" for k, v in values.items()) if values else "[base]")
+    try:
+        args = parser.parse_args(tokens)
+        kwargs = cli.run_arguments(args, pmodel)
+        runner.prepare(pmodel, kwargs["controller"], kwargs["controller_options"], kwargs["references"],
+                       kwargs["settings"])
+    except PneusealError as exc:
+        raise SweepSpecError(f"{where}: {exc}") from None
+    nominal = {q.name: params.get(q.name, _model_value(pmodel, q.name)) for q in p.perturb}
+    for q in p.perturb:
+        if nominal[q.name] == 0.0:
+            raise SweepSpecError(f"perturb.{q.name}: its nominal value is 0, so a relative perturbation "
+                                 f"does nothing")
+    kwargs.pop("overrides")
+    return dict(model=model_path, values=values, tokens=tokens, params=params, nominal=nominal,
+                kwargs=kwargs, where=where)
+
+
+def _model_value(pmodel, name):
+    unit_name, field_name = name.split(".", 1)
+    unit = pmodel.unit(unit_name)
+    if field_name in batch.BODY_FIELDS:
+        return dict(zip(batch.BODY_FIELDS, batch.body_values(pmodel.model, unit)))[field_name]
+    return float(getattr(unit.params, field_name))
+
+
+def drawn(p, point, sample):
+    """The perturbed parameters' absolute values of one run."""
+    out = {}
+    for q in p.perturb:
+        out[q.name] = float(point["nominal"][q.name] * (1.0 + q.relative * p.draws[q.name][sample]))
+    return out
+
+
+def _check_overrides(p):
+    """Every run's model parameters are physical, before anything runs."""
+    for point in p.points:
+        pmodel = p.models[point["model"]]
+        body = any(n.split(".", 1)[1] in batch.BODY_FIELDS
+                   for n in list(point["params"]) + [q.name for q in p.perturb])
+        for s in range(p.samples):
+            overrides = {**point["params"], **drawn(p, point, s)}
+            try:
+                if body:
+                    batch.apply_overrides(pmodel, overrides)
+                else:
+                    _check_unit_params(pmodel, overrides)
+            except PneusealError as exc:
+                keys = ", ".join(sorted(overrides))
+                raise SweepSpecError(f"{point['where']}, sample {s} ({keys}): {exc}") from None
+
+
+def _check_unit_params(pmodel, overrides):
+    per_unit = {}
+    for name, value in overrides.items():
+        unit, field_name = name.split(".", 1)
+        per_unit.setdefault(unit, {})[field_name] = value
+    for unit, values in per_unit.items():
+        replace(pmodel.unit(unit).params, **values).validate(unit)
+
+
+@dataclass
+class Run:
+    run: int
+    point: dict
+    sample: int
+    drawn: dict
+
+    @property
+    def overrides(self):
+        return {**self.point["params"], **self.drawn}
+
+    def job(self):
+        return batch.BatchJob(**self.point["kwargs"], overrides=self.overrides, label=f"run {self.run}")
+
+
+def runs(p, start=0):
+    """Every run of the sweep in order, generated lazily."""
+    for r in range(start, p.n_runs):
+        point = p.points[r // p.samples]
+        yield Run(r, point, r % p.samples, drawn(p, point, r % p.samples))
+
+
+def chunks(p, size):
+    """Consecutive runs on one model, at most ``size`` per chunk."""
+    chunk = []
+    for r in runs(p):
+        if chunk and (len(chunk) == size or chunk[0].point["model"] != r.point["model"]):
+            yield chunk
+            chunk = []
+        chunk.append(r)
+    if chunk:
+        yield chunk
+
+
+def row(p, r, outcome):
+    """The runs.csv row of one run: metrics only for completed runs."""
+    values = {"run": r.run, "status": outcome.status}
+    values.update(r.point["values"])
+    values.update(r.drawn)
+    if outcome.status == "completed":
+        pmodel = p.models[r.point["model"]]
+        for unit, m in zip(pmodel.unit_names, outcome.metrics):
+            values.update({f"{unit}.{k}": m[k] for k in METRICS})
+    return [cell(values.get(c)) for c in p.columns()]
+
+
+# --- backends ---------------------------------------------------------------------------
+
+def _chunk_task(model_bytes, source, jobs, nthread, keep_series):
+    """Run one chunk in this process (a Ray worker or the driver): builds its own model."""
+    pmodel = PneumaticModel(pickle.loads(model_bytes), source=source)
+    return batch.run_batch(pmodel, jobs, nthread=nthread, keep_series=keep_series)
+
+
+def local_backend(p, chunk_list, threads, keep_series):
+    """Yields (chunk, outcomes) in order, each chunk a batch on this machine's threads."""
+    for chunk in chunk_list:
+        pmodel = p.models[chunk[0].point["model"]]
+        yield chunk, batch.run_batch(pmodel, [r.job() for r in chunk], nthread=threads, keep_series=keep_series)
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise PneusealError(f"--backend ray needs Ray, which is not installed: {RAY_EXTRA}") from None
+    return ray
+
+
+class RayBackend:
+    """Chunks as Ray tasks; at most two per CPU of the cluster in flight (bounded memory).
+
+    What travels to a worker: the compiled model (pickled MjModel, put once per model), the
+    chunk's ``BatchJob`` list (settings, controller options, reference specs, overrides) and
+    the thread count; what comes back: one ``BatchOutcome`` per run (metrics; series only with
+    --keep-series). Each worker installs the MuJoCo callback in its own process.
+    """
+
+    def __init__(self, address=None, threads=None):
+        self.ray = import_ray()
+        self.address = address
+        self.threads = threads or 1
+        if address:
+            self.ray.init(address=address, log_to_driver=False)
+        else:
+            self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        self.task = self.ray.remote(num_cpus=self.threads)(_chunk_task)
+
+    def run(self, p, chunk_list, keep_series):
+        ray = self.ray
+        model_refs = {path: ray.put(pickle.dumps(m.model)) for path, m in p.models.items()}
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        limit = max(2, 2 * cpus // self.threads)
+        pending = {}
+        chunk_iter = iter(chunk_list)
+        try:
+            while True:
+                while len(pending) < limit:
+                    chunk = next(chunk_iter, None)
+                    if chunk is None:
+                        break
+                    path = chunk[0].point["model"]
+                    ref = self.task.remote(model_refs[path], p.models[path].source, [r.job() for r in chunk],
+                                           self.threads, keep_series)
+                    pending[ref] = chunk
+                if not pending:
+                    return
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    yield pending.pop(ref), ray.get(ref)
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+
+    def close(self):
+        self.ray.shutdown()
+
+
+# --- outputs ----------------------------------------------------------------------------
+
+def check_outdir(out):
+    """Create DIR if needed and check runs.csv can be written there (before any simulation)."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / "runs.csv"
+        existed = probe.exists()
+        with open(probe, "a"):
+            pass
+        if not existed:
+            probe.unlink()
+    except OSError as exc:
+        raise SweepSpecError(f"--out {out}: not a writable directory ({exc.strerror})") from None
+    return out
+
+
+def package_version():
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("pneuseal-mj")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def describe(p, backend, chunk_size):
+    """The resolved spec for sweep.json."""
+    from .simulation import Settings
+    defaults = vars(_simulate_parser().parse_args([]))
+    return {
+        "pneuseal_mj_version": package_version(),
+        "spec_file": str(Path(p.spec_path).resolve()),
+        "spec": p.spec,
+        "resolved": {
+            "base": {k: v for k, v in defaults.items() if k in simulate_options()} | p.base,
+            "base_parameters": p.base_params,
+            "grid": [{"axis": k, "values": v} for k, v in p.axes],
+            "perturb": {"samples": p.samples, "seed": p.seed,
+                        "parameters": [vars(q) for q in p.perturb],
+                        "nominal_per_grid_point": [pt["nominal"] for pt in p.points]},
+            "models": [m or str(PneumaticModel.load().source) for m in p.models],
+            "unit_names": p.unit_names,
+            "settle_time_s": Settings().settle_time_s,
+        },
+        "grid_points": len(p.points),
+        "runs": p.n_runs,
+        "columns": p.columns(),
+        "backend": backend,
+        "chunk_size": chunk_size,
+        "rerun": "pneuseal sweep-command DIR RUN prints the pneuseal simulate command of one row",
+    }
+
+
+def simulate_command(outdir, run):
+    """The ``pneuseal simulate`` argv that reruns row ``run`` of a finished sweep in ``outdir``.
+
+    The spec (sweep.json) gives the grid point's settings; the row (runs.csv) gives the drawn
+    parameter values, which are written at full precision, so the rerun is the same simulation.
+    """
+    outdir = Path(outdir)
+    try:
+        info = json.loads((outdir / "sweep.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise PneusealError(f"{outdir}: no readable sweep.json ({exc})") from None
+    p = plan(info["spec_file"], info["spec"])  # the spec as it ran, even if the file changed since
+    if not 0 <= run < p.n_runs:
+        raise PneusealError(f"run {run} is not in the sweep (0 .. {p.n_runs - 1})")
+    with open(outdir / "runs.csv", newline="") as fh:
+        found = next((r for r in csv.DictReader(fh) if int(r["run"]) == run), None)
+    if found is None:
+        raise PneusealError(f"run {run} has no row in {outdir / 'runs.csv'} (interrupted sweep?)")
+    point = p.points[run // p.samples]
+    params = {**{k: cell(v) for k, v in point["params"].items()}, **{q.name: found[q.name] for q in p.perturb}}
+    return (["pneuseal", "simulate", *point["tokens"]]
+            + [t for name, v in params.items() for t in ("--param", f"{name}={v}")])
+
+
+def _write_json(path, data):
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    tmp.replace(path)
+
+
+def _sort_rows(path):
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = list(reader)
+    if any(int(a[0]) > int(b[0]) for a, b in zip(rows, rows[1:])):
+        rows.sort(key=lambda r: int(r[0]))
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            w.writerows(rows)
+    return len(rows)
+
+
+def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
+              keep_series=False, figures=True, log=sys.stderr):
+    """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the run count.
+
+    Raises ``SweepSpecError`` (bad file) or ``PneusealError`` before any simulation; on Ctrl-C
+    the rows of the finished chunks are in runs.csv and ``KeyboardInterrupt`` propagates.
+    """
+    if chunk_size < 1:
+        raise SweepSpecError(f"--chunk-size {chunk_size}: must be >= 1")
+    if threads is not None and threads < 1:
+        raise SweepSpecError(f"--threads {threads}: must be >= 1")
+    if address and backend != "ray":
+        raise SweepSpecError("--address applies to --backend ray only")
+    if backend == "ray":
+        import_ray()
+    p = plan(spec_path)
+    out = check_outdir(out)
+    info = describe(p, backend, chunk_size)
+    info.update(status="running", runs_written=0)
+    _write_json(out / "sweep.json", info)
+    if keep_series:
+        (out / "series").mkdir(exist_ok=True)
+    csv_path = out / "runs.csv"
+    n_chunks = sum(1 for _ in _chunk_sizes(p, chunk_size))
+    written = failed = 0
+    t0 = time.perf_counter()
+    ray_backend = RayBackend(address, threads) if backend == "ray" else None
+    status = "failed"
+    try:
+        with open(csv_path, "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(p.columns())
+            fh.flush()
+            source = (ray_backend.run(p, chunks(p, chunk_size), keep_series) if ray_backend
+                      else local_backend(p, chunks(p, chunk_size), threads, keep_series))
+            for i, (chunk, outcomes) in enumerate(source, 1):
+                for r, o in zip(chunk, outcomes):
+                    writer.writerow(row(p, r, o))
+                    failed += o.status != "completed"
+                    if keep_series and o.result is not None:
+                        save_npz(o.result, out / "series" / f"run_{r.run:06d}.npz")
+                fh.flush()
+                written += len(chunk)
+                elapsed = time.perf_counter() - t0
+                left = elapsed / written * (p.n_runs - written)
+                print(f"sweep: chunk {i}/{n_chunks} done (runs {chunk[0].run}-{chunk[-1].run}): "
+                      f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, ~{left:.0f} s left",
+                      file=log, flush=True)
+        status = "completed"
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:  # on every exit path: rows in run order, and sweep.json saying how far it got
+        if ray_backend is not None:
+            ray_backend.close()
+        n = _sort_rows(csv_path)
+        info.update(status=status, runs_written=n, runs_failed=failed,
+                    wall_time_s=time.perf_counter() - t0)
+        _write_json(out / "sweep.json", info)
+    if figures:
+        from .sweep_figures import write_figures
+        for path in write_figures(out, p):
+            print(f"  wrote {path}", file=log)
+    return written
+
+
+def _chunk_sizes(p, size):
+    """The sizes ``chunks`` will give, without building the runs."""
+    model, n = None, 0
+    for point in p.points:
+        for _ in range(p.samples):
+            if n and (n == size or point["model"] != model):
+                yield n
+                n = 0
+            model = point["model"]
+            n += 1
+    if n:
+        yield n
+
+
+def cmd_sweep(args):
+    try:
+        run_sweep(args.spec, args.out, backend=args.backend, address=args.address,
+                  chunk_size=args.chunk_size, threads=args.threads, keep_series=args.keep_series,
+                  figures=not args.no_figures)
+    except KeyboardInterrupt:
+        print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'}",
+              file=sys.stderr)
+        return 130
+    print(f"wrote {Path(args.out) / 'runs.csv'} and {Path(args.out) / 'sweep.json'}")
+    return 0
+
+
+def cmd_sweep_command(args):
+    import shlex
+    print(shlex.join(simulate_command(args.dir, args.run)))
+    return 0
+
+
+def add_arguments(sub):
+    sw = sub.add_parser("sweep", help="many simulations from a TOML sweep file (docs/SWEEP.md)")
+    sw.add_argument("spec", metavar="SPEC.toml")
+    sw.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local: batches on this machine's threads (default); ray: chunks as Ray tasks")
+    sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
+    sw.add_argument("--chunk-size", type=int, default=64, help="simulations per batch / Ray task (default 64)")
+    sw.add_argument("--threads", type=int, default=None,
+                    help="threads per batch (local default: all cores; ray default: 1 per task)")
+    sw.add_argument("--keep-series", action="store_true",
+                    help="also save every run's time series as DIR/series/run_NNNNNN.npz (simulate's npz)")
+    sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    sw.set_defaults(func=cmd_sweep)
+    sc = sub.add_parser("sweep-command", help="print the pneuseal simulate command of one sweep row")
+    sc.add_argument("dir", metavar="DIR")
+    sc.add_argument("run", type=int, metavar="RUN")
+    sc.set_defaults(func=cmd_sweep_command)
