@@ -26,6 +26,7 @@ import argparse
 import csv
 import itertools
 import json
+import logging
 import math
 import os
 import pickle
@@ -331,9 +332,27 @@ def _grid_point(p, values, parser, options, spec_dir):
         if nominal[q.name] == 0.0:
             raise SweepSpecError(f"perturb.{q.name}: its nominal value is 0, so a relative perturbation "
                                  f"does nothing")
+    _check_radii(p, pmodel, params, nominal)
     kwargs.pop("overrides")
     return dict(model=model_path, values=values, tokens=tokens, params=params, nominal=nominal,
                 kwargs=kwargs, where=where)
+
+
+def _check_radii(p, pmodel, params, nominal):
+    """Over the whole support of the draws, each vane's inner radius stays below its outer one."""
+    support = {q.name: (nominal[q.name] * (1 - q.relative), nominal[q.name] * (1 + q.relative))
+               for q in p.perturb if q.distribution == "uniform"}
+    for unit in pmodel.unit_names:
+        inner, outer = f"{unit}.vane_inner_radius_m", f"{unit}.vane_outer_radius_m"
+        if inner not in support and outer not in support:
+            continue
+        fixed = lambda n: params.get(n, _model_value(pmodel, n))  # noqa: E731
+        hi = support.get(inner, (None, fixed(inner)))[1]
+        lo = support.get(outer, (fixed(outer), None))[0]
+        if not hi < lo:
+            key = outer if outer in support else inner
+            raise SweepSpecError(f"perturb.{key}: some draws make {inner} ({hi:.4g} m) >= "
+                                 f"{outer} ({lo:.4g} m); use a smaller relative")
 
 
 def _model_value(pmodel, name):
@@ -461,10 +480,11 @@ class RayBackend:
         self.ray = import_ray()
         self.address = address
         self.threads = threads or 1
+        quiet = dict(log_to_driver=False, logging_level=logging.ERROR)
         if address:
-            self.ray.init(address=address, log_to_driver=False)
+            self.ray.init(address=address, **quiet)
         else:
-            self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
         self.task = self.ray.remote(num_cpus=self.threads)(_chunk_task)
 
     def run(self, p, chunk_list, keep_series):
@@ -596,12 +616,13 @@ def _sort_rows(path):
 
 
 def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
-              keep_series=False, figures=True, log=sys.stderr):
+              keep_series=False, figures=True, log=None):
     """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the run count.
 
     Raises ``SweepSpecError`` (bad file) or ``PneusealError`` before any simulation; on Ctrl-C
     the rows of the finished chunks are in runs.csv and ``KeyboardInterrupt`` propagates.
     """
+    log = log or sys.stderr
     if chunk_size < 1:
         raise SweepSpecError(f"--chunk-size {chunk_size}: must be >= 1")
     if threads is not None and threads < 1:
