@@ -1,7 +1,8 @@
 """Speed of the default closed-loop simulation relative to bare MuJoCo stepping, in one run.
 
-Also runs the Rerun logging overhead (``bench_rerun.py``: ``rerun_overhead_ratio``) and the
-scaling with the number of units (``bench_units.py``) unless ``--core-only`` is given.
+Also runs the Rerun logging overhead (``bench_rerun.py``: ``rerun_overhead_ratio``), the
+scaling with the number of units (``bench_units.py``) and the sweep throughput
+(``bench_sweep.py``: ``sweep_sims_per_s``) unless ``--core-only`` is given.
 
 Prints us/step for bare ``mujoco.mj_step`` on the bundled model (no callback, same number of
 steps, stepped in the same blocks of ten) and for the full closed-loop ``simulate`` of the
@@ -58,11 +59,14 @@ def main(argv=None):
     print(f"overhead_ratio {c / b:.3f}")
     if not args.core_only:
         import bench_rerun
+        import bench_sweep
         import bench_units
         print()
         bench_rerun.measure_rerun_overhead()
         print()
         bench_units.main([])
+        print()
+        bench_sweep.main([])
 
 
 if __name__ == "__main__":
