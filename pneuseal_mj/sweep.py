@@ -481,10 +481,15 @@ class RayBackend:
         self.address = address
         self.threads = threads or 1
         quiet = dict(log_to_driver=False, logging_level=logging.ERROR)
-        if address:
-            self.ray.init(address=address, **quiet)
-        else:
-            self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+        try:
+            if address:
+                self.ray.init(address=address, **quiet)
+            else:
+                self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+        except Exception as exc:  # noqa: BLE001  Ray raises several kinds; one line for all
+            where = f"the Ray cluster at {address}" if address else "a local Ray instance"
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise PneusealError(f"--backend ray: cannot start or reach {where}: {first}") from None
         self.task = self.ray.remote(num_cpus=self.threads)(_chunk_task)
 
     def run(self, p, chunk_list, keep_series):
@@ -633,6 +638,7 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
         import_ray()
     p = plan(spec_path)
     out = check_outdir(out)
+    ray_backend = RayBackend(address, threads) if backend == "ray" else None
     info = describe(p, backend, chunk_size)
     info.update(status="running", runs_written=0)
     _write_json(out / "sweep.json", info)
@@ -642,7 +648,6 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
     n_chunks = sum(1 for _ in _chunk_sizes(p, chunk_size))
     written = failed = 0
     t0 = time.perf_counter()
-    ray_backend = RayBackend(address, threads) if backend == "ray" else None
     status = "failed"
     try:
         with open(csv_path, "w", newline="") as fh:

@@ -19,11 +19,12 @@ from pneuseal_mj import runner, sweep
 from pneuseal_mj.callback import compiled_callback
 from pneuseal_mj.simulation import Settings
 
+# the default scenario, two perturbed parameters (scripts/sweep_memory.py uses it too)
 SPEC = """
 [base]
 duration = {duration}
 [perturb]
-samples = {sims}
+samples = {samples}
 seed = 1
 "sea.air_mass_front_kg" = {{ relative = 0.1 }}
 "sea.piston_coulomb_n" = {{ relative = 0.2 }}
@@ -49,7 +50,7 @@ def main(argv=None):
     compiled_callback()
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
-        spec.write_text(SPEC.format(duration=args.duration, sims=args.sims))
+        spec.write_text(SPEC.format(duration=args.duration, samples=args.sims))
         t0 = time.perf_counter()
         sweep.run_sweep(spec, Path(d) / "out", chunk_size=args.chunk_size, figures=False, log=_Quiet())
         wall = time.perf_counter() - t0

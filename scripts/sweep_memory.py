@@ -21,15 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-SPEC = """
-[base]
-duration = {duration}
-[perturb]
-samples = {samples}
-seed = 1
-"sea.air_mass_front_kg" = {{ relative = 0.1 }}
-"sea.piston_coulomb_n" = {{ relative = 0.2 }}
-"""
+from bench_sweep import SPEC
 
 
 def _status_kb(key):
