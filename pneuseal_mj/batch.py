@@ -1,176 +1,310 @@
-"""TEMPORARY STAND-IN for the batched engine of issue 8 (branch h-batch owns the real one).
+"""Many simulations at once: the sampled-data loop on ``mujoco.batch.Batch``.
 
-This module implements the names of the batch contract (``parameter_names``,
-``apply_overrides``, ``BatchJob``, ``BatchOutcome``, ``run_batch``) serially on top of
-``runner.run`` so that ``pneuseal sweep`` can be built and tested before the real engine lands.
-It runs one simulation after the other on one core and has no ``BatchPlant``. When the real
-``batch.py`` is merged, this file is replaced by it entirely.
+``BatchPlant`` is the plant interface of ``plants.py`` over a leading simulation axis; the
+physics runs on MuJoCo's batch thread pool with the compiled callback, which reads every
+simulation's parameters from its own model copy and keeps its switches and collapse status in
+its own ``userdata`` (``callback.py``). ``run_batch`` drives it with the same controllers and
+sensors as ``simulation.simulate`` -- stacked, one object per unit and controller class, whose
+``update`` is the single-run arithmetic on (nsim,) arrays -- and the same causality and row
+convention: row k is the state at t_k and the command computed at t_k, held over the next
+L / h substeps. Each outcome equals the single ``runner.run`` of the same job (tested to 1e-10 rad).
 
-Model parameters are named ``UNIT.FIELD`` (SI, absolute values): FIELD is a ``UnitParams``
-field, or ``piston_mass_kg`` (the slide dof's mass [kg]), ``link_inertia_kgm2`` (the hinge
-dof's inertia about its axis [kg m^2]) or ``mgh_nm`` (the amplitude of the gravity torque on
-the hinge [N m]).
+Failures are per simulation: a collapsed chamber, a diverged controller or state, MuJoCo's
+automatic reset, or an error MuJoCo raises stop that simulation alone, with its partial rows.
+With ``keep_series=False`` nothing of size (n_samples x nsim) is held: the metrics are
+accumulated sample by sample (``SimulationResult.metrics``'s values) and noise is drawn per chunk.
 """
 
 import copy
 import math
-from dataclasses import dataclass, replace
+import os
+import time as _time
+from dataclasses import asdict, dataclass
 
 import mujoco
 import numpy as np
+from mujoco import batch as mjbatch
 
-from .errors import ModelError, ParameterError, SimulationError
+from . import gas
+from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
+from .errors import DivergenceError, ModelError, ParameterError, SimulationError
 from .model import PneumaticModel
-from .params import GROUPS, PREFIX
-from .simulation import Settings
+from .params import GROUPS
+from .plants import Observation
+from .sensors import DifferentiatingSensor
+from .simulation import SERIES, Settings, SimulationResult
 
-BODY_FIELDS = ("piston_mass_kg", "link_inertia_kgm2", "mgh_nm")
-UNIT_FIELDS = tuple(f for names in GROUPS.values() for f in names)
+DYNAMICS = ("piston_mass_kg", "link_inertia_kgm2", "mgh_nm")
+_BODY_FIELDS = ("body_mass", "body_inertia", "body_ipos")
 
+
+# --- parameters by name ------------------------------------------------------------------
 
 def parameter_names(pmodel):
-    """Every overridable model parameter of ``pmodel``, as ``UNIT.FIELD``."""
-    return [f"{u.name}.{f}" for u in pmodel.units for f in UNIT_FIELDS + BODY_FIELDS]
+    """Every name ``apply_overrides`` accepts: ``UNIT.FIELD`` per UnitParams field, plus dynamics."""
+    return [f"{u.name}.{f}" for u in pmodel.units for f in (*sum(GROUPS.values(), ()), *DYNAMICS)]
 
 
-def _split(pmodel, name):
-    unit, sep, field = name.partition(".")
-    if not sep or unit not in pmodel.unit_names or field not in UNIT_FIELDS + BODY_FIELDS:
-        raise ParameterError(f"unknown model parameter {name!r}; parameters are UNIT.FIELD with UNIT "
-                             f"in {pmodel.unit_names} and FIELD a UnitParams field or one of {list(BODY_FIELDS)}")
-    return pmodel.unit(unit), field
+def unit_dynamics(m, u):
+    """(piston mass [kg], hinge inertia about its axis [kg m^2], mgh [N m]) of unit ``u`` in ``m``.
 
-
-def _numeric_slice(m, name):
-    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name)
-    adr = int(m.numeric_adr[i])
-    return slice(adr, adr + int(m.numeric_size[i]))
-
-
-def body_values(m, unit):
-    """(piston mass [kg], hinge inertia [kg m^2], gravity torque amplitude [N m]) at qpos0."""
+    Read as ``NumpyPlant.from_model`` does: diagonal of the mass matrix at qpos0, and the gravity
+    torque on the hinge at theta = pi/2.
+    """
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
-    return (float(M[unit.slide_dof, unit.slide_dof]), float(M[unit.hinge_dof, unit.hinge_dof]),
-            float(np.hypot(*_torque_vector(m, unit))))
+    d.qpos[u.hinge_qpos] = math.pi / 2
+    mujoco.mj_forward(m, d)
+    return M[u.slide_dof, u.slide_dof], M[u.hinge_dof, u.hinge_dof], d.qfrc_bias[u.hinge_dof]
 
 
-def _torque_vector(m, unit):
-    """Gravity torque on the hinge at hinge angles 0 and pi/2 (others at qpos0): it is
-    a cos(theta) + b sin(theta), so these are (a, b) [N m]."""
-    d = mujoco.MjData(m)
-    out = []
-    for angle in (0.0, math.pi / 2):
-        d.qpos[:] = m.qpos0
-        d.qpos[unit.hinge_qpos] = angle
-        mujoco.mj_forward(m, d)
-        out.append(d.qfrc_bias[unit.hinge_dof])
-    return np.array(out)
-
-
-def _axis_inertia(m, body, axis):
-    """Inertia of ``body`` about its centre of mass around ``axis`` (body frame) [kg m^2]."""
-    R = np.zeros(9)
-    mujoco.mju_quat2Mat(R, m.body_iquat[body])
-    a = R.reshape(3, 3).T @ axis
-    return float(a @ (m.body_inertia[body] * a))
-
-
-def _set_body_values(m, unit, targets, where):
-    """Write piston mass, link inertia and mgh into ``m`` (in that order; inertia last)."""
-    slide_body = int(m.jnt_bodyid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, unit.params.slide_joint)])
-    hinge = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, unit.params.hinge_joint)
-    link = int(m.jnt_bodyid[hinge])
-    for key, value in targets.items():
-        if not value > 0:
-            raise ModelError(f"{where}.{key} = {value} must be > 0")
-    d = mujoco.MjData(m)
-    mass0, inertia0, _ = body_values(m, unit)
-    if "piston_mass_kg" in targets:
-        m.body_mass[slide_body] += targets["piston_mass_kg"] - mass0
-        if not m.body_mass[slide_body] > 0:
-            raise ModelError(f"{where}.piston_mass_kg = {targets['piston_mass_kg']} leaves body "
-                             f"{slide_body} a non-positive mass")
-    if "mgh_nm" in targets:
-        # Scale the link's mass by k^2 and its centre-of-mass offset by 1/k: its gravity torque
-        # scales by k and its inertia about the hinge stays. The torque vector is C + k B
-        # (B: the link's own share, C: the bodies below it); solve |C + k B| = target, k > 0.
-        mass = m.body_mass[link]
-        ipos = m.body_ipos[link].copy()
-        offset = ipos - m.jnt_pos[hinge]
-        total = _torque_vector(m, unit)
-        m.body_mass[link] = 0.0
-        mujoco.mj_setConst(m, d)
-        c = _torque_vector(m, unit)
-        b = total - c
-        target = targets["mgh_nm"]
-        qa, qb, qc = b @ b, 2 * b @ c, c @ c - target**2
-        disc = qb * qb - 4 * qa * qc
-        k = (-qb + math.sqrt(disc)) / (2 * qa) if qa > 0 and disc >= 0 else -1.0
-        if not k > 0:
-            raise ModelError(f"{where}.mgh_nm = {target} cannot be reached by scaling the link's mass")
-        m.body_mass[link] = mass * k * k
-        m.body_ipos[link] = m.jnt_pos[hinge] + offset / k
-        mujoco.mj_setConst(m, d)
-    inertia_target = targets.get("link_inertia_kgm2", inertia0)
-    _, inertia_now, _ = body_values(m, unit)
-    own = _axis_inertia(m, link, m.jnt_axis[hinge])
-    scale = 1.0 + (inertia_target - inertia_now) / own if own > 0 else -1.0
-    if not scale > 0:
-        raise ModelError(f"{where}.link_inertia_kgm2 = {inertia_target} is below what the link's "
-                         f"mass and centre of mass alone give")
-    m.body_inertia[link] *= scale
-    mujoco.mj_setConst(m, d)
-    return targets
-
-
-def _check_body_values(m, unit, targets):
-    got = dict(zip(BODY_FIELDS, body_values(m, unit)))
-    for key, want in targets.items():
-        if not math.isclose(got[key], want, rel_tol=1e-9, abs_tol=1e-12):
-            raise ModelError(f"{unit.name}.{key} = {want} could not be realised together with the "
-                             f"other overrides (got {got[key]})")
+def _hinge_body(m, u):
+    jid = int(np.flatnonzero((m.jnt_qposadr == u.hinge_qpos) & (m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE))[0])
+    return jid, int(m.jnt_bodyid[jid])
 
 
 def apply_overrides(pmodel, overrides):
-    """A new ``PneumaticModel`` (its own MjModel copy) with ``overrides`` {"UNIT.FIELD": value} written.
+    """A new PneumaticModel (own MjModel copy) with the named values written (absolute, SI).
 
-    Unknown names raise ``ParameterError``; an unphysical result raises ``ModelError`` naming it.
+    Unknown name -> ParameterError naming it; unphysical result -> ModelError naming it.
+    ``UNIT.mgh_nm`` moves the link's centre of mass along its arm (the inertia about the
+    hinge kept); ``UNIT.link_inertia_kgm2`` changes the link's principal inertia about the
+    hinge axis (which must be a principal axis of the link body).
     """
-    if not overrides:
-        return pmodel
-    per_unit = {}
+    overrides = dict(overrides or {})
+    known = set(parameter_names(pmodel))
+    for name in overrides:
+        if name not in known:
+            raise ParameterError(f"unknown parameter {name!r}; parameters are UNIT.FIELD, e.g. "
+                                 f"{parameter_names(pmodel)[:2]} (see batch.parameter_names)")
+    m = copy.copy(pmodel.model)
     for name, value in overrides.items():
-        unit, field = _split(pmodel, name)
-        value = float(value)
-        if not math.isfinite(value):
+        unit, field = name.split(".", 1)
+        v = float(value)
+        if not math.isfinite(v):
             raise ModelError(f"{name} = {value} is not finite")
-        per_unit.setdefault(unit.name, {})[field] = value
-    m = copy.deepcopy(pmodel.model)
-    body_targets = []
-    for unit_name, values in per_unit.items():
-        unit = pmodel.unit(unit_name)
-        where = f"{PREFIX}{unit_name}"
-        gas_like = {k: v for k, v in values.items() if k in UNIT_FIELDS}
-        replace(unit.params, **gas_like).validate(unit_name)
-        for group, names in GROUPS.items():
-            sl = _numeric_slice(m, f"{where}:{group}")
-            for j, f in enumerate(names):
-                if f in gas_like:
-                    m.numeric_data[sl.start + j] = gas_like[f]
-        body = {k: v for k, v in values.items() if k in BODY_FIELDS}
-        if body:
-            body_targets.append((unit, _set_body_values(m, unit, body, unit_name)))
-    for unit, targets in body_targets:  # a link's mass also acts on the joints above it
-        _check_body_values(m, unit, targets)
-    return PneumaticModel(m, source=pmodel.source)
+        if field in DYNAMICS:
+            continue
+        group = next(g for g, names in GROUPS.items() if field in names)
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"pneuseal:{unit}:{group}")
+        m.numeric_data[m.numeric_adr[i] + GROUPS[group].index(field)] = v
+    for u in pmodel.units:
+        mgh = overrides.get(f"{u.name}.mgh_nm")
+        inertia = overrides.get(f"{u.name}.link_inertia_kgm2")
+        mass = overrides.get(f"{u.name}.piston_mass_kg")
+        if mass is not None:
+            if not mass > 0:
+                raise ModelError(f"{u.name}.piston_mass_kg = {mass} must be > 0")
+            sj = int(np.flatnonzero(m.jnt_qposadr == u.slide_qpos)[0])
+            m.body_mass[m.jnt_bodyid[sj]] += mass - unit_dynamics(m, u)[0]
+        if mgh is not None or inertia is not None:
+            _, I0, mgh0 = unit_dynamics(m, u)
+            jid, body = _hinge_body(m, u)
+            if mgh is not None:
+                if mgh0 == 0.0:
+                    raise ModelError(f"{u.name}.mgh_nm: the link has no gravity torque to scale")
+                a = m.jnt_axis[jid]
+                r = m.body_ipos[body] - m.jnt_pos[jid]
+                along = (r @ a) * a
+                m.body_ipos[body] = m.jnt_pos[jid] + along + (r - along) * (mgh / mgh0)
+            target = I0 if inertia is None else inertia
+            _set_axis_inertia(m, u, jid, body, target, f"{u.name}.{'link_inertia_kgm2' if inertia is not None else 'mgh_nm'}")
+        mujoco.mj_setConst(m, mujoco.MjData(m))
+    out = PneumaticModel(m, source=pmodel.source)
+    for u in out.units:
+        u.params.validate(f"{u.name}")
+    return out
 
+
+def _set_axis_inertia(m, u, jid, body, target, name):
+    axis = m.jnt_axis[jid]
+    # hinge axis in the body's inertial frame: must be one of its principal axes
+    q = m.body_iquat[body]
+    local = np.zeros(3)
+    mujoco.mju_rotVecQuat(local, axis, np.array([q[0], -q[1], -q[2], -q[3]]))
+    j = int(np.argmax(np.abs(local)))
+    if not np.isclose(abs(local[j]), 1.0, atol=1e-9):
+        raise ModelError(f"{name}: the hinge axis is not a principal axis of the link body")
+    I_now = unit_dynamics(m, u)[1]
+    inertia = m.body_inertia[body].copy()
+    inertia[j] += target - I_now
+    if not inertia[j] > 0:
+        raise ModelError(f"{name} = {target}: the link's inertia about the hinge would be "
+                         f"{inertia[j]:.4g} kg m^2 (<= 0)")
+    # keep a physical body (triangle inequality): the other two moments, which a hinge about
+    # this axis does not feel, grow to half of it if they must
+    others = [i for i in range(3) if i != j]
+    inertia[others] = np.maximum(inertia[others], inertia[j] / 2)
+    m.body_inertia[body] = inertia
+
+
+# --- the plant over a simulation axis ------------------------------------------------------
+
+def _per_sim(value, nsim, what):
+    if isinstance(value, (list, tuple)):
+        if len(value) != nsim:
+            raise ParameterError(f"{what}: got {len(value)} entries for {nsim} simulations")
+        return list(value)
+    return [value] * nsim
+
+
+class BatchPlant:
+    """``nsim`` simulations of one model on ``mujoco.batch.Batch``, each with its own parameters.
+
+    ``overrides``: None or one dict per simulation (``apply_overrides`` names);
+    ``friction``/``disturbance``: one value or one per simulation. ``advance`` steps the
+    listed (default: all live) simulations and ends with ``mj_forward``'s stages, so
+    ``observe`` reads exact accelerations; a simulation that fails is recorded in ``failed()``
+    and left out of later calls.
+    """
+
+    def __init__(self, pmodel, nsim, nthread=None, overrides=None, friction=True, disturbance=True,
+                 initial_theta=None, initial_x=None):
+        pmodel = pmodel if isinstance(pmodel, PneumaticModel) else PneumaticModel.load(pmodel)
+        self.pmodel = pmodel
+        self.nsim = int(nsim)
+        if self.nsim < 1:
+            raise ParameterError(f"nsim must be >= 1, got {nsim}")
+        self.unit_names = pmodel.unit_names
+        self.physics_dt = pmodel.timestep
+        nthread = os.cpu_count() if nthread is None else int(nthread)
+        self.batch = mjbatch.Batch(pmodel.model, self.nsim, nthread=nthread)
+        self.models = [apply_overrides(pmodel, o) if o else pmodel
+                       for o in _per_sim(overrides, self.nsim, "overrides")]
+        base = pmodel.model
+        for field in ("numeric_data", *_BODY_FIELDS):
+            if any(not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in self.models):
+                rows = self.batch.expand(field)
+                for i, p in enumerate(self.models):
+                    rows[i] = getattr(p.model, field)
+        if self.batch.expanded("body_mass") is not None or self.batch.expanded("body_inertia") is not None \
+                or self.batch.expanded("body_ipos") is not None:
+            self.batch.set_const()
+        self._switches = np.array([switches(f, d) for f, d in zip(
+            _per_sim(friction, self.nsim, "friction"), _per_sim(disturbance, self.nsim, "disturbance"))])
+        self.forces = PneumaticForces(pmodel)
+        self._block = userdata_block(base)
+        self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
+        self._gear = base.actuator_gear[self._act, 0].copy()
+        b = self.batch
+        self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self._time, self._userdata = b.bind("time"), b.bind("userdata")
+        self._qacc, self._actuator_force = b.bind("qacc"), b.bind("actuator_force")
+        self._failed = {}
+        self._expected_time = np.zeros(self.nsim)
+        self._initial = (initial_theta, initial_x)
+        self.reset(None, initial_theta, initial_x, forward=False)
+
+    # plant interface ------------------------------------------------------------------------
+    def __enter__(self):
+        self.forces.__enter__()
+        try:
+            self._forward(self.live())
+        except BaseException:
+            self.forces.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        return self.forces.__exit__(*exc)
+
+    @property
+    def time(self):
+        return self._time
+
+    def live(self):
+        """Ids of the simulations that have not failed."""
+        return np.array([i for i in range(self.nsim) if i not in self._failed], dtype=np.int32)
+
+    def failed(self):
+        """Per simulation, the error that stopped it."""
+        return dict(self._failed)
+
+    def fail(self, sim, error):
+        """Stop simulation ``sim`` with ``error`` (e.g. a diverged controller)."""
+        self._failed.setdefault(int(sim), error)
+
+    def observe(self):
+        return Observation(self._qpos[:, self._hq], self._qvel[:, self._hd], self._qacc[:, self._hd],
+                           self._qpos[:, self._sq], self._qvel[:, self._sd])
+
+    def applied_force(self):
+        """Force the actuators applied over the last advance [N] (after clamping and gear), (nsim, n_units)."""
+        return self._actuator_force[:, self._act] * self._gear
+
+    def set_command(self, force_n):
+        self._ctrl[:, self._act] = force_n
+
+    def reset(self, ids=None, initial_theta=None, initial_x=None, forward=True):
+        """Back to the initial state (the model's defaults, then the given angles/positions)."""
+        ids = np.arange(self.nsim, dtype=np.int32) if ids is None else np.asarray(ids, dtype=np.int32)
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        theta, x = (initial_theta, initial_x) if (initial_theta is not None or initial_x is not None) \
+            else self._initial
+        rows = ids[:, None]
+        if theta is not None:
+            self._qpos[rows, self._hq] = theta
+        if x is not None:
+            self._qpos[rows, self._sq] = x
+        ud = self._userdata
+        ud[rows, np.arange(self._block.start, self._block.stop)] = 0.0
+        ud[ids, self._block.start + UD["prepared"]] = 1.0
+        ud[ids, self._block.start + UD["friction_mode"]] = self._switches[ids, 0]
+        ud[ids, self._block.start + UD["disturbance_off"]] = self._switches[ids, 1]
+        self._expected_time[ids] = self._time[ids]
+        for i in ids:
+            self._failed.pop(int(i), None)
+        if forward and self.forces.active:
+            self._forward(ids)
+
+    def advance(self, nsteps, ids=None):
+        ids = self.live() if ids is None else np.asarray(ids, dtype=np.int32)
+        ids = np.array([i for i in ids if i not in self._failed], dtype=np.int32)
+        if not ids.size:
+            return
+        self._expected_time[ids] += nsteps * self.physics_dt
+        try:
+            self.batch.step(ids, nstep=nsteps, stage=mujoco.mjtStage.mjSTAGE_ACC)
+        except mjbatch.SimulationError as exc:
+            for i in exc.ids:
+                self.fail(i, SimulationError(f"MuJoCo error: {self.batch.error(int(i))}"))
+        self._check(ids)
+
+    # internals --------------------------------------------------------------------------------
+    def _forward(self, ids):
+        if len(ids):
+            try:
+                self.batch.forward(ids)
+            except mjbatch.SimulationError as exc:
+                for i in exc.ids:
+                    self.fail(i, SimulationError(f"MuJoCo error: {self.batch.error(int(i))}"))
+            self._check(ids)
+
+    def _check(self, ids):
+        t, want = self._time[ids], self._expected_time[ids]
+        reset = ~(np.abs(t - want) <= 1e-9 * np.maximum(1.0, want))
+        blocks = self._userdata[ids, self._block]
+        for j in np.flatnonzero(reset | (blocks[:, UD["collapsed"]] != 0.0)):
+            i = int(ids[j])
+            if i in self._failed:
+                continue
+            if reset[j]:
+                w = self.batch.warning[i]
+                bad = [x.name[7:] for x in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                                            mujoco.mjtWarning.mjWARN_BADQVEL) if w[int(x), 1]]
+                self.fail(i, DivergenceError(f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
+                                             f"before t = {want[j]:.4f} s: the state blew up"))
+            else:
+                self.fail(i, collapse_error(self.pmodel, blocks[j]))
+
+
+# --- the batched closed loop -----------------------------------------------------------------
 
 @dataclass
 class BatchJob:
-    """One simulation of a batch; every field may differ between jobs (see ``runner.run``)."""
+    """One simulation; every field may differ between jobs (see ``runner.run`` for their forms)."""
 
     controller: object = "tde"
     controller_options: object = None
@@ -182,40 +316,216 @@ class BatchJob:
 
 @dataclass
 class BatchOutcome:
-    status: str                 # "completed" or the message of the error that stopped the run
+    status: str                 # "completed" or the message of the error that stopped it
     error_type: str = None      # None, "ChamberCollapseError", "DivergenceError", ...
-    metrics: list = None        # per unit, as SimulationResult.metrics()
-    n_samples: int = 0
-    result: object = None       # the (partial) SimulationResult when keep_series=True
+    metrics: list = None        # per unit: the keys and values of SimulationResult.metrics()
+    n_samples: int = 0          # samples computed
+    result: SimulationResult = None   # the (partial) result when keep_series=True
+
+
+class _Metrics:
+    """Running sums for SimulationResult.metrics() over the samples at or after the settle time."""
+
+    def __init__(self, nsim, n_units, settle):
+        self.settle = settle
+        self.count = np.zeros(nsim, dtype=np.int64)
+        self.e2 = np.zeros((nsim, n_units))
+        self.emax = np.zeros((nsim, n_units))
+        self.f2 = np.zeros((nsim, n_units))
+        self.fmax = np.zeros((nsim, n_units))
+
+    def add(self, ids, tk, error, force):
+        mask = tk >= self.settle[ids]
+        keep = ids[mask]
+        if keep.size:
+            e, f = error[mask], force[mask]
+            self.count[keep] += 1
+            self.e2[keep] += e * e
+            self.f2[keep] += f * f
+            np.maximum(self.emax[keep], np.abs(e), out=e)
+            self.emax[keep] = e
+            np.maximum(self.fmax[keep], np.abs(f), out=f)
+            self.fmax[keep] = f
+
+    def of(self, i, unit_names, n_samples, controller_s):
+        n = int(self.count[i])
+        rms = lambda s: float(np.sqrt(s / n)) if n else None  # noqa: E731
+        peak = lambda v: float(v) if n else None  # noqa: E731
+        return [{"unit": name, "samples_after_settle": n, "settle_time_s": float(self.settle[i]),
+                 "rms_error_rad": rms(self.e2[i, u]), "max_abs_error_rad": peak(self.emax[i, u]),
+                 "rms_force_n": rms(self.f2[i, u]), "max_abs_force_n": peak(self.fmax[i, u]),
+                 "controller_us_per_sample": controller_s[u] / n_samples * 1e6 if n_samples else None}
+                for u, name in enumerate(unit_names)]
+
+
+def _groups(keys):
+    """{key: ids} for a list of hashable keys, in first-seen order."""
+    out = {}
+    for i, k in enumerate(keys):
+        out.setdefault(k, []).append(i)
+    return {k: np.array(v, dtype=np.intp) for k, v in out.items()}
 
 
 def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
-    """Run ``jobs`` (``BatchJob``) on ``model`` (path, PneumaticModel or None); one outcome each.
+    """Run every job on one ``BatchPlant``; returns one ``BatchOutcome`` per job, in order.
 
-    Stand-in: serial, ``nthread`` is ignored. A failing simulation never raises out of
-    ``run_batch``; Ctrl-C raises ``KeyboardInterrupt``.
+    ``model``: path, PneumaticModel or None (bundled default); ``nthread`` None = the machine's
+    cores. ``progress(samples_done, samples_total)`` once per chunk. A failing simulation never
+    raises out of run_batch; bad input (unknown controller, option or parameter, differing
+    control periods) raises ``ParameterError``/``ModelError`` before any simulation. Ctrl-C
+    raises KeyboardInterrupt after restoring the callback slot.
     """
     from . import runner
-
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     jobs = list(jobs)
-    plants = [apply_overrides(pmodel, j.overrides) for j in jobs]  # bad input before any run
+    if not jobs:
+        return []
+    nsim, n_units = len(jobs), len(pmodel.units)
     settings = [(j.settings or Settings()).validate() for j in jobs]
-    lengths = [int(round(s.duration_s / s.control_period_s)) for s in settings]
-    done = 0
+    L = settings[0].control_period_s
+    if any(s.control_period_s != L for s in settings):
+        raise ParameterError("all jobs of a batch need one control period; run one batch per period")
+    # per-job model (overrides), controllers and references, exactly as runner.run builds them
+    models = [apply_overrides(pmodel, j.overrides) if j.overrides else pmodel for j in jobs]
+    built = [runner.build_loop(pm, j.controller, j.controller_options, j.references, s)
+             for pm, j, s in zip(models, jobs, settings)]
+    plant = BatchPlant(pmodel, nsim, nthread, overrides=[j.overrides for j in jobs],
+                       friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
+    ratio = L / plant.physics_dt
+    nsub = int(round(ratio))
+    if nsub < 1 or abs(ratio - nsub) > 1e-9 * ratio:
+        raise ParameterError(f"control period {L} s is not a whole number of physics steps ({plant.physics_dt} s)")
+    n_of = np.array([int(round(s.duration_s / L)) for s in settings])
+    n_max = int(n_of.max())
+    chunk = settings[0].chunk_samples
+
+    # stacks: one sensor per unit over all simulations, one controller per (unit, class)
+    sensors = [DifferentiatingSensor.stack([DifferentiatingSensor(L, s.velocity_estimate, s.sensor_startup)
+                                            for s in settings]) for _ in range(n_units)]
+    stacks = []
+    for u in range(n_units):
+        for cls, ids in _groups([type(b[0][u]) for b in built]).items():
+            stacks.append((u, ids, cls.stack([built[i][0][u] for i in ids])))
+    ref_groups = [[(ids, built[ids[0]][1][u]) for ids in _groups(
+        [(type(b[1][u]).__name__, repr(b[1][u].settings())) for b in built]).values()] for u in range(n_units)]
+    max_force = np.array([s.max_abs_force_n for s in settings])
+    max_angle = np.array([s.max_abs_angle_rad for s in settings])
+    metrics = _Metrics(nsim, n_units, np.array([s.settle_time_s for s in settings]))
+    controller_s = np.zeros(n_units)
+    noisy = [i for i, s in enumerate(settings) if s.noise]
+    rngs = {i: [np.random.default_rng(q) for q in np.random.SeedSequence(settings[i].seed).spawn(2)]
+            for i in noisy}
+    done = np.zeros(nsim, dtype=np.int64)
+    series = None
+    if keep_series:
+        series = [{k: np.zeros((n, n_units)) for k in SERIES} for n in n_of]
+        signals = [[{name: np.zeros(n) for name in c.signals} for c in b[0]] for b, n in zip(built, n_of)]
+    noise_pos = np.zeros((chunk, nsim, n_units))
+    noise_acc = np.zeros((chunk, nsim, n_units))
+    command = np.zeros((nsim, n_units))
+    ref = np.zeros((5, nsim, n_units))
+    stopped = {}
+    perf = _time.perf_counter
+    wall0 = perf()
+    total = int(n_of.sum())
+    with plant, np.errstate(all="ignore"):
+        for k in range(n_max):
+            c = k % chunk
+            if c == 0:   # noise of the next chunk, drawn per job in the order simulate draws it
+                rows = min(chunk, n_max - k)
+                for i in noisy:
+                    s, (pr, ar) = settings[i], rngs[i]
+                    m = max(0, min(rows, n_of[i] - k))
+                    noise_pos[:m, i] = pr.normal(0.0, s.position_noise_rad, (m, n_units))
+                    noise_acc[:m, i] = ar.normal(0.0, s.acceleration_noise_rad_s2, (m, n_units))
+            active = np.array([i for i in range(nsim) if done[i] == k and k < n_of[i] and i not in stopped],
+                              dtype=np.intp)
+            if not active.size:
+                break
+            tk = k * L
+            obs = plant.observe()
+            th, thdd = obs.theta, obs.theta_ddot
+            ys = [sensors[u].measure(th[:, u] + noise_pos[c, :, u], thdd[:, u] + noise_acc[c, :, u])
+                  for u in range(n_units)]
+            for u in range(n_units):
+                for ids, r in ref_groups[u]:
+                    ref[:, ids, u] = np.array(r.derivatives(tk))[:, None]
+            for u, ids, ctl in stacks:
+                y = type(ys[u])(*(f[ids] for f in ys[u]))
+                c0 = perf()
+                command[ids, u] = ctl.update(tk, y, tuple(ref[:, ids, u]))
+                controller_s[u] += perf() - c0
+            bad_f = ~(np.abs(command[active]) <= max_force[active, None])
+            bad_a = ~(np.abs(th[active]) <= max_angle[active, None])
+            for j in np.flatnonzero((bad_f | bad_a).any(axis=1)):
+                i = int(active[j])
+                u = int(np.flatnonzero(bad_f[j] | bad_a[j])[0])
+                name = plant.unit_names[u]
+                if bad_f[j, u]:
+                    err = DivergenceError(f"unit '{name}': command {command[i, u]:.4g} N at t = {tk:.4f} s "
+                                          f"exceeds {max_force[i]:.3g} N (controller diverged)")
+                else:
+                    err = DivergenceError(f"unit '{name}': hinge angle {th[i, u]:.3g} rad at t = {tk:.4f} s "
+                                          f"exceeds {max_angle[i]} rad (diverged)")
+                stopped[i] = err
+                plant.fail(i, err)
+            active = np.array([i for i in active if i not in stopped], dtype=np.intp)
+            state = (th[active].copy(), obs.theta_dot[active].copy(), thdd[active].copy(),
+                     obs.x[active].copy(), obs.x_dot[active].copy())
+            plant.set_command(command)
+            plant.advance(nsub, active.astype(np.int32))
+            force = plant.applied_force()[active]
+            failed_now = plant.failed()
+            for i in active:   # an error in this step: row k is still complete, as in simulate
+                if i in failed_now and i not in stopped:
+                    stopped[int(i)] = failed_now[i]
+            # a simulation reset by MuJoCo has no meaningful applied force: keep its command
+            reset_now = np.array([i in stopped and isinstance(stopped[i], DivergenceError) for i in active], bool)
+            force[reset_now] = command[active][reset_now]
+            metrics.add(active, tk, ref[0, active] - state[0], force.copy())
+            done[active] = k + 1
+            if series is not None:
+                for j, i in enumerate(active):
+                    sr = series[i]
+                    sr["theta"][k], sr["theta_dot"][k], sr["theta_ddot"][k], sr["x"][k], sr["x_dot"][k] = \
+                        (a[j] for a in state)
+                    sr["theta_ref"][k] = ref[0, i]
+                    sr["theta_meas"][k] = [ys[u].position[i] for u in range(n_units)]
+                    sr["force"][k] = force[j]
+                for u, ids, ctl in stacks:
+                    vals = ctl.signal_values()
+                    for jj, i in enumerate(ids):
+                        if done[i] == k + 1:
+                            for name, v in zip(ctl.signals, vals):
+                                signals[i][u][name][k] = np.broadcast_to(v, ids.shape)[jj]
+            if progress is not None and ((k + 1) % chunk == 0 or k + 1 == n_max):
+                progress(int(done.sum()), total)
+    wall = perf() - wall0
     outcomes = []
-    for job, pm, s, n in zip(jobs, plants, settings, lengths):
-        try:
-            result = runner.run(pm, controller=job.controller, controller_options=job.controller_options,
-                                references=job.references, settings=s)
-            error_type = None
-        except SimulationError as exc:
-            if isinstance(exc.__context__, KeyboardInterrupt):
-                raise KeyboardInterrupt from None
-            result, error_type = exc.result, type(exc).__name__
-        outcomes.append(BatchOutcome(result.status, error_type, result.metrics(), result.n_samples,
-                                     result if keep_series else None))
-        done += n
-        if progress is not None:
-            progress(done, sum(lengths))
+    for i, (job, s, (ctls, refs), pm) in enumerate(zip(jobs, settings, built, models)):
+        err = stopped.get(i)
+        status = "completed" if err is None else str(err)
+        n = int(done[i])
+        result = None
+        if series is not None:
+            sr = {k: v[:n] for k, v in series[i].items()}
+            _derived_all(pm, sr)
+            result = SimulationResult(
+                list(plant.unit_names), np.arange(n) * L, sr, [{k: v[:n] for k, v in sig.items()} for sig in signals[i]],
+                settings={**asdict(s), "controllers": [dict(type=type(c).__name__, **c.settings()) for c in ctls],
+                          "references": [r.settings() for r in refs], "model": pm.source, "model_name": pm.name,
+                          "plant": "mujoco-batch", "overrides": dict(job.overrides or {}), "label": job.label},
+                status=status, controller_seconds=controller_s / nsim, wall_time_s=wall / nsim,
+                signal_units=[dict(c.signal_units) for c in ctls])
+        outcomes.append(BatchOutcome(status, None if err is None else type(err).__name__,
+                                     metrics.of(i, plant.unit_names, n, controller_s / nsim), n, result))
     return outcomes
+
+
+def _derived_all(pm, sr):
+    for u, unit in enumerate(pm.units):
+        g = unit.params.geometry()
+        x, th = sr["x"][:, u], sr["theta"][:, u]
+        sr["p1"][:, u], sr["p2"][:, u] = gas.pressures(x, th, *g)
+        sr["k_x"][:, u] = gas.stiffness_x(x, th, *g)
+        sr["k_theta"][:, u] = gas.stiffness_theta(x, th, *g)

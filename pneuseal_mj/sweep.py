@@ -29,7 +29,6 @@ import json
 import logging
 import math
 import os
-import pickle
 import sys
 import time
 import zlib
@@ -54,7 +53,7 @@ DISTRIBUTIONS = ("uniform", "normal")
 # simulate options that are about output, not about the run
 NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
 # model parameters whose value must stay > 0 (volumes, masses, areas, ...) or >= 0 (friction)
-POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + batch.BODY_FIELDS
+POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + batch.DYNAMICS
 NONNEGATIVE = FRICTION_FIELDS + ("ambient_pressure_pa",)
 METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
 RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'
@@ -210,7 +209,7 @@ def plan(spec_path, spec=None):
             if key not in names:
                 raise SweepSpecError(f"{section}.{key}: unknown model parameter; parameters are UNIT.FIELD "
                                      f"with UNIT in {unit_names} and FIELD a UnitParams field or one of "
-                                     f"{list(batch.BODY_FIELDS)}")
+                                     f"{list(batch.DYNAMICS)}")
         elif key not in options:
             raise SweepSpecError(f"{section}.{key}: unknown setting; settings are the long `pneuseal simulate` "
                                  f"options with _ for - ({', '.join(sorted(options))}) and model "
@@ -323,8 +322,9 @@ def _grid_point(p, values, parser, options, spec_dir):
     try:
         args = parser.parse_args(tokens)
         kwargs = cli.run_arguments(args, pmodel)
-        runner.prepare(pmodel, kwargs["controller"], kwargs["controller_options"], kwargs["references"],
-                       kwargs["settings"])
+        kwargs["settings"].validate()
+        runner.build_loop(pmodel, kwargs["controller"], kwargs["controller_options"], kwargs["references"],
+                          kwargs["settings"])
     except PneusealError as exc:
         raise SweepSpecError(f"{where}: {exc}") from None
     nominal = {q.name: params.get(q.name, _model_value(pmodel, q.name)) for q in p.perturb}
@@ -358,8 +358,8 @@ def _check_radii(p, pmodel, params, nominal):
 def _model_value(pmodel, name):
     unit_name, field_name = name.split(".", 1)
     unit = pmodel.unit(unit_name)
-    if field_name in batch.BODY_FIELDS:
-        return dict(zip(batch.BODY_FIELDS, batch.body_values(pmodel.model, unit)))[field_name]
+    if field_name in batch.DYNAMICS:
+        return float(dict(zip(batch.DYNAMICS, batch.unit_dynamics(pmodel.model, unit)))[field_name])
     return float(getattr(unit.params, field_name))
 
 
@@ -375,7 +375,7 @@ def _check_overrides(p):
     """Every run's model parameters are physical, before anything runs."""
     for point in p.points:
         pmodel = p.models[point["model"]]
-        body = any(n.split(".", 1)[1] in batch.BODY_FIELDS
+        body = any(n.split(".", 1)[1] in batch.DYNAMICS
                    for n in list(point["params"]) + [q.name for q in p.perturb])
         for s in range(p.samples):
             overrides = {**point["params"], **drawn(p, point, s)}
@@ -446,10 +446,31 @@ def row(p, r, outcome):
 
 # --- backends ---------------------------------------------------------------------------
 
-def _chunk_task(model_bytes, source, jobs, nthread, keep_series):
-    """Run one chunk in this process (a Ray worker or the driver): builds its own model."""
-    pmodel = PneumaticModel(pickle.loads(model_bytes), source=source)
-    return batch.run_batch(pmodel, jobs, nthread=nthread, keep_series=keep_series)
+def model_payload(path):
+    """What a worker needs to build a model: its path and, for files, the MJCF text.
+
+    Not a pickled MjModel: unpickling gives a model whose ``signature`` is 0, which the
+    callback does not serve (it takes such models for the compiler's own calls).
+    """
+    return (path, None if path is None else Path(path).read_text())
+
+
+def load_payload(payload):
+    """The model of ``model_payload``: from the path where it exists (a local worker), else
+    compiled from the shipped text (a worker on another machine; single-file models only)."""
+    import mujoco
+    path, text = payload
+    if path is None or Path(path).is_file():
+        return PneumaticModel.load(path)
+    try:
+        return PneumaticModel(mujoco.MjModel.from_xml_string(text), source=path)
+    except ValueError as exc:
+        raise PneusealError(f"{path}: not on this worker, and its text does not compile alone ({exc})") from None
+
+
+def _chunk_task(payload, jobs, nthread, keep_series):
+    """Run one chunk in this process (a Ray worker): builds its own model and batch."""
+    return batch.run_batch(load_payload(payload), jobs, nthread=nthread, keep_series=keep_series)
 
 
 def local_backend(p, chunk_list, threads, keep_series):
@@ -470,7 +491,7 @@ def import_ray():
 class RayBackend:
     """Chunks as Ray tasks; at most two per CPU of the cluster in flight (bounded memory).
 
-    What travels to a worker: the compiled model (pickled MjModel, put once per model), the
+    What travels to a worker: the model's path and MJCF text (put once per model), the
     chunk's ``BatchJob`` list (settings, controller options, reference specs, overrides) and
     the thread count; what comes back: one ``BatchOutcome`` per run (metrics; series only with
     --keep-series). Each worker installs the MuJoCo callback in its own process.
@@ -494,7 +515,7 @@ class RayBackend:
 
     def run(self, p, chunk_list, keep_series):
         ray = self.ray
-        model_refs = {path: ray.put(pickle.dumps(m.model)) for path, m in p.models.items()}
+        model_refs = {path: ray.put(model_payload(path)) for path in p.models}
         cpus = int(ray.cluster_resources().get("CPU", 1))
         limit = max(2, 2 * cpus // self.threads)
         pending = {}
@@ -506,8 +527,7 @@ class RayBackend:
                     if chunk is None:
                         break
                     path = chunk[0].point["model"]
-                    ref = self.task.remote(model_refs[path], p.models[path].source, [r.job() for r in chunk],
-                                           self.threads, keep_series)
+                    ref = self.task.remote(model_refs[path], [r.job() for r in chunk], self.threads, keep_series)
                     pending[ref] = chunk
                 if not pending:
                     return

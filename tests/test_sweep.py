@@ -324,3 +324,17 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
 def test_spec_errors_are_named_exceptions(tmp_path):
     with pytest.raises(SweepSpecError, match="grid.beta_bar"):
         sweep.plan(write(tmp_path, "[grid]\nbeta_bar = []\n"))
+
+
+def test_a_remote_worker_builds_the_model_from_the_shipped_text(tmp_path):
+    from pneuseal_mj import runner
+    from pneuseal_mj.simulation import Settings
+    path = tmp_path / "sea.xml"
+    path.write_text(model_path().read_text())
+    payload = sweep.model_payload(str(path))
+    path.unlink()  # as on another machine
+    pm = sweep.load_payload(payload)
+    assert pm.model.signature != 0  # a model the callback serves (an unpickled one has 0)
+    settings = Settings(duration_s=0.3)
+    a, b = runner.run(pm, settings=settings), runner.run(model_path(), settings=settings)
+    assert np.array_equal(a.theta, b.theta) and np.array_equal(a.force, b.force)
