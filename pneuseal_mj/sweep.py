@@ -190,17 +190,21 @@ def plan(spec_path, spec=None):
 
     # model(s) first: parameter names depend on the units
     spec_dir = spec_path.resolve().parent
+    where = "grid.model" if "model" in grid else "base.model"
     if "model" in grid:
         model_values = grid["model"] if isinstance(grid["model"], list) else None
         if not model_values:
             raise SweepSpecError("grid.model: expected a non-empty list of model paths")
-        paths = [_resolve_model(v, spec_dir, "grid.model") for v in model_values]
+        paths = [_resolve_model(v, spec_dir, where) for v in model_values]
     else:
-        paths = [_resolve_model(base_all.get("model"), spec_dir, "base.model")]
+        paths = [_resolve_model(base_all.get("model"), spec_dir, where)]
     models = {}
     for p in paths:
         if p not in models:
-            models[p] = PneumaticModel.load(p)
+            try:
+                models[p] = PneumaticModel.load(p)
+            except PneusealError as exc:
+                raise SweepSpecError(f"{where}: {exc}") from None
     names = set.intersection(*(set(batch.parameter_names(m)) for m in models.values()))
     unit_names = list(dict.fromkeys(u for m in models.values() for u in m.unit_names))
 
@@ -245,7 +249,7 @@ def plan(spec_path, spec=None):
             raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
         axes.append((key, [check_value("grid", key, v) for v in values]))
 
-    samples, seed, perturbations = _perturbations(perturb, names, dict(axes), check_key)
+    samples, seed, perturbations = _perturbations(perturb, dict(axes), check_key)
     p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names)
     p.draws = {q.name: _standard_draws(seed, q, samples) for q in perturbations}
     for values in itertools.product(*(v for _, v in axes)) if axes else [()]:
@@ -254,7 +258,7 @@ def plan(spec_path, spec=None):
     return p
 
 
-def _perturbations(perturb, names, axes, check_key):
+def _perturbations(perturb, axes, check_key):
     if not perturb:
         return 1, 0, []
     samples = perturb.get("samples")
@@ -458,14 +462,10 @@ def model_payload(path):
 def load_payload(payload):
     """The model of ``model_payload``: from the path where it exists (a local worker), else
     compiled from the shipped text (a worker on another machine; single-file models only)."""
-    import mujoco
     path, text = payload
     if path is None or Path(path).is_file():
         return PneumaticModel.load(path)
-    try:
-        return PneumaticModel(mujoco.MjModel.from_xml_string(text), source=path)
-    except ValueError as exc:
-        raise PneusealError(f"{path}: not on this worker, and its text does not compile alone ({exc})") from None
+    return PneumaticModel.from_xml_string(text, source=path)
 
 
 def _chunk_task(payload, jobs, nthread, keep_series):
@@ -742,13 +742,13 @@ def cmd_sweep_command(args):
 
 def add_arguments(sub):
     sw = sub.add_parser("sweep", help="many simulations from a TOML sweep file (docs/SWEEP.md)")
-    sw.add_argument("spec", metavar="SPEC.toml")
+    sw.add_argument("spec", metavar="SPEC.toml", help="the sweep file (docs/SWEEP.md)")
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     sw.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local: batches on this machine's threads (default); ray: chunks as Ray tasks")
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
-    sw.add_argument("--chunk-size", type=int, default=64, help="simulations per batch / Ray task (default 64)")
-    sw.add_argument("--threads", type=int, default=None,
+    sw.add_argument("--chunk-size", type=int, default=64, metavar="N", help="simulations per batch / Ray task (default 64)")
+    sw.add_argument("--threads", type=int, default=None, metavar="N",
                     help="threads per batch (local default: all cores; ray default: 1 per task)")
     sw.add_argument("--keep-series", action="store_true",
                     help="also save every run's time series as DIR/series/run_NNNNNN.npz (simulate's npz)")

@@ -42,10 +42,17 @@ def plant_betas(rows, params):
     from pneuseal_mj.linearize import linearize
     from pneuseal_mj.model import PneumaticModel
     base = PneumaticModel.load()
+    from pneuseal_mj.errors import PneusealError
     out = []
     for r in rows:
         pm = apply_overrides(base, {k: float(r[k]) for k in params})
-        out.append(max(linearize(pm, theta=th).beta()[0] for th in THETAS))
+        betas = []
+        for th in THETAS:
+            try:
+                betas.append(linearize(pm, theta=th).beta()[0])
+            except PneusealError:  # no static equilibrium found (Newton left the chambers)
+                pass
+        out.append(max(betas) if betas else np.nan)
     return np.array(out)
 
 
@@ -79,7 +86,7 @@ def figure(rows, s, beta, path):
         jitter = i + np.linspace(-0.25, 0.25, len(beta))
         ax3.plot(beta[~failed], jitter[~failed], "o", ms=3, color="tab:green", label="stable" if i == 0 else None)
         ax3.plot(beta[failed], jitter[failed], "x", ms=5, color="tab:red", label="failed" if i == 0 else None)
-    ax3.axvline(152, color="k", lw=0.8, ls=":", label="Table 1 plant")
+    ax3.axvline(353, color="k", lw=0.8, ls=":", label="Table 1 plant (353 at 1 rad)")
     ax3.set_yticks(range(len(CONTROLLERS)), [c.upper() for c in CONTROLLERS])
     ax3.set_xlabel("plant beta [rad/s^4/N], largest over theta = 0, 0.5, 1 rad")
     ax3.set_title("stable and failed plants against their beta")
@@ -111,7 +118,7 @@ def report(rows, s, beta, params):
         lines.append(f"On the plants stable under both, the ESO's RMS error over TDE's: median {np.median(ratio):.1f}x "
                      f"(range {ratio.min():.1f}-{ratio.max():.1f}x).")
     lines += ["", "Failures against the plant's linearised input gain beta (largest over theta = 0, 0.5, 1 rad; "
-              f"Table 1 plant: 152; over the 200 plants {beta.min():.0f}-{beta.max():.0f}):", ""]
+              f"Table 1 plant: 152 at 0 rad, 353 at 1 rad; over the 200 plants {beta.min():.0f}-{beta.max():.0f}):", ""]
     for c in CONTROLLERS:
         failed = np.array([r["status"] != "completed" for r in rows[c]])
         name, value = GAINS[c]

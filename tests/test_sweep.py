@@ -102,11 +102,12 @@ def test_a_row_reruns_exactly_as_one_simulate(local_sweep, tmp_path, capsys):
     z = load_npz(npz)
     assert z["settings"]["overrides"]["sea.air_mass_front_kg"] == float(row["sea.air_mass_front_kg"])
     m = z["metrics"][0]
-    # the batch equals single runs to 1e-10 rad (batch contract); the stand-in is the single run
+    # the batch equals single runs to 1e-10 rad (batch contract); forces: measured 2e-15 relative
+    # (summation order of the metrics), 1e-9 leaves room for n eps ~ 1e-12 over 1e4 samples
     for key in ("rms_error_rad", "max_abs_error_rad"):
         assert abs(m[key] - float(row[f"sea.{key}"])) <= 1e-10
     for key in ("rms_force_n", "max_abs_force_n"):
-        assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-6)
+        assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-9)
     # the CLI prints the same command, shell-quoted
     code, stdout, _ = run_cli(capsys, "sweep-command", out, 5)
     assert code == 0 and stdout.split() == argv
@@ -257,6 +258,7 @@ BAD = [
      "perturb.sea.hinge_disturbance_phase_rad"),
     # the radii's supports overlap: some sample would have inner >= outer
     ("[perturb]\nsamples = 2\n\"sea.vane_outer_radius_m\" = { relative = 0.6 }\n", "perturb.sea.vane_outer_radius_m"),
+    ("[base]\nmodel = 'no_such_model.xml'\n", "base.model"),
     ("not = [toml", "not a TOML file"),
 ]
 
