@@ -4,7 +4,8 @@ Runs (unless ``--no-run``) the two sweeps of docs/sweeps/robustness_{tde,eso}.to
 200 perturbed plants (same [perturb] section and seed), every gas and friction parameter
 uniform within +-20 %. Then compares them: share of stable (completed) runs, the RMS-error
 distribution, the same plants paired, which drawn parameters separate failed from completed
-runs, and the failures against each plant's linearised input gain beta. Writes
+runs, and the failures against how far each plant's front chamber is compressed at rest at the
+top of the reference. Writes
 docs/figures/sweep_robustness.png and sweep_robustness.md.
 
     python scripts/robustness_study.py --workdir out/robustness
@@ -20,8 +21,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ("tde", "eso")
 NAMES = {"tde": "TDE (beta_bar 250, tau_c 1/15)", "eso": "ESO (tau_o 1/400, b0 150)"}
-GAINS = {"tde": ("beta_bar", 250.0), "eso": ("b0", 150.0)}
-THETAS = (0.0, 0.5, 1.0)  # the reference 0.5 (1 - cos(pi t)) spans 0 .. 1 rad
+THETA_TOP = 1.0  # [rad] the top of the reference 0.5 (1 - cos(pi t))
 
 
 def read(path):
@@ -36,27 +36,26 @@ def summarise(rows):
     return dict(n=len(rows), stable=len(ok), rms_error=e, rms_force=f)
 
 
-def plant_betas(rows, params):
-    """Per perturbed plant, the largest linearised beta = d theta''''/dF_m [rad/s^4/N] over THETAS."""
-    from pneuseal_mj.batch import apply_overrides
-    from pneuseal_mj.linearize import linearize
-    from pneuseal_mj.model import PneumaticModel
-    base = PneumaticModel.load()
-    from pneuseal_mj.errors import PneusealError
-    out = []
-    for r in rows:
-        pm = apply_overrides(base, {k: float(r[k]) for k in params})
-        betas = []
-        for th in THETAS:
-            try:
-                betas.append(linearize(pm, theta=th).beta()[0])
-            except PneusealError:  # no static equilibrium found (Newton left the chambers)
-                pass
-        out.append(max(betas) if betas else np.nan)
-    return np.array(out)
+def static_front_volume(row, params, theta=THETA_TOP, mgh_nm=2.0):
+    """V1 / V10 of a perturbed plant held at rest at ``theta`` [rad]: the piston position where
+    the gas torque C (P1 - P2) carries the gravity torque mgh sin(theta), by bisection (the
+    torque grows monotonically with x between the two collapsed-chamber limits)."""
+    from dataclasses import replace
+
+    from pneuseal_mj import gas
+    from pneuseal_mj.params import UnitParams
+    p = replace(UnitParams(), **{k.split(".", 1)[1]: float(row[k]) for k in params})
+    A1, A2, V10, V20, m1RT, m2RT, C = p.geometry()
+    lo, hi = (C * theta - V20) / A2, (V10 + C * theta) / A1
+    for _ in range(200):
+        x = 0.5 * (lo + hi)
+        tau = gas.coupling(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, p.ambient_pressure_pa)[1]
+        lo, hi = (x, hi) if tau < mgh_nm * np.sin(theta) else (lo, x)
+    return (V10 - A1 * x + C * theta) / V10
 
 
-def figure(rows, s, beta, path):
+def figure(rows, s, path):
+    from pneuseal_mj.params import UnitParams
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -81,15 +80,17 @@ def figure(rows, s, beta, path):
     ax2.set_xlabel("TDE RMS error [rad]")
     ax2.set_ylabel("ESO RMS error [rad]")
     ax2.set_title(f"the same plant under both ({len(both)} stable under both)")
-    for i, c in enumerate(CONTROLLERS):
-        failed = np.array([r["status"] != "completed" for r in rows[c]])
-        jitter = i + np.linspace(-0.25, 0.25, len(beta))
-        ax3.plot(beta[~failed], jitter[~failed], "o", ms=3, color="tab:green", label="stable" if i == 0 else None)
-        ax3.plot(beta[failed], jitter[failed], "x", ms=5, color="tab:red", label="failed" if i == 0 else None)
-    ax3.axvline(353, color="k", lw=0.8, ls=":", label="Table 1 plant (353 at 1 rad)")
-    ax3.set_yticks(range(len(CONTROLLERS)), [c.upper() for c in CONTROLLERS])
-    ax3.set_xlabel("plant beta [rad/s^4/N], largest over theta = 0, 0.5, 1 rad")
-    ax3.set_title("stable and failed plants against their beta")
+    dev = lambda k: np.array([100 * (float(r[k]) / getattr(UnitParams(), k.split(".", 1)[1]) - 1)  # noqa: E731
+                              for r in rows["tde"]])
+    x, y = dev("sea.area_front_m2"), dev("sea.air_mass_front_kg")
+    fails = {c: np.array([r["status"] != "completed" for r in rows[c]]) for c in CONTROLLERS}
+    ok = ~(fails["tde"] | fails["eso"])
+    ax3.plot(x[ok], y[ok], ".", color="0.6", label="stable under both")
+    ax3.plot(x[fails["eso"]], y[fails["eso"]], "+", ms=8, color="tab:blue", label="ESO failed")
+    ax3.plot(x[fails["tde"]], y[fails["tde"]], "x", ms=6, color="tab:red", label="TDE failed")
+    ax3.set_xlabel("front piston area A1: deviation from Table 1 [%]")
+    ax3.set_ylabel("front air mass m1: deviation [%]")
+    ax3.set_title("failures in the two most separating parameters")
     ax3.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -100,7 +101,7 @@ def paired_errors(rows):
                      for a, b in zip(rows["tde"], rows["eso"]) if a["status"] == b["status"] == "completed"])
 
 
-def report(rows, s, beta, params):
+def report(rows, s, v1, params):
     from pneuseal_mj.params import UnitParams
     lines = ["| controller | stable runs | RMS error median [rad] | 10-90 % [rad] | max [rad] | RMS force median [N] |",
              "|---|---|---|---|---|---|"]
@@ -117,19 +118,18 @@ def report(rows, s, beta, params):
         ratio = both[:, 1] / both[:, 0]
         lines.append(f"On the plants stable under both, the ESO's RMS error over TDE's: median {np.median(ratio):.1f}x "
                      f"(range {ratio.min():.1f}-{ratio.max():.1f}x).")
-    lines += ["", "Failures against the plant's linearised input gain beta (largest over theta = 0, 0.5, 1 rad; "
-              f"Table 1 plant: 152 at 0 rad, 353 at 1 rad; over the 200 plants {beta.min():.0f}-{beta.max():.0f}):", ""]
+    lines += ["", f"Failures against the front chamber's static volume at the top of the reference, V1/V10 at "
+              f"rest at theta = 1 rad (Table 1 plant: {static_front_volume({}, []):.3f}; over the 200 plants "
+              f"{v1.min():.3f}-{v1.max():.3f}):", ""]
     for c in CONTROLLERS:
         failed = np.array([r["status"] != "completed" for r in rows[c]])
-        name, value = GAINS[c]
         if not failed.any():
-            lines.append(f"- {c}: no failed run; stable beta up to {beta.max():.0f}")
+            lines.append(f"- {c}: no failed run")
             continue
-        lo = beta[failed].min()
-        lines.append(f"- {c}: failed plants have beta {lo:.0f}-{beta[failed].max():.0f} (beta/{name} "
-                     f"{lo / value:.2f}-{beta[failed].max() / value:.2f}); stable ones {beta[~failed].min():.0f}-"
-                     f"{beta[~failed].max():.0f}; {int(((beta >= lo) & ~failed).sum())} stable plant(s) at or "
-                     f"above the smallest failing beta")
+        top = v1[failed].max()
+        lines.append(f"- {c}: failed plants have V1/V10 {v1[failed].min():.3f}-{top:.3f}, stable ones "
+                     f"{v1[~failed].min():.3f}-{v1[~failed].max():.3f}; {int((v1 <= top).sum())} plants at or below "
+                     f"{top:.3f}, of which {int(((v1 <= top) & failed).sum())} failed")
     lines += ["", "Drawn parameters of failed against stable runs: mean deviation of the failed runs from Table 1 "
               "and the standardised difference of the means d (|d| > 0.5: the parameter separates them):", ""]
     for c in CONTROLLERS:
@@ -166,10 +166,10 @@ def main(argv=None):
     params = [k for k in rows["tde"][0] if k.startswith("sea.") and k.split(".", 1)[1] not in METRICS]
     for a, b in zip(rows["tde"], rows["eso"]):
         assert all(a[k] == b[k] for k in params), "the two sweeps did not draw the same plants"
-    beta = plant_betas(rows["tde"], params)
+    v1 = np.array([static_front_volume(r, params) for r in rows["tde"]])
     Path(args.figures).mkdir(parents=True, exist_ok=True)
-    figure(rows, s, beta, Path(args.figures) / "sweep_robustness.png")
-    lines = report(rows, s, beta, params)
+    figure(rows, s, Path(args.figures) / "sweep_robustness.png")
+    lines = report(rows, s, v1, params)
     (Path(args.figures) / "sweep_robustness.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -66,6 +66,9 @@ def local_sweep(tmp_path_factory):
 def test_runs_csv_columns_rows_and_draws(local_sweep):
     spec, out = local_sweep
     rows = read_rows(out / "runs.csv")
+    # full precision: the cells are the drawn values exactly
+    for r, row in zip(sweep.runs(sweep.plan(spec)), rows):
+        assert {k: float(row[k]) for k in r.drawn} == r.drawn
     assert list(rows[0]) == ["run", "status", "beta_bar", "tau_c", "sea.air_mass_front_kg",
                              "sea.piston_disturbance_n", *METRIC_COLUMNS]
     assert [int(r["run"]) for r in rows] == list(range(8))
