@@ -5,6 +5,7 @@
 ``register(name, cls)`` here; the CLI's ``--controller`` choices come from this table.
 """
 
+import functools
 import inspect
 
 import controllers as ctl
@@ -33,8 +34,13 @@ def register(name, cls):
     CONTROLLERS[name] = cls
 
 
+@functools.lru_cache(maxsize=None)
+def _signature_names(cls):
+    return frozenset(inspect.signature(cls).parameters) - {"dt"}
+
+
 def _accepted(cls):
-    return set(inspect.signature(cls).parameters) - {"dt"}
+    return set(_signature_names(cls))
 
 
 def _build(cls, dt, options):
@@ -70,11 +76,11 @@ def _with_model_defaults(unit, name, options):
     return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
 
 
-def _per_unit(value, n, what):
-    """Broadcast one value to n units, or check a list has one entry per unit."""
+def per_item(value, n, what, items="pneumatic units"):
+    """Broadcast one value to n items (units, simulations), or check a list has one entry each."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
-            raise ParameterError(f"{what}: got {len(value)} entries for {n} pneumatic units")
+            raise ParameterError(f"{what}: got {len(value)} entries for {n} {items}")
         return list(value)
     return [value] * n
 
@@ -83,9 +89,9 @@ def build_loop(pmodel, controller="tde", controller_options=None, references=Non
     """(controllers, references) of a run, one per unit, as ``run`` builds them."""
     settings = settings or Settings()
     n = len(pmodel.units)
-    names = _per_unit(controller, n, "controller")
-    options = _per_unit(controller_options or {}, n, "controller options")
-    refs = _per_unit(references if references is not None else Cosine(), n, "references")
+    names = per_item(controller, n, "controller")
+    options = per_item(controller_options or {}, n, "controller options")
+    refs = per_item(references if references is not None else Cosine(), n, "references")
     refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
     options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
     controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
@@ -103,14 +109,17 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
-    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
-    units only; its inertias and gravity torque are read from the model).
+    ``plant``: "mujoco", or "numpy" for the independent reference (``reference_plant``: its own
+    reading of the model's MJCF file and its own equations; independent single-joint units only).
     ``overrides``: ``{"UNIT.FIELD": value}`` written into a copy of the model first
     (``batch.apply_overrides``), so any batch simulation can be rerun alone.
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     if overrides:
+        if plant != "mujoco":
+            raise ParameterError("parameter overrides apply to the MuJoCo plant; the reference plant "
+                                 "reads the model file on its own")
         from .batch import apply_overrides
         pmodel = apply_overrides(pmodel, overrides)
     controllers, refs = build_loop(pmodel, controller, controller_options, references, settings)
@@ -124,4 +133,4 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
     return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,
                     metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
-                              "overrides": dict(overrides or {})})
+                              **({"overrides": dict(overrides)} if overrides else {})})

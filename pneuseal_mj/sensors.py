@@ -18,19 +18,23 @@ ACCELERATION_NOISE_RAD_S2 = 0.01**2
 #   it equals v - (L/2) a + O(L^2). "lag-compensated" adds (L/2) a_k from the accelerometer,
 #   making the estimate second-order accurate at t_k. Not in the paper: an option for studies.
 VELOCITY_ESTIMATES = ("backward", "lag-compensated")
-# What the differences are before the samples they need exist: "difference" takes the missing
-# previous values equal to the first ones (velocity = lead * acceleration, jerk = snap = 0 at
-# sample 0; snap = jerk / dt at sample 1); "zero" reports velocity, jerk and snap as 0 until
-# they can be formed (all three at sample 0, snap at sample 1).
+# Start-up, before the history a difference needs exists (the paper does not say):
+#   "difference": the missing past samples are taken equal to the first one and the missing
+#     jerk as zero, so differences are formed from sample 1 on: snap(1) = (a1 - a0) / L^2;
+#   "zero": a derivative is 0 until the samples it needs exist: velocity, jerk and snap are 0
+#     at sample 0, snap is 0 at sample 1; from sample 2 on both conventions are identical.
 SENSOR_STARTUPS = ("difference", "zero")
 
 
 class DifferentiatingSensor:
     """Turns (position, acceleration) samples into a ``Measurement`` (one instance per joint).
 
-    At the first sample there is no history: with ``startup="difference"`` (default) the
-    previous values are taken equal to the current ones and the previous jerk is zero, so the
-    differences start at zero (the plant starts at rest); ``"zero"``: see ``SENSOR_STARTUPS``.
+    ``startup`` (``SENSOR_STARTUPS``) says what the derivatives are before their history exists.
+    "difference" (default): at sample 0 the previous values are taken equal to the current ones
+    and the previous jerk as zero, so velocity (backward) and jerk are 0 there and the snap at
+    sample 1 is the jerk's first difference from that zero, (a1 - a0) / L^2. "zero": velocity,
+    jerk and snap are exactly 0 at sample 0 and the snap is 0 at sample 1; identical from
+    sample 2 on.
     ``stack(sensors)`` gives one sensor over a leading simulation axis: ``measure`` then takes
     and returns (nsim,) arrays, with the same arithmetic.
     """
@@ -43,7 +47,7 @@ class DifferentiatingSensor:
         if velocity_estimate not in VELOCITY_ESTIMATES:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}")
         if startup not in SENSOR_STARTUPS:
-            raise ParameterError(f"sensor startup must be one of {SENSOR_STARTUPS}, got {startup!r}")
+            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {startup!r}")
         self.dt = dt
         self.velocity_estimate = velocity_estimate
         self.startup = startup

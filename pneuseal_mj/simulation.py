@@ -58,8 +58,7 @@ class Settings:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
                                  f"got {self.velocity_estimate!r}")
         if self.sensor_startup not in SENSOR_STARTUPS:
-            raise ParameterError(f"sensor startup must be one of {SENSOR_STARTUPS}, "
-                                 f"got {self.sensor_startup!r}")
+            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {self.sensor_startup!r}")
         if self.chunk_samples < 1:
             raise ParameterError("chunk_samples must be >= 1")
         return self
@@ -138,10 +137,10 @@ class SimulationResult:
 
 def _derived(pmodel_units, x, theta, out_p1, out_p2, out_kx, out_kt):
     for i, p in enumerate(pmodel_units):
-        g = p.geometry()
-        out_p1[:, i], out_p2[:, i] = gas.pressures(x[:, i], theta[:, i], *g)
-        out_kx[:, i] = gas.stiffness_x(x[:, i], theta[:, i], *g)
-        out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g)
+        g, n = p.geometry(), p.polytropic_exponent
+        out_p1[:, i], out_p2[:, i] = gas.pressures(x[:, i], theta[:, i], *g, n)
+        out_kx[:, i] = gas.stiffness_x(x[:, i], theta[:, i], *g, n)
+        out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g, n)
 
 
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,

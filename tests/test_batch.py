@@ -126,3 +126,69 @@ def test_bad_batches_raise_before_simulating():
         batch.run_batch(None, [batch.BatchJob(), batch.BatchJob(settings=Settings(control_period_s=2e-3))])
     with pytest.raises(ParameterError, match="unknown controller"):
         batch.run_batch(None, [batch.BatchJob(controller="pid")])
+
+
+def test_a_two_unit_arm_batch_equals_single_runs():
+    from pneuseal_mj.model import model_path
+    arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
+    names = arm.unit_names
+    jobs = [batch.BatchJob(controller=["tde", "tde-learning"], settings=Settings(duration_s=0.3, noise=True, seed=9)),
+            batch.BatchJob(controller=["tde-lpf", "tde"], controller_options=[{}, {"beta_bar": 300.0}],
+                           settings=Settings(duration_s=0.3), overrides={f"{names[0]}.air_mass_back_kg": 4e-4})]
+    outs = batch.run_batch(arm, jobs, keep_series=True)
+    for job, o in zip(jobs, outs):
+        r = runner.run(arm, controller=job.controller, controller_options=job.controller_options,
+                       settings=job.settings, overrides=job.overrides)
+        assert o.status == r.status == "completed"
+        assert np.abs(o.result.theta - r.theta).max() <= 1e-10
+        assert o.result.theta.shape == (300, 2)
+
+
+def test_cli_param_reruns_a_batch_simulation(tmp_path, capsys):
+    from pneuseal_mj.cli import main
+    from pneuseal_mj.results import load_npz
+    job = batch.BatchJob(settings=Settings(duration_s=0.4, noise=True, seed=5),
+                         overrides={"sea.air_mass_front_kg": 3.9e-4, "sea.piston_mass_kg": 1.7})
+    o = batch.run_batch(None, [job], keep_series=True)[0]
+    out = tmp_path / "r.npz"
+    code = main(["simulate", "--duration", "0.4", "--noise", "--seed", "5", "--quiet", "--out", str(out),
+                 *[f"--param={k}={v!r}" for k, v in job.overrides.items()]])
+    assert code == 0
+    z = load_npz(out)
+    assert np.abs(z["theta"] - o.result.theta[:, 0]).max() <= 1e-10
+    assert z["settings"]["overrides"] == job.overrides
+    for bad, match in ((["--param", "sea.bogus=1"], "sea.bogus"), (["--param", "nonsense"], "UNIT.FIELD"),
+                       (["--param", "sea.air_mass_front_kg=abc"], "not a number")):
+        assert main(["simulate", "--duration", "0.1", "--quiet", *bad]) == 2
+        assert match in capsys.readouterr().err
+
+
+def test_ctrl_c_raises_and_restores_the_slot():
+    def interrupt(done, total):
+        raise KeyboardInterrupt
+    jobs = [batch.BatchJob(settings=Settings(duration_s=1.0, chunk_samples=50)) for _ in range(3)]
+    with pytest.raises(KeyboardInterrupt):
+        batch.run_batch(None, jobs, progress=interrupt)
+    assert mujoco.get_mjcb_passive() is None
+
+
+def test_progress_once_per_chunk():
+    seen = []
+    jobs = [batch.BatchJob(settings=Settings(duration_s=0.2, chunk_samples=50)),
+            batch.BatchJob(settings=Settings(duration_s=0.1, chunk_samples=50))]
+    batch.run_batch(None, jobs, progress=lambda d, t: seen.append((d, t)))
+    assert seen == [(100, 300), (200, 300), (250, 300), (300, 300)]
+
+
+def test_a_mujoco_reset_stops_only_its_simulation(sea):
+    plant = batch.BatchPlant(sea, 3, nthread=2)
+    with plant:
+        plant.advance(10)
+        plant.batch.bind("qfrc_applied")[1, sea.units[0].hinge_dof] = 1e200   # MuJoCo resets on huge qacc
+        plant.advance(10)
+        failed = plant.failed()
+        assert list(failed) == [1]
+        assert "reset the simulation" in str(failed[1]) and "QACC" in str(failed[1])
+        assert plant.time[[0, 2]].tolist() == pytest.approx([2e-3, 2e-3])
+        plant.advance(10)
+        assert plant.live().tolist() == [0, 2] and plant.time[0] == pytest.approx(3e-3)

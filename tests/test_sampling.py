@@ -9,6 +9,7 @@ import controllers
 from controllers.base import Controller, poly_gains, repeated_pole_gains
 from pneuseal_mj import runner
 from pneuseal_mj.errors import DivergenceError, ParameterError
+from pneuseal_mj.model import model_path
 from pneuseal_mj.plants import NumpyPlant
 from pneuseal_mj.sensors import DifferentiatingSensor
 from pneuseal_mj.simulation import Settings, simulate
@@ -37,7 +38,7 @@ class Recorder(Controller):
 
 def test_zero_order_hold_and_causality(table1):
     rec = Recorder()
-    r = simulate(NumpyPlant([table1], friction=False, disturbance=False), [rec], [Constant()],
+    r = simulate(NumpyPlant(str(model_path()), friction=False, disturbance=False), [rec], [Constant()],
                  [table1], Settings(duration_s=0.02))
     assert r.n_samples == 20 and r.t[1] == pytest.approx(1e-3)
     # command computed at t_k is row k; it acts only from t_k on: the piston accelerates after
@@ -108,7 +109,7 @@ def test_diverging_controller_stops_with_partial_results(table1):
     # beta_bar far below beta / 2 makes the TDE loop's discrete gain |1 - beta/beta_bar| > 1
     c = controllers.TDE(beta_bar=40.0)
     with pytest.raises(DivergenceError) as info:
-        simulate(NumpyPlant([table1]), [c], [Cosine()], [table1],
+        simulate(NumpyPlant(str(model_path())), [c], [Cosine()], [table1],
                  Settings(duration_s=2.0, max_abs_force_n=1e5))
     r = info.value.result
     assert 2 < r.n_samples < 2000
@@ -213,3 +214,27 @@ def test_noise_prefix_does_not_depend_on_the_duration():
     a = runner.run(settings=Settings(duration_s=0.5, noise=True, seed=7))
     b = runner.run(settings=Settings(duration_s=1.0, noise=True, seed=7))
     assert np.array_equal(a.force, b.force[:500]) and np.array_equal(a.theta_meas, b.theta_meas[:500])
+
+
+def test_sensor_startup_conventions():
+    L = 1e-3
+    acc = [0.0, 2.0, 5.0, 9.0]
+    pos = [0.0, 1e-6, 4e-6, 9e-6]
+    d, z = DifferentiatingSensor(L), DifferentiatingSensor(L, startup="zero")
+    md = [d.measure(p, a) for p, a in zip(pos, acc)]
+    mz = [z.measure(p, a) for p, a in zip(pos, acc)]
+    # difference: snap(1) = (a1 - a0) / L^2 from the zero jerk assumed before sample 0
+    assert md[1].snap == pytest.approx((acc[1] - acc[0]) / L**2)
+    # zero: nothing derived at sample 0, no snap at sample 1, identical from sample 2 on
+    assert mz[0].velocity == mz[0].jerk == mz[0].snap == 0.0
+    assert mz[1].snap == 0.0 and mz[1].jerk == pytest.approx((acc[1] - acc[0]) / L)
+    assert mz[1].velocity == md[1].velocity
+    assert mz[2:] == md[2:]
+    lag = DifferentiatingSensor(L, "lag-compensated", startup="zero").measure(0.0, 3.0)
+    assert lag.velocity == 0.0   # even the (L/2) a lead waits for a position difference
+    with pytest.raises(ParameterError):
+        DifferentiatingSensor(L, startup="none")
+    with pytest.raises(ParameterError):
+        Settings(sensor_startup="none").validate()
+    r = runner.run(settings=Settings(duration_s=0.01, sensor_startup="zero"))
+    assert r.settings["sensor_startup"] == "zero"

@@ -202,7 +202,7 @@ def test_simulate_param_sets_the_model_value(tmp_path, capsys):
 @pytest.mark.parametrize("argv,needle", [
     (["--param", "sea.nonsense=1"], "sea.nonsense"),
     (["--param", "sea.volume_front_m3=-1"], "volume_front_m3"),
-    (["--param", "sea.piston_mass_kg"], "UNIT.FIELD=NUMBER"),
+    (["--param", "sea.piston_mass_kg"], "UNIT.FIELD=VALUE"),
     (["--param", "elbow.piston_mass_kg=1"], "elbow.piston_mass_kg"),
 ])
 def test_simulate_param_bad_input(capsys, argv, needle):
