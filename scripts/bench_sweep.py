@@ -4,8 +4,9 @@ A full 1000 x 10 s sweep takes too long for a benchmark run, so this times a sho
 (``--sims`` simulations of ``--duration`` s, default 64 x 2 s, default scenario with two
 perturbed parameters, local backend, no figures) and extrapolates: the cost of a simulation is
 linear in its duration (samples) and the sweep's fixed costs are excluded (the callback is
-compiled before timing). It also times the same number of simulations as plain serial
-``runner.run`` calls in the same process, so ``sweep_over_serial`` is a ratio measured in one run.
+compiled before timing). It also times ``--serial`` plain ``runner.run`` calls of the same
+scenario, half before and half after the sweep, so ``sweep_over_serial`` (sweep throughput over
+serial throughput) is a ratio measured in one run.
 
     python scripts/bench_sweep.py [--sims 64] [--duration 2]
 """
@@ -48,16 +49,22 @@ def main(argv=None):
     ap.add_argument("--chunk-size", type=int, default=64)
     args = ap.parse_args(argv)
     compiled_callback()
+
+    def serial_seconds(n):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            runner.run(settings=Settings(duration_s=args.duration))
+        return (time.perf_counter() - t0) / n
+
+    # serial runs before and after the sweep: a load that changes meanwhile affects both sides
+    before = serial_seconds(args.serial // 2)
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
         spec.write_text(SPEC.format(duration=args.duration, samples=args.sims))
         t0 = time.perf_counter()
         sweep.run_sweep(spec, Path(d) / "out", chunk_size=args.chunk_size, figures=False, log=_Quiet())
         wall = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for _ in range(args.serial):
-        runner.run(settings=Settings(duration_s=args.duration))
-    serial = (time.perf_counter() - t0) / args.serial
+    serial = (before + serial_seconds(args.serial - args.serial // 2)) / 2
     # simulations of TARGET_DURATION_S per wall second, from simulated seconds per wall second
     rate = args.sims * args.duration / wall / TARGET_DURATION_S
     print(f"sweep measured: {args.sims} simulations x {args.duration:g} s in {wall:.2f} s "
