@@ -122,7 +122,8 @@ def apply_overrides(pmodel, overrides):
                 m.body_ipos[body] = m.jnt_pos[jid] + along + (r - along) * (mgh / mgh0)
             target = I0 if inertia is None else inertia
             _set_axis_inertia(m, u, jid, body, target, f"{u.name}.{'link_inertia_kgm2' if inertia is not None else 'mgh_nm'}")
-        mujoco.mj_setConst(m, mujoco.MjData(m))
+        if mass is not None or mgh is not None or inertia is not None:
+            mujoco.mj_setConst(m, mujoco.MjData(m))
     out = PneumaticModel(m, source=pmodel.source)
     for u in out.units:
         u.params.validate(f"{u.name}")
@@ -160,7 +161,8 @@ def _per_sim(value, nsim, what):
 class BatchPlant:
     """``nsim`` simulations of one model on ``mujoco.batch.Batch``, each with its own parameters.
 
-    ``overrides``: None or one dict per simulation (``apply_overrides`` names);
+    ``overrides``: None or one dict per simulation (``apply_overrides`` names), or the
+    PneumaticModel ``apply_overrides`` made of one;
     ``friction``/``disturbance``: one value or one per simulation. ``advance`` steps the
     listed (default: all live) simulations and ends with ``mj_forward``'s stages, so
     ``observe`` reads exact accelerations; a simulation that fails is recorded in ``failed()``
@@ -178,13 +180,14 @@ class BatchPlant:
         self.physics_dt = pmodel.timestep
         nthread = os.cpu_count() if nthread is None else int(nthread)
         self.batch = mjbatch.Batch(pmodel.model, self.nsim, nthread=nthread)
-        self.models = [apply_overrides(pmodel, o) if o else pmodel
-                       for o in _per_sim(overrides, self.nsim, "overrides")]
+        # model copies only to read their values from: not kept (memory grows with nsim)
+        models = [o if isinstance(o, PneumaticModel) else apply_overrides(pmodel, o) if o else pmodel
+                  for o in _per_sim(overrides, self.nsim, "overrides")]
         base = pmodel.model
         for field in ("numeric_data", *_BODY_FIELDS):
-            if any(not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in self.models):
+            if any(not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in models):
                 rows = self.batch.expand(field)
-                for i, p in enumerate(self.models):
+                for i, p in enumerate(models):
                     rows[i] = getattr(p.model, field)
         if self.batch.expanded("body_mass") is not None or self.batch.expanded("body_inertia") is not None \
                 or self.batch.expanded("body_ipos") is not None:
@@ -398,8 +401,10 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     models = [apply_overrides(pmodel, j.overrides) if j.overrides else pmodel for j in jobs]
     built = [runner.build_loop(pm, j.controller, j.controller_options, j.references, s)
              for pm, j, s in zip(models, jobs, settings)]
-    plant = BatchPlant(pmodel, nsim, nthread, overrides=[j.overrides for j in jobs],
+    plant = BatchPlant(pmodel, nsim, nthread, overrides=models,
                        friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
+    # keep of each job's model only what the results need
+    models = [(pm.units, pm.source, pm.name) for pm in models]
     ratio = L / plant.physics_dt
     nsub = int(round(ratio))
     if nsub < 1 or abs(ratio - nsub) > 1e-9 * ratio:
@@ -515,18 +520,18 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                 progress(int(done.sum()), total)
     wall = perf() - wall0
     outcomes = []
-    for i, (job, s, (ctls, refs), pm) in enumerate(zip(jobs, settings, built, models)):
+    for i, (job, s, (ctls, refs), (units, source, model_name)) in enumerate(zip(jobs, settings, built, models)):
         err = stopped.get(i)
         status = "completed" if err is None else str(err)
         n = int(done[i])
         result = None
         if series is not None:
             sr = {k: v[:n] for k, v in series[i].items()}
-            _derived_all(pm, sr)
+            _derived_all(units, sr)
             result = SimulationResult(
                 list(plant.unit_names), np.arange(n) * L, sr, [{k: v[:n] for k, v in sig.items()} for sig in signals[i]],
                 settings={**asdict(s), "controllers": [dict(type=type(c).__name__, **c.settings()) for c in ctls],
-                          "references": [r.settings() for r in refs], "model": pm.source, "model_name": pm.name,
+                          "references": [r.settings() for r in refs], "model": source, "model_name": model_name,
                           "plant": "mujoco-batch", "overrides": dict(job.overrides or {}), "label": job.label},
                 status=status, controller_seconds=controller_s / nsim, wall_time_s=wall / nsim,
                 signal_units=[dict(c.signal_units) for c in ctls])
@@ -535,8 +540,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
     return outcomes
 
 
-def _derived_all(pm, sr):
-    for u, unit in enumerate(pm.units):
+def _derived_all(units, sr):
+    for u, unit in enumerate(units):
         g, n = unit.params.geometry(), unit.params.polytropic_exponent
         x, th = sr["x"][:, u], sr["theta"][:, u]
         sr["p1"][:, u], sr["p2"][:, u] = gas.pressures(x, th, *g, n)
