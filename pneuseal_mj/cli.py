@@ -174,6 +174,16 @@ def param_overrides(args):
     return out
 
 
+def run_arguments(args, pmodel):
+    """The ``runner.run`` keyword arguments (besides the model) that the simulate options give."""
+    refs = args.reference
+    if refs is not None and len(refs) == 1:
+        refs = refs[0]
+    return dict(controller=args.controller,
+                controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
+                references=refs, settings=settings_from(args), overrides=param_overrides(args))
+
+
 def settings_from(args):
     return Settings(duration_s=args.duration, friction=not args.no_friction,
                     disturbance=not args.no_disturbance, noise=args.noise, seed=args.seed,
@@ -232,18 +242,11 @@ def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
-    overrides = param_overrides(args)
+    run_args = run_arguments(args, pmodel)  # bad options fail here, before a logger opens
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
-    settings = settings_from(args)
-    refs = args.reference
-    if refs is not None and len(refs) == 1:
-        refs = refs[0]
     try:
-        result = runner.run(model=pmodel, controller=args.controller,
-                            controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
-                            references=refs,
-                            settings=settings, progress=Progress(not args.quiet), logger=logger,
-                            initial=args.initial, overrides=overrides)
+        result = runner.run(model=pmodel, **run_args, initial=args.initial,
+                            progress=Progress(not args.quiet), logger=logger)
     except SimulationError as exc:
         partial = exc.result
         msg = f"pneuseal: simulation stopped: {exc}"
@@ -327,6 +330,8 @@ def build_parser():
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.set_defaults(func=cmd_reproduce)
+    from . import sweep  # noqa: PLC0415  sweep builds on this module
+    sweep.add_arguments(sub)
     return parser
 
 

@@ -132,6 +132,12 @@ class PneumaticModel:
                 f"{self.source}: the model needs nuserdata >= {NUSERDATA} (<size nuserdata=\"{NUSERDATA}\"/>) "
                 f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
                 "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit")
+        if mjmodel.signature == 0:
+            # The compiled callback ignores signature-0 models (the compiler's own calls while a
+            # model is being built); such a model would silently get no pneumatic forces.
+            raise ModelError(
+                f"{self.source}: the model has no compilation signature (an unpickled or copied "
+                "MjModel?); load or compile it again, e.g. PneumaticModel.from_xml_string")
         self.units = find_units(mjmodel)
         if not self.units:
             raise ModelError(f"{self.source}: no pneumatic unit declared (<text name=\"{PREFIX}NAME\">)")
