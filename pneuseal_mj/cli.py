@@ -218,7 +218,7 @@ def cmd_simulate(args):
 
 def cmd_reproduce(args):
     from .reproduce import main_reproduce
-    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers)):
+    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd):
         print(path)
     return 0
 
@@ -233,6 +233,8 @@ def build_parser():
     rep.add_argument("study", choices=["fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
+    rep.add_argument("--rrd", default=None, metavar="DIR",
+                     help="also write one Rerun recording per study, DIR/<study>.rrd, with its runs overlaid")
     rep.set_defaults(func=cmd_reproduce)
     return parser
 

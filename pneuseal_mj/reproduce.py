@@ -90,8 +90,9 @@ def tde_error_runs():
     return runs
 
 
-def _execute(run, duration_s):
-    """Worker: one simulation; returns plain arrays (picklable) and metrics."""
+def _execute(run, duration_s, keep_result=False):
+    """Worker: one simulation; returns plain arrays (picklable) and metrics, and with
+    ``keep_result`` the whole SimulationResult as "result"."""
     from . import runner
     from .simulation import Settings
     settings = Settings(duration_s=duration_s, noise=run.noise, **run.settings)
@@ -104,30 +105,46 @@ def _execute(run, duration_s):
     m = r.metrics()[0] if r.status == "completed" else r.metrics(settle_time_s=0.0)[0]
     return {"label": run.label, "controller": run.controller, "options": run.options,
             "noise": run.noise, "settings": run.settings, "group": run.group, "status": r.status,
-            "t": r.t, "theta": r.theta[:, 0], "theta_ref": r.theta_ref[:, 0], "force": r.force[:, 0], "metrics": m}
+            "t": r.t, "theta": r.theta[:, 0], "theta_ref": r.theta_ref[:, 0], "force": r.force[:, 0], "metrics": m,
+            **({"result": r} if keep_result else {})}
 
 
-def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr):
-    """Results in the order of ``runs``."""
+def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=None):
+    """Results in the order of ``runs``. ``rrd``: also write a Rerun recording comparing the
+    runs there (``rerun_compare``)."""
     out = [None] * len(runs)
+    keep = rrd is not None
     t0 = time.perf_counter()
     if workers <= 1:
         for i, r in enumerate(runs):
-            out[i] = _execute(r, duration_s)
+            out[i] = _execute(r, duration_s, keep)
             _log(log, i + 1, len(runs), out[i], t0)
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(_execute, r, duration_s): i for i, r in enumerate(runs)}
+            futs = {pool.submit(_execute, r, duration_s, keep): i for i, r in enumerate(runs)}
             for n, f in enumerate(as_completed(futs), 1):
                 out[futs[f]] = f.result()
                 _log(log, n, len(runs), out[futs[f]], t0)
+    if keep:
+        record_runs(rrd, out)
     return out
+
+
+def run_label(res):
+    return res["label"] + (" + noise" if res["noise"] else "")
+
+
+def record_runs(path, results):
+    """The Rerun comparison of a study's results (which then drop their full results)."""
+    from .rerun_compare import write_comparison
+    write_comparison(path, [(run_label(r), r.pop("result")) for r in results], metrics=metrics_rows(results),
+                     title=f"pneuseal reproduce: {os.path.splitext(os.path.basename(path))[0]}")
 
 
 def _log(log, i, n, res, t0):
     if log is not None:
         st = "ok" if res["status"] == "completed" else "STOPPED: " + res["status"]
-        log.write(f"  [{i}/{n}] {res['label']}{' + noise' if res['noise'] else ''}: {st} "
+        log.write(f"  [{i}/{n}] {run_label(res)}: {st} "
                   f"({time.perf_counter() - t0:.1f} s)\n")
         log.flush()
 
@@ -337,23 +354,31 @@ def linear_study(outdir):
 
 
 # --- studies ---------------------------------------------------------------------------
-def prepare_outdir(outdir):
+def prepare_outdir(outdir, what="output directory"):
     """Create ``outdir`` if needed and check it takes files: ParameterError otherwise."""
+    if os.path.exists(outdir) and not os.path.isdir(outdir):
+        raise ParameterError(f"{what} {outdir} is an existing file, not a directory")
     try:
         os.makedirs(outdir, exist_ok=True)
     except OSError as exc:
-        raise ParameterError(f"cannot create output directory {outdir}: {exc.strerror}") from None
+        raise ParameterError(f"cannot create {what} {outdir}: {exc.strerror}") from None
     check_writable(os.path.join(outdir, ".pneuseal-write-test"))
 
 
-def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr):
+def rrd_path(rrd_dir, study):
+    return None if rrd_dir is None else os.path.join(rrd_dir, f"{study}.rrd")
+
+
+def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr, rrd_dir=None):
+    """One study's figures and tables in ``outdir``; with ``rrd_dir``, a study that
+    simulates also writes ``<rrd_dir>/<study>.rrd`` comparing its runs."""
     prepare_outdir(outdir)
     if study == "fig1b":
         return fig1b(outdir)
     if study == "linear":
         linear_study(outdir)
         return [os.path.join(outdir, "linear_spectral_radius.md")]
-    results = simulate_runs(study_runs(study), duration_s, workers, log)
+    results = simulate_runs(study_runs(study), duration_s, workers, log, rrd=rrd_path(rrd_dir, study))
     if study == "fig6":
         return _fig6(results, outdir)
     rows = metrics_rows(results)
@@ -405,16 +430,28 @@ def _fig6(results, outdir):
     return paths + [stem + ".md"]
 
 
-def main_reproduce(which, outdir, workers=2, log=sys.stderr):
+def main_reproduce(which, outdir, workers=2, log=sys.stderr, rrd_dir=None):
+    """Run ``which`` (a name in STUDIES or "all"); ``rrd_dir``: one Rerun recording per study
+    that simulates, ``<rrd_dir>/<study>.rrd``."""
+    if which != "all" and which not in STUDIES:
+        raise ParameterError(f"unknown study {which!r}; choose from {', '.join(STUDIES)}, all")
     studies = STUDIES if which == "all" else (which,)
-    prepare_outdir(outdir)  # before any progress line: a bad directory is one line of error
+    # before any progress line: a bad directory is one line of error
+    prepare_outdir(outdir)
+    if rrd_dir is not None:
+        prepare_outdir(rrd_dir, "Rerun recording directory")
+        for s in studies:
+            if study_runs(s):
+                check_writable(rrd_path(rrd_dir, s))
     t0 = time.perf_counter()
     paths = []
     for s in studies:
         if log is not None:
             log.write(f"reproduce {s} ...\n")
             log.flush()
-        paths += run_study(s, outdir, workers=workers, log=log)
+        paths += run_study(s, outdir, workers=workers, log=log, rrd_dir=rrd_dir)
+        if rrd_dir is not None and study_runs(s):
+            paths.append(rrd_path(rrd_dir, s))
     if log is not None:
         log.write(f"done in {time.perf_counter() - t0:.1f} s: {outdir}\n")
     return paths

@@ -213,27 +213,7 @@ class RerunLogger:
         if stop <= start:
             return
         self._sent = stop
-        rec = self.rec
-        sl = slice(start, stop)
-        # Exact integer nanoseconds; float seconds * 1e9 would truncate k*L to 1 ns below.
-        ns = np.rint(result.t[sl] * 1e9).astype(np.int64).astype("timedelta64[ns]")
-        index = [rr.TimeColumn(TIMELINE, duration=ns)]
-        send, scalars = rec.send_columns, rr.Scalars.columns
-        for i, unit in enumerate(self._unit_paths):
-            for key, leaf, _ in SERIES_ENTITIES:
-                send(f"{unit}/{leaf}", index, scalars(scalars=result.series[key][sl, i]))
-            send(f"{unit}/{ERROR_ENTITY}", index,
-                 scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))
-            for name, path in self._signal_paths[i]:
-                send(path, index, scalars(scalars=result.signals[i][name][sl]))
-        if result.xpos is not None:
-            for b, path in self._body_paths:
-                send(path, index, rr.Transform3D.columns(
-                    translation=result.xpos[sl, b], quaternion=_xyzw(result.xquat[sl, b])))
-        for i, path, archetype in self._piston_geoms:
-            colors = pressure_colors(result.series["p1"][sl, i], result.series["p2"][sl, i],
-                                     self._ambient_pa[i])
-            send(path, index, archetype.columns(colors=colors))
+        self.layout.send(self.rec, result, slice(start, stop))
 
     def end(self, result):
         if self.rec is None:
@@ -248,32 +228,143 @@ class RerunLogger:
 
     # -- setup ----------------------------------------------------------------------------
     def _pmodel(self, result):
-        model = self.model
-        if model is None:
-            model = result.settings.get("model")
-            if not model or model.startswith("<"):
-                raise ParameterError("RerunLogger needs model= for a model built in memory")
-        if isinstance(model, PneumaticModel):
-            return model
-        if isinstance(model, mujoco.MjModel):
-            return PneumaticModel(model)
-        return PneumaticModel.load(model)
+        return load_pmodel(self.model, result)
 
     def _plan(self, pmodel, result):
-        """Entity paths for everything logged per chunk."""
+        self.layout = RunLayout(pmodel, result)
+
+    def _blueprint(self, result):
+        units = self.layout.unit_paths
+        settle_s = float(result.settings.get("settle_time_s", 0.0))
+
+        def plot(name, leaves, **kwargs):
+            return rrb.TimeSeriesView(origin="/units", name=name,
+                                      contents=[f"/{u}/{leaf}" for u in units for leaf in leaves], **kwargs)
+
+        more = rrb.Tabs(
+            plot("Piston position x [m]", ["state/piston_position_m"]),
+            plot("Stiffness k_x [N/m]", ["pneumatics/k_x_n_per_m"]),
+            plot("Stiffness k_θ [N m/rad]", ["pneumatics/k_theta_nm_per_rad"]),
+            plot("Controller internals", [f"{SIGNAL_GROUP}/**"]),
+            rrb.TextDocumentView(origin="/run", name="Run"),
+        )
+        left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="MuJoCo scene"), more, row_shares=[2, 1])
+        return layout_blueprint(left, main_plots(plot, settle_s))
+
+    def _log_static(self, pmodel, result):
+        rec = self.rec
+        settings = jsonable(result.settings)
+        controllers = ", ".join(c.get("type", "?") for c in settings.get("controllers", []))
+        rec.send_recording_name(f"{pmodel.name}: {controllers}, {settings.get('duration_s')} s")
+        rec.send_property("run", rr.AnyValues(
+            model_name=pmodel.name, model=pmodel.source, units=list(result.unit_names),
+            controllers=controllers, duration_s=float(settings.get("duration_s", 0.0)),
+            control_period_s=float(settings.get("control_period_s", 0.0)),
+            settings_json=json.dumps(settings)))
+        single = len(result.unit_names) == 1
+
+        def style(i, leaf, label):
+            color = SERIES_COLORS.get(leaf) if single else None
+            return {"names": [f"{result.unit_names[i]}: {label}"], **({"colors": [color]} if color else {})}
+
+        self.layout.log_static(rec, result, style)
+
+
+# Colours of the single-unit plots; several units get Rerun's automatic colours.
+SERIES_COLORS = {
+    "state/hinge_angle_rad": (40, 110, 230), "reference/desired_angle_rad": (120, 120, 120),
+    ERROR_ENTITY: (220, 60, 40), "command/motor_force_n": (40, 160, 80),
+    "pneumatics/p1_front_pa": (220, 60, 40), "pneumatics/p2_back_pa": (30, 80, 230),
+}
+ERROR_LABEL = "tracking error θ_d - θ [rad]"
+# The right-hand column of every blueprint (view names; the tests look them up by name).
+ANGLE_VIEW = "Hinge angle θ and reference θ_d [rad]"
+ERROR_VIEW = "Tracking error θ_d - θ [rad]"
+SETTLED_ERROR_VIEW = "Tracking error, t >= {settle:g} s [rad]"  # after the start-up transient
+FORCE_VIEW = "Motor force F_m [N]"
+PRESSURE_VIEW = "Chamber pressures p1, p2 [Pa]"
+
+
+def load_pmodel(model, result):
+    """``model`` (a PneumaticModel, MjModel or MJCF path) or, if None, the model file named in
+    the result's settings, as a PneumaticModel."""
+    if model is None:
+        model = result.settings.get("model")
+        if not model or model.startswith("<"):
+            raise ParameterError("a Rerun recording needs model= for a model built in memory")
+    if isinstance(model, PneumaticModel):
+        return model
+    if isinstance(model, mujoco.MjModel):
+        return PneumaticModel(model)
+    return PneumaticModel.load(model)
+
+
+def settled_range(settle_s):
+    """Visible time range t >= settle_s on the sim timeline: the plot's y axis then fits the
+    settled error instead of the start-up transient, which is ten times larger."""
+    return rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=settle_s),
+                                end=rrb.TimeRangeBoundary.infinite())
+
+
+def main_plots(plot, settle_s, y_ranges=None):
+    """The right-hand column: angle, error (whole run | settled), force, pressures.
+    ``plot(name, leaves, **view_kwargs)`` makes one TimeSeriesView; ``y_ranges`` maps a view
+    name to a fixed (low, high) y range."""
+    y = y_ranges or {}
+
+    def view(name, leaves, **kwargs):
+        if name in y:
+            kwargs["axis_y"] = rrb.ScalarAxis(range=y[name])
+        return plot(name, leaves, **kwargs)
+
+    settled = SETTLED_ERROR_VIEW.format(settle=settle_s)
+    return rrb.Vertical(
+        view(ANGLE_VIEW, ["state/hinge_angle_rad", "reference/desired_angle_rad"]),
+        rrb.Horizontal(view(ERROR_VIEW, [ERROR_ENTITY]),
+                       view(settled, [ERROR_ENTITY], time_ranges=settled_range(settle_s)),
+                       column_shares=[1, 1]),
+        view(FORCE_VIEW, ["command/motor_force_n"]),
+        view(PRESSURE_VIEW, ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]),
+    )
+
+
+def layout_blueprint(left, right):
+    """Left column (3D and extras) beside the plots; panels collapsed; the time cursor follows
+    the end of the data, so a finished recording opens on its last state."""
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
+                         collapse_panels=True)
+
+
+def time_index(t_s):
+    """A ``send_columns`` index for sample times [s]: exact integer nanoseconds (float
+    seconds * 1e9 would truncate k*L to 1 ns below)."""
+    ns = np.rint(np.asarray(t_s) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    return [rr.TimeColumn(TIMELINE, duration=ns)]
+
+
+class RunLayout:
+    """Where one run goes in a recording: its units' series and its MuJoCo scene, under
+    ``prefix`` ("" for a single run, ``runs/<label>/`` in a comparison). ``log_static``
+    writes the shapes and the series styles; ``send`` the samples of a slice of the result."""
+
+    def __init__(self, pmodel, result, prefix=""):
         m = pmodel.model
         if result.xpos is not None and result.xpos.shape[1] != m.nbody:
-            raise ParameterError(f"RerunLogger model has {m.nbody} bodies, the run records {result.xpos.shape[1]}")
+            raise ParameterError(f"Rerun model has {m.nbody} bodies, the run records {result.xpos.shape[1]}")
+        self.prefix = prefix
+        self.pmodel = pmodel
         unit_parts = _unique([_safe(n, f"unit{i}") for i, n in enumerate(result.unit_names)])
-        self._unit_paths = [f"units/{u}" for u in unit_parts]
-        self._signal_paths = [
+        self.unit_paths = [f"{prefix}units/{u}" for u in unit_parts]
+        self.signal_paths = [
             [(name, f"{unit}/{SIGNAL_GROUP}/{leaf}")
              for name, leaf in zip(sig, _unique([_safe(n, "signal") for n in sig]))]
-            for unit, sig in zip(self._unit_paths, result.signals)]
+            for unit, sig in zip(self.unit_paths, result.signals)]
+        self.world = f"{prefix}world"
         body_names = _unique([_safe(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b), f"body{b}")
                               for b in range(m.nbody)])
-        self._body_entity = [f"world/{n}" for n in body_names]
-        self._geoms = []  # (geom id, entity path, archetype class, kwargs)
+        body_entity = [f"{self.world}/{n}" for n in body_names]
+        self.geoms = []  # (geom id, entity path, archetype class, kwargs)
         geom_names = {}
         for g in range(m.ngeom):
             b = int(m.geom_bodyid[g])
@@ -283,77 +374,64 @@ class RerunLogger:
             name = _safe(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g), f"geom{g}")
             k = geom_names.setdefault((b, name), 0)
             geom_names[(b, name)] = k + 1
-            self._geoms.append((g, f"{self._body_entity[b]}/{name if k == 0 else f'{name}_{k}'}", *drawn))
-        with_geoms = sorted({int(m.geom_bodyid[g]) for g, *_ in self._geoms})
-        self._body_paths = [(b, self._body_entity[b]) for b in with_geoms if b != 0]
+            self.geoms.append((g, f"{body_entity[b]}/{name if k == 0 else f'{name}_{k}'}", *drawn))
+        with_geoms = sorted({int(m.geom_bodyid[g]) for g, *_ in self.geoms})
+        self.body_paths = [(b, body_entity[b]) for b in with_geoms if b != 0]
         # A unit's piston is the body its slide joint moves.
         slide_body = {i: int(m.jnt_bodyid[np.flatnonzero(m.jnt_qposadr == u.slide_qpos)[0]])
                       for i, u in enumerate(pmodel.units)}
-        self._ambient_pa = [u.params.ambient_pressure_pa for u in pmodel.units]
-        self._piston_geoms = [(i, path, arch) for i in slide_body for g, path, arch, _ in self._geoms
-                              if int(m.geom_bodyid[g]) == slide_body[i] and arch is not rr.Mesh3D]
+        self.ambient_pa = [u.params.ambient_pressure_pa for u in pmodel.units]
+        self.piston_geoms = [(i, path, arch) for i in slide_body for g, path, arch, _ in self.geoms
+                             if int(m.geom_bodyid[g]) == slide_body[i] and arch is not rr.Mesh3D]
 
-    def _blueprint(self, result):
-        units = self._unit_paths
-
-        def plot(name, leaves):
-            return rrb.TimeSeriesView(origin="/units", name=name,
-                                      contents=[f"/{u}/{leaf}" for u in units for leaf in leaves])
-
-        main = rrb.Vertical(
-            plot("Hinge angle θ and reference θ_d [rad]", ["state/hinge_angle_rad", "reference/desired_angle_rad"]),
-            plot("Tracking error θ_d - θ [rad]", [ERROR_ENTITY]),
-            plot("Motor force F_m [N]", ["command/motor_force_n"]),
-            plot("Chamber pressures p1, p2 [Pa]", ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]),
-        )
-        more = rrb.Tabs(
-            plot("Piston position x [m]", ["state/piston_position_m"]),
-            plot("Stiffness k_x [N/m]", ["pneumatics/k_x_n_per_m"]),
-            plot("Stiffness k_θ [N m/rad]", ["pneumatics/k_theta_nm_per_rad"]),
-            plot("Controller internals", [f"{SIGNAL_GROUP}/**"]),
-            rrb.TextDocumentView(origin="/run", name="Run"),
-        )
-        left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="MuJoCo scene"), more, row_shares=[2, 1])
-        return rrb.Blueprint(rrb.Horizontal(left, main, column_shares=[1, 1]), collapse_panels=True)
-
-    def _log_static(self, pmodel, result):
-        rec, m = self.rec, pmodel.model
+    def log_static(self, rec, result, style):
+        """Static data: settings text, series styles, shapes. ``style(unit_index, leaf,
+        label)`` gives the SeriesLines keywords (names, colors) of a unit's series."""
+        m = self.pmodel.model
         settings = jsonable(result.settings)
-        controllers = ", ".join(c.get("type", "?") for c in settings.get("controllers", []))
-        rec.send_recording_name(f"{pmodel.name}: {controllers}, {settings.get('duration_s')} s")
-        rec.send_property("run", rr.AnyValues(
-            model_name=pmodel.name, model=pmodel.source, units=list(result.unit_names),
-            controllers=controllers, duration_s=float(settings.get("duration_s", 0.0)),
-            control_period_s=float(settings.get("control_period_s", 0.0)),
-            settings_json=json.dumps(settings)))
-        rec.log("run/settings", rr.TextDocument(
-            f"# {pmodel.name}\n\nModel file: `{pmodel.source}`\n\n```json\n{json.dumps(settings, indent=2)}\n```\n",
-            media_type=rr.MediaType.MARKDOWN), static=True)
-        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        series_style = {
-            "state/hinge_angle_rad": (40, 110, 230), "reference/desired_angle_rad": (120, 120, 120),
-            ERROR_ENTITY: (220, 60, 40), "command/motor_force_n": (40, 160, 80),
-            "pneumatics/p1_front_pa": (220, 60, 40), "pneumatics/p2_back_pa": (30, 80, 230),
-        }
-        for i, (unit, uname) in enumerate(zip(self._unit_paths, result.unit_names)):
-            for _, leaf, label in SERIES_ENTITIES + ((None, ERROR_ENTITY, "tracking error θ_d - θ [rad]"),):
-                style = {"colors": [series_style[leaf]]} if leaf in series_style and len(self._unit_paths) == 1 else {}
-                rec.log(f"{unit}/{leaf}", rr.SeriesLines(names=[f"{uname}: {label}"], **style), static=True)
+        rec.log(f"{self.prefix}run/settings", rr.TextDocument(
+            f"# {self.pmodel.name}\n\nModel file: `{self.pmodel.source}`\n\n```json\n"
+            f"{json.dumps(settings, indent=2)}\n```\n", media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.log(self.world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for i, (unit, uname) in enumerate(zip(self.unit_paths, result.unit_names)):
+            for _, leaf, label in SERIES_ENTITIES + ((None, ERROR_ENTITY, ERROR_LABEL),):
+                rec.log(f"{unit}/{leaf}", rr.SeriesLines(**style(i, leaf, label)), static=True)
             units_of = result.signal_units[i] if result.signal_units else {}
-            for name, path in self._signal_paths[i]:
-                label = f"{uname}: {name}" + (f" [{units_of[name]}]" if name in units_of else "")
-                rec.log(path, rr.SeriesLines(names=[label]), static=True)
-        for g, path, archetype, kwargs in self._geoms:
+            for name, path in self.signal_paths[i]:
+                label = name + (f" [{units_of[name]}]" if name in units_of else "")
+                rec.log(path, rr.SeriesLines(names=style(i, None, label)["names"]), static=True)
+        pistons = {p for _, p, _ in self.piston_geoms}
+        for g, path, archetype, kwargs in self.geoms:
             rec.log(path, rr.Transform3D(translation=m.geom_pos[g], quaternion=_xyzw(m.geom_quat[g])), static=True)
-            if any(path == p for _, p, _ in self._piston_geoms):
+            if path in pistons:
                 kwargs = {k: v for k, v in kwargs.items() if k != "colors"}  # colours are per sample
             rec.log(path, archetype(**kwargs), static=True)
         if result.xpos is None:
             # No recorded poses (e.g. the numpy plant): show the scene at the model's qpos0.
             d = mujoco.MjData(m)
             mujoco.mj_kinematics(m, d)
-            for b, path in self._body_paths:
+            for b, path in self.body_paths:
                 rec.log(path, rr.Transform3D(translation=d.xpos[b], quaternion=_xyzw(d.xquat[b])), static=True)
+
+    def send(self, rec, result, sl):
+        """Rows ``sl`` of the result: one send_columns call per entity."""
+        index = time_index(result.t[sl])
+        send, scalars = rec.send_columns, rr.Scalars.columns
+        for i, unit in enumerate(self.unit_paths):
+            for key, leaf, _ in SERIES_ENTITIES:
+                send(f"{unit}/{leaf}", index, scalars(scalars=result.series[key][sl, i]))
+            send(f"{unit}/{ERROR_ENTITY}", index,
+                 scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))
+            for name, path in self.signal_paths[i]:
+                send(path, index, scalars(scalars=result.signals[i][name][sl]))
+        if result.xpos is not None:
+            for b, path in self.body_paths:
+                send(path, index, rr.Transform3D.columns(
+                    translation=result.xpos[sl, b], quaternion=_xyzw(result.xquat[sl, b])))
+        for i, path, archetype in self.piston_geoms:
+            colors = pressure_colors(result.series["p1"][sl, i], result.series["p2"][sl, i],
+                                     self.ambient_pa[i])
+            send(path, index, archetype.columns(colors=colors))
 
 
 def _probe_viewer(url, wait_s=0.0, what="no Rerun viewer reachable"):

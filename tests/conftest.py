@@ -13,3 +13,17 @@ def sea():
 @pytest.fixture(scope="session")
 def table1():
     return UnitParams()
+
+
+@pytest.fixture(scope="session")
+def fig4_rrd(tmp_path_factory):
+    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the study recording and its metrics rows."""
+    import csv
+
+    from pneuseal_mj import cli
+
+    d = tmp_path_factory.mktemp("fig4rrd")
+    assert cli.main(["reproduce", "fig4", "--outdir", str(d / "out"), "--rrd", str(d / "rrd")]) == 0
+    with open(d / "out" / "fig4_metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    return {"rrd": d / "rrd" / "fig4.rrd", "rows": rows}
