@@ -19,6 +19,13 @@ Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0
 The geoms of the body carrying a unit's slide joint (its piston) are coloured by the chamber
 pressure difference p1 - p2: red when the front chamber pushes harder, blue when the back one
 does, grey when balanced (full colour at |p1 - p2| = ambient pressure).
+
+The default blueprint: the 3D scene above tabs of extra plots on the left; on the right the
+angle and reference, the tracking error over the whole run beside the same error over
+t >= settle time (its y axis then fits the settled error, not the start-up transient), the
+force and the pressures. ``RunLayout`` (where a run's entities go, under a prefix) and
+``main_plots`` / ``layout_blueprint`` are shared with ``rerun_compare``, which puts several
+runs in one recording.
 """
 
 import json
