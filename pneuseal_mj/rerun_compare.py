@@ -149,9 +149,10 @@ def _y_ranges(results, settle_s):
 
 
 def _same_reference(results):
-    first = results[0].theta_ref
-    return all(np.array_equal(r.theta_ref, first[:r.n_samples]) if r.n_samples <= len(first)
-               else np.array_equal(r.theta_ref[:len(first)], first) for r in results)
+    """Whether every run tracked the same trajectories (by their settings: runs with other
+    sample periods hold other samples of the same function)."""
+    refs = [r.settings.get("references") for r in results]
+    return refs[0] is not None and all(ref == refs[0] for ref in refs)
 
 
 def write_comparison(path, runs, metrics=None, metrics_axis=None, title=None, model=None,

@@ -278,3 +278,16 @@ def test_model_is_loaded_once_per_file(compared, monkeypatch, tmp_path):
     _, runs, _ = compared
     write_comparison(tmp_path / "once.rrd", runs)
     assert len(loads) == 1
+
+
+def test_reference_drawn_once_only_when_every_run_tracks_the_same(tmp_path):
+    a = _run("tde", {}, Settings(duration_s=0.2))
+    b = _run("tde", {}, Settings(duration_s=0.2, control_period_s=5e-4))   # other samples, same function
+    c = runner.run(references="constant:0.2", settings=Settings(duration_s=0.2))
+
+    def refs(runs, name):
+        views, _ = blueprint_views(Recording(write_comparison(tmp_path / name, runs)))
+        return [p for p in views["Hinge angle θ and reference θ_d [rad]"]["contents"] if "reference" in p]
+
+    assert refs([("a", a), ("b", b)], "same.rrd") == ["/runs/a/units/sea/reference/desired_angle_rad"]
+    assert refs([("a", a), ("c", c)], "other.rrd") == [f"/runs/{x}/units/sea/reference/desired_angle_rad" for x in "ac"]
