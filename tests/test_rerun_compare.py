@@ -291,3 +291,20 @@ def test_reference_drawn_once_only_when_every_run_tracks_the_same(tmp_path):
 
     assert refs([("a", a), ("b", b)], "same.rrd") == ["/runs/a/units/sea/reference/desired_angle_rad"]
     assert refs([("a", a), ("c", c)], "other.rrd") == [f"/runs/{x}/units/sea/reference/desired_angle_rad" for x in "ac"]
+
+
+def test_two_joint_runs_name_their_units(tmp_path):
+    from pneuseal_mj.model import model_path
+    arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
+    runs = [(f"beta_bar {bb:g}", runner.run(model=arm, controller_options={"beta_bar": bb},
+                                             settings=Settings(duration_s=0.1))) for bb in (400.0, 500.0)]
+    rec = Recording(write_comparison(tmp_path / "arm.rrd", runs, model=arm))
+    for label, r in runs:
+        for i, unit in enumerate(r.unit_names):
+            path = f"/runs/beta_bar_{label[9:]}/units/{unit}/state/hinge_angle_rad"
+            assert rec.static[path]["SeriesLines:names"] == [f"{label}: {unit}"]
+            _assert_f32_close(rec.scalars(path), r.theta[:, i])
+    # the scene moves, its poses computed from the recorded joint angles of both units
+    poses = [p for p, t in rec.temporal.items() if p.startswith("/runs/beta_bar_400/world/")
+             and "Transform3D:translation" in t.column_names]
+    assert len(poses) >= 2 and all(rec.temporal[p].num_rows == runs[0][1].n_samples for p in poses)

@@ -11,6 +11,7 @@ About 10-30 s per screenshot with software rendering.
 import numpy as np
 import pytest
 from PIL import Image
+from test_rerun import Recording
 
 from pneuseal_mj import cli, runner
 from pneuseal_mj.rerun_compare import PALETTE
@@ -27,6 +28,7 @@ MIN_COLOR_PX = 80              # a legend dot alone is ~180 px at the PNG's scal
 MIN_CHROMA = 0.005             # fraction of strongly coloured pixels in a 3D or line view
 MIN_TEXT = 0.005               # fraction of bright (text) pixels in a text view
 MIN_SETTLED_SPAN = 0.5         # the settled error fills at least half the plot's height
+SETTLE_S = 2.0
 
 # Regions (x0, x1, y0, y1) as fractions of the viewport: both blueprints put the 3D view top
 # left (2/3 of the height) above tabs, and on the right four rows: angle | error, settled
@@ -51,7 +53,8 @@ def color_mask(c, rgb):
 
 def check(png, expectations):
     """Failures (strings) of ``expectations``: (name, region, kind, argument) with kind
-    "colors" (each colour has >= MIN_COLOR_PX pixels), "chroma", "text" or "span": in the
+    "colors" (each entry, a colour or a list of alternative colours, has >= MIN_COLOR_PX
+    pixels), "chroma", "text" or "span": in the
     right half of the plot (the later half of its time range, away from the legend), the rows
     holding the colour cover >= MIN_SETTLED_SPAN of the height. A plot over the whole run
     fails that: its scale is set by the start-up transient, ~20 x the later error."""
@@ -62,10 +65,12 @@ def check(png, expectations):
     for name, region, kind, arg in expectations:
         c = crop(img, region)
         if kind == "colors":
-            for rgb in arg:
-                n = int(color_mask(c, rgb).sum())
+            for alternatives in arg:
+                alternatives = [alternatives] if isinstance(alternatives[0], int) else alternatives
+                n = max(int(color_mask(c, rgb).sum()) for rgb in alternatives)
                 if n < MIN_COLOR_PX:
-                    failures.append(f"{name}: {n} px of colour {rgb} (< {MIN_COLOR_PX})")
+                    failures.append(f"{name}: {n} px of colour {' or '.join(map(str, alternatives))} "
+                                    f"(< {MIN_COLOR_PX})")
         elif kind == "chroma":
             f = float(((c.max(axis=-1) - c.min(axis=-1)) > 60).mean())
             if f < MIN_CHROMA:
@@ -95,15 +100,42 @@ DEFAULT = [
 ]
 
 
-def comparison(rows):
-    """Expectations for a study recording whose metrics rows are ``rows`` (run order)."""
-    colors = [PALETTE[j] for j in range(len(rows))]
-    settled = [PALETTE[j] for j, r in enumerate(rows) if r["status"] == "completed"]
+def comparison(rrd):
+    """Expectations for a study recording, from its data: in each plot, every group of runs
+    whose curves coincide (the one drawn last hides the others, and a long legend is cut off)
+    shows at least one of its colours."""
+    rec = Recording(rrd)
+    labels = rec.static["/__properties/comparison"]["labels"]
+    unit_of = {comp["SeriesLines:names"][0]: path[:-len("state/hinge_angle_rad")]
+               for path, comp in rec.static.items() if path.endswith("/state/hinge_angle_rad")}
+
+    def groups(leaf, t_min_s=0.0):
+        curves = []
+        for j, label in enumerate(labels):
+            path = unit_of[label] + leaf
+            keep = rec.times_ns(path) >= t_min_s * 1e9
+            if keep.any():
+                curves.append((PALETTE[j % len(PALETTE)], rec.scalars(path)[keep]))
+        span = max(np.ptp(v) for _, v in curves)
+        out = []   # [(values, [colours])]
+        for color, v in curves:
+            for values, colors in out:
+                # coincide: within 1e-3 of the plot's span (under half a pixel of its height)
+                # on 90 % of the samples, e.g. two runs that differ only at start-up
+                if len(values) == len(v) and np.mean(np.abs(values - v) <= 1e-3 * span) >= 0.9:
+                    colors.append(color)
+                    break
+            else:
+                out.append((v, [color]))
+        return [colors for _, colors in out]
+
     return [("3D scene (first run's tab)", SCENE, "chroma", None),
             ("metrics table tab", TABS, "text", None),
-            ("angle", ANGLE, "colors", colors), ("error", ERROR, "colors", colors),
-            ("settled error", SETTLED, "colors", settled), ("force", FORCE, "colors", colors),
-            ("pressures", PRESSURE, "colors", colors)]
+            ("angle", ANGLE, "colors", groups("state/hinge_angle_rad")),
+            ("error", ERROR, "colors", groups(ERROR_ENTITY)),
+            ("settled error", SETTLED, "colors", groups(ERROR_ENTITY, SETTLE_S)),
+            ("force", FORCE, "colors", groups("command/motor_force_n")),
+            ("pressures", PRESSURE, "colors", groups("pneumatics/p1_front_pa"))]
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +154,9 @@ def test_default_recording_in_the_viewer(tmp_path, display):
 
 def test_study_recording_in_the_viewer(tmp_path, display, fig4_rrd):
     png = screenshot(fig4_rrd["rrd"], tmp_path / "fig4.png", display)
-    assert check(png, comparison(fig4_rrd["rows"])) == [], png
+    expectations = comparison(fig4_rrd["rrd"])
+    assert len(expectations[2][3]) >= 3   # TDE, the paper's ESO and the stable ESO are distinct
+    assert check(png, expectations) == [], png
 
 
 def test_an_empty_recording_fails_the_check(tmp_path, display):
