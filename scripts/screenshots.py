@@ -5,7 +5,8 @@
 Runs the default simulation (`pneuseal simulate --rrd`) and `pneuseal reproduce fig4 --rrd`,
 opens each recording in the real Rerun viewer under Xvfb (pneuseal_mj.viewer; needs xvfb and
 mesa-vulkan-drivers: `bash scripts/setup.sh --viewer`), and saves the screenshots downscaled
-to --width pixels with a 256-colour palette, so that they stay small in the repository.
+to --width pixels with a 256-colour palette (octree: it keeps the few saturated series
+colours that a median cut merges into grey), so that they stay small in the repository.
 """
 
 import argparse
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def shrink(src, dst, width):
     img = Image.open(src).convert("RGB")
     img = img.resize((width, round(img.height * width / img.width)), Image.LANCZOS)
-    img.quantize(256, method=Image.Quantize.MEDIANCUT).save(dst, optimize=True)
+    img.quantize(256, method=Image.Quantize.FASTOCTREE).save(dst, optimize=True)
 
 
 def main(argv=None):
