@@ -56,6 +56,14 @@ class Controller(abc.ABC):
     def update(self, t, y, ref):
         """One sample: the command [N] to hold until the next sample."""
 
+    def start_from(self, command_n):
+        """Start (after ``reset``) as if ``command_n`` [N] had been held at rest before t_0.
+
+        For a run that begins at a static equilibrium: the first increment then builds on the
+        force that holds it, so there is no start-up kick. Default: the previous-command state.
+        """
+        self.previous_command = _command(command_n, self.batch_shape)
+
     def signal_values(self):
         return ()
 
@@ -101,6 +109,13 @@ def repeated_pole_gains(tau, order):
     if not all(math.isfinite(g) for g in gains):
         raise ValueError(f"pole time constant {tau} s is too small: gains overflow")
     return gains
+
+
+def _command(command_n, batch_shape):
+    """A held command [N] as a float, or as a (nsim,) array for a stacked controller."""
+    if batch_shape:
+        return np.broadcast_to(np.asarray(command_n, dtype=float), batch_shape).copy()
+    return float(command_n)
 
 
 def stack(objects):

@@ -23,6 +23,7 @@ import numpy as np
 
 from controllers.linsys import zoh_discretise
 
+from . import equilibrium
 from .callback import PneumaticForces
 from .errors import ParameterError
 from .model import PneumaticModel
@@ -74,13 +75,26 @@ def _qacc(m, d, qpos, qvel, ctrl):
     return d.qacc.copy()
 
 
-def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
+def linearize(model=None, theta=None, viscous=True, rel_step=1e-6, ctrl=None):
     """Linearise the model about static equilibrium at hinge angles ``theta`` [rad] (default 0).
 
-    The piston positions and motor forces of the equilibrium are solved for (Newton on the
-    finite-difference Jacobian). Central differences with step ``rel_step`` times a state scale
-    (1e-6 of 1 rad, 1 m, 1 rad/s ...) keep the truncation error of the stiff gas terms below 1e-8
+    The equilibrium (piston positions, motor forces, and the positions of every other joint
+    under its own actuator at the held ``ctrl``, default zero) is ``equilibrium.solve``'s.
+    Central differences with step ``rel_step`` times a state scale (1e-6 of 1 rad, 1 m,
+    1 rad/s ...) keep the truncation error of the stiff gas terms below 1e-8
     relative. Returns a ``LinearPlant``.
+    """
+    pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
+    eq = equilibrium.solve(pmodel, theta, ctrl=ctrl)
+    return linearize_at(pmodel, eq.qpos, ctrl=eq.ctrl, viscous=viscous, rel_step=rel_step)
+
+
+def linearize_at(model, qpos, qvel=None, ctrl=None, viscous=True, rel_step=1e-6):
+    """Linearise the model about any state (``qpos``, ``qvel`` default 0, ``ctrl`` default 0).
+
+    Not necessarily an equilibrium: along a trajectory the piston sits where the gas torque
+    carries the dynamic load as well as the static one, and the stiffnesses (hence beta) are
+    those of that compression. Returns a ``LinearPlant`` whose ``x0``/``u0`` are that state.
     """
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     m = pmodel.model
@@ -88,40 +102,15 @@ def linearize(model=None, theta=None, viscous=True, rel_step=1e-6):
         raise ParameterError("linearize supports models with hinge/slide joints only (nq == nv)")
     nv, nu = m.nv, m.nu
     sq, sd, hq, hd, act = pmodel.index_arrays()
-    n = len(pmodel.units)
-    theta = np.zeros(n) if theta is None else np.broadcast_to(np.asarray(theta, float), (n,)).copy()
+    qpos = np.asarray(qpos, float).copy()
+    qvel = np.zeros(nv) if qvel is None else np.asarray(qvel, float).copy()
+    ctrl = np.zeros(nu) if ctrl is None else np.asarray(ctrl, float).copy()
     d = mujoco.MjData(m)
-    qpos = m.qpos0.copy()
-    qpos[hq] = theta
-    qvel = np.zeros(nv)
-    ctrl = np.zeros(nu)
     # sgn(v) has no derivative at rest: linearise with viscous friction only (or none)
     forces = PneumaticForces(pmodel, friction="viscous" if viscous else False, disturbance=False)
     forces.prepare(d)
     h = rel_step
     with forces:
-        # equilibrium: hinge and piston accelerations zero with theta fixed; unknowns x, F
-        for _ in range(20):
-            a = _qacc(m, d, qpos, qvel, ctrl)
-            forces.check(d)
-            res = np.concatenate((a[hd], a[sd]))
-            if np.abs(res).max() < 1e-10:
-                break
-            J = np.zeros((2 * n, 2 * n))
-            for j in range(n):
-                dq = np.zeros(nv)
-                dq[sq[j]] = h
-                da = (_qacc(m, d, qpos + dq, qvel, ctrl) - _qacc(m, d, qpos - dq, qvel, ctrl)) / (2 * h)
-                J[:, j] = np.concatenate((da[hd], da[sd]))
-                du = np.zeros(nu)
-                du[act[j]] = h * 1e3
-                da = (_qacc(m, d, qpos, qvel, ctrl + du) - _qacc(m, d, qpos, qvel, ctrl - du)) / (2 * h * 1e3)
-                J[:, n + j] = np.concatenate((da[hd], da[sd]))
-            step = np.linalg.solve(J, -res)
-            qpos[sq] += step[:n]
-            ctrl[act] += step[n:]
-        else:
-            raise ParameterError(f"no static equilibrium found at theta = {theta} rad")
         A = np.zeros((2 * nv, 2 * nv))
         A[:nv, nv:] = np.eye(nv)
         for j in range(nv):

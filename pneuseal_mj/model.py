@@ -132,6 +132,12 @@ class PneumaticModel:
                 f"{self.source}: the model needs nuserdata >= {NUSERDATA} (<size nuserdata=\"{NUSERDATA}\"/>) "
                 f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
                 "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit")
+        if mjmodel.signature == 0:
+            # The compiled callback ignores signature-0 models (the compiler's own calls while a
+            # model is being built); such a model would silently get no pneumatic forces.
+            raise ModelError(
+                f"{self.source}: the model has no compilation signature (an unpickled or copied "
+                "MjModel?); load or compile it again, e.g. PneumaticModel.from_xml_string")
         self.units = find_units(mjmodel)
         if not self.units:
             raise ModelError(f"{self.source}: no pneumatic unit declared (<text name=\"{PREFIX}NAME\">)")
@@ -167,9 +173,12 @@ class PneumaticModel:
     def make_data(self):
         return mujoco.MjData(self.model)
 
-    def set_state(self, data, x=None, theta=None, qvel=None):
-        """Set each unit's piston position [m] and hinge angle [rad] (sequences, one per unit)."""
+    def set_state(self, data, x=None, theta=None, qvel=None, qpos=None):
+        """Set each unit's piston position [m] and hinge angle [rad] (sequences, one per unit),
+        after the full configuration ``qpos`` if given."""
         mujoco.mj_resetData(self.model, data)
+        if qpos is not None:
+            data.qpos[:] = qpos
         for i, u in enumerate(self.units):
             if x is not None:
                 data.qpos[u.slide_qpos] = x[i]

@@ -1,7 +1,8 @@
 """Speed of the default closed-loop simulation relative to bare MuJoCo stepping, in one run.
 
 Also runs the Rerun logging overhead (``bench_rerun.py``: ``rerun_overhead_ratio``), the
-scaling with the number of units (``bench_units.py``) and the Gymnasium environment's speed
+scaling with the number of units (``bench_units.py``), the sweep throughput
+(``bench_sweep.py``: ``sweep_sims_per_s``) and the Gymnasium environment's speed
 (``bench_envs.py``: ``env_steps_per_s``, ``env_step_to_simulate_sample_ratio``) unless
 ``--core-only`` is given.
 
@@ -132,11 +133,14 @@ def main(argv=None):
     if not args.core_only:
         import bench_envs
         import bench_rerun
+        import bench_sweep
         import bench_units
         print()
         bench_rerun.measure_rerun_overhead()
         print()
         bench_units.main([])
+        print()
+        bench_sweep.main([])
         print()
         bench_envs.main([])
 

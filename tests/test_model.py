@@ -128,3 +128,14 @@ def test_every_model_file_is_packaged():
     assert files
     missing = [f for f in files if not any(fnmatch.fnmatch(f, g) for g in globs)]
     assert not missing, f"add globs to [tool.setuptools.package-data]: {missing}"
+
+
+def test_model_without_signature_is_refused(sea):
+    """An unpickled MjModel has signature 0, which the callback reserves for the compiler's own
+    calls: wrapping one must fail loudly instead of running with no pneumatic forces."""
+    import pickle
+
+    copy = pickle.loads(pickle.dumps(sea.model))
+    assert copy.signature == 0 and sea.model.signature != 0
+    with pytest.raises(ModelError, match="signature"):
+        PneumaticModel(copy, source="pickled")
