@@ -206,7 +206,17 @@ def _angle_error(theta, max_angle, unit_names, t):
                            f"exceeds {max_angle} rad (diverged)")
 
 
-class PneumaticSEAEnv(gym.Env):
+class _ClosedWhenCollected:
+    """Closing on collection gives the callback slot (and a batch) back for an env never closed."""
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001  interpreter shutdown: the module may be half gone
+            pass
+
+
+class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
     """The closed loop of ``pneuseal simulate`` with the controller replaced by the agent.
 
     Arguments (SI; defaults are those of ``pneuseal simulate``):
@@ -403,14 +413,8 @@ class PneumaticSEAEnv(gym.Env):
         self._release()
         self._plant = None
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001  interpreter shutdown: the module may be half gone
-            pass
 
-
-class PneumaticSEAVectorEnv(VectorEnv):
+class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
     """``num_envs`` environments stepped together on one ``batch.BatchPlant``.
 
     ``PneumaticSEAVectorEnv(num_envs, nthread=None, **kwargs)``: ``kwargs`` are
@@ -616,11 +620,6 @@ class PneumaticSEAVectorEnv(VectorEnv):
         self.plant = None
         self._numeric = None
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001  interpreter shutdown: the module may be half gone
-            pass
 
 class ControllerPolicy:
     """One of the package's controllers per unit (``runner.CONTROLLERS``) acting on the env.
