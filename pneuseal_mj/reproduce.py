@@ -21,6 +21,7 @@ list of every file it wrote; ``pneuseal reproduce`` prints it.
 import csv
 import functools
 import math
+import multiprocessing
 import os
 import sys
 import time
@@ -147,7 +148,9 @@ def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=No
             out[i] = _execute(r, duration_s, keep)
             _log(log, i + 1, len(runs), out[i], t0)
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # forkserver, not fork: a mujoco.batch.Batch alive in this process (a test's, an
+        # environment's) would be freed in a forked child, which hangs it.
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
             futs = {pool.submit(_execute, r, duration_s, keep): i for i, r in enumerate(runs)}
             for n, f in enumerate(as_completed(futs), 1):
                 out[futs[f]] = f.result()
