@@ -31,16 +31,14 @@ import math
 import os
 import sys
 import time
-import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from . import batch, cli, runner
-from .errors import PneusealError, SweepSpecError
+from . import batch, cli, perturb, runner
+from .errors import ParameterError, PneusealError, SweepSpecError
 from .model import PneumaticModel
-from .params import FRICTION_FIELDS, GAS_FIELDS
 from .results import save_npz
 
 try:
@@ -49,12 +47,8 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 SECTIONS = ("base", "grid", "perturb")
-DISTRIBUTIONS = ("uniform", "normal")
 # simulate options that are about output, not about the run
 NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
-# model parameters whose value must stay > 0 (volumes, masses, areas, ...) or >= 0 (friction)
-POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + batch.DYNAMICS
-NONNEGATIVE = FRICTION_FIELDS + ("ambient_pressure_pa",)
 METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
 RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'
 
@@ -110,13 +104,6 @@ def cell(value):
     if isinstance(value, list):
         return json.dumps(value)
     return str(value)
-
-
-@dataclass
-class Perturbation:
-    name: str
-    relative: float
-    distribution: str
 
 
 @dataclass
@@ -186,7 +173,7 @@ def plan(spec_path, spec=None):
             raise SweepSpecError(f"{key}: must be a table [{key}]")
     parser = _simulate_parser()
     options = simulate_options(parser)
-    base_all, grid, perturb = (spec.get(s, {}) for s in SECTIONS)
+    base_all, grid, perturb_section = (spec.get(s, {}) for s in SECTIONS)
 
     # model(s) first: parameter names depend on the units
     spec_dir = spec_path.resolve().parent
@@ -249,68 +236,25 @@ def plan(spec_path, spec=None):
             raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
         axes.append((key, [check_value("grid", key, v) for v in values]))
 
-    samples, seed, perturbations = _perturbations(perturb, dict(axes), check_key)
+    samples, seed, perturbations = _perturbations(perturb_section, dict(axes), check_key)
     p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names)
-    p.draws = {q.name: _standard_draws(seed, q, samples) for q in perturbations}
+    p.draws = {q.name: perturb.standard_draws(seed, q, samples) for q in perturbations}
     for values in itertools.product(*(v for _, v in axes)) if axes else [()]:
         p.points.append(_grid_point(p, dict(zip((k for k, _ in axes), values)), parser, options, spec_dir))
     _check_overrides(p)
     return p
 
 
-def _perturbations(perturb, axes, check_key):
-    if not perturb:
-        return 1, 0, []
-    samples = perturb.get("samples")
-    if isinstance(samples, bool) or not isinstance(samples, int):
-        raise SweepSpecError(f"perturb.samples: expected an integer >= 1, got {samples!r}")
-    if samples < 1:
-        raise SweepSpecError(f"perturb.samples = {samples}: must be >= 1")
-    seed = perturb.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise SweepSpecError(f"perturb.seed: expected an integer >= 0, got {seed!r}")
-    out = []
-    for key, entry in perturb.items():
-        if key in ("samples", "seed"):
-            continue
-        where = f"perturb.{key}"
-        if not _is_param(key):
-            raise SweepSpecError(f"{where}: not a model parameter (UNIT.FIELD); only model parameters are "
-                                 f"perturbed, put settings in [grid]")
-        check_key("perturb", key)
-        if key in axes:
-            raise SweepSpecError(f"{where}: also a [grid] axis; a parameter is either swept or perturbed")
-        if not isinstance(entry, dict):
-            raise SweepSpecError(f'{where}: expected {{ relative = R, distribution = "uniform" }}, got {entry!r}')
-        for k in entry:
-            if k not in ("relative", "distribution"):
-                raise SweepSpecError(f"{where}.{k}: unknown key (relative, distribution)")
-        rel = entry.get("relative")
-        if isinstance(rel, bool) or not isinstance(rel, (int, float)) or not (math.isfinite(rel) and rel > 0):
-            raise SweepSpecError(f"{where}.relative: expected a finite number > 0, got {rel!r}")
-        dist = entry.get("distribution", "uniform")
-        if dist not in DISTRIBUTIONS:
-            raise SweepSpecError(f"{where}.distribution: {dist!r}; choose from {', '.join(DISTRIBUTIONS)}")
-        field_name = key.split(".", 1)[1]
-        if field_name in POSITIVE + NONNEGATIVE:
-            strict = field_name in POSITIVE
-            what = "non-positive" if strict else "negative"
-            if dist == "normal":
-                raise SweepSpecError(f"{where}: a normal distribution can make {field_name} {what}; "
-                                     f"use a uniform one with relative < 1")
-            if rel > 1 or (strict and rel == 1):
-                raise SweepSpecError(f"{where}: relative = {rel} can make {field_name} {what}; "
-                                     f"use relative < 1")
-        out.append(Perturbation(key, float(rel), dist))
-    if not out:
-        raise SweepSpecError("perturb: no model parameter to perturb (samples alone would repeat the same run)")
-    return samples, seed, out
-
-
-def _standard_draws(seed, pert, samples):
-    """u for every sample: a stream per (seed, parameter name), independent of the others."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(pert.name.encode())]))
-    return rng.uniform(-1.0, 1.0, samples) if pert.distribution == "uniform" else rng.standard_normal(samples)
+def _perturbations(section, axes, check_key):
+    try:
+        samples, seed, out = perturb.parse_section(section)
+    except ParameterError as exc:
+        raise SweepSpecError(str(exc)) from None
+    for q in out:
+        check_key("perturb", q.name)
+        if q.name in axes:
+            raise SweepSpecError(f"perturb.{q.name}: also a [grid] axis; a parameter is either swept or perturbed")
+    return samples, seed, list(out)
 
 
 def _grid_point(p, values, parser, options, spec_dir):
@@ -334,47 +278,20 @@ def _grid_point(p, values, parser, options, spec_dir):
                           kwargs["settings"])
     except PneusealError as exc:
         raise SweepSpecError(f"{where}: {exc}") from None
-    nominal = {q.name: params.get(q.name, _model_value(pmodel, q.name)) for q in p.perturb}
-    for q in p.perturb:
-        if nominal[q.name] == 0.0:
-            raise SweepSpecError(f"perturb.{q.name}: its nominal value is 0, so a relative perturbation "
-                                 f"does nothing")
-    _check_radii(p, pmodel, params, nominal)
+    try:
+        nominal = perturb.nominal_values(pmodel, p.perturb, params)
+    except ParameterError as exc:
+        raise SweepSpecError(str(exc)) from None
     kwargs.pop("overrides")
     return dict(model=model_path, values=values, tokens=tokens, params=params, nominal=nominal,
                 kwargs=kwargs, where=where)
-
-
-def _check_radii(p, pmodel, params, nominal):
-    """Over the whole support of the draws, each vane's inner radius stays below its outer one."""
-    support = {q.name: (nominal[q.name] * (1 - q.relative), nominal[q.name] * (1 + q.relative))
-               for q in p.perturb if q.distribution == "uniform"}
-    for unit in pmodel.unit_names:
-        inner, outer = f"{unit}.vane_inner_radius_m", f"{unit}.vane_outer_radius_m"
-        if inner not in support and outer not in support:
-            continue
-        fixed = lambda n: params.get(n, _model_value(pmodel, n))  # noqa: E731
-        hi = support.get(inner, (None, fixed(inner)))[1]
-        lo = support.get(outer, (fixed(outer), None))[0]
-        if not hi < lo:
-            key = outer if outer in support else inner
-            raise SweepSpecError(f"perturb.{key}: some draws make {inner} ({hi:.4g} m) >= "
-                                 f"{outer} ({lo:.4g} m); use a smaller relative")
-
-
-def _model_value(pmodel, name):
-    unit_name, field_name = name.split(".", 1)
-    unit = pmodel.unit(unit_name)
-    if field_name in batch.DYNAMICS:
-        return float(dict(zip(batch.DYNAMICS, batch.unit_dynamics(pmodel.model, unit)))[field_name])
-    return float(getattr(unit.params, field_name))
 
 
 def drawn(p, point, sample):
     """The perturbed parameters' absolute values of one run."""
     out = {}
     for q in p.perturb:
-        out[q.name] = float(point["nominal"][q.name] * (1.0 + q.relative * p.draws[q.name][sample]))
+        out[q.name] = q.value(point["nominal"][q.name], p.draws[q.name][sample])
     return out
 
 

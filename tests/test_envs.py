@@ -237,7 +237,7 @@ def test_envs_made_from_one_model_object_run_side_by_side(sea):
 
 def test_perturbation_draws_table1_values_at_reset():
     spec = {"sea.air_mass_front_kg": {"relative": 0.2, "distribution": "uniform"},
-            "sea.piston_coulomb_n": {"relative": 0.5, "distribution": "normal"}}
+            "sea.piston_disturbance_n": {"relative": 0.5, "distribution": "normal"}}
     env = envs.PneumaticSEAEnv(duration_s=0.01, perturb=spec, friction=True)
     _, info = env.reset(seed=4)
     drawn = info["parameters"]
@@ -246,7 +246,7 @@ def test_perturbation_draws_table1_values_at_reset():
     # the same draw as perturb.draw with the env's documented stream
     rng = np.random.default_rng(np.random.SeedSequence(4).spawn(3)[2])
     assert drawn == perturb.draw(perturb.parse_spec(spec), {"sea.air_mass_front_kg": 3.6123e-4,
-                                                            "sea.piston_coulomb_n": 2.0}, rng)
+                                                            "sea.piston_disturbance_n": 1.0}, rng)
     # the plant uses it: P1 at rest is the drawn m1 R T / V10
     assert info["pressure_front_pa"][0] == pytest.approx(drawn["sea.air_mass_front_kg"] * 287 * 293 / 3e-4)
     assert env.reset(seed=4)[1]["parameters"] == drawn
@@ -324,12 +324,20 @@ def test_bad_model_is_a_model_error(tmp_path):
         envs.PneumaticSEAEnv(model=tmp_path / "missing.xml")
 
 
-def test_unphysical_draw_is_a_model_error():
-    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb={
-        "sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}})
-    with pytest.raises(ModelError, match="volume_front_m3"):
-        for seed in range(50):  # a normal with sigma = 50 x nominal goes negative about half the time
-            env.reset(seed=seed)
+@pytest.mark.parametrize("spec", [
+    {"sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}},
+    {"sea.piston_coulomb_n": {"relative": 0.5, "distribution": "normal"}},
+    {"sea.volume_front_m3": {"relative": 1.0}},
+    {"sea.vane_outer_radius_m": {"relative": 0.6}},
+    {"sea.hinge_disturbance_phase_rad": {"relative": 0.1}},   # nominal 0
+    {"sea.air_mass_front_kg": {"relative": 0.0}},
+])
+def test_a_spec_that_could_draw_an_unphysical_plant_is_refused_before_any_reset(spec):
+    # the sweep's checks (perturb.parse_spec, nominal_values): refused at construction, not at
+    # the unlucky reset
+    with pytest.raises(ParameterError, match=next(iter(spec)).split(".")[1]) as exc:
+        envs.PneumaticSEAEnv(duration_s=0.01, perturb=spec)
+    assert "\n" not in str(exc.value)
 
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "ENVS.md"
@@ -417,7 +425,7 @@ def compare_vector_with_single_envs(kwargs, actions_of, n_envs, n_steps, seed):
 def test_vector_env_equals_single_envs_through_resets_collapses_and_divergences():
     kwargs = dict(duration_s=0.06, noise=True, max_abs_angle_rad=0.05,
                   perturb={"sea.air_mass_front_kg": {"relative": 0.1},
-                           "sea.piston_coulomb_n": {"relative": 0.3, "distribution": "normal"}})
+                           "sea.piston_disturbance_n": {"relative": 0.3, "distribution": "normal"}})
     rng = np.random.default_rng(1)
 
     def actions(k):
