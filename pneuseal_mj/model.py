@@ -19,9 +19,21 @@ from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_controller_te
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
 
 
+# models/ beside pneuseal_mj/ in a source checkout; installed (also editable), the same folder
+# is the package pneuseal_mj.models (pyproject's package-dir)
+_CHECKOUT_MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
 def models_dir():
-    """Folder holding the bundled MJCF models (checkout or installed package)."""
-    return Path(str(importlib.resources.files("pneuseal_mj.models")))
+    """Folder holding the bundled MJCF models (installed package, or a checkout on sys.path)."""
+    try:
+        return Path(str(importlib.resources.files("pneuseal_mj.models")))
+    except ModuleNotFoundError:
+        # not installed: only a checkout's own models/, never another folder named models
+        if (_CHECKOUT_MODELS / DEFAULT_MODEL).is_file():
+            return _CHECKOUT_MODELS
+        raise ModelError("pneuseal_mj.models is not installed and no models/ folder is beside "
+                         f"pneuseal_mj/ ({_CHECKOUT_MODELS}): install the package (pip install -e .)") from None
 
 
 def model_path(name=DEFAULT_MODEL):

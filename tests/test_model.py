@@ -139,3 +139,23 @@ def test_model_without_signature_is_refused(sea):
     assert copy.signature == 0 and sea.model.signature != 0
     with pytest.raises(ModelError, match="signature"):
         PneumaticModel(copy, source="pickled")
+
+
+def test_a_checkout_that_is_not_installed_finds_its_models(tmp_path):
+    # No site (-S): the editable install's finder (a .pth file) is not loaded, so pneuseal_mj
+    # comes from the checkout on sys.path and pneuseal_mj.models does not exist as a package.
+    import subprocess
+    import sys
+    import sysconfig
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    code = ("import sys; sys.path[:0] = sys.argv[1:]\n"
+            "import importlib.util\n"
+            "assert importlib.util.find_spec('pneuseal_mj.models') is None\n"
+            "from pneuseal_mj.model import PneumaticModel, bundled_models, models_dir\n"
+            "print(models_dir()); print(len(bundled_models())); print(PneumaticModel.load().unit_names)\n")
+    out = subprocess.run([sys.executable, "-I", "-S", "-c", code, str(root), sysconfig.get_paths()["purelib"]],
+                         cwd=tmp_path, capture_output=True, text=True, check=True).stdout.split("\n")
+    assert Path(out[0]) == root / "models"
+    assert int(out[1]) == len(bundled_models())
+    assert out[2] == "['sea']"
