@@ -285,8 +285,6 @@ def planar_chain(source):
     spec.compiler.degree = False
     use_paper_options(spec, timestep)
     spec.option.gravity = [0.0, 0.0, -gravity]
-    spec.visual.global_.offwidth, spec.visual.global_.offheight = 800, 600
-    spec.worldbody.add_light(pos=[0, -2, 2.5], dir=[0, 1, -1])
     parent, pos, units, seen = spec.worldbody, base, [], set()
     for i, link in enumerate(links):
         lw = f"{where}: link {i + 1}"

@@ -17,6 +17,8 @@ from .errors import ModelError
 from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
 
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
+# beside each model: floor, light and camera around <include file="MODEL.xml"/>, for viewing
+SCENE = "scene.xml"
 
 
 # models/ beside pneuseal_mj/ in a source checkout; installed (also editable), the same folder
@@ -45,8 +47,8 @@ def model_path(name=DEFAULT_MODEL):
 
 
 def bundled_models():
-    """Every MJCF file under ``models/`` (one folder per model)."""
-    return sorted(p for p in models_dir().glob("*/*.xml"))
+    """Every model under ``models/`` (one folder per model; its ``scene.xml`` is not a model)."""
+    return sorted(p for p in models_dir().glob("*/*.xml") if p.name != SCENE)
 
 
 @dataclass(frozen=True)

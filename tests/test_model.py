@@ -6,7 +6,7 @@ import pytest
 
 from pneuseal_mj.callback import PneumaticForces
 from pneuseal_mj.errors import ModelError
-from pneuseal_mj.model import PneumaticModel, bundled_models, model_path
+from pneuseal_mj.model import SCENE, PneumaticModel, bundled_models, model_path, models_dir
 from pneuseal_mj.params import UnitParams
 
 SEA_XML = model_path().read_text()
@@ -48,6 +48,26 @@ def test_bundled_model_carries_table1(sea):
 
 @pytest.mark.parametrize("path", bundled_models(), ids=lambda p: p.parent.name)
 def test_every_model_loads_and_steps_without_warnings(path):
+    load_and_step(path)
+
+
+@pytest.mark.parametrize("folder", sorted(p for p in models_dir().iterdir() if p.is_dir() and p.name != "__pycache__"),
+                         ids=lambda p: p.name)
+def test_every_model_folder_has_model_scene_and_readme_and_its_scene_steps(folder):
+    assert folder / f"{folder.name}.xml" in bundled_models()
+    assert (folder / "README.md").is_file()
+    scene = folder / SCENE
+    assert f'<include file="{folder.name}.xml"/>' in scene.read_text()
+    d_model = load_and_step(folder / f"{folder.name}.xml")
+    d_scene = load_and_step(scene)
+    # the scene adds only what is seen (floor, light, camera): the same physics, step for step
+    pm, ps = PneumaticModel.load(folder / f"{folder.name}.xml").model, PneumaticModel.load(scene).model
+    assert ps.nlight >= 1 and ps.ncam >= 1 and pm.nlight == 0 and pm.ncam == 0
+    assert ps.nbody == pm.nbody and np.array_equal(ps.body_mass, pm.body_mass)
+    assert np.array_equal(d_scene.qpos, d_model.qpos) and np.array_equal(d_scene.qvel, d_model.qvel)
+
+
+def load_and_step(path):
     pm = PneumaticModel.load(path)
     m, d = pm.model, pm.make_data()
     with PneumaticForces(pm) as forces:
@@ -61,6 +81,7 @@ def test_every_model_loads_and_steps_without_warnings(path):
     assert not any(warnings.values()), warnings
     # the gas coupling acted: the hinge moved under the piston's push
     assert np.abs(d.qpos[[u.hinge_qpos for u in pm.units]]).max() > 1e-4
+    return d
 
 
 @pytest.mark.parametrize("edit,message", [

@@ -5,13 +5,9 @@
   <option timestep="0.0001" integrator="RK4">
     <flag contact="disable" />
   </option>
-  <visual>
-    <global offwidth="800" offheight="600" />
-  </visual>
   <worldbody>
     <geom name="shoulder_cylinder" size="0.0566975 0.12" pos="-0.5 0 1.7" quat="0.707107 0 -0.707107 0" type="cylinder" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 0.3" density="0" />
     <geom name="elbow_cylinder" size="0.0267275 0.12" pos="-0.5 0 1.55" quat="0.707107 0 -0.707107 0" type="cylinder" contype="0" conaffinity="0" rgba="0.7 0.7 0.75 0.3" density="0" />
-    <light pos="0 -2 2.5" dir="0 0.707107 -0.707107" />
     <body name="upper_arm" pos="0.0 0.0 1.4">
       <inertial pos="0.0 0.0 -0.17656" mass="3.9" diaginertia="0.04973 0.04973 0.04973" />
       <joint name="shoulder" axis="0.0 1.0 0.0" />

@@ -27,12 +27,7 @@
     <geom contype="0" conaffinity="0" density="0"/>
   </default>
 
-  <visual>
-    <global offwidth="800" offheight="600"/>
-  </visual>
-
   <worldbody>
-    <light pos="0 -1 1.5" dir="0 1 -1"/>
     <!-- master cylinder housing (static) -->
     <geom name="cylinder_housing" type="cylinder" pos="0 0 0.6" euler="0 1.5707963267948966 0"
           size="0.0187 0.12" rgba="0.7 0.7 0.75 0.3"/>
