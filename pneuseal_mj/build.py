@@ -29,8 +29,8 @@ import mujoco
 import numpy as np
 
 from .errors import ModelError, ParameterError
+from .files import check_writable
 from .model import reserve_userdata
-from .results import check_writable
 from .params import (GROUPS, PREFIX, UnitParams, controller_text, parse_controller_text,
                      parse_joint_text)
 

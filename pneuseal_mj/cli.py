@@ -13,8 +13,9 @@ from controllers.tde_learning import LEARNING_GAIN_READINGS
 
 from . import runner
 from .errors import PneusealError, SimulationError
+from .files import check_writable
 from .model import PneumaticModel
-from .results import check_writable, save_npz
+from .results import save_npz
 from .sensors import SENSOR_STARTUPS, VELOCITY_ESTIMATES
 from .simulation import Settings
 

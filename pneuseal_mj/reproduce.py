@@ -32,7 +32,7 @@ import numpy as np
 
 from . import gas
 from .errors import ParameterError, SimulationError
-from .results import check_writable
+from .files import check_writable
 
 DURATION_S = 10.0
 # Deviation from the paper, chosen by the linear analysis (``linear`` study): the largest round

@@ -33,10 +33,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .errors import ParameterError
+from .files import check_writable
 from .rerun_log import (ANGLE_VIEW, ERROR_ENTITY, ERROR_VIEW, FORCE_VIEW, PRESSURE_VIEW,
                         SETTLED_ERROR_VIEW, RunLayout, _safe, _unique, layout_blueprint, load_pmodel,
                         main_plots)
-from .results import check_writable
 from .simulation import SimulationResult
 
 # One colour per run (matplotlib's tab10), repeated past ten runs.

@@ -43,8 +43,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .errors import ParameterError
+from .files import check_writable
 from .model import PneumaticModel
-from .results import check_writable, jsonable
+from .results import jsonable
 
 TIMELINE = "sim"
 DEFAULT_PORT = 9876
