@@ -24,4 +24,5 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test,ray,envs]"
+# constraints.txt: the exact versions the tests ran with (pyproject.toml has the ranges)
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[test,ray,envs]"
