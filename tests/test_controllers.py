@@ -33,6 +33,7 @@ def both_plants():
 
 @pytest.mark.parametrize("name", sorted(CASES))
 @pytest.mark.parametrize("plant", ["numpy", "mujoco"])
+@pytest.mark.slow
 def test_tracks_on_both_plants(both_plants, name, plant):
     r = both_plants[name, plant]
     assert r.status == "completed"
@@ -42,6 +43,7 @@ def test_tracks_on_both_plants(both_plants, name, plant):
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.slow
 def test_plants_agree(both_plants, name):
     a, b = both_plants[name, "numpy"], both_plants[name, "mujoco"]
     # the same RK4 on the same equations: measured agreement 5 digits; 1 % allows a Coulomb
@@ -126,6 +128,7 @@ def test_default_learning_gains_are_unit_lead():
             ctl.TDELearning(learning_gains=bad)
 
 
+@pytest.mark.slow
 def test_learning_reduces_error_at_small_gamma(learning_runs):
     m0, m1 = learning_runs[0.0], learning_runs[0.01]
     # measured: error x0.59, RMS force x1.04; thresholds 0.8 and 1.10 ("no significant increase")
@@ -133,6 +136,7 @@ def test_learning_reduces_error_at_small_gamma(learning_runs):
     assert m1["rms_force_n"] < 1.10 * m0["rms_force_n"]
 
 
+@pytest.mark.slow
 def test_paper_claim_larger_gamma_more_accurate(learning_runs):
     """With the default (unit-lead) gains the accuracy half of Fig. 6 reproduces with the paper's sensor."""
     e = [learning_runs[g]["rms_error_rad"] for g in GAMMAS]
@@ -144,11 +148,13 @@ def test_paper_claim_larger_gamma_more_accurate(learning_runs):
 
 @pytest.mark.xfail(strict=True, reason="does not reproduce with any reading: RMS force 350, 363, 415, "
                    "535 N for gamma 0, 0.01, 0.05, 0.1 (+53 %, see docs/REPRODUCTION.md)")
+@pytest.mark.slow
 def test_paper_claim_no_significant_increase_in_control_input(learning_runs):
     f = [learning_runs[g]["rms_force_n"] for g in GAMMAS]
     assert f[-1] < 1.10 * f[0]
 
 
+@pytest.mark.slow
 def test_normalized_gains_do_not_reproduce_the_accuracy_trend():
     """Why normalized is not the default: with the paper's sensor the error rises again past 0.01."""
     e = [m["rms_error_rad"] for m in _sweep("normalized").values()]
@@ -161,6 +167,7 @@ def lagcomp_learning_runs():
     return _sweep("unit-lead", "lag-compensated")
 
 
+@pytest.mark.slow
 def test_learning_accuracy_claim_with_lag_compensated_velocity(lagcomp_learning_runs):
     """Deviation from the paper's sensor: without the half-sample velocity lag in xi, larger
     gamma gives a smaller error, as Fig. 6 claims (and by more than with the paper's sensor)."""
@@ -172,6 +179,7 @@ def test_learning_accuracy_claim_with_lag_compensated_velocity(lagcomp_learning_
     assert e[-1] <= 0.5 * e[0]
 
 
+@pytest.mark.slow
 def test_learning_control_effort_claim_fails_with_lag_compensated_velocity(lagcomp_learning_runs):
     """The other half of the claim, "without significant increase in control input", does not
     reproduce even with the lag-compensated velocity: the friction spikes in the differenced

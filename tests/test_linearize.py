@@ -116,6 +116,7 @@ def _growth_rate(plant, opts):
 
 
 @pytest.mark.parametrize("plant", ["numpy", "mujoco"])
+@pytest.mark.slow
 def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
     P = lz.linearize(viscous=False)   # friction off in the run below
     rate = lz.closed_loop(P, ctl.ESO(tau_o=1 / 30), 1e-3).continuous_rates[0].real

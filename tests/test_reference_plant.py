@@ -85,6 +85,7 @@ def test_reference_plant_polytropic_exponent():
 
 
 @pytest.mark.parametrize("uncertain", [True, False], ids=["friction+disturbance", "ideal"])
+@pytest.mark.slow
 def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
     s = Settings(duration_s=3.0, friction=uncertain, disturbance=uncertain)
     a = runner.run(controller="open-loop", settings=s, plant="mujoco")
@@ -98,6 +99,7 @@ def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
     assert np.abs(a.theta_ddot - b.theta_ddot).max() <= 1e-6  # [rad/s^2], O(10) in size
 
 
+@pytest.mark.slow
 def test_numpy_plant_detects_a_different_model():
     # the cross-check is sensitive: 1 % more air in circuit 1 (in the reference's MJCF text
     # only) is visible within 3 s
@@ -133,6 +135,7 @@ def test_reference_plant_gravity_torque_of_a_tilted_arm():
     assert math.isclose(p.p["I"][0], 0.04, rel_tol=1e-12)
 
 
+@pytest.mark.slow
 def test_open_loop_matches_with_every_parameter_distinct():
     """Table 1 repeats values (V10 = V20, m1 = m2, equal friction pairs, equal frequencies), so a
     swap of two such slots is invisible on the bundled model; here every value differs."""

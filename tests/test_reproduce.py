@@ -9,6 +9,8 @@ import pytest
 from pneuseal_mj import cli
 from pneuseal_mj.reproduce import run_study, study_runs, tde_error_split
 
+pytestmark = pytest.mark.slow  # the paper's studies, run whole
+
 
 def _rows(path):
     with open(path) as f:

@@ -210,6 +210,7 @@ def test_bad_comparisons_are_named_errors(tmp_path):
 
 
 # --- pneuseal reproduce --rrd --------------------------------------------------------
+@pytest.mark.slow
 def test_reproduce_fig4_writes_one_recording_with_every_run(fig4_rrd):
     rec = Recording(fig4_rrd["rrd"])
     rows = fig4_rrd["rows"]

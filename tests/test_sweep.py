@@ -127,6 +127,7 @@ def test_keep_series_writes_one_npz_per_run(local_sweep):
     assert np.sqrt(np.mean(e**2)) == pytest.approx(float(rows[3]["sea.rms_error_rad"]), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_local_metrics(local_sweep, tmp_path, capsys):
     spec, out = local_sweep
     code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "ray", "--backend", "ray",
@@ -299,6 +300,7 @@ def test_ray_missing_names_the_extra(tmp_path, capsys, monkeypatch):
     assert code == 2 and 'pip install "pneuseal-mj[ray]"' in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_the_finished_rows(tmp_path):
     spec = write(tmp_path, SPEC.replace("samples = 2", "samples = 50"))
     out = tmp_path / "out"

@@ -28,6 +28,7 @@ def test_tde_error_scales_with_the_sampling_period():
     assert errs[0] / errs[1] == pytest.approx(2.0, rel=0.05)
 
 
+@pytest.mark.slow
 def test_tde_on_the_numpy_reference_matches_mujoco():
     s = Settings(duration_s=1.5)
     a = runner.run(settings=s, plant="mujoco")

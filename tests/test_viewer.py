@@ -19,6 +19,8 @@ from pneuseal_mj.rerun_log import ERROR_ENTITY, SERIES_COLORS, RerunLogger
 from pneuseal_mj.simulation import Settings
 from pneuseal_mj.viewer import WINDOW, VirtualDisplay, screenshot
 
+pytestmark = pytest.mark.slow  # each starts Xvfb and the Rerun viewer
+
 # The viewport between the top panel and the collapsed time panel, in logical pixels of the
 # 1600 x 1000 window (measured on rerun 0.41; the PNG has twice as many pixels per side).
 VIEWPORT_TOP, VIEWPORT_BOTTOM = 36, 970
