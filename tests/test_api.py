@@ -34,3 +34,18 @@ def test_the_api_runs_a_simulation():
     r = pneuseal_mj.run(pneuseal_mj.PneumaticModel.load(pneuseal_mj.model_path()),
                         settings=pneuseal_mj.Settings(duration_s=0.05))
     assert isinstance(r, pneuseal_mj.SimulationResult) and r.status == "completed"
+
+
+def test_the_readmes_api_example_runs_and_prints_what_it_says(capsys, monkeypatch):
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", (root / "README.md").read_text(), re.S)
+              if "import pneuseal_mj as ps" in b]
+    assert len(blocks) == 1
+    monkeypatch.chdir(root)   # the example's paths are the checkout's
+    namespace = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)
+    namespace["env"].close()
+    said = blocks[0].strip().splitlines()[-1].removeprefix("# ")
+    assert capsys.readouterr().out.strip() == said
