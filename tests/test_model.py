@@ -67,6 +67,11 @@ def test_every_model_folder_has_model_scene_and_readme_and_its_scene_steps(folde
     assert np.array_equal(d_scene.qpos, d_model.qpos) and np.array_equal(d_scene.qvel, d_model.qvel)
 
 
+def test_bundled_models_are_the_models_not_the_scenes():
+    folders = sorted(p for p in models_dir().iterdir() if p.is_dir() and p.name != "__pycache__")
+    assert bundled_models() == [f / f"{f.name}.xml" for f in folders]
+
+
 def load_and_step(path):
     pm = PneumaticModel.load(path)
     m, d = pm.model, pm.make_data()
