@@ -304,7 +304,11 @@ def test_ray_missing_names_the_extra(tmp_path, capsys, monkeypatch):
 def test_ctrl_c_keeps_the_finished_rows(tmp_path):
     spec = write(tmp_path, SPEC.replace("samples = 2", "samples = 50"))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "pneuseal_mj", "sweep", str(spec), "--out", str(out),
+    # `python -m pneuseal_mj`, with Ctrl-C's handler installed even where SIGINT is inherited
+    # ignored (a test run started as a background job of a non-interactive shell)
+    main = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "sys.argv[0] = 'pneuseal'; runpy.run_module('pneuseal_mj', run_name='__main__', alter_sys=True)")
+    proc = subprocess.Popen([sys.executable, "-c", main, "sweep", str(spec), "--out", str(out),
                              "--chunk-size", "2"], stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
