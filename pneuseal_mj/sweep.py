@@ -420,11 +420,16 @@ class Run:
         return batch.BatchJob(**self.point["kwargs"], overrides=self.overrides, label=f"run {self.run}")
 
 
+def run_of(p, r):
+    """Run ``r`` of the sweep: grid point ``r // samples``, perturbation sample ``r % samples``."""
+    point = p.points[r // p.samples]
+    return Run(r, point, r % p.samples, drawn(p, point, r % p.samples))
+
+
 def runs(p, start=0):
     """Every run of the sweep in order, generated lazily."""
     for r in range(start, p.n_runs):
-        point = p.points[r // p.samples]
-        yield Run(r, point, r % p.samples, drawn(p, point, r % p.samples))
+        yield run_of(p, r)
 
 
 def chunks(p, size):
@@ -644,12 +649,15 @@ def _sort_rows(path):
 
 
 def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
-              keep_series=False, figures=True, log=None):
+              keep_series=False, figures=True, rrd=None, rrd_runs=None, log=None):
     """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the run count.
 
+    ``rrd``: also a Rerun recording of the metrics and of ``rrd_runs`` chosen runs
+    (``sweep_recording``), written once every run has finished.
     Raises ``SweepSpecError`` (bad file) or ``PneusealError`` before any simulation; on Ctrl-C
     the rows of the finished chunks are in runs.csv and ``KeyboardInterrupt`` propagates.
     """
+    from . import sweep_recording
     log = log or sys.stderr
     if chunk_size < 1:
         raise SweepSpecError(f"--chunk-size {chunk_size}: must be >= 1")
@@ -657,12 +665,40 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
         raise SweepSpecError(f"--threads {threads}: must be >= 1")
     if address and backend != "ray":
         raise SweepSpecError("--address applies to --backend ray only")
+    sweep_recording.check_options(rrd, rrd_runs, out)
     if backend == "ray":
         import_ray()
     p = plan(spec_path)
     out = check_outdir(out)
+    if rrd is not None:
+        sweep_recording.check_options(rrd, rrd_runs, out)   # now that --out exists
     ray_backend = RayBackend(address, threads) if backend == "ray" else None
-    info = describe(p, backend, chunk_size)
+
+    def execute(chunk_list, keep):
+        return (ray_backend.run(p, chunk_list, keep) if ray_backend
+                else local_backend(p, chunk_list, threads, keep))
+
+    try:
+        info = describe(p, backend, chunk_size)
+        written = _run_chunks(p, out, execute, chunk_size, keep_series, info, log)
+        if figures:
+            from .sweep_figures import write_figures
+            for path in write_figures(out, p):
+                print(f"  wrote {path}", file=log)
+        if rrd is not None:
+            chosen = sweep_recording.write(p, out / "runs.csv", rrd, rrd_runs or sweep_recording.DEFAULT_RUNS,
+                                           execute, log=log)
+            info["rrd"] = {"path": str(rrd), "runs": [{"run": run, "chosen": why} for run, why in chosen]}
+            _write_json(out / "sweep.json", info)
+            print(f"  wrote {rrd}", file=log)
+    finally:
+        if ray_backend is not None:
+            ray_backend.close()
+    return written
+
+
+def _run_chunks(p, out, execute, chunk_size, keep_series, info, log):
+    """Every chunk through ``execute``, rows appended to runs.csv as chunks finish."""
     info.update(status="running", runs_written=0)
     _write_json(out / "sweep.json", info)
     if keep_series:
@@ -677,9 +713,7 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
             writer = csv.writer(fh)
             writer.writerow(p.columns())
             fh.flush()
-            source = (ray_backend.run(p, chunks(p, chunk_size), keep_series) if ray_backend
-                      else local_backend(p, chunks(p, chunk_size), threads, keep_series))
-            for i, (chunk, outcomes) in enumerate(source, 1):
+            for i, (chunk, outcomes) in enumerate(execute(chunks(p, chunk_size), keep_series), 1):
                 for r, o in zip(chunk, outcomes):
                     writer.writerow(row(p, r, o))
                     failed += o.status != "completed"
@@ -697,16 +731,10 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
         status = "interrupted"
         raise
     finally:  # on every exit path: rows in run order, and sweep.json saying how far it got
-        if ray_backend is not None:
-            ray_backend.close()
         n = _sort_rows(csv_path)
         info.update(status=status, runs_written=n, runs_failed=failed,
                     wall_time_s=time.perf_counter() - t0)
         _write_json(out / "sweep.json", info)
-    if figures:
-        from .sweep_figures import write_figures
-        for path in write_figures(out, p):
-            print(f"  wrote {path}", file=log)
     return written
 
 
@@ -728,12 +756,13 @@ def cmd_sweep(args):
     try:
         run_sweep(args.spec, args.out, backend=args.backend, address=args.address,
                   chunk_size=args.chunk_size, threads=args.threads, keep_series=args.keep_series,
-                  figures=not args.no_figures)
+                  figures=not args.no_figures, rrd=args.rrd, rrd_runs=args.rrd_runs)
     except KeyboardInterrupt:
         print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'}",
               file=sys.stderr)
         return 130
-    print(f"wrote {Path(args.out) / 'runs.csv'} and {Path(args.out) / 'sweep.json'}")
+    also = f"; recording {args.rrd}" if args.rrd else ""
+    print(f"wrote {Path(args.out) / 'runs.csv'} and {Path(args.out) / 'sweep.json'}{also}")
     return 0
 
 
@@ -756,6 +785,11 @@ def add_arguments(sub):
     sw.add_argument("--keep-series", action="store_true",
                     help="also save every run's time series as DIR/series/run_NNNNNN.npz (simulate's npz)")
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
+    sw.add_argument("--rrd", default=None, metavar="FILE.rrd",
+                    help="also a Rerun recording: the metrics of every run and the time series of a few "
+                         "chosen ones (best, worst, median by RMS error, failed), rerun after the sweep")
+    sw.add_argument("--rrd-runs", type=int, default=None, metavar="N",
+                    help="how many runs the recording shows in full (default 5)")
     sw.set_defaults(func=cmd_sweep)
     sc = sub.add_parser("sweep-command", help="print the pneuseal simulate command of one sweep row")
     sc.add_argument("dir", metavar="DIR")

@@ -1,0 +1,172 @@
+"""``pneuseal sweep ... --rrd FILE``: one Rerun recording of a finished sweep.
+
+The recording (``rerun_compare.write_comparison``) holds
+
+- the swept metrics as a table-like view: the whole of runs.csv as a text table (with a
+  ``chosen`` column) and one bar chart per numeric column, one bar per run, against the run
+  index, or against the grid axis when the sweep has a single numeric axis and no perturbation;
+- the time series of a few chosen runs, overlaid: the best, worst and median run by RMS
+  tracking error, then failed runs, then runs at evenly spaced ranks, ``n_runs`` in all.
+
+The sweep keeps no series, so the chosen runs are simulated again after it, through the same
+backend, with their series kept. Each simulation of a batch is independent of the others, so a
+rerun is the same simulation as its row: its status and metrics are checked against runs.csv
+before anything is recorded (in practice they are equal to the last bit; tests/test_sweep_recording.py).
+"""
+
+import csv
+import math
+from pathlib import Path
+
+from . import sweep
+from .errors import PneusealError, SweepSpecError
+from .results import check_writable
+
+DEFAULT_RUNS = 5
+# How far a rerun may be from its row: the batch contract (a batched run equals the single run
+# to 1e-10 rad; forces to a relative 1e-9, the summation-order bound of tests/test_sweep.py).
+ERROR_TOLERANCE_RAD = 1e-10
+FORCE_RELATIVE_TOLERANCE = 1e-9
+
+
+def check_options(rrd, rrd_runs, out):
+    """Bad ``--rrd`` / ``--rrd-runs`` as ``SweepSpecError``, before any simulation.
+
+    A recording inside ``--out`` may name a directory the sweep is about to create; it is
+    checked again by ``check_writable`` once that exists.
+    """
+    if rrd is None:
+        if rrd_runs is not None:
+            raise SweepSpecError("--rrd-runs needs --rrd FILE")
+        return
+    if rrd_runs is not None and rrd_runs < 1:
+        raise SweepSpecError(f"--rrd-runs {rrd_runs}: must be >= 1")
+    path = Path(rrd)
+    if path.parent.resolve() == Path(out).resolve() and not path.parent.exists():
+        return
+    try:
+        check_writable(path)
+    except PneusealError as exc:
+        raise SweepSpecError(f"--rrd {rrd}: {exc}") from None
+
+
+def read_rows(csv_path):
+    with open(csv_path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def score(row, unit_names):
+    """The run's RMS tracking error over all its units (root mean square of the units' RMS
+    errors: they share the samples), or None for a run without metrics."""
+    cells = [row.get(f"{u}.rms_error_rad", "") for u in unit_names]
+    values = [float(c) for c in cells if c]
+    return math.sqrt(sum(v * v for v in values) / len(values)) if values else None
+
+
+def choose(rows, n, unit_names):
+    """[(run, [reasons])] of at most ``n`` runs: best, worst and median (the lower one for an
+    even count) by ``score``, then failed runs in run order, then completed runs at evenly
+    spaced ranks ("rank p %"). A run picked twice gets both reasons and is recorded once."""
+    ranked = sorted((s, int(r["run"])) for r in rows if r["status"] == "completed"
+                    for s in [score(r, unit_names)] if s is not None)
+    ranked = [run for _, run in ranked]
+    candidates = []
+    if ranked:
+        candidates += [(ranked[0], "best"), (ranked[-1], "worst"), (ranked[(len(ranked) - 1) // 2], "median")]
+    candidates += [(int(r["run"]), "failed") for r in rows if r["status"] != "completed"]
+    picks = {}
+    for run, why in candidates:
+        if run in picks:
+            picks[run].append(why)
+        elif len(picks) < n:
+            picks[run] = [why]
+    left = [j for j, run in enumerate(ranked) if run not in picks]
+    k = min(n - len(picks), len(left))
+    for i in range(k):
+        j = left[round(i * (len(left) - 1) / (k - 1))] if k > 1 else left[len(left) // 2]
+        picks[ranked[j]] = [f"rank {100 * j / (len(ranked) - 1):.0f} %"]
+    return list(picks.items())
+
+
+def label(run, reasons):
+    return f"run {run} ({', '.join(reasons)})"
+
+
+def table(rows, chosen):
+    """runs.csv as metrics-table rows: numbers as floats, empty cells as None; ``run`` as text
+    (the bars are already against the run index) and a ``chosen`` column."""
+    why = {run: ", ".join(reasons) for run, reasons in chosen}
+    out = []
+    for r in rows:
+        values = {"run": r["run"], "chosen": why.get(int(r["run"]), "")}
+        for k, v in r.items():
+            if k != "run":
+                values[k] = _number(v)
+        out.append(values)
+    return out
+
+
+def _number(text):
+    if text == "":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def bar_axis(p):
+    """The grid axis the bars are drawn against, when each run is one value of it; else None."""
+    if len(p.axes) != 1 or p.samples != 1:
+        return None
+    key, values = p.axes[0]
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+    return key if numeric else None
+
+
+def rerun(p, chosen_runs, execute):
+    """Simulate ``chosen_runs`` (``sweep.Run``) again with their series: {run: BatchOutcome}.
+
+    ``execute(chunk_list, keep_series)`` is the sweep's backend, yielding (chunk, outcomes);
+    the runs are grouped into one chunk per model, as the sweep's chunks are.
+    """
+    by_model = {}
+    for r in chosen_runs:
+        by_model.setdefault(r.point["model"], []).append(r)
+    return {r.run: o for chunk, outcomes in execute(list(by_model.values()), True)
+            for r, o in zip(chunk, outcomes)}
+
+
+def check_reproduced(p, r, outcome, row):
+    """Raise ``PneusealError`` unless the rerun ``outcome`` of run ``r`` is its runs.csv ``row``."""
+    if outcome.status != row["status"]:
+        raise PneusealError(f"run {r.run} rerun for the recording ended '{outcome.status}', "
+                            f"its runs.csv row says '{row['status']}'; no recording written")
+    again = dict(zip(p.columns(), sweep.row(p, r, outcome)))
+    for col in p.columns():
+        if not col.endswith(sweep.METRICS) or again[col] == row[col]:
+            continue
+        a, b = (float(x) if x else math.nan for x in (again[col], row[col]))
+        ok = (abs(a - b) <= ERROR_TOLERANCE_RAD if col.endswith("_rad")
+              else abs(a - b) <= FORCE_RELATIVE_TOLERANCE * abs(b))
+        if not ok:
+            raise PneusealError(f"run {r.run} rerun for the recording gives {col} = {again[col]}, "
+                                f"its runs.csv row {row[col] or 'nothing'}; no recording written")
+
+
+def write(p, csv_path, path, n_runs, execute, title=None, log=None):
+    """Choose, rerun, check and record; returns [(run, reasons)] of the recorded runs."""
+    from .rerun_compare import write_comparison
+    rows = read_rows(csv_path)
+    chosen = choose(rows, n_runs, p.unit_names)
+    by_run = {int(r["run"]): r for r in rows}
+    runs = [sweep.run_of(p, run) for run, _ in chosen]
+    if log is not None:
+        print(f"sweep: rerunning {len(runs)} chosen runs with their series for {path}", file=log, flush=True)
+    outcomes = rerun(p, runs, execute)
+    for r in runs:
+        check_reproduced(p, r, outcomes[r.run], by_run[r.run])
+    write_comparison(path, [(label(run, why), outcomes[run].result) for run, why in chosen],
+                     metrics=table(rows, chosen), metrics_axis=bar_axis(p),
+                     title=title or f"sweep {p.spec_path}: {len(rows)} runs, {len(chosen)} recorded")
+    return chosen
