@@ -628,6 +628,12 @@ def simulate_command(outdir, run):
             + [t for name, v in params.items() for t in ("--param", f"{name}={v}")])
 
 
+def read_rows(csv_path):
+    """The rows of a runs.csv as dicts of cells (text)."""
+    with open(csv_path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
 def _write_json(path, data):
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")

@@ -9,22 +9,16 @@
 Only completed runs enter the metric figures.
 """
 
-import csv
 import itertools
 from pathlib import Path
 
 import numpy as np
 
-from .sweep import METRICS, cell
+from .sweep import METRICS, cell, read_rows
 
 MAX_LINES = 6
 LABELS = {"rms_error_rad": "RMS error [rad]", "max_abs_error_rad": "max |error| [rad]",
           "rms_force_n": "RMS |F_m| [N]", "max_abs_force_n": "max |F_m| [N]"}
-
-
-def _read(path):
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
 
 
 def _number(text):
@@ -55,7 +49,7 @@ def write_figures(outdir, plan):
     import matplotlib.pyplot as plt
 
     outdir = Path(outdir)
-    rows = _read(outdir / "runs.csv")
+    rows = read_rows(outdir / "runs.csv")
     ok = [r for r in rows if r["status"] == "completed"]
     axes = [(k, [cell(v) for v in vals]) for k, vals in plan.axes]  # as written in runs.csv
     paths = []

@@ -6,7 +6,8 @@ The recording (``rerun_compare.write_comparison``) holds
   ``chosen`` column) and one bar chart per numeric column, one bar per run, against the run
   index, or against the grid axis when the sweep has a single numeric axis and no perturbation;
 - the time series of a few chosen runs, overlaid: the best, worst and median run by RMS
-  tracking error, then failed runs, then runs at evenly spaced ranks, ``n_runs`` in all.
+  tracking error, then failed runs, then runs at the ranks that halve the largest gaps between
+  the ranks shown (quartiles, then octiles, ...), ``n_runs`` in all.
 
 The sweep keeps no series, so the chosen runs are simulated again after it, through the same
 backend, with their series kept. Each simulation of a batch is independent of the others, so a
@@ -14,9 +15,11 @@ rerun is the same simulation as its row: its status and metrics are checked agai
 before anything is recorded (in practice they are equal to the last bit; tests/test_sweep_recording.py).
 """
 
-import csv
 import math
+import time
 from pathlib import Path
+
+import numpy as np
 
 from . import sweep
 from .errors import PneusealError, SweepSpecError
@@ -50,11 +53,6 @@ def check_options(rrd, rrd_runs, out):
         raise SweepSpecError(f"--rrd {rrd}: {exc}") from None
 
 
-def read_rows(csv_path):
-    with open(csv_path, newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
 def score(row, unit_names):
     """The run's RMS tracking error over all its units (root mean square of the units' RMS
     errors: they share the samples), or None for a run without metrics."""
@@ -65,8 +63,8 @@ def score(row, unit_names):
 
 def choose(rows, n, unit_names):
     """[(run, [reasons])] of at most ``n`` runs: best, worst and median (the lower one for an
-    even count) by ``score``, then failed runs in run order, then completed runs at evenly
-    spaced ranks ("rank p %"). A run picked twice gets both reasons and is recorded once."""
+    even count) by ``score``, then failed runs in run order, then completed runs at the ranks
+    farthest from those shown ("rank p %": p % of the way from the best to the worst). A run picked twice gets both reasons and is recorded once."""
     ranked = sorted((s, int(r["run"])) for r in rows if r["status"] == "completed"
                     for s in [score(r, unit_names)] if s is not None)
     ranked = [run for _, run in ranked]
@@ -80,11 +78,16 @@ def choose(rows, n, unit_names):
             picks[run].append(why)
         elif len(picks) < n:
             picks[run] = [why]
-    left = [j for j, run in enumerate(ranked) if run not in picks]
-    k = min(n - len(picks), len(left))
-    for i in range(k):
-        j = left[round(i * (len(left) - 1) / (k - 1))] if k > 1 else left[len(left) // 2]
+    # fill: each time the rank farthest from every rank already shown (the lower one on a tie),
+    # so after best, median and worst come the quartiles, then the octiles, ...
+    ranks = np.arange(len(ranked))
+    gap = np.full(len(ranked), np.inf)
+    for j in (j for j, run in enumerate(ranked) if run in picks):
+        gap = np.minimum(gap, np.abs(ranks - j))
+    while len(picks) < n and gap.size and gap.max() > 0:
+        j = int(np.argmax(gap))
         picks[ranked[j]] = [f"rank {100 * j / (len(ranked) - 1):.0f} %"]
+        gap = np.minimum(gap, np.abs(ranks - j))
     return list(picks.items())
 
 
@@ -157,16 +160,21 @@ def check_reproduced(p, r, outcome, row):
 def write(p, csv_path, path, n_runs, execute, title=None, log=None):
     """Choose, rerun, check and record; returns [(run, reasons)] of the recorded runs."""
     from .rerun_compare import write_comparison
-    rows = read_rows(csv_path)
+    rows = sweep.read_rows(csv_path)
     chosen = choose(rows, n_runs, p.unit_names)
     by_run = {int(r["run"]): r for r in rows}
     runs = [sweep.run_of(p, run) for run, _ in chosen]
     if log is not None:
         print(f"sweep: rerunning {len(runs)} chosen runs with their series for {path}", file=log, flush=True)
+    t0 = time.perf_counter()
     outcomes = rerun(p, runs, execute)
     for r in runs:
         check_reproduced(p, r, outcomes[r.run], by_run[r.run])
+    t1 = time.perf_counter()
     write_comparison(path, [(label(run, why), outcomes[run].result) for run, why in chosen],
                      metrics=table(rows, chosen), metrics_axis=bar_axis(p),
                      title=title or f"sweep {p.spec_path}: {len(rows)} runs, {len(chosen)} recorded")
+    if log is not None:
+        print(f"sweep: {len(runs)} runs rerun and checked against runs.csv in {t1 - t0:.1f} s, "
+              f"recording written in {time.perf_counter() - t1:.1f} s", file=log, flush=True)
     return chosen

@@ -1,12 +1,12 @@
 """pneuseal sweep --rrd: the chosen runs, their series, the metric bars, reruns, bad input."""
 
 import json
-import textwrap
 
 import numpy as np
 import pytest
 from test_rerun import F32_EPS, Recording
 from test_rerun_compare import _bar_values, blueprint_views
+from test_sweep import run_cli, write
 
 from pneuseal_mj import batch, sweep
 from pneuseal_mj import sweep_recording as sr
@@ -49,21 +49,6 @@ def settled(e):
     return e[np.arange(len(e)) * L_S >= SETTLE_S]
 
 
-def write(tmp_path, text, name="spec.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def run_cli(capsys, *argv):
-    try:
-        code = main([str(a) for a in argv])
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def safe(label):
     # run 3 (best, median) -> run_3_best_median, as rerun_log._safe makes entity path parts
     return "_".join(label.replace("(", " ").replace(")", " ").replace(",", " ").replace("%", " ").split())
@@ -76,7 +61,7 @@ def recorded(tmp_path_factory):
     spec = write(d, SPEC)
     out = d / "out"
     assert main(["sweep", str(spec), "--out", str(out), "--rrd", str(out / "sweep.rrd"), "--no-figures"]) == 0
-    rows = sr.read_rows(out / "runs.csv")
+    rows = sweep.read_rows(out / "runs.csv")
     return spec, out, Recording(out / "sweep.rrd"), rows
 
 
@@ -205,7 +190,7 @@ def test_ray_backend_records_against_the_grid_axis(tmp_path, capsys):
                                 "--rrd", rrd, "--rrd-runs", "3", "--no-figures")
     assert code == 0, err
     assert str(rrd) in stdout
-    rows = sr.read_rows(tmp_path / "out" / "runs.csv")
+    rows = sweep.read_rows(tmp_path / "out" / "runs.csv")
     assert [r["status"] == "completed" for r in rows] == [False, True, True]
     best, worst = sorted((1, 2), key=lambda i: float(rows[i]["sea.rms_error_rad"]))
     # two completed runs: the lower median is the best one, recorded once with both reasons
@@ -229,12 +214,13 @@ def _rows(*cells):
             for i, (s, v) in enumerate(cells)]
 
 
-def test_choose_fills_with_evenly_spaced_ranks_and_merges_reasons():
+def test_choose_fills_the_largest_rank_gaps_and_merges_reasons():
     ok = "completed"
     # 11 completed runs, RMS error 11 - run: run 10 is the best, run 0 the worst
     rows = _rows(*[(ok, 11.0 - i) for i in range(11)])
+    # then the ranks farthest from those shown: 2 (of 0, 5, 10), then 7 (of 0, 2, 5, 10)
     assert sr.choose(rows, 5, ["sea"]) == [(10, ["best"]), (0, ["worst"]), (5, ["median"]),
-                                           (9, ["rank 10 %"]), (1, ["rank 90 %"])]
+                                           (8, ["rank 20 %"]), (3, ["rank 70 %"])]
     assert sr.choose(rows, 1, ["sea"]) == [(10, ["best"])]
     assert len(sr.choose(rows, 40, ["sea"])) == 11
     # failed runs after the ranks, in run order; a run without metrics is neither
