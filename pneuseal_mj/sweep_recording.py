@@ -97,16 +97,15 @@ def label(run, reasons):
 
 def table(rows, chosen):
     """runs.csv as metrics-table rows: numbers as floats, empty cells as None; ``run`` as text
-    (the bars are already against the run index) and a ``chosen`` column."""
+    (the bars are already against the run index) and a ``chosen`` column. The metrics come
+    first (the first columns and bar-chart tabs on show), the grid values and draws after them,
+    and the status, the longest text, last."""
     why = {run: ", ".join(reasons) for run, reasons in chosen}
-    out = []
-    for r in rows:
-        values = {"run": r["run"], "chosen": why.get(int(r["run"]), "")}
-        for k, v in r.items():
-            if k != "run":
-                values[k] = _number(v)
-        out.append(values)
-    return out
+    columns = list(rows[0]) if rows else []
+    metrics = [c for c in columns if c.endswith(sweep.METRICS)]
+    inputs = [c for c in columns if c not in metrics and c not in ("run", "status")]
+    return [{"run": r["run"], "chosen": why.get(int(r["run"]), ""),
+             **{c: _number(r[c]) for c in metrics + inputs}, "status": r["status"]} for r in rows]
 
 
 def _number(text):

@@ -124,7 +124,7 @@ def test_metric_bars_have_one_value_per_run(recorded):
         assert "BarChart:abscissa" not in bars    # perturbed: against the run index
     assert not any(p.endswith(("/run", "/status", "/chosen")) for p in rec.static if p.startswith("/metrics/columns"))
     table = rec.static["/metrics/table"]["TextDocument:text"][0].splitlines()
-    assert table[0].startswith("| run | chosen | status | tau_o |")
+    assert table[0] == "| run | chosen | " + " | ".join(METRICS) + " | tau_o | sea.air_mass_front_kg | status |"
     best = expected_choice(rows, 1)[0][0]
     assert table[2 + best].startswith(f"| {best} | best |")
     views, _ = blueprint_views(rec)
