@@ -64,7 +64,9 @@ def score(row, unit_names):
 def choose(rows, n, unit_names):
     """[(run, [reasons])] of at most ``n`` runs: best, worst and median (the lower one for an
     even count) by ``score``, then failed runs in run order, then completed runs at the ranks
-    farthest from those shown ("rank p %": p % of the way from the best to the worst). A run picked twice gets both reasons and is recorded once."""
+    farthest from those shown ("rank p %": p % of the way from the best to the worst), then
+    completed runs without metrics ("no metrics"). A run picked twice gets both reasons and
+    is recorded once."""
     ranked = sorted((s, int(r["run"])) for r in rows if r["status"] == "completed"
                     for s in [score(r, unit_names)] if s is not None)
     ranked = [run for _, run in ranked]
@@ -88,6 +90,10 @@ def choose(rows, n, unit_names):
         j = int(np.argmax(gap))
         picks[ranked[j]] = [f"rank {100 * j / (len(ranked) - 1):.0f} %"]
         gap = np.minimum(gap, np.abs(ranks - j))
+    # completed runs without metrics (shorter than the settle time) last, in run order
+    for r in rows:
+        if len(picks) < n and r["status"] == "completed" and int(r["run"]) not in picks:
+            picks[int(r["run"])] = ["no metrics"]
     return list(picks.items())
 
 

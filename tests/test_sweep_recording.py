@@ -226,6 +226,7 @@ def test_choose_fills_the_largest_rank_gaps_and_merges_reasons():
     # failed runs after the ranks, in run order; a run without metrics is neither
     rows = _rows(("collapsed", None), (ok, 2.0), ("diverged", None), (ok, None), ("collapsed", None))
     assert sr.choose(rows, 3, ["sea"]) == [(1, ["best", "worst", "median"]), (0, ["failed"]), (2, ["failed"])]
+    assert sr.choose(rows, 9, ["sea"])[-1] == (3, ["no metrics"])
     assert sr.choose(_rows(("collapsed", None)), 5, ["sea"]) == [(0, ["failed"])]
     # several units: the root mean square of their RMS errors
     two = [{"run": "0", "status": ok, "a.rms_error_rad": "3.0", "b.rms_error_rad": "4.0"}]
