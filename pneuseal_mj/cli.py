@@ -1,15 +1,19 @@
 """Command line: ``pneuseal simulate ...`` (also ``python -m pneuseal_mj simulate``).
 
 Bad input exits with status 2 and one line on stderr; a run that stops early (collapse,
-divergence, Ctrl-C) exits with status 1 after saving what was computed.
+divergence) exits with status 1 and one interrupted by Ctrl-C with status 130, after saving
+what was computed. Results are saved before anything is printed, and a closed stdout (``| head``)
+is ignored: the exit status stays that of the run.
 """
 
 import argparse
 import math
+import os
 import sys
+from pathlib import Path
 
 from . import runner
-from .errors import PneusealError, SimulationError
+from .errors import PneusealError, SimulationError, SimulationInterrupted
 from .model import PneumaticModel
 from .results import check_writable, save_npz
 from .sensors import VELOCITY_ESTIMATES
@@ -45,6 +49,26 @@ def _positive(text):
     return v
 
 
+def _finite(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+    return v
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return v
+
+
 def _nonnegative_int(text):
     try:
         v = int(text)
@@ -62,9 +86,9 @@ def add_simulate_arguments(p):
     p.add_argument("--model", default=None, help="MJCF file (default: bundled pneumatic_sea)")
     p.add_argument("--tau-c", type=_positive, default=None, help="controller time constant [s] (default 1/15)")
     p.add_argument("--beta-bar", type=_positive, default=None, help="TDE gain beta_bar (default 250)")
-    p.add_argument("--force-amplitude", type=float, default=None, help="open-loop F0 [N] (default 20)")
+    p.add_argument("--force-amplitude", type=_finite, default=None, help="open-loop F0 [N] (default 20)")
     p.add_argument("--force-frequency", type=_positive, default=None, help="open-loop f [Hz] (default 1)")
-    p.add_argument("--gamma", type=float, default=None,
+    p.add_argument("--gamma", type=_finite, default=None,
                    help="tde-learning/tde-lpf learning factor gamma >= 0 (default 0.1 / 0)")
     p.add_argument("--tau-l", type=_positive, default=None, help="learning gains time constant [s] (default 1/20)")
     p.add_argument("--lpf-cutoff", type=_positive, default=None,
@@ -80,11 +104,14 @@ def add_simulate_arguments(p):
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
-    p.add_argument("--seed", type=_nonnegative_int, default=0, help="noise seed (default 0)")
+    p.add_argument("--seed", type=_nonnegative_int, default=None, help="noise seed (default 0; needs --noise)")
     p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
                    help="backward difference of position (the paper's, default) or lag-compensated "
                         "(+ L/2 times the measured acceleration)")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
+    p.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
+                   help="keep every Nth sample in the results and the recording (default 1); "
+                        "the metrics still use every sample")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
     p.add_argument("--rerun", nargs="+", default=None, metavar="MODE",
@@ -131,8 +158,9 @@ def joint_options(args, options, names):
 
 def settings_from(args):
     return Settings(duration_s=args.duration, friction=not args.no_friction,
-                    disturbance=not args.no_disturbance, noise=args.noise, seed=args.seed,
-                    velocity_estimate=args.velocity_estimate)
+                    disturbance=not args.no_disturbance, noise=args.noise,
+                    seed=0 if args.seed is None else args.seed, velocity_estimate=args.velocity_estimate,
+                    record_every=getattr(args, "record_every", 1))
 
 
 class Progress:
@@ -154,18 +182,25 @@ class Progress:
 
 def print_summary(result, out=None):
     out = out or sys.stdout
-    sim_time = result.n_samples * result.settings["control_period_s"]
+    every = result.settings.get("record_every", 1)
+    kept = f" ({result.n_samples} kept, every {every})" if every > 1 else ""
+    sim_time = result.n_simulated * result.settings["control_period_s"]
     print(f"model {result.settings.get('model_name')} ({result.settings.get('model')}), "
           f"controller {', '.join(c['type'] for c in result.settings['controllers'])}, "
-          f"{result.n_samples} samples, status: {result.status}", file=out)
+          f"{result.n_simulated} samples{kept}, status: {result.status}", file=out)
+    stopped_at = result.n_simulated * result.settings["control_period_s"]
     for m in result.metrics():
+        limited = (f", motor force limited by the model on {m['force_limited_samples']} samples"
+                   if m.get("force_limited_samples") else "")
         if not m["samples_after_settle"]:
+            why = ("run longer for tracking metrics" if result.status == "completed"
+                   else f"the run stopped at t = {stopped_at:.4g} s, before it")
             print(f"  unit {m['unit']}: no samples after the {m['settle_time_s']:g} s settle time "
-                  f"(run longer for tracking metrics)", file=out)
+                  f"({why}){limited}", file=out)
             continue
         print(f"  unit {m['unit']}: after {m['settle_time_s']:g} s: RMS error {m['rms_error_rad']:.3e} rad, "
               f"max |error| {m['max_abs_error_rad']:.3e} rad, RMS |F_m| {m['rms_force_n']:.1f} N, "
-              f"max |F_m| {m['max_abs_force_n']:.1f} N", file=out)
+              f"max |F_m| {m['max_abs_force_n']:.1f} N{limited}", file=out)
     rtf = sim_time / result.wall_time_s if result.wall_time_s > 0 else float("inf")
     print(f"  wall time {result.wall_time_s:.2f} s for {sim_time:.2f} s simulated "
           f"(real-time factor {rtf:.1f})", file=out)
@@ -183,37 +218,78 @@ def rerun_logger(args, pmodel=None):
     return RerunLogger(rrd=args.rrd, model=pmodel, **parse_rerun_option(args.rerun))
 
 
+def _stdout(write):
+    """Run ``write()`` (printing to stdout) and flush; a reader that closed the pipe early
+    (``| head -1``) is not an error: the rest of the output goes nowhere."""
+    try:
+        write()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Point the descriptor at /dev/null so the interpreter's final flush is quiet too.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
+def _warn(message):
+    print(f"pneuseal: warning: {message}", file=sys.stderr)
+
+
+def _limit_warning(result):
+    """One line when the model's actuator limits clamped the controller's command."""
+    hit = [m for m in result.metrics() if m.get("force_limited_samples")]
+    if hit:
+        units = ", ".join(f"'{m['unit']}' on {m['force_limited_samples']} of {result.n_simulated} samples"
+                          for m in hit)
+        _warn(f"the model's actuator limits clamped the motor force of unit {units}; "
+              "'force' holds the applied force, 'command' the controller's")
+
+
+ESO_HINT = ("; the paper's ESO gains (tau_o = 1/30 s) are unstable on this plant, "
+            "--tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)")
+
+
 def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
+    if args.out and getattr(args, "rrd", None) and Path(args.out).resolve() == Path(args.rrd).resolve():
+        raise PneusealError(f"--out and --rrd name the same file {args.out}")
+    if args.seed is not None and not args.noise:
+        _warn("--seed has no effect without --noise")
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     settings = settings_from(args)
     refs = args.reference
     if refs is not None and len(refs) == 1:
         refs = refs[0]
+    code, message = 0, None
     try:
         result = runner.run(model=pmodel, controller=args.controller,
                             controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
                             references=refs,
                             settings=settings, progress=Progress(not args.quiet), logger=logger)
+    except SimulationInterrupted as exc:
+        result, code, message = exc.result, 130, "pneuseal: interrupted"
     except SimulationError as exc:
-        partial = exc.result
-        msg = f"pneuseal: simulation stopped: {exc}"
-        if partial is not None and args.out:
-            save_npz(partial, args.out)
-            msg += f" ({partial.n_samples} samples saved to {args.out})"
-        if partial is not None:
-            print_summary(partial)
-        print(msg, file=sys.stderr)
-        return 1
-    print_summary(result)
-    if args.out:
+        result, code, message = exc.result, 1, f"pneuseal: simulation stopped: {exc}"
+        if args.controller == "eso" and args.tau_o is None and not args.joint_option:
+            message += ESO_HINT
+    # Results first: a closed stdout or a second Ctrl-C while printing must not lose them.
+    if result is not None and args.out:
         save_npz(result, args.out)
-        print(f"  saved {args.out}")
-    if getattr(args, "rrd", None):
-        print(f"  saved Rerun recording {args.rrd}")
-    return 0
+        if code:
+            message += f" ({result.n_samples} samples saved to {args.out})"
+    if result is not None:
+        _limit_warning(result)
+
+        def report():
+            print_summary(result)
+            if not code and args.out:
+                print(f"  saved {args.out}")
+            if getattr(args, "rrd", None):
+                print(f"  saved Rerun recording {args.rrd}")
+        _stdout(report)
+    if message:
+        print(message, file=sys.stderr)
+    return code
 
 
 def cmd_reproduce(args):
@@ -248,6 +324,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("pneuseal: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout closed by its reader outside cmd_simulate's own guard
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

@@ -44,3 +44,19 @@ class ChamberCollapseError(SimulationError):
 
 class DivergenceError(SimulationError):
     """The state or the command became non-finite or left its plausible range."""
+
+
+class MemoryBudgetError(ParameterError):
+    """A run's arrays would not fit in the memory available; raised before allocating them."""
+
+
+class SimulationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a run. ``result`` holds every sample computed before it (status "interrupted").
+
+    A ``KeyboardInterrupt``, not a ``PneusealError``, on purpose: ``except SimulationError`` in a
+    user's sweep must not swallow Ctrl-C.
+    """
+
+    def __init__(self, result=None):
+        super().__init__("interrupted")
+        self.result = result

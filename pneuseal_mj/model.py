@@ -116,13 +116,16 @@ class PneumaticModel:
     @classmethod
     def load(cls, path=None):
         path = Path(path) if path is not None else model_path()
+        if path.is_dir():
+            raise ModelError(f"model path {path} is a directory, not an MJCF file")
         if not path.is_file():
             raise ModelError(f"model file not found: {path}")
         try:
             m = mujoco.MjModel.from_xml_path(str(path))
         except ValueError as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
-            raise ModelError(f"{path}: malformed MJCF: {first}") from None
+            # MuJoCo's message spans lines ("XML parse error 8:", then the reason): keep it all, on one.
+            reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or "unknown error"
+            raise ModelError(f"{path}: malformed MJCF: {reason}") from None
         return cls(m, source=path)
 
     @property

@@ -136,11 +136,18 @@ class UnitParams:
 
 def parse_joint_text(text, where):
     """Parse ``"slide=NAME hinge=NAME"`` into (slide, hinge)."""
-    pairs = dict(tok.split("=", 1) for tok in text.split() if "=" in tok)
-    try:
-        return pairs["slide"], pairs["hinge"]
-    except KeyError:
-        raise ModelError(f"{where}: expected data=\"slide=<joint> hinge=<joint>\", got {text!r}") from None
+    expected = f"expected data=\"slide=<joint> hinge=<joint>\", got {text!r}"
+    pairs = {}
+    for tok in text.split():
+        key, sep, value = tok.partition("=")
+        if key not in ("slide", "hinge"):
+            raise ModelError(f"{where}: unknown key {key!r} ({expected})")
+        if not sep or not value or key in pairs:
+            raise ModelError(f"{where}: {expected}")
+        pairs[key] = value
+    if len(pairs) != 2:
+        raise ModelError(f"{where}: {expected}")
+    return pairs["slide"], pairs["hinge"]
 
 
 def parse_controller_text(text, where):

@@ -7,7 +7,10 @@ Both expose the same small interface, so every controller runs unchanged on eith
     plant.unit_names
     with plant:                   acquire resources (the MuJoCo callback slot)
     plant.observe() -> Observation of the true state at plant.time (arrays, one entry per unit)
-    plant.set_command(force_n)    motor forces [N], held until the next call
+    plant.set_command(force_n)    motor forces [N], held until the next call; afterwards
+    plant.applied_force_n         the force each motor applies to its piston [N] (what the
+                                  model's limits and gear let through) and
+    plant.force_limited           whether the model's limits clamped it (bool per unit)
     plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
 """
 
@@ -42,6 +45,17 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
+        m, act = self.model, self._act
+        clamp_ctrl = not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL
+        self._ctrl_limited = m.actuator_ctrllimited[act].astype(bool) & clamp_ctrl
+        self._ctrl_range = m.actuator_ctrlrange[act].T
+        self._force_limited = m.actuator_forcelimited[act].astype(bool)
+        self._force_range = m.actuator_forcerange[act].T
+        joints = m.actuator_trnid[act, 0]
+        self._joint_limited = m.jnt_actfrclimited[joints].astype(bool)
+        self._joint_range = m.jnt_actfrcrange[joints].T
+        self.applied_force_n = np.zeros(len(act))
+        self.force_limited = np.zeros(len(act), dtype=bool)
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta)
 
     def __enter__(self):
@@ -65,7 +79,19 @@ class MuJoCoPlant:
                            d.qpos[self._sq], d.qvel[self._sd])
 
     def set_command(self, force_n):
-        self.data.ctrl[self._act] = force_n
+        d, u = self.data, np.asarray(force_n, dtype=float)
+        d.ctrl[self._act] = u
+        # The actuation stage alone, on the state observe() computed, gives what mj_step will
+        # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
+        mujoco.mj_fwdActuation(self.model, d)
+        self.applied_force_n = d.qfrc_actuator[self._sd].copy()
+        (clo, chi), (flo, fhi), (jlo, jhi) = self._ctrl_range, self._force_range, self._joint_range
+        af = d.actuator_force[self._act]
+        # a clamped value equals its bound exactly
+        self.force_limited = ((self._ctrl_limited & ((u < clo) | (u > chi)))
+                              | (self._force_limited & ((af <= flo) | (af >= fhi)))
+                              | (self._joint_limited & ((self.applied_force_n <= jlo)
+                                                        | (self.applied_force_n >= jhi))))
 
     def advance(self, nsteps):
         d = self.data
@@ -119,6 +145,8 @@ class NumpyPlant:
             self.state[1] = initial_theta
         self.time = 0.0
         self.command = np.zeros(n)
+        self.applied_force_n = self.command
+        self.force_limited = np.zeros(n, dtype=bool)  # no actuator limits in this model
 
     @classmethod
     def from_model(cls, pmodel, **kwargs):
@@ -180,7 +208,7 @@ class NumpyPlant:
         return Observation(th.copy(), thd.copy(), thdd, x.copy(), xd.copy())
 
     def set_command(self, force_n):
-        self.command = np.array(force_n, dtype=float)
+        self.command = self.applied_force_n = np.array(force_n, dtype=float)
 
     def advance(self, nsteps):
         h = self.physics_dt

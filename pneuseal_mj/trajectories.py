@@ -5,6 +5,7 @@ and ``settings()``. The paper's trajectory was in its lost figures; the default 
 ``theta_d(t) = 0.5 (1 - cos(pi t))`` rad, which starts at rest.
 """
 
+import inspect
 import math
 
 from .errors import ParameterError
@@ -17,12 +18,26 @@ def _finite(**values):
         yield float(v)
 
 
+def _bounded(what, bounds):
+    """Raise ParameterError unless every bound on q and its first four derivatives is finite:
+    a reference whose derivatives overflow would otherwise fail mid-run."""
+    try:
+        ok = all(math.isfinite(b) for b in bounds())
+    except (OverflowError, ZeroDivisionError):
+        ok = False
+    if not ok:
+        raise ParameterError(f"{what}: its derivatives up to the fourth overflow a float")
+
+
 class Cosine:
     """q(t) = offset + amplitude (1 - cos(omega t)) [rad]; starts at rest at q = offset."""
 
     def __init__(self, amplitude_rad=0.5, omega_rad_s=math.pi, offset_rad=0.0):
         self.amplitude_rad, self.omega_rad_s, self.offset_rad = _finite(
             amplitude_rad=amplitude_rad, omega_rad_s=omega_rad_s, offset_rad=offset_rad)
+        a, w = abs(self.amplitude_rad), abs(self.omega_rad_s)
+        _bounded(f"cosine amplitude {amplitude_rad} rad, omega {omega_rad_s} rad/s",
+                 lambda: [abs(self.offset_rad) + 2 * a] + [a * w**d for d in range(1, 5)])
 
     def derivatives(self, t):
         a, w = self.amplitude_rad, self.omega_rad_s
@@ -62,6 +77,11 @@ class MinimumSnap:
             start_rad=start_rad, end_rad=end_rad, duration_s=duration_s, t0_s=t0_s)
         if not self.duration_s > 0:
             raise ParameterError(f"duration_s must be > 0, got {duration_s}")
+        # |d^d/dt^d of the polynomial| <= (sum of |coefficients| = 1471) 9!/(9-d)! |h| / T^d
+        h, T = abs(self.end_rad - self.start_rad), self.duration_s
+        _bounded(f"minimum-snap from {start_rad} to {end_rad} rad over {duration_s} s",
+                 lambda: [abs(self.start_rad) + h, self.t0_s + T]
+                 + [1471 * math.perm(9, d) * h / T**d for d in range(1, 5)])
 
     def derivatives(self, t):
         T = self.duration_s
@@ -86,14 +106,20 @@ class MinimumSnap:
 def from_spec(spec):
     """Build a trajectory from a short text spec, e.g. ``cosine:0.5:3.14159`` or ``constant:0.2``."""
     kind, *args = spec.split(":")
+    kinds = {"cosine": Cosine, "constant": Constant, "minimum-snap": MinimumSnap, "minsnap": MinimumSnap}
+    if kind not in kinds:
+        raise ParameterError(f"unknown trajectory kind {kind!r} (cosine, constant, minimum-snap)")
+    names = list(inspect.signature(kinds[kind]).parameters)
+    if len(args) > len(names):
+        raise ParameterError(f"bad trajectory spec {spec!r}: {kind} takes at most {len(names)} "
+                             f"values ({':'.join(names)})")
+    values = []
+    for name, a in zip(names, args):
+        try:
+            values.append(float(a))
+        except ValueError:
+            raise ParameterError(f"bad trajectory spec {spec!r}: {name} {a!r} is not a number") from None
     try:
-        values = [float(a) for a in args]
-        if kind == "cosine":
-            return Cosine(*values)
-        if kind == "constant":
-            return Constant(*values)
-        if kind in ("minimum-snap", "minsnap"):
-            return MinimumSnap(*values)
-    except (TypeError, ValueError) as exc:
+        return kinds[kind](*values)
+    except ParameterError as exc:
         raise ParameterError(f"bad trajectory spec {spec!r}: {exc}") from None
-    raise ParameterError(f"unknown trajectory kind {kind!r} (cosine, constant, minimum-snap)")
