@@ -11,7 +11,7 @@ Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0
     world/<body>/<geom>               static shape in the body frame
     units/<unit>/state/               hinge_angle_rad, piston_position_m
     units/<unit>/reference/           desired_angle_rad
-    units/<unit>/command/             motor_force_n
+    units/<unit>/command/             motor_force_n (applied), commanded_force_n
     units/<unit>/pneumatics/          p1_front_pa, p2_back_pa, k_x_n_per_m, k_theta_nm_per_rad
     units/<unit>/controller/          tracking_error_rad (theta_d - theta), internal/<signal>
     run/settings, run/status          static text (the run's settings as JSON, how it ended)
@@ -49,7 +49,8 @@ SERIES_ENTITIES = (
     ("theta", "state/hinge_angle_rad", "hinge angle θ [rad]"),
     ("x", "state/piston_position_m", "piston position x [m]"),
     ("theta_ref", "reference/desired_angle_rad", "desired angle θ_d [rad]"),
-    ("force", "command/motor_force_n", "motor force F_m [N]"),
+    ("force", "command/motor_force_n", "motor force F_m [N] (applied)"),
+    ("command", "command/commanded_force_n", "commanded force [N] (before the model's limits)"),
     ("p1", "pneumatics/p1_front_pa", "front chamber p1 [Pa]"),
     ("p2", "pneumatics/p2_back_pa", "back chamber p2 [Pa]"),
     ("k_x", "pneumatics/k_x_n_per_m", "stiffness k_x [N/m]"),
@@ -303,7 +304,7 @@ class RerunLogger:
         main = rrb.Vertical(
             plot("Hinge angle θ and reference θ_d [rad]", ["state/hinge_angle_rad", "reference/desired_angle_rad"]),
             plot("Tracking error θ_d - θ [rad]", [ERROR_ENTITY]),
-            plot("Motor force F_m [N]", ["command/motor_force_n"]),
+            plot("Motor force F_m [N]", ["command/motor_force_n", "command/commanded_force_n"]),
             plot("Chamber pressures p1, p2 [Pa]", ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]),
         )
         more = rrb.Tabs(
