@@ -131,6 +131,16 @@ class UnitParams:
         for name in FRICTION_FIELDS:
             if getattr(self, name) < 0:
                 raise ModelError(f"{where}: {name} = {getattr(self, name)} must be >= 0")
+        # Each value may be finite while the gas law at rest overflows (huge areas, tiny volumes).
+        try:
+            rest = [*self.geometry(), *gas.pressures(0.0, 0.0, *self.geometry()),
+                    *gas.coupling(0.0, 0.0, *self.geometry(), self.ambient_pressure_pa),
+                    gas.stiffness_x(0.0, 0.0, *self.geometry()), gas.stiffness_theta(0.0, 0.0, *self.geometry())]
+        except (OverflowError, ZeroDivisionError):
+            rest = [math.inf]
+        if not all(math.isfinite(v) for v in rest):
+            raise ModelError(f"{where}: the gas law overflows at rest (pressures or stiffnesses are not "
+                             "finite): areas, volumes or air masses are out of any physical range")
         return self
 
 

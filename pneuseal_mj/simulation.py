@@ -238,6 +238,7 @@ class _Recorder:
         self.xquat = None if result.xquat is None else np.zeros((chunk, *result.xquat.shape[1:]))
         self.start = 0   # simulated sample held in buffer row 0
         self.kept = 0    # rows of the result filled
+        self.bad = None  # (series, time [s]) of the first non-finite value stored, if any
 
     def commit(self, stop):
         """Store samples [start, stop); returns the range of result rows they filled."""
@@ -257,9 +258,20 @@ class _Recorder:
         if self.xpos is not None:
             r.xpos[dst], r.xquat[dst] = self.xpos[rows], self.xquat[rows]
         s = r.series
-        _derived(self.unit_params, s["x"][dst], s["theta"][dst], s["p1"][dst], s["p2"][dst],
-                 s["k_x"][dst], s["k_theta"][dst])
-        first, self.start, self.kept = self.kept, stop, dst.stop
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            _derived(self.unit_params, s["x"][dst], s["theta"][dst], s["p1"][dst], s["p2"][dst],
+                     s["k_x"][dst], s["k_theta"][dst])
+        end = dst.stop
+        # Last line of defence (the loop checks the command, the angle and the applied force):
+        # no non-finite value is kept. Rows from the first bad one on are dropped.
+        arrays = [(k, a) for k, a in s.items()] + [(k, a) for sig in r.signals for k, a in sig.items()]
+        for k, a in arrays:
+            bad = ~np.isfinite(a[dst].reshape(end - dst.start, -1)).all(axis=1)
+            if bad.any():
+                row = dst.start + int(np.argmax(bad))
+                if row < end:
+                    end, self.bad = row, (k, float(r.t[row]))
+        first, self.start, self.kept = self.kept, stop, end
         return first, self.kept
 
 
@@ -348,13 +360,17 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         first, last = rec.commit(stop)
         if logger is not None and last > first:
             logger.chunk(result, first, last)
+        if report and rec.bad:
+            raise DivergenceError(f"{rec.bad[0]} is not finite at t = {rec.bad[1]:.4f} s (diverged)")
         if report and progress is not None:
             progress(stop, n)
 
     if logger is not None:
         logger.begin(result)
     try:
-        with plant:
+        # Overflow and NaN in the controllers or the plant are caught by the checks below (and
+        # in flush), and reported as a DivergenceError: numpy's warnings would only add noise.
+        with plant, np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             wall0 = perf()  # after entering: excludes the one-off callback compilation
             for k in range(n):
                 tk = k * L
@@ -393,7 +409,13 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                 plant.set_command(command)
                 cmd_s[j] = command
                 if reports_applied:
-                    f_s[j] = plant.applied_force_n
+                    applied = plant.applied_force_n
+                    for i in units:
+                        if not abs(applied[i]) <= max_force:  # a model's gear can overflow it
+                            raise DivergenceError(
+                                f"unit '{plant.unit_names[i]}': applied motor force {applied[i]:.4g} N "
+                                f"at t = {tk:.4f} s exceeds {max_force:.3g} N (check the actuator's gear)")
+                    f_s[j] = applied
                     lim_s[j] = plant.force_limited
                 else:
                     f_s[j] = command

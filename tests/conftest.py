@@ -13,3 +13,17 @@ def sea():
 @pytest.fixture(scope="session")
 def table1():
     return UnitParams()
+
+
+# Property tests (tests/test_fuzz.py): a fixed, derandomized search so CI sees the same inputs
+# every run; no deadline (runs on a loaded machine vary), no example database on disk.
+# HYPOTHESIS_PROFILE=explore searches afresh each run (with PNEUSEAL_FUZZ_SCALE=10: ten times longer).
+import os  # noqa: E402
+
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_common = dict(deadline=None, database=None, print_blob=True,
+               suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.register_profile("ci", derandomize=True, **_common)
+settings.register_profile("explore", derandomize=False, **_common)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
