@@ -142,6 +142,7 @@ def test_reference_specs(sea, spec):
     try:
         ref = from_spec(spec)
     except PneusealError:
+        event("error: spec refused")
         return
     for t in (0.0, 0.013, 1.0, 1e3, 1e9):
         assert all(math.isfinite(v) for v in ref.derivatives(t)), (spec, t)
