@@ -39,44 +39,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"pneuseal: error: {message}\n")
 
 
-def _positive(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
-    return v
+def _argument_type(convert, noun, valid, requirement):
+    """An argparse ``type``: ``convert(text)``, refused with one line unless ``valid``."""
+    def parse(text):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+        if not valid(v):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {requirement}")
+        return v
+    return parse
 
 
-def _finite(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
-    return v
-
-
-def _positive_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
-    return v
-
-
-def _nonnegative_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
-    return v
+_positive = _argument_type(float, "a number", lambda v: v > 0 and math.isfinite(v), "a finite number > 0")
+_finite = _argument_type(float, "a number", math.isfinite, "a finite number")
+_positive_int = _argument_type(int, "an integer", lambda v: v >= 1, ">= 1")
+_nonnegative_int = _argument_type(int, "an integer", lambda v: v >= 0, ">= 0")
 
 
 def add_simulate_arguments(p):
