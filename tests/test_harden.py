@@ -126,8 +126,11 @@ def test_cli_ctrl_c_exits_130_with_the_partial_npz(tmp_path, capsys, monkeypatch
 
 def test_sigint_saves_npz_and_recording(tmp_path):
     out, rrd = tmp_path / "r.npz", tmp_path / "r.rrd"
+    # A shell without job control starts background jobs with SIGINT ignored, and children
+    # inherit that (then Python installs no handler): give the child the default disposition.
     proc = subprocess.Popen(CLI + ["--duration", "600", "--quiet", "--out", str(out), "--rrd", str(rrd)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # The file opens with the static scene; then the logger sends rows every 0.5 s of wall
     # time. Two growths after it appears mean samples exist, however slow the machine.
     deadline, size, growths = time.monotonic() + 240, None, 0
