@@ -54,6 +54,7 @@ class MuJoCoPlant:
         joints = m.actuator_trnid[act, 0]
         self._joint_limited = m.jnt_actfrclimited[joints].astype(bool)
         self._joint_range = m.jnt_actfrcrange[joints].T
+        self._limits = bool(self._ctrl_limited.any() or self._force_limited.any() or self._joint_limited.any())
         self.applied_force_n = np.zeros(len(act))
         self.force_limited = np.zeros(len(act), dtype=bool)
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta)
@@ -84,7 +85,9 @@ class MuJoCoPlant:
         # The actuation stage alone, on the state observe() computed, gives what mj_step will
         # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
         mujoco.mj_fwdActuation(self.model, d)
-        self.applied_force_n = d.qfrc_actuator[self._sd].copy()
+        self.applied_force_n = d.qfrc_actuator[self._sd]  # fancy indexing: a copy
+        if not self._limits:  # most models: skip the comparisons (a few us per sample)
+            return
         (clo, chi), (flo, fhi), (jlo, jhi) = self._ctrl_range, self._force_range, self._joint_range
         af = d.actuator_force[self._act]
         # a clamped value equals its bound exactly

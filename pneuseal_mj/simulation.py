@@ -346,7 +346,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     b = rec.buf
     theta_s, thd_s, thdd_s = b["theta"], b["theta_dot"], b["theta_ddot"]
     ref_s, meas_s, x_s, xd_s, f_s, cmd_s = (b[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force", "command"))
-    lim_s, sig_s = rec.limited, rec.signals
+    lim_s, sig_s, xpos_s, xquat_s = rec.limited, rec.signals, rec.xpos, rec.xquat
     ctl_time = result.controller_seconds
     max_angle, max_force = settings.max_abs_angle_rad, settings.max_abs_force_n
     # Plants report the force the model let through (plants.py); one that does not applies the command.
@@ -354,6 +354,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     perf = _time.perf_counter
     units = range(n_units)
     done = 0  # samples whose rows are complete
+    base = 0  # sample held in row 0 of the recorder's buffers (rec.start)
     wall0 = perf()
 
     def flush(stop, report=True):
@@ -374,7 +375,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
             wall0 = perf()  # after entering: excludes the one-off callback compilation
             for k in range(n):
                 tk = k * L
-                j = k - rec.start
+                j = k - base
                 obs = plant.observe()
                 th, thdd = obs.theta, obs.theta_ddot
                 for i in units:
@@ -403,9 +404,9 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                 thdd_s[j] = thdd
                 x_s[j] = obs.x
                 xd_s[j] = obs.x_dot
-                if rec.xpos is not None:
-                    rec.xpos[j] = plant.data.xpos
-                    rec.xquat[j] = plant.data.xquat
+                if xpos_s is not None:
+                    xpos_s[j] = plant.data.xpos
+                    xquat_s[j] = plant.data.xquat
                 plant.set_command(command)
                 cmd_s[j] = command
                 if reports_applied:
@@ -421,8 +422,9 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                     f_s[j] = command
                 done = k + 1
                 plant.advance(nsub)
-                if done - rec.start >= chunk:
+                if done - base >= chunk:
                     flush(done)
+                    base = done
                     noise_pos, noise_acc = draw_noise()
     except (SimulationError, KeyboardInterrupt) as exc:
         flush(done, report=False)
