@@ -206,6 +206,10 @@ def _derived(pmodel_units, x, theta, out_p1, out_p2, out_kx, out_kt):
         out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g)
 
 
+def _count(n):
+    return f"{n:,}" if n < 10**15 else f"{n:.3g}"
+
+
 def check_memory(n_kept, n_units, n_signals, nbody):
     """Raise ``MemoryBudgetError`` now if a run holding ``n_kept`` samples cannot fit in memory."""
     row = 8 * (1 + len(SERIES) * n_units + n_signals + 7 * nbody)  # bytes per kept sample
@@ -216,9 +220,10 @@ def check_memory(n_kept, n_units, n_signals, nbody):
     hint = "shorten the run"
     room = (available - MEMORY_HEADROOM_BYTES) / (MEMORY_MARGIN * row)
     if room >= 1:
-        hint += f" or keep every Nth sample with N >= {math.ceil(n_kept / room)} (record_every, --record-every)"
+        hint += (f" or keep every Nth sample with N >= {_count(math.ceil(n_kept / math.floor(room)))} "
+                 "(record_every, --record-every)")
     raise MemoryBudgetError(
-        f"the run would hold {memory.format_bytes(held)} of results ({n_kept} samples of {row} B) "
+        f"the run would hold {memory.format_bytes(held)} of results ({_count(n_kept)} samples of {row} B) "
         f"and needs {MEMORY_MARGIN:g}x that plus {memory.format_bytes(MEMORY_HEADROOM_BYTES)}, "
         f"but {memory.format_bytes(available)} of memory is available: {hint}")
 
@@ -265,7 +270,7 @@ class _Recorder:
         # Last line of defence (the loop checks the command, the angle and the applied force):
         # no non-finite value is kept. Rows from the first bad one on are dropped.
         arrays = [(k, a) for k, a in s.items()] + [(k, a) for sig in r.signals for k, a in sig.items()]
-        for k, a in arrays:
+        for k, a in arrays if end > dst.start else ():  # a chunk may keep no row (every > chunk)
             bad = ~np.isfinite(a[dst].reshape(end - dst.start, -1)).all(axis=1)
             if bad.any():
                 row = dst.start + int(np.argmax(bad))

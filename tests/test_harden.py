@@ -156,7 +156,9 @@ def test_sigint_saves_npz_and_recording(tmp_path):
 def test_a_run_that_cannot_fit_is_refused_before_allocating(capsys):
     code, stdout, err = run_cli(capsys, "simulate", "--duration", "1e9")
     assert code == 2 and one_line(err) and stdout == ""
-    assert "TiB of results" in err and "--record-every" in err
+    assert "TiB of results" in err and "--record-every" in err and "1,000,000,000,000 samples" in err
+    code, _, err = run_cli(capsys, "simulate", "--duration", "1e300")
+    assert code == 2 and one_line(err) and len(err) < 400   # no 300-digit numbers
 
 
 def test_the_suggested_record_every_fits(monkeypatch):
@@ -203,6 +205,17 @@ def test_record_every_keeps_every_nth_sample_and_exact_metrics(noise):
     e = thin.error[thin.t >= 2.0, 0]
     assert float(np.max(np.abs(e))) < m1["max_abs_error_rad"] or \
         float(np.sqrt(np.mean(e**2))) != pytest.approx(m1["rms_error_rad"], rel=1e-12)
+
+
+@pytest.mark.parametrize("every,chunk", [(7, 5), (300, 250), (1, 3)])
+def test_record_every_with_any_chunk_size(every, chunk):
+    # a chunk may keep no row at all (every > chunk), or start between kept samples
+    full = runner.run(settings=Settings(duration_s=0.7))
+    thin = runner.run(settings=Settings(duration_s=0.7, record_every=every, chunk_samples=chunk))
+    for k in SERIES:
+        assert np.array_equal(thin.series[k], full.series[k][::every]), k
+    assert thin.n_simulated == 700 and thin.metrics(settle_time_s=0.2)[0]["samples_after_settle"] == len(
+        thin.t[thin.t >= 0.2])
 
 
 def test_record_every_thins_npz_and_recording(tmp_path, capsys):
