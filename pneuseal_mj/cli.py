@@ -12,11 +12,14 @@ import os
 import sys
 from pathlib import Path
 
+from controllers.linsys import OBSERVER_DISCRETISATIONS
+from controllers.tde_learning import LEARNING_GAIN_READINGS
+
 from . import runner
 from .errors import PneusealError, SimulationError, SimulationInterrupted
 from .model import PneumaticModel
 from .results import check_writable, save_npz
-from .sensors import VELOCITY_ESTIMATES
+from .sensors import SENSOR_STARTUPS, VELOCITY_ESTIMATES
 from .simulation import Settings
 
 # CLI option (argparse dest) -> controller keyword argument. Extend when adding a controller;
@@ -31,6 +34,8 @@ CONTROLLER_OPTIONS = {
     "lpf_cutoff": "lpf_cutoff_rad_s",
     "tau_o": "tau_o",
     "b0": "b0",
+    "learning_gains": "learning_gains",
+    "eso_discretization": "discretization",
 }
 
 
@@ -58,6 +63,20 @@ _positive_int = _argument_type(int, "an integer", lambda v: v >= 1, ">= 1")
 _nonnegative_int = _argument_type(int, "an integer", lambda v: v >= 0, ">= 0")
 
 
+def _learning_gains(text):
+    """A reading name of eq. (30)'s gains or five numbers k1,k2,k3,k4,k5."""
+    if text in LEARNING_GAIN_READINGS:
+        return text
+    try:
+        ks = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        ks = ()
+    if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} or five numbers k1,k2,k3,k4,k5")
+    return ks
+
+
 def add_simulate_arguments(p):
     p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
                    help="controller on every unit (default: tde)")
@@ -74,12 +93,19 @@ def add_simulate_arguments(p):
                    help="tde-lpf command low-pass cutoff lambda [rad/s] (default 1500)")
     p.add_argument("--tau-o", type=_positive, default=None, help="ESO observer time constant [s] (default 1/30)")
     p.add_argument("--b0", type=_positive, default=None, help="ESO nominal input gain [rad/s^4/N] (default 150)")
+    p.add_argument("--learning-gains", type=_learning_gains, default=None, metavar="READING|K1,...,K5",
+                   help="gains k1..k5 of eq. (30): normalized (default), all-monic, unit-lead, or five numbers")
+    p.add_argument("--eso-discretization", choices=OBSERVER_DISCRETISATIONS, default=None,
+                   help="ESO observer sampling: foh (default), zoh or euler (see controllers/eso.py)")
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
     p.add_argument("--joint-option", action="append", default=None, metavar="UNIT:KEY=VALUE",
                    help="controller setting for one unit (name or 0-based index), e.g. "
                         "elbow:beta_bar=800; overrides the all-unit options; repeatable")
+    p.add_argument("--param", action="append", default=None, metavar="UNIT.FIELD=VALUE",
+                   help="set a model parameter (absolute, SI), e.g. sea.air_mass_front_kg=4e-4; repeatable "
+                        "(names: UnitParams fields, piston_mass_kg, link_inertia_kgm2, mgh_nm)")
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
@@ -87,6 +113,11 @@ def add_simulate_arguments(p):
     p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
                    help="backward difference of position (the paper's, default) or lag-compensated "
                         "(+ L/2 times the measured acceleration)")
+    p.add_argument("--initial", choices=("rest", "equilibrium"), default="rest",
+                   help="start at rest (default) or at each unit's static equilibrium at its "
+                        "reference's initial angle, the motor already holding it")
+    p.add_argument("--sensor-startup", choices=SENSOR_STARTUPS, default="difference",
+                   help="derivatives before their history exists: difference (default) or zero")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
                    help="keep every Nth sample in the results and the recording (default 1); "
@@ -135,11 +166,35 @@ def joint_options(args, options, names):
     return per_unit
 
 
+def param_overrides(args):
+    """``--param UNIT.FIELD=VALUE`` items as a dict (names checked by batch.apply_overrides)."""
+    out = {}
+    for item in args.param or ():
+        name, eq, value = item.partition("=")
+        if not (eq and "." in name):
+            raise PneusealError(f"--param {item!r}: expected UNIT.FIELD=VALUE, e.g. sea.air_mass_front_kg=4e-4")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise PneusealError(f"--param {item!r}: {value!r} is not a number") from None
+    return out
+
+
+def run_arguments(args, pmodel):
+    """The ``runner.run`` keyword arguments (besides the model) that the simulate options give."""
+    refs = args.reference
+    if refs is not None and len(refs) == 1:
+        refs = refs[0]
+    return dict(controller=args.controller,
+                controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
+                references=refs, settings=settings_from(args), overrides=param_overrides(args))
+
+
 def settings_from(args):
     return Settings(duration_s=args.duration, friction=not args.no_friction,
                     disturbance=not args.no_disturbance, noise=args.noise,
                     seed=0 if args.seed is None else args.seed, velocity_estimate=args.velocity_estimate,
-                    record_every=getattr(args, "record_every", 1))
+                    sensor_startup=args.sensor_startup, record_every=getattr(args, "record_every", 1))
 
 
 class Progress:
@@ -234,17 +289,12 @@ def cmd_simulate(args):
     if args.seed is not None and not args.noise:
         _warn("--seed has no effect without --noise")
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
+    run_args = run_arguments(args, pmodel)  # bad options fail here, before a logger opens
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
-    settings = settings_from(args)
-    refs = args.reference
-    if refs is not None and len(refs) == 1:
-        refs = refs[0]
     code, message = 0, None
     try:
-        result = runner.run(model=pmodel, controller=args.controller,
-                            controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
-                            references=refs,
-                            settings=settings, progress=Progress(not args.quiet), logger=logger)
+        result = runner.run(model=pmodel, **run_args, initial=args.initial,
+                            progress=Progress(not args.quiet), logger=logger)
     except SimulationInterrupted as exc:
         result, code, message = exc.result, 130, "pneuseal: interrupted"
     except SimulationError as exc:
@@ -271,6 +321,49 @@ def cmd_simulate(args):
     return code
 
 
+def add_fit_arguments(p):
+    p.add_argument("model", help="MJCF file holding the hinge (any model that loads in MuJoCo)")
+    p.add_argument("--joint", required=True, help="the hinge to make pneumatic")
+    p.add_argument("--name", required=True, help="the unit's name")
+    p.add_argument("--range", nargs=2, type=float, default=None, metavar=("LO", "HI"),
+                   help="operating range [rad] (default: the joint's limits)")
+    p.add_argument("--reference", default=None, metavar="SPEC",
+                   help="reference to fit and check on (default: cosine over the range, period 2 s)")
+    p.add_argument("-o", "--out", required=True, metavar="OUT.xml", help="fitted model to write")
+    p.add_argument("--report", default=None, metavar="PREFIX",
+                   help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)")
+    p.add_argument("--check-duration", type=_positive, default=4.0,
+                   help="nonlinear check on the reference [s] (default 4)")
+    p.add_argument("--volume-floor", type=_positive, default=0.4,
+                   help="smallest chamber volume allowed, fraction of its trapped volume (default 0.4)")
+    p.add_argument("--torque-margin", type=float, default=0.25,
+                   help="reachable torque >= (1 + margin) x demand (default 0.25)")
+    p.add_argument("--gain-margin", type=_positive, default=1.5,
+                   help="loop stable with the unit's input gain x this at every point (default 1.5)")
+    p.add_argument("--min-decay-rate", type=float, default=2.0,
+                   help="slowest closed-loop mode at least this fast [1/s] (default 2)")
+
+
+def cmd_fit(args):
+    from . import fit
+    from pathlib import Path
+    prefix = args.report or str(Path(args.out).with_suffix(""))
+    for path in (args.out, f"{prefix}.fit.md", f"{prefix}.fit.csv"):
+        check_writable(path)
+    opts = fit.FitOptions(volume_floor=args.volume_floor, torque_margin=args.torque_margin,
+                          gain_margin=args.gain_margin, min_decay_rate_1_s=args.min_decay_rate,
+                          check_duration_s=args.check_duration)
+    result = fit.fit(args.model, args.joint, args.name, args.range, args.reference, opts)
+    for path in fit.write(result, args.out, prefix):
+        print(f"  wrote {path}")
+    c = result.check
+    print(f"unit {result.unit} on {result.joint}: size {result.size_factor:g}x Table 1, "
+          f"beta_bar {result.beta_bar:g}, tau_c {result.tau_c_s:.4g} s, start {result.start} "
+          f"(piston {result.piston_rest_m:.4g} m, motor {result.start_force_n:.4g} N); check: {c['status']}, "
+          f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad")
+    return 0
+
+
 def cmd_reproduce(args):
     from .reproduce import main_reproduce
     for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers)):
@@ -284,11 +377,16 @@ def build_parser():
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
+    fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
+    add_fit_arguments(fit)
+    fit.set_defaults(func=cmd_fit)
     rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
     rep.add_argument("study", choices=["fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.set_defaults(func=cmd_reproduce)
+    from . import sweep  # noqa: PLC0415  sweep builds on this module
+    sweep.add_arguments(sub)
     return parser
 
 

@@ -13,6 +13,10 @@ class ParameterError(PneusealError):
     """A simulation, controller or trajectory setting is out of its valid range."""
 
 
+class SweepSpecError(ParameterError):
+    """A sweep file (or a sweep option) is malformed; the message names the key."""
+
+
 class CallbackSlotError(PneusealError):
     """The process-global MuJoCo passive-force callback slot is in an unexpected state."""
 
@@ -44,6 +48,18 @@ class ChamberCollapseError(SimulationError):
 
 class DivergenceError(SimulationError):
     """The state or the command became non-finite or left its plausible range."""
+
+
+class FitError(PneusealError):
+    """No unit size or controller setting meets the fit's conditions.
+
+    ``condition`` names the failing one ("range", "size", "gain" or "check"); the message says
+    where and by how much.
+    """
+
+    def __init__(self, condition, message):
+        self.condition = condition
+        super().__init__(f"fit: {condition}: {message}")
 
 
 class MemoryBudgetError(ParameterError):

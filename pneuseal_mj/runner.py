@@ -5,10 +5,12 @@
 ``register(name, cls)`` here; the CLI's ``--controller`` choices come from this table.
 """
 
+import functools
 import inspect
 
 import controllers as ctl
 
+from . import equilibrium
 from .errors import ParameterError
 from .model import PneumaticModel
 from .plants import MuJoCoPlant, NumpyPlant
@@ -33,8 +35,13 @@ def register(name, cls):
     CONTROLLERS[name] = cls
 
 
+@functools.lru_cache(maxsize=None)
+def _signature_names(cls):
+    return frozenset(inspect.signature(cls).parameters) - {"dt"}
+
+
 def _accepted(cls):
-    return set(inspect.signature(cls).parameters) - {"dt"}
+    return set(_signature_names(cls))
 
 
 def _build(cls, dt, options):
@@ -70,17 +77,31 @@ def _with_model_defaults(unit, name, options):
     return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
 
 
-def _per_unit(value, n, what):
-    """Broadcast one value to n units, or check a list has one entry per unit."""
+def per_item(value, n, what, items="pneumatic units"):
+    """Broadcast one value to n items (units, simulations), or check a list has one entry each."""
     if isinstance(value, (list, tuple)):
         if len(value) != n:
-            raise ParameterError(f"{what}: got {len(value)} entries for {n} pneumatic units")
+            raise ParameterError(f"{what}: got {len(value)} entries for {n} {items}")
         return list(value)
     return [value] * n
 
 
+def build_loop(pmodel, controller="tde", controller_options=None, references=None, settings=None):
+    """(controllers, references) of a run, one per unit, as ``run`` builds them."""
+    settings = settings or Settings()
+    n = len(pmodel.units)
+    names = per_item(controller, n, "controller")
+    options = per_item(controller_options or {}, n, "controller options")
+    refs = per_item(references if references is not None else Cosine(), n, "references")
+    refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
+    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
+    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    return controllers, refs
+
+
 def run(model=None, controller="tde", controller_options=None, references=None, settings=None,
-        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None):
+        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None,
+        initial="rest", overrides=None):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -90,25 +111,44 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one
     per unit or one for all; default ``Cosine()`` on every joint.
-    ``plant``: "mujoco", or "numpy" for the independent RK4 reference (independent single-joint
-    units only; its inertias and gravity torque are read from the model).
+    ``plant``: "mujoco", or "numpy" for the independent reference (``reference_plant``: its own
+    reading of the model's MJCF file and its own equations; independent single-joint units only).
+    ``initial``: "rest" (default, the paper's study: hinges at ``initial_theta`` or 0, pistons at
+    ``initial_x`` or 0, no force) or "equilibrium": every unit at the static equilibrium of its
+    reference's initial angle (``equilibrium.solve``: hinge angle, piston position, the other
+    joints as their actuators hold them, and the motor force, which every controller starts
+    from, so the first held command is that force: no start-up kick).
+    ``overrides``: ``{"UNIT.FIELD": value}`` written into a copy of the model first
+    (``batch.apply_overrides``), so any batch simulation can be rerun alone.
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
-    n = len(pmodel.units)
-    names = _per_unit(controller, n, "controller")
-    options = _per_unit(controller_options or {}, n, "controller options")
-    refs = _per_unit(references if references is not None else Cosine(), n, "references")
-    refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
-    options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
-    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    if overrides:
+        if plant != "mujoco":
+            raise ParameterError("parameter overrides apply to the MuJoCo plant; the reference plant "
+                                 "reads the model file on its own")
+        from .batch import apply_overrides
+        pmodel = apply_overrides(pmodel, overrides)
+    controllers, refs = build_loop(pmodel, controller, controller_options, references, settings)
     params = [u.params for u in pmodel.units]
+    qpos = command = None
+    if initial == "equilibrium":
+        if initial_theta is not None or initial_x is not None:
+            raise ParameterError("initial='equilibrium' solves the initial angles and piston "
+                                 "positions; do not give initial_theta or initial_x")
+        eq = equilibrium.solve(pmodel, [r.derivatives(0.0)[0] for r in refs])
+        qpos, command, initial_theta, initial_x = eq.qpos, eq.force, eq.theta, eq.x
+    elif initial != "rest":
+        raise ParameterError(f"unknown initial state {initial!r} (rest, equilibrium)")
     if plant == "mujoco":
-        p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x)
+        p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x, qpos)
     elif plant == "numpy":
         p = NumpyPlant.from_model(pmodel, friction=settings.friction, disturbance=settings.disturbance,
                                   initial_theta=initial_theta, initial_x=initial_x)
     else:
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
     return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,
-                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant})
+                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
+                              "initial": initial,
+                              **({"overrides": dict(overrides)} if overrides else {})},
+                    initial_command=command)

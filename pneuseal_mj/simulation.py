@@ -15,8 +15,8 @@ import numpy as np
 from . import gas, memory
 from .errors import (DivergenceError, MemoryBudgetError, ParameterError, SimulationError,
                      SimulationInterrupted)
-from .sensors import (ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, VELOCITY_ESTIMATES,
-                      DifferentiatingSensor)
+from .sensors import (ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, SENSOR_STARTUPS,
+                      VELOCITY_ESTIMATES, DifferentiatingSensor)
 
 
 @dataclass
@@ -31,6 +31,7 @@ class Settings:
     position_noise_rad: float = POSITION_NOISE_RAD
     acceleration_noise_rad_s2: float = ACCELERATION_NOISE_RAD_S2
     velocity_estimate: str = "backward"   # or "lag-compensated" (sensors.VELOCITY_ESTIMATES)
+    sensor_startup: str = "difference"    # or "zero" (sensors.SENSOR_STARTUPS)
     seed: int = 0
     settle_time_s: float = 2.0
     max_abs_angle_rad: float = 50.0
@@ -58,6 +59,8 @@ class Settings:
         if self.velocity_estimate not in VELOCITY_ESTIMATES:
             raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
                                  f"got {self.velocity_estimate!r}")
+        if self.sensor_startup not in SENSOR_STARTUPS:
+            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {self.sensor_startup!r}")
         for name in ("chunk_samples", "record_every"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -200,10 +203,10 @@ class SimulationResult:
 
 def _derived(pmodel_units, x, theta, out_p1, out_p2, out_kx, out_kt):
     for i, p in enumerate(pmodel_units):
-        g = p.geometry()
-        out_p1[:, i], out_p2[:, i] = gas.pressures(x[:, i], theta[:, i], *g)
-        out_kx[:, i] = gas.stiffness_x(x[:, i], theta[:, i], *g)
-        out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g)
+        g, n = p.geometry(), p.polytropic_exponent
+        out_p1[:, i], out_p2[:, i] = gas.pressures(x[:, i], theta[:, i], *g, n)
+        out_kx[:, i] = gas.stiffness_x(x[:, i], theta[:, i], *g, n)
+        out_kt[:, i] = gas.stiffness_theta(x[:, i], theta[:, i], *g, n)
 
 
 def _count(n):
@@ -281,7 +284,7 @@ class _Recorder:
 
 
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
-             progress=None, metadata=None):
+             progress=None, metadata=None, initial_command=None):
     """Run the closed loop and return a ``SimulationResult``.
 
     ``controllers`` and ``references`` have one entry per unit of ``plant`` (decentralised:
@@ -291,6 +294,9 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     samples (result rows), and ``end(result)`` on every exit path. ``progress(k, n)`` is called
     once per chunk with simulated samples. ``metadata`` (a dict, e.g. the model's name and
     path) is merged into ``result.settings``.
+    ``initial_command`` [N] (one per unit): the motor forces held before t_0, e.g. those of a
+    static equilibrium the plant starts at; every controller starts from its own unit's
+    (``Controller.start_from``). Default: zero, the plant at rest with no force.
 
     Before allocating, raises ``MemoryBudgetError`` if the arrays cannot fit in the memory
     available. On a collapse or divergence raises ``SimulationError`` (or a subclass), on
@@ -344,10 +350,16 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         zeros = np.zeros((chunk, n_units))
         draw_noise = lambda: (zeros, zeros)  # noqa: E731
     noise_pos, noise_acc = draw_noise()
-    sensors = [DifferentiatingSensor(L, settings.velocity_estimate) for _ in range(n_units)]
-    for c in controllers:
-        c.reset()
+    sensors = [DifferentiatingSensor(L, settings.velocity_estimate, settings.sensor_startup)
+               for _ in range(n_units)]
     command = np.zeros(n_units)
+    if initial_command is not None:
+        command[:] = initial_command
+    for c, f0 in zip(controllers, command):
+        c.reset()
+        if initial_command is not None:
+            c.start_from(f0)
+    plant.set_command(command)
     b = rec.buf
     theta_s, thd_s, thdd_s = b["theta"], b["theta_dot"], b["theta_ddot"]
     ref_s, meas_s, x_s, xd_s, f_s, cmd_s = (b[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force", "command"))
