@@ -367,7 +367,8 @@ class _Metrics:
         return [{"unit": name, "samples_after_settle": n, "settle_time_s": float(self.settle[i]),
                  "rms_error_rad": rms(self.e2[i, u]), "max_abs_error_rad": peak(self.emax[i, u]),
                  "rms_force_n": rms(self.f2[i, u]), "max_abs_force_n": peak(self.fmax[i, u]),
-                 "controller_us_per_sample": controller_s[u] / n_samples * 1e6 if n_samples else None}
+                 "controller_us_per_sample": controller_s[u] / n_samples * 1e6 if n_samples else None,
+                 "force_limited_samples": None}
                 for u, name in enumerate(unit_names)]
 
 
@@ -509,7 +510,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                         (a[j] for a in state)
                     sr["theta_ref"][k] = ref[0, i]
                     sr["theta_meas"][k] = [ys[u].position[i] for u in range(n_units)]
-                    sr["force"][k] = force[j]
+                    # the batch engine records the command as the applied force (no limit tracking)
+                    sr["force"][k] = sr["command"][k] = force[j]
                 for u, ids, ctl in stacks:
                     vals = ctl.signal_values()
                     for jj, i in enumerate(ids):

@@ -304,7 +304,9 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "pneuseal_mj", "sweep", str(spec), "--out", str(out),
                              "--chunk-size", "2"], stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            # a shell without job control starts background jobs with SIGINT ignored
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = []
         while len(lines) < 2:  # two finished chunks
