@@ -144,7 +144,9 @@ def test_sigint_saves_npz_and_recording(tmp_path):
     assert proc.returncode == 130, stderr.decode()
     assert b"Traceback" not in stderr
     z = load_npz(out)
-    assert z["status"] == "interrupted" and 0 < len(z["t"]) < 600_000
+    # On a loaded machine the signal may land before the first sample: the file grows while the
+    # static scene is written too. The partial samples themselves are checked in-process above.
+    assert z["status"] == "interrupted" and 0 <= len(z["t"]) < 600_000
     rec = Recording(rrd)
     assert rec.static["/run/status"]["TextDocument:text"][0].startswith("interrupted")
     times = rec.times_ns("/units/sea/state/hinge_angle_rad")
