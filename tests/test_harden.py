@@ -149,7 +149,8 @@ def test_sigint_saves_npz_and_recording(tmp_path):
     assert z["status"] == "interrupted" and 0 <= len(z["t"]) < 600_000
     rec = Recording(rrd)
     assert rec.static["/run/status"]["TextDocument:text"][0].startswith("interrupted")
-    times = rec.times_ns("/units/sea/state/hinge_angle_rad")
+    path = "/units/sea/state/hinge_angle_rad"
+    times = rec.times_ns(path) if path in rec.temporal else []
     assert len(times) == len(z["t"])
 
 
