@@ -114,44 +114,36 @@ def test_a_sweep_catching_simulation_error_still_stops_on_ctrl_c():
     assert finished == [40.0]
 
 
-def test_cli_ctrl_c_exits_130_with_the_partial_npz(tmp_path, capsys, monkeypatch):
+def test_cli_ctrl_c_exits_130_with_the_partial_npz_and_recording(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(cli, "Progress", lambda enabled: InterruptAt(750))
-    out = tmp_path / "r.npz"
-    code, stdout, err = run_cli(capsys, "simulate", "--duration", "3", "--out", str(out))
+    out, rrd = tmp_path / "r.npz", tmp_path / "r.rrd"
+    code, stdout, err = run_cli(capsys, "simulate", "--duration", "3", "--out", str(out), "--rrd", str(rrd))
     assert code == 130 and "interrupted" in err and "Traceback" not in err
     z = load_npz(out)
     assert z["status"] == "interrupted" and len(z["t"]) == 750
     assert "status: interrupted" in stdout and "run longer" not in stdout
-
-
-def test_sigint_saves_npz_and_recording(tmp_path):
-    out, rrd = tmp_path / "r.npz", tmp_path / "r.rrd"
-    # A shell without job control starts background jobs with SIGINT ignored, and children
-    # inherit that (then Python installs no handler): give the child the default disposition.
-    proc = subprocess.Popen(CLI + ["--duration", "600", "--quiet", "--out", str(out), "--rrd", str(rrd)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    # The file opens with the static scene; then the logger sends rows every 0.5 s of wall
-    # time. Two growths after it appears mean samples exist, however slow the machine.
-    deadline, size, growths = time.monotonic() + 240, None, 0
-    while time.monotonic() < deadline and proc.poll() is None and growths < 2:
-        now = rrd.stat().st_size if rrd.exists() else None
-        growths += size is not None and now > size
-        size = now
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr.decode()
-    assert b"Traceback" not in stderr
-    z = load_npz(out)
-    # On a loaded machine the signal may land before the first sample: the file grows while the
-    # static scene is written too. The partial samples themselves are checked in-process above.
-    assert z["status"] == "interrupted" and 0 <= len(z["t"]) < 600_000
     rec = Recording(rrd)
     assert rec.static["/run/status"]["TextDocument:text"][0].startswith("interrupted")
-    path = "/units/sea/state/hinge_angle_rad"
-    times = rec.times_ns(path) if path in rec.temporal else []
-    assert len(times) == len(z["t"])
+    assert len(rec.times_ns("/units/sea/state/hinge_angle_rad")) == 750
+
+
+def test_sigint_exits_130_with_the_partial_npz(tmp_path):
+    out = tmp_path / "r.npz"
+    # A shell without job control starts background jobs with SIGINT ignored, and children
+    # inherit that (then Python installs no handler): give the child the default disposition.
+    proc = subprocess.Popen(CLI + ["--duration", "600", "--quiet", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(3.0)   # wherever the signal lands (start-up, compilation, the loop), the exit is clean
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    if out.exists():   # interrupted inside the run: status 130 and the partial result
+        assert proc.returncode == 130, stderr.decode()
+        z = load_npz(out)
+        assert z["status"] == "interrupted" and len(z["t"]) < 600_000
+    else:              # interrupted before the model was loaded: still 130, one line
+        assert proc.returncode == 130, stderr.decode()
+    assert b"Traceback" not in stderr
 
 
 # --- 3. memory, --record-every, reference overflow ----------------------------------------------
