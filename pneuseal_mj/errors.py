@@ -60,3 +60,19 @@ class FitError(PneusealError):
     def __init__(self, condition, message):
         self.condition = condition
         super().__init__(f"fit: {condition}: {message}")
+
+
+class MemoryBudgetError(ParameterError):
+    """A run's arrays would not fit in the memory available; raised before allocating them."""
+
+
+class SimulationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a run. ``result`` holds every sample computed before it (status "interrupted").
+
+    A ``KeyboardInterrupt``, not a ``PneusealError``, on purpose: ``except SimulationError`` in a
+    user's sweep must not swallow Ctrl-C.
+    """
+
+    def __init__(self, result=None):
+        super().__init__("interrupted")
+        self.result = result

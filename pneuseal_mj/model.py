@@ -108,8 +108,9 @@ def _compile(make_spec, where):
     try:
         return reserve_userdata(make_spec()).compile()
     except ValueError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
-        raise ModelError(f"{where}: malformed MJCF: {first}") from None
+        # MuJoCo's message spans lines ("XML parse error 8:", then the reason): keep it all, on one.
+        reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or "unknown error"
+        raise ModelError(f"{where}: malformed MJCF: {reason}") from None
 
 
 class PneumaticModel:
@@ -147,6 +148,8 @@ class PneumaticModel:
     @classmethod
     def load(cls, path=None):
         path = Path(path) if path is not None else model_path()
+        if path.is_dir():
+            raise ModelError(f"model path {path} is a directory, not an MJCF file")
         if not path.is_file():
             raise ModelError(f"model file not found: {path}")
         return cls(_compile(lambda: mujoco.MjSpec.from_file(str(path)), path), source=path)
