@@ -44,7 +44,8 @@ def parameter_names(pmodel):
     """Every name ``apply_overrides`` accepts: ``UNIT.FIELD`` per UnitParams field, plus dynamics.
 
     ``UNIT.polytropic_exponent`` only where the model stores it (a 13th gas value): the size of
-    a numeric is structure, the same in every model copy.
+    a numeric is structure, the same in every model copy. ``PneumaticModel.load`` and
+    ``from_xml_string`` store it (n = 1) in every model; a wrapped raw MjModel may not.
     """
     return [f"{u.name}.{f}" for u in pmodel.units
             for f in (*sum(GROUPS.values(), ()), *_stored_optional(pmodel.model, u), *DYNAMICS)]

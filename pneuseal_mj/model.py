@@ -14,7 +14,7 @@ import numpy as np
 
 from .callback import NUSERDATA
 from .errors import ModelError
-from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
+from .params import GAS_FIELDS, GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
 
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
 
@@ -104,9 +104,25 @@ def reserve_userdata(spec):
     return spec
 
 
+def reserve_polytropic_slots(spec):
+    """Give every unit's gas numeric its optional 13th value, n = 1 where the file has none.
+
+    The size of a numeric is structure, fixed at compile time; with the slot a loaded model's
+    polytropic exponent can be overridden like any other value (``batch.apply_overrides``,
+    ``pneuseal simulate --param UNIT.polytropic_exponent=1.4``). n = 1 gives bit-identical
+    isothermal forces (``gas.py``).
+    """
+    for numeric in spec.numerics:
+        if (numeric.name.startswith(PREFIX) and numeric.name.endswith(":gas")
+                and len(numeric.data) == len(GAS_FIELDS)):
+            numeric.data = [*numeric.data, 1.0]
+            numeric.size = len(GAS_FIELDS) + 1
+    return spec
+
+
 def _compile(make_spec, where):
     try:
-        return reserve_userdata(make_spec()).compile()
+        return reserve_polytropic_slots(reserve_userdata(make_spec())).compile()
     except ValueError as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
         raise ModelError(f"{where}: malformed MJCF: {first}") from None
@@ -121,7 +137,8 @@ class PneumaticModel:
 
     The compiled callback keeps each simulation's switches and collapse status in the last
     ``callback.NUSERDATA`` entries of ``mjData.userdata``, so the model needs ``nuserdata`` at
-    least that large; loading through this class adds them when the file has fewer.
+    least that large; loading through this class adds them when the file has fewer, and the
+    polytropic exponent's slot (n = 1) to every gas numeric without one.
     """
 
     def __init__(self, mjmodel, source="<in memory>"):

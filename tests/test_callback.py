@@ -279,5 +279,26 @@ def test_the_callback_reads_the_polytropic_exponent():
         assert abs(F - F1) > 1.0   # the exponent matters at this state
     from pneuseal_mj import batch
     assert "sea.polytropic_exponent" in batch.parameter_names(pm)
-    assert "sea.polytropic_exponent" not in batch.parameter_names(PneumaticModel.load())
     assert batch.apply_overrides(pm, {"sea.polytropic_exponent": 1.2}).units[0].params.polytropic_exponent == 1.2
+
+
+def test_loading_reserves_the_polytropic_slot():
+    # a file without the 13th value loads with n = 1 stored, so the exponent can be overridden
+    # (pneuseal simulate --param sea.polytropic_exponent=1.4); a raw MjModel keeps its layout
+    from pneuseal_mj import batch
+    iso = PneumaticModel.load()
+    assert "sea.polytropic_exponent" in batch.parameter_names(iso)
+    assert iso.units[0].params.polytropic_exponent == 1.0
+    assert list(iso.model.numeric_size) == [13, 4, 6]
+    raw = mujoco.MjModel.from_xml_string(model_path().read_text().replace("<custom>", '<size nuserdata="9"/><custom>'))
+    assert "sea.polytropic_exponent" not in batch.parameter_names(PneumaticModel(raw))
+    adiabatic = batch.apply_overrides(iso, {"sea.polytropic_exponent": 1.4})
+    assert adiabatic.units[0].params.polytropic_exponent == 1.4
+    d = adiabatic.make_data()
+    with PneumaticForces(adiabatic, friction=False, disturbance=False) as forces:
+        forces.prepare(d)
+        d.qpos[:] = (0.03, -0.4)
+        mujoco.mj_forward(adiabatic.model, d)
+    p = iso.units[0].params
+    assert d.qfrc_passive[0] == pytest.approx(
+        gas.coupling(0.03, -0.4, *p.geometry(), p.ambient_pressure_pa, 1.4)[0], rel=1e-13)

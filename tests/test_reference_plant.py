@@ -40,18 +40,39 @@ def test_hand_values_at_rest():
     assert F == pytest.approx(0.014205, abs=1e-6) and tau == 0.0
 
 
+TABLE1_GAS = "0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325"
+
+
+def adiabatic_text():
+    """The bundled model's MJCF with n = 1.4 as the 13th gas value."""
+    text = open(model_path()).read().replace(f'data="{TABLE1_GAS}"', f'data="{TABLE1_GAS} 1.4"')
+    assert f'{TABLE1_GAS} 1.4"' in text
+    return text
+
+
+@pytest.fixture(scope="module")
+def adiabatic():
+    return PneumaticModel.from_xml_string(adiabatic_text(), source="adiabatic")
+
+
+@pytest.mark.parametrize("n", [1.0, 1.4])
 @pytest.mark.parametrize("x,theta", STATES)
-def test_both_paths_match_boyles_law(x, theta, sea):
-    P1, P2, F, tau = boyle(x, theta)
-    ref = ReferencePlant(str(model_path()), friction=False, disturbance=False)
+def test_both_paths_match_boyles_law(x, theta, n, sea, adiabatic):
+    """Reference plant, gas.pressures and the compiled callback (MuJoCo's qfrc_passive) against
+    P V^n = const by hand, isothermal (Boyle) and adiabatic."""
+    P1, P2, F, tau = boyle(x, theta, n)
+    pm = sea if n == 1.0 else adiabatic
+    assert pm.units[0].params.polytropic_exponent == n
+    ref = ReferencePlant(str(model_path()) if n == 1.0 else adiabatic_text(), friction=False, disturbance=False)
     rP1, rP2 = ref.pressures(np.array([x]), np.array([theta]))
     rF, rtau = ref.gas_forces(np.array([x]), np.array([theta]))
-    cP1, cP2 = gas.pressures(x, theta, *sea.units[0].params.geometry())
-    m = sea.model
+    p = pm.units[0].params
+    cP1, cP2 = gas.pressures(x, theta, *p.geometry(), p.polytropic_exponent)
+    m = pm.model
     d = mujoco.MjData(m)
-    u = sea.units[0]
+    u = pm.units[0]
     d.qpos[u.slide_qpos], d.qpos[u.hinge_qpos] = x, theta
-    with PneumaticForces(sea, friction=False, disturbance=False) as forces:
+    with PneumaticForces(pm, friction=False, disturbance=False) as forces:
         forces.prepare(d)
         mujoco.mj_forward(m, d)
         forces.check(d)
@@ -67,21 +88,34 @@ def test_both_paths_match_boyles_law(x, theta, sea):
         assert got == pytest.approx(tau, abs=1e-9)
 
 
-def test_reference_plant_polytropic_exponent():
-    text = open(model_path()).read().replace(
-        'data="0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325"',
-        'data="0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325 1.4"')
-    assert " 1.4\"" in text
-    ref = ReferencePlant(text)
-    for x, theta in STATES:
-        P1, P2, F, tau = boyle(x, theta, n=1.4)
-        rF, rtau = ref.gas_forces(np.array([x]), np.array([theta]))
-        assert ref.pressures(np.array([x]), np.array([theta]))[0][0] == pytest.approx(P1, rel=1e-12)
-        assert rF[0] == pytest.approx(F, abs=1e-9) and rtau[0] == pytest.approx(tau, abs=1e-9)
-    # compressing circuit 1 by 10 %: (1/0.9)^1.4 = 1.1589 against 1/0.9 = 1.1111 for Boyle
+def test_polytropic_pressure_by_hand_from_pv_n_constant(adiabatic):
+    """P V^n = const with literal numbers, independent of every formula in the code: circuit 1
+    compressed by 10 % (x = 0.1 V0 / A1 at theta = 0) from P0 = 101253.97 Pa at rest."""
     x = 0.1 * V0 / A1
-    assert ref.pressures(np.array([x]), np.array([0.0]))[0][0] / boyle(0, 0)[0] == pytest.approx(
-        (1 / 0.9) ** 1.4, rel=1e-12)
+    V1 = 0.9 * V0
+    P0 = 101253.97   # m R T / V0, test_hand_values_at_rest
+    # adiabatic: (1 / 0.9)^1.4 = exp(1.4 * 0.1053605) = 1.158933, P1 = 117347.2 Pa
+    # (Boyle: 101253.97 / 0.9 = 112504.4 Pa)
+    expect = 117347.2
+    assert P0 * V0**1.4 == pytest.approx(expect * V1**1.4, rel=1e-5)
+    ref = ReferencePlant(adiabatic_text())
+    p = adiabatic.units[0].params
+    got = [ref.pressures(np.array([x]), np.array([0.0]))[0][0],
+           gas.pressures(x, 0.0, *p.geometry(), p.polytropic_exponent)[0]]
+    d = adiabatic.make_data()
+    with PneumaticForces(adiabatic, friction=False, disturbance=False) as forces:
+        forces.prepare(d)
+        d.qpos[:] = (x, 0.0)
+        mujoco.mj_forward(adiabatic.model, d)
+        forces.check(d)
+    # the callback's piston force: -P1 A1 + P2 A2 + P_atm (A1 - A2) with circuit 2 expanded to
+    # V2 = V0 (1 + 0.1 A2 / A1) = 1.0818182 V0: (1 / 1.0818182)^1.4 = exp(-1.4 * 0.0786456)
+    # = 0.895743, P2 = 90697.7 Pa
+    P2 = 90697.7
+    assert d.qfrc_passive[0] == pytest.approx(-expect * A1 + P2 * A2 + PATM * (A1 - A2), rel=1e-5)
+    for P1 in got:
+        assert P1 == pytest.approx(expect, rel=1e-6)   # 7 digits written above
+    assert gas.pressures(x, 0.0, *p.geometry())[0] == pytest.approx(112504.4, rel=1e-5)
 
 
 @pytest.mark.parametrize("uncertain", [True, False], ids=["friction+disturbance", "ideal"])
@@ -96,6 +130,25 @@ def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
     assert np.abs(a.theta - b.theta).max() <= 1e-8
     assert np.abs(a.x - b.x).max() <= 1e-8
     assert np.abs(a.theta_ddot - b.theta_ddot).max() <= 1e-6  # [rad/s^2], O(10) in size
+
+
+@pytest.mark.parametrize("uncertain", [True, False], ids=["friction+disturbance", "ideal"])
+def test_open_loop_matches_at_n_1p4_for_3_s(uncertain, adiabatic):
+    """The adiabatic plant: MuJoCo with the callback against the reference plant's own code."""
+    from pneuseal_mj.plants import MuJoCoPlant
+    s = Settings(duration_s=3.0, friction=uncertain, disturbance=uncertain)
+    run = lambda plant: simulate(plant, [controllers.OpenLoop()], [Cosine()], [adiabatic.units[0].params], s)  # noqa: E731
+    a = run(MuJoCoPlant(adiabatic, uncertain, uncertain))
+    b = run(ReferencePlant(adiabatic_text(), friction=uncertain, disturbance=uncertain))
+    iso = runner.run(controller="open-loop", settings=s)
+    assert a.n_samples == b.n_samples == 3000
+    assert np.abs(a.theta).max() > 0.5
+    # the exponent matters on this run (so the comparison below tests it)
+    assert np.abs(a.theta - iso.theta).max() > 1e-3
+    # as at n = 1: the same RK4 on the same equations, round-off only
+    assert np.abs(a.theta - b.theta).max() <= 1e-8
+    assert np.abs(a.x - b.x).max() <= 1e-8
+    assert np.abs(a.theta_ddot - b.theta_ddot).max() <= 1e-6
 
 
 def test_numpy_plant_detects_a_different_model():
