@@ -102,7 +102,8 @@ def add_simulate_arguments(p):
                         "elbow:beta_bar=800; overrides the all-unit options; repeatable")
     p.add_argument("--param", action="append", default=None, metavar="UNIT.FIELD=VALUE",
                    help="set a model parameter (absolute, SI), e.g. sea.air_mass_front_kg=4e-4; repeatable "
-                        "(names: UnitParams fields, piston_mass_kg, link_inertia_kgm2, mgh_nm)")
+                        "(names: UnitParams fields, piston_mass_kg, link_inertia_kgm2, mgh_nm); "
+                        "sea.polytropic_exponent=1.4 runs the adiabatic gas")
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
@@ -326,7 +327,8 @@ def build_parser():
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
     rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
-    rep.add_argument("study", choices=["fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "all"])
+    from .reproduce import STUDIES  # noqa: PLC0415  the study list lives with the studies
+    rep.add_argument("study", choices=[*STUDIES, "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.add_argument("--rrd", default=None, metavar="DIR",

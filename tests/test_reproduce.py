@@ -128,3 +128,105 @@ def test_tde_error_split_adds_uncorrelated_parts_in_quadrature():
     assert abs(row["corr_lag_part_vs_rest"]) < 1e-3
     assert row["rms_reduction_by_compensation"] == pytest.approx(1 - 4 / 5, rel=1e-3)
     assert row["rms_error_lag_compensated_per_L_rad_per_s"] == pytest.approx(4e-4 / np.sqrt(2) / 1e-3, rel=1e-3)
+
+
+# --- the polytropic study (beyond the paper): short runs, the claims' numbers are the
+# 10 s study's (docs/REPRODUCTION.md) --------------------------------------------------
+POLY_DURATION_S = 2.3   # just past the 2 s settle time, so every metric has a window
+
+
+@pytest.fixture(scope="module")
+def polytropic(tmp_path_factory):
+    d = tmp_path_factory.mktemp("poly")
+    (d / "rrd").mkdir()
+    paths = run_study("polytropic", str(d / "out"), workers=2, duration_s=POLY_DURATION_S, log=None,
+                      rrd_dir=str(d / "rrd"))
+    return d, paths
+
+
+def test_polytropic_study_writes_and_lists_its_files(polytropic):
+    d, paths = polytropic
+    assert sorted(os.path.basename(p) for p in paths) == sorted(os.listdir(d / "out"))
+    assert {"polytropic.png", "polytropic_metrics.md", "polytropic_beta.md", "polytropic_claims.md"} <= set(
+        os.listdir(d / "out"))
+    # its runs go through simulate_runs like the others: one recording of all of them
+    assert (d / "rrd" / "polytropic.rrd").stat().st_size > 10_000
+    from pneuseal_mj.reproduce import STUDIES
+    assert "polytropic" in STUDIES   # hence in `all` and in the CLI's choices
+
+
+def test_polytropic_study_is_in_the_cli(tmp_path, capsys):
+    # the choice is accepted; a bad output directory then fails before any simulation
+    bad = tmp_path / "file"
+    bad.write_text("")
+    assert cli.main(["reproduce", "polytropic", "--outdir", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a directory" in err[0]
+
+
+def test_polytropic_beta_scales_with_n_at_the_origin(polytropic):
+    rows = list(csv.DictReader(open(polytropic[0] / "out" / "polytropic_beta.csv")))
+    origin = rows[0]
+    assert float(origin["theta_rad"]) == 0.0
+    # at the origin V = V0 whatever n, so P = P0 and every stiffness is n times the isothermal
+    # one; beta = k_cross / (m_piston I) is then 1.4 x 151.9 (finite differences: 1e-6)
+    assert float(origin["beta_n1"]) == pytest.approx(151.9, abs=0.05)
+    assert float(origin["beta_n1.4"]) == pytest.approx(1.4 * float(origin["beta_n1"]), rel=1e-5)
+    # away from it the adiabatic plant is stiffer everywhere, by less (the equilibria differ)
+    ratios = [float(r["beta_ratio"]) for r in rows]
+    assert all(1.0 < r <= 1.4 + 1e-5 for r in ratios) and ratios[-1] < ratios[0]
+
+
+def test_polytropic_linear_verdicts(polytropic):
+    from pneuseal_mj.reproduce import polytropic_linear
+    lin = polytropic_linear()
+    # TDE (beta_bar 250) stays stable on both plants at every angle; beta / beta_bar <= 1.64 < 2
+    assert all(r["rho_tde"] < 1.0 for n in lin for r in lin[n])
+    assert max(r["beta"] for r in lin[1.4]) / 250.0 < 2.0
+    # the stable ESO of Fig. 4 (tau_o 1/400) is stable along the isothermal trajectory only:
+    # measured rho 0.9950 (n = 1) against 1.0144 (n = 1.4) at 1 rad
+    assert all(r["rho_eso"] < 1.0 for r in lin[1.0])
+    assert lin[1.4][-1]["rho_eso"] > 1.0
+    claims = {r["quantity"]: r for r in csv.DictReader(open(polytropic[0] / "out" / "polytropic_claims.csv"))}
+    band = claims["linear: ESO 1/tau_o stable at every angle (grid 30 ... 1000)"]
+    assert band["n=1"].startswith("349") and band["n=1.4"] == "none"
+
+
+def test_polytropic_runs_n1_are_the_paper_runs_and_n1p4_differs(polytropic):
+    from pneuseal_mj.reproduce import _execute
+    rows = list(csv.DictReader(open(polytropic[0] / "out" / "polytropic_metrics.csv")))
+    by = {(r["run"], r["polytropic_exponent"]): r for r in rows}
+    tde = study_runs("fig4")[0]
+    alone = _execute(tde, POLY_DURATION_S)["metrics"]
+    iso, adi = by[(tde.label + ", n = 1", "1.0")], by[(tde.label + ", n = 1.4", "1.4")]
+    # n = 1 is the bundled model untouched: the Fig. 4 run's numbers, to the digit
+    assert float(iso["rms_error_rad"]) == alone["rms_error_rad"]
+    assert float(adi["rms_force_n"]) != float(iso["rms_force_n"])
+    assert all(r.overrides == {"sea.polytropic_exponent": 1.4} for r in study_runs("polytropic")
+               if r.group.endswith("n=1.4"))
+    assert len(rows) == 2 * (3 + 4 + 1)
+
+
+def test_polytropic_eso_held_at_1_rad_diverges_only_on_the_adiabatic_plant(polytropic):
+    # the linear verdict checked nonlinearly: from the equilibrium at 1 rad, tau_o = 1/400
+    # holds on the isothermal plant and collapses a chamber at 0.41 s on the adiabatic one
+    claims = {r["quantity"]: r for r in csv.DictReader(open(polytropic[0] / "out" / "polytropic_claims.csv"))}
+    hold = claims["ESO 1/400 holding 1 rad from its equilibrium"]
+    assert hold["n=1"] == "completed"
+    assert hold["n=1.4"].startswith("stopped at t = 0.4")
+
+
+def test_simulate_runs_the_adiabatic_plant(tmp_path, capsys):
+    from pneuseal_mj.results import load_npz
+    npz = tmp_path / "a.npz"
+    assert cli.main(["simulate", "--duration", "0.3", "--quiet", "--out", str(npz),
+                     "--param", "sea.polytropic_exponent=1.4"]) == 0
+    z = load_npz(npz)
+    # the recorded pressure is P0 (V0 / V1)^1.4 at the recorded state (hand formula, Table 1)
+    A1, V0, P0, C = 0.0011, 3e-4, 3.6123e-4 * 287 * 293 / 3e-4, 1.5 * 0.03 * (0.02**2 - 0.01**2)
+    V1 = V0 - A1 * z["x"] + C * z["theta"]
+    assert np.abs(V1 / V0 - 1).max() > 1e-3   # the chamber really moved
+    assert z["p1"] == pytest.approx(P0 * (V0 / V1) ** 1.4, rel=1e-12)
+    assert cli.main(["simulate", "--duration", "0.01", "--quiet", "--param", "sea.polytropic_exponent=0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "polytropic_exponent" in err[0]
