@@ -698,8 +698,9 @@ def _polytropic_figure(results, path):
         ax[0, 1].plot(MAP_THETA, [r["rho_eso"] for r in lin[n]], color=c, ls=ls, marker="s", ms=3, alpha=0.6,
                       label=f"ESO 1/400, {tag}")
         fig4 = [r for r in results if r["group"] == f"fig4:n={n:g}"]
-        for r, lw in ((fig4[0], 0.9), (fig4[2], 0.6)):
-            ax[1, 0].plot(r["t"], 1e3 * (r["theta_ref"] - r["theta"]), color=c, ls=ls if r is fig4[2] else "-",
+        eso_colour = {1.0: "tab:cyan", 1.4: "tab:orange"}[n]
+        for r, lw, rc in ((fig4[2], 0.6, eso_colour), (fig4[0], 0.9, c)):
+            ax[1, 0].plot(r["t"], 1e3 * (r["theta_ref"] - r["theta"]), color=rc, ls=ls,
                           lw=lw, label=r["label"].replace(" (beta_bar 250, tau_c 1/15)", "").replace(
                               "(deviation: tau_o 1/400)", "1/400") + ("" if r["status"] == "completed" else " (stopped)"))
         fig6 = [r for r in results if r["group"] == f"fig6:n={n:g}"]
@@ -721,7 +722,7 @@ def _polytropic_figure(results, path):
     ax[1, 0].set_yscale("symlog", linthresh=0.1)
     ax[1, 0].set_ylabel("error theta_d - theta [mrad]\n(symmetric log scale)", fontsize=8)
     ax[1, 0].set_xlabel("time [s]")
-    ax[1, 0].set_title("Fig. 4 runs: TDE (solid) and ESO tau_o 1/400", fontsize=9)
+    ax[1, 0].set_title("Fig. 4 runs: TDE (|error| ~1 mrad) and ESO tau_o 1/400 (~10 mrad)", fontsize=9)
     ax[1, 1].set_xlabel("learning gain gamma")
     ax[1, 1].set_ylabel("RMS error t >= 2 s [mrad] (o)")
     tw.set_ylabel("RMS force t >= 2 s [N] (x)")
