@@ -1,6 +1,6 @@
 """Reproduction of the paper's Section 4: Figs. 1(b), 4, 5, 6, metrics tables, linear analysis.
 
-``pneuseal reproduce {fig1b,fig4,fig5,fig6,lpf,linear,all} --outdir DIR`` (or
+``pneuseal reproduce {fig1b,fig4,fig5,fig6,lpf,linear,polytropic,all} --outdir DIR`` (or
 ``scripts/reproduce.py``) writes PNG figures and, per study, ``<study>_metrics.csv`` and
 ``.md``. Runs use ``runner.run`` on the bundled MuJoCo model with the default trajectory
 ``theta_d = 0.5 (1 - cos(pi t))`` rad (the paper's own was in its lost figures), 10 s, all
@@ -14,7 +14,10 @@ eq. (30)'s gains (``fig6`` and ``fig6_lagcomp`` are the default reading, ``fig6_
 lag-compensated velocity, and splits the plain TDE residual into its velocity-lag part and the
 rest for several sample periods (``fig6_tde_error``). ``linear`` adds the spectral radius of
 each reading against gamma (``linear_learning_gains``) and the ESO stability map over tau_o and
-the operating angle for each discretisation (``eso_stability_map``). Every study returns the
+the operating angle for each discretisation (``eso_stability_map``). ``polytropic`` (beyond
+the paper) reruns Fig. 4 and Fig. 6's default sweep on the adiabatic plant (n = 1.4) beside the
+isothermal one, the controllers unchanged, and linearises both (``polytropic_claims``,
+``polytropic_beta``, ``polytropic_metrics``, ``polytropic.png``). Every study returns the
 list of every file it wrote; ``pneuseal reproduce`` prints it.
 """
 

@@ -40,7 +40,7 @@ import numpy as np
 from . import batch, cli, runner
 from .errors import PneusealError, SweepSpecError
 from .model import PneumaticModel
-from .params import FRICTION_FIELDS, GAS_FIELDS
+from .params import FRICTION_FIELDS, GAS_FIELDS, POLYTROPIC_FIELD
 from .results import save_npz
 
 try:
@@ -53,7 +53,7 @@ DISTRIBUTIONS = ("uniform", "normal")
 # simulate options that are about output, not about the run
 NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
 # model parameters whose value must stay > 0 (volumes, masses, areas, ...) or >= 0 (friction)
-POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + batch.DYNAMICS
+POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + (POLYTROPIC_FIELD,) + batch.DYNAMICS
 NONNEGATIVE = FRICTION_FIELDS + ("ambient_pressure_pa",)
 METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
 RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'

@@ -254,6 +254,8 @@ BAD = [
     ("[perturb]\nsamples = 3\n\"sea.piston_mass_kg\" = { relative = 0.1, distribution = \"normal\" }\n",
      "perturb.sea.piston_mass_kg"),
     ("[perturb]\nsamples = 3\n\"sea.piston_coulomb_n\" = { relative = 1.2 }\n", "perturb.sea.piston_coulomb_n"),
+    ("[perturb]\nsamples = 3\n\"sea.polytropic_exponent\" = { relative = 0.1, distribution = \"normal\" }\n",
+     "perturb.sea.polytropic_exponent"),
     ("[perturb]\nsamples = 3\n\"sea.temperature_k\" = { relative = 0.1, shape = 2 }\n", "perturb.sea.temperature_k.shape"),
     ("[perturb]\nsamples = 3\n\"sea.temperature_k\" = { relative = 0.1, distribution = \"cauchy\" }\n",
      "perturb.sea.temperature_k.distribution"),
