@@ -44,7 +44,8 @@ def parameter_names(pmodel):
     """Every name ``apply_overrides`` accepts: ``UNIT.FIELD`` per UnitParams field, plus dynamics.
 
     ``UNIT.polytropic_exponent`` only where the model stores it (a 13th gas value): the size of
-    a numeric is structure, the same in every model copy.
+    a numeric is structure, the same in every model copy. ``PneumaticModel.load`` and
+    ``from_xml_string`` store it (n = 1) in every model; a wrapped raw MjModel may not.
     """
     return [f"{u.name}.{f}" for u in pmodel.units
             for f in (*sum(GROUPS.values(), ()), *_stored_optional(pmodel.model, u), *DYNAMICS)]
@@ -367,7 +368,8 @@ class _Metrics:
         return [{"unit": name, "samples_after_settle": n, "settle_time_s": float(self.settle[i]),
                  "rms_error_rad": rms(self.e2[i, u]), "max_abs_error_rad": peak(self.emax[i, u]),
                  "rms_force_n": rms(self.f2[i, u]), "max_abs_force_n": peak(self.fmax[i, u]),
-                 "controller_us_per_sample": controller_s[u] / n_samples * 1e6 if n_samples else None}
+                 "controller_us_per_sample": controller_s[u] / n_samples * 1e6 if n_samples else None,
+                 "force_limited_samples": None}
                 for u, name in enumerate(unit_names)]
 
 
@@ -509,7 +511,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                         (a[j] for a in state)
                     sr["theta_ref"][k] = ref[0, i]
                     sr["theta_meas"][k] = [ys[u].position[i] for u in range(n_units)]
-                    sr["force"][k] = force[j]
+                    sr["force"][k] = force[j]       # applied by the actuator (after clamping)
+                    sr["command"][k] = command[i]   # what the controllers asked for
                 for u, ids, ctl in stacks:
                     vals = ctl.signal_values()
                     for jj, i in enumerate(ids):

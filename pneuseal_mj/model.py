@@ -14,7 +14,7 @@ import numpy as np
 
 from .callback import NUSERDATA
 from .errors import ModelError
-from .params import GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
+from .params import GAS_FIELDS, GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
 
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
 # beside each model: floor, light and camera around <include file="MODEL.xml"/>, for viewing
@@ -118,12 +118,29 @@ def reserve_userdata(spec):
     return spec
 
 
+def reserve_polytropic_slots(spec):
+    """Give every unit's gas numeric its optional 13th value, n = 1 where the file has none.
+
+    The size of a numeric is structure, fixed at compile time; with the slot a loaded model's
+    polytropic exponent can be overridden like any other value (``batch.apply_overrides``,
+    ``pneuseal simulate --param UNIT.polytropic_exponent=1.4``). n = 1 gives bit-identical
+    isothermal forces (``gas.py``).
+    """
+    for numeric in spec.numerics:
+        if (numeric.name.startswith(PREFIX) and numeric.name.endswith(":gas")
+                and len(numeric.data) == len(GAS_FIELDS)):
+            numeric.data = [*numeric.data, 1.0]
+            numeric.size = len(GAS_FIELDS) + 1
+    return spec
+
+
 def _compile(make_spec, where):
     try:
-        return reserve_userdata(make_spec()).compile()
+        return reserve_polytropic_slots(reserve_userdata(make_spec())).compile()
     except ValueError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "unknown error"
-        raise ModelError(f"{where}: malformed MJCF: {first}") from None
+        # MuJoCo's message spans lines ("XML parse error 8:", then the reason): keep it all, on one.
+        reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or "unknown error"
+        raise ModelError(f"{where}: malformed MJCF: {reason}") from None
 
 
 class PneumaticModel:
@@ -135,7 +152,8 @@ class PneumaticModel:
 
     The compiled callback keeps each simulation's switches and collapse status in the last
     ``callback.NUSERDATA`` entries of ``mjData.userdata``, so the model needs ``nuserdata`` at
-    least that large; loading through this class adds them when the file has fewer.
+    least that large; loading through this class adds them when the file has fewer, and the
+    polytropic exponent's slot (n = 1) to every gas numeric without one.
     """
 
     def __init__(self, mjmodel, source="<in memory>"):
@@ -161,6 +179,8 @@ class PneumaticModel:
     @classmethod
     def load(cls, path=None):
         path = Path(path) if path is not None else model_path()
+        if path.is_dir():
+            raise ModelError(f"model path {path} is a directory, not an MJCF file")
         if not path.is_file():
             raise ModelError(f"model file not found: {path}")
         return cls(_compile(lambda: mujoco.MjSpec.from_file(str(path)), path), source=path)

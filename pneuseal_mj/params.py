@@ -141,16 +141,33 @@ class UnitParams:
         for name in FRICTION_FIELDS:
             if getattr(self, name) < 0:
                 raise ModelError(f"{where}: {name} = {getattr(self, name)} must be >= 0")
+        # Each value may be finite while the gas law at rest overflows (huge areas, tiny volumes).
+        try:
+            g, n = self.geometry(), self.polytropic_exponent
+            rest = [*g, *gas.pressures(0.0, 0.0, *g, n), *gas.coupling(0.0, 0.0, *g, self.ambient_pressure_pa, n),
+                    gas.stiffness_x(0.0, 0.0, *g, n), gas.stiffness_theta(0.0, 0.0, *g, n)]
+        except (OverflowError, ZeroDivisionError):
+            rest = [math.inf]
+        if not all(math.isfinite(v) for v in rest):
+            raise ModelError(f"{where}: the gas law overflows at rest (pressures or stiffnesses are not "
+                             "finite): areas, volumes or air masses are out of any physical range")
         return self
 
 
 def parse_joint_text(text, where):
     """Parse ``"slide=NAME hinge=NAME"`` into (slide, hinge)."""
-    pairs = dict(tok.split("=", 1) for tok in text.split() if "=" in tok)
-    try:
-        return pairs["slide"], pairs["hinge"]
-    except KeyError:
-        raise ModelError(f"{where}: expected data=\"slide=<joint> hinge=<joint>\", got {text!r}") from None
+    expected = f"expected data=\"slide=<joint> hinge=<joint>\", got {text!r}"
+    pairs = {}
+    for tok in text.split():
+        key, sep, value = tok.partition("=")
+        if key not in ("slide", "hinge"):
+            raise ModelError(f"{where}: unknown key {key!r} ({expected})")
+        if not sep or not value or key in pairs:
+            raise ModelError(f"{where}: {expected}")
+        pairs[key] = value
+    if len(pairs) != 2:
+        raise ModelError(f"{where}: {expected}")
+    return pairs["slide"], pairs["hinge"]
 
 
 def parse_controller_text(text, where):

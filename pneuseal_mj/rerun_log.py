@@ -11,7 +11,7 @@ Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0
     world/<body>/<geom>               static shape in the body frame
     units/<unit>/state/               hinge_angle_rad, piston_position_m
     units/<unit>/reference/           desired_angle_rad
-    units/<unit>/command/             motor_force_n
+    units/<unit>/command/             motor_force_n (applied), commanded_force_n
     units/<unit>/pneumatics/          p1_front_pa, p2_back_pa, k_x_n_per_m, k_theta_nm_per_rad
     units/<unit>/controller/          tracking_error_rad (theta_d - theta), internal/<signal>
     run/settings, run/status          static text (the run's settings as JSON, how it ended)
@@ -57,7 +57,8 @@ SERIES_ENTITIES = (
     ("theta", "state/hinge_angle_rad", "hinge angle θ [rad]"),
     ("x", "state/piston_position_m", "piston position x [m]"),
     ("theta_ref", "reference/desired_angle_rad", "desired angle θ_d [rad]"),
-    ("force", "command/motor_force_n", "motor force F_m [N]"),
+    ("force", "command/motor_force_n", "motor force F_m [N] (applied)"),
+    ("command", "command/commanded_force_n", "commanded force [N] (before the model's limits)"),
     ("p1", "pneumatics/p1_front_pa", "front chamber p1 [Pa]"),
     ("p2", "pneumatics/p2_back_pa", "back chamber p2 [Pa]"),
     ("k_x", "pneumatics/k_x_n_per_m", "stiffness k_x [N/m]"),
@@ -251,6 +252,8 @@ class RerunLogger:
 
         more = rrb.Tabs(
             plot("Piston position x [m]", ["state/piston_position_m"]),
+            # differs from the applied force only where the model's ctrlrange/forcerange clamps it
+            plot("Applied and commanded force [N]", ["command/motor_force_n", "command/commanded_force_n"]),
             plot("Stiffness k_x [N/m]", ["pneumatics/k_x_n_per_m"]),
             plot("Stiffness k_θ [N m/rad]", ["pneumatics/k_theta_nm_per_rad"]),
             plot("Controller internals", [f"{SIGNAL_GROUP}/**"]),

@@ -255,6 +255,8 @@ BAD = [
     ("[perturb]\nsamples = 3\n\"sea.piston_mass_kg\" = { relative = 0.1, distribution = \"normal\" }\n",
      "perturb.sea.piston_mass_kg"),
     ("[perturb]\nsamples = 3\n\"sea.piston_coulomb_n\" = { relative = 1.2 }\n", "perturb.sea.piston_coulomb_n"),
+    ("[perturb]\nsamples = 3\n\"sea.polytropic_exponent\" = { relative = 0.1, distribution = \"normal\" }\n",
+     "perturb.sea.polytropic_exponent"),
     ("[perturb]\nsamples = 3\n\"sea.temperature_k\" = { relative = 0.1, shape = 2 }\n", "perturb.sea.temperature_k.shape"),
     ("[perturb]\nsamples = 3\n\"sea.temperature_k\" = { relative = 0.1, distribution = \"cauchy\" }\n",
      "perturb.sea.temperature_k.distribution"),
@@ -310,7 +312,9 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
             "sys.argv[0] = 'pneuseal'; runpy.run_module('pneuseal_mj', run_name='__main__', alter_sys=True)")
     proc = subprocess.Popen([sys.executable, "-c", main, "sweep", str(spec), "--out", str(out),
                              "--chunk-size", "2"], stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            # a shell without job control starts background jobs with SIGINT ignored
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = []
         while len(lines) < 2:  # two finished chunks
