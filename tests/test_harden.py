@@ -127,6 +127,7 @@ def test_cli_ctrl_c_exits_130_with_the_partial_npz_and_recording(tmp_path, capsy
     assert len(rec.times_ns("/units/sea/state/hinge_angle_rad")) == 750
 
 
+@pytest.mark.slow
 def test_sigint_exits_130_with_the_partial_npz(tmp_path):
     out = tmp_path / "r.npz"
     # A shell without job control starts background jobs with SIGINT ignored, and children

@@ -183,6 +183,7 @@ def test_a_rerun_that_is_not_its_row_writes_no_recording(recorded, tmp_path):
         sr.check_reproduced(p, r, outcome, rows[best])
 
 
+@pytest.mark.slow
 def test_ray_backend_records_against_the_grid_axis(tmp_path, capsys):
     spec = write(tmp_path, AXIS_SPEC)
     rrd = tmp_path / "axis.rrd"
