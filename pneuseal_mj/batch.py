@@ -25,11 +25,10 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from . import gas, runner
+from . import gas, mjcf, runner
 from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
 from .errors import ChamberCollapseError, DivergenceError, ModelError, ParameterError, SimulationError
 from .model import PneumaticModel
-from .params import GAS_FIELDS, GROUPS, POLYTROPIC_FIELD
 from .plants import Observation
 from .sensors import DifferentiatingSensor
 from .simulation import SERIES, Settings, SimulationResult
@@ -48,12 +47,7 @@ def parameter_names(pmodel):
     ``from_xml_string`` store it (n = 1) in every model; a wrapped raw MjModel may not.
     """
     return [f"{u.name}.{f}" for u in pmodel.units
-            for f in (*sum(GROUPS.values(), ()), *_stored_optional(pmodel.model, u), *DYNAMICS)]
-
-
-def _stored_optional(m, u):
-    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"pneuseal:{u.name}:gas")
-    return (POLYTROPIC_FIELD,) if m.numeric_size[i] > len(GAS_FIELDS) else ()
+            for f in (*mjcf.stored_fields(pmodel.model, u.name), *DYNAMICS)]
 
 
 def unit_dynamics(m, u):
@@ -98,10 +92,7 @@ def apply_overrides(pmodel, overrides):
             raise ModelError(f"{name} = {value} is not finite")
         if field in DYNAMICS:
             continue
-        group, names = next((g, (*names, POLYTROPIC_FIELD) if g == "gas" else names)
-                            for g, names in GROUPS.items() if field in names or g == "gas" and field == POLYTROPIC_FIELD)
-        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"pneuseal:{unit}:{group}")
-        m.numeric_data[m.numeric_adr[i] + names.index(field)] = v
+        m.numeric_data[mjcf.value_index(m, unit, field)] = v
     for u in pmodel.units:
         mgh = overrides.get(f"{u.name}.mgh_nm")
         inertia = overrides.get(f"{u.name}.link_inertia_kgm2")

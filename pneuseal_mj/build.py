@@ -6,7 +6,7 @@ Two entry points:
     Adds one pneumatic unit to an existing hinge of any MJCF model: a piston body on a slide
     joint fixed to the world (the master cylinder sits off the body, as in the paper), an
     unclamped motor on that slide, and the unit's parameters in ``<custom>`` in the format
-    ``params.py`` defines, so ``PneumaticModel`` finds the unit in the compiled model or in the
+    ``mjcf.py`` defines, so ``PneumaticModel`` finds the unit in the compiled model or in the
     XML written by ``spec.to_xml()``.
 
 ``planar_chain(path_or_dict)``
@@ -30,9 +30,9 @@ import numpy as np
 
 from .errors import ModelError, ParameterError
 from .files import check_writable
+from . import mjcf
 from .model import reserve_userdata
-from .params import (GROUPS, PREFIX, UnitParams, controller_text, parse_controller_text,
-                     parse_joint_text)
+from .params import UnitParams
 
 PISTON_MASS_KG = 1.5          # paper Section 2: B = 1.5 kg
 PISTON_INERTIA_KGM2 = 1e-3    # irrelevant for a slide; only keeps the body's inertia valid
@@ -70,16 +70,6 @@ def scaled(params, factor):
         vane_inner_radius_m=params.vane_inner_radius_m * r)
 
 
-def _existing_units(spec):
-    """{unit name: hinge joint name} of the units already declared in the spec."""
-    out = {}
-    for t in spec.texts:
-        rest = t.name[len(PREFIX):] if t.name.startswith(PREFIX) else None
-        if rest and ":" not in rest:
-            out[rest] = parse_joint_text(t.data, t.name)[1]
-    return out
-
-
 def _hinge_anchor(spec, hinge):
     """World position [m] of a hinge's anchor at qpos0 (compiles a copy of the spec)."""
     try:
@@ -114,7 +104,7 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     if joint.type != mujoco.mjtJoint.mjJNT_HINGE:
         raise ModelError(f"unit {name!r}: joint {hinge_joint!r} is a {joint.type.name[6:].lower()} joint, "
                          "not a hinge")
-    units = _existing_units(spec)
+    units = mjcf.existing_units(spec)
     if name in units:
         raise ModelError(f"the model already has a pneumatic unit named {name!r}")
     if hinge_joint in units.values():
@@ -130,7 +120,7 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
         raise ModelError(f"unit {name!r}: piston_axis must be a non-zero 3-vector, got {piston_axis!r}")
     axis = axis / np.linalg.norm(axis)
     params = replace(params or UnitParams(), slide_joint=slide, hinge_joint=hinge_joint)
-    params.validate(f"{PREFIX}{name}")
+    params.validate(mjcf.unit_text_name(name))
     if piston_pos is None:
         piston_pos = _hinge_anchor(spec, hinge_joint) + (-0.4, 0.15 * len(units), 0.2)
 
@@ -155,33 +145,18 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     # Unclamped motor force F_m [N] on the piston, as in the paper.
     spec.add_actuator(name=motor, target=slide, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                       ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE)
-    spec.add_text(name=f"{PREFIX}{name}", data=f"slide={slide} hinge={hinge_joint}")
-    for group in GROUPS:
-        values = params.group(group)
-        spec.add_numeric(name=f"{PREFIX}{name}:{group}", data=values, size=len(values))
+    mjcf.write_unit(spec, name, params, controller_defaults)
     reserve_userdata(spec)
-    if controller_defaults:
-        text = controller_text(controller_defaults)
-        parse_controller_text(text, f"{PREFIX}{name}:controller")  # same check as on loading
-        spec.add_text(name=f"{PREFIX}{name}:controller", data=text)
     return params
 
 
 def remove_pneumatic_unit(spec, name):
     """Remove unit ``name`` from ``spec``: its piston body (with its slide), its motor, its
     drawn cylinder and its ``<custom>`` entries; the hinge it drove stays, passive."""
-    units = _existing_units(spec)
+    units = mjcf.existing_units(spec)
     if name not in units:
         raise ModelError(f"the model has no pneumatic unit named {name!r}")
-    slide = None
-    for t in list(spec.texts):
-        if t.name == f"{PREFIX}{name}":
-            slide = parse_joint_text(t.data, t.name)[0]
-        if t.name == f"{PREFIX}{name}" or t.name.startswith(f"{PREFIX}{name}:"):
-            spec.delete(t)
-    for nm in list(spec.numerics):
-        if nm.name.startswith(f"{PREFIX}{name}:"):
-            spec.delete(nm)
+    slide = mjcf.delete_unit(spec, name)
     for a in list(spec.actuators):
         if a.target == slide:
             spec.delete(a)

@@ -11,7 +11,7 @@ What the callback reads, and from where:
   called with: the unit's ``<custom>`` numerics, ``m->numeric_data``. A per-simulation model copy
   (``mujoco.batch.Batch.expand('numeric_data')``) therefore runs with its own values, and a
   write to ``model.numeric_data`` takes effect at the next step. Offsets inside each numeric
-  group are the positions of the field names in ``params.GAS_FIELDS`` etc.
+  are the fields' slots in ``schema.PARAMETERS``, frozen into the compiled code as constants.
 * **Layout** (qpos/dof addresses of each unit's joints, numeric addresses) is looked up in a
   registry keyed on ``mjModel.signature``, a hash of the model's structure that MuJoCo's copies
   (``copy.copy``, ``Batch`` copies) keep and that differs between structurally different models.
@@ -32,7 +32,8 @@ model whose signature is still 0 come from the compiler (``mj_setConst`` while a
 compiles a model) and are ignored: counting them broke every active run whenever any model
 was loaded meanwhile.
 
-The callback is a numba ``cfunc`` compiled from the same pure functions as ``gas.py``; a
+The callback is a numba ``cfunc`` compiled from the same pure functions as ``gas.py``,
+``friction.py`` and ``disturbance.py``; a
 Python callback costs about 6 us per step under RK4 (four calls per step), the compiled one
 about 0.2 us. It cannot raise: ``check(data)`` turns the status into ``ChamberCollapseError``.
 """
@@ -43,13 +44,17 @@ import threading
 import mujoco
 import numpy as np
 
-from . import gas
+from . import gas, mjcf
+from .disturbance import sinusoidal
 from .errors import CallbackSlotError, ChamberCollapseError
-from .params import DISTURBANCE_FIELDS, FRICTION_FIELDS, GAS_FIELDS, GROUPS, PREFIX
+from .friction import viscous_coulomb
+from .schema import BY_NAME, OPTIONAL, slot
 
 MAX_MODELS = 64
-# Registry row: [signature, layout address, number of units, userdata base, nuserdata, in use].
-_REGISTRY = np.zeros((MAX_MODELS, 6), dtype=np.int64)
+# One registry row per registered model structure (int64).
+REGISTRY = ("signature", "layout_address", "nunits", "userdata_base", "nuserdata", "in_use")
+REG = {name: i for i, name in enumerate(REGISTRY)}
+_REGISTRY = np.zeros((MAX_MODELS, len(REGISTRY)), dtype=np.int64)
 # [0]: calls for models the callback does not know (checked by PneumaticForces.check).
 _COUNTERS = np.zeros(1, dtype=np.int64)
 
@@ -66,10 +71,6 @@ NUSERDATA = len(USERDATA)
 UD = {name: i for i, name in enumerate(USERDATA)}
 # friction_mode values
 FRICTION_MODES = {True: 0.0, False: 1.0, "viscous": 2.0}
-
-_G = {name: i for i, name in enumerate(GAS_FIELDS)}
-_F = {name: i for i, name in enumerate(FRICTION_FIELDS)}
-_D = {name: i for i, name in enumerate(DISTURBANCE_FIELDS)}
 
 _lock = threading.Lock()
 _compiled = None   # the numba cfunc, compiled on first use
@@ -90,8 +91,8 @@ def layout_table(pmodel):
     m = pmodel.model
     rows = []
     for u in pmodel.units:
-        adr = [numeric_address(m, f"{PREFIX}{u.name}:{g}") for g in GROUPS]
-        gas_size = int(m.numeric_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"{PREFIX}{u.name}:gas")])
+        adr = [numeric_address(m, mjcf.numeric_name(u.name, g)) for g in ("gas", "friction", "disturbance")]
+        gas_size = int(m.numeric_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, mjcf.numeric_name(u.name, "gas"))])
         rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *adr, gas_size))
     return np.array(rows, dtype=np.int64).reshape(len(rows), NLAYOUT)
 
@@ -151,18 +152,23 @@ def _compile():
     W_NUD, W_NUM, W_SIG = (w[k] for k in ("m.nuserdata", "m.numeric_data", "m.signature"))
     REG_ADDR = _REGISTRY.ctypes.data
     CNT_ADDR = _COUNTERS.ctypes.data
-    NCOLS = _REGISTRY.shape[1]
+    NCOLS = len(REGISTRY)
+    R_SIG, R_LAYOUT, R_NUNITS, R_UD, R_NUD, R_USED = (REG[k] for k in REGISTRY)
     # named offsets, frozen into the compiled code as constants
-    A1, A2, V10, V20 = (_G[k] for k in ("area_front_m2", "area_back_m2", "volume_front_m3", "volume_back_m3"))
-    M1, M2, R, T = (_G[k] for k in ("air_mass_front_kg", "air_mass_back_kg", "gas_constant_j_per_kg_k",
-                                    "temperature_k"))
-    DELTA, RO, RI, PATM = (_G[k] for k in ("vane_thickness_m", "vane_outer_radius_m",
-                                           "vane_inner_radius_m", "ambient_pressure_pa"))
-    HV, HC, PV, PC = (_F[k] for k in FRICTION_FIELDS)
-    HA, HW, HP, PA, PW, PP = (_D[k] for k in DISTURBANCE_FIELDS)
-    SQ, SD, HQ, HD, GA, FA, DA, GS = range(NLAYOUT)
-    NPOLY = len(GAS_FIELDS)   # the optional polytropic exponent follows the gas group
+    A1, A2, V10, V20 = map(slot, ("area_front_m2", "area_back_m2", "volume_front_m3", "volume_back_m3"))
+    M1, M2, R, T = map(slot, ("air_mass_front_kg", "air_mass_back_kg", "gas_constant_j_per_kg_k", "temperature_k"))
+    DELTA, RO, RI, PATM = map(slot, ("vane_thickness_m", "vane_outer_radius_m", "vane_inner_radius_m",
+                                     "ambient_pressure_pa"))
+    HV, HC, PV, PC = map(slot, ("hinge_viscous_nms_per_rad", "hinge_coulomb_nm", "piston_viscous_ns_per_m",
+                                "piston_coulomb_n"))
+    HA, HW, HP = map(slot, ("hinge_disturbance_nm", "hinge_disturbance_omega_rad_s", "hinge_disturbance_phase_rad"))
+    PA, PW, PP = map(slot, ("piston_disturbance_n", "piston_disturbance_omega_rad_s", "piston_disturbance_phase_rad"))
+    # the optional polytropic exponent: read where the gas numeric has its slot, else its default
+    NPOLY, N_DEFAULT = slot("polytropic_exponent"), BY_NAME["polytropic_exponent"].default
+    assert OPTIONAL["gas"] == ("polytropic_exponent",), "the callback reads one optional gas value"
+    SQ, SD, HQ, HD, GA, FA, DA, GS = map(LAYOUT.index, LAYOUT)
     U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH, U_T, U_X, U_V = (UD[k] for k in USERDATA)
+    F_NONE, F_VISCOUS = FRICTION_MODES[False], FRICTION_MODES["viscous"]
 
     def pointer_cast(element):
         """An intrinsic turning an int64 address into a typed pointer (numba has no such cast)."""
@@ -188,8 +194,8 @@ def _compile():
 
     coupling = numba.njit(inline="always")(gas.coupling)
     swept = numba.njit(inline="always")(gas.swept_volume_per_radian)
-    friction = numba.njit(inline="always")(gas.friction)
-    disturbance = numba.njit(inline="always")(gas.disturbance)
+    friction = numba.njit(inline="always")(viscous_coulomb)
+    disturbance = numba.njit(inline="always")(sinusoidal)
 
     @numba.cfunc(types.void(types.CPointer(types.int64), types.CPointer(types.int64)))
     def passive(mp, dp):
@@ -204,15 +210,15 @@ def _compile():
         row = -1
         for r in range(MAX_MODELS):
             o = NCOLS * r
-            if reg[o + 5] == 1 and reg[o] == signature and reg[o + 4] == nuserdata:
+            if reg[o + R_USED] == 1 and reg[o + R_SIG] == signature and reg[o + R_NUD] == nuserdata:
                 row = r
                 break
         if row < 0:
             counters[0] += 1
             return
-        layout = i64ptr(reg[NCOLS * row + 1])
-        nunits = reg[NCOLS * row + 2]
-        ud = f64ptr(dp[W_UD] + 8 * reg[NCOLS * row + 3])
+        layout = i64ptr(reg[NCOLS * row + R_LAYOUT])
+        nunits = reg[NCOLS * row + R_NUNITS]
+        ud = f64ptr(dp[W_UD] + 8 * reg[NCOLS * row + R_UD])
         if ud[U_PREP] != 1.0:   # switches unknown: never guess them
             counters[0] += 1
             return
@@ -232,7 +238,7 @@ def _compile():
             m1RT = num[g + M1] * num[g + R] * num[g + T]
             m2RT = num[g + M2] * num[g + R] * num[g + T]
             C = swept(num[g + DELTA], num[g + RO], num[g + RI])
-            n = num[g + NPOLY] if layout[lo + GS] > NPOLY else 1.0
+            n = num[g + NPOLY] if layout[lo + GS] > NPOLY else N_DEFAULT
             fx, tau, v1, v2 = coupling(x, th, num[g + A1], num[g + A2], num[g + V10], num[g + V20],
                                        m1RT, m2RT, C, num[g + PATM], n)
             if v1 <= 0.0 or v2 <= 0.0:
@@ -246,9 +252,9 @@ def _compile():
                 continue
             hd = layout[lo + HD]
             sd = layout[lo + SD]
-            if fmode != 1.0:
+            if fmode != F_NONE:
                 f = layout[lo + FA]
-                coulomb = 0.0 if fmode == 2.0 else 1.0
+                coulomb = 0.0 if fmode == F_VISCOUS else 1.0
                 tau += friction(qvel[hd], num[f + HV], coulomb * num[f + HC])
                 fx += friction(qvel[sd], num[f + PV], coulomb * num[f + PC])
             if dist_on:
@@ -337,20 +343,20 @@ class PneumaticForces:
             if entry is not None:
                 row, _, layout = entry
                 if (not np.array_equal(layout, self.layout)
-                        or _REGISTRY[row, 4] != m.nuserdata):
+                        or _REGISTRY[row, REG["nuserdata"]] != m.nuserdata):
                     raise CallbackSlotError(
                         f"{self.pmodel.source}: another active model has the same structure "
                         "(mjModel.signature) but a different pneumatic layout; run them one at a time")
                 entry[1] += 1
             else:
-                free = np.flatnonzero(_REGISTRY[:, 5] == 0)
+                free = np.flatnonzero(_REGISTRY[:, REG["in_use"]] == 0)
                 if not free.size:
                     raise CallbackSlotError(f"more than {MAX_MODELS} model structures with active pneumatic forces")
                 row = int(free[0])
                 # Everything before the in-use flag: a concurrent callback matches on it.
-                _REGISTRY[row, :5] = (sig, self.layout.ctypes.data, len(self.layout),
-                                      self.block.start, m.nuserdata)
-                _REGISTRY[row, 5] = 1
+                _REGISTRY[row, [REG[k] for k in REGISTRY[:-1]]] = (
+                    sig, self.layout.ctypes.data, len(self.layout), self.block.start, m.nuserdata)
+                _REGISTRY[row, REG["in_use"]] = 1
                 _rows[int(sig)] = [row, 1, self.layout]
             _active[id(m)] = self
             self._entered = True
@@ -367,8 +373,8 @@ class PneumaticForces:
                 entry = _rows[sig]
                 entry[1] -= 1
                 if entry[1] == 0:
-                    _REGISTRY[entry[0], 5] = 0
-                    _REGISTRY[entry[0], :5] = 0
+                    _REGISTRY[entry[0], REG["in_use"]] = 0
+                    _REGISTRY[entry[0], :] = 0
                     del _rows[sig]
                 _active.pop(id(m), None)
                 self._entered = False

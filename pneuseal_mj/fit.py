@@ -45,7 +45,8 @@ from .errors import FitError, ModelError, ParameterError, SimulationError
 from .equilibrium import piston_for_torque
 from .linearize import closed_loop, linearize_at
 from .model import PneumaticModel
-from .params import PREFIX, UnitParams
+from .mjcf import PREFIX, existing_units, read_text
+from .params import UnitParams
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
@@ -242,7 +243,7 @@ def prepare(spec, joint, name):
     if j.type != mujoco.mjtJoint.mjJNT_HINGE:
         raise ModelError(f"joint {joint!r} is a {j.type.name[6:].lower()} joint, not a hinge")
     notes = []
-    for unit, hinge in build._existing_units(spec).items():
+    for unit, hinge in existing_units(spec).items():
         if hinge == joint:
             build.remove_pneumatic_unit(spec, unit)
             notes.append(f"replaced the model's unit {unit!r} on {joint}")
@@ -622,7 +623,6 @@ def _gain_failure(bests, points, plants, opts, pm, index):
 def other_ranges(pm, index):
     """{unit index: (lo, hi) [rad]} of the model's other units: the range recorded by their own
     fit (``pneuseal:V:fit``), else their hinge's limits, else only their rest angle (omitted)."""
-    from .model import _text
     m = pm.model
     out = {}
     for i, v in enumerate(pm.units):
@@ -631,7 +631,7 @@ def other_ranges(pm, index):
         tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXT, f"{PREFIX}{v.name}:fit")
         rng = None
         if tid >= 0:
-            pairs = dict(tok.split("=", 1) for tok in _text(m, tid).split() if "=" in tok)
+            pairs = dict(tok.split("=", 1) for tok in read_text(m, tid).split() if "=" in tok)
             if "range_rad" in pairs:
                 rng = tuple(float(x) for x in pairs["range_rad"].split(","))
         if rng is None:

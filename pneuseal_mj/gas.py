@@ -1,4 +1,4 @@
-"""Isothermal ideal-gas coupling of one pneumatic unit (paper Section 2, eqs. 1-15).
+"""Ideal-gas coupling of one pneumatic unit, isothermal or polytropic (paper Section 2, eqs. 1-15).
 
 Every function here is pure arithmetic on floats or numpy arrays, so tests and analysis can
 call it without MuJoCo, and the compiled MuJoCo callback (``callback.py``) compiles the very
@@ -109,17 +109,3 @@ def cylinder_stiffness(x, air_mass_kg, gas_constant, temperature_k, length_m):
     where the stiffness grows without bound (Fig. 1(b)).
     """
     return air_mass_kg * gas_constant * temperature_k / (length_m + x) ** 2
-
-
-def friction(velocity, viscous, coulomb):
-    """Viscous plus Coulomb friction opposing motion: -(c_v v + c_c sgn v) (Section 4).
-
-    The paper adds F_f with a plus sign in eq. (6); physically friction opposes motion, so it is
-    applied with a minus sign here. sgn(0) = 0.
-    """
-    return -(viscous * velocity + coulomb * np.sign(velocity))
-
-
-def disturbance(t, amplitude, omega, phase):
-    """Sinusoidal disturbance a sin(omega t + phase). D1 = 0.61 sin(60 t), D2 = cos(60 t)."""
-    return amplitude * np.sin(omega * t + phase)

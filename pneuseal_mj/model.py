@@ -1,12 +1,11 @@
 """Loading MJCF models and giving their pneumatic units named accessors.
 
 A ``PneumaticModel`` wraps one ``mujoco.MjModel`` and the units declared in its ``<custom>``
-section (format: ``params.py``). It knows, per unit, the qpos/dof addresses of the slide and the
+section (format: ``mjcf.py``). It knows, per unit, the qpos/dof addresses of the slide and the
 hinge and the actuator that drives the slide.
 """
 
 import importlib.resources
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -14,7 +13,7 @@ import numpy as np
 
 from .callback import NUSERDATA
 from .errors import ModelError
-from .params import GAS_FIELDS, GROUPS, PREFIX, UnitParams, from_groups, parse_controller_text, parse_joint_text
+from .mjcf import PREFIX, find_units, reserve_optional_slots
 
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
 # beside each model: floor, light and camera around <include file="MODEL.xml"/>, for viewing
@@ -51,92 +50,15 @@ def bundled_models():
     return sorted(p for p in models_dir().glob("*/*.xml") if p.name != SCENE)
 
 
-@dataclass(frozen=True)
-class Unit:
-    """One pneumatic unit resolved against a compiled model."""
-
-    name: str
-    params: UnitParams
-    slide_qpos: int
-    slide_dof: int
-    hinge_qpos: int
-    hinge_dof: int
-    actuator: int
-    controller_defaults: dict = field(default_factory=dict)  # from <text name="pneuseal:U:controller">
-
-
-def _text(m, i):
-    adr, size = int(m.text_adr[i]), int(m.text_size[i])
-    return bytes(m.text_data[adr:adr + size]).split(b"\0", 1)[0].decode()
-
-
-def _joint(m, name, kind, where):
-    jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
-    if jid < 0:
-        raise ModelError(f"{where}: no joint named {name!r} in the model")
-    if m.jnt_type[jid] != kind:
-        raise ModelError(f"{where}: joint {name!r} must be a {kind.name[6:].lower()} joint")
-    return jid
-
-
-def find_units(m):
-    """Units declared in a compiled model, in declaration order."""
-    texts = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TEXT, i): i for i in range(m.ntext)}
-    numerics = {}
-    for i in range(m.nnumeric):
-        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_NUMERIC, i)
-        if name and name.startswith(PREFIX):
-            adr, size = int(m.numeric_adr[i]), int(m.numeric_size[i])
-            numerics[name] = m.numeric_data[adr:adr + size].copy()
-    units = []
-    for name, i in texts.items():
-        if not name or not name.startswith(PREFIX) or ":" in name[len(PREFIX):]:
-            continue
-        unit_name = name[len(PREFIX):]
-        slide, hinge = parse_joint_text(_text(m, i), name)
-        groups = {g: numerics.get(f"{name}:{g}") for g in GROUPS}
-        params = from_groups(slide, hinge, groups, name)
-        sj = _joint(m, slide, mujoco.mjtJoint.mjJNT_SLIDE, name)
-        hj = _joint(m, hinge, mujoco.mjtJoint.mjJNT_HINGE, name)
-        act = [a for a in range(m.nu)
-               if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == sj]
-        if len(act) != 1:
-            raise ModelError(f"{name}: expected exactly one actuator on joint {slide!r}, found {len(act)}")
-        ctl_name = f"{name}:controller"
-        ctl = parse_controller_text(_text(m, texts[ctl_name]), ctl_name) if ctl_name in texts else {}
-        units.append(Unit(unit_name, params, int(m.jnt_qposadr[sj]), int(m.jnt_dofadr[sj]),
-                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0], ctl))
-    used = [u.slide_dof for u in units] + [u.hinge_dof for u in units]
-    if len(set(used)) != len(used):
-        raise ModelError("two pneumatic units share a joint")
-    return units
-
-
 def reserve_userdata(spec):
     """Make ``spec`` compile to a model with room for the pneumatic userdata block."""
     spec.nuserdata = max(spec.nuserdata, NUSERDATA)
     return spec
 
 
-def reserve_polytropic_slots(spec):
-    """Give every unit's gas numeric its optional 13th value, n = 1 where the file has none.
-
-    The size of a numeric is structure, fixed at compile time; with the slot a loaded model's
-    polytropic exponent can be overridden like any other value (``batch.apply_overrides``,
-    ``pneuseal simulate --param UNIT.polytropic_exponent=1.4``). n = 1 gives bit-identical
-    isothermal forces (``gas.py``).
-    """
-    for numeric in spec.numerics:
-        if (numeric.name.startswith(PREFIX) and numeric.name.endswith(":gas")
-                and len(numeric.data) == len(GAS_FIELDS)):
-            numeric.data = [*numeric.data, 1.0]
-            numeric.size = len(GAS_FIELDS) + 1
-    return spec
-
-
 def _compile(make_spec, where):
     try:
-        return reserve_polytropic_slots(reserve_userdata(make_spec())).compile()
+        return reserve_optional_slots(reserve_userdata(make_spec())).compile()
     except ValueError as exc:
         # MuJoCo's message spans lines ("XML parse error 8:", then the reason): keep it all, on one.
         reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or "unknown error"

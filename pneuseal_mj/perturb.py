@@ -30,14 +30,15 @@ import numpy as np
 
 from .batch import DYNAMICS, parameter_names, unit_dynamics
 from .errors import ParameterError
-from .params import FRICTION_FIELDS, GAS_FIELDS, POLYTROPIC_FIELD, UnitParams
+from . import schema
+from .params import UnitParams
 
 DISTRIBUTIONS = ("uniform", "normal")
 # Numeric UnitParams fields (the joint names are text, not perturbable).
 UNIT_FIELDS = tuple(f.name for f in fields(UnitParams) if f.type is float)
-# parameters whose value must stay > 0 or >= 0 (UnitParams.validate, a body's mass and inertia)
-POSITIVE = tuple(f for f in GAS_FIELDS if f != "ambient_pressure_pa") + (POLYTROPIC_FIELD,) + DYNAMICS
-NONNEGATIVE = FRICTION_FIELDS + ("ambient_pressure_pa",)
+# parameters whose value must stay > 0 or >= 0 (the schema's ranges, a body's mass and inertia)
+POSITIVE = schema.POSITIVE + DYNAMICS
+NONNEGATIVE = schema.NONNEGATIVE
 
 
 @dataclass(frozen=True)

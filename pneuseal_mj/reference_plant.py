@@ -1,9 +1,10 @@
 """An independent reference plant: the paper's equations in plain numpy, read from the MJCF text.
 
-It shares nothing with the path MuJoCo runs (``gas.py``, ``params.py``, ``callback.py`` and the
-parsing in ``model.py``): it reads the ``<custom>`` parameters and the bodies' masses, inertias
-and centres of mass from the MJCF text itself (``xml.etree``), writes the forces in its own
-way, and integrates them with its own RK4. A wrong gas law, ambient term, friction sign,
+It shares nothing with the path MuJoCo runs (``gas.py``, ``friction.py``, ``disturbance.py``,
+``schema.py``, ``params.py``, ``mjcf.py`` and ``callback.py``): it reads the ``<custom>``
+parameters (with its own slot numbers, not the schema's) and the bodies' masses, inertias and
+centres of mass from the MJCF text itself (``xml.etree``), writes the forces in its own way, and
+integrates them with its own RK4. A wrong gas law, ambient term, friction sign,
 disturbance phase or parameter slot on either side therefore shows up as a difference between
 the two plants (``tests/test_reference_plant.py``).
 

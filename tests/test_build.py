@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pneuseal_mj import build
+from pneuseal_mj import build, mjcf
 from pneuseal_mj.callback import PneumaticForces
 from pneuseal_mj.errors import ModelError
 from pneuseal_mj.model import PneumaticModel, model_path
@@ -185,7 +185,7 @@ def test_chain_from_toml_json_and_dict_agree(tmp_path):
     # per-link values land where the file says: elbow unit is Table 1 scaled 2x
     elbow = a.unit("elbow").params
     assert elbow.volume_front_m3 == pytest.approx(2 * UnitParams().volume_front_m3)
-    assert [elbow.group("friction")] == [[getattr(UnitParams(), f) for f in FRICTION_FIELDS]]
+    assert [mjcf.group_values(elbow, "friction")] == [[getattr(UnitParams(), f) for f in FRICTION_FIELDS]]
     m = a.model
     assert m.body_mass[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "forearm")] == 2.45
 

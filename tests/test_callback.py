@@ -8,19 +8,21 @@ import pytest
 
 from pneuseal_mj import gas, runner
 from pneuseal_mj.callback import PneumaticForces
+from pneuseal_mj.disturbance import sinusoidal
 from pneuseal_mj.errors import CallbackSlotError, ChamberCollapseError
+from pneuseal_mj.friction import viscous_coulomb
 from pneuseal_mj.model import PneumaticModel, model_path
 from pneuseal_mj.simulation import Settings
 
 
 def expected_passive(p, t, x, th, xd, thd):
     F, tau, _, _ = gas.coupling(x, th, *p.geometry(), p.ambient_pressure_pa)
-    f_piston = (F + gas.friction(xd, p.piston_viscous_ns_per_m, p.piston_coulomb_n)
-                + gas.disturbance(t, p.piston_disturbance_n, p.piston_disturbance_omega_rad_s,
-                                  p.piston_disturbance_phase_rad))
-    t_hinge = (tau + gas.friction(thd, p.hinge_viscous_nms_per_rad, p.hinge_coulomb_nm)
-               + gas.disturbance(t, p.hinge_disturbance_nm, p.hinge_disturbance_omega_rad_s,
-                                 p.hinge_disturbance_phase_rad))
+    f_piston = (F + viscous_coulomb(xd, p.piston_viscous_ns_per_m, p.piston_coulomb_n)
+                + sinusoidal(t, p.piston_disturbance_n, p.piston_disturbance_omega_rad_s,
+                             p.piston_disturbance_phase_rad))
+    t_hinge = (tau + viscous_coulomb(thd, p.hinge_viscous_nms_per_rad, p.hinge_coulomb_nm)
+               + sinusoidal(t, p.hinge_disturbance_nm, p.hinge_disturbance_omega_rad_s,
+                            p.hinge_disturbance_phase_rad))
     return f_piston, t_hinge
 
 

@@ -74,9 +74,10 @@ def test_cylinder_stiffness_eq5_matches_exact_derivative():
 
 
 def test_friction_opposes_motion_and_vanishes_at_rest():
-    assert gas.friction(0.0, 2.0, 2.0) == 0.0
-    assert gas.friction(0.5, 2.0, 2.0) == pytest.approx(-3.0)
-    assert gas.friction(-0.5, 2.0, 2.0) == pytest.approx(3.0)
+    from pneuseal_mj.friction import viscous_coulomb
+    assert viscous_coulomb(0.0, 2.0, 2.0) == 0.0
+    assert viscous_coulomb(0.5, 2.0, 2.0) == pytest.approx(-3.0)
+    assert viscous_coulomb(-0.5, 2.0, 2.0) == pytest.approx(3.0)
 
 
 def test_vectorised_matches_scalar(table1):

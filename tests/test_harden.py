@@ -341,7 +341,7 @@ def test_readme_example_writes_under_out():
 
 
 def test_bad_unit_text_named_in_library():
-    from pneuseal_mj.params import parse_joint_text
+    from pneuseal_mj.mjcf import parse_joint_text
     with pytest.raises(ModelError, match="unknown key 'valve'"):
         parse_joint_text("slide=a hinge=b valve=c", "pneuseal:u")
     with pytest.raises(ModelError, match="expected"):
