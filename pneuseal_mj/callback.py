@@ -25,12 +25,15 @@ What the callback reads, and from where:
   guess its switches.
 
 The callback writes only into the ``mjData`` it is given, with one exception on an error path:
-a call for a model it does not know (another signature, or a model without the userdata block)
-or for an unprepared data increments a process-wide counter that ``check()`` reports. Concurrent increments may lose
-counts, but never turn a non-zero count into zero, which is all ``check()`` needs. Calls for a
-model whose signature is still 0 come from the compiler (``mj_setConst`` while another thread
-compiles a model) and are ignored: counting them broke every active run whenever any model
-was loaded meanwhile.
+a call that leaves a pneumatic model without its forces increments a process-wide counter that
+``check()`` reports (a *stray* call). That is a model that carries pneumatic parameters (a
+``<numeric>`` named ``pneuseal:...``) but is not registered (another signature, or a model
+without the userdata block), or an unprepared data of a registered model. Concurrent increments
+may lose counts, but never turn a non-zero count into zero, which is all ``check()`` needs.
+Calls the callback rightly leaves alone are not strays: a model without pneumatic numerics
+(another environment's, say: it needs no pneumatic forces), and a model whose signature is
+still 0, which comes from the compiler (``mj_setConst`` while another thread compiles a model;
+counting those broke every active run whenever any model was loaded meanwhile).
 
 The callback is a numba ``cfunc`` compiled from the same pure functions as ``gas.py``,
 ``friction.py`` and ``disturbance.py``; a
@@ -119,13 +122,15 @@ def _word_where(struct_address, predicate, limit_words=1 << 20):
 def _struct_layout():
     """Word offsets of the fields the callback reads, found in two models and cross-checked.
 
-    mjData: time, qpos, qvel, qfrc_passive, userdata. mjModel: nuserdata, numeric_data, signature.
+    mjData: time, qpos, qvel, qfrc_passive, userdata. mjModel: nuserdata, numeric_data, signature,
+    and for telling pneumatic models from others: nnumeric, name_numericadr, names.
     """
-    xml = ("<mujoco><size nuserdata='{}'/><custom><numeric name='n' data='{}'/></custom><worldbody>"
+    xml = ("<mujoco><size nuserdata='{}'/><custom><numeric name='n' data='{}'/>{}</custom><worldbody>"
            "<body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
     offsets = []
-    for sentinel, nud in ((8765.4321, 12345), (1234.5678, 23456)):
-        m = mujoco.MjModel.from_xml_string(xml.format(nud, sentinel))
+    for sentinel, nud, extra in ((8765.4321, 12345, 36), (1234.5678, 23456, 42)):
+        numerics = "".join(f"<numeric name='e{i}' data='0 0'/>" for i in range(extra))
+        m = mujoco.MjModel.from_xml_string(xml.format(nud, sentinel, numerics))
         d = mujoco.MjData(m)
         d.time = sentinel
         bits = np.float64(sentinel).view(np.uint64)
@@ -136,10 +141,38 @@ def _struct_layout():
         words["m.nuserdata"] = _word_where(m._address, lambda w: w == np.uint64(nud))
         words["m.numeric_data"] = _word_where(m._address, lambda w: w == np.uint64(m.numeric_data.ctypes.data))
         words["m.signature"] = _word_where(m._address, lambda w: w == np.uint64(m.signature))
+        words["m.nnumeric"] = _word_where(m._address, lambda w: w == np.uint64(m.nnumeric))
+        words["m.name_numericadr"] = _array_word(m, m.name_numericadr)
+        words["m.names"] = _names_word(m)
         offsets.append(words)
     if offsets[0] != offsets[1]:
         raise CallbackSlotError(f"inconsistent mjModel/mjData layout: {offsets}")
     return offsets[0]
+
+
+def _array_word(m, array):
+    """Word of ``mjModel`` holding the pointer to the non-empty ``array``.
+
+    MuJoCo lays the arrays out in the order of their pointers, and an empty array points where
+    the next one starts: the pointer is the last of the run of words holding its address.
+    """
+    addr = np.uint64(array.ctypes.data)
+    i = _word_where(m._address, lambda w: w == addr)
+    words = np.ctypeslib.as_array((ctypes.c_uint64 * 256).from_address(m._address + 8 * i))
+    return i + int(np.argmax(words != addr)) - 1
+
+
+def _names_word(m):
+    """Word of ``mjModel`` holding the ``names`` pointer (the bindings copy ``names`` out, so its
+    address is unknown): the word before ``names_map``'s (mjmodel.h), checked to point at the
+    bytes of ``m.names`` after checking it points inside the model's arrays (readable memory)."""
+    i = _array_word(m, m.names_map) - 1
+    ptr = int(np.ctypeslib.as_array((ctypes.c_uint64 * 1).from_address(m._address + 8 * i))[0])
+    names = bytes(m.names)[:m.nnames]
+    if not (m.name_numericadr.ctypes.data <= ptr <= m.names_map.ctypes.data - len(names)
+            and ctypes.string_at(ptr, len(names)) == names):
+        raise CallbackSlotError("could not locate mjModel.names; unsupported mujoco build")
+    return i
 
 
 def _compile():
@@ -150,6 +183,9 @@ def _compile():
     w = _struct_layout()
     W_TIME, W_QPOS, W_QVEL, W_QFRC, W_UD = (w[k] for k in ("time", "qpos", "qvel", "qfrc_passive", "userdata"))
     W_NUD, W_NUM, W_SIG = (w[k] for k in ("m.nuserdata", "m.numeric_data", "m.signature"))
+    W_NNUM, W_NAMEADR, W_NAMES = (w[k] for k in ("m.nnumeric", "m.name_numericadr", "m.names"))
+    PREFIX_CODES = tuple(mjcf.PREFIX.encode())
+    NPREFIX = len(PREFIX_CODES)
     REG_ADDR = _REGISTRY.ctypes.data
     CNT_ADDR = _COUNTERS.ctypes.data
     NCOLS = len(REGISTRY)
@@ -183,6 +219,8 @@ def _compile():
 
     f64ptr = pointer_cast(types.float64)
     i64ptr = pointer_cast(types.int64)
+    i32ptr = pointer_cast(types.int32)
+    u8ptr = pointer_cast(types.uint8)
 
     @intrinsic
     def address_of(typingctx, pointer):
@@ -196,6 +234,20 @@ def _compile():
     swept = numba.njit(inline="always")(gas.swept_volume_per_radian)
     friction = numba.njit(inline="always")(viscous_coulomb)
     disturbance = numba.njit(inline="always")(sinusoidal)
+
+    @numba.njit
+    def carries_pneumatic_parameters(mp):
+        """Whether the model has a numeric named PREFIX...: one the callback should serve."""
+        names = u8ptr(mp[W_NAMES])
+        adr = i32ptr(mp[W_NAMEADR])
+        for i in range(mp[W_NNUM]):
+            a = adr[i]
+            k = 0
+            while k < NPREFIX and names[a + k] == PREFIX_CODES[k]:
+                k += 1
+            if k == NPREFIX:
+                return True
+        return False
 
     @numba.cfunc(types.void(types.CPointer(types.int64), types.CPointer(types.int64)))
     def passive(mp, dp):
@@ -214,7 +266,9 @@ def _compile():
                 row = r
                 break
         if row < 0:
-            counters[0] += 1
+            # a model without pneumatic parameters needs no forces; one with them was left out
+            if carries_pneumatic_parameters(mp):
+                counters[0] += 1
             return
         layout = i64ptr(reg[NCOLS * row + R_LAYOUT])
         nunits = reg[NCOLS * row + R_NUNITS]
@@ -385,13 +439,9 @@ class PneumaticForces:
         return False
 
     def stray_calls(self):
-        """Calls for unknown models since this context was entered (any thread)."""
+        """Calls that left a pneumatic model without its forces since this context was entered
+        (any thread): an unregistered model with pneumatic parameters, or an unprepared data."""
         return int(_COUNTERS[0]) - self._stray_at_enter
-
-    def forgive_stray_calls(self):
-        """Forget the calls for unknown models made so far, e.g. by stepping a model without
-        pneumatic units between two steps of a long-lived holder (a Gymnasium episode)."""
-        self._stray_at_enter = int(_COUNTERS[0])
 
     def check(self, data):
         """Raise if a chamber collapsed or the callback served a model it does not know."""

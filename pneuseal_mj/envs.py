@@ -348,9 +348,6 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         force, clipped = _check_actions(action, self.action_space.shape, self.max_force_n, self.unit_names)
         clipped = bool(clipped)  # a 0-d array when clipped
         plant, episode = self._plant, self._episode
-        # Stepping a model the callback does not serve between two steps (say, another MuJoCo
-        # environment) is harmless here: this plant's physics is registered.
-        plant.forces.forgive_stray_calls()
         try:
             plant.set_command(force)
             plant.advance(self.frame_skip)

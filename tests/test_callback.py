@@ -115,6 +115,42 @@ def test_stepping_an_unregistered_model_is_detected(sea, stray_kind):
         assert np.all(ds.qfrc_passive == 0.0)
 
 
+@pytest.mark.parametrize("custom", [
+    "",                                                         # no numerics at all
+    "<custom><numeric name='gain' data='1 2'/><numeric name='pneuseal' data='3'/>"
+    "<numeric name='pneuseal_x:gas' data='4'/><text name='pneuseal:u' data='x'/></custom>",  # none named pneuseal:...
+])
+def test_stepping_a_model_without_pneumatic_parameters_is_not_a_stray_call(sea, custom):
+    # another environment's model stepped between two steps of a pneumatic run needs no forces
+    other = mujoco.MjModel.from_xml_string(
+        f"<mujoco>{custom}<worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
+    d, do = sea.make_data(), mujoco.MjData(other)
+    with PneumaticForces(sea) as forces:
+        forces.prepare(d)
+        for _ in range(3):
+            mujoco.mj_step(sea.model, d)
+            mujoco.mj_step(other, do)
+        assert forces.stray_calls() == 0
+        forces.check(d)
+        assert np.all(do.qfrc_passive == 0.0)
+
+
+def test_the_compiled_callback_reads_the_model_fields_it_looks_for():
+    """The struct words found on two small models point at the same fields of the bundled ones,
+    whose texts, tendons or sensors shift nothing (an empty array points where the next starts)."""
+    import ctypes
+
+    from pneuseal_mj import callback
+    words = callback._struct_layout()
+    for path in (model_path(), model_path("arm2/arm2.xml")):
+        m = PneumaticModel.load(path).model
+        w = np.ctypeslib.as_array((ctypes.c_uint64 * (max(words.values()) + 1)).from_address(m._address))
+        assert w[words["m.nnumeric"]] == m.nnumeric
+        assert w[words["m.name_numericadr"]] == m.name_numericadr.ctypes.data
+        assert w[words["m.numeric_data"]] == m.numeric_data.ctypes.data
+        assert ctypes.string_at(int(w[words["m.names"]]), m.nnames) == bytes(m.names)[:m.nnames]
+
+
 def test_an_unprepared_data_is_named(sea):
     d = sea.make_data()
     with PneumaticForces(sea) as forces:
