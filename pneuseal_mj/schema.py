@@ -130,3 +130,17 @@ def slot(name):
 def range_message(name, value):
     """``validate``'s message for a value out of its range."""
     return f"{name} = {value} must be {BY_NAME[name].range}"
+
+
+def table():
+    """The table as Markdown lines (``python -m pneuseal_mj.schema`` prints it)."""
+    lines = ["| field | symbol | unit | MJCF numeric, slot | range | default |",
+             "|---|---|---|---|---|---|"]
+    for p in PARAMETERS:
+        where = f"pneuseal:UNIT:{p.group} [{p.slot}]" + (" (optional)" if p.optional else "")
+        lines.append(f"| {p.name} | {p.symbol} | {p.unit} | {where} | {p.range} | {p.default!r} |")
+    return lines
+
+
+if __name__ == "__main__":
+    print("\n".join(table()))
