@@ -61,9 +61,11 @@ _REGISTRY = np.zeros((MAX_MODELS, len(REGISTRY)), dtype=np.int64)
 # [0]: calls for models the callback does not know (checked by PneumaticForces.check).
 _COUNTERS = np.zeros(1, dtype=np.int64)
 
-# Per-unit layout columns (int64).
-LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof", "gas_adr", "friction_adr",
-          "disturbance_adr", "gas_size")
+# Per-unit layout columns (int64): joint addresses, then each parameter group's numeric address
+# and size (a group's optional values are read only where its numeric has their slots).
+_GROUP_NAMES = ("gas", "friction", "disturbance")
+LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof",
+          *(f"{g}_adr" for g in _GROUP_NAMES), *(f"{g}_size" for g in _GROUP_NAMES))
 NLAYOUT = len(LAYOUT)
 
 # The pneumatic block at the end of mjData.userdata (float64 values).
@@ -81,22 +83,14 @@ _active = {}       # id(mjModel) -> PneumaticForces, to refuse the same model tw
 _rows = {}         # signature -> [registry row, reference count, layout array]
 
 
-def numeric_address(m, name):
-    """Start of numeric ``name`` in ``m.numeric_data``."""
-    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name)
-    if i < 0:
-        raise CallbackSlotError(f"the model has no numeric {name!r}")
-    return int(m.numeric_adr[i])
-
-
 def layout_table(pmodel):
     """The int64 table the callback reads, one row per unit (columns: ``LAYOUT``)."""
     m = pmodel.model
     rows = []
     for u in pmodel.units:
-        adr = [numeric_address(m, mjcf.numeric_name(u.name, g)) for g in ("gas", "friction", "disturbance")]
-        gas_size = int(m.numeric_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, mjcf.numeric_name(u.name, "gas"))])
-        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *adr, gas_size))
+        ids = [mjcf.numeric_id(m, u.name, g) for g in _GROUP_NAMES]
+        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof,
+                     *(int(m.numeric_adr[i]) for i in ids), *(int(m.numeric_size[i]) for i in ids)))
     return np.array(rows, dtype=np.int64).reshape(len(rows), NLAYOUT)
 
 
@@ -202,7 +196,9 @@ def _compile():
     # the optional polytropic exponent: read where the gas numeric has its slot, else its default
     NPOLY, N_DEFAULT = slot("polytropic_exponent"), BY_NAME["polytropic_exponent"].default
     assert OPTIONAL["gas"] == ("polytropic_exponent",), "the callback reads one optional gas value"
-    SQ, SD, HQ, HD, GA, FA, DA, GS = map(LAYOUT.index, LAYOUT)
+    SQ, SD, HQ, HD = map(LAYOUT.index, ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof"))
+    GA, FA, DA = map(LAYOUT.index, ("gas_adr", "friction_adr", "disturbance_adr"))
+    GS = LAYOUT.index("gas_size")
     U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH, U_T, U_X, U_V = (UD[k] for k in USERDATA)
     F_NONE, F_VISCOUS = FRICTION_MODES[False], FRICTION_MODES["viscous"]
 

@@ -141,7 +141,7 @@ def from_groups(slide, hinge, groups, where):
 def stored_fields(m, unit):
     """The fields of unit ``unit`` that model ``m`` stores, in the table's order: every required
     one, and the optional ones its numerics have room for."""
-    size = {group: int(m.numeric_size[_numeric_id(m, unit, group)]) for group in GROUPS}
+    size = {group: int(m.numeric_size[numeric_id(m, unit, group)]) for group in GROUPS}
     return [p.name for p in PARAMETERS if p.slot < size[p.group]]
 
 
@@ -149,10 +149,11 @@ def value_index(m, unit, name):
     """Index of unit ``unit``'s parameter ``name`` in ``m.numeric_data`` (the model must store it:
     ``stored_fields``)."""
     p = BY_NAME[name]
-    return int(m.numeric_adr[_numeric_id(m, unit, p.group)]) + p.slot
+    return int(m.numeric_adr[numeric_id(m, unit, p.group)]) + p.slot
 
 
-def _numeric_id(m, unit, group):
+def numeric_id(m, unit, group):
+    """Id of unit ``unit``'s numeric ``group`` in compiled model ``m``."""
     i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, numeric_name(unit, group))
     if i < 0:
         raise ModelError(f"the model has no numeric {numeric_name(unit, group)!r}")

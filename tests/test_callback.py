@@ -262,10 +262,9 @@ def test_batch_model_copies_read_their_own_table1_values(sea):
     """Batch.expand('numeric_data'): each simulation runs with its own values, as alone."""
     from mujoco import batch as mjbatch
 
-    from pneuseal_mj.params import GAS_FIELDS
+    from pneuseal_mj import mjcf
     m = sea.model
-    adr = m.numeric_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "pneuseal:sea:gas")]
-    m1 = adr + GAS_FIELDS.index("air_mass_front_kg")
+    m1 = mjcf.value_index(m, "sea", "air_mass_front_kg")
     scales = [1.0, 1.2, 0.8, 1.5]
     with PneumaticForces(sea, disturbance=False) as forces:
         b = mjbatch.Batch(m, len(scales), nthread=2)

@@ -3,9 +3,8 @@
 import mujoco
 import numpy as np
 
-from pneuseal_mj import gas
-from pneuseal_mj.callback import PneumaticForces, numeric_address
-from pneuseal_mj.params import GAS_FIELDS
+from pneuseal_mj import gas, mjcf
+from pneuseal_mj.callback import PneumaticForces
 
 EPS = np.finfo(float).eps
 
@@ -42,7 +41,7 @@ def drift_and_bound(pm, duration_s, force_scale=1.0):
     steps = int(round(duration_s / h)) // n_blocks
     E, xs, ths, kes = [], [], [], []
     # m1 scaled in the model the callback reads: physics the energy (from pm.units) does not know of
-    adr = numeric_address(m, f"pneuseal:{pm.units[0].name}:gas") + GAS_FIELDS.index("air_mass_front_kg")
+    adr = mjcf.value_index(m, pm.units[0].name, "air_mass_front_kg")
     saved = m.numeric_data[adr]
     m.numeric_data[adr] = saved * force_scale
     try:
