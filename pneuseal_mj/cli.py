@@ -367,7 +367,7 @@ def cmd_fit(args):
 
 
 def cmd_reproduce(args):
-    from .reproduce import main_reproduce
+    from .studies import main_reproduce
     for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd):
         print(path)
     return 0
@@ -383,8 +383,8 @@ def build_parser():
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
     rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
-    from .reproduce import STUDIES  # noqa: PLC0415  the study list lives with the studies
-    rep.add_argument("study", choices=[*STUDIES, "all"])
+    from .studies import NAMED_ONLY, STUDIES  # noqa: PLC0415  the study list lives with the studies
+    rep.add_argument("study", choices=[*STUDIES, *NAMED_ONLY, "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.add_argument("--rrd", default=None, metavar="DIR",

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Same as ``pneuseal reproduce``: python scripts/reproduce.py {fig1b,fig4,fig5,fig6,lpf,linear,all} --outdir DIR"""
+"""Same as ``pneuseal reproduce``: python scripts/reproduce.py {fig1b,fig4,fig5,fig6,lpf,linear,polytropic,multijoint,all} --outdir DIR"""
 
 import sys
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from pneuseal_mj import cli
-from pneuseal_mj.reproduce import run_study, study_runs, tde_error_split
+from pneuseal_mj.studies import run_study, study_runs
+from pneuseal_mj.studies.fig6 import tde_error_split
 
 pytestmark = pytest.mark.slow  # the paper's studies, run whole
 
@@ -45,7 +46,7 @@ def test_every_written_file_is_listed(studies, tmp_path, capsys):
 
 
 def test_fig4_has_no_figure_for_schemes_without_a_whole_trajectory_tau_o(outdir):
-    from pneuseal_mj.reproduce import whole_trajectory_tau_o
+    from pneuseal_mj.studies.linear import whole_trajectory_tau_o
     assert whole_trajectory_tau_o() == {"foh": 1 / 400, "zoh": None, "euler": None}
     assert not [f for f in os.listdir(outdir) if f.startswith(("fig4_zoh", "fig4_euler"))]
 
@@ -153,7 +154,7 @@ def test_polytropic_study_writes_and_lists_its_files(polytropic):
         os.listdir(d / "out"))
     # its runs go through simulate_runs like the others: one recording of all of them
     assert (d / "rrd" / "polytropic.rrd").stat().st_size > 10_000
-    from pneuseal_mj.reproduce import STUDIES
+    from pneuseal_mj.studies import STUDIES
     assert "polytropic" in STUDIES   # hence in `all` and in the CLI's choices
 
 
@@ -180,7 +181,7 @@ def test_polytropic_beta_scales_with_n_at_the_origin(polytropic):
 
 
 def test_polytropic_linear_verdicts(polytropic):
-    from pneuseal_mj.reproduce import polytropic_linear
+    from pneuseal_mj.studies.polytropic import polytropic_linear
     lin = polytropic_linear()
     # TDE (beta_bar 250) stays stable on both plants at every angle; beta / beta_bar <= 1.64 < 2
     assert all(r["rho_tde"] < 1.0 for n in lin for r in lin[n])
@@ -195,7 +196,7 @@ def test_polytropic_linear_verdicts(polytropic):
 
 
 def test_polytropic_runs_n1_are_the_paper_runs_and_n1p4_differs(polytropic):
-    from pneuseal_mj.reproduce import _execute
+    from pneuseal_mj.studies.runs import _execute
     rows = list(csv.DictReader(open(polytropic[0] / "out" / "polytropic_metrics.csv")))
     by = {(r["run"], r["polytropic_exponent"]): r for r in rows}
     tde = study_runs("fig4")[0]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from test_rerun import Recording, _assert_f32_close
 
-from pneuseal_mj import cli, reproduce, runner
+from pneuseal_mj import cli, runner, studies
 from pneuseal_mj.errors import ParameterError, SimulationError
 from pneuseal_mj.model import PneumaticModel
 from pneuseal_mj.rerun_compare import PALETTE, REFERENCE_COLOR, body_poses, write_comparison
@@ -234,8 +234,8 @@ def test_reproduce_fig4_writes_one_recording_with_every_run(fig4_rrd):
 
 def _no_simulation(monkeypatch):
     calls = []
-    monkeypatch.setattr(reproduce, "simulate_runs", lambda *a, **k: calls.append(a))
-    monkeypatch.setattr(reproduce, "_execute", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(studies, "simulate_runs", lambda *a, **k: calls.append(a))
+    monkeypatch.setattr(studies.runs, "_execute", lambda *a, **k: calls.append(a))
     return calls
 
 
@@ -261,7 +261,7 @@ def test_reproduce_unknown_study_is_one_line(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert info.value.code == 2 and not calls and err.count("\n") == 1 and "fig9" in err
     with pytest.raises(ParameterError, match="unknown study 'fig9'"):
-        reproduce.main_reproduce("fig9", str(tmp_path), rrd_dir=str(tmp_path), log=None)
+        studies.main_reproduce("fig9", str(tmp_path), rrd_dir=str(tmp_path), log=None)
     assert not calls
 
 

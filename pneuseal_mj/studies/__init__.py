@@ -1,0 +1,83 @@
+"""The studies: reproduction of the paper's Section 4 (Figs. 1(b), 4, 5, 6, the low-pass form,
+the linear analysis), and studies beyond it.
+
+``pneuseal reproduce STUDY --outdir DIR`` (or ``scripts/reproduce.py``) runs one study, or
+``all`` of ``STUDIES``, and prints the path of every file it wrote: PNG figures and, per study,
+``<study>_metrics.csv`` and ``.md`` and its own tables. One module per study, each with
+``runs()``, the list of simulations it needs (``runs.Run``; empty if it simulates nothing in the
+pool), and ``write(results, outdir, duration_s)``, which writes its files from the results of
+those runs and returns their paths:
+
+    fig1b        Fig. 1(b), the stiffness of a column of air (no simulation)
+    fig4         Fig. 4, TDE against the ESO, per ESO discretisation and sensor start-up
+    fig5         Fig. 5, the same with measurement noise
+    fig6         Fig. 6, TDE with learning per reading of the gains, and the TDE-error split
+    lpf          the TDE low-pass form and beta_bar as a low-pass on noise
+    linear       spectral radii, learning-gain readings, the ESO stability map (no simulation)
+    polytropic   beyond the paper: Figs. 4 and 6 and the linear analysis on an adiabatic gas
+    multijoint   beyond the paper: decentralised TDE on the two-joint arm (not part of ``all``)
+
+``runs``, ``tables`` and ``plots`` hold what the studies share (the process pool, the output
+folder and recordings; the tables; the figures). ``robustness`` is the analysis of the two
+robustness sweeps (docs/SWEEP.md), run by ``scripts/robustness_study.py``.
+"""
+
+import importlib
+import sys
+import time
+
+from ..errors import ParameterError
+from ..files import check_writable
+from .runs import DURATION_S, prepare_outdir, rrd_path, simulate_runs
+
+STUDIES = ("fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "polytropic")   # what `all` runs
+# also run by name: the two-joint arm is not the paper's single joint, and it has its own report
+# (docs/MULTIJOINT.md)
+NAMED_ONLY = ("multijoint",)
+
+
+def _study(name):
+    # each study's module is imported when it runs: the CLI's parser needs only the names
+    return importlib.import_module(f".{name}", __name__)
+
+
+def study_runs(study):
+    """The runs ``study`` simulates in the process pool (none for the studies that do not)."""
+    return _study(study).runs()
+
+
+def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr, rrd_dir=None):
+    """Run one study into ``outdir``; returns the path of every file it wrote. With
+    ``rrd_dir``, a study that simulates also writes ``<rrd_dir>/<study>.rrd`` comparing its runs."""
+    prepare_outdir(outdir)
+    module = _study(study)
+    runs = module.runs()
+    results = simulate_runs(runs, duration_s, workers, log, rrd=rrd_path(rrd_dir, study)) if runs else []
+    return module.write(results, outdir, duration_s)
+
+
+def main_reproduce(which, outdir, workers=2, log=sys.stderr, rrd_dir=None):
+    """Run ``which`` (a name in STUDIES or NAMED_ONLY, or "all"); ``rrd_dir``: one Rerun recording
+    per study that simulates, ``<rrd_dir>/<study>.rrd``."""
+    if which != "all" and which not in STUDIES + NAMED_ONLY:
+        raise ParameterError(f"unknown study {which!r}; choose from {', '.join(STUDIES + NAMED_ONLY)}, all")
+    studies = STUDIES if which == "all" else (which,)
+    # before any progress line: a bad directory is one line of error
+    prepare_outdir(outdir)
+    if rrd_dir is not None:
+        prepare_outdir(rrd_dir, "Rerun recording directory")
+        for s in studies:
+            if study_runs(s):
+                check_writable(rrd_path(rrd_dir, s))
+    t0 = time.perf_counter()
+    paths = []
+    for s in studies:
+        if log is not None:
+            log.write(f"reproduce {s} ...\n")
+            log.flush()
+        paths += run_study(s, outdir, workers=workers, log=log, rrd_dir=rrd_dir)
+        if rrd_dir is not None and study_runs(s):
+            paths.append(rrd_path(rrd_dir, s))
+    if log is not None:
+        log.write(f"done in {time.perf_counter() - t0:.1f} s: {outdir}\n")
+    return paths
