@@ -2,6 +2,8 @@
 
 import csv
 import os
+import runpy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -233,3 +235,22 @@ def test_simulate_runs_the_adiabatic_plant(tmp_path, capsys):
     assert cli.main(["simulate", "--duration", "0.01", "--quiet", "--param", "sea.polytropic_exponent=0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "polytropic_exponent" in err[0]
+
+
+# --- the two-joint arm (docs/MULTIJOINT.md): short runs, the docs' numbers are the 10 s study's
+MJ_DURATION_S = POLY_DURATION_S   # every metric needs samples after the 2 s settle time
+
+
+def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(tmp_path, capsys):
+    paths = run_study("multijoint", str(tmp_path / "out"), duration_s=MJ_DURATION_S, log=None)
+    assert sorted(os.path.basename(p) for p in paths) == sorted(os.listdir(tmp_path / "out")) == [
+        "multijoint.md", "multijoint.png"]
+    report = (tmp_path / "out" / "multijoint.md").read_text()
+    # 2 controllers x (paper joint, 2 joints x 2 beta_bar alone, 2 joints coupled, 2 other joint still)
+    assert len([line for line in report.splitlines() if line.startswith(("| tde |", "| tde-learning |"))]) == 18
+    # the thin entry point the docs name prints the same report and draws the same figure
+    script = runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "multijoint_study.py"))
+    fig = tmp_path / "figure.png"
+    assert script["main"](["--duration", str(MJ_DURATION_S), "--figure", str(fig)]) == 0
+    assert capsys.readouterr().out == report + f"\nwrote {fig}\n"
+    assert fig.read_bytes() == (tmp_path / "out" / "multijoint.png").read_bytes()
