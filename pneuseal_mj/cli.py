@@ -382,7 +382,7 @@ def build_parser():
     fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
-    rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
+    rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4 and of the studies beyond it")
     from .studies import NAMED_ONLY, STUDIES  # noqa: PLC0415  the study list lives with the studies
     rep.add_argument("study", choices=[*STUDIES, *NAMED_ONLY, "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")

@@ -6,7 +6,8 @@ the linear analysis), and studies beyond it.
 ``<study>_metrics.csv`` and ``.md`` and its own tables. One module per study, each with
 ``runs()``, the list of simulations it needs (``runs.Run``; empty if it simulates nothing in the
 pool), and ``write(results, outdir, duration_s)``, which writes its files from the results of
-those runs and returns their paths:
+those runs and returns their paths (``duration_s`` [s] is for a study that simulates outside the
+pool, multijoint, whose runs use models built in memory):
 
     fig1b        Fig. 1(b), the stiffness of a column of air (no simulation)
     fig4         Fig. 4, TDE against the ESO, per ESO discretisation and sensor start-up
@@ -18,8 +19,10 @@ those runs and returns their paths:
     multijoint   beyond the paper: decentralised TDE on the two-joint arm (not part of ``all``)
 
 ``runs``, ``tables`` and ``plots`` hold what the studies share (the process pool, the output
-folder and recordings; the tables; the figures). ``robustness`` is the analysis of the two
-robustness sweeps (docs/SWEEP.md), run by ``scripts/robustness_study.py``.
+folder and recordings; the tables; the figures). Two studies take their inputs from elsewhere
+and run from their scripts: ``robustness``, the comparison of the two robustness sweeps
+(docs/SWEEP.md, ``scripts/robustness_study.py``), and ``fit_external``, ``pneuseal fit`` on
+models nobody here wrote (docs/MULTIJOINT.md, ``scripts/fit_external.py``).
 """
 
 import importlib
