@@ -241,6 +241,16 @@ def test_simulate_runs_the_adiabatic_plant(tmp_path, capsys):
 MJ_DURATION_S = POLY_DURATION_S   # every metric needs samples after the 2 s settle time
 
 
+def test_multijoint_study_is_in_the_cli_but_not_in_all(tmp_path, capsys):
+    from pneuseal_mj.studies import NAMED_ONLY, STUDIES
+    assert "multijoint" in NAMED_ONLY and "multijoint" not in STUDIES
+    bad = tmp_path / "file"
+    bad.write_text("")
+    assert cli.main(["reproduce", "multijoint", "--outdir", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a directory" in err[0]
+
+
 def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(tmp_path, capsys):
     paths = run_study("multijoint", str(tmp_path / "out"), duration_s=MJ_DURATION_S, log=None)
     assert sorted(os.path.basename(p) for p in paths) == sorted(os.listdir(tmp_path / "out")) == [
