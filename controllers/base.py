@@ -2,11 +2,12 @@
 
 import abc
 import copy
-import inspect
 import math
 from typing import NamedTuple
 
 import numpy as np
+
+from .tunables import POSITIVE, tunables
 
 
 class Measurement(NamedTuple):
@@ -26,6 +27,10 @@ class Measurement(NamedTuple):
 class Controller(abc.ABC):
     """Base class: ``reset()`` then one ``update(t, y, ref)`` per sample.
 
+    The constructor's first argument is the sample period ``dt`` [s], with no default: whoever
+    runs the controller gives it (``runner.build_loop`` and the batch, env and fit code take it
+    from ``Settings.control_period_s``); the other arguments are the tunables, each annotated
+    with its kind and given its default in the signature (``tunables.tunables``).
     ``y`` is a ``Measurement``; ``ref`` is the tuple (theta_d, theta_d', theta_d'', theta_d''',
     theta_d'''') at t_k. The returned motor force [N] is held over [t_k, t_k + dt).
     ``signals`` names the internal quantities ``signal_values()`` returns after each update
@@ -72,16 +77,7 @@ class Controller(abc.ABC):
 
         Read from the constructor's signature, so running state never leaks into them.
         """
-        names = [n for n in inspect.signature(type(self)).parameters if n != "dt"]
-        return {n: getattr(self, n) for n in names if hasattr(self, n)}
-
-
-def require(name, value, minimum=0.0, strict=True):
-    """``value`` as a float, or ValueError unless it is finite and > (>= if not strict) minimum."""
-    v = float(value)
-    if not math.isfinite(v) or not (v > minimum if strict else v >= minimum):
-        raise ValueError(f"{name} must be a finite number {'>' if strict else '>='} {minimum:g}, got {value}")
-    return v
+        return {n: getattr(self, n) for n in tunables(type(self)) if hasattr(self, n)}
 
 
 def poly_gains(coeffs):
@@ -101,7 +97,7 @@ def repeated_pole_gains(tau, order):
     (1 + tau s)^n = sum_k binom(n, k) tau^k s^k, so the monic gain of s^(n-i) is
     binom(n, i) / tau^i. For tau = 1/15, order 4: (60, 1350, 13500, 50625).
     """
-    require("pole time constant", tau)
+    POSITIVE.check("pole time constant", tau)
     try:
         gains = tuple(math.comb(order, i) * (1.0 / tau) ** i for i in range(1, order + 1))
     except OverflowError:

@@ -27,28 +27,35 @@ Each is one linear map per sample (``linsys.observer_matrices``); the update is 
 
 import numpy as np
 
-from .base import Controller, repeated_pole_gains, require
+from .base import Controller, repeated_pole_gains
 from .linsys import OBSERVER_DISCRETISATIONS, observer_matrices
+from .tunables import POSITIVE, Choice, Count, check
 
 
 class ESO(Controller):
-    """Feedback linearisation with a fifth-order ESO on the link angle, nominal gain b0 [rad/s^4/N]."""
+    """Feedback linearisation with a fifth-order ESO on the link angle, nominal gain b0 [rad/s^4/N].
+
+    Args:
+        dt: sample period L [s], given by the loop
+        b0: ESO nominal input gain b0 [rad/s^4/N]
+        tau_c: time constant of the error poles (1 + tau_c s)^4 [s]
+        tau_o: ESO observer time constant, poles (s + 1/tau_o)^5 [s]
+        discretization: how the ESO observer is sampled (module docstring of controllers/eso.py)
+        euler_substeps: forward-Euler steps per sample of the euler discretisation
+    """
 
     signals = ("z1", "z2", "z3", "z4", "z5")
     signal_units = {"z1": "rad", "z2": "rad/s", "z3": "rad/s^2", "z4": "rad/s^3", "z5": "rad/s^4"}
 
-    def __init__(self, dt=1e-3, b0=150.0, tau_c=1.0 / 15.0, tau_o=1.0 / 30.0, discretization="foh",
-                 euler_substeps=10):
-        if discretization not in OBSERVER_DISCRETISATIONS:
-            raise ValueError(f"discretization must be one of {OBSERVER_DISCRETISATIONS}, got {discretization!r}")
-        self.discretization = discretization
-        if not (isinstance(euler_substeps, int) and euler_substeps >= 1):
-            raise ValueError(f"euler_substeps must be an integer >= 1, got {euler_substeps!r}")
-        self.euler_substeps = euler_substeps
-        self.dt = require("dt", dt)
-        self.b0 = require("b0", b0)
-        self.tau_c = require("tau_c", tau_c)
-        self.tau_o = require("tau_o", tau_o)
+    def __init__(self, dt: POSITIVE, b0: POSITIVE = 150.0, tau_c: POSITIVE = 1.0 / 15.0,
+                 tau_o: POSITIVE = 1.0 / 30.0, discretization: Choice(OBSERVER_DISCRETISATIONS) = "foh",
+                 euler_substeps: Count(1) = 10):
+        self.discretization = check(self, "discretization", discretization)
+        self.euler_substeps = check(self, "euler_substeps", euler_substeps)
+        self.dt = POSITIVE.check("dt", dt)
+        self.b0 = check(self, "b0", b0)
+        self.tau_c = check(self, "tau_c", tau_c)
+        self.tau_o = check(self, "tau_o", tau_o)
         self.gains = repeated_pole_gains(tau_c, 4)
         self.observer_gains = repeated_pole_gains(tau_o, 5)
         A = np.diag(np.ones(4), 1)

@@ -4,18 +4,25 @@ import math
 
 import numpy as np
 
-from .base import Controller, require
+from .base import Controller
+from .tunables import FINITE, NONNEGATIVE, POSITIVE, check
 
 
 class OpenLoop(Controller):
-    """F_m(t_k) = F0 sin(2 pi f t_k) [N], ignoring the measurement."""
+    """F_m(t_k) = F0 sin(2 pi f t_k) [N], ignoring the measurement.
+
+    Args:
+        dt: sample period L [s], given by the loop
+        amplitude_n: open-loop force amplitude F0 [N]
+        frequency_hz: open-loop force frequency f [Hz]
+    """
 
     signals = ()
 
-    def __init__(self, dt=1e-3, amplitude_n=20.0, frequency_hz=1.0):
-        self.dt = require("dt", dt)
-        self.amplitude_n = require("amplitude_n", amplitude_n, -math.inf)
-        self.frequency_hz = require("frequency_hz", frequency_hz, 0.0, strict=False)
+    def __init__(self, dt: POSITIVE, amplitude_n: FINITE = 20.0, frequency_hz: NONNEGATIVE = 1.0):
+        self.dt = POSITIVE.check("dt", dt)
+        self.amplitude_n = check(self, "amplitude_n", amplitude_n)
+        self.frequency_hz = check(self, "frequency_hz", frequency_hz)
 
     def reset(self):
         pass

@@ -13,17 +13,26 @@ poles at (1 + tau_c s)^4.
 
 import numpy as np
 
-from .base import Controller, repeated_pole_gains, require
+from .base import Controller, repeated_pole_gains
+from .tunables import POSITIVE, check
 
 
 class TDE(Controller):
+    """TDE control, eqs. (24)-(26).
+
+    Args:
+        dt: sample period L [s], given by the loop
+        beta_bar: TDE gain beta_bar, the nominal input gain of eq. (22) [rad/s^4/N]
+        tau_c: time constant of the error poles (1 + tau_c s)^4 [s]
+    """
+
     signals = ("H_hat", "v")
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4"}
 
-    def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 15.0):
-        self.dt = require("dt", dt)
-        self.beta_bar = require("beta_bar", beta_bar)
-        self.tau_c = require("tau_c", tau_c)
+    def __init__(self, dt: POSITIVE, beta_bar: POSITIVE = 250.0, tau_c: POSITIVE = 1.0 / 15.0):
+        self.dt = POSITIVE.check("dt", dt)
+        self.beta_bar = check(self, "beta_bar", beta_bar)
+        self.tau_c = check(self, "tau_c", tau_c)
         self.gains = repeated_pole_gains(tau_c, 4)
         self.reset()
 

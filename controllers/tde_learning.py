@@ -40,47 +40,81 @@ import math
 
 import numpy as np
 
-from .base import repeated_pole_gains, require
+from .base import repeated_pole_gains
+from .tunables import NONNEGATIVE, POSITIVE, Kind, check
 from .tde import TDE
 
 LEARNING_GAIN_READINGS = ("normalized", "all-monic", "unit-lead")
 DEFAULT_LEARNING_GAINS = "unit-lead"
 
 
+class LearningGainsKind(Kind):
+    """The kind of ``learning_gains``: a reading of ``LEARNING_GAIN_READINGS`` or five numbers."""
+
+    metavar = "READING|K1,...,K5"
+
+    def check(self, name, value):
+        """The reading name, or the five numbers as a tuple of floats."""
+        if isinstance(value, str):
+            if value not in LEARNING_GAIN_READINGS:
+                raise ValueError(f"{name} must be one of {LEARNING_GAIN_READINGS} or five numbers, "
+                                 f"got {value!r}")
+            return value
+        try:
+            ks = tuple(float(k) for k in value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a reading name or five numbers, got {value!r}") from None
+        if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
+            raise ValueError(f"{name} needs five finite numbers k1..k5, got {value!r}")
+        return ks
+
+    def parse(self, text):
+        """A reading name or five comma-separated numbers k1,k2,k3,k4,k5."""
+        try:
+            return self.check("learning_gains", text if text in LEARNING_GAIN_READINGS else text.split(","))
+        except ValueError:
+            raise ValueError(f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} "
+                             "or five numbers k1,k2,k3,k4,k5") from None
+
+
+LEARNING_GAINS = LearningGainsKind()
+
+
 def learning_gains(tau_l, reading=DEFAULT_LEARNING_GAINS):
     """(k1..k5) of xi: a reading of ``LEARNING_GAIN_READINGS`` or five numbers (module docstring)."""
-    if isinstance(reading, str):
-        g = repeated_pole_gains(tau_l, 5)
-        if reading == "normalized":
-            return tuple(k / g[0] for k in g)
-        if reading == "all-monic":
-            return tuple(g)
-        if reading == "unit-lead":
-            return (1.0, *g[:4])
-        raise ValueError(f"learning_gains must be one of {LEARNING_GAIN_READINGS} or five numbers, "
-                         f"got {reading!r}")
-    try:
-        ks = tuple(float(k) for k in reading)
-    except (TypeError, ValueError):
-        raise ValueError(f"learning_gains must be a reading name or five numbers, got {reading!r}") from None
-    if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
-        raise ValueError(f"learning_gains needs five finite numbers k1..k5, got {reading!r}")
-    return ks
+    reading = LEARNING_GAINS.check("learning_gains", reading)
+    if not isinstance(reading, str):
+        return reading
+    g = repeated_pole_gains(tau_l, 5)
+    if reading == "normalized":
+        return tuple(k / g[0] for k in g)
+    if reading == "all-monic":
+        return tuple(g)
+    return (1.0, *g[:4])   # unit-lead
 
 
 _gains = learning_gains   # the constructor's argument of the same name shadows it
 
 
 class TDELearning(TDE):
-    """TDE (eq. 25) plus the learned TDE-error estimate eps_hat [rad/s^4] (eqs. 29-31)."""
+    """TDE (eq. 25) plus the learned TDE-error estimate eps_hat [rad/s^4] (eqs. 29-31).
+
+    Args:
+        dt: sample period L [s], given by the loop
+        gamma: learning factor gamma of eq. (31), the share of xi learned per sample
+        tau_l: time constant of the learning gains' poles (1 + tau_l s)^5 [s]
+        learning_gains: gains k1..k5 of eq. (30): a reading (unit-lead, normalized, all-monic;
+            see controllers/tde_learning.py and docs/REPRODUCTION.md) or five numbers
+    """
 
     signals = ("H_hat", "v", "xi", "eps_hat")
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4", "xi": "rad/s^4", "eps_hat": "rad/s^4"}
 
-    def __init__(self, dt=1e-3, beta_bar=250.0, tau_c=1.0 / 20.0, gamma=0.1, tau_l=1.0 / 20.0,
-                 learning_gains=DEFAULT_LEARNING_GAINS):
-        self.gamma = require("gamma", gamma, 0.0, strict=False)
-        self.tau_l = require("tau_l", tau_l)
+    def __init__(self, dt: POSITIVE, beta_bar: POSITIVE = 250.0, tau_c: POSITIVE = 1.0 / 20.0,
+                 gamma: NONNEGATIVE = 0.1, tau_l: POSITIVE = 1.0 / 20.0,
+                 learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS):
+        self.gamma = check(self, "gamma", gamma)
+        self.tau_l = check(self, "tau_l", tau_l)
         self.learning_gains_reading = learning_gains if isinstance(learning_gains, str) else "explicit"
         self.learning_gains = _gains(tau_l, learning_gains)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c)

@@ -17,8 +17,8 @@ as the signal ``F_unfiltered``. Defaults: beta_bar = 150 with lambda = 1500 rad/
 b_bar = 250, the paper's TDE gain.
 """
 
-from .base import require
-from .tde_learning import DEFAULT_LEARNING_GAINS, TDELearning
+from .tde_learning import DEFAULT_LEARNING_GAINS, LEARNING_GAINS, TDELearning
+from .tunables import NONNEGATIVE, POSITIVE, check
 
 
 def equivalent_beta_bar(beta_bar, cutoff_rad_s, dt):
@@ -28,14 +28,20 @@ def equivalent_beta_bar(beta_bar, cutoff_rad_s, dt):
 
 
 class TDELowPass(TDELearning):
-    """Eqs. (33)-(34): TDE (with optional learning, gamma = 0 by default) behind a digital LPF."""
+    """Eqs. (33)-(34): TDE (with optional learning, gamma = 0 by default) behind a digital LPF.
+
+    Args:
+        dt: sample period L [s], given by the loop
+        lpf_cutoff_rad_s: cutoff lambda of the command's low-pass filter, eq. (34) [rad/s]
+    """
 
     signals = ("H_hat", "v", "xi", "eps_hat", "F_unfiltered")
     signal_units = {**TDELearning.signal_units, "F_unfiltered": "N"}
 
-    def __init__(self, dt=1e-3, beta_bar=150.0, tau_c=1.0 / 15.0, lpf_cutoff_rad_s=1500.0,
-                 gamma=0.0, tau_l=1.0 / 20.0, learning_gains=DEFAULT_LEARNING_GAINS):
-        self.lpf_cutoff_rad_s = require("lpf_cutoff_rad_s", lpf_cutoff_rad_s)
+    def __init__(self, dt: POSITIVE, beta_bar: POSITIVE = 150.0, tau_c: POSITIVE = 1.0 / 15.0,
+                 lpf_cutoff_rad_s: POSITIVE = 1500.0, gamma: NONNEGATIVE = 0.0,
+                 tau_l: POSITIVE = 1.0 / 20.0, learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS):
+        self.lpf_cutoff_rad_s = check(self, "lpf_cutoff_rad_s", lpf_cutoff_rad_s)
         lam_l = self.lpf_cutoff_rad_s * dt
         self.command_filter = lam_l / (1.0 + lam_l)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l,

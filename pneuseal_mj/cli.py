@@ -7,13 +7,13 @@ is ignored: the exit status stays that of the run.
 """
 
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
 
-from controllers.linsys import OBSERVER_DISCRETISATIONS
-from controllers.tde_learning import LEARNING_GAIN_READINGS
+from typing import NamedTuple
+
+from controllers.tunables import POSITIVE, Count, Real, format_value, tunables
 
 from . import runner
 from .errors import PneusealError, SimulationError, SimulationInterrupted
@@ -23,21 +23,10 @@ from .results import save_npz
 from .sensors import SENSOR_STARTUPS, VELOCITY_ESTIMATES
 from .simulation import Settings
 
-# CLI option (argparse dest) -> controller keyword argument. Extend when adding a controller;
-# a controller that does not take a given option rejects it by name.
-CONTROLLER_OPTIONS = {
-    "tau_c": "tau_c",
-    "beta_bar": "beta_bar",
-    "force_amplitude": "amplitude_n",
-    "force_frequency": "frequency_hz",
-    "gamma": "gamma",
-    "tau_l": "tau_l",
-    "lpf_cutoff": "lpf_cutoff_rad_s",
-    "tau_o": "tau_o",
-    "b0": "b0",
-    "learning_gains": "learning_gains",
-    "eso_discretization": "discretization",
-}
+# Controller keywords whose option is not the keyword with - for _ (the names the CLI had
+# before its controller options were generated); every other keyword is its own option.
+OPTION_NAMES = {"amplitude_n": "force-amplitude", "frequency_hz": "force-frequency",
+                "lpf_cutoff_rad_s": "lpf-cutoff", "discretization": "eso-discretization"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,37 +34,72 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"pneuseal: error: {message}\n")
 
 
-def _argument_type(convert, noun, valid, requirement):
-    """An argparse ``type``: ``convert(text)``, refused with one line unless ``valid``."""
-    def parse(text):
+def _argument_type(parse):
+    """An argparse ``type`` from a kind's ``parse``: its ValueError becomes argparse's one line."""
+    def convert(text):
         try:
-            v = convert(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
-        if not valid(v):
-            raise argparse.ArgumentTypeError(f"{text!r} must be {requirement}")
-        return v
-    return parse
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
 
 
-_positive = _argument_type(float, "a number", lambda v: v > 0 and math.isfinite(v), "a finite number > 0")
-_finite = _argument_type(float, "a number", math.isfinite, "a finite number")
-_positive_int = _argument_type(int, "an integer", lambda v: v >= 1, ">= 1")
-_nonnegative_int = _argument_type(int, "an integer", lambda v: v >= 0, ">= 0")
+_positive = _argument_type(POSITIVE.parse)
+_finite = _argument_type(Real().parse)
+_positive_int = _argument_type(Count(1).parse)
+_nonnegative_int = _argument_type(Count(0).parse)
 
 
-def _learning_gains(text):
-    """A reading name of eq. (30)'s gains or five numbers k1,k2,k3,k4,k5."""
-    if text in LEARNING_GAIN_READINGS:
-        return text
-    try:
-        ks = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        ks = ()
-    if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} or five numbers k1,k2,k3,k4,k5")
-    return ks
+class ControllerOption(NamedTuple):
+    """One ``simulate`` option for a controller keyword, from the registered controllers."""
+
+    keyword: str        # the constructor argument
+    dest: str           # the argparse dest (and sweep key): the option without -- and with _
+    kind: object        # controllers.tunables kind: check, parse, choices, metavar
+    description: str    # from the first registered class whose docstring documents it
+    defaults: dict      # controller name -> default, from each one's signature
+
+    @property
+    def flag(self):
+        return "--" + self.dest.replace("_", "-")
+
+    def help(self):
+        """The description, the controllers taking it and their defaults (first, then differing)."""
+        (first, d0), *rest = self.defaults.items()
+        others = "".join(f"; {name} {format_value(d)}" for name, d in rest if d != d0)
+        text = f"{self.description} ({', '.join(self.defaults)}; default {format_value(d0)}{others})"
+        return text.replace("%", "%%")
+
+
+def controller_option_table():
+    """{keyword: ControllerOption} over ``runner.CONTROLLERS``, in registration order.
+
+    Raises TypeError if two controllers give one keyword different kinds: one option has one type.
+    """
+    out = {}
+    for name, cls in runner.CONTROLLERS.items():
+        for t in tunables(cls).values():
+            o = out.get(t.name)
+            if o is None:
+                dest = OPTION_NAMES.get(t.name, t.name).replace("-", "_")
+                out[t.name] = ControllerOption(t.name, dest, t.kind, t.description, {name: t.default})
+                continue
+            if o.kind != t.kind:
+                raise TypeError(f"controller option {t.name!r}: {name} and {next(iter(o.defaults))} "
+                                "give it different kinds")
+            o.defaults[name] = t.default
+    return out
+
+
+def add_controller_arguments(p):
+    """One option per controller keyword: kind, help and defaults from the controllers' classes."""
+    for o in controller_option_table().values():
+        kind = o.kind
+        extra = {"choices": kind.choices} if kind.choices else {"type": _argument_type(kind.parse)}
+        if kind.metavar:
+            extra["metavar"] = kind.metavar
+        p.add_argument(o.flag, dest=o.dest, default=None, help=o.help(), **extra)
 
 
 def add_simulate_arguments(p):
@@ -83,21 +107,7 @@ def add_simulate_arguments(p):
                    help="controller on every unit (default: tde)")
     p.add_argument("--duration", type=_positive, default=10.0, help="simulated time [s] (default 10)")
     p.add_argument("--model", default=None, help="MJCF file (default: bundled pneumatic_sea)")
-    p.add_argument("--tau-c", type=_positive, default=None, help="controller time constant [s] (default 1/15)")
-    p.add_argument("--beta-bar", type=_positive, default=None, help="TDE gain beta_bar (default 250)")
-    p.add_argument("--force-amplitude", type=_finite, default=None, help="open-loop F0 [N] (default 20)")
-    p.add_argument("--force-frequency", type=_positive, default=None, help="open-loop f [Hz] (default 1)")
-    p.add_argument("--gamma", type=_finite, default=None,
-                   help="tde-learning/tde-lpf learning factor gamma >= 0 (default 0.1 / 0)")
-    p.add_argument("--tau-l", type=_positive, default=None, help="learning gains time constant [s] (default 1/20)")
-    p.add_argument("--lpf-cutoff", type=_positive, default=None,
-                   help="tde-lpf command low-pass cutoff lambda [rad/s] (default 1500)")
-    p.add_argument("--tau-o", type=_positive, default=None, help="ESO observer time constant [s] (default 1/30)")
-    p.add_argument("--b0", type=_positive, default=None, help="ESO nominal input gain [rad/s^4/N] (default 150)")
-    p.add_argument("--learning-gains", type=_learning_gains, default=None, metavar="READING|K1,...,K5",
-                   help="gains k1..k5 of eq. (30): normalized (default), all-monic, unit-lead, or five numbers")
-    p.add_argument("--eso-discretization", choices=OBSERVER_DISCRETISATIONS, default=None,
-                   help="ESO observer sampling: foh (default), zoh or euler (see controllers/eso.py)")
+    add_controller_arguments(p)
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
@@ -133,26 +143,28 @@ def add_simulate_arguments(p):
 
 def controller_options(args):
     """The controller keywords given on the command line, checked against the controller."""
-    opts = {key: getattr(args, attr) for attr, key in CONTROLLER_OPTIONS.items()
-            if getattr(args, attr, None) is not None}
+    table = controller_option_table()
+    opts = {o.keyword: getattr(args, o.dest) for o in table.values() if getattr(args, o.dest, None) is not None}
     accepted = runner.controller_parameters(args.controller)
-    for attr, key in CONTROLLER_OPTIONS.items():
-        if key in opts and key not in accepted:
-            raise PneusealError(f"--{attr.replace('_', '-')} does not apply to --controller {args.controller}")
+    for key in opts:
+        if key not in accepted:
+            raise PneusealError(f"{table[key].flag} does not apply to --controller {args.controller}")
     return opts
 
 
 def joint_options(args, options, names):
     """``options`` for every unit, updated per unit by ``--joint-option UNIT:KEY=VALUE``.
 
-    KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE a
-    number; ``names`` the model's unit names. Returns ``options`` itself when no --joint-option
+    KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE as that
+    option takes it (a number for an unknown KEY, which the controller then refuses by name);
+    ``names`` the model's unit names. Returns ``options`` itself when no --joint-option
     is given, else one dict per unit.
     """
     if not args.joint_option:
         return options
     per_unit = [dict(options) for _ in names]
-    aliases = {attr.replace("_", "-"): key for attr, key in CONTROLLER_OPTIONS.items()}
+    table = controller_option_table()
+    aliases = {o.flag[2:]: o.keyword for o in table.values()}
     for item in args.joint_option:
         unit, sep, setting = item.partition(":")
         key, eq, value = setting.partition("=")
@@ -161,10 +173,12 @@ def joint_options(args, options, names):
         index = names.index(unit) if unit in names else (int(unit) if unit.isdigit() else -1)
         if not 0 <= index < len(names):
             raise PneusealError(f"--joint-option {item!r}: no unit {unit!r}; units: {', '.join(names)}")
+        key = aliases.get(key, key)
         try:
-            per_unit[index][aliases.get(key, key)] = float(value)
-        except ValueError:
-            raise PneusealError(f"--joint-option {item!r}: {value!r} is not a number") from None
+            per_unit[index][key] = table[key].kind.parse(value) if key in table else float(value)
+        except ValueError as exc:
+            reason = str(exc) if key in table else f"{value!r} is not a number"
+            raise PneusealError(f"--joint-option {item!r}: {reason}") from None
     return per_unit
 
 
@@ -279,8 +293,8 @@ def _limit_warning(result):
               "'force' holds the applied force, 'command' the controller's")
 
 
-ESO_HINT = ("; the paper's ESO gains (tau_o = 1/30 s) are unstable on this plant, "
-            "--tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)")
+ESO_HINT = (f"; the paper's ESO gains (tau_o = {format_value(runner.default('eso', 'tau_o'))} s) are "
+            "unstable on this plant, --tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)")
 
 
 def cmd_simulate(args):

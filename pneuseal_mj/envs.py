@@ -239,7 +239,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, model=None, control_period_s=1e-3, duration_s=10.0, reference=None,
+    def __init__(self, model=None, control_period_s=Settings.control_period_s, duration_s=10.0, reference=None,
                  noise=False, position_noise_rad=POSITION_NOISE_RAD,
                  acceleration_noise_rad_s2=ACCELERATION_NOISE_RAD_S2, velocity_estimate="backward",
                  sensor_startup="difference", friction=True, disturbance=True,

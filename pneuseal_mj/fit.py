@@ -60,14 +60,15 @@ class FitOptions:
     torque_margin: float = 0.25         # reach >= (1 + margin) x demand
     gain_margin: float = 1.5            # stable with the unit's input gain x gain_margin
     min_decay_rate_1_s: float = 2.0     # slowest closed-loop mode at least this fast [1/s]
-    tau_c_candidates_s: tuple = (1 / 15, 1 / 30, 1 / 60, 1 / 10, 1 / 5)   # paper's first
+    # TDE's default (the paper's 1/15 s) first
+    tau_c_candidates_s: tuple = (runner.default("tde", "tau_c"), 1 / 30, 1 / 60, 1 / 10, 1 / 5)
     max_size_factor: float = 100.0
     min_size_factor: float = 0.1        # floor for joints that need (almost) no torque
     beta_bar_max: float = 1e5
     static_points: int = 9              # equilibria across the range
     reference_points: int = 40          # samples of the reference (a cosine's whole period, else the check)
     check_duration_s: float = 4.0       # nonlinear check on the reference
-    control_period_s: float = 1e-3
+    control_period_s: float = Settings.control_period_s
 
     def validate(self):
         if not 0 < self.volume_floor < 1:

@@ -28,6 +28,7 @@ from .callback import PneumaticForces
 from .errors import ParameterError
 from .model import PneumaticModel
 from .sensors import DifferentiatingSensor
+from .simulation import check_periods
 
 
 @dataclass
@@ -161,13 +162,15 @@ def closed_loop(plant, controllers, dt, velocity_estimate="backward"):
     """Closed-loop transition matrix of plant + sensors + one controller per unit.
 
     ``plant`` is a ``LinearPlant``; ``controllers`` a list of controller objects (one per unit,
-    or one for all). Loop order per sample as in ``simulation.simulate``: measure at t_k,
+    or one for all), each built for the sample period ``dt`` [s] (checked as ``simulate``
+    checks it). Loop order per sample as in ``simulation.simulate``: measure at t_k,
     command u(k), hold it to t_{k+1}.
     """
     n = len(plant.unit_names)
     cs = controllers if isinstance(controllers, (list, tuple)) else [controllers] * n
     if len(cs) != n:
         raise ParameterError(f"need {n} controllers, got {len(cs)}")
+    check_periods(cs, dt)
     Ad, Bd = plant.discretise(dt)
     C_pos, C_acc = plant.output_matrices()
     nx = len(Ad)

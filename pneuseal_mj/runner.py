@@ -1,14 +1,14 @@
 """One call from settings to results: model, plant, controllers and references for a run.
 
 ``CONTROLLERS`` maps a CLI name to a controller class, built as ``cls(dt=dt, **options)`` where
+``dt`` is the loop's sample period (``Settings.control_period_s``: the only source of it) and
 ``options`` are its keyword arguments (unknown keys are an error). Add a controller with
-``register(name, cls)`` here; the CLI's ``--controller`` choices come from this table.
+``register(name, cls)`` here; the CLI's ``--controller`` choices and its controller options,
+with their kinds, defaults and help, come from this table (``controllers.tunables``).
 """
 
-import functools
-import inspect
-
 import controllers as ctl
+from controllers.tunables import tunables
 
 from . import equilibrium
 from .errors import ParameterError
@@ -32,16 +32,20 @@ def _lookup(name):
 
 
 def register(name, cls):
+    """Add a controller: every constructor argument but ``dt`` annotated with its kind and defaulted."""
+    incomplete = [t.name for t in tunables(cls).values() if t.kind is None]
+    if incomplete:
+        raise TypeError(f"{cls.__name__}: annotate the kind of {incomplete} (controllers.tunables)")
     CONTROLLERS[name] = cls
 
 
-@functools.lru_cache(maxsize=None)
-def _signature_names(cls):
-    return frozenset(inspect.signature(cls).parameters) - {"dt"}
-
-
 def _accepted(cls):
-    return set(_signature_names(cls))
+    return set(tunables(cls))
+
+
+def default(name, option):
+    """The default of a registered controller's option, from its constructor's signature."""
+    return tunables(_lookup(name))[option].default
 
 
 def _build(cls, dt, options):

@@ -285,6 +285,17 @@ class _Recorder:
         return first, self.kept
 
 
+def check_periods(controllers, period_s):
+    """ParameterError unless every controller was built for the loop's sample period [s].
+
+    The loop-building code gives controllers ``Settings.control_period_s``; this catches a
+    controller built by hand for another period (its gains and filters would be wrong).
+    """
+    for c in controllers:
+        if abs(c.dt - period_s) > 1e-12:
+            raise ParameterError(f"controller {type(c).__name__} has dt = {c.dt} s, loop period is {period_s} s")
+
+
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
              progress=None, metadata=None, initial_command=None):
     """Run the closed loop and return a ``SimulationResult``.
@@ -317,9 +328,7 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     if nsub < 1 or abs(ratio - nsub) > 1e-9 * ratio:
         raise ParameterError(f"control period {L} s is not a whole number of physics steps "
                              f"({plant.physics_dt} s)")
-    for c in controllers:
-        if abs(c.dt - L) > 1e-12:
-            raise ParameterError(f"controller {type(c).__name__} has dt = {c.dt} s, loop period is {L} s")
+    check_periods(controllers, L)
     n = int(round(settings.duration_s / L))
     every = settings.record_every
     n_kept = -(-n // every)

@@ -56,8 +56,8 @@ def issue_scenario(path):
                     outcome, at = f"completed, RMS error {res.metrics(0.5)[0]['rms_error_rad']:.3g} rad", "-"
                 except SimulationError as exc:
                     res = exc.result
-                    outcome, at = "diverged", f"{res.n_samples * 1e-3:.3f} s"
-                cs = fit._controllers(pm, 0, bb, 1 / 15, 1e-3)
+                    outcome, at = "diverged", f"{res.n_samples * res.settings['control_period_s']:.3f} s"
+                cs = fit._controllers(pm, 0, bb, runner.default("tde", "tau_c"), res.settings["control_period_s"])
                 rows = fit.along_run(pm, 0, res, cs, every_s=0.05 if res.n_samples > 100 else 0.002)
                 bmax = max(r[5] for r in rows) / bb if rows else float("nan")
                 vmin = min(min(r[3], r[4]) for r in rows) if rows else float("nan")

@@ -10,6 +10,8 @@ from pneuseal_mj import cli, runner
 from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
 
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+
 CASES = {
     # name, options, bound on the RMS error after 2 s [rad]: 1.5x the value measured on the
     # default cosine with all uncertainties (6.41e-4, 2.60e-4 with the normalized gains and less
@@ -116,16 +118,16 @@ def learning_runs():
 
 
 def test_default_learning_gains_are_unit_lead():
-    c = ctl.TDELearning(tau_l=0.05)
+    c = ctl.TDELearning(DT, tau_l=0.05)
     assert c.learning_gains == pytest.approx((1.0, 100.0, 4000.0, 80000.0, 800000.0), rel=1e-12)
-    assert ctl.TDELearning(learning_gains="normalized").learning_gains == pytest.approx(
+    assert ctl.TDELearning(DT, learning_gains="normalized").learning_gains == pytest.approx(
         (1.0, 40.0, 800.0, 8000.0, 32000.0), rel=1e-12)
-    assert ctl.TDELearning(learning_gains="all-monic").learning_gains[0] == pytest.approx(100.0, rel=1e-12)
-    assert ctl.TDELearning(learning_gains=[1, 2, 3, 4, 5]).settings()["learning_gains_reading"] == "explicit"
-    assert ctl.TDELowPass(learning_gains="normalized").learning_gains[1] == pytest.approx(40.0)
+    assert ctl.TDELearning(DT, learning_gains="all-monic").learning_gains[0] == pytest.approx(100.0, rel=1e-12)
+    assert ctl.TDELearning(DT, learning_gains=[1, 2, 3, 4, 5]).settings()["learning_gains_reading"] == "explicit"
+    assert ctl.TDELowPass(DT, learning_gains="normalized").learning_gains[1] == pytest.approx(40.0)
     for bad in ("monic", (1, 2, 3), (1, 2, 3, 4, float("nan"))):
         with pytest.raises(ValueError):
-            ctl.TDELearning(learning_gains=bad)
+            ctl.TDELearning(DT, learning_gains=bad)
 
 
 @pytest.mark.slow
@@ -192,7 +194,7 @@ def test_learning_control_effort_claim_fails_with_lag_compensated_velocity(lagco
 
 def test_learning_rejects_negative_gamma():
     with pytest.raises(ValueError):
-        ctl.TDELearning(gamma=-0.1)
+        ctl.TDELearning(DT, gamma=-0.1)
 
 
 # --- CLI ------------------------------------------------------------------------------

@@ -12,6 +12,8 @@ from pneuseal_mj.linearize import closed_loop, linearize
 from pneuseal_mj.model import PneumaticModel, model_path
 from pneuseal_mj.simulation import Settings
 
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+
 # Fewer operating points and a shorter check than the CLI's defaults keep the tests fast; the
 # conditions are the same.
 FAST = dict(static_points=5, reference_points=16, check_duration_s=2.0)
@@ -86,7 +88,7 @@ def test_fit_then_simulate_runs_with_the_predicted_stability(sea_fit, tmp_path):
     beta_max = max(p.beta for p in sea_fit.points)
     low = beta_max / 2.4
     plant = linearize(pm, [1.0])
-    assert closed_loop(plant, ctl.TDE(beta_bar=low), 1e-3).spectral_radius > 1
+    assert closed_loop(plant, ctl.TDE(DT, beta_bar=low), 1e-3).spectral_radius > 1
     with pytest.raises(Exception) as exc:
         runner.run(pm, controller_options={"beta_bar": low}, references=["cosine:0.5:3.14159"],
                    settings=settings, initial="equilibrium")

@@ -12,6 +12,8 @@ from pneuseal_mj.errors import SimulationError
 from pneuseal_mj.simulation import Settings
 from pneuseal_mj.trajectories import Constant
 
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+
 I_LINK, B_PISTON, MGH = 0.04, 1.5, 2.0
 
 
@@ -57,12 +59,12 @@ def _lti_outputs(Ac, Bc, Cc, Dc, x0, ms):
     return np.array(out)
 
 
-@pytest.mark.parametrize("make", [lambda: ctl.TDE(), lambda: ctl.TDELearning(gamma=0.05),
-                                  lambda: ctl.TDELowPass(gamma=0.02), lambda: ctl.TDELowPass(),
-                                  lambda: ctl.ESO(tau_o=1 / 100),
-                                  lambda: ctl.ESO(tau_o=1 / 100, discretization="zoh"),
-                                  lambda: ctl.ESO(tau_o=1 / 100, discretization="euler"),
-                                  lambda: ctl.TDELearning(gamma=0.05, learning_gains="normalized")])
+@pytest.mark.parametrize("make", [lambda: ctl.TDE(DT), lambda: ctl.TDELearning(DT, gamma=0.05),
+                                  lambda: ctl.TDELowPass(DT, gamma=0.02), lambda: ctl.TDELowPass(DT),
+                                  lambda: ctl.ESO(DT, tau_o=1 / 100),
+                                  lambda: ctl.ESO(DT, tau_o=1 / 100, discretization="zoh"),
+                                  lambda: ctl.ESO(DT, tau_o=1 / 100, discretization="euler"),
+                                  lambda: ctl.TDELearning(DT, gamma=0.05, learning_gains="normalized")])
 def test_controller_state_space_matches_update(make):
     """Each controller's own state_space() against its update(), sample by sample."""
     rng = np.random.default_rng(1)
@@ -85,18 +87,18 @@ def test_controller_state_space_matches_update(make):
 
 
 def test_paper_eso_gains_unstable_printed_tde_stable(plant0):
-    assert not lz.closed_loop(plant0, ctl.ESO(tau_o=1 / 30), 1e-3).stable
-    assert lz.closed_loop(plant0, ctl.ESO(tau_o=1 / 400), 1e-3).stable
-    assert lz.closed_loop(plant0, ctl.TDE(), 1e-3).stable
+    assert not lz.closed_loop(plant0, ctl.ESO(DT, tau_o=1 / 30), 1e-3).stable
+    assert lz.closed_loop(plant0, ctl.ESO(DT, tau_o=1 / 400), 1e-3).stable
+    assert lz.closed_loop(plant0, ctl.TDE(DT), 1e-3).stable
     # too fast an observer for 1 kHz sampling is unstable again
-    assert not lz.closed_loop(plant0, ctl.ESO(tau_o=1 / 1000), 1e-3).stable
-    lim = lz.largest_stable(lambda t: ctl.ESO(tau_o=t), plant0, 1e-3, 1 / 400, 1 / 10)
+    assert not lz.closed_loop(plant0, ctl.ESO(DT, tau_o=1 / 1000), 1e-3).stable
+    lim = lz.largest_stable(lambda t: ctl.ESO(DT, tau_o=t), plant0, 1e-3, 1 / 400, 1 / 10)
     assert 1 / 40 < lim < 1 / 30
 
 
 def test_learning_sign_convention(plant0):
     """With the printed minus sign (gamma < 0 here) the learning loop is unstable."""
-    c = ctl.TDELearning(gamma=0.01)
+    c = ctl.TDELearning(DT, gamma=0.01)
     assert lz.closed_loop(plant0, c, 1e-3).stable
     c.gamma = -0.01
     assert not lz.closed_loop(plant0, c, 1e-3).stable
@@ -119,7 +121,7 @@ def _growth_rate(plant, opts):
 @pytest.mark.slow
 def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
     P = lz.linearize(viscous=False)   # friction off in the run below
-    rate = lz.closed_loop(P, ctl.ESO(tau_o=1 / 30), 1e-3).continuous_rates[0].real
+    rate = lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / 30), 1e-3).continuous_rates[0].real
     measured = _growth_rate(plant, {"tau_o": 1 / 30})
     # envelope peaks over half-second windows of a 38 rad/s oscillation (4 cycles each) and
     # a slower decaying mode: 15 % covers the sampling of the envelope (measured: 3 %)
@@ -151,7 +153,7 @@ def test_sensor_state_space_matches_the_sensor(kind):
     ("euler", 100, True), ("euler", 400, False),  # 0.9977, 1.098
 ])
 def test_eso_discretisation_stability_map_matches_nonlinear_runs(plant0, scheme, inv_tau_o, stable):
-    c = ctl.ESO(tau_o=1 / inv_tau_o, discretization=scheme)
+    c = ctl.ESO(DT, tau_o=1 / inv_tau_o, discretization=scheme)
     assert lz.closed_loop(plant0, c, 1e-3).stable == stable
     s = Settings(duration_s=3.0, friction=False, disturbance=False)
     try:
@@ -174,8 +176,8 @@ def test_zoh_and_euler_leave_no_stable_tau_o_beyond_half_a_radian():
     P = lz.linearize(theta=0.7)
     for inv in (50, 100, 122, 154, 200, 400):
         for scheme in ("zoh", "euler"):
-            assert not lz.closed_loop(P, ctl.ESO(tau_o=1 / inv, discretization=scheme), 1e-3).stable
-    assert lz.closed_loop(P, ctl.ESO(tau_o=1 / 400), 1e-3).stable
+            assert not lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / inv, discretization=scheme), 1e-3).stable
+    assert lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / 400), 1e-3).stable
 
 
 def test_euler_observer_converges_to_the_zoh_one():
@@ -197,6 +199,6 @@ def test_learning_gain_readings_against_gamma(plant0):
     """all-monic (100x the normalized gains) is unstable from gamma = 0.01 on; the other two
     readings are stable over the paper's gammas (linear_learning_gains in the docs)."""
     for g in (0.01, 0.05, 0.1, 0.2):
-        assert not lz.closed_loop(plant0, ctl.TDELearning(gamma=g, learning_gains="all-monic"), 1e-3).stable
+        assert not lz.closed_loop(plant0, ctl.TDELearning(DT, gamma=g, learning_gains="all-monic"), 1e-3).stable
         for reading in ("unit-lead", "normalized"):
-            assert lz.closed_loop(plant0, ctl.TDELearning(gamma=g, learning_gains=reading), 1e-3).stable
+            assert lz.closed_loop(plant0, ctl.TDELearning(DT, gamma=g, learning_gains=reading), 1e-3).stable

@@ -16,6 +16,8 @@ from pneuseal_mj.reference_plant import ReferencePlant
 from pneuseal_mj.simulation import Settings, simulate
 from pneuseal_mj.trajectories import Cosine
 
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+
 # Table 1 as written in models/pneumatic_sea/pneumatic_sea.xml, copied here by hand
 A1, A2, V0, M_AIR, R, T, PATM = 0.0011, 0.0009, 0.0003, 3.6123e-4, 287.0, 293.0, 101325.0
 C = 3 * 0.03 * (0.02**2 - 0.01**2) / 2          # three vane chambers, delta (r_out^2 - r_in^2) / 2
@@ -139,7 +141,7 @@ def test_open_loop_matches_at_n_1p4_for_3_s(uncertain, adiabatic):
     """The adiabatic plant: MuJoCo with the callback against the reference plant's own code."""
     from pneuseal_mj.plants import MuJoCoPlant
     s = Settings(duration_s=3.0, friction=uncertain, disturbance=uncertain)
-    run = lambda plant: simulate(plant, [controllers.OpenLoop()], [Cosine()], [adiabatic.units[0].params], s)  # noqa: E731
+    run = lambda plant: simulate(plant, [controllers.OpenLoop(DT)], [Cosine()], [adiabatic.units[0].params], s)  # noqa: E731
     a = run(MuJoCoPlant(adiabatic, uncertain, uncertain))
     b = run(ReferencePlant(adiabatic_text(), friction=uncertain, disturbance=uncertain))
     iso = runner.run(controller="open-loop", settings=s)
@@ -160,7 +162,7 @@ def test_numpy_plant_detects_a_different_model():
     s = Settings(duration_s=3.0)
     a = runner.run(controller="open-loop", settings=s, plant="mujoco")
     text = open(model_path()).read().replace("3.6123e-4 3.6123e-4", f"{3.6123e-4 * 1.01!r} 3.6123e-4")
-    b = simulate(ReferencePlant(text), [controllers.OpenLoop()], [Cosine()],
+    b = simulate(ReferencePlant(text), [controllers.OpenLoop(DT)], [Cosine()],
                  [PneumaticModel.load().units[0].params], s)
     assert np.abs(a.theta - b.theta).max() > 1e-4
 
@@ -201,7 +203,7 @@ def test_open_loop_matches_with_every_parameter_distinct():
             .replace('data="0.61 60 0 1 60 1.5707963267948966"', 'data="0.61 61 0.3 1.1 57 1.4"'))
     pm = PneumaticModel.from_xml_string(text)
     s = Settings(duration_s=2.0)
-    run = lambda plant: simulate(plant, [controllers.OpenLoop()], [Cosine()], [pm.units[0].params], s)  # noqa: E731
+    run = lambda plant: simulate(plant, [controllers.OpenLoop(DT)], [Cosine()], [pm.units[0].params], s)  # noqa: E731
     a, b = run(MuJoCoPlant(pm)), run(ReferencePlant(text))
     assert np.abs(a.theta).max() > 0.3
     # as in the 3 s comparison above: the same RK4 on the same equations, round-off only

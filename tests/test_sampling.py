@@ -15,6 +15,8 @@ from pneuseal_mj.sensors import DifferentiatingSensor
 from pneuseal_mj.simulation import Settings, simulate
 from pneuseal_mj.trajectories import Constant, Cosine, MinimumSnap, from_spec
 
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+
 
 class Recorder(Controller):
     """Records what it is given; commands a step at sample 5."""
@@ -107,7 +109,7 @@ def test_pole_placement_gains():
 
 def test_diverging_controller_stops_with_partial_results(table1):
     # beta_bar far below beta / 2 makes the TDE loop's discrete gain |1 - beta/beta_bar| > 1
-    c = controllers.TDE(beta_bar=40.0)
+    c = controllers.TDE(DT, beta_bar=40.0)
     with pytest.raises(DivergenceError) as info:
         simulate(NumpyPlant(str(model_path())), [c], [Cosine()], [table1],
                  Settings(duration_s=2.0, max_abs_force_n=1e5))
@@ -205,7 +207,7 @@ def test_unexpected_error_still_reaches_the_logger_with_its_reason(sea, table1):
 
 
 def test_controller_settings_are_constructor_arguments():
-    c = controllers.TDE(beta_bar=300.0)
+    c = controllers.TDE(DT, beta_bar=300.0)
     c.update(0.0, controllers.Measurement(0, 0, 0, 0, 1e3), (0.1, 0, 0, 0, 0))
     assert c.settings() == {"beta_bar": 300.0, "tau_c": 1 / 15}
 

@@ -7,17 +7,20 @@ import controllers as ctl
 from controllers.base import Measurement
 from pneuseal_mj.errors import ParameterError
 from pneuseal_mj.sensors import DifferentiatingSensor
+from pneuseal_mj.simulation import Settings
+
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
 
 MAKERS = {
-    "tde": lambda i: ctl.TDE(beta_bar=200.0 + 50 * i, tau_c=1 / (12 + i)),
-    "tde-learning": lambda i: ctl.TDELearning(gamma=0.02 * i, tau_l=1 / (15 + 2 * i)),
-    "tde-lpf": lambda i: ctl.TDELowPass(lpf_cutoff_rad_s=1000.0 + 200 * i, gamma=0.01 * (i % 2)),
-    "eso": lambda i: ctl.ESO(b0=140.0 + 5 * i, tau_o=1 / (100 + 50 * i)),
-    "open-loop": lambda i: ctl.OpenLoop(amplitude_n=5.0 + i, frequency_hz=0.5 * i),
+    "tde": lambda i: ctl.TDE(DT, beta_bar=200.0 + 50 * i, tau_c=1 / (12 + i)),
+    "tde-learning": lambda i: ctl.TDELearning(DT, gamma=0.02 * i, tau_l=1 / (15 + 2 * i)),
+    "tde-lpf": lambda i: ctl.TDELowPass(DT, lpf_cutoff_rad_s=1000.0 + 200 * i, gamma=0.01 * (i % 2)),
+    "eso": lambda i: ctl.ESO(DT, b0=140.0 + 5 * i, tau_o=1 / (100 + 50 * i)),
+    "open-loop": lambda i: ctl.OpenLoop(DT, amplitude_n=5.0 + i, frequency_hz=0.5 * i),
     # constructor-time options: whatever they compute is stacked as computed
-    "eso-mixed-discretisations": lambda i: ctl.ESO(tau_o=1 / (100 + 50 * i),
+    "eso-mixed-discretisations": lambda i: ctl.ESO(DT, tau_o=1 / (100 + 50 * i),
                                                    discretization=("foh", "zoh", "euler")[i % 3]),
-    "tde-learning-readings": lambda i: ctl.TDELearning(gamma=0.03, learning_gains=("normalized", "all-monic")[i % 2]),
+    "tde-learning-readings": lambda i: ctl.TDELearning(DT, gamma=0.03, learning_gains=("normalized", "all-monic")[i % 2]),
 }
 
 
@@ -43,7 +46,7 @@ def test_a_stack_equals_each_controller_alone(name):
 
 
 def test_a_stack_does_not_share_state_with_its_first_controller():
-    a, b = ctl.ESO(), ctl.ESO(tau_o=1 / 80)
+    a, b = ctl.ESO(DT), ctl.ESO(DT, tau_o=1 / 80)
     s = ctl.ESO.stack([a, b])
     a.reset()
     y = Measurement(0.1, 0, 0, 0, 0)
@@ -54,7 +57,7 @@ def test_a_stack_does_not_share_state_with_its_first_controller():
 
 def test_stacking_needs_one_class_and_one_period():
     with pytest.raises(ValueError, match="TDE instances only"):
-        ctl.TDE.stack([ctl.TDE(), ctl.ESO()])
+        ctl.TDE.stack([ctl.TDE(DT), ctl.ESO(DT)])
     with pytest.raises(ValueError, match="one sampling period"):
         ctl.TDE.stack([ctl.TDE(dt=1e-3), ctl.TDE(dt=2e-3)])
 

@@ -7,6 +7,8 @@ import controllers
 from pneuseal_mj import runner
 from pneuseal_mj.simulation import Settings
 
+DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+
 
 def test_default_scenario_tracks_well_below_a_milliradian():
     r = runner.run()  # 10 s, tde, friction + disturbances on, no noise
@@ -40,7 +42,7 @@ def test_tde_on_the_numpy_reference_matches_mujoco():
 
 
 def test_tde_update_is_eq_25(table1):
-    c = controllers.TDE(beta_bar=250.0, tau_c=1 / 15)
+    c = controllers.TDE(DT, beta_bar=250.0, tau_c=1 / 15)
     c.reset()
     y = controllers.Measurement(0.01, 0.1, 1.0, 5.0, 30.0)
     ref = (0.02, 0.2, 2.0, 4.0, 40.0)

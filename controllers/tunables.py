@@ -1,0 +1,173 @@
+"""What a controller's tunables are: their kinds, defaults and descriptions, read from the class.
+
+A constructor's signature is the one place for each tunable: its annotation is the kind (how a
+value is checked, and parsed from text on the command line), its default the default, and the
+class docstring's ``Args:`` section says what it is. ``tunables(cls)`` collects the three, so the
+CLI, the runner and ``Controller.settings`` read them instead of repeating them. The sample
+period ``dt`` is not a tunable: it has no default and the loop that runs the controller gives it.
+
+A kind (``Kind``) has ``check(name, value)`` (the value as stored, or ValueError naming ``name``),
+``parse(text)`` (the value from command-line text, or ValueError with a one-line reason),
+``choices`` (a tuple or None) and ``metavar`` (None: the CLI's own).
+"""
+
+import functools
+import inspect
+import math
+import re
+from typing import Any, NamedTuple
+
+
+class Kind:
+    """Base of the kinds: equal when of one type with equal settings (one CLI option per name)."""
+
+    choices = None
+    metavar = None
+
+    def __eq__(self, other):
+        return type(self) is type(other) and vars(self) == vars(other)
+
+    def __hash__(self):
+        return hash((type(self), tuple(sorted(vars(self).items()))))
+
+
+class Real(Kind):
+    """A finite number, > ``minimum`` (>= if not ``strict``)."""
+
+    def __init__(self, minimum=-math.inf, strict=True):
+        self.minimum, self.strict = minimum, strict
+        self.requirement = ("a finite number" if minimum == -math.inf
+                            else f"a finite number {'>' if strict else '>='} {minimum:g}")
+
+    def valid(self, v):
+        return math.isfinite(v) and (v > self.minimum if self.strict else v >= self.minimum)
+
+    def check(self, name, value):
+        v = float(value)
+        if not self.valid(v):
+            raise ValueError(f"{name} must be {self.requirement}, got {value}")
+        return v
+
+    def parse(self, text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise ValueError(f"{text!r} is not a number") from None
+        if not self.valid(v):
+            raise ValueError(f"{text!r} must be {self.requirement}")
+        return v
+
+
+class Count(Kind):
+    """An integer >= ``minimum``."""
+
+    def __init__(self, minimum):
+        self.minimum = minimum
+
+    def check(self, name, value):
+        if not (isinstance(value, int) and value >= self.minimum):
+            raise ValueError(f"{name} must be an integer >= {self.minimum}, got {value!r}")
+        return value
+
+    def parse(self, text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise ValueError(f"{text!r} is not an integer") from None
+        if v < self.minimum:
+            raise ValueError(f"{text!r} must be >= {self.minimum}")
+        return v
+
+
+class Choice(Kind):
+    """One of a fixed set of names."""
+
+    def __init__(self, choices):
+        self.choices = tuple(choices)
+
+    def check(self, name, value):
+        if value not in self.choices:
+            raise ValueError(f"{name} must be one of {self.choices}, got {value!r}")
+        return value
+
+    def parse(self, text):
+        if text not in self.choices:
+            raise ValueError(f"{text!r} must be one of {', '.join(self.choices)}")
+        return text
+
+
+POSITIVE = Real(0.0)
+NONNEGATIVE = Real(0.0, strict=False)
+FINITE = Real()
+
+
+class Tunable(NamedTuple):
+    name: str
+    kind: Any           # Real, Count, Choice or any object with the same four members
+    default: Any
+    description: str    # from the class docstring's ``Args:`` section ("" if missing)
+
+
+@functools.lru_cache(maxsize=None)
+def tunables(cls):
+    """{name: Tunable} of ``cls``'s constructor arguments, in signature order, without ``dt``."""
+    docs = descriptions(cls)
+    out = {}
+    for p in inspect.signature(cls).parameters.values():
+        if p.name == "dt" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+            continue
+        kind = None if p.annotation is p.empty else p.annotation
+        default = None if p.default is p.empty else p.default
+        out[p.name] = Tunable(p.name, kind, default, docs.get(p.name, ""))
+    return out
+
+
+def check(obj, name, value):
+    """``value`` checked by the kind ``type(obj)``'s signature gives ``name``."""
+    return tunables(type(obj))[name].kind.check(name, value)
+
+
+_ARG = re.compile(r"^(\s+)(\w+): (.*)$")
+
+
+def descriptions(cls):
+    """{argument: text} from the ``Args:`` sections of ``cls``'s docstring and its bases' (own first)."""
+    out = {}
+    for klass in cls.__mro__:
+        for name, text in _args_section(inspect.cleandoc(klass.__doc__ or "")).items():
+            out.setdefault(name, text)
+    return out
+
+
+def _args_section(doc):
+    out, name, indent, inside = {}, None, None, False
+    for line in doc.splitlines():
+        if line.strip() == "Args:":
+            inside, name = True, None
+            continue
+        if not inside:
+            continue
+        if not line.strip() or not line.startswith(" "):
+            inside = False
+            continue
+        m = _ARG.match(line)
+        if m and (indent is None or len(m.group(1)) == indent):
+            indent, name = len(m.group(1)), m.group(2)
+            out[name] = m.group(3).strip()
+        elif name:
+            out[name] += " " + line.strip()
+    return out
+
+
+def format_value(v):
+    """A default as the docs write it: 1/15 rather than 0.0666..., 250 rather than 250.0.
+
+    A reciprocal of a whole number N is written 1/N unless N is a power of ten (0.1 stays 0.1).
+    """
+    if isinstance(v, float) and 0 < v < 1:
+        n = round(1 / v)
+        if n >= 2 and 1.0 / n == v and str(n).rstrip("0") != "1":
+            return f"1/{n}"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
