@@ -30,9 +30,21 @@ class Kind:
     def __hash__(self):
         return hash((type(self), tuple(sorted(vars(self).items()))))
 
+    def parse(self, text):
+        """``convert(text)``, refused with a one-line reason unless ``valid``."""
+        try:
+            v = self.convert(text)
+        except ValueError:
+            raise ValueError(f"{text!r} is not {self.noun}") from None
+        if not self.valid(v):
+            raise ValueError(f"{text!r} must be {self.requirement}")
+        return v
+
 
 class Real(Kind):
     """A finite number, > ``minimum`` (>= if not ``strict``)."""
+
+    convert, noun = float, "a number"
 
     def __init__(self, minimum=-math.inf, strict=True):
         self.minimum, self.strict = minimum, strict
@@ -48,35 +60,23 @@ class Real(Kind):
             raise ValueError(f"{name} must be {self.requirement}, got {value}")
         return v
 
-    def parse(self, text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise ValueError(f"{text!r} is not a number") from None
-        if not self.valid(v):
-            raise ValueError(f"{text!r} must be {self.requirement}")
-        return v
-
 
 class Count(Kind):
     """An integer >= ``minimum``."""
 
+    convert, noun = int, "an integer"
+
     def __init__(self, minimum):
         self.minimum = minimum
+        self.requirement = f">= {minimum}"
+
+    def valid(self, v):
+        return v >= self.minimum
 
     def check(self, name, value):
-        if not (isinstance(value, int) and value >= self.minimum):
+        if not (isinstance(value, int) and self.valid(value)):
             raise ValueError(f"{name} must be an integer >= {self.minimum}, got {value!r}")
         return value
-
-    def parse(self, text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise ValueError(f"{text!r} is not an integer") from None
-        if v < self.minimum:
-            raise ValueError(f"{text!r} must be >= {self.minimum}")
-        return v
 
 
 class Choice(Kind):
