@@ -103,9 +103,11 @@ def add_controller_arguments(p):
 
 
 def add_simulate_arguments(p):
+    d = Settings()   # the run's defaults are Settings' own
     p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
                    help="controller on every unit (default: tde)")
-    p.add_argument("--duration", type=_positive, default=10.0, help="simulated time [s] (default 10)")
+    p.add_argument("--duration", type=_positive, default=d.duration_s,
+                   help=f"simulated time [s] (default {d.duration_s:g})")
     p.add_argument("--model", default=None, help="MJCF file (default: bundled pneumatic_sea)")
     add_controller_arguments(p)
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
@@ -121,18 +123,18 @@ def add_simulate_arguments(p):
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
-    p.add_argument("--seed", type=_nonnegative_int, default=None, help="noise seed (default 0; needs --noise)")
-    p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
-                   help="backward difference of position (the paper's, default) or lag-compensated "
-                        "(+ L/2 times the measured acceleration)")
+    p.add_argument("--seed", type=_nonnegative_int, default=None, help=f"noise seed (default {d.seed}; needs --noise)")
+    p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default=d.velocity_estimate,
+                   help="backward difference of position (the paper's) or lag-compensated "
+                        f"(+ L/2 times the measured acceleration); default {d.velocity_estimate}")
     p.add_argument("--initial", choices=("rest", "equilibrium"), default="rest",
                    help="start at rest (default) or at each unit's static equilibrium at its "
                         "reference's initial angle, the motor already holding it")
-    p.add_argument("--sensor-startup", choices=SENSOR_STARTUPS, default="difference",
-                   help="derivatives before their history exists: difference (default) or zero")
+    p.add_argument("--sensor-startup", choices=SENSOR_STARTUPS, default=d.sensor_startup,
+                   help=f"derivatives before their history exists: difference or zero (default {d.sensor_startup})")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
-    p.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
-                   help="keep every Nth sample in the results and the recording (default 1); "
+    p.add_argument("--record-every", type=_positive_int, default=d.record_every, metavar="N",
+                   help=f"keep every Nth sample in the results and the recording (default {d.record_every}); "
                         "the metrics still use every sample")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
@@ -207,10 +209,10 @@ def run_arguments(args, pmodel):
 
 
 def settings_from(args):
+    seed = {} if args.seed is None else {"seed": args.seed}
     return Settings(duration_s=args.duration, friction=not args.no_friction,
-                    disturbance=not args.no_disturbance, noise=args.noise,
-                    seed=0 if args.seed is None else args.seed, velocity_estimate=args.velocity_estimate,
-                    sensor_startup=args.sensor_startup, record_every=getattr(args, "record_every", 1))
+                    disturbance=not args.no_disturbance, noise=args.noise, velocity_estimate=args.velocity_estimate,
+                    sensor_startup=args.sensor_startup, record_every=getattr(args, "record_every", 1), **seed)
 
 
 class Progress:
@@ -348,16 +350,18 @@ def add_fit_arguments(p):
     p.add_argument("-o", "--out", required=True, metavar="OUT.xml", help="fitted model to write")
     p.add_argument("--report", default=None, metavar="PREFIX",
                    help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)")
-    p.add_argument("--check-duration", type=_positive, default=4.0,
-                   help="nonlinear check on the reference [s] (default 4)")
-    p.add_argument("--volume-floor", type=_positive, default=0.4,
-                   help="smallest chamber volume allowed, fraction of its trapped volume (default 0.4)")
-    p.add_argument("--torque-margin", type=float, default=0.25,
-                   help="reachable torque >= (1 + margin) x demand (default 0.25)")
-    p.add_argument("--gain-margin", type=_positive, default=1.5,
-                   help="loop stable with the unit's input gain x this at every point (default 1.5)")
-    p.add_argument("--min-decay-rate", type=float, default=2.0,
-                   help="slowest closed-loop mode at least this fast [1/s] (default 2)")
+    from .fit import FitOptions   # noqa: PLC0415  fit's defaults are FitOptions' own
+    d = FitOptions()
+    p.add_argument("--check-duration", type=_positive, default=d.check_duration_s,
+                   help=f"nonlinear check on the reference [s] (default {d.check_duration_s:g})")
+    p.add_argument("--volume-floor", type=_positive, default=d.volume_floor,
+                   help=f"smallest chamber volume allowed, fraction of its trapped volume (default {d.volume_floor:g})")
+    p.add_argument("--torque-margin", type=float, default=d.torque_margin,
+                   help=f"reachable torque >= (1 + margin) x demand (default {d.torque_margin:g})")
+    p.add_argument("--gain-margin", type=_positive, default=d.gain_margin,
+                   help=f"loop stable with the unit's input gain x this at every point (default {d.gain_margin:g})")
+    p.add_argument("--min-decay-rate", type=float, default=d.min_decay_rate_1_s,
+                   help=f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})")
 
 
 def cmd_fit(args):

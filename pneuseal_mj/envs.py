@@ -67,7 +67,7 @@ from .errors import DivergenceError, ParameterError, SimulationError
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
 from .perturb import draw, nominal_values, parse_spec
 from .plants import MuJoCoPlant
-from .sensors import ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, DifferentiatingSensor
+from .sensors import DifferentiatingSensor
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
@@ -84,6 +84,7 @@ OBSERVATION_FIELDS = (
 # default SEA run, 1.97 kN on the arm's elbow), so the TDE policy is never clipped.
 DEFAULT_MAX_FORCE_N = 5000.0
 NOISE_CHUNK = 1000  # sensor noise is drawn this many samples at a time (same values as all at once)
+_RUN = Settings()   # the environment's run defaults are those of simulate's Settings
 
 
 def _finite_number(name, value, minimum=None, strict=False):
@@ -239,12 +240,13 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, model=None, control_period_s=Settings.control_period_s, duration_s=10.0, reference=None,
-                 noise=False, position_noise_rad=POSITION_NOISE_RAD,
-                 acceleration_noise_rad_s2=ACCELERATION_NOISE_RAD_S2, velocity_estimate="backward",
-                 sensor_startup="difference", friction=True, disturbance=True,
+    def __init__(self, model=None, control_period_s=_RUN.control_period_s, duration_s=_RUN.duration_s,
+                 reference=None, noise=_RUN.noise, position_noise_rad=_RUN.position_noise_rad,
+                 acceleration_noise_rad_s2=_RUN.acceleration_noise_rad_s2,
+                 velocity_estimate=_RUN.velocity_estimate, sensor_startup=_RUN.sensor_startup,
+                 friction=_RUN.friction, disturbance=_RUN.disturbance,
                  max_force_n=DEFAULT_MAX_FORCE_N, error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
-                 max_abs_angle_rad=50.0, perturb=None, extra_observations=False,
+                 max_abs_angle_rad=_RUN.max_abs_angle_rad, perturb=None, extra_observations=False,
                  initial_theta=None, initial_x=None, render_mode=None):
         if render_mode is not None:
             raise ParameterError(f"render_mode: this environment does not render, got {render_mode!r}")

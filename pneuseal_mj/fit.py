@@ -68,7 +68,7 @@ class FitOptions:
     static_points: int = 9              # equilibria across the range
     reference_points: int = 40          # samples of the reference (a cosine's whole period, else the check)
     check_duration_s: float = 4.0       # nonlinear check on the reference
-    control_period_s: float = Settings.control_period_s
+    control_period_s: float = Settings().control_period_s
 
     def validate(self):
         if not 0 < self.volume_floor < 1:
