@@ -76,3 +76,17 @@ def test_robustness_refuses_sweeps_of_different_plants(tmp_path):
     _sweeps(tmp_path / "work", eso_plants=other)
     with pytest.raises(ParameterError, match="did not draw the same plants.*run 1"):
         robustness.analyse(tmp_path / "work", tmp_path / "figures")
+
+
+def test_the_studies_paper_settings_are_the_controllers_defaults_and_the_default_period():
+    # The studies pin the paper's Section 4 settings (studies/paper.py); the library's defaults
+    # are meant to be the same values, so a default moved without the paper moving shows here.
+    from pneuseal_mj import runner
+    from pneuseal_mj.simulation import Settings
+    from pneuseal_mj.studies import paper
+
+    assert paper.PERIOD_S == Settings().control_period_s
+    for name, settings in (("tde", paper.TDE), ("tde-learning", paper.TDE_LEARNING),
+                           ("tde-lpf", paper.TDE_LPF), ("eso", paper.ESO)):
+        for option, value in settings.items():
+            assert runner.default(name, option) == value, (name, option)

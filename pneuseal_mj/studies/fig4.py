@@ -9,6 +9,7 @@ import os
 
 import numpy as np
 
+from . import paper
 from .linear import ESO_STABLE_TAU_O, whole_trajectory_tau_o
 from .plots import COLORS, panels, pyplot
 from .runs import Run
@@ -22,9 +23,9 @@ STARTUP_COLUMNS = ("run", "startup", "force_at_sample_1_n", "max_abs_force_first
 
 def paper_runs():
     """The paper's TDE, its ESO (tau_o 1/30) and the stable ESO used instead (tau_o 1/400)."""
-    tde = Run("TDE (beta_bar 250, tau_c 1/15)", "tde", {"beta_bar": 250.0, "tau_c": 1 / 15})
-    eso = Run("ESO (paper: tau_o 1/30)", "eso", {"b0": 150.0, "tau_c": 1 / 15, "tau_o": 1 / 30})
-    eso_s = Run("ESO (deviation: tau_o 1/400)", "eso", {"b0": 150.0, "tau_c": 1 / 15, "tau_o": ESO_STABLE_TAU_O})
+    tde = Run("TDE (beta_bar 250, tau_c 1/15)", "tde", dict(paper.TDE))
+    eso = Run("ESO (paper: tau_o 1/30)", "eso", dict(paper.ESO))
+    eso_s = Run("ESO (deviation: tau_o 1/400)", "eso", {**paper.ESO, "tau_o": ESO_STABLE_TAU_O})
     return [tde, eso, eso_s]
 
 

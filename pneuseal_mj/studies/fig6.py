@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from . import paper
 from .plots import panels
 from .runs import Run
 from .tables import write_metrics, write_tables
@@ -33,7 +34,7 @@ def runs():
     for reading in LEARNING_READINGS:
         tag = "" if reading == LEARNING_READINGS[0] else f"{reading}:"
         learn = [Run(f"TDE + learning, gamma {g:g}" + (f", {reading} gains" if tag else ""), "tde-learning",
-                     {"gamma": g, "tau_c": 1 / 20, "tau_l": 1 / 20, "beta_bar": 250.0,
+                     {"gamma": g, **paper.TDE_LEARNING,
                       "learning_gains": reading}, group=tag + "paper")
                  for g in LEARNING_GAMMAS]
         lagcomp = [Run(r.label + LAGCOMP_LABEL, r.controller, r.options,
@@ -47,11 +48,11 @@ def tde_error_runs():
     uncertainties, and over ``SPLIT_PERIODS_S`` without friction and disturbances, where the
     residual is the discretisation error alone."""
     runs_ = []
-    cases = [(1e-3, True)] + [(L, False) for L in SPLIT_PERIODS_S]
+    cases = [(paper.PERIOD_S, True)] + [(L, False) for L in SPLIT_PERIODS_S]
     for L, unc in cases:
         for vel in ("backward", LAGCOMP):
             runs_.append(Run(f"TDE L {L * 1e3:g} ms, uncertainties {'on' if unc else 'off'}, {vel} velocity",
-                             "tde", {"beta_bar": 250.0, "tau_c": 1 / 15}, group="tde-error",
+                             "tde", dict(paper.TDE), group="tde-error",
                              settings={"velocity_estimate": vel, "control_period_s": L,
                                        "friction": unc, "disturbance": unc}))
     return runs_

@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from . import paper
 from .fig6 import LEARNING_READINGS
 from .plots import pyplot
 from .tables import write_tables
@@ -34,16 +35,16 @@ def write(results, outdir, duration_s):
     import controllers as ctl
 
     from .. import linearize as lz
-    dt = 1e-3
+    dt = paper.PERIOD_S
     plants = {th: lz.linearize(theta=th) for th in THETA_GRID}
     rows = []
 
     def radius(c, th):
         return lz.closed_loop(plants[th], c, dt).spectral_radius
 
-    cases = [("TDE beta_bar 250, tau_c 1/15", lambda: ctl.TDE(dt)),
-             ("TDE + learning gamma 0.1, tau_c = tau_l = 1/20 (unit-lead gains)", lambda: ctl.TDELearning(dt, gamma=0.1)),
-             ("TDE-LPF beta_bar 150, lambda 1500 rad/s", lambda: ctl.TDELowPass(dt)),
+    cases = [("TDE beta_bar 250, tau_c 1/15", lambda: ctl.TDE(dt, **paper.TDE)),
+             ("TDE + learning gamma 0.1, tau_c = tau_l = 1/20 (unit-lead gains)", lambda: ctl.TDELearning(dt, gamma=0.1, **paper.TDE_LEARNING)),
+             ("TDE-LPF beta_bar 150, lambda 1500 rad/s", lambda: ctl.TDELowPass(dt, **paper.TDE_LPF)),
              ("ESO b0 150, tau_o 1/30 (paper)", lambda: ctl.ESO(dt, tau_o=1 / 30)),
              ("ESO b0 150, tau_o 1/100", lambda: ctl.ESO(dt, tau_o=1 / 100)),
              ("ESO b0 150, tau_o 1/400 (deviation used)", lambda: ctl.ESO(dt, tau_o=ESO_STABLE_TAU_O)),
@@ -90,7 +91,7 @@ def learning_gains_study(plants, dt, outdir):
 
 
 @functools.lru_cache(maxsize=1)
-def eso_stability_map(dt=1e-3):
+def eso_stability_map(dt=paper.PERIOD_S):
     """{scheme: spectral radius, shape (len(MAP_THETA), len(MAP_INV_TAU_O))} of the ESO loop
     (b0 150, tau_c 1/15) linearised at each operating angle."""
     import controllers as ctl

@@ -8,13 +8,14 @@ import os
 
 import numpy as np
 
+from . import paper
 from .runs import Run
 from .tables import write_metrics, write_tables
 
 
 def runs():
     runs_ = [Run("TDE-LPF (beta_bar 150, lambda 1500 rad/s)", "tde-lpf",
-                 {"beta_bar": 150.0, "lpf_cutoff_rad_s": 1500.0})]
+                 dict(paper.TDE_LPF))]
     for bb in (250.0, 400.0, 600.0):
         for noise in (False, True):
             runs_.append(Run(f"TDE beta_bar {bb:g}", "tde", {"beta_bar": bb}, noise))

@@ -91,8 +91,8 @@ def linear_analysis(arm, beta_bar):
     beta = plant.input_matrix()               # d theta_i''''/dF_j [rad/s^4/N]
     rows = []
     for bb in ((250.0, 250.0), (500.0, 500.0), (beta_bar["shoulder"], beta_bar["elbow"]), (300.0, 600.0)):
-        cs = [runner.make_controller("tde", 1e-3, {"beta_bar": b}) for b in bb]
-        loop = linearize.closed_loop(plant, cs, 1e-3)
+        cs = [runner.make_controller("tde", Settings().control_period_s, {"beta_bar": b}) for b in bb]
+        loop = linearize.closed_loop(plant, cs, Settings().control_period_s)
         tde_modes = np.linalg.eigvals(np.eye(2) - np.diag(1 / np.array(bb)) @ beta)
         rows.append((bb, loop.spectral_radius, np.abs(tde_modes).max()))
     return beta, rows

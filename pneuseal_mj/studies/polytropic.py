@@ -12,6 +12,7 @@ import os
 
 import numpy as np
 
+from . import paper
 from .fig4 import paper_runs
 from .fig6 import LEARNING_GAMMAS
 from .fig6 import runs as fig6_runs
@@ -54,7 +55,7 @@ def runs():
 
 
 @functools.lru_cache(maxsize=1)
-def polytropic_linear(dt=1e-3):
+def polytropic_linear(dt=paper.PERIOD_S):
     """Per exponent, at the static operating points ``MAP_THETA``: beta, the spectral radius of
     the Fig. 4 TDE and of the stable ESO (tau_o 1/400, foh), the largest stable tau_o, and the
     ESO's spectral radius over the map's ``MAP_INV_TAU_O`` ("rho_map")."""
@@ -70,7 +71,7 @@ def polytropic_linear(dt=1e-3):
             rows.append({"beta": float(P.beta()[0]),
                          "rho_map": [lz.closed_loop(P, ctl.ESO(dt, tau_o=1 / inv), dt).spectral_radius
                                      for inv in MAP_INV_TAU_O],
-                         "rho_tde": lz.closed_loop(P, ctl.TDE(dt), dt).spectral_radius,
+                         "rho_tde": lz.closed_loop(P, ctl.TDE(dt, **paper.TDE), dt).spectral_radius,
                          "rho_eso": lz.closed_loop(P, ctl.ESO(dt, tau_o=ESO_STABLE_TAU_O), dt).spectral_radius,
                          "largest_stable_tau_o_s": lim if lim is not None else float("nan")})
         out[n] = rows
@@ -88,7 +89,7 @@ def polytropic_beta_rows():
                 v = lin[n][i][key]
                 row[f"{col}_n{n:g}"] = f"{v:.5f}" if key.startswith("rho") else v
         row["beta_ratio"] = lin[1.4][i]["beta"] / lin[1.0][i]["beta"]
-        row["beta_over_beta_bar_n1.4"] = lin[1.4][i]["beta"] / 250.0
+        row["beta_over_beta_bar_n1.4"] = lin[1.4][i]["beta"] / paper.TDE["beta_bar"]
         row["eso_min_1_over_tau_o_n1.4"] = 1.0 / lin[1.4][i]["largest_stable_tau_o_s"]
         rows.append(row)
     return rows
@@ -203,9 +204,9 @@ def _figure(results, path):
                       label=f"RMS error, {tag}")
         tw = ax[1, 1].twinx() if n == POLYTROPIC_N[0] else tw
         tw.plot(LEARNING_GAMMAS, [_rms(r, "rms_force_n") for r in fig6], color=c, ls=ls, marker="x", alpha=0.5)
-    ax[0, 0].axhline(2 * 250.0, color="gray", lw=0.8, ls=":")
-    ax[0, 0].text(0.02, 2 * 250.0 * 0.97, "2 beta_bar (TDE limit, beta_bar 250)", fontsize=7, va="top")
-    ax[0, 0].axhline(150.0, color="gray", lw=0.8, ls="-.")
+    ax[0, 0].axhline(2 * paper.TDE["beta_bar"], color="gray", lw=0.8, ls=":")
+    ax[0, 0].text(0.02, 2 * paper.TDE["beta_bar"] * 0.97, "2 beta_bar (TDE limit, beta_bar 250)", fontsize=7, va="top")
+    ax[0, 0].axhline(paper.ESO["b0"], color="gray", lw=0.8, ls="-.")
     ax[0, 0].text(0.02, 152.0, "ESO b0 = 150", fontsize=7, va="bottom")
     ax[0, 0].set_ylabel("beta = d theta''''/dF_m [rad/s^4/N]")
     ax[0, 0].set_xlabel("static operating angle theta0 [rad]")
