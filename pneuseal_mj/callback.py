@@ -440,7 +440,9 @@ class PneumaticForces:
         return int(_COUNTERS[0]) - self._stray_at_enter
 
     def check(self, data):
-        """Raise if a chamber collapsed or the callback served a model it does not know."""
+        """After stepping ``data``: raise ``ChamberCollapseError`` if one of its chambers collapsed,
+        ``CallbackSlotError`` if it was never prepared (it got no pneumatic forces), or if since
+        entering some call left a pneumatic model without its forces (``stray_calls``)."""
         block = data.userdata[self.block]
         err = collapse_error(self.pmodel, block)
         if err is not None:
