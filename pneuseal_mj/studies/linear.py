@@ -45,19 +45,19 @@ def write(results, outdir, duration_s):
     cases = [("TDE beta_bar 250, tau_c 1/15", lambda: ctl.TDE(dt, **paper.TDE)),
              ("TDE + learning gamma 0.1, tau_c = tau_l = 1/20 (unit-lead gains)", lambda: ctl.TDELearning(dt, gamma=0.1, **paper.TDE_LEARNING)),
              ("TDE-LPF beta_bar 150, lambda 1500 rad/s", lambda: ctl.TDELowPass(dt, **paper.TDE_LPF)),
-             ("ESO b0 150, tau_o 1/30 (paper)", lambda: ctl.ESO(dt, tau_o=1 / 30)),
-             ("ESO b0 150, tau_o 1/100", lambda: ctl.ESO(dt, tau_o=1 / 100)),
-             ("ESO b0 150, tau_o 1/400 (deviation used)", lambda: ctl.ESO(dt, tau_o=ESO_STABLE_TAU_O)),
-             ("ESO b0 150, tau_o 1/1000", lambda: ctl.ESO(dt, tau_o=1 / 1000))]
+             ("ESO b0 150, tau_o 1/30 (paper)", lambda: ctl.ESO(dt, **paper.ESO)),
+             ("ESO b0 150, tau_o 1/100", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / 100})),
+             ("ESO b0 150, tau_o 1/400 (deviation used)", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": ESO_STABLE_TAU_O})),
+             ("ESO b0 150, tau_o 1/1000", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / 1000}))]
     for name, make in cases:
         row = {"loop": name, "beta_at_theta0": float(plants[0.0].beta()[0])}
         for th in THETA_GRID:
             row[f"rho(theta={th:g})"] = f"{radius(make(), th):.5f}"
         rows.append(row)
-    paper = lz.closed_loop(plants[0.0], ctl.ESO(dt, tau_o=1 / 30), dt).continuous_rates[0]
+    paper_rate = lz.closed_loop(plants[0.0], ctl.ESO(dt, **paper.ESO), dt).continuous_rates[0]
     limits = []
     for th in THETA_GRID:
-        lim = lz.largest_stable(lambda t: ctl.ESO(dt, tau_o=t), plants[th], dt, 1 / 600, 1 / 10)
+        lim = lz.largest_stable(lambda t: ctl.ESO(dt, **{**paper.ESO, "tau_o": t}), plants[th], dt, 1 / 600, 1 / 10)
         limits.append({"theta_rad": th, "beta": float(plants[th].beta()[0]),
                        "largest_stable_tau_o_s": lim if lim is not None else float("nan"),
                        "as_1_over": 1 / lim if lim else float("nan")})
@@ -66,7 +66,7 @@ def write(results, outdir, duration_s):
     summary = os.path.join(outdir, "linear_summary.md")
     with open(summary, "w") as f:
         f.write(f"Paper ESO (tau_o 1/30, b0 150) at theta = 0: least stable rate "
-                f"{paper.real:+.3f} {paper.imag:+.2f}j 1/s\n")
+                f"{paper_rate.real:+.3f} {paper_rate.imag:+.2f}j 1/s\n")
     paths.append(summary)
     paths += learning_gains_study(plants, dt, outdir)
     paths += eso_map_study(outdir)
@@ -81,10 +81,10 @@ def learning_gains_study(plants, dt, outdir):
     from .. import linearize as lz
     rows = []
     for reading in LEARNING_READINGS:
-        gains = ctl.TDELearning(dt, learning_gains=reading).learning_gains
+        gains = ctl.TDELearning(dt, **paper.TDE_LEARNING, learning_gains=reading).learning_gains
         row = {"reading": reading, "k1..k5": " ".join(f"{k:.4g}" for k in gains)}
         for g in LEARNING_MAP_GAMMAS:
-            c = ctl.TDELearning(dt, gamma=g, learning_gains=reading)
+            c = ctl.TDELearning(dt, **paper.TDE_LEARNING, gamma=g, learning_gains=reading)
             row[f"rho(gamma={g:g})"] = f"{max(lz.closed_loop(P, c, dt).spectral_radius for P in plants.values()):.5f}"
         rows.append(row)
     return write_tables(rows, os.path.join(outdir, "linear_learning_gains"))
@@ -99,7 +99,7 @@ def eso_stability_map(dt=paper.PERIOD_S):
 
     from .. import linearize as lz
     plants = [lz.linearize(theta=th) for th in MAP_THETA]
-    return {scheme: np.array([[lz.closed_loop(P, ctl.ESO(dt, tau_o=1 / inv, discretization=scheme), dt).spectral_radius
+    return {scheme: np.array([[lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / inv}, discretization=scheme), dt).spectral_radius
                                for inv in MAP_INV_TAU_O] for P in plants])
             for scheme in OBSERVER_DISCRETISATIONS}
 

@@ -67,12 +67,12 @@ def polytropic_linear(dt=paper.PERIOD_S):
         rows = []
         for th in MAP_THETA:
             P = lz.linearize(pm, theta=th)
-            lim = lz.largest_stable(lambda t: ctl.ESO(dt, tau_o=t), P, dt, 1 / 600, 1 / 10)
+            lim = lz.largest_stable(lambda t: ctl.ESO(dt, **{**paper.ESO, "tau_o": t}), P, dt, 1 / 600, 1 / 10)
             rows.append({"beta": float(P.beta()[0]),
-                         "rho_map": [lz.closed_loop(P, ctl.ESO(dt, tau_o=1 / inv), dt).spectral_radius
+                         "rho_map": [lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / inv}), dt).spectral_radius
                                      for inv in MAP_INV_TAU_O],
                          "rho_tde": lz.closed_loop(P, ctl.TDE(dt, **paper.TDE), dt).spectral_radius,
-                         "rho_eso": lz.closed_loop(P, ctl.ESO(dt, tau_o=ESO_STABLE_TAU_O), dt).spectral_radius,
+                         "rho_eso": lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": ESO_STABLE_TAU_O}), dt).spectral_radius,
                          "largest_stable_tau_o_s": lim if lim is not None else float("nan")})
         out[n] = rows
     return out
