@@ -51,19 +51,19 @@ from . import gas, mjcf
 from .disturbance import sinusoidal
 from .errors import CallbackSlotError, ChamberCollapseError
 from .friction import viscous_coulomb
-from .schema import BY_NAME, OPTIONAL, slot
+from .schema import BY_NAME, GROUPS, OPTIONAL, slot
 
 MAX_MODELS = 64
 # One registry row per registered model structure (int64).
 REGISTRY = ("signature", "layout_address", "nunits", "userdata_base", "nuserdata", "in_use")
 REG = {name: i for i, name in enumerate(REGISTRY)}
 _REGISTRY = np.zeros((MAX_MODELS, len(REGISTRY)), dtype=np.int64)
-# [0]: calls for models the callback does not know (checked by PneumaticForces.check).
+# [0]: stray calls, a pneumatic model left without its forces (PneumaticForces.check).
 _COUNTERS = np.zeros(1, dtype=np.int64)
 
 # Per-unit layout columns (int64): joint addresses, then each parameter group's numeric address
 # and size (a group's optional values are read only where its numeric has their slots).
-_GROUP_NAMES = ("gas", "friction", "disturbance")
+_GROUP_NAMES = tuple(GROUPS)
 LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof",
           *(f"{g}_adr" for g in _GROUP_NAMES), *(f"{g}_size" for g in _GROUP_NAMES))
 NLAYOUT = len(LAYOUT)
