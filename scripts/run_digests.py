@@ -3,7 +3,7 @@
 Every registered controller (and a few options) through ``runner.run``, ``batch.run_batch``
 (stacked controllers) and ``linearize.closed_loop``. The hash covers every array and the
 settings saved in the npz; only the timing fields (wall time, controller us per sample) are
-left out. Run it in each checkout and diff the output:
+left out, and the checkout's own path. Run it in each checkout and diff the output:
 
     .venv/bin/python scripts/run_digests.py > a.txt     # in one checkout
     .venv/bin/python scripts/run_digests.py > b.txt     # in the other
@@ -30,6 +30,8 @@ CASES = [("tde", {}), ("tde", {"beta_bar": 300.0}), ("tde-learning", {}),
          ("tde-lpf", {"gamma": 0.02}), ("eso", {"tau_o": 0.0025}),
          ("eso", {"tau_o": 0.0025, "discretization": "euler"}), ("open-loop", {})]
 TIMING = {"wall_time_s", "controller_us_per_sample"}
+# the bundled model's path names the checkout; two checkouts must hash alike
+CHECKOUT = str(Path(__file__).resolve().parents[1])
 
 
 def digest(path):
@@ -44,7 +46,7 @@ def digest(path):
             kept = [{m: v for m, v in d.items() if m not in TIMING} for d in json.loads(str(a))]
             h.update(json.dumps(kept, sort_keys=True).encode())
         elif a.dtype == object or a.dtype.kind in "US":
-            h.update(str(a).encode())
+            h.update(str(a).replace(CHECKOUT, "<checkout>").encode())
         else:
             h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:16]
