@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+import pneuseal_mj
 from pneuseal_mj import linearize, runner
 from pneuseal_mj.batch import BatchJob, run_batch
 from pneuseal_mj.errors import SimulationError
@@ -31,7 +32,7 @@ CASES = [("tde", {}), ("tde", {"beta_bar": 300.0}), ("tde-learning", {}),
          ("eso", {"tau_o": 0.0025, "discretization": "euler"}), ("open-loop", {})]
 TIMING = {"wall_time_s", "controller_us_per_sample"}
 # the bundled model's path names the checkout; two checkouts must hash alike
-CHECKOUT = str(Path(__file__).resolve().parents[1])
+CHECKOUT = str(Path(pneuseal_mj.__file__).resolve().parents[1])
 
 
 def digest(path):
