@@ -25,14 +25,17 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from . import gas, runner
+from . import runner
 from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
 from .errors import ChamberCollapseError, DivergenceError, ModelError, ParameterError, SimulationError
+from .metrics import RunningMetrics, row as metrics_row
 from .model import PneumaticModel
 from .params import GAS_FIELDS, GROUPS, POLYTROPIC_FIELD
 from .plants import Observation
+from .recorder import derived_series
+from .results import SERIES, SimulationResult
 from .sensors import DifferentiatingSensor
-from .simulation import SERIES, Settings, SimulationResult
+from .simulation import Settings
 
 DYNAMICS = ("piston_mass_kg", "link_inertia_kgm2", "mgh_nm")
 _BODY_FIELDS = ("body_mass", "body_inertia", "body_ipos")
@@ -337,42 +340,6 @@ class BatchOutcome:
     result: SimulationResult = None   # the (partial) result when keep_series=True
 
 
-class _Metrics:
-    """Running sums for SimulationResult.metrics() over the samples at or after the settle time."""
-
-    def __init__(self, nsim, n_units, settle):
-        self.settle = settle
-        self.count = np.zeros(nsim, dtype=np.int64)
-        self.e2 = np.zeros((nsim, n_units))
-        self.emax = np.zeros((nsim, n_units))
-        self.f2 = np.zeros((nsim, n_units))
-        self.fmax = np.zeros((nsim, n_units))
-
-    def add(self, ids, tk, error, force):
-        mask = tk >= self.settle[ids]
-        keep = ids[mask]
-        if keep.size:
-            e, f = error[mask], force[mask]
-            self.count[keep] += 1
-            self.e2[keep] += e * e
-            self.f2[keep] += f * f
-            np.maximum(self.emax[keep], np.abs(e), out=e)
-            self.emax[keep] = e
-            np.maximum(self.fmax[keep], np.abs(f), out=f)
-            self.fmax[keep] = f
-
-    def of(self, i, unit_names, n_samples, controller_s):
-        n = int(self.count[i])
-        rms = lambda s: float(np.sqrt(s / n)) if n else None  # noqa: E731
-        peak = lambda v: float(v) if n else None  # noqa: E731
-        return [{"unit": name, "samples_after_settle": n, "settle_time_s": float(self.settle[i]),
-                 "rms_error_rad": rms(self.e2[i, u]), "max_abs_error_rad": peak(self.emax[i, u]),
-                 "rms_force_n": rms(self.f2[i, u]), "max_abs_force_n": peak(self.fmax[i, u]),
-                 "controller_us_per_sample": controller_s[u] / n_samples * 1e6 if n_samples else None,
-                 "force_limited_samples": None}
-                for u, name in enumerate(unit_names)]
-
-
 def _groups(keys):
     """{key: ids} for a list of hashable keys, in first-seen order."""
     out = {}
@@ -426,7 +393,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
         [(type(b[1][u]).__name__, repr(b[1][u].settings())) for b in built]).values()] for u in range(n_units)]
     max_force = np.array([s.max_abs_force_n for s in settings])
     max_angle = np.array([s.max_abs_angle_rad for s in settings])
-    metrics = _Metrics(nsim, n_units, np.array([s.settle_time_s for s in settings]))
+    metrics = RunningMetrics(n_units, [s.settle_time_s for s in settings], nsim)
     controller_s = np.zeros(n_units)
     noisy = [i for i, s in enumerate(settings) if s.noise]
     rngs = {i: [np.random.default_rng(q) for q in np.random.SeedSequence(settings[i].seed).spawn(2)]
@@ -502,7 +469,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                 running[i] = False
                 if not isinstance(stopped[i], ChamberCollapseError):
                     force[j] = command[i]   # reset or MuJoCo error: no meaningful applied force
-            metrics.add(active, tk, ref[0, active] - state[0], force.copy())
+            metrics.add_sample(active, tk, ref[0, active] - state[0], force.copy())
             done[active] = k + 1
             if series is not None:
                 for j, i in enumerate(active):
@@ -530,7 +497,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
         result = None
         if series is not None:
             sr = {k: v[:n] for k, v in series[i].items()}
-            _derived_all(units, sr)
+            derived_series([u.params for u in units], sr["x"], sr["theta"], sr["p1"], sr["p2"], sr["k_x"], sr["k_theta"])
             result = SimulationResult(
                 list(plant.unit_names), np.arange(n) * L, sr, [{k: v[:n] for k, v in sig.items()} for sig in signals[i]],
                 settings={**asdict(s), "controllers": [dict(type=type(c).__name__, **c.settings()) for c in ctls],
@@ -538,15 +505,10 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                           "plant": "mujoco-batch", "overrides": dict(job.overrides or {}), "label": job.label},
                 status=status, controller_seconds=controller_s / nsim, wall_time_s=wall / nsim,
                 signal_units=[dict(c.signal_units) for c in ctls])
-        outcomes.append(BatchOutcome(status, None if err is None else type(err).__name__,
-                                     metrics.of(i, plant.unit_names, n, controller_s / nsim), n, result))
+        per_unit_s = controller_s / nsim
+        rows = [metrics_row(name, float(metrics.settle_time_s[i]), metrics.unit(u, i),
+                            per_unit_s[u] / n * 1e6 if n else None, None)
+                for u, name in enumerate(plant.unit_names)]
+        outcomes.append(BatchOutcome(status, None if err is None else type(err).__name__, rows, n, result))
     return outcomes
 
-
-def _derived_all(units, sr):
-    for u, unit in enumerate(units):
-        g, n = unit.params.geometry(), unit.params.polytropic_exponent
-        x, th = sr["x"][:, u], sr["theta"][:, u]
-        sr["p1"][:, u], sr["p2"][:, u] = gas.pressures(x, th, *g, n)
-        sr["k_x"][:, u] = gas.stiffness_x(x, th, *g, n)
-        sr["k_theta"][:, u] = gas.stiffness_theta(x, th, *g, n)

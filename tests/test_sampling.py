@@ -117,6 +117,18 @@ def test_diverging_controller_stops_with_partial_results(table1):
     assert "diverged" in str(info.value)
 
 
+@pytest.mark.parametrize("mode", [True, False, "viscous"])
+def test_friction_modes_are_accepted(mode):
+    assert Settings(friction=mode).validate().friction is mode
+
+
+@pytest.mark.parametrize("value", [1, 0, 1.0, 0.0, "coulomb", None])
+def test_friction_is_a_mode_not_a_number(value):
+    """1 == True and 0.0 == False: a membership test let them through to the plant."""
+    with pytest.raises(ParameterError, match="friction must be True, False or 'viscous'"):
+        Settings(friction=value).validate()
+
+
 def test_settings_validation():
     with pytest.raises(ParameterError):
         Settings(duration_s=-1).validate()
