@@ -27,7 +27,6 @@ every plot's scale.
 import dataclasses
 import math
 
-import mujoco
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
@@ -35,8 +34,8 @@ import rerun.blueprint as rrb
 from .errors import ParameterError
 from .files import check_writable
 from .rerun_log import (ANGLE_VIEW, ERROR_ENTITY, ERROR_VIEW, FORCE_VIEW, PRESSURE_VIEW,
-                        SETTLED_ERROR_VIEW, RunLayout, _safe, _unique, layout_blueprint, load_pmodel,
-                        main_plots)
+                        SETTLED_ERROR_VIEW, RunLayout, layout_blueprint, load_pmodel, main_plots)
+from .rerun_scene import body_poses, path_part, unique_parts
 from .simulation import SimulationResult
 
 # One colour per run (matplotlib's tab10), repeated past ten runs.
@@ -55,26 +54,6 @@ def run_color(j):
 
 def _lighter(rgb, f=0.5):
     return tuple(int(c + f * (255 - c) + 0.5) for c in rgb)
-
-
-def body_poses(pmodel, result):
-    """Body positions (n, nbody, 3) and wxyz quaternions (n, nbody, 4) from the recorded piston
-    positions and hinge angles, or None when the model has joints besides the units' slides
-    and hinges (their positions are not in a result)."""
-    m = pmodel.model
-    slide, _, hinge, _, _ = pmodel.index_arrays()
-    if sorted(np.r_[slide, hinge].tolist()) != list(range(m.nq)):
-        return None
-    d = mujoco.MjData(m)
-    n = result.n_samples
-    xpos, xquat = np.empty((n, m.nbody, 3)), np.empty((n, m.nbody, 4))
-    x, theta = result.series["x"], result.series["theta"]
-    for k in range(n):
-        d.qpos[slide] = x[k]
-        d.qpos[hinge] = theta[k]
-        mujoco.mj_kinematics(m, d)
-        xpos[k], xquat[k] = d.xpos, d.xquat
-    return xpos, xquat
 
 
 def _check_runs(runs):
@@ -172,7 +151,7 @@ def write_comparison(path, runs, metrics=None, metrics_axis=None, title=None, mo
     settle_s = float(results[0].settings.get("settle_time_s", 0.0) if settle_time_s is None else settle_time_s)
     models = {}
     layouts = []
-    for label, part, r in zip(labels, _unique([_safe(lab, "run") for lab in labels]), results):
+    for label, part, r in zip(labels, unique_parts([path_part(lab, "run") for lab in labels]), results):
         key = id(model) if model is not None else r.settings.get("model")
         if key not in models:
             models[key] = load_pmodel(model, r)
@@ -220,7 +199,7 @@ def write_comparison(path, runs, metrics=None, metrics_axis=None, title=None, mo
 
 
 def _metric_paths(columns):
-    return [f"metrics/columns/{part}" for part in _unique([_safe(c, "metric") for c in columns])]
+    return [f"metrics/columns/{part}" for part in unique_parts([path_part(c, "metric") for c in columns])]
 
 
 def _column(rows, col):

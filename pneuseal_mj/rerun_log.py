@@ -1,4 +1,5 @@
-"""Streaming a simulation to Rerun: time series per unit, the MuJoCo scene in 3D, a blueprint.
+"""Streaming a simulation to Rerun: time series per unit, the MuJoCo scene in 3D
+(``rerun_scene``), a blueprint.
 
 ``RerunLogger`` implements the ``simulate()`` logger protocol. The samples finished since the
 last send go out every ``flush_interval_s`` of wall time as one ``send_columns`` call per
@@ -7,8 +8,8 @@ a microsecond per sample instead of tens per ``log`` call.
 
 Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0):
 
-    world/<body>                      body pose (translation, xyzw quaternion) per sample
-    world/<body>/<geom>               static shape in the body frame
+    world/<body>                      body pose per sample (rerun_scene)
+    world/<body>/<geom>               static shape in the body frame (rerun_scene)
     units/<unit>/state/               hinge_angle_rad, piston_position_m
     units/<unit>/reference/           desired_angle_rad
     units/<unit>/command/             motor_force_n (applied), commanded_force_n
@@ -16,9 +17,7 @@ Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0
     units/<unit>/controller/          tracking_error_rad (theta_d - theta), internal/<signal>
     run/settings, run/status          static text (the run's settings as JSON, how it ended)
 
-The geoms of the body carrying a unit's slide joint (its piston) are coloured by the chamber
-pressure difference p1 - p2: red when the front chamber pushes harder, blue when the back one
-does, grey when balanced (full colour at |p1 - p2| = ambient pressure).
+The pistons are coloured by the chamber pressure difference (``rerun_scene``).
 
 The default blueprint: the 3D scene above tabs of extra plots on the left; on the right the
 angle and reference, the tracking error over the whole run beside the same error over
@@ -29,7 +28,6 @@ runs in one recording.
 """
 
 import json
-import re
 import socket
 import sys
 import time
@@ -45,6 +43,7 @@ import rerun.blueprint as rrb
 from .errors import ParameterError
 from .files import check_writable
 from .model import PneumaticModel
+from .rerun_scene import Scene, path_part, unique_parts
 from .results import jsonable
 
 TIMELINE = "sim"
@@ -66,79 +65,6 @@ SERIES_ENTITIES = (
 )
 ERROR_ENTITY = "controller/tracking_error_rad"
 SIGNAL_GROUP = "controller/internal"
-
-_G = mujoco.mjtGeom
-_SOLID = rr.components.FillMode.Solid
-_FALLBACK_PLANE_HALF_M = 1.0  # MuJoCo size 0 means an infinite plane; draw a finite patch
-_PLANE_HALF_THICKNESS_M = 1e-3
-
-
-def _safe(name, fallback):
-    """An entity-path part: letters, digits, '_' and '-' only (no escaping needed)."""
-    s = re.sub(r"[^A-Za-z0-9_-]+", "_", name or "").strip("_")
-    return s or fallback
-
-
-def _unique(names):
-    seen, out = {}, []
-    for n in names:
-        k = seen.get(n, 0)
-        seen[n] = k + 1
-        out.append(n if k == 0 else f"{n}_{k}")
-    return out
-
-
-def _xyzw(q_wxyz):
-    q = np.asarray(q_wxyz, dtype=np.float64)
-    return q[..., [1, 2, 3, 0]]
-
-
-def _rgba8(rgba):
-    return (np.clip(np.asarray(rgba, dtype=np.float64), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
-
-
-def pressure_colors(p1_pa, p2_pa, ambient_pa):
-    """(n, 4) uint8 RGBA from the chamber pressure difference (see module docstring)."""
-    s = np.clip((np.asarray(p1_pa) - np.asarray(p2_pa)) / ambient_pa, -1.0, 1.0)[:, None]
-    grey, red, blue = np.array([200.0, 200.0, 200.0]), np.array([220.0, 40.0, 30.0]), np.array([30.0, 80.0, 230.0])
-    rgb = np.where(s >= 0, grey + s * (red - grey), grey - s * (blue - grey))
-    out = np.empty((len(s), 4), dtype=np.uint8)
-    out[:, :3] = (rgb + 0.5).astype(np.uint8)
-    out[:, 3] = 255
-    return out
-
-
-def geom_archetype(m, g, with_color=True):
-    """The Rerun archetype drawing geom ``g`` in its own frame, or None for types not drawn
-    (height fields, SDFs). MuJoCo capsules and cylinders run along the geom's z axis."""
-    t, size = int(m.geom_type[g]), m.geom_size[g]
-    rgba = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]
-    color = {"colors": [_rgba8(rgba)]} if with_color else {}
-    if t == _G.mjGEOM_BOX:
-        return rr.Boxes3D, dict(half_sizes=[size], fill_mode=_SOLID, **color)
-    if t == _G.mjGEOM_SPHERE:
-        return rr.Ellipsoids3D, dict(half_sizes=[[size[0]] * 3], fill_mode=_SOLID, **color)
-    if t == _G.mjGEOM_ELLIPSOID:
-        return rr.Ellipsoids3D, dict(half_sizes=[size], fill_mode=_SOLID, **color)
-    if t == _G.mjGEOM_CAPSULE:
-        # Rerun's capsule runs from its origin to +z * length; MuJoCo's is centred.
-        return rr.Capsules3D, dict(lengths=[2 * size[1]], radii=[size[0]],
-                                   translations=[[0.0, 0.0, -size[1]]], fill_mode=_SOLID, **color)
-    if t == _G.mjGEOM_CYLINDER:
-        return rr.Cylinders3D, dict(lengths=[2 * size[1]], radii=[size[0]], fill_mode=_SOLID, **color)
-    if t == _G.mjGEOM_PLANE:
-        half = [size[0] or _FALLBACK_PLANE_HALF_M, size[1] or _FALLBACK_PLANE_HALF_M, _PLANE_HALF_THICKNESS_M]
-        return rr.Boxes3D, dict(half_sizes=[half], centers=[[0.0, 0.0, -_PLANE_HALF_THICKNESS_M]],
-                                fill_mode=_SOLID, **color)
-    if t == _G.mjGEOM_MESH:
-        mid = int(m.geom_dataid[g])
-        va, vn = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
-        fa, fn = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
-        return rr.Mesh3D, dict(vertex_positions=m.mesh_vert[va:va + vn],
-                               triangle_indices=m.mesh_face[fa:fa + fn],
-                               **({"albedo_factor": _rgba8(rgba)} if with_color else {}))
-    return None
-
 
 class RerunLogger:
     """Logger for ``simulate()`` / ``runner.run(logger=...)`` that streams to Rerun.
@@ -355,55 +281,31 @@ def time_index(t_s):
 
 
 class RunLayout:
-    """Where one run goes in a recording: its units' series and its MuJoCo scene, under
-    ``prefix`` ("" for a single run, ``runs/<label>/`` in a comparison). ``log_static``
-    writes the shapes and the series styles; ``send`` the samples of a slice of the result."""
+    """Where one run goes in a recording, under ``prefix`` ("" for a single run,
+    ``runs/<label>/`` in a comparison): its units' series (``unit_paths``, ``signal_paths``)
+    and its MuJoCo scene (``scene``, ``rerun_scene.Scene``). ``log_static`` writes the settings
+    text, the series styles and the shapes; ``send`` the samples of a slice of the result."""
 
     def __init__(self, pmodel, result, prefix=""):
-        m = pmodel.model
-        if result.xpos is not None and result.xpos.shape[1] != m.nbody:
-            raise ParameterError(f"Rerun model has {m.nbody} bodies, the run records {result.xpos.shape[1]}")
         self.prefix = prefix
         self.pmodel = pmodel
-        unit_parts = _unique([_safe(n, f"unit{i}") for i, n in enumerate(result.unit_names)])
+        self.scene = Scene(pmodel, prefix)
+        self.scene.check(result)
+        self.world = self.scene.world
+        unit_parts = unique_parts([path_part(n, f"unit{i}") for i, n in enumerate(result.unit_names)])
         self.unit_paths = [f"{prefix}units/{u}" for u in unit_parts]
         self.signal_paths = [
             [(name, f"{unit}/{SIGNAL_GROUP}/{leaf}")
-             for name, leaf in zip(sig, _unique([_safe(n, "signal") for n in sig]))]
+             for name, leaf in zip(sig, unique_parts([path_part(n, "signal") for n in sig]))]
             for unit, sig in zip(self.unit_paths, result.signals)]
-        self.world = f"{prefix}world"
-        body_names = _unique([_safe(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b), f"body{b}")
-                              for b in range(m.nbody)])
-        body_entity = [f"{self.world}/{n}" for n in body_names]
-        self.geoms = []  # (geom id, entity path, archetype class, kwargs)
-        geom_names = {}
-        for g in range(m.ngeom):
-            b = int(m.geom_bodyid[g])
-            drawn = geom_archetype(m, g)
-            if drawn is None:
-                continue
-            name = _safe(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g), f"geom{g}")
-            k = geom_names.setdefault((b, name), 0)
-            geom_names[(b, name)] = k + 1
-            self.geoms.append((g, f"{body_entity[b]}/{name if k == 0 else f'{name}_{k}'}", *drawn))
-        with_geoms = sorted({int(m.geom_bodyid[g]) for g, *_ in self.geoms})
-        self.body_paths = [(b, body_entity[b]) for b in with_geoms if b != 0]
-        # A unit's piston is the body its slide joint moves.
-        slide_body = {i: int(m.jnt_bodyid[np.flatnonzero(m.jnt_qposadr == u.slide_qpos)[0]])
-                      for i, u in enumerate(pmodel.units)}
-        self.ambient_pa = [u.params.ambient_pressure_pa for u in pmodel.units]
-        self.piston_geoms = [(i, path, arch) for i in slide_body for g, path, arch, _ in self.geoms
-                             if int(m.geom_bodyid[g]) == slide_body[i] and arch is not rr.Mesh3D]
 
     def log_static(self, rec, result, style):
         """Static data: settings text, series styles, shapes. ``style(unit_index, leaf,
         label)`` gives the SeriesLines keywords (names, colors) of a unit's series."""
-        m = self.pmodel.model
         settings = jsonable(result.settings)
         rec.log(f"{self.prefix}run/settings", rr.TextDocument(
             f"# {self.pmodel.name}\n\nModel file: `{self.pmodel.source}`\n\n```json\n"
             f"{json.dumps(settings, indent=2)}\n```\n", media_type=rr.MediaType.MARKDOWN), static=True)
-        rec.log(self.world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for i, (unit, uname) in enumerate(zip(self.unit_paths, result.unit_names)):
             for _, leaf, label in SERIES_ENTITIES + ((None, ERROR_ENTITY, ERROR_LABEL),):
                 rec.log(f"{unit}/{leaf}", rr.SeriesLines(**style(i, leaf, label)), static=True)
@@ -411,18 +313,7 @@ class RunLayout:
             for name, path in self.signal_paths[i]:
                 label = name + (f" [{units_of[name]}]" if name in units_of else "")
                 rec.log(path, rr.SeriesLines(names=style(i, None, label)["names"]), static=True)
-        pistons = {p for _, p, _ in self.piston_geoms}
-        for g, path, archetype, kwargs in self.geoms:
-            rec.log(path, rr.Transform3D(translation=m.geom_pos[g], quaternion=_xyzw(m.geom_quat[g])), static=True)
-            if path in pistons:
-                kwargs = {k: v for k, v in kwargs.items() if k != "colors"}  # colours are per sample
-            rec.log(path, archetype(**kwargs), static=True)
-        if result.xpos is None:
-            # No recorded poses (e.g. the numpy plant): show the scene at the model's qpos0.
-            d = mujoco.MjData(m)
-            mujoco.mj_kinematics(m, d)
-            for b, path in self.body_paths:
-                rec.log(path, rr.Transform3D(translation=d.xpos[b], quaternion=_xyzw(d.xquat[b])), static=True)
+        self.scene.log_static(rec, result)
 
     def send(self, rec, result, sl):
         """Rows ``sl`` of the result: one send_columns call per entity."""
@@ -435,14 +326,7 @@ class RunLayout:
                  scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))
             for name, path in self.signal_paths[i]:
                 send(path, index, scalars(scalars=result.signals[i][name][sl]))
-        if result.xpos is not None:
-            for b, path in self.body_paths:
-                send(path, index, rr.Transform3D.columns(
-                    translation=result.xpos[sl, b], quaternion=_xyzw(result.xquat[sl, b])))
-        for i, path, archetype in self.piston_geoms:
-            colors = pressure_colors(result.series["p1"][sl, i], result.series["p2"][sl, i],
-                                     self.ambient_pa[i])
-            send(path, index, archetype.columns(colors=colors))
+        self.scene.send(rec, index, result, sl)
 
 
 def _probe_viewer(url, wait_s=0.0, what="no Rerun viewer reachable"):

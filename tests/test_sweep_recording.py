@@ -50,7 +50,7 @@ def settled(e):
 
 
 def safe(label):
-    # run 3 (best, median) -> run_3_best_median, as rerun_log._safe makes entity path parts
+    # run 3 (best, median) -> run_3_best_median, as rerun_scene.path_part makes entity path parts
     return "_".join(label.replace("(", " ").replace(")", " ").replace(",", " ").replace("%", " ").split())
 
 
