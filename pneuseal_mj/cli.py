@@ -7,13 +7,13 @@ is ignored: the exit status stays that of the run.
 """
 
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
 
-from controllers.linsys import OBSERVER_DISCRETISATIONS
-from controllers.tde_learning import LEARNING_GAIN_READINGS
+from typing import NamedTuple
+
+from controllers.tunables import POSITIVE, Count, Real, format_value, tunables
 
 from . import runner
 from .errors import PneusealError, SimulationError, SimulationInterrupted
@@ -23,21 +23,10 @@ from .results import save_npz
 from .sensors import SENSOR_STARTUPS, VELOCITY_ESTIMATES
 from .simulation import Settings
 
-# CLI option (argparse dest) -> controller keyword argument. Extend when adding a controller;
-# a controller that does not take a given option rejects it by name.
-CONTROLLER_OPTIONS = {
-    "tau_c": "tau_c",
-    "beta_bar": "beta_bar",
-    "force_amplitude": "amplitude_n",
-    "force_frequency": "frequency_hz",
-    "gamma": "gamma",
-    "tau_l": "tau_l",
-    "lpf_cutoff": "lpf_cutoff_rad_s",
-    "tau_o": "tau_o",
-    "b0": "b0",
-    "learning_gains": "learning_gains",
-    "eso_discretization": "discretization",
-}
+# Controller keywords whose option is not the keyword with - for _ (the names the CLI had
+# before its controller options were generated); every other keyword is its own option.
+OPTION_NAMES = {"amplitude_n": "force-amplitude", "frequency_hz": "force-frequency",
+                "lpf_cutoff_rad_s": "lpf-cutoff", "discretization": "eso-discretization"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,59 +34,82 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"pneuseal: error: {message}\n")
 
 
-def _argument_type(convert, noun, valid, requirement):
-    """An argparse ``type``: ``convert(text)``, refused with one line unless ``valid``."""
-    def parse(text):
+def _argument_type(parse):
+    """An argparse ``type`` from a kind's ``parse``: its ValueError becomes argparse's one line."""
+    def convert(text):
         try:
-            v = convert(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
-        if not valid(v):
-            raise argparse.ArgumentTypeError(f"{text!r} must be {requirement}")
-        return v
-    return parse
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    convert.__name__ = getattr(parse, "__name__", "value")
+    return convert
 
 
-_positive = _argument_type(float, "a number", lambda v: v > 0 and math.isfinite(v), "a finite number > 0")
-_finite = _argument_type(float, "a number", math.isfinite, "a finite number")
-_positive_int = _argument_type(int, "an integer", lambda v: v >= 1, ">= 1")
-_nonnegative_int = _argument_type(int, "an integer", lambda v: v >= 0, ">= 0")
+_positive = _argument_type(POSITIVE.parse)
+_finite = _argument_type(Real().parse)
+_positive_int = _argument_type(Count(1).parse)
+_nonnegative_int = _argument_type(Count(0).parse)
 
 
-def _learning_gains(text):
-    """A reading name of eq. (30)'s gains or five numbers k1,k2,k3,k4,k5."""
-    if text in LEARNING_GAIN_READINGS:
-        return text
-    try:
-        ks = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        ks = ()
-    if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} or five numbers k1,k2,k3,k4,k5")
-    return ks
+class ControllerOption(NamedTuple):
+    """One ``simulate`` option for a controller keyword, from the registered controllers."""
+
+    keyword: str        # the constructor argument
+    dest: str           # the argparse dest (and sweep key): the option without -- and with _
+    kind: object        # controllers.tunables kind: check, parse, choices, metavar
+    description: str    # from the first registered class whose docstring documents it
+    defaults: dict      # controller name -> default, from each one's signature
+
+    @property
+    def flag(self):
+        return "--" + self.dest.replace("_", "-")
+
+    def help(self):
+        """The description, the controllers taking it and their defaults (first, then differing)."""
+        (first, d0), *rest = self.defaults.items()
+        others = "".join(f"; {name} {format_value(d)}" for name, d in rest if d != d0)
+        text = f"{self.description} ({', '.join(self.defaults)}; default {format_value(d0)}{others})"
+        return text.replace("%", "%%")
+
+
+def controller_option_table():
+    """{keyword: ControllerOption} over ``runner.CONTROLLERS``, in registration order.
+
+    Raises TypeError if two controllers give one keyword different kinds: one option has one type.
+    """
+    out = {}
+    for name, cls in runner.CONTROLLERS.items():
+        for t in tunables(cls).values():
+            o = out.get(t.name)
+            if o is None:
+                dest = OPTION_NAMES.get(t.name, t.name).replace("-", "_")
+                out[t.name] = ControllerOption(t.name, dest, t.kind, t.description, {name: t.default})
+                continue
+            if o.kind != t.kind:
+                raise TypeError(f"controller option {t.name!r}: {name} and {next(iter(o.defaults))} "
+                                "give it different kinds")
+            o.defaults[name] = t.default
+    return out
+
+
+def add_controller_arguments(p):
+    """One option per controller keyword: kind, help and defaults from the controllers' classes."""
+    for o in controller_option_table().values():
+        kind = o.kind
+        extra = {"choices": kind.choices} if kind.choices else {"type": _argument_type(kind.parse)}
+        if kind.metavar:
+            extra["metavar"] = kind.metavar
+        p.add_argument(o.flag, dest=o.dest, default=None, help=o.help(), **extra)
 
 
 def add_simulate_arguments(p):
+    d = Settings()   # the run's defaults are Settings' own
     p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
                    help="controller on every unit (default: tde)")
-    p.add_argument("--duration", type=_positive, default=10.0, help="simulated time [s] (default 10)")
+    p.add_argument("--duration", type=_positive, default=d.duration_s,
+                   help=f"simulated time [s] (default {d.duration_s:g})")
     p.add_argument("--model", default=None, help="MJCF file (default: bundled pneumatic_sea)")
-    p.add_argument("--tau-c", type=_positive, default=None, help="controller time constant [s] (default 1/15)")
-    p.add_argument("--beta-bar", type=_positive, default=None, help="TDE gain beta_bar (default 250)")
-    p.add_argument("--force-amplitude", type=_finite, default=None, help="open-loop F0 [N] (default 20)")
-    p.add_argument("--force-frequency", type=_positive, default=None, help="open-loop f [Hz] (default 1)")
-    p.add_argument("--gamma", type=_finite, default=None,
-                   help="tde-learning/tde-lpf learning factor gamma >= 0 (default 0.1 / 0)")
-    p.add_argument("--tau-l", type=_positive, default=None, help="learning gains time constant [s] (default 1/20)")
-    p.add_argument("--lpf-cutoff", type=_positive, default=None,
-                   help="tde-lpf command low-pass cutoff lambda [rad/s] (default 1500)")
-    p.add_argument("--tau-o", type=_positive, default=None, help="ESO observer time constant [s] (default 1/30)")
-    p.add_argument("--b0", type=_positive, default=None, help="ESO nominal input gain [rad/s^4/N] (default 150)")
-    p.add_argument("--learning-gains", type=_learning_gains, default=None, metavar="READING|K1,...,K5",
-                   help="gains k1..k5 of eq. (30): normalized (default), all-monic, unit-lead, or five numbers")
-    p.add_argument("--eso-discretization", choices=OBSERVER_DISCRETISATIONS, default=None,
-                   help="ESO observer sampling: foh (default), zoh or euler (see controllers/eso.py)")
+    add_controller_arguments(p)
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
                    help="reference trajectory, e.g. cosine:0.5:3.14159 (amplitude, omega, offset), "
                         "constant:0.2, minimum-snap:0:1:2; repeat once per unit")
@@ -111,18 +123,18 @@ def add_simulate_arguments(p):
     p.add_argument("--noise", action="store_true", help="add the paper's sensor noise")
     p.add_argument("--no-friction", action="store_true", help="turn friction off")
     p.add_argument("--no-disturbance", action="store_true", help="turn disturbances D1, D2 off")
-    p.add_argument("--seed", type=_nonnegative_int, default=None, help="noise seed (default 0; needs --noise)")
-    p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default="backward",
-                   help="backward difference of position (the paper's, default) or lag-compensated "
-                        "(+ L/2 times the measured acceleration)")
+    p.add_argument("--seed", type=_nonnegative_int, default=None, help=f"noise seed (default {d.seed}; needs --noise)")
+    p.add_argument("--velocity-estimate", choices=VELOCITY_ESTIMATES, default=d.velocity_estimate,
+                   help="backward difference of position (the paper's) or lag-compensated "
+                        f"(+ L/2 times the measured acceleration); default {d.velocity_estimate}")
     p.add_argument("--initial", choices=("rest", "equilibrium"), default="rest",
                    help="start at rest (default) or at each unit's static equilibrium at its "
                         "reference's initial angle, the motor already holding it")
-    p.add_argument("--sensor-startup", choices=SENSOR_STARTUPS, default="difference",
-                   help="derivatives before their history exists: difference (default) or zero")
+    p.add_argument("--sensor-startup", choices=SENSOR_STARTUPS, default=d.sensor_startup,
+                   help=f"derivatives before their history exists: difference or zero (default {d.sensor_startup})")
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
-    p.add_argument("--record-every", type=_positive_int, default=1, metavar="N",
-                   help="keep every Nth sample in the results and the recording (default 1); "
+    p.add_argument("--record-every", type=_positive_int, default=d.record_every, metavar="N",
+                   help=f"keep every Nth sample in the results and the recording (default {d.record_every}); "
                         "the metrics still use every sample")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--rrd", default=None, metavar="FILE.rrd", help="save a Rerun recording of the run")
@@ -133,26 +145,28 @@ def add_simulate_arguments(p):
 
 def controller_options(args):
     """The controller keywords given on the command line, checked against the controller."""
-    opts = {key: getattr(args, attr) for attr, key in CONTROLLER_OPTIONS.items()
-            if getattr(args, attr, None) is not None}
+    table = controller_option_table()
+    opts = {o.keyword: getattr(args, o.dest) for o in table.values() if getattr(args, o.dest, None) is not None}
     accepted = runner.controller_parameters(args.controller)
-    for attr, key in CONTROLLER_OPTIONS.items():
-        if key in opts and key not in accepted:
-            raise PneusealError(f"--{attr.replace('_', '-')} does not apply to --controller {args.controller}")
+    for key in opts:
+        if key not in accepted:
+            raise PneusealError(f"{table[key].flag} does not apply to --controller {args.controller}")
     return opts
 
 
 def joint_options(args, options, names):
     """``options`` for every unit, updated per unit by ``--joint-option UNIT:KEY=VALUE``.
 
-    KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE a
-    number; ``names`` the model's unit names. Returns ``options`` itself when no --joint-option
+    KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE as that
+    option takes it (a number for an unknown KEY, which the controller then refuses by name);
+    ``names`` the model's unit names. Returns ``options`` itself when no --joint-option
     is given, else one dict per unit.
     """
     if not args.joint_option:
         return options
     per_unit = [dict(options) for _ in names]
-    aliases = {attr.replace("_", "-"): key for attr, key in CONTROLLER_OPTIONS.items()}
+    table = controller_option_table()
+    aliases = {o.flag[2:]: o.keyword for o in table.values()}
     for item in args.joint_option:
         unit, sep, setting = item.partition(":")
         key, eq, value = setting.partition("=")
@@ -161,10 +175,12 @@ def joint_options(args, options, names):
         index = names.index(unit) if unit in names else (int(unit) if unit.isdigit() else -1)
         if not 0 <= index < len(names):
             raise PneusealError(f"--joint-option {item!r}: no unit {unit!r}; units: {', '.join(names)}")
+        key = aliases.get(key, key)
         try:
-            per_unit[index][aliases.get(key, key)] = float(value)
-        except ValueError:
-            raise PneusealError(f"--joint-option {item!r}: {value!r} is not a number") from None
+            per_unit[index][key] = table[key].kind.parse(value) if key in table else float(value)
+        except ValueError as exc:
+            reason = str(exc) if key in table else f"{value!r} is not a number"
+            raise PneusealError(f"--joint-option {item!r}: {reason}") from None
     return per_unit
 
 
@@ -193,10 +209,10 @@ def run_arguments(args, pmodel):
 
 
 def settings_from(args):
+    seed = {} if args.seed is None else {"seed": args.seed}
     return Settings(duration_s=args.duration, friction=not args.no_friction,
-                    disturbance=not args.no_disturbance, noise=args.noise,
-                    seed=0 if args.seed is None else args.seed, velocity_estimate=args.velocity_estimate,
-                    sensor_startup=args.sensor_startup, record_every=getattr(args, "record_every", 1))
+                    disturbance=not args.no_disturbance, noise=args.noise, velocity_estimate=args.velocity_estimate,
+                    sensor_startup=args.sensor_startup, record_every=getattr(args, "record_every", 1), **seed)
 
 
 class Progress:
@@ -279,8 +295,8 @@ def _limit_warning(result):
               "'force' holds the applied force, 'command' the controller's")
 
 
-ESO_HINT = ("; the paper's ESO gains (tau_o = 1/30 s) are unstable on this plant, "
-            "--tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)")
+ESO_HINT = (f"; the paper's ESO gains (tau_o = {format_value(runner.default('eso', 'tau_o'))} s) are "
+            "unstable on this plant, --tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)")
 
 
 def cmd_simulate(args):
@@ -334,16 +350,18 @@ def add_fit_arguments(p):
     p.add_argument("-o", "--out", required=True, metavar="OUT.xml", help="fitted model to write")
     p.add_argument("--report", default=None, metavar="PREFIX",
                    help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)")
-    p.add_argument("--check-duration", type=_positive, default=4.0,
-                   help="nonlinear check on the reference [s] (default 4)")
-    p.add_argument("--volume-floor", type=_positive, default=0.4,
-                   help="smallest chamber volume allowed, fraction of its trapped volume (default 0.4)")
-    p.add_argument("--torque-margin", type=float, default=0.25,
-                   help="reachable torque >= (1 + margin) x demand (default 0.25)")
-    p.add_argument("--gain-margin", type=_positive, default=1.5,
-                   help="loop stable with the unit's input gain x this at every point (default 1.5)")
-    p.add_argument("--min-decay-rate", type=float, default=2.0,
-                   help="slowest closed-loop mode at least this fast [1/s] (default 2)")
+    from .fit import FitOptions   # noqa: PLC0415  fit's defaults are FitOptions' own
+    d = FitOptions()
+    p.add_argument("--check-duration", type=_positive, default=d.check_duration_s,
+                   help=f"nonlinear check on the reference [s] (default {d.check_duration_s:g})")
+    p.add_argument("--volume-floor", type=_positive, default=d.volume_floor,
+                   help=f"smallest chamber volume allowed, fraction of its trapped volume (default {d.volume_floor:g})")
+    p.add_argument("--torque-margin", type=float, default=d.torque_margin,
+                   help=f"reachable torque >= (1 + margin) x demand (default {d.torque_margin:g})")
+    p.add_argument("--gain-margin", type=_positive, default=d.gain_margin,
+                   help=f"loop stable with the unit's input gain x this at every point (default {d.gain_margin:g})")
+    p.add_argument("--min-decay-rate", type=float, default=d.min_decay_rate_1_s,
+                   help=f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})")
 
 
 def cmd_fit(args):
@@ -367,7 +385,7 @@ def cmd_fit(args):
 
 
 def cmd_reproduce(args):
-    from .reproduce import main_reproduce
+    from .studies import main_reproduce
     for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd):
         print(path)
     return 0
@@ -382,9 +400,9 @@ def build_parser():
     fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
-    rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4")
-    from .reproduce import STUDIES  # noqa: PLC0415  the study list lives with the studies
-    rep.add_argument("study", choices=[*STUDIES, "all"])
+    rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4 and of the studies beyond it")
+    from .studies import NAMED_ONLY, STUDIES  # noqa: PLC0415  the study list lives with the studies
+    rep.add_argument("study", choices=[*STUDIES, *NAMED_ONLY, "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.add_argument("--rrd", default=None, metavar="DIR",
