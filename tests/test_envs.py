@@ -83,12 +83,13 @@ def test_check_env_passes_with_the_options(extra):
     (None, True, {"velocity_estimate": "lag-compensated", "sensor_startup": "zero"})])
 def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, noise, sensor):
     path = model_path(model) if model else model_path()
-    argv = ["simulate", "--duration", "2.5", "--seed", "7", "--model", str(path),
+    # 2.1 s: every sample is compared, and 100 of them after the 2 s settle time for the metrics
+    argv = ["simulate", "--duration", "2.1", "--seed", "7", "--model", str(path),
             "--out", str(tmp_path / "r.npz"), "--quiet"] + (["--noise"] if noise else [])
     argv += [f"--{k.replace('_', '-')}={v}" for k, v in sensor.items()]
     assert main(argv) == 0, capsys.readouterr().err
     z = load_npz(tmp_path / "r.npz")
-    env = envs.PneumaticSEAEnv(model=path, duration_s=2.5, noise=noise, **sensor)
+    env = envs.PneumaticSEAEnv(model=path, duration_s=2.1, noise=noise, **sensor)
     t, err, theta, force, info = rollout(env, envs.ControllerPolicy(env), seed=7)
     assert info["status"] == "completed"
     n_units = len(env.unit_names)

@@ -51,6 +51,9 @@ MOTOR = '<motor name="piston_motor" joint="piston_slide" gear="1"/>'
 
 # --- 1. results first; a closed stdout is not an error ------------------------------------------
 
+# slow: each of these three starts a fresh interpreter that imports mujoco and numba and compiles
+# the callback (about 1.2 s of CPU each, whatever the simulated duration)
+@pytest.mark.slow
 @pytest.mark.parametrize("extra,status,code", [
     ([], "completed", 0),
     (["--beta-bar", "40", "--duration", "10"], None, 1),   # a run that diverges keeps exit 1
@@ -67,6 +70,7 @@ def test_closed_stdout_keeps_results_and_exit_status(tmp_path, extra, status, co
     assert z["status"] == status if status else z["status"] != "completed"
 
 
+@pytest.mark.slow
 def test_pipe_into_head_keeps_results(tmp_path):
     out = tmp_path / "run.npz"
     cmd = " ".join(CLI + ["--duration", "0.3", "--quiet", "--out", str(out)])
@@ -182,23 +186,25 @@ def test_memory_available_reads_meminfo():
 
 @pytest.mark.parametrize("noise", [False, True])
 def test_record_every_keeps_every_nth_sample_and_exact_metrics(noise):
-    base = Settings(duration_s=3.0, noise=noise, seed=4)
+    # 1.5 s with a 1 s settle: 500 samples in the metrics, 450 of them not recorded, as many
+    # as the default 2 s settle of a 3 s run left out in proportion
+    base = Settings(duration_s=1.5, settle_time_s=1.0, noise=noise, seed=4)
     full = runner.run(settings=base)
     thin = runner.run(settings=Settings(**{**vars(base), "record_every": 10}))
-    assert thin.n_samples == 300 and thin.n_simulated == full.n_simulated == 3000
+    assert thin.n_samples == 150 and thin.n_simulated == full.n_simulated == 1500
     for k in SERIES:
         assert np.array_equal(thin.series[k], full.series[k][::10]), k
     assert np.array_equal(thin.t, full.t[::10])
     m1, m10 = full.metrics()[0], thin.metrics()[0]
-    assert m10["samples_after_settle"] == m1["samples_after_settle"] == 1000
+    assert m10["samples_after_settle"] == m1["samples_after_settle"] == 500
     for key in ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n"):
         assert m10[key] == pytest.approx(m1[key], rel=1e-12), key
     # at record_every 1 the running sums are today's array metrics, to round-off
-    arrays = full.metrics(settle_time_s=2.0 - 1e-12)[0]   # another settle time: from the arrays
+    arrays = full.metrics(settle_time_s=1.0 - 1e-12)[0]   # another settle time: from the arrays
     for key in ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n"):
         assert arrays[key] == pytest.approx(m1[key], rel=1e-12), key
     # the decimated arrays alone would not give them (the check above can fail)
-    e = thin.error[thin.t >= 2.0, 0]
+    e = thin.error[thin.t >= 1.0, 0]
     assert float(np.max(np.abs(e))) < m1["max_abs_error_rad"] or \
         float(np.sqrt(np.mean(e**2))) != pytest.approx(m1["rms_error_rad"], rel=1e-12)
 
