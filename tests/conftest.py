@@ -1,7 +1,22 @@
-import pytest
+import sys
 
-from pneuseal_mj.model import PneumaticModel
-from pneuseal_mj.params import UnitParams
+# pytest rewrites the asserts of every test module, and of every module of hypothesis (a pytest
+# plugin's package is rewritten too), and caches the result beside the source. Under
+# PYTHONDONTWRITEBYTECODE=1 it rewrites them again on every run: measured 2.5 s of CPU for
+# collecting the suite instead of 1.2 s, paid again by each xdist worker. So the caches are
+# written while the tests are imported (they go to __pycache__, which git ignores), and the
+# setting is restored once they are collected.
+_DONT_WRITE_BYTECODE = sys.dont_write_bytecode
+sys.dont_write_bytecode = False
+
+import pytest  # noqa: E402
+
+from pneuseal_mj.model import PneumaticModel  # noqa: E402
+from pneuseal_mj.params import UnitParams  # noqa: E402
+
+
+def pytest_collection_finish(session):
+    sys.dont_write_bytecode = _DONT_WRITE_BYTECODE
 
 
 @pytest.fixture(scope="session")
