@@ -2,12 +2,15 @@
 
 import csv
 import os
+import runpy
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from pneuseal_mj import cli
-from pneuseal_mj.reproduce import run_study, study_runs, tde_error_split
+from pneuseal_mj.studies import run_study, study_runs
+from pneuseal_mj.studies.fig6 import tde_error_split
 
 pytestmark = pytest.mark.slow  # the paper's studies, run whole
 
@@ -45,7 +48,7 @@ def test_every_written_file_is_listed(studies, tmp_path, capsys):
 
 
 def test_fig4_has_no_figure_for_schemes_without_a_whole_trajectory_tau_o(outdir):
-    from pneuseal_mj.reproduce import whole_trajectory_tau_o
+    from pneuseal_mj.studies.linear import whole_trajectory_tau_o
     assert whole_trajectory_tau_o() == {"foh": 1 / 400, "zoh": None, "euler": None}
     assert not [f for f in os.listdir(outdir) if f.startswith(("fig4_zoh", "fig4_euler"))]
 
@@ -153,7 +156,7 @@ def test_polytropic_study_writes_and_lists_its_files(polytropic):
         os.listdir(d / "out"))
     # its runs go through simulate_runs like the others: one recording of all of them
     assert (d / "rrd" / "polytropic.rrd").stat().st_size > 10_000
-    from pneuseal_mj.reproduce import STUDIES
+    from pneuseal_mj.studies import STUDIES
     assert "polytropic" in STUDIES   # hence in `all` and in the CLI's choices
 
 
@@ -180,7 +183,7 @@ def test_polytropic_beta_scales_with_n_at_the_origin(polytropic):
 
 
 def test_polytropic_linear_verdicts(polytropic):
-    from pneuseal_mj.reproduce import polytropic_linear
+    from pneuseal_mj.studies.polytropic import polytropic_linear
     lin = polytropic_linear()
     # TDE (beta_bar 250) stays stable on both plants at every angle; beta / beta_bar <= 1.64 < 2
     assert all(r["rho_tde"] < 1.0 for n in lin for r in lin[n])
@@ -195,7 +198,7 @@ def test_polytropic_linear_verdicts(polytropic):
 
 
 def test_polytropic_runs_n1_are_the_paper_runs_and_n1p4_differs(polytropic):
-    from pneuseal_mj.reproduce import _execute
+    from pneuseal_mj.studies.runs import _execute
     rows = list(csv.DictReader(open(polytropic[0] / "out" / "polytropic_metrics.csv")))
     by = {(r["run"], r["polytropic_exponent"]): r for r in rows}
     tde = study_runs("fig4")[0]
@@ -232,3 +235,32 @@ def test_simulate_runs_the_adiabatic_plant(tmp_path, capsys):
     assert cli.main(["simulate", "--duration", "0.01", "--quiet", "--param", "sea.polytropic_exponent=0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "polytropic_exponent" in err[0]
+
+
+# --- the two-joint arm (docs/MULTIJOINT.md): short runs, the docs' numbers are the 10 s study's
+MJ_DURATION_S = POLY_DURATION_S   # every metric needs samples after the 2 s settle time
+
+
+def test_multijoint_study_is_in_the_cli_but_not_in_all(tmp_path, capsys):
+    from pneuseal_mj.studies import NAMED_ONLY, STUDIES
+    assert "multijoint" in NAMED_ONLY and "multijoint" not in STUDIES
+    bad = tmp_path / "file"
+    bad.write_text("")
+    assert cli.main(["reproduce", "multijoint", "--outdir", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a directory" in err[0]
+
+
+def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(tmp_path, capsys):
+    paths = run_study("multijoint", str(tmp_path / "out"), duration_s=MJ_DURATION_S, log=None)
+    assert sorted(os.path.basename(p) for p in paths) == sorted(os.listdir(tmp_path / "out")) == [
+        "multijoint.md", "multijoint.png"]
+    report = (tmp_path / "out" / "multijoint.md").read_text()
+    # 2 controllers x (paper joint, 2 joints x 2 beta_bar alone, 2 joints coupled, 2 other joint still)
+    assert len([line for line in report.splitlines() if line.startswith(("| tde |", "| tde-learning |"))]) == 18
+    # the thin entry point the docs name prints the same report and draws the same figure
+    script = runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "multijoint_study.py"))
+    fig = tmp_path / "figure.png"
+    assert script["main"](["--duration", str(MJ_DURATION_S), "--figure", str(fig)]) == 0
+    assert capsys.readouterr().out == report + f"\nwrote {fig}\n"
+    assert fig.read_bytes() == (tmp_path / "out" / "multijoint.png").read_bytes()
