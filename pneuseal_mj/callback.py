@@ -11,7 +11,7 @@ What the callback reads, and from where:
   called with: the unit's ``<custom>`` numerics, ``m->numeric_data``. A per-simulation model copy
   (``mujoco.batch.Batch.expand('numeric_data')``) therefore runs with its own values, and a
   write to ``model.numeric_data`` takes effect at the next step. Offsets inside each numeric
-  group are the positions of the field names in ``params.GAS_FIELDS`` etc.
+  are the fields' slots in ``schema.PARAMETERS``, frozen into the compiled code as constants.
 * **Layout** (qpos/dof addresses of each unit's joints, numeric addresses) is looked up in a
   registry keyed on ``mjModel.signature``, a hash of the model's structure that MuJoCo's copies
   (``copy.copy``, ``Batch`` copies) keep and that differs between structurally different models.
@@ -25,14 +25,18 @@ What the callback reads, and from where:
   guess its switches.
 
 The callback writes only into the ``mjData`` it is given, with one exception on an error path:
-a call for a model it does not know (another signature, or a model without the userdata block)
-or for an unprepared data increments a process-wide counter that ``check()`` reports. Concurrent increments may lose
-counts, but never turn a non-zero count into zero, which is all ``check()`` needs. Calls for a
-model whose signature is still 0 come from the compiler (``mj_setConst`` while another thread
-compiles a model) and are ignored: counting them broke every active run whenever any model
-was loaded meanwhile.
+a call that leaves a pneumatic model without its forces increments a process-wide counter that
+``check()`` reports (a *stray* call). That is a model that carries pneumatic parameters (a
+``<numeric>`` named ``pneuseal:...``) but is not registered (another signature, or a model
+without the userdata block), or an unprepared data of a registered model. Concurrent increments
+may lose counts, but never turn a non-zero count into zero, which is all ``check()`` needs.
+Calls the callback rightly leaves alone are not strays: a model without pneumatic numerics
+(another environment's, say: it needs no pneumatic forces), and a model whose signature is
+still 0, which comes from the compiler (``mj_setConst`` while another thread compiles a model;
+counting those broke every active run whenever any model was loaded meanwhile).
 
-The callback is a numba ``cfunc`` compiled from the same pure functions as ``gas.py``; a
+The callback is a numba ``cfunc`` compiled from the same pure functions as ``gas.py``,
+``friction.py`` and ``disturbance.py``; a
 Python callback costs about 6 us per step under RK4 (four calls per step), the compiled one
 about 0.2 us. It cannot raise: ``check(data)`` turns the status into ``ChamberCollapseError``.
 """
@@ -43,19 +47,25 @@ import threading
 import mujoco
 import numpy as np
 
-from . import gas
+from . import gas, mjcf
+from .disturbance import sinusoidal
 from .errors import CallbackSlotError, ChamberCollapseError
-from .params import DISTURBANCE_FIELDS, FRICTION_FIELDS, GAS_FIELDS, GROUPS, PREFIX
+from .friction import viscous_coulomb
+from .schema import BY_NAME, GROUPS, OPTIONAL, slot
 
 MAX_MODELS = 64
-# Registry row: [signature, layout address, number of units, userdata base, nuserdata, in use].
-_REGISTRY = np.zeros((MAX_MODELS, 6), dtype=np.int64)
-# [0]: calls for models the callback does not know (checked by PneumaticForces.check).
+# One registry row per registered model structure (int64).
+REGISTRY = ("signature", "layout_address", "nunits", "userdata_base", "nuserdata", "in_use")
+REG = {name: i for i, name in enumerate(REGISTRY)}
+_REGISTRY = np.zeros((MAX_MODELS, len(REGISTRY)), dtype=np.int64)
+# [0]: stray calls, a pneumatic model left without its forces (PneumaticForces.check).
 _COUNTERS = np.zeros(1, dtype=np.int64)
 
-# Per-unit layout columns (int64).
-LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof", "gas_adr", "friction_adr",
-          "disturbance_adr", "gas_size")
+# Per-unit layout columns (int64): joint addresses, then each parameter group's numeric address
+# and size (a group's optional values are read only where its numeric has their slots).
+_GROUP_NAMES = tuple(GROUPS)
+LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof",
+          *(f"{g}_adr" for g in _GROUP_NAMES), *(f"{g}_size" for g in _GROUP_NAMES))
 NLAYOUT = len(LAYOUT)
 
 # The pneumatic block at the end of mjData.userdata (float64 values).
@@ -67,22 +77,10 @@ UD = {name: i for i, name in enumerate(USERDATA)}
 # friction_mode values
 FRICTION_MODES = {True: 0.0, False: 1.0, "viscous": 2.0}
 
-_G = {name: i for i, name in enumerate(GAS_FIELDS)}
-_F = {name: i for i, name in enumerate(FRICTION_FIELDS)}
-_D = {name: i for i, name in enumerate(DISTURBANCE_FIELDS)}
-
 _lock = threading.Lock()
 _compiled = None   # the numba cfunc, compiled on first use
 _active = {}       # id(mjModel) -> PneumaticForces, to refuse the same model twice
 _rows = {}         # signature -> [registry row, reference count, layout array]
-
-
-def numeric_address(m, name):
-    """Start of numeric ``name`` in ``m.numeric_data``."""
-    i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, name)
-    if i < 0:
-        raise CallbackSlotError(f"the model has no numeric {name!r}")
-    return int(m.numeric_adr[i])
 
 
 def layout_table(pmodel):
@@ -90,9 +88,9 @@ def layout_table(pmodel):
     m = pmodel.model
     rows = []
     for u in pmodel.units:
-        adr = [numeric_address(m, f"{PREFIX}{u.name}:{g}") for g in GROUPS]
-        gas_size = int(m.numeric_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, f"{PREFIX}{u.name}:gas")])
-        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *adr, gas_size))
+        ids = [mjcf.numeric_id(m, u.name, g) for g in _GROUP_NAMES]
+        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof,
+                     *(int(m.numeric_adr[i]) for i in ids), *(int(m.numeric_size[i]) for i in ids)))
     return np.array(rows, dtype=np.int64).reshape(len(rows), NLAYOUT)
 
 
@@ -118,13 +116,15 @@ def _word_where(struct_address, predicate, limit_words=1 << 20):
 def _struct_layout():
     """Word offsets of the fields the callback reads, found in two models and cross-checked.
 
-    mjData: time, qpos, qvel, qfrc_passive, userdata. mjModel: nuserdata, numeric_data, signature.
+    mjData: time, qpos, qvel, qfrc_passive, userdata. mjModel: nuserdata, numeric_data, signature,
+    and for telling pneumatic models from others: nnumeric, name_numericadr, names.
     """
-    xml = ("<mujoco><size nuserdata='{}'/><custom><numeric name='n' data='{}'/></custom><worldbody>"
+    xml = ("<mujoco><size nuserdata='{}'/><custom><numeric name='n' data='{}'/>{}</custom><worldbody>"
            "<body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
     offsets = []
-    for sentinel, nud in ((8765.4321, 12345), (1234.5678, 23456)):
-        m = mujoco.MjModel.from_xml_string(xml.format(nud, sentinel))
+    for sentinel, nud, extra in ((8765.4321, 12345, 36), (1234.5678, 23456, 42)):
+        numerics = "".join(f"<numeric name='e{i}' data='0 0'/>" for i in range(extra))
+        m = mujoco.MjModel.from_xml_string(xml.format(nud, sentinel, numerics))
         d = mujoco.MjData(m)
         d.time = sentinel
         bits = np.float64(sentinel).view(np.uint64)
@@ -135,10 +135,38 @@ def _struct_layout():
         words["m.nuserdata"] = _word_where(m._address, lambda w: w == np.uint64(nud))
         words["m.numeric_data"] = _word_where(m._address, lambda w: w == np.uint64(m.numeric_data.ctypes.data))
         words["m.signature"] = _word_where(m._address, lambda w: w == np.uint64(m.signature))
+        words["m.nnumeric"] = _word_where(m._address, lambda w: w == np.uint64(m.nnumeric))
+        words["m.name_numericadr"] = _array_word(m, m.name_numericadr)
+        words["m.names"] = _names_word(m)
         offsets.append(words)
     if offsets[0] != offsets[1]:
         raise CallbackSlotError(f"inconsistent mjModel/mjData layout: {offsets}")
     return offsets[0]
+
+
+def _array_word(m, array):
+    """Word of ``mjModel`` holding the pointer to the non-empty ``array``.
+
+    MuJoCo lays the arrays out in the order of their pointers, and an empty array points where
+    the next one starts: the pointer is the last of the run of words holding its address.
+    """
+    addr = np.uint64(array.ctypes.data)
+    i = _word_where(m._address, lambda w: w == addr)
+    words = np.ctypeslib.as_array((ctypes.c_uint64 * 256).from_address(m._address + 8 * i))
+    return i + int(np.argmax(words != addr)) - 1
+
+
+def _names_word(m):
+    """Word of ``mjModel`` holding the ``names`` pointer (the bindings copy ``names`` out, so its
+    address is unknown): the word before ``names_map``'s (mjmodel.h), checked to point at the
+    bytes of ``m.names`` after checking it points inside the model's arrays (readable memory)."""
+    i = _array_word(m, m.names_map) - 1
+    ptr = int(np.ctypeslib.as_array((ctypes.c_uint64 * 1).from_address(m._address + 8 * i))[0])
+    names = bytes(m.names)[:m.nnames]
+    if not (m.name_numericadr.ctypes.data <= ptr <= m.names_map.ctypes.data - len(names)
+            and ctypes.string_at(ptr, len(names)) == names):
+        raise CallbackSlotError("could not locate mjModel.names; unsupported mujoco build")
+    return i
 
 
 def _compile():
@@ -149,20 +177,30 @@ def _compile():
     w = _struct_layout()
     W_TIME, W_QPOS, W_QVEL, W_QFRC, W_UD = (w[k] for k in ("time", "qpos", "qvel", "qfrc_passive", "userdata"))
     W_NUD, W_NUM, W_SIG = (w[k] for k in ("m.nuserdata", "m.numeric_data", "m.signature"))
+    W_NNUM, W_NAMEADR, W_NAMES = (w[k] for k in ("m.nnumeric", "m.name_numericadr", "m.names"))
+    PREFIX_CODES = tuple(mjcf.PREFIX.encode())
+    NPREFIX = len(PREFIX_CODES)
     REG_ADDR = _REGISTRY.ctypes.data
     CNT_ADDR = _COUNTERS.ctypes.data
-    NCOLS = _REGISTRY.shape[1]
+    NCOLS = len(REGISTRY)
+    R_SIG, R_LAYOUT, R_NUNITS, R_UD, R_NUD, R_USED = (REG[k] for k in REGISTRY)
     # named offsets, frozen into the compiled code as constants
-    A1, A2, V10, V20 = (_G[k] for k in ("area_front_m2", "area_back_m2", "volume_front_m3", "volume_back_m3"))
-    M1, M2, R, T = (_G[k] for k in ("air_mass_front_kg", "air_mass_back_kg", "gas_constant_j_per_kg_k",
-                                    "temperature_k"))
-    DELTA, RO, RI, PATM = (_G[k] for k in ("vane_thickness_m", "vane_outer_radius_m",
-                                           "vane_inner_radius_m", "ambient_pressure_pa"))
-    HV, HC, PV, PC = (_F[k] for k in FRICTION_FIELDS)
-    HA, HW, HP, PA, PW, PP = (_D[k] for k in DISTURBANCE_FIELDS)
-    SQ, SD, HQ, HD, GA, FA, DA, GS = range(NLAYOUT)
-    NPOLY = len(GAS_FIELDS)   # the optional polytropic exponent follows the gas group
+    A1, A2, V10, V20 = map(slot, ("area_front_m2", "area_back_m2", "volume_front_m3", "volume_back_m3"))
+    M1, M2, R, T = map(slot, ("air_mass_front_kg", "air_mass_back_kg", "gas_constant_j_per_kg_k", "temperature_k"))
+    DELTA, RO, RI, PATM = map(slot, ("vane_thickness_m", "vane_outer_radius_m", "vane_inner_radius_m",
+                                     "ambient_pressure_pa"))
+    HV, HC, PV, PC = map(slot, ("hinge_viscous_nms_per_rad", "hinge_coulomb_nm", "piston_viscous_ns_per_m",
+                                "piston_coulomb_n"))
+    HA, HW, HP = map(slot, ("hinge_disturbance_nm", "hinge_disturbance_omega_rad_s", "hinge_disturbance_phase_rad"))
+    PA, PW, PP = map(slot, ("piston_disturbance_n", "piston_disturbance_omega_rad_s", "piston_disturbance_phase_rad"))
+    # the optional polytropic exponent: read where the gas numeric has its slot, else its default
+    NPOLY, N_DEFAULT = slot("polytropic_exponent"), BY_NAME["polytropic_exponent"].default
+    assert OPTIONAL["gas"] == ("polytropic_exponent",), "the callback reads one optional gas value"
+    SQ, SD, HQ, HD = map(LAYOUT.index, ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof"))
+    GA, FA, DA = map(LAYOUT.index, ("gas_adr", "friction_adr", "disturbance_adr"))
+    GS = LAYOUT.index("gas_size")
     U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH, U_T, U_X, U_V = (UD[k] for k in USERDATA)
+    F_NONE, F_VISCOUS = FRICTION_MODES[False], FRICTION_MODES["viscous"]
 
     def pointer_cast(element):
         """An intrinsic turning an int64 address into a typed pointer (numba has no such cast)."""
@@ -177,6 +215,8 @@ def _compile():
 
     f64ptr = pointer_cast(types.float64)
     i64ptr = pointer_cast(types.int64)
+    i32ptr = pointer_cast(types.int32)
+    u8ptr = pointer_cast(types.uint8)
 
     @intrinsic
     def address_of(typingctx, pointer):
@@ -188,8 +228,22 @@ def _compile():
 
     coupling = numba.njit(inline="always")(gas.coupling)
     swept = numba.njit(inline="always")(gas.swept_volume_per_radian)
-    friction = numba.njit(inline="always")(gas.friction)
-    disturbance = numba.njit(inline="always")(gas.disturbance)
+    friction = numba.njit(inline="always")(viscous_coulomb)
+    disturbance = numba.njit(inline="always")(sinusoidal)
+
+    @numba.njit
+    def carries_pneumatic_parameters(mp):
+        """Whether the model has a numeric named PREFIX...: one the callback should serve."""
+        names = u8ptr(mp[W_NAMES])
+        adr = i32ptr(mp[W_NAMEADR])
+        for i in range(mp[W_NNUM]):
+            a = adr[i]
+            k = 0
+            while k < NPREFIX and names[a + k] == PREFIX_CODES[k]:
+                k += 1
+            if k == NPREFIX:
+                return True
+        return False
 
     @numba.cfunc(types.void(types.CPointer(types.int64), types.CPointer(types.int64)))
     def passive(mp, dp):
@@ -204,15 +258,17 @@ def _compile():
         row = -1
         for r in range(MAX_MODELS):
             o = NCOLS * r
-            if reg[o + 5] == 1 and reg[o] == signature and reg[o + 4] == nuserdata:
+            if reg[o + R_USED] == 1 and reg[o + R_SIG] == signature and reg[o + R_NUD] == nuserdata:
                 row = r
                 break
         if row < 0:
-            counters[0] += 1
+            # a model without pneumatic parameters needs no forces; one with them was left out
+            if carries_pneumatic_parameters(mp):
+                counters[0] += 1
             return
-        layout = i64ptr(reg[NCOLS * row + 1])
-        nunits = reg[NCOLS * row + 2]
-        ud = f64ptr(dp[W_UD] + 8 * reg[NCOLS * row + 3])
+        layout = i64ptr(reg[NCOLS * row + R_LAYOUT])
+        nunits = reg[NCOLS * row + R_NUNITS]
+        ud = f64ptr(dp[W_UD] + 8 * reg[NCOLS * row + R_UD])
         if ud[U_PREP] != 1.0:   # switches unknown: never guess them
             counters[0] += 1
             return
@@ -232,7 +288,7 @@ def _compile():
             m1RT = num[g + M1] * num[g + R] * num[g + T]
             m2RT = num[g + M2] * num[g + R] * num[g + T]
             C = swept(num[g + DELTA], num[g + RO], num[g + RI])
-            n = num[g + NPOLY] if layout[lo + GS] > NPOLY else 1.0
+            n = num[g + NPOLY] if layout[lo + GS] > NPOLY else N_DEFAULT
             fx, tau, v1, v2 = coupling(x, th, num[g + A1], num[g + A2], num[g + V10], num[g + V20],
                                        m1RT, m2RT, C, num[g + PATM], n)
             if v1 <= 0.0 or v2 <= 0.0:
@@ -246,9 +302,9 @@ def _compile():
                 continue
             hd = layout[lo + HD]
             sd = layout[lo + SD]
-            if fmode != 1.0:
+            if fmode != F_NONE:
                 f = layout[lo + FA]
-                coulomb = 0.0 if fmode == 2.0 else 1.0
+                coulomb = 0.0 if fmode == F_VISCOUS else 1.0
                 tau += friction(qvel[hd], num[f + HV], coulomb * num[f + HC])
                 fx += friction(qvel[sd], num[f + PV], coulomb * num[f + PC])
             if dist_on:
@@ -337,20 +393,20 @@ class PneumaticForces:
             if entry is not None:
                 row, _, layout = entry
                 if (not np.array_equal(layout, self.layout)
-                        or _REGISTRY[row, 4] != m.nuserdata):
+                        or _REGISTRY[row, REG["nuserdata"]] != m.nuserdata):
                     raise CallbackSlotError(
                         f"{self.pmodel.source}: another active model has the same structure "
                         "(mjModel.signature) but a different pneumatic layout; run them one at a time")
                 entry[1] += 1
             else:
-                free = np.flatnonzero(_REGISTRY[:, 5] == 0)
+                free = np.flatnonzero(_REGISTRY[:, REG["in_use"]] == 0)
                 if not free.size:
                     raise CallbackSlotError(f"more than {MAX_MODELS} model structures with active pneumatic forces")
                 row = int(free[0])
                 # Everything before the in-use flag: a concurrent callback matches on it.
-                _REGISTRY[row, :5] = (sig, self.layout.ctypes.data, len(self.layout),
-                                      self.block.start, m.nuserdata)
-                _REGISTRY[row, 5] = 1
+                _REGISTRY[row, [REG[k] for k in REGISTRY[:-1]]] = (
+                    sig, self.layout.ctypes.data, len(self.layout), self.block.start, m.nuserdata)
+                _REGISTRY[row, REG["in_use"]] = 1
                 _rows[int(sig)] = [row, 1, self.layout]
             _active[id(m)] = self
             self._entered = True
@@ -367,8 +423,8 @@ class PneumaticForces:
                 entry = _rows[sig]
                 entry[1] -= 1
                 if entry[1] == 0:
-                    _REGISTRY[entry[0], 5] = 0
-                    _REGISTRY[entry[0], :5] = 0
+                    _REGISTRY[entry[0], REG["in_use"]] = 0
+                    _REGISTRY[entry[0], :] = 0
                     del _rows[sig]
                 _active.pop(id(m), None)
                 self._entered = False
@@ -379,16 +435,14 @@ class PneumaticForces:
         return False
 
     def stray_calls(self):
-        """Calls for unknown models since this context was entered (any thread)."""
+        """Calls that left a pneumatic model without its forces since this context was entered
+        (any thread): an unregistered model with pneumatic parameters, or an unprepared data."""
         return int(_COUNTERS[0]) - self._stray_at_enter
 
-    def forgive_stray_calls(self):
-        """Forget the calls for unknown models made so far, e.g. by stepping a model without
-        pneumatic units between two steps of a long-lived holder (a Gymnasium episode)."""
-        self._stray_at_enter = int(_COUNTERS[0])
-
     def check(self, data):
-        """Raise if a chamber collapsed or the callback served a model it does not know."""
+        """After stepping ``data``: raise ``ChamberCollapseError`` if one of its chambers collapsed,
+        ``CallbackSlotError`` if it was never prepared (it got no pneumatic forces), or if since
+        entering some call left a pneumatic model without its forces (``stray_calls``)."""
         block = data.userdata[self.block]
         err = collapse_error(self.pmodel, block)
         if err is not None:

@@ -8,19 +8,21 @@ import pytest
 
 from pneuseal_mj import gas, runner
 from pneuseal_mj.callback import PneumaticForces
+from pneuseal_mj.disturbance import sinusoidal
 from pneuseal_mj.errors import CallbackSlotError, ChamberCollapseError
+from pneuseal_mj.friction import viscous_coulomb
 from pneuseal_mj.model import PneumaticModel, model_path
 from pneuseal_mj.simulation import Settings
 
 
 def expected_passive(p, t, x, th, xd, thd):
     F, tau, _, _ = gas.coupling(x, th, *p.geometry(), p.ambient_pressure_pa)
-    f_piston = (F + gas.friction(xd, p.piston_viscous_ns_per_m, p.piston_coulomb_n)
-                + gas.disturbance(t, p.piston_disturbance_n, p.piston_disturbance_omega_rad_s,
-                                  p.piston_disturbance_phase_rad))
-    t_hinge = (tau + gas.friction(thd, p.hinge_viscous_nms_per_rad, p.hinge_coulomb_nm)
-               + gas.disturbance(t, p.hinge_disturbance_nm, p.hinge_disturbance_omega_rad_s,
-                                 p.hinge_disturbance_phase_rad))
+    f_piston = (F + viscous_coulomb(xd, p.piston_viscous_ns_per_m, p.piston_coulomb_n)
+                + sinusoidal(t, p.piston_disturbance_n, p.piston_disturbance_omega_rad_s,
+                             p.piston_disturbance_phase_rad))
+    t_hinge = (tau + viscous_coulomb(thd, p.hinge_viscous_nms_per_rad, p.hinge_coulomb_nm)
+               + sinusoidal(t, p.hinge_disturbance_nm, p.hinge_disturbance_omega_rad_s,
+                            p.hinge_disturbance_phase_rad))
     return f_piston, t_hinge
 
 
@@ -111,6 +113,42 @@ def test_stepping_an_unregistered_model_is_detected(sea, stray_kind):
         with pytest.raises(CallbackSlotError, match="without active PneumaticForces"):
             forces.check(d)
         assert np.all(ds.qfrc_passive == 0.0)
+
+
+@pytest.mark.parametrize("custom", [
+    "",                                                         # no numerics at all
+    "<custom><numeric name='gain' data='1 2'/><numeric name='pneuseal' data='3'/>"
+    "<numeric name='pneuseal_x:gas' data='4'/><text name='pneuseal:u' data='x'/></custom>",  # none named pneuseal:...
+])
+def test_stepping_a_model_without_pneumatic_parameters_is_not_a_stray_call(sea, custom):
+    # another environment's model stepped between two steps of a pneumatic run needs no forces
+    other = mujoco.MjModel.from_xml_string(
+        f"<mujoco>{custom}<worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
+    d, do = sea.make_data(), mujoco.MjData(other)
+    with PneumaticForces(sea) as forces:
+        forces.prepare(d)
+        for _ in range(3):
+            mujoco.mj_step(sea.model, d)
+            mujoco.mj_step(other, do)
+        assert forces.stray_calls() == 0
+        forces.check(d)
+        assert np.all(do.qfrc_passive == 0.0)
+
+
+def test_the_compiled_callback_reads_the_model_fields_it_looks_for():
+    """The struct words found on two small models point at the same fields of the bundled ones,
+    whose texts, tendons or sensors shift nothing (an empty array points where the next starts)."""
+    import ctypes
+
+    from pneuseal_mj import callback
+    words = callback._struct_layout()
+    for path in (model_path(), model_path("arm2/arm2.xml")):
+        m = PneumaticModel.load(path).model
+        w = np.ctypeslib.as_array((ctypes.c_uint64 * (max(words.values()) + 1)).from_address(m._address))
+        assert w[words["m.nnumeric"]] == m.nnumeric
+        assert w[words["m.name_numericadr"]] == m.name_numericadr.ctypes.data
+        assert w[words["m.numeric_data"]] == m.numeric_data.ctypes.data
+        assert ctypes.string_at(int(w[words["m.names"]]), m.nnames) == bytes(m.names)[:m.nnames]
 
 
 def test_an_unprepared_data_is_named(sea):
@@ -224,10 +262,9 @@ def test_batch_model_copies_read_their_own_table1_values(sea):
     """Batch.expand('numeric_data'): each simulation runs with its own values, as alone."""
     from mujoco import batch as mjbatch
 
-    from pneuseal_mj.params import GAS_FIELDS
+    from pneuseal_mj import mjcf
     m = sea.model
-    adr = m.numeric_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, "pneuseal:sea:gas")]
-    m1 = adr + GAS_FIELDS.index("air_mass_front_kg")
+    m1 = mjcf.value_index(m, "sea", "air_mass_front_kg")
     scales = [1.0, 1.2, 0.8, 1.5]
     with PneumaticForces(sea, disturbance=False) as forces:
         b = mjbatch.Batch(m, len(scales), nthread=2)
