@@ -11,6 +11,7 @@ import math
 import os
 import random
 import re
+import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -247,4 +248,11 @@ def test_mutated_bundled_models(tmp_path_factory, which, seed, hows):
         text = mutate(text, rng, how)
     path = tmp_path_factory.mktemp("mjcf") / src.name
     path.write_text(text)
-    outcome(lambda: runner.run(PneumaticModel.load(path), settings=Settings(duration_s=0.01)))
+    # A mutated model may be one MuJoCo itself only warns about (a singular inertia); those
+    # warnings belong to this input, and any other warning is a finding.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        outcome(lambda: runner.run(PneumaticModel.load(path), settings=Settings(duration_s=0.01)))
+    for w in caught:
+        assert "Check model" in str(w.message), f"unexpected warning: {w.category.__name__}: {w.message}"
+        event("MuJoCo model warning")
