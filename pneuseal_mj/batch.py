@@ -30,7 +30,7 @@ from .callback import UD, PneumaticForces, collapse_error, switches, userdata_bl
 from .errors import ChamberCollapseError, DivergenceError, ModelError, ParameterError, SimulationError
 from .metrics import RunningMetrics, row as metrics_row
 from .model import PneumaticModel
-from .plants import Observation
+from .plants import ActuatorLimits, Observation
 from .recorder import derived_series
 from .results import SERIES, SimulationResult
 from .sensors import DifferentiatingSensor
@@ -193,6 +193,7 @@ class BatchPlant:
         self._block = userdata_block(base)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
         self._gear = base.actuator_gear[self._act, 0].copy()
+        self.limits = ActuatorLimits(base, self._act)
         b = self.batch
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._time, self._userdata = b.bind("time"), b.bind("userdata")
@@ -238,8 +239,16 @@ class BatchPlant:
                            self._qpos[:, self._sq], self._qvel[:, self._sd])
 
     def applied_force(self):
-        """Force the actuators applied over the last advance [N] (after clamping and gear), (nsim, n_units)."""
-        return self._actuator_force[:, self._act] * self._gear
+        """Force the actuators applied over the last advance [N] (after clamping, gear and the
+        slide's actfrcrange), (nsim, n_units)."""
+        return self.limits.joint_force(self._actuator_force[:, self._act] * self._gear)
+
+    def force_limited(self, ids, command_n, applied_force_n):
+        """Per listed simulation and unit, whether the model's limits clamped the command held
+        over the last advance (``ActuatorLimits.clamped``), or None when the model has none."""
+        if not self.limits.any:
+            return None
+        return self.limits.clamped(command_n, self._actuator_force[ids][:, self._act], applied_force_n)
 
     def set_command(self, force_n):
         self._ctrl[:, self._act] = force_n
@@ -453,6 +462,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
             plant.set_command(command)
             plant.advance(nsub, active.astype(np.int32))
             force = plant.applied_force()[active]
+            limited = plant.force_limited(active, command[active], force)
             # an error in this step: row k is still complete, as in simulate
             for j in np.flatnonzero(~plant._alive[active]):
                 i = int(active[j])
@@ -460,7 +470,9 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                 running[i] = False
                 if not isinstance(stopped[i], ChamberCollapseError):
                     force[j] = command[i]   # reset or MuJoCo error: no meaningful applied force
-            metrics.add_sample(active, tk, ref[0, active] - state[0], force.copy())
+                    if limited is not None:
+                        limited[j] = False
+            metrics.add_sample(active, tk, ref[0, active] - state[0], force.copy(), limited)
             done[active] = k + 1
             if series is not None:
                 for j, i in enumerate(active):
@@ -498,7 +510,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                 signal_units=[dict(c.signal_units) for c in ctls])
         per_unit_s = controller_s / nsim
         rows = [metrics_row(name, float(metrics.settle_time_s[i]), metrics.unit(u, i),
-                            per_unit_s[u] / n * 1e6 if n else None, None)
+                            per_unit_s[u] / n * 1e6 if n else None, int(metrics.limited[i, u]))
                 for u, name in enumerate(plant.unit_names)]
         outcomes.append(BatchOutcome(status, None if err is None else type(err).__name__, rows, n, result))
     return outcomes

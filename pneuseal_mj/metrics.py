@@ -38,10 +38,12 @@ class RunningMetrics:
             self.max_e[sim] = np.maximum(self.max_e[sim], np.max(np.abs(e), axis=0))
             self.max_f[sim] = np.maximum(self.max_f[sim], np.max(np.abs(f), axis=0))
 
-    def add_sample(self, ids, tk, error, force):
+    def add_sample(self, ids, tk, error, force, limited=None):
         """The sample at time ``tk`` [s] of simulations ``ids`` (k,): ``error``, ``force``
-        (k, n_units); both are overwritten."""
+        (k, n_units), both overwritten, and ``limited`` (k, n_units) bool or None (no limits)."""
         self.simulated[ids] += 1
+        if limited is not None:
+            self.limited[ids] += limited
         mask = tk >= self.settle_time_s[ids]
         keep = ids[mask]
         if keep.size:

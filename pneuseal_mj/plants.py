@@ -34,6 +34,39 @@ class Observation(NamedTuple):
     x_dot: np.ndarray        # [m/s]
 
 
+class ActuatorLimits:
+    """The limits a model puts on the units' motors: ctrlrange (unless the model disables
+    clamping), the actuator's forcerange and the slide joint's actfrcrange.
+
+    ``act``: the units' actuator ids. Shared by the single and the batched plant, so both
+    count clamped samples alike; arrays may carry leading simulation axes.
+    """
+
+    def __init__(self, m, act):
+        clamp_ctrl = not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL
+        self.ctrl_limited = m.actuator_ctrllimited[act].astype(bool) & clamp_ctrl
+        self.ctrl_range = m.actuator_ctrlrange[act].T
+        self.force_limited = m.actuator_forcelimited[act].astype(bool)
+        self.force_range = m.actuator_forcerange[act].T
+        joints = m.actuator_trnid[act, 0]
+        self.joint_limited = m.jnt_actfrclimited[joints].astype(bool)
+        self.joint_range = m.jnt_actfrcrange[joints].T
+        self.any = bool(self.ctrl_limited.any() or self.force_limited.any() or self.joint_limited.any())
+
+    def joint_force(self, force_n):
+        """The force [N] the slide joint receives from its actuator's ``force_n`` (after gear)."""
+        if not self.joint_limited.any():
+            return force_n
+        return np.where(self.joint_limited, np.clip(force_n, *self.joint_range), force_n)
+
+    def clamped(self, command_n, actuator_force, applied_force_n):
+        """Per unit, whether a limit clamped ``command_n``: a clamped value equals its bound exactly."""
+        (clo, chi), (flo, fhi), (jlo, jhi) = self.ctrl_range, self.force_range, self.joint_range
+        return ((self.ctrl_limited & ((command_n < clo) | (command_n > chi)))
+                | (self.force_limited & ((actuator_force <= flo) | (actuator_force >= fhi)))
+                | (self.joint_limited & ((applied_force_n <= jlo) | (applied_force_n >= jhi))))
+
+
 class MuJoCoPlant:
     """A ``PneumaticModel`` stepped by MuJoCo, with the gas coupling applied by the callback."""
 
@@ -48,18 +81,9 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
-        m, act = self.model, self._act
-        clamp_ctrl = not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL
-        self._ctrl_limited = m.actuator_ctrllimited[act].astype(bool) & clamp_ctrl
-        self._ctrl_range = m.actuator_ctrlrange[act].T
-        self._force_limited = m.actuator_forcelimited[act].astype(bool)
-        self._force_range = m.actuator_forcerange[act].T
-        joints = m.actuator_trnid[act, 0]
-        self._joint_limited = m.jnt_actfrclimited[joints].astype(bool)
-        self._joint_range = m.jnt_actfrcrange[joints].T
-        self._limits = bool(self._ctrl_limited.any() or self._force_limited.any() or self._joint_limited.any())
-        self.applied_force_n = np.zeros(len(act))
-        self.force_limited = np.zeros(len(act), dtype=bool)
+        self._limits = ActuatorLimits(self.model, self._act)
+        self.applied_force_n = np.zeros(len(self._act))
+        self.force_limited = np.zeros(len(self._act), dtype=bool)
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta, qpos=initial_qpos)
         self.forces.prepare(self.data)
 
@@ -90,15 +114,8 @@ class MuJoCoPlant:
         # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
         mujoco.mj_fwdActuation(self.model, d)
         self.applied_force_n = d.qfrc_actuator[self._sd]  # fancy indexing: a copy
-        if not self._limits:  # most models: skip the comparisons (a few us per sample)
-            return
-        (clo, chi), (flo, fhi), (jlo, jhi) = self._ctrl_range, self._force_range, self._joint_range
-        af = d.actuator_force[self._act]
-        # a clamped value equals its bound exactly
-        self.force_limited = ((self._ctrl_limited & ((u < clo) | (u > chi)))
-                              | (self._force_limited & ((af <= flo) | (af >= fhi)))
-                              | (self._joint_limited & ((self.applied_force_n <= jlo)
-                                                        | (self.applied_force_n >= jhi))))
+        if self._limits.any:  # most models: skip the comparisons (a few us per sample)
+            self.force_limited = self._limits.clamped(u, d.actuator_force[self._act], self.applied_force_n)
 
     def advance(self, nsteps):
         d = self.data

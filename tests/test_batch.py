@@ -192,3 +192,35 @@ def test_a_mujoco_reset_stops_only_its_simulation(sea):
         assert plant.time[[0, 2]].tolist() == pytest.approx([2e-3, 2e-3])
         plant.advance(10)
         assert plant.live().tolist() == [0, 2] and plant.time[0] == pytest.approx(3e-3)
+
+
+# --- the model's actuator limits: the batch counts clamped samples as a single run does -----------
+
+_MOTOR = '<motor name="piston_motor" joint="piston_slide" gear="1"/>'
+_SLIDE = '<joint name="piston_slide" type="slide" axis="1 0 0"/>'
+
+
+@pytest.mark.parametrize("old,new", [
+    (_MOTOR, _MOTOR.replace("/>", ' ctrlrange="-10 10"/>')),                 # ctrl clamped
+    (_MOTOR, _MOTOR.replace("/>", ' forcerange="-7 7"/>')),                  # actuator force clamped
+    (_MOTOR, _MOTOR.replace('gear="1"', 'gear="2"')),                        # scaled, never clamped
+    (_SLIDE, _SLIDE.replace("/>", ' actuatorfrcrange="-5 5"/>')),            # the joint's limit
+], ids=["ctrlrange", "forcerange", "gear", "actuatorfrcrange"])
+def test_clamped_samples_and_applied_force_equal_the_single_runs(old, new):
+    from pneuseal_mj.model import model_path
+    text = model_path().read_text()
+    assert old in text
+    pm = PneumaticModel.from_xml_string(text.replace(old, new))
+    job = batch.BatchJob(controller="open-loop", controller_options={"amplitude_n": 20.0},
+                   settings=Settings(duration_s=0.3))
+    single = runner.run(pm, controller="open-loop", controller_options={"amplitude_n": 20.0},
+                        settings=job.settings)
+    (out,) = batch.run_batch(pm, [job], keep_series=True)
+    expected = single.metrics()[0]["force_limited_samples"]
+    # an independent count: samples where the applied force is not what the motor was told
+    # (times the gear), for the three clamping limits
+    geared = 'gear="2"' in new
+    assert expected == int(np.sum(single.force[:, 0] != (2.0 if geared else 1.0) * single.command[:, 0]))
+    assert (expected > 0) == (not geared)
+    assert out.metrics[0]["force_limited_samples"] == expected
+    np.testing.assert_array_equal(out.result.force, single.force)
