@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import os
+import socket
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -413,6 +414,24 @@ def import_ray():
     return ray
 
 
+REACH_TIMEOUT_S = 5.0
+
+
+def check_reachable(address, timeout_s=REACH_TIMEOUT_S):
+    """A ``host:port`` (or ``ray://host:port``) cluster address must accept a TCP connection
+    within ``timeout_s`` [s]: Ray itself retries an unreachable head for minutes before it
+    gives up. ``auto``/``local`` and addresses without a port are left to Ray."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise PneusealError(f"--backend ray: cannot reach the Ray cluster at {address}: {reason} "
+                            f"(no TCP connection within {timeout_s:g} s)") from None
+
+
 class RayBackend:
     """Chunks as Ray tasks; at most two per CPU of the cluster in flight (bounded memory).
 
@@ -427,6 +446,8 @@ class RayBackend:
         self.address = address
         self.threads = threads or 1
         quiet = dict(log_to_driver=False, logging_level=logging.ERROR)
+        if address:
+            check_reachable(address)
         try:
             if address:
                 self.ray.init(address=address, **quiet)
@@ -591,6 +612,8 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
     sweep_recording.check_options(rrd, rrd_runs, out)
     if backend == "ray":
         import_ray()
+        if address:
+            check_reachable(address)   # before --out is made: an unreachable head leaves nothing
     p = plan(spec_path)
     out = check_outdir(out)
     if rrd is not None:

@@ -302,6 +302,30 @@ def test_ray_missing_names_the_extra(tmp_path, capsys, monkeypatch):
     assert code == 2 and 'pip install "pneuseal-mj[ray]"' in err and len(err.strip().splitlines()) == 1
 
 
+def test_an_unreachable_ray_address_is_one_line_without_waiting_for_ray(tmp_path, capsys, monkeypatch):
+    import socket
+
+    import ray
+    calls = []
+    monkeypatch.setattr(ray, "init", lambda *a, **k: calls.append(k) or pytest.fail("ray.init reached"))
+    monkeypatch.setattr(batch, "run_batch", lambda *a, **k: pytest.fail("simulated"))
+    with socket.socket() as s:        # a port nothing listens on once this socket is closed
+        s.bind(("127.0.0.1", 0))
+        closed = s.getsockname()[1]
+    for address in (f"127.0.0.1:{closed}", f"ray://127.0.0.1:{closed}"):
+        code, _, err = run_cli(capsys, "sweep", write(tmp_path, SPEC), "--out", tmp_path / "o",
+                               "--backend", "ray", "--address", address)
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"cannot reach the Ray cluster at {address}" in err and "refused" in err
+    assert not calls and not (tmp_path / "o").exists()
+    # a listening head passes the check and goes on to Ray
+    with socket.socket() as head:
+        head.bind(("127.0.0.1", 0))
+        head.listen()
+        sweep.check_reachable(f"127.0.0.1:{head.getsockname()[1]}")
+    sweep.check_reachable("auto")     # not host:port: Ray's to resolve
+
+
 @pytest.mark.slow
 def test_ctrl_c_keeps_the_finished_rows(tmp_path):
     spec = write(tmp_path, SPEC.replace("samples = 2", "samples = 50"))
