@@ -13,7 +13,7 @@ from pathlib import Path
 
 from typing import NamedTuple
 
-from controllers.tunables import POSITIVE, Count, Real, format_value, tunables
+from controllers.tunables import NONNEGATIVE, POSITIVE, Count, Real, format_value, tunables
 
 from . import runner
 from .errors import PneusealError, SimulationError, SimulationInterrupted
@@ -46,6 +46,7 @@ def _argument_type(parse):
 
 
 _positive = _argument_type(POSITIVE.parse)
+_nonnegative = _argument_type(NONNEGATIVE.parse)
 _finite = _argument_type(Real().parse)
 _positive_int = _argument_type(Count(1).parse)
 _nonnegative_int = _argument_type(Count(0).parse)
@@ -108,6 +109,9 @@ def add_simulate_arguments(p):
                    help="controller on every unit (default: tde)")
     p.add_argument("--duration", type=_positive, default=d.duration_s,
                    help=f"simulated time [s] (default {d.duration_s:g})")
+    p.add_argument("--settle-time", type=_nonnegative, default=d.settle_time_s, metavar="S",
+                   help=f"the metrics (RMS and max error and force) cover t >= this [s] "
+                        f"(default {d.settle_time_s:g}); changes no sample")
     p.add_argument("--model", default=None, help="MJCF file (default: bundled pneumatic_sea)")
     add_controller_arguments(p)
     p.add_argument("--reference", action="append", default=None, metavar="SPEC",
@@ -210,7 +214,7 @@ def run_arguments(args, pmodel):
 
 def settings_from(args):
     seed = {} if args.seed is None else {"seed": args.seed}
-    return Settings(duration_s=args.duration, friction=not args.no_friction,
+    return Settings(duration_s=args.duration, settle_time_s=args.settle_time, friction=not args.no_friction,
                     disturbance=not args.no_disturbance, noise=args.noise, velocity_estimate=args.velocity_estimate,
                     sensor_startup=args.sensor_startup, record_every=getattr(args, "record_every", 1), **seed)
 

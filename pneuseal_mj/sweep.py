@@ -495,8 +495,9 @@ def package_version():
 
 def describe(p, backend, chunk_size):
     """The resolved spec for sweep.json."""
-    from .simulation import Settings
     defaults = vars(_simulate_parser().parse_args([]))
+    # the metrics window each grid point ran with: one number, or one per grid point if it is an axis
+    settle_times = [pt["kwargs"]["settings"].settle_time_s for pt in p.points]
     return {
         "pneuseal_mj_version": package_version(),
         "spec_file": str(Path(p.spec_path).resolve()),
@@ -510,7 +511,7 @@ def describe(p, backend, chunk_size):
                         "nominal_per_grid_point": [pt["nominal"] for pt in p.points]},
             "models": [m or str(PneumaticModel.load().source) for m in p.models],
             "unit_names": p.unit_names,
-            "settle_time_s": Settings().settle_time_s,
+            "settle_time_s": settle_times[0] if len(set(settle_times)) == 1 else settle_times,
         },
         "grid_points": len(p.points),
         "runs": p.n_runs,

@@ -59,6 +59,27 @@ def test_options_reach_the_controller(tmp_path, capsys):
     assert z["settings"]["friction"] is False and z["settings"]["disturbance"] is False
 
 
+def test_settle_time_sets_the_metrics_window(tmp_path, capsys):
+    # the same 0.5 s run: the default 2 s window is empty, a 0.3 s one holds t = 0.3 .. 0.499
+    code, stdout, _ = run_cli(capsys, "simulate", "--duration", "0.5", "--quiet")
+    assert code == 0 and "no samples after the 2 s settle time" in stdout
+    out = tmp_path / "run.npz"
+    code, stdout, err = run_cli(capsys, "simulate", "--duration", "0.5", "--settle-time", "0.3",
+                                "--out", str(out), "--quiet")
+    assert code == 0, err
+    assert "after 0.3 s: RMS error" in stdout
+    z = load_npz(out)
+    assert z["settings"]["settle_time_s"] == 0.3
+    m = z["metrics"][0]
+    assert m["samples_after_settle"] == 200 and m["settle_time_s"] == 0.3
+    e = (z["theta_ref"] - z["theta"])[z["t"] >= 0.3]
+    assert m["rms_error_rad"] == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-12)
+    # the window changes no sample: the run itself is the default one
+    code, _, err = run_cli(capsys, "simulate", "--duration", "0.5", "--out", str(tmp_path / "d.npz"), "--quiet")
+    assert code == 0, err
+    assert np.array_equal(load_npz(tmp_path / "d.npz")["theta"], z["theta"])
+
+
 def bad_model(tmp_path, edit):
     p = tmp_path / "bad.xml"
     p.write_text(edit(model_path().read_text()))
@@ -70,6 +91,8 @@ def bad_model(tmp_path, edit):
     (["simulate", "--duration", "-1"], "must be a finite number > 0"),
     (["simulate", "--beta-bar", "inf"], "must be a finite number > 0"),
     (["simulate", "--seed", "-1"], "must be >= 0"),
+    (["simulate", "--settle-time", "-0.1"], "--settle-time: '-0.1' must be a finite number >= 0"),
+    (["simulate", "--settle-time", "inf"], "--settle-time: 'inf' must be a finite number >= 0"),
     (["simulate", "--duration", "0.00001"], "at least one control period"),
     (["simulate", "--controller", "open-loop", "--force-amplitude", "inf"], "--force-amplitude: 'inf' must be a finite number"),
     (["simulate", "--controller", "open-loop", "--force-amplitude", "nan"], "--force-amplitude: 'nan' must be a finite number"),

@@ -17,10 +17,12 @@ from pneuseal_mj.errors import SweepSpecError
 from pneuseal_mj.model import model_path
 from pneuseal_mj.results import load_npz
 
-# 2.2 s: the metrics start after the 2 s settle time, so every completed run has some.
+# 0.6 s with the metrics from 0.3 s: 300 samples in every completed run's metrics, and a
+# rerun without the settle time (the default 2 s) would have none.
 SPEC = """
 [base]
-duration = 2.2
+duration = 0.6
+settle_time = 0.3
 [grid]
 beta_bar = [250.0, 400.0]
 tau_c = [0.05, 0.0667]
@@ -88,7 +90,8 @@ def test_runs_csv_columns_rows_and_draws(local_sweep):
     assert info["status"] == "completed" and info["runs_written"] == 8
     assert info["pneuseal_mj_version"] == sweep.package_version() != "unknown"
     assert info["spec"]["grid"]["beta_bar"] == [250.0, 400.0]
-    assert info["resolved"]["base"]["duration"] == 2.2 and info["resolved"]["base"]["controller"] == "tde"
+    assert info["resolved"]["base"]["duration"] == 0.6 and info["resolved"]["base"]["controller"] == "tde"
+    assert info["resolved"]["base"]["settle_time"] == 0.3 and info["resolved"]["settle_time_s"] == 0.3
     for name in ("metrics_vs_beta_bar", "metrics_vs_tau_c", "rms_error_distribution", "failed_share"):
         assert (out / f"{name}.png").stat().st_size > 10_000, name
 
@@ -99,12 +102,14 @@ def test_a_row_reruns_exactly_as_one_simulate(local_sweep, tmp_path, capsys):
     argv = sweep.simulate_command(out, 5)
     assert argv[:2] == ["pneuseal", "simulate"]
     assert f"sea.air_mass_front_kg={row['sea.air_mass_front_kg']}" in argv
+    assert argv[argv.index("--settle-time") + 1] == "0.3"
     npz = tmp_path / "row5.npz"
     code, stdout, err = run_cli(capsys, *argv[1:], "--out", npz, "--quiet")
     assert code == 0, err
     z = load_npz(npz)
     assert z["settings"]["overrides"]["sea.air_mass_front_kg"] == float(row["sea.air_mass_front_kg"])
     m = z["metrics"][0]
+    assert z["settings"]["settle_time_s"] == 0.3 and m["samples_after_settle"] == 300
     # the batch equals single runs to 1e-10 rad (batch contract); forces: measured 2e-15 relative
     # (summation order of the metrics), 1e-9 leaves room for n eps ~ 1e-12 over 1e4 samples
     for key in ("rms_error_rad", "max_abs_error_rad"):
@@ -122,8 +127,9 @@ def test_keep_series_writes_one_npz_per_run(local_sweep):
     files = sorted((out / "series").glob("run_*.npz"))
     assert [f.name for f in files] == [f"run_{i:06d}.npz" for i in range(8)]
     z = load_npz(files[3])
-    assert z["theta"].shape == (2200,) and z["status"] == "completed"
-    e = (z["theta_ref"] - z["theta"])[z["t"] >= 2.0]
+    assert z["theta"].shape == (600,) and z["status"] == "completed"
+    assert z["settings"]["settle_time_s"] == 0.3   # [base] settle_time reached the run
+    e = (z["theta_ref"] - z["theta"])[z["t"] >= 0.3]
     assert np.sqrt(np.mean(e**2)) == pytest.approx(float(rows[3]["sea.rms_error_rad"]), rel=1e-12)
 
 
@@ -146,7 +152,8 @@ def test_failed_runs_keep_their_status_and_no_metrics(tmp_path, capsys):
     # the printed ESO (tau_o = 1/30) collapses a chamber at 0.53 s; 1/400 is stable
     spec = write(tmp_path, """
         [base]
-        duration = 2.2
+        duration = 0.8
+        settle_time = 0.3
         controller = "eso"
         [grid]
         tau_o = [0.0333, 0.0025]
@@ -158,6 +165,17 @@ def test_failed_runs_keep_their_status_and_no_metrics(tmp_path, capsys):
     assert rows[1]["status"] == "completed" and float(rows[1]["sea.rms_error_rad"]) > 0
     assert list(rows[0])[:3] == ["run", "status", "tau_o"]  # no [perturb]: no drawn columns
     assert (tmp_path / "out" / "failed_share.png").exists()
+
+
+def test_sweep_json_gives_each_grid_points_settle_time(tmp_path):
+    base = sweep.plan(write(tmp_path, "[base]\nsettle_time = 0.25\n[grid]\nbeta_bar = [250.0, 300.0]\n"))
+    assert sweep.describe(base, "local", 64)["resolved"]["settle_time_s"] == 0.25
+    default = sweep.plan(write(tmp_path, "[grid]\nbeta_bar = [250.0, 300.0]\n", "default.toml"))
+    assert sweep.describe(default, "local", 64)["resolved"]["settle_time_s"] == 2.0
+    axis = sweep.plan(write(tmp_path, "[grid]\nsettle_time = [0.5, 1]\nbeta_bar = [250.0, 300.0]\n", "axis.toml"))
+    assert [pt["kwargs"]["settings"].settle_time_s for pt in axis.points] == [0.5, 0.5, 1.0, 1.0]
+    assert sweep.describe(axis, "local", 64)["resolved"]["settle_time_s"] == [0.5, 0.5, 1.0, 1.0]
+    assert ["--settle-time", "1"] == axis.points[2]["tokens"][:2]
 
 
 def test_draws_depend_only_on_spec_and_seed(tmp_path):
@@ -239,6 +257,8 @@ BAD = [
     ("[grid]\nbeta_bar = []\n", "grid.beta_bar"),
     ("[grid]\nbeta_bar = 250.0\n", "grid.beta_bar"),
     ("[grid]\nbeta_bar = [250.0, -1.0]\n", "grid.beta_bar"),
+    ("[base]\nsettle_time = -0.5\n", "base.settle_time"),
+    ("[grid]\nsettle_time = [1.0, nan]\n", "grid.settle_time"),
     ("[grid]\nnoise = [1, 2]\n", "grid.noise"),
     ("[base]\nbeta_bar = 250.0\n[grid]\nbeta_bar = [300.0]\n", "grid.beta_bar"),
     ("[base]\ncontroller = 'open-loop'\n[grid]\nbeta_bar = [300.0]\n", "--beta-bar"),

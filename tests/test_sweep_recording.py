@@ -15,14 +15,15 @@ from pneuseal_mj.cli import main
 from pneuseal_mj.errors import PneusealError
 from pneuseal_mj.simulation import Settings
 
-SETTLE_S = 2.0
-DURATION_S = 2.2   # past the settle time, so completed runs have metrics
-N_SAMPLES = 2200   # DURATION_S / the 1 ms control period
+SETTLE_S = 0.4
+DURATION_S = 0.8   # past the settle time, so completed runs have metrics
+N_SAMPLES = 800    # DURATION_S / the 1 ms control period
 # The printed ESO (tau_o 1/30) and tau_o = 0.01 collapse chamber 1 within 0.6 s; 0.0025 and
 # 0.005 complete with different RMS errors: 4 completed and 4 failed runs, all distinct.
 SPEC = f"""
 [base]
 duration = {DURATION_S}
+settle_time = {SETTLE_S}
 controller = "eso"
 [grid]
 tau_o = [0.0333, 0.0025, 0.005, 0.01]
@@ -35,6 +36,7 @@ seed = 3
 AXIS_SPEC = f"""
 [base]
 duration = {DURATION_S}
+settle_time = {SETTLE_S}
 controller = "eso"
 [grid]
 tau_o = [0.0333, 0.0025, 0.005]
