@@ -83,13 +83,13 @@ def test_check_env_passes_with_the_options(extra):
     (None, True, {"velocity_estimate": "lag-compensated", "sensor_startup": "zero"})])
 def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, noise, sensor):
     path = model_path(model) if model else model_path()
-    # 2.1 s: every sample is compared, and 100 of them after the 2 s settle time for the metrics
-    argv = ["simulate", "--duration", "2.1", "--seed", "7", "--model", str(path),
+    # 0.6 s: every sample is compared, and the 300 from the 0.3 s settle time for the metrics
+    argv = ["simulate", "--duration", "0.6", "--settle-time", "0.3", "--seed", "7", "--model", str(path),
             "--out", str(tmp_path / "r.npz"), "--quiet"] + (["--noise"] if noise else [])
     argv += [f"--{k.replace('_', '-')}={v}" for k, v in sensor.items()]
     assert main(argv) == 0, capsys.readouterr().err
     z = load_npz(tmp_path / "r.npz")
-    env = envs.PneumaticSEAEnv(model=path, duration_s=2.1, noise=noise, **sensor)
+    env = envs.PneumaticSEAEnv(model=path, duration_s=0.6, noise=noise, **sensor)
     t, err, theta, force, info = rollout(env, envs.ControllerPolicy(env), seed=7)
     assert info["status"] == "completed"
     n_units = len(env.unit_names)
@@ -101,8 +101,9 @@ def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, n
     p = np.array(rollout.pressures)   # (n, 2, units)
     for j, key in enumerate(("p1", "p2")):
         assert p[:, j] == pytest.approx(z[key].reshape(theta.shape), rel=1e-12)
-    keep = t >= 2.0
+    keep = t >= 0.3
     for i, m in enumerate(z["metrics"]):
+        assert m["samples_after_settle"] == keep.sum() == 300
         rms = math.sqrt(np.mean(err[keep, i] ** 2))
         assert abs(rms - m["rms_error_rad"]) <= 1e-9, (m["unit"], rms, m["rms_error_rad"])
 

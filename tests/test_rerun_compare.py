@@ -13,8 +13,12 @@ from pneuseal_mj.rerun_compare import PALETTE, REFERENCE_COLOR, body_poses, writ
 from pneuseal_mj.rerun_log import SERIES_ENTITIES, RerunLogger
 from pneuseal_mj.simulation import Settings
 
-DURATION_S = 2.5   # past the 2 s settle time, so the settled-error view has data
-SETTLE_S = 2.0
+# The comparison's settled-error view starts at the first run's settle time: 0.6 s, after the
+# paper ESO's collapse (~0.53 s), with 400 samples of each completed run in view.
+DURATION_S = 1.0
+SETTLE_S = 0.6
+SETTLED_VIEW = f"Tracking error, t >= {SETTLE_S:g} s [rad]"
+STUDY_SETTLE_S = 2.0   # the studies' metrics window (their Settings' default)
 
 
 def blueprint_views(rec):
@@ -41,7 +45,7 @@ def blueprint_views(rec):
 def _run(controller, options, settings=None):
     try:
         return runner.run(controller=controller, controller_options=options,
-                          settings=settings or Settings(duration_s=DURATION_S))
+                          settings=settings or Settings(duration_s=DURATION_S, settle_time_s=SETTLE_S))
     except SimulationError as exc:
         return exc.result
 
@@ -106,7 +110,7 @@ def test_blueprint_overlays_the_runs_and_has_a_3d_tab_per_run(compared):
     paths = [f"/runs/{SAFE[label]}/units/sea" for label, _ in runs]
     expect = {"Hinge angle θ and reference θ_d [rad]": ["state/hinge_angle_rad"],
               "Tracking error θ_d - θ [rad]": ["controller/tracking_error_rad"],
-              "Tracking error, t >= 2 s [rad]": ["controller/tracking_error_rad"],
+              SETTLED_VIEW: ["controller/tracking_error_rad"],
               "Motor force F_m [N]": ["command/motor_force_n"],
               "Chamber pressures p1, p2 [Pa]": ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]}
     for name, leaves in expect.items():
@@ -125,13 +129,13 @@ def test_blueprint_overlays_the_runs_and_has_a_3d_tab_per_run(compared):
 def test_settled_error_view_and_y_ranges_from_the_completed_runs(compared):
     rec, runs, _ = compared
     views, _ = blueprint_views(rec)
-    settled = views["Tracking error, t >= 2 s [rad]"]
+    settled = views[SETTLED_VIEW]
     assert settled["time_ranges"] == [{"timeline": "sim", "range": {"start": int(SETTLE_S * 1e9), "end": None}}]
     done = [r for _, r in runs if r.status == "completed"]
     # The collapsing run's last samples would set the scale; the fixed ranges cover the
     # completed runs plus a 5 % margin of their span on each side, and nothing more.
     for name, values in (("Motor force F_m [N]", [r.force for r in done]),
-                         ("Tracking error, t >= 2 s [rad]", [r.error[r.t >= SETTLE_S] for r in done])):
+                         (SETTLED_VIEW, [r.error[r.t >= SETTLE_S] for r in done])):
         lo, hi = min(v.min() for v in values), max(v.max() for v in values)
         pad = 0.05 * (hi - lo)
         assert views[name]["y_range"] == pytest.approx([lo - pad, hi + pad], rel=1e-12), name
@@ -224,7 +228,7 @@ def test_reproduce_fig4_writes_one_recording_with_every_run(fig4_rrd):
         t = rec.times_ns(sub[0]) * 1e-9
         e = rec.scalars(sub[0])
         # the recorded error reproduces the metrics table's RMS error (float32 storage)
-        window = t >= SETTLE_S if row["window"] == "t >= 2 s" else np.ones_like(t, bool)
+        window = t >= STUDY_SETTLE_S if row["window"] == "t >= 2 s" else np.ones_like(t, bool)
         assert float(np.sqrt(np.mean(e[window] ** 2))) == pytest.approx(float(row["rms_error_rad"]), rel=1e-5)
         if row["status"] == "completed":
             assert len(t) == 10000
