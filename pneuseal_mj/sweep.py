@@ -9,6 +9,9 @@ The file has up to three sections (format and examples: docs/SWEEP.md):
     [perturb]   ``samples`` (>= 1) and ``seed``, and per model parameter
                 ``{ relative = R, distribution = "uniform" | "normal" }``: each sample draws
                 nominal x (1 + R u), u uniform on [-1, 1) or standard normal
+    [options.NAME]  options of controller NAME (one value each), applied only at the grid
+                points whose controller is NAME: a ``controller`` axis compares controllers,
+                each with its own settings, on the same perturbed plants
 
 Run r is grid point ``r // samples`` (grid points in the order of ``itertools.product`` over
 the axes as written) with perturbation sample ``r % samples``. Sample s draws the same u at
@@ -47,7 +50,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-SECTIONS = ("base", "grid", "perturb")
+SECTIONS = ("base", "grid", "perturb", "options")
 # simulate options that are about output, not about the run
 NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
 METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
@@ -122,6 +125,7 @@ class Plan:
     models: dict                  # resolved model path (str or None) -> PneumaticModel
     unit_names: list
     points: list = field(default_factory=list)   # per grid point: dict of runner.run kwargs + tokens
+    controller_options: dict = field(default_factory=dict)  # [options.NAME]: NAME -> {setting: value}
     draws: dict = field(default_factory=dict)    # parameter -> (samples,) standard draws
 
     @property
@@ -130,7 +134,14 @@ class Plan:
 
     def columns(self):
         per_unit = [f"{u}.{m}" for u in self.unit_names for m in METRICS]
-        return ["run", "status"] + [k for k, _ in self.axes] + [p.name for p in self.perturb] + per_unit
+        per_controller = [option_column(n, k) for n, opts in self.controller_options.items() for k in opts]
+        return (["run", "status"] + [k for k, _ in self.axes] + per_controller
+                + [p.name for p in self.perturb] + per_unit)
+
+
+def option_column(controller, key):
+    """The runs.csv column of an ``[options.NAME]`` setting: its value where NAME runs, else empty."""
+    return f"options.{controller}.{key}"
 
 
 def _is_param(key):
@@ -169,12 +180,13 @@ def plan(spec_path, spec=None):
     spec = load_spec(spec_path) if spec is None else spec
     for key in spec:
         if key not in SECTIONS:
-            raise SweepSpecError(f"unknown section [{key}]; a sweep file has {', '.join(f'[{s}]' for s in SECTIONS)}")
+            raise SweepSpecError(f"unknown section [{key}]; a sweep file has [base], [grid], [perturb] "
+                                 f"and [options.CONTROLLER]")
         if not isinstance(spec[key], dict):
             raise SweepSpecError(f"{key}: must be a table [{key}]")
     parser = _simulate_parser()
     options = simulate_options(parser)
-    base_all, grid, perturb_section = (spec.get(s, {}) for s in SECTIONS)
+    base_all, grid, perturb_section, options_section = (spec.get(s, {}) for s in SECTIONS)
 
     # model(s) first: parameter names depend on the units
     spec_dir = spec_path.resolve().parent
@@ -237,13 +249,48 @@ def plan(spec_path, spec=None):
             raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
         axes.append((key, [check_value("grid", key, v) for v in values]))
 
+    per_controller = _controller_options(options_section, base_all, grid, options, check_value)
     samples, seed, perturbations = _perturbations(perturb_section, dict(axes), check_key)
-    p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names)
+    p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names,
+             controller_options=per_controller)
     p.draws = {q.name: perturb.standard_draws(seed, q, samples) for q in perturbations}
     for values in itertools.product(*(v for _, v in axes)) if axes else [()]:
         p.points.append(_grid_point(p, dict(zip((k for k, _ in axes), values)), parser, options, spec_dir))
     _check_overrides(p)
     return p
+
+
+def _controller_options(section, base_all, grid, options, check_value):
+    """``[options.NAME]`` tables: {NAME: {setting: value}}, each a controller of this sweep and
+    each setting one of NAME's options, given nowhere else (else which value applies is unclear)."""
+    used = grid.get("controller") or [base_all.get("controller", options["controller"].default)]
+    table = cli.controller_option_table()
+    out = {}
+    for name, values in section.items():
+        where = f"options.{name}"
+        if not isinstance(values, dict):
+            raise SweepSpecError(f"{where}: expected a table [options.CONTROLLER] of that controller's "
+                                 f"options, e.g. [options.eso] tau_o = 0.0025")
+        if name not in runner.CONTROLLERS:
+            raise SweepSpecError(f"[{where}]: unknown controller {name!r}; controllers are {sorted(runner.CONTROLLERS)}")
+        if name not in used:
+            raise SweepSpecError(f"[{where}]: controller {name!r} does not run in this sweep "
+                                 f"(its controllers: {', '.join(used)})")
+        accepted = runner.controller_parameters(name)
+        own = sorted(o.dest for o in table.values() if o.keyword in accepted)
+        for key, value in values.items():
+            if key not in own:
+                raise SweepSpecError(f"{where}.{key}: not an option of controller {name}; its options are "
+                                     f"{', '.join(own)}")
+            for section_name, section_values in (("base", base_all), ("grid", grid)):
+                if key in section_values:
+                    raise SweepSpecError(f"{where}.{key}: also set in [{section_name}]; give it in one place")
+            if isinstance(value, list):
+                raise SweepSpecError(f"{where}.{key}: expected one value, got a list (an axis inside an "
+                                     f"options table is not supported)")
+            check_value(where, key, value)
+        out[name] = dict(values)
+    return out
 
 
 def _perturbations(section, axes, check_key):
@@ -261,6 +308,9 @@ def _perturbations(section, axes, check_key):
 def _grid_point(p, values, parser, options, spec_dir):
     """One grid point: runner.run keyword arguments, simulate tokens and nominal parameters."""
     settings = {**p.base, **{k: v for k, v in values.items() if not _is_param(k)}}
+    controller = settings.get("controller", options["controller"].default)
+    own = p.controller_options.get(controller, {})
+    settings.update(own)
     params = {**p.base_params, **{k: v for k, v in values.items() if _is_param(k)}}
     model_path = _resolve_model(settings.pop("model", None), spec_dir, "model")
     pmodel = p.models[model_path]
@@ -285,7 +335,7 @@ def _grid_point(p, values, parser, options, spec_dir):
         raise SweepSpecError(str(exc)) from None
     kwargs.pop("overrides")
     return dict(model=model_path, values=values, tokens=tokens, params=params, nominal=nominal,
-                kwargs=kwargs, where=where)
+                kwargs=kwargs, where=where, options={option_column(controller, k): v for k, v in own.items()})
 
 
 def drawn(p, point, sample):
@@ -366,6 +416,7 @@ def row(p, r, outcome):
     """The runs.csv row of one run: metrics only for completed runs."""
     values = {"run": r.run, "status": outcome.status}
     values.update(r.point["values"])
+    values.update(r.point["options"])
     values.update(r.drawn)
     if outcome.status == "completed":
         pmodel = p.models[r.point["model"]]
@@ -527,6 +578,7 @@ def describe(p, backend, chunk_size):
             "base": {k: v for k, v in defaults.items() if k in simulate_options()} | p.base,
             "base_parameters": p.base_params,
             "grid": [{"axis": k, "values": v} for k, v in p.axes],
+            "controller_options": p.controller_options,
             "perturb": {"samples": p.samples, "seed": p.seed,
                         "parameters": [vars(q) for q in p.perturb],
                         "nominal_per_grid_point": [pt["nominal"] for pt in p.points]},

@@ -121,6 +121,76 @@ def test_a_row_reruns_exactly_as_one_simulate(local_sweep, tmp_path, capsys):
     assert code == 0 and stdout.split() == argv
 
 
+# TDE against the stable ESO on the same perturbed plants, each with its own settings. The
+# ESO's default tau_o = 1/30 s collapses a chamber at 0.53 s (test_failed_runs_...), so a
+# tau_o that did not reach the ESO's runs fails them within the 0.6 s.
+COMPARE = """
+[base]
+duration = 0.6
+settle_time = 0.3
+[grid]
+controller = ["tde", "eso"]
+[options.eso]
+tau_o = 0.0025
+[options.tde]
+beta_bar = 400.0
+[perturb]
+samples = 2
+seed = 7
+"sea.air_mass_front_kg" = { relative = 0.1, distribution = "uniform" }
+"""
+
+
+@pytest.fixture(scope="module")
+def compare_sweep(tmp_path_factory):
+    d = tmp_path_factory.mktemp("compare")
+    spec = write(d, COMPARE)
+    code = main(["sweep", str(spec), "--out", str(d / "out"), "--no-figures"])
+    assert code == 0
+    return spec, d / "out"
+
+
+def test_options_tables_apply_only_at_their_controllers_grid_points(compare_sweep):
+    spec, out = compare_sweep
+    p = sweep.plan(spec)
+    assert [pt["kwargs"]["controller_options"] for pt in p.points] == [{"beta_bar": 400.0}, {"tau_o": 0.0025}]
+    rows = read_rows(out / "runs.csv")
+    assert list(rows[0])[:6] == ["run", "status", "controller", "options.eso.tau_o", "options.tde.beta_bar",
+                                 "sea.air_mass_front_kg"]
+    assert [(r["controller"], r["options.eso.tau_o"], r["options.tde.beta_bar"]) for r in rows] == [
+        ("tde", "", "400.0"), ("tde", "", "400.0"), ("eso", "0.0025", ""), ("eso", "0.0025", "")]
+    assert all(r["status"] == "completed" and float(r["sea.rms_error_rad"]) > 0 for r in rows)
+    # the same plants for both controllers (common random numbers)
+    assert [r["sea.air_mass_front_kg"] for r in rows[:2]] == [r["sea.air_mass_front_kg"] for r in rows[2:]]
+    info = json.loads((out / "sweep.json").read_text())
+    assert info["resolved"]["controller_options"] == {"eso": {"tau_o": 0.0025}, "tde": {"beta_bar": 400.0}}
+    assert info["columns"] == list(rows[0])
+
+
+@pytest.mark.parametrize("run,option,absent", [(0, ["--beta-bar", "400.0"], "--tau-o"),
+                                               (3, ["--tau-o", "0.0025"], "--beta-bar")])
+def test_an_options_row_reruns_exactly_as_one_simulate(compare_sweep, tmp_path, capsys, run, option, absent):
+    _, out = compare_sweep
+    row = read_rows(out / "runs.csv")[run]
+    argv = sweep.simulate_command(out, run)
+    i = argv.index(option[0])
+    assert argv[i:i + 2] == option and absent not in argv
+    npz = tmp_path / "row.npz"
+    code, _, err = run_cli(capsys, *argv[1:], "--out", npz, "--quiet")
+    assert code == 0, err
+    m = load_npz(npz)["metrics"][0]
+    for key in ("rms_error_rad", "max_abs_error_rad"):   # the batch contract's bound, as above
+        assert abs(m[key] - float(row[f"sea.{key}"])) <= 1e-10
+    for key in ("rms_force_n", "max_abs_force_n"):
+        assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-9)
+
+
+def test_an_options_table_of_the_default_controller(tmp_path):
+    p = sweep.plan(write(tmp_path, "[options.tde]\nbeta_bar = 400.0\n"))   # no controller given: tde
+    assert p.points[0]["tokens"] == ["--beta-bar", "400.0"]
+    assert p.columns()[:3] == ["run", "status", "options.tde.beta_bar"]
+
+
 def test_keep_series_writes_one_npz_per_run(local_sweep):
     _, out = local_sweep
     rows = read_rows(out / "runs.csv")
@@ -287,6 +357,21 @@ BAD = [
     ("[base]\nmodel = 'no_such_model.xml'\n", "base.model"),
     ("[base]\ninitial = 'equilibrium'\n", "initial"),
     ("not = [toml", "not a TOML file"),
+    # [options.NAME]: per-controller settings
+    ("[options]\ntau_o = 0.0025\n", "options.tau_o"),
+    ("[options.pid]\ntau_o = 0.0025\n", "[options.pid]"),
+    ("[grid]\ncontroller = ['tde', 'tde-lpf']\n[options.eso]\ntau_o = 0.0025\n", "[options.eso]"),
+    ("[base]\ncontroller = 'eso'\n[options.tde]\nbeta_bar = 400.0\n", "[options.tde]"),
+    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\nbeta_bar = 400.0\n", "options.eso.beta_bar"),
+    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\nduration = 1.0\n", "options.eso.duration"),
+    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\n\"sea.temperature_k\" = 300.0\n",
+     "options.eso.sea.temperature_k"),
+    ("[base]\ncontroller = 'eso'\ntau_o = 0.0025\n[options.eso]\ntau_o = 0.003\n", "options.eso.tau_o"),
+    ("[base]\ncontroller = 'eso'\n[grid]\ntau_o = [0.0025]\n[options.eso]\ntau_o = 0.003\n", "options.eso.tau_o"),
+    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\ntau_o = -1.0\n", "options.eso.tau_o = -1.0"),
+    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\ntau_o = [0.0025, 0.003]\n", "options.eso.tau_o"),
+    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\neso_discretization = 'bogus'\n",
+     "options.eso.eso_discretization"),
 ]
 
 
