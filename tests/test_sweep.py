@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -183,6 +184,33 @@ def test_an_options_row_reruns_exactly_as_one_simulate(compare_sweep, tmp_path, 
         assert abs(m[key] - float(row[f"sea.{key}"])) <= 1e-10
     for key in ("rms_force_n", "max_abs_force_n"):
         assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-9)
+
+
+@pytest.mark.slow
+def test_ray_carries_the_options_tables(compare_sweep, tmp_path, capsys):
+    spec, out = compare_sweep
+    code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "ray", "--backend", "ray",
+                           "--chunk-size", "2", "--no-figures")
+    assert code == 0, err
+    local, ray = read_rows(out / "runs.csv"), read_rows(tmp_path / "ray" / "runs.csv")
+    assert [list(r.values())[:6] for r in ray] == [list(r.values())[:6] for r in local]
+    for a, b in zip(local, ray):   # as test_ray_backend_gives_the_local_metrics
+        assert b["status"] == "completed"
+        for c in METRIC_COLUMNS:
+            assert float(b[c]) == pytest.approx(float(a[c]), rel=1e-9, abs=1e-12), (a["run"], c)
+
+
+def test_the_one_file_robustness_study_is_the_two_files_runs():
+    # planned only (400 runs of 4 s would not be a fast test): same settings, same draws
+    sweeps = Path(__file__).resolve().parents[1] / "docs" / "sweeps"
+    both = sweep.plan(sweeps / "robustness_both.toml")
+    for i, name in enumerate(("robustness_tde.toml", "robustness_eso.toml")):
+        alone = sweep.plan(sweeps / name)
+        assert both.points[i]["kwargs"] == alone.points[0]["kwargs"], name
+        assert both.points[i]["nominal"] == alone.points[0]["nominal"], name
+        assert list(both.draws) == list(alone.draws) and all(
+            np.array_equal(both.draws[k], alone.draws[k]) for k in alone.draws), name
+    assert both.points[1]["kwargs"]["controller_options"] == {"tau_o": 0.0025}
 
 
 def test_an_options_table_of_the_default_controller(tmp_path):
