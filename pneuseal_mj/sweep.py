@@ -1,6 +1,6 @@
 """``pneuseal sweep SPEC.toml --out DIR``: many simulations from one TOML file.
 
-The file has up to three sections (format and examples: docs/SWEEP.md):
+The file has up to four sections (format and examples: docs/SWEEP.md):
 
     [base]      settings shared by every run: any ``pneuseal simulate`` option under its long
                 name with ``_`` for ``-`` (duration, controller, beta_bar, noise, reference, ...),
