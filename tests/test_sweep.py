@@ -56,6 +56,16 @@ def run_cli(capsys, *argv):
     return code, out, err
 
 
+def assert_rerun_matches(m, row):
+    """One simulate's metrics ``m`` are the sweep row's: the batch equals single runs to 1e-10 rad
+    (batch contract); forces: measured 2e-15 relative (summation order of the metrics), 1e-9
+    leaves room for n eps ~ 1e-12 over 1e4 samples."""
+    for key in ("rms_error_rad", "max_abs_error_rad"):
+        assert abs(m[key] - float(row[f"sea.{key}"])) <= 1e-10
+    for key in ("rms_force_n", "max_abs_force_n"):
+        assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-9)
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory):
     """The main spec run once with the local backend, series kept."""
@@ -111,12 +121,7 @@ def test_a_row_reruns_exactly_as_one_simulate(local_sweep, tmp_path, capsys):
     assert z["settings"]["overrides"]["sea.air_mass_front_kg"] == float(row["sea.air_mass_front_kg"])
     m = z["metrics"][0]
     assert z["settings"]["settle_time_s"] == 0.3 and m["samples_after_settle"] == 300
-    # the batch equals single runs to 1e-10 rad (batch contract); forces: measured 2e-15 relative
-    # (summation order of the metrics), 1e-9 leaves room for n eps ~ 1e-12 over 1e4 samples
-    for key in ("rms_error_rad", "max_abs_error_rad"):
-        assert abs(m[key] - float(row[f"sea.{key}"])) <= 1e-10
-    for key in ("rms_force_n", "max_abs_force_n"):
-        assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-9)
+    assert_rerun_matches(m, row)
     # the CLI prints the same command, shell-quoted
     code, stdout, _ = run_cli(capsys, "sweep-command", out, 5)
     assert code == 0 and stdout.split() == argv
@@ -180,24 +185,7 @@ def test_an_options_row_reruns_exactly_as_one_simulate(compare_sweep, tmp_path, 
     code, _, err = run_cli(capsys, *argv[1:], "--out", npz, "--quiet")
     assert code == 0, err
     m = load_npz(npz)["metrics"][0]
-    for key in ("rms_error_rad", "max_abs_error_rad"):   # the batch contract's bound, as above
-        assert abs(m[key] - float(row[f"sea.{key}"])) <= 1e-10
-    for key in ("rms_force_n", "max_abs_force_n"):
-        assert m[key] == pytest.approx(float(row[f"sea.{key}"]), rel=1e-9)
-
-
-@pytest.mark.slow
-def test_ray_carries_the_options_tables(compare_sweep, tmp_path, capsys):
-    spec, out = compare_sweep
-    code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "ray", "--backend", "ray",
-                           "--chunk-size", "2", "--no-figures")
-    assert code == 0, err
-    local, ray = read_rows(out / "runs.csv"), read_rows(tmp_path / "ray" / "runs.csv")
-    assert [list(r.values())[:6] for r in ray] == [list(r.values())[:6] for r in local]
-    for a, b in zip(local, ray):   # as test_ray_backend_gives_the_local_metrics
-        assert b["status"] == "completed"
-        for c in METRIC_COLUMNS:
-            assert float(b[c]) == pytest.approx(float(a[c]), rel=1e-9, abs=1e-12), (a["run"], c)
+    assert_rerun_matches(m, row)
 
 
 def test_the_one_file_robustness_study_is_the_two_files_runs():
@@ -232,14 +220,16 @@ def test_keep_series_writes_one_npz_per_run(local_sweep):
 
 
 @pytest.mark.slow
-def test_ray_backend_gives_the_local_metrics(local_sweep, tmp_path, capsys):
-    spec, out = local_sweep
+@pytest.mark.parametrize("which,chunk,n_runs", [("local_sweep", 3, 8), ("compare_sweep", 2, 4)])
+def test_ray_backend_gives_the_local_metrics(request, tmp_path, capsys, which, chunk, n_runs):
+    # compare_sweep: the [options.*] tables travel to the workers in the BatchJobs
+    spec, out = request.getfixturevalue(which)
     code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "ray", "--backend", "ray",
-                           "--chunk-size", "3", "--no-figures")
+                           "--chunk-size", chunk, "--no-figures")
     assert code == 0, err
-    assert err.count("sweep: chunk") == 3
+    assert err.count("sweep: chunk") == -(-n_runs // chunk)
     local, ray = read_rows(out / "runs.csv"), read_rows(tmp_path / "ray" / "runs.csv")
-    assert len(ray) == len(local) == 8
+    assert len(ray) == len(local) == n_runs
     for a, b in zip(local, ray):
         assert [a[k] for k in list(a)[:6]] == [b[k] for k in list(b)[:6]]  # run, status, inputs
         for c in METRIC_COLUMNS:
