@@ -51,11 +51,12 @@ class ActuatorLimits:
         joints = m.actuator_trnid[act, 0]
         self.joint_limited = m.jnt_actfrclimited[joints].astype(bool)
         self.joint_range = m.jnt_actfrcrange[joints].T
-        self.any = bool(self.ctrl_limited.any() or self.force_limited.any() or self.joint_limited.any())
+        self._any_joint = bool(self.joint_limited.any())   # read per sample by the batch loop
+        self.any = bool(self.ctrl_limited.any() or self.force_limited.any() or self._any_joint)
 
     def joint_force(self, force_n):
         """The force [N] the slide joint receives from its actuator's ``force_n`` (after gear)."""
-        if not self.joint_limited.any():
+        if not self._any_joint:
             return force_n
         return np.where(self.joint_limited, np.clip(force_n, *self.joint_range), force_n)
 

@@ -497,8 +497,6 @@ class RayBackend:
         self.address = address
         self.threads = threads or 1
         quiet = dict(log_to_driver=False, logging_level=logging.ERROR)
-        if address:
-            check_reachable(address)
         try:
             if address:
                 self.ray.init(address=address, **quiet)
