@@ -38,6 +38,10 @@ class Controller(abc.ABC):
     """
 
     dt: float
+    # True when ``update``'s arithmetic works unchanged on floats and on (nsim,) arrays, so a
+    # batch runs one stacked object (``stack``) for all its simulations; False (the default)
+    # runs one instance per simulation with floats (a controller using max/min/if on floats)
+    vectorized: bool = False
     signals: tuple = ()
     signal_units: dict = {}   # signal name -> SI unit, for labels (e.g. {"H_hat": "rad/s^4"})
     batch_shape: tuple = ()   # () for one joint; (nsim,) for a stack (see ``stack``)

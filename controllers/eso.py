@@ -44,6 +44,7 @@ class ESO(Controller):
         euler_substeps: forward-Euler steps per sample of the euler discretisation
     """
 
+    vectorized = True   # update is array arithmetic: one stack serves a batch
     signals = ("z1", "z2", "z3", "z4", "z5")
     signal_units = {"z1": "rad", "z2": "rad/s", "z3": "rad/s^2", "z4": "rad/s^3", "z5": "rad/s^4"}
 

@@ -26,6 +26,7 @@ class TDE(Controller):
         tau_c: time constant of the error poles (1 + tau_c s)^4 [s]
     """
 
+    vectorized = True   # update is array arithmetic: one stack serves a batch
     signals = ("H_hat", "v")
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4"}
 

@@ -96,14 +96,78 @@ class Choice(Kind):
         return text
 
 
+class Integer(Kind):
+    """Any integer (``bool`` excluded): the kind of a plain ``int`` annotation."""
+
+    convert, noun, requirement = int, "an integer", "an integer"
+
+    def valid(self, v):
+        return True
+
+    def check(self, name, value):
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+        return value
+
+
+class Flag(Kind):
+    """True or False: the kind of a plain ``bool`` annotation (text: true/false, yes/no, 1/0)."""
+
+    choices = None
+    metavar = "true|false"
+    _TEXT = {"true": True, "yes": True, "1": True, "false": False, "no": False, "0": False}
+
+    def check(self, name, value):
+        if not isinstance(value, bool):
+            raise ValueError(f"{name} must be true or false, got {value!r}")
+        return value
+
+    def parse(self, text):
+        try:
+            return self._TEXT[str(text).strip().lower()]
+        except KeyError:
+            raise ValueError(f"{text!r} must be true or false") from None
+
+
+class Text(Kind):
+    """Any string: the kind of a plain ``str`` annotation."""
+
+    def check(self, name, value):
+        if not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
+        return value
+
+    def parse(self, text):
+        return str(text)
+
+
 POSITIVE = Real(0.0)
 NONNEGATIVE = Real(0.0, strict=False)
 FINITE = Real()
+# A user's plain annotation (or, with none, the default's type) stands for these kinds, so a
+# controller written as ``kp: float = 300.0`` is checked and parsed like the built-ins.
+PLAIN_KINDS = {float: FINITE, int: Integer(), bool: Flag(), str: Text()}
+
+
+def as_kind(annotation, default):
+    """The kind of a tunable from its annotation: a kind object as it is, ``float``/``int``/
+    ``bool``/``str`` as ``PLAIN_KINDS``; with no annotation, the kind of the default's type
+    (an int default of a float-looking name is still an int). None when neither says."""
+    if annotation is not None and not isinstance(annotation, type):
+        return annotation if hasattr(annotation, "check") else None
+    plain = annotation if annotation is not None else type(default) if default is not None else None
+    if plain is None:
+        return None
+    for t, kind in PLAIN_KINDS.items():   # bool before int would matter: bool is an int subclass
+        if plain is t:
+            return kind
+    return None
 
 
 class Tunable(NamedTuple):
     name: str
-    kind: Any           # Real, Count, Choice or any object with the same four members
+    kind: Any           # Real, Count, Choice, ... or any object with the same four members;
+                        # None if neither the annotation nor the default says
     default: Any
     description: str    # from the class docstring's ``Args:`` section ("" if missing)
 
@@ -113,11 +177,15 @@ def tunables(cls):
     """{name: Tunable} of ``cls``'s constructor arguments, in signature order, without ``dt``."""
     docs = descriptions(cls)
     out = {}
-    for p in inspect.signature(cls).parameters.values():
+    try:   # string annotations (``from __future__ import annotations``) evaluated where possible
+        parameters = inspect.signature(cls, eval_str=True).parameters
+    except Exception:  # noqa: BLE001  a name the module cannot resolve: keep the strings
+        parameters = inspect.signature(cls).parameters
+    for p in parameters.values():
         if p.name == "dt" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
             continue
-        kind = None if p.annotation is p.empty else p.annotation
         default = None if p.default is p.empty else p.default
+        kind = as_kind(None if p.annotation is p.empty else p.annotation, default)
         out[p.name] = Tunable(p.name, kind, default, docs.get(p.name, ""))
     return out
 

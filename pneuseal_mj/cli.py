@@ -105,8 +105,13 @@ def add_controller_arguments(p):
 
 def add_simulate_arguments(p):
     d = Settings()   # the run's defaults are Settings' own
-    p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
-                   help="controller on every unit (default: tde)")
+    p.add_argument("--controller", default=None, metavar="SPEC",
+                   help=f"controller on every unit: a name ({', '.join(runner.CONTROLLERS)}, or one an "
+                        "installed package offers: 'pneuseal controllers' lists them), PATH.py:CLASS or "
+                        "MODULE:CLASS (default: what the model recommends for each unit, else tde)")
+    p.add_argument("--controller-option", action="append", default=None, metavar="KEY=VALUE",
+                   help="a tunable of the controller, typed and checked from its constructor's signature, "
+                        "e.g. kp=300; repeatable ('pneuseal controllers' lists each one's tunables)")
     p.add_argument("--duration", type=_positive, default=d.duration_s,
                    help=f"simulated time [s] (default {d.duration_s:g})")
     p.add_argument("--settle-time", type=_nonnegative, default=d.settle_time_s, metavar="S",
@@ -147,18 +152,47 @@ def add_simulate_arguments(p):
                         "(default URL rerun+http://127.0.0.1:9876/proxy)")
 
 
-def controller_options(args):
-    """The controller keywords given on the command line, checked against the controller."""
+def controller_specs(args, pmodel):
+    """The controller spec of each unit: ``--controller``, else the one the model recommends."""
+    if args.controller is not None:
+        runner.resolve(args.controller)   # a bad spec is one line before anything runs
+        return [args.controller] * len(pmodel.units)
+    return [runner.recommended_controller(u) for u in pmodel.units]
+
+
+def controller_options(args, specs=None):
+    """The controller keywords given on the command line (the generated options and every
+    ``--controller-option KEY=VALUE``), checked against each unit's controller."""
+    specs = specs or [args.controller or "tde"]
     table = controller_option_table()
     opts = {o.keyword: getattr(args, o.dest) for o in table.values() if getattr(args, o.dest, None) is not None}
-    accepted = runner.controller_parameters(args.controller)
-    for key in opts:
-        if key not in accepted:
-            raise PneusealError(f"{table[key].flag} does not apply to --controller {args.controller}")
+    for spec in dict.fromkeys(specs):
+        accepted = runner.controller_parameters(spec)
+        for key in opts:
+            if key not in accepted:
+                raise PneusealError(f"{table[key].flag} does not apply to --controller {spec}")
+    for item in getattr(args, "controller_option", None) or ():
+        key, eq, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not (eq and key):
+            raise PneusealError(f"--controller-option {item!r}: expected KEY=VALUE, e.g. kp=300")
+        for spec in dict.fromkeys(specs):
+            kinds = {name: t.kind for name, t in tunables(runner.resolve(spec).cls).items()}
+            if key not in kinds:
+                raise PneusealError(f"--controller-option {item!r}: {spec} has no tunable {key!r}; its tunables: "
+                                    f"{', '.join(kinds) or 'none'}")
+            try:
+                parsed = kinds[key].parse(value)
+            except ValueError as exc:
+                raise PneusealError(f"--controller-option {item!r}: {exc}") from None
+        if key in opts and opts[key] != parsed:
+            raise PneusealError(f"--controller-option {item!r}: {key} is also given as "
+                                f"{table[key].flag if key in table else 'another --controller-option'}")
+        opts[key] = parsed
     return opts
 
 
-def joint_options(args, options, names):
+def joint_options(args, options, names, specs=None):
     """``options`` for every unit, updated per unit by ``--joint-option UNIT:KEY=VALUE``.
 
     KEY is a controller keyword (beta_bar) or the matching CLI option (beta-bar); VALUE as that
@@ -180,16 +214,18 @@ def joint_options(args, options, names):
         if not 0 <= index < len(names):
             raise PneusealError(f"--joint-option {item!r}: no unit {unit!r}; units: {', '.join(names)}")
         key = aliases.get(key, key)
+        own = tunables(runner.resolve(specs[index]).cls) if specs else {}
+        kind = own[key].kind if key in own else table[key].kind if key in table else None
         try:
-            per_unit[index][key] = table[key].kind.parse(value) if key in table else float(value)
+            per_unit[index][key] = kind.parse(value) if kind is not None else float(value)
         except ValueError as exc:
-            reason = str(exc) if key in table else f"{value!r} is not a number"
+            reason = str(exc) if kind is not None else f"{value!r} is not a number"
             raise PneusealError(f"--joint-option {item!r}: {reason}") from None
     return per_unit
 
 
 def param_overrides(args):
-    """``--param UNIT.FIELD=VALUE`` items as a dict (names checked by batch.apply_overrides)."""
+    """``--param UNIT.FIELD=VALUE`` items as a dict (names checked by overrides.apply_overrides)."""
     out = {}
     for item in args.param or ():
         name, eq, value = item.partition("=")
@@ -207,8 +243,9 @@ def run_arguments(args, pmodel):
     refs = args.reference
     if refs is not None and len(refs) == 1:
         refs = refs[0]
+    specs = controller_specs(args, pmodel)
     return dict(controller=args.controller,
-                controller_options=joint_options(args, controller_options(args), pmodel.unit_names),
+                controller_options=joint_options(args, controller_options(args, specs), pmodel.unit_names, specs),
                 references=refs, settings=settings_from(args), overrides=param_overrides(args))
 
 
@@ -321,7 +358,8 @@ def cmd_simulate(args):
         result, code, message = exc.result, 130, "pneuseal: interrupted"
     except SimulationError as exc:
         result, code, message = exc.result, 1, f"pneuseal: simulation stopped: {exc}"
-        if args.controller == "eso" and args.tau_o is None and not args.joint_option:
+        if (args.controller == "eso" and args.tau_o is None and not args.joint_option
+                and not any(o.startswith("tau_o") for o in args.controller_option or ())):
             message += ESO_HINT
     # Results first: a closed stdout or a second Ctrl-C while printing must not lose them.
     if result is not None and args.out:
@@ -388,6 +426,45 @@ def cmd_fit(args):
     return 0
 
 
+_KIND_LABELS = {"Real": "number", "Count": "integer", "Integer": "integer", "Flag": "true|false",
+                "Choice": "name", "Text": "text"}
+
+
+def controller_listing(specs=None):
+    """Lines describing each controller: its name, where it comes from, the first line of its
+    docstring, whether it is vectorized, and per tunable its kind, default and description
+    (whose ``[unit]`` is the unit)."""
+    from .registry import available, entry_point_errors, is_vectorized, resolve
+
+    if specs:
+        entries = [(spec, resolve(spec)) for spec in specs]
+    else:
+        entries = [(name, resolve(name)) for name in available()]
+    lines = []
+    for name, r in entries:
+        doc = (r.cls.__doc__ or "").strip().splitlines()
+        origin = {"registered": "built in", "entry-point": f"entry point {r.source.get('class')}",
+                  "file": r.source.get("path"), "module": r.source.get("module")}[r.source["kind"]]
+        lines.append(f"{name}  ({origin}; {'vectorized' if is_vectorized(r.cls) else 'one instance per simulation'})")
+        if doc:
+            lines.append(f"    {doc[0]}")
+        for t in tunables(r.cls).values():
+            kind = t.kind.metavar or _KIND_LABELS.get(type(t.kind).__name__, type(t.kind).__name__)
+            req = getattr(t.kind, "requirement", None) or (
+                "one of " + ", ".join(t.kind.choices) if t.kind.choices else "")
+            lines.append(f"    --controller-option {t.name}=...  {kind}{f' ({req})' if req else ''}, "
+                         f"default {format_value(t.default)}{': ' + t.description if t.description else ''}")
+    for name, message in ({} if specs else entry_point_errors()).items():
+        lines.append(f"{name}  (does not load: {message})")
+    return lines
+
+
+def cmd_controllers(args):
+    lines = controller_listing(args.spec)
+    _stdout(lambda: print("\n".join(lines)))
+    return 0
+
+
 def cmd_reproduce(args):
     from .studies import main_reproduce
     for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd):
@@ -401,6 +478,10 @@ def build_parser():
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
+    ctl = sub.add_parser("controllers", help="list the available controllers with their tunables")
+    ctl.add_argument("spec", nargs="*", help="controller specs to describe (default: every registered "
+                                             "and entry-point controller), e.g. my_ctl.py:PD")
+    ctl.set_defaults(func=cmd_controllers)
     fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)

@@ -51,6 +51,7 @@ values drawn at reset, "UNIT.FIELD" -> absolute value).
 import copy
 import math
 import numbers
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -61,13 +62,14 @@ from gymnasium.vector.utils import batch_space
 
 from controllers.base import Measurement
 
-from . import gas, runner
+from . import gas
 from .batch import DYNAMICS, BatchPlant, apply_overrides
-from .errors import DivergenceError, ParameterError, SimulationError
+from .errors import ParameterError
+from .loop_build import build_loop, per_item
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
 from .perturb import draw, nominal_values, parse_spec
-from .plants import MuJoCoPlant
-from .sensors import DifferentiatingSensor
+from .plants import MuJoCoPlant, Observation
+from .sampling import Loop, SinglePlant, hold_steps
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
@@ -83,7 +85,7 @@ OBSERVATION_FIELDS = (
 # Covers the TDE's largest command on the bundled models (4.56 kN in the first samples of the
 # default SEA run, 1.97 kN on the arm's elbow), so the TDE policy is never clipped.
 DEFAULT_MAX_FORCE_N = 5000.0
-NOISE_CHUNK = 1000  # sensor noise is drawn this many samples at a time (same values as all at once)
+_FIRST = np.zeros(1, dtype=np.intp)   # the one simulation of a single environment
 _RUN = Settings()   # the environment's run defaults are those of simulate's Settings
 
 
@@ -140,19 +142,18 @@ def _check_actions(action, shape, max_force_n, unit_names):
 
 
 class _Episode:
-    """One environment's episode: its seed and what is drawn from it (the perturbed parameters,
-    the sensor noise), its sensors and its sample index k.
+    """One environment's episode: its seed, the perturbed parameters drawn from it, and its
+    sample index k.
 
     The single and the vector environment both keep one per environment, so an environment of
-    either kind started with the same seed sees the same plant and the same noise. The noise
-    streams are those of ``simulate``: ``SeedSequence(seed).spawn(3)`` gives position noise,
-    acceleration noise and (third, unused by ``simulate``) the perturbation draw.
+    either kind started with the same seed sees the same plant and the same noise. The sensor
+    noise is ``sampling.NoiseStreams``' (``SeedSequence(seed).spawn(2)``, as in ``simulate``);
+    the perturbation draw takes the third child, ``spawn(3)[2]``.
     """
 
     def __init__(self, env, seed):
-        s = env.settings
         self.seed, self.k = seed, 0
-        pos_ss, acc_ss, perturb_ss = np.random.SeedSequence(seed).spawn(3)
+        perturb_ss = np.random.SeedSequence(seed).spawn(3)[2]
         self.parameters = {}
         self.pmodel = env.pmodel
         if env.perturbations:
@@ -162,49 +163,17 @@ class _Episode:
         # unit, and the same as arrays over units
         self.unit_geometry = [(*u.params.geometry(), u.params.polytropic_exponent) for u in self.pmodel.units]
         self.geometry = tuple(np.array(g) for g in zip(*self.unit_geometry))
-        self._L = s.control_period_s
-        self._references = env.references
-        self._sensors = [DifferentiatingSensor(s.control_period_s, s.velocity_estimate, s.sensor_startup)
-                         for _ in env.unit_names]
-        nu = len(env.unit_names)
-        self._noise = None
-        if s.noise:
-            self._noise = ((np.random.default_rng(pos_ss), s.position_noise_rad),
-                           (np.random.default_rng(acc_ss), s.acceleration_noise_rad_s2))
-            self._draw_start = -NOISE_CHUNK
-        self._zeros = np.zeros(nu)
-
-    def _noise_at(self, k):
-        if self._noise is None:
-            return self._zeros, self._zeros
-        if k - self._draw_start >= NOISE_CHUNK:   # k only grows by one: the next chunk
-            self._draw_start += NOISE_CHUNK
-            self._pos, self._acc = (rng.normal(0.0, sigma, (NOISE_CHUNK, len(self._zeros)))
-                                    for rng, sigma in self._noise)
-        j = k - self._draw_start
-        return self._pos[j], self._acc[j]
-
-    def measure(self, theta, theta_ddot):
-        """The observation vector at sample k from the true angles and accelerations (per unit)."""
-        k = self.k
-        t = k * self._L
-        noise_pos, noise_acc = self._noise_at(k)
-        obs = np.empty(OBS_PER_UNIT * len(self._sensors))
-        for i, sensor in enumerate(self._sensors):
-            j = OBS_PER_UNIT * i
-            obs[j:j + 5] = sensor.measure(theta[i] + noise_pos[i], theta_ddot[i] + noise_acc[i])
-            obs[j + 5:j + 10] = self._references[i].derivatives(t)
-        return obs
+        self.settings = replace(env.settings, seed=seed)
 
 
-def _angle_error(theta, max_angle, unit_names, t):
-    """DivergenceError for the first unit whose |angle| exceeds the limit (or is NaN), else None."""
-    bad = ~(np.abs(theta) <= max_angle)
-    if not bad.any():
-        return None
-    i = int(np.flatnonzero(bad)[0])
-    return DivergenceError(f"unit '{unit_names[i]}': hinge angle {theta[i]:.3g} rad at t = {t:.4f} s "
-                           f"exceeds {max_angle} rad (diverged)")
+def _observation(measurements, references):
+    """The observation vector from each unit's ``Measurement`` and five reference derivatives."""
+    obs = np.empty(OBS_PER_UNIT * len(measurements))
+    for i, (y, r) in enumerate(zip(measurements, references)):
+        j = OBS_PER_UNIT * i
+        obs[j:j + 5] = y
+        obs[j + 5:j + 10] = r
+    return obs
 
 
 class _ClosedWhenCollected:
@@ -267,17 +236,13 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
             acceleration_noise_rad_s2=acceleration_noise_rad_s2, velocity_estimate=velocity_estimate,
             sensor_startup=sensor_startup, max_abs_angle_rad=max_abs_angle_rad).validate()
         L = self.settings.control_period_s
-        ratio = L / self.pmodel.timestep
-        self.frame_skip = int(round(ratio))
-        if self.frame_skip < 1 or abs(ratio - self.frame_skip) > 1e-9 * ratio:
-            raise ParameterError(f"control period {L} s is not a whole number of physics steps "
-                                 f"({self.pmodel.timestep} s)")
+        self.frame_skip = hold_steps(L, self.pmodel.timestep)
         self.n_steps = int(round(self.settings.duration_s / L))
         self.max_force_n = _finite_number("max_force_n", max_force_n, 0.0, strict=True)
         self.error_weight = _finite_number("error_weight", error_weight, 0.0)
         self.force_weight = _finite_number("force_weight", force_weight, 0.0)
         self.termination_penalty = _finite_number("termination_penalty", termination_penalty)
-        refs = runner.per_item(reference if reference is not None else Cosine(), n, "reference")
+        refs = per_item(reference if reference is not None else Cosine(), n, "reference")
         self.references = [from_spec(r) if isinstance(r, str) else r for r in refs]
         for r in self.references:
             if not callable(getattr(r, "derivatives", None)):
@@ -331,41 +296,46 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         self._release()
         self._episode = episode
         self._plant = MuJoCoPlant(episode.pmodel, s.friction, s.disturbance, self.initial_theta, self.initial_x)
+        # the sample's rules are simulate's (sampling.Loop); the agent decides instead of a controller
+        self._loop = Loop(SinglePlant(self._plant), None, [self.references], [episode.settings])
         # The plant holds its slot in the MuJoCo callback while the episode runs (entering and
         # leaving it at every step would cost a third of the step).
         self._plant.__enter__()
         try:
-            true = self._plant.observe()
+            self._loop.measure(0)
         except BaseException:
             self._release()
             raise
         self._done = False
-        self._true, self._pressure = true, None
-        self._observation = episode.measure(true.theta, true.theta_ddot)
+        self._remember()
         return self._output(), self._info(np.zeros(len(self.unit_names)), False, "running")
+
+    def _remember(self):
+        """Keep the loop's sample: the true state and the observation built from it."""
+        loop = self._loop
+        o = loop.obs
+        self._true = Observation(o.theta[0], o.theta_dot[0], o.theta_ddot[0], o.x[0], o.x_dot[0])
+        self._pressure = None
+        self._observation = _observation(loop.measurements, [r[0] for r in loop.ref_values])
 
     def step(self, action):
         if self._done:
             raise ParameterError("the episode has ended (or never started): call reset() first")
         force, clipped = _check_actions(action, self.action_space.shape, self.max_force_n, self.unit_names)
         clipped = bool(clipped)  # a 0-d array when clipped
-        plant, episode = self._plant, self._episode
-        try:
-            plant.set_command(force)
-            plant.advance(self.frame_skip)
-            true = plant.observe()
-            err = _angle_error(true.theta, self.settings.max_abs_angle_rad, self.unit_names,
-                               (episode.k + 1) * self.settings.control_period_s)
-            if err is not None:
-                raise err
-        except SimulationError as exc:
+        loop, episode = self._loop, self._episode
+        loop.command[0] = force
+        loop.hold(_FIRST)
+        if not loop.failures:
+            loop.measure(episode.k + 1)
+        if loop.failures:
             self._release()
             reward = _terminal_reward(force, self.force_weight, self.termination_penalty)
-            return self._output(), reward, True, False, self._info(force, clipped, str(exc))
+            return self._output(), reward, True, False, self._info(force, clipped, str(loop.failures[0][1]))
         episode.k += 1
-        self._true, self._pressure = true, None
-        self._observation = obs = episode.measure(true.theta, true.theta_ddot)
-        reward = float(_reward(obs[5::OBS_PER_UNIT] - true.theta, force, self.error_weight, self.force_weight))
+        self._remember()
+        obs = self._observation
+        reward = float(_reward(obs[5::OBS_PER_UNIT] - self._true.theta, force, self.error_weight, self.force_weight))
         truncated = episode.k >= self.n_steps
         if truncated:
             self._release()
@@ -454,6 +424,9 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
         s = config.settings
         self.plant = BatchPlant(config.pmodel, n, nthread, friction=s.friction, disturbance=s.disturbance,
                                 initial_theta=config.initial_theta, initial_x=config.initial_x)
+        # the sample's rules are simulate's (sampling.Loop), each environment with its own
+        # sample index (they reset one by one); the agent decides instead of a controller
+        self._loop = Loop(self.plant, None, [config.references] * n, [s] * n, independent=True)
         # per-simulation parameter rows: written at each reset of a perturbed environment
         self._numeric = self.plant.batch.expand("numeric_data") if config.perturbations else None
         nu = len(self.unit_names)
@@ -514,10 +487,12 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
                 self._numeric[i] = episode.pmodel.model.numeric_data
             self._geometry[:, i] = episode.geometry
         self.plant.reset(np.asarray(ids, dtype=np.int32))   # ctrl back to 0, as in a new MjData
-        true = self.plant.observe()
+        loop = self._loop
+        loop.restart(ids, [self._episodes[i].settings for i in ids])
+        true = loop.measure_each(ids, np.zeros(self.num_envs, dtype=np.int64))
         self._store(ids, true)
         for i in ids:
-            self._obs[i] = self._episodes[i].measure(true.theta[i], true.theta_ddot[i])
+            self._obs[i] = _observation(loop.measurements_of[i], loop.ref[:, i, :].T)
         self._force[ids] = 0.0
         self._clipped[ids] = False
         self._status[ids] = "running"
@@ -540,29 +515,23 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
         if reset_ids.size:
             self._reset_envs(reset_ids, [None] * reset_ids.size)
         if step_ids.size:
-            plant = self.plant
-            command = np.zeros_like(force)
-            command[step_ids] = force[step_ids]
-            plant.set_command(command)
-            plant.advance(config.frame_skip, step_ids.astype(np.int32))
-            failed = plant.failed()
-            true = plant.observe()
-            L, max_angle = config.settings.control_period_s, config.settings.max_abs_angle_rad
-            bad_angle = ~(np.abs(true.theta[step_ids]) <= max_angle).all(axis=1)   # also NaN
+            loop = self._loop
+            loop.command[:] = 0.0
+            loop.command[step_ids] = force[step_ids]
+            loop.hold(step_ids)
+            held = [int(i) for i in step_ids if int(i) not in loop.failures]
+            k_next = np.array([e.k + 1 for e in self._episodes], dtype=np.int64)
+            true = loop.measure_each(held, k_next)
             ok = []
-            for i, angle_bad in zip(step_ids, bad_angle):
-                episode = self._episodes[i]
-                err = failed.get(int(i))
-                if err is None and angle_bad:
-                    err = _angle_error(true.theta[i], max_angle, self.unit_names, (episode.k + 1) * L)
-                    plant.fail(i, err)
-                if err is not None:
+            for i in step_ids:
+                failure = loop.failures.get(int(i))
+                if failure is not None:
                     terminated[i] = True
-                    self._status[i] = str(err)
+                    self._status[i] = str(failure[1])
                     rewards[i] = _terminal_reward(force[i], config.force_weight, config.termination_penalty)
                     continue
-                episode.k += 1
-                self._obs[i] = episode.measure(true.theta[i], true.theta_ddot[i])
+                self._episodes[i].k += 1
+                self._obs[i] = _observation(loop.measurements_of[i], loop.ref[:, i, :].T)
                 ok.append(i)
             ok = np.array(ok, dtype=np.intp)
             if ok.size:
@@ -632,7 +601,7 @@ class ControllerPolicy:
 
     def __init__(self, env, controller="tde", controller_options=None):
         env = env.unwrapped
-        self.controllers, _ = runner.build_loop(env.pmodel, controller, controller_options,
+        self.controllers, _ = build_loop(env.pmodel, controller, controller_options,
                                                 settings=env.settings)
         self._extra = env.extra_observations
         self.reset()

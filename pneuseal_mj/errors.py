@@ -76,3 +76,9 @@ class SimulationInterrupted(KeyboardInterrupt):
     def __init__(self, result=None):
         super().__init__("interrupted")
         self.result = result
+
+
+class ControllerError(SimulationError):
+    """A controller's ``update`` raised, or returned something that is no finite force: NaN, an
+    infinity, or a value of the wrong type or shape. Stops only the simulations that controller
+    serves; the message names its class, the unit, what went wrong and the sample time."""

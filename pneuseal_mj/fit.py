@@ -366,7 +366,7 @@ def _controllers(pmodel, index, beta_bar, tau_c, dt):
         if i == index:
             out.append(ctl.TDE(dt=dt, beta_bar=beta_bar, tau_c=tau_c))
         else:
-            opts = runner._with_model_defaults(u, "tde", {})
+            opts = runner.with_model_defaults(u, "tde", {})
             out.append(runner.make_controller("tde", dt, opts))
     return out
 

@@ -26,7 +26,7 @@ hinge friction N m s/rad and N m, piston friction N s/m and N; disturbance ampli
 
 Readers of this format: ``find_units`` (a compiled ``MjModel``: ``model.PneumaticModel``),
 ``existing_units`` (an ``MjSpec`` being edited: ``build.py``), ``value_index`` (a value's
-address in ``MjModel.numeric_data``: ``batch.apply_overrides``, the callback's layout).
+address in ``MjModel.numeric_data``: ``overrides.apply_overrides``, the callback's layout).
 Writer: ``write_unit`` (``build.add_pneumatic_unit``). The independent reference plant parses
 the same text on its own (``reference_plant.py``).
 """
@@ -164,7 +164,7 @@ def reserve_optional_slots(spec):
     """Give every unit's numerics their optional values, at their defaults, where the file has none.
 
     With the slot a loaded model's polytropic exponent can be overridden like any other value
-    (``batch.apply_overrides``, ``pneuseal simulate --param UNIT.polytropic_exponent=1.4``).
+    (``overrides.apply_overrides``, ``pneuseal simulate --param UNIT.polytropic_exponent=1.4``).
     n = 1 gives bit-identical isothermal forces (``gas.py``).
     """
     for numeric in spec.numerics:

@@ -19,7 +19,7 @@ Two ways to draw u, for two uses:
   ``draw(perturbations, nominal, rng)``: one number from ``rng`` per parameter in the spec's
     order (an environment's episode stream).
 Values are absolute and SI, ready for ``UNIT.FIELD = value`` overrides
-(``batch.apply_overrides``). Bad specs raise ``ParameterError`` naming ``perturb.KEY``.
+(``overrides.apply_overrides``). Bad specs raise ``ParameterError`` naming ``perturb.KEY``.
 """
 
 import math
@@ -28,7 +28,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .batch import DYNAMICS, parameter_names, unit_dynamics
+from .overrides import DYNAMICS, parameter_names, unit_dynamics
 from .errors import ParameterError
 from . import schema
 from .params import UnitParams

@@ -18,6 +18,7 @@ import numpy as np
 from . import gas, memory
 from .errors import DivergenceError, MemoryBudgetError, SimulationError, SimulationInterrupted
 from .metrics import RunningMetrics
+from .registry import controller_record
 from .results import DERIVED, SERIES, SimulationResult
 
 # A run's arrays must fit MEMORY_MARGIN times over, plus MEMORY_HEADROOM_BYTES for the
@@ -77,18 +78,18 @@ class Recorder:
         n_kept = -(-n // every)
         record_poses = bool(getattr(logger, "record_body_poses", False)) and hasattr(plant, "data")
         nbody = plant.model.nbody if record_poses else 0
-        check_memory(n_kept, n_units, sum(len(c.signals) for c in controllers), nbody)
+        check_memory(n_kept, n_units, sum(len(getattr(c, "signals", ())) for c in controllers), nbody)
         L = settings.control_period_s
         self.result = SimulationResult(
             list(plant.unit_names), np.arange(0, n, every) * L,
             {k: np.zeros((n_kept, n_units)) for k in SERIES},
-            [{name: np.zeros(n_kept) for name in c.signals} for c in controllers],
-            settings={**asdict(settings), "controllers": [dict(type=type(c).__name__, **c.settings()) for c in controllers],
+            [{name: np.zeros(n_kept) for name in getattr(c, "signals", ())} for c in controllers],
+            settings={**asdict(settings), "controllers": [controller_record(c) for c in controllers],
                       "references": [r.settings() for r in references], **(metadata or {})},
             controller_seconds=np.zeros(n_units),
             xpos=np.zeros((n_kept, nbody, 3)) if record_poses else None,
             xquat=np.zeros((n_kept, nbody, 4)) if record_poses else None,
-            signal_units=[dict(c.signal_units) for c in controllers],
+            signal_units=[dict(getattr(c, "signal_units", {})) for c in controllers],
             running=RunningMetrics(n_units, settings.settle_time_s))
         chunk = settings.chunk_samples
         self.n, self.every, self.dt, self.unit_params = n, every, L, unit_params

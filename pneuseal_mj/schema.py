@@ -10,7 +10,7 @@ Who reads the table:
 
 * ``params.UnitParams``: its fields and defaults, and ``validate``'s range checks and messages;
 * ``mjcf.py`` (the file format): parsing a unit's numerics, writing them, the optional trailing
-  values, the value address ``batch.apply_overrides`` writes to;
+  values, the value address ``overrides.apply_overrides`` writes to;
 * ``callback.py``: the compiled callback's offsets inside each numeric (``slot``), frozen into
   the machine code as constants;
 * ``perturb.py``: which parameters a random draw must keep > 0 or >= 0.

@@ -7,18 +7,17 @@ t_k together with the command computed at t_k.
 """
 
 import math
-import time as _time
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from .errors import DivergenceError, ParameterError
+from .errors import ParameterError
 # The result and its record live in their own modules; their names stay importable from here.
 from .recorder import MEMORY_HEADROOM_BYTES, MEMORY_MARGIN, Recorder, check_memory  # noqa: F401
 from .results import DERIVED, SERIES, SimulationResult  # noqa: F401
-from .sensors import (ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, SENSOR_STARTUPS,
-                      VELOCITY_ESTIMATES, DifferentiatingSensor)
+from .sampling import Loop, SinglePlant, check_periods  # noqa: F401
+from .sensors import ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, SENSOR_STARTUPS, VELOCITY_ESTIMATES
 
 
 @dataclass
@@ -93,19 +92,8 @@ class Settings:
         return self
 
 
-def check_periods(controllers, period_s):
-    """ParameterError unless every controller was built for the loop's sample period [s].
-
-    The loop-building code gives controllers ``Settings.control_period_s``; this catches a
-    controller built by hand for another period (its gains and filters would be wrong).
-    """
-    for c in controllers:
-        if abs(c.dt - period_s) > 1e-12:
-            raise ParameterError(f"controller {type(c).__name__} has dt = {c.dt} s, loop period is {period_s} s")
-
-
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
-             progress=None, metadata=None, initial_command=None):
+             progress=None, metadata=None, initial_command=None, on_sample=None):
     """Run the closed loop and return a ``SimulationResult``.
 
     ``controllers`` and ``references`` have one entry per unit of ``plant`` (decentralised:
@@ -114,13 +102,16 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     ``begin(result_info)``, ``chunk(result, start, stop)`` for every finished block of kept
     samples (result rows), and ``end(result)`` on every exit path. ``progress(k, n)`` is called
     once per chunk with simulated samples. ``metadata`` (a dict, e.g. the model's name and
-    path) is merged into ``result.settings``.
+    path) is merged into ``result.settings``. ``on_sample(k, plant)``, if given, is called
+    after each sample's hold (an interactive viewer's pacing and drawing).
     ``initial_command`` [N] (one per unit): the motor forces held before t_0, e.g. those of a
     static equilibrium the plant starts at; every controller starts from its own unit's
     (``Controller.start_from``). Default: zero, the plant at rest with no force.
 
+    The sample's rules are ``sampling.Loop``'s, shared with the batch and the environments.
     Before allocating, raises ``MemoryBudgetError`` if the arrays cannot fit in the memory
-    available. On a collapse or divergence raises ``SimulationError`` (or a subclass), on
+    available. On a collapse, a divergence or a failing controller raises ``SimulationError``
+    (or a subclass: ``ChamberCollapseError``, ``DivergenceError``, ``ControllerError``), on
     Ctrl-C ``SimulationInterrupted`` (a ``KeyboardInterrupt``); either's ``result`` holds
     every sample computed before the stop.
     """
@@ -130,105 +121,63 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
         raise ParameterError(
             f"need one controller, reference and parameter set per unit ({n_units}), got "
             f"{len(controllers)}, {len(references)}, {len(unit_params)}")
-    L = settings.control_period_s
-    ratio = L / plant.physics_dt
-    nsub = int(round(ratio))
-    if nsub < 1 or abs(ratio - nsub) > 1e-9 * ratio:
-        raise ParameterError(f"control period {L} s is not a whole number of physics steps "
-                             f"({plant.physics_dt} s)")
-    check_periods(controllers, L)
-    n = int(round(settings.duration_s / L))
+    single = SinglePlant(plant)
+    loop = Loop(single, [list(controllers)], [list(references)], [settings],
+                None if initial_command is None else [np.asarray(initial_command, dtype=float)])
+    n = int(round(settings.duration_s / settings.control_period_s))
     rec = Recorder(plant, controllers, references, unit_params, settings, n, logger, progress, metadata)
     chunk = settings.chunk_samples
-
-    if settings.noise:
-        # one stream per sensor kind, drawn a chunk at a time: the first k samples' noise does
-        # not depend on the duration (nor on the chunk size)
-        rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(2)]
-        sd = (settings.position_noise_rad, settings.acceleration_noise_rad_s2)
-        draw_noise = lambda: [g.normal(0.0, s, (chunk, n_units)) for g, s in zip(rngs, sd)]  # noqa: E731
-    else:
-        zeros = np.zeros((chunk, n_units))
-        draw_noise = lambda: (zeros, zeros)  # noqa: E731
-    noise_pos, noise_acc = draw_noise()
-    sensors = [DifferentiatingSensor(L, settings.velocity_estimate, settings.sensor_startup)
-               for _ in range(n_units)]
-    command = np.zeros(n_units)
-    if initial_command is not None:
-        command[:] = initial_command
-    for c, f0 in zip(controllers, command):
-        c.reset()
-        if initial_command is not None:
-            c.start_from(f0)
-    plant.set_command(command)
+    plant.set_command(loop.command[0])
     b = rec.buf
     theta_s, thd_s, thdd_s = b["theta"], b["theta_dot"], b["theta_ddot"]
     ref_s, meas_s, x_s, xd_s, f_s, cmd_s = (b[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force", "command"))
     lim_s, sig_s, xpos_s, xquat_s = rec.limited, rec.signals, rec.xpos, rec.xquat
-    ctl_time = rec.result.controller_seconds
-    max_angle, max_force = settings.max_abs_angle_rad, settings.max_abs_force_n
-    # Plants report the force the model let through (plants.py); one that does not applies the command.
-    reports_applied = hasattr(plant, "applied_force_n")
-    perf = _time.perf_counter
+    with_signals = [(u, controllers[u], sig) for u, sig in enumerate(sig_s) if sig]
     units = range(n_units)
+    failures = loop.failures
     base = 0  # sample held in row 0 of the recorder's buffers (rec.start)
 
     # The recorder keeps every computed sample on each way out (Recorder.__exit__).
-    # Overflow and NaN in the controllers or the plant are caught by the checks below (and in
-    # the recorder's flush), and reported as a DivergenceError: numpy's warnings would only add noise.
+    # Overflow and NaN in the controllers or the plant are caught by the loop's checks (and in
+    # the recorder's flush), and reported as errors: numpy's warnings would only add noise.
     with rec, plant, np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         rec.start_clock()
         for k in range(n):
-            tk = k * L
             j = k - base
-            obs = plant.observe()
-            th, thdd = obs.theta, obs.theta_ddot
+            ids = loop.begin(k)
+            obs = loop.measure(k)
+            if not failures:
+                loop.decide(k)
+            if failures:
+                raise failures[0][1]
+            ys, refs = loop.measurements, loop.ref_values
             for i in units:
-                y = sensors[i].measure(th[i] + noise_pos[j, i], thdd[i] + noise_acc[j, i])
-                ref = references[i].derivatives(tk)
-                c0 = perf()
-                f = controllers[i].update(tk, y, ref)
-                ctl_time[i] += perf() - c0
-                if not abs(f) <= max_force:  # also catches NaN
-                    raise DivergenceError(
-                        f"unit '{plant.unit_names[i]}': command {f:.4g} N at t = {tk:.4f} s "
-                        f"exceeds {max_force:.3g} N (controller diverged)")
-                if not abs(th[i]) <= max_angle:  # also catches NaN
-                    raise DivergenceError(
-                        f"unit '{plant.unit_names[i]}': hinge angle {th[i]:.3g} rad at t = {tk:.4f} s "
-                        f"exceeds {max_angle} rad (diverged)")
-                command[i] = f
-                ref_s[j, i] = ref[0]
-                meas_s[j, i] = y.position
-                sig = sig_s[i]
-                if sig:
-                    for name, value in zip(controllers[i].signals, controllers[i].signal_values()):
-                        sig[name][j] = value
-            theta_s[j] = th
-            thd_s[j] = obs.theta_dot
-            thdd_s[j] = thdd
-            x_s[j] = obs.x
-            xd_s[j] = obs.x_dot
+                ref_s[j, i] = refs[i][0][0]
+                meas_s[j, i] = ys[i].position
+            for i, c, sig in with_signals:
+                for name, value in zip(c.signals, c.signal_values()):
+                    sig[name][j] = value
+            theta_s[j] = obs.theta[0]
+            thd_s[j] = obs.theta_dot[0]
+            thdd_s[j] = obs.theta_ddot[0]
+            x_s[j] = obs.x[0]
+            xd_s[j] = obs.x_dot[0]
             if xpos_s is not None:
                 xpos_s[j] = plant.data.xpos
                 xquat_s[j] = plant.data.xquat
-            plant.set_command(command)
-            cmd_s[j] = command
-            if reports_applied:
-                applied = plant.applied_force_n
-                for i in units:
-                    if not abs(applied[i]) <= max_force:  # a model's gear can overflow it
-                        raise DivergenceError(
-                            f"unit '{plant.unit_names[i]}': applied motor force {applied[i]:.4g} N "
-                            f"at t = {tk:.4f} s exceeds {max_force:.3g} N (check the actuator's gear)")
-                f_s[j] = applied
-                lim_s[j] = plant.force_limited
-            else:
-                f_s[j] = command
+            cmd_s[j] = loop.command[0]
+            applied, limited = loop.hold(ids)
+            if failures and not loop.row_kept(0):
+                raise failures[0][1]
+            f_s[j] = applied[0]
+            if limited is not None:
+                lim_s[j] = limited[0]
             rec.done = done = k + 1
-            plant.advance(nsub)
+            if failures:
+                raise failures[0][1]
+            if on_sample is not None:
+                on_sample(k, plant)
             if done - base >= chunk:
                 rec.flush(done)
                 base = done
-                noise_pos, noise_acc = draw_noise()
     return rec.finish()

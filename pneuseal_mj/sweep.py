@@ -37,10 +37,14 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
-from . import batch, cli, perturb, runner
+from controllers.tunables import tunables
+
+from . import batch, cli, perturb, registry, runner
+from .loop_build import DEFAULT_CONTROLLER
 from .errors import ParameterError, PneusealError, SweepSpecError
 from .model import PneumaticModel
 from .results import save_npz
@@ -52,7 +56,7 @@ except ModuleNotFoundError:  # Python 3.10
 
 SECTIONS = ("base", "grid", "perturb", "options")
 # simulate options that are about output, not about the run
-NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
+NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param", "controller_option"}
 METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
 RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'
 
@@ -80,8 +84,24 @@ def _long_option(action):
     return next(o for o in action.option_strings if o.startswith("--"))
 
 
+class Tunable(NamedTuple):
+    """A sweep key that is a tunable of a controller of the sweep with no generated simulate
+    option of its own (a user's controller): it becomes ``--controller-option KEY=VALUE``."""
+
+    key: str
+    kind: object
+
+
 def setting_tokens(action, value, where):
     """The simulate command-line tokens for one setting value (floats at full precision)."""
+    if isinstance(action, Tunable):
+        try:
+            action.kind.check(action.key, value)
+        except ValueError as exc:
+            raise SweepSpecError(f"{where}: {exc}") from None
+        text = ("true" if value else "false") if isinstance(value, bool) else repr(value) if isinstance(value, float) \
+            else str(value)
+        return ["--controller-option", f"{action.key}={text}"]
     opt = _long_option(action)
     if isinstance(action, argparse._StoreTrueAction):
         if not isinstance(value, bool):
@@ -208,6 +228,8 @@ def plan(spec_path, spec=None):
     names = set.intersection(*(set(batch.parameter_names(m)) for m in models.values()))
     unit_names = list(dict.fromkeys(u for m in models.values() for u in m.unit_names))
 
+    base_all, grid = _controller_specs(base_all, grid, spec_dir, options)
+
     def check_key(section, key):
         if _is_param(key):
             if key not in names:
@@ -249,7 +271,7 @@ def plan(spec_path, spec=None):
             raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
         axes.append((key, [check_value("grid", key, v) for v in values]))
 
-    per_controller = _controller_options(options_section, base_all, grid, options, check_value)
+    per_controller = _controller_options(options_section, base_all, grid, options, check_value, spec_dir)
     samples, seed, perturbations = _perturbations(perturb_section, dict(axes), check_key)
     p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names,
              controller_options=per_controller)
@@ -260,10 +282,40 @@ def plan(spec_path, spec=None):
     return p
 
 
-def _controller_options(section, base_all, grid, options, check_value):
+def _controller_specs(base_all, grid, spec_dir, options):
+    """[base]/[grid] with every ``controller`` spec resolved (a relative file path made absolute
+    against the sweep file's folder, so a rerun from anywhere means the same file); the
+    tunables of those controllers that have no simulate option become settings (``Tunable``)."""
+    base_all, grid = dict(base_all), dict(grid)
+    specs = []
+    for section, values in (("base", base_all), ("grid", grid)):
+        if "controller" not in values:
+            continue
+        raw = values["controller"]
+        items = raw if section == "grid" and isinstance(raw, list) else [raw]
+        fixed = []
+        for v in items:
+            if not isinstance(v, str):
+                raise SweepSpecError(f"{section}.controller: expected a controller spec string, got {v!r}")
+            spec = registry.spec_base_dir(v, spec_dir)
+            try:
+                registry.resolve(spec)
+            except PneusealError as exc:
+                raise SweepSpecError(f"{section}.controller = {v!r}: {exc}") from None
+            fixed.append(spec)
+            specs.append(spec)
+        values["controller"] = fixed if section == "grid" and isinstance(raw, list) else fixed[0]
+    for spec in specs or [DEFAULT_CONTROLLER]:
+        for name, t in tunables(registry.resolve(spec).cls).items():
+            if name not in options and not any(getattr(a, "dest", None) == name for a in options.values()):
+                options[name] = Tunable(name, t.kind)
+    return base_all, grid
+
+
+def _controller_options(section, base_all, grid, options, check_value, spec_dir=None):
     """``[options.NAME]`` tables: {NAME: {setting: value}}, each a controller of this sweep and
     each setting one of NAME's options, given nowhere else (else which value applies is unclear)."""
-    used = grid.get("controller") or [base_all.get("controller", options["controller"].default)]
+    used = grid.get("controller") or [base_all.get("controller", DEFAULT_CONTROLLER)]
     table = cli.controller_option_table()
     out = {}
     for name, values in section.items():
@@ -271,13 +323,17 @@ def _controller_options(section, base_all, grid, options, check_value):
         if not isinstance(values, dict):
             raise SweepSpecError(f"{where}: expected a table [options.CONTROLLER] of that controller's "
                                  f"options, e.g. [options.eso] tau_o = 0.0025")
-        if name not in runner.CONTROLLERS:
-            raise SweepSpecError(f"[{where}]: unknown controller {name!r}; controllers are {sorted(runner.CONTROLLERS)}")
-        if name not in used:
+        spec = registry.spec_base_dir(name, spec_dir)
+        try:
+            registry.resolve(spec)
+        except PneusealError as exc:
+            raise SweepSpecError(f"[{where}]: {exc}") from None
+        if spec not in used:
             raise SweepSpecError(f"[{where}]: controller {name!r} does not run in this sweep "
                                  f"(its controllers: {', '.join(used)})")
-        accepted = runner.controller_parameters(name)
-        own = sorted(o.dest for o in table.values() if o.keyword in accepted)
+        accepted = runner.controller_parameters(spec)
+        own = sorted({o.dest for o in table.values() if o.keyword in accepted}
+                     | {k for k in accepted if isinstance(options.get(k), Tunable)})
         for key, value in values.items():
             if key not in own:
                 raise SweepSpecError(f"{where}.{key}: not an option of controller {name}; its options are "
@@ -289,7 +345,7 @@ def _controller_options(section, base_all, grid, options, check_value):
                 raise SweepSpecError(f"{where}.{key}: expected one value, got a list (an axis inside an "
                                      f"options table is not supported)")
             check_value(where, key, value)
-        out[name] = dict(values)
+        out[spec] = dict(values)
     return out
 
 
@@ -308,7 +364,7 @@ def _perturbations(section, axes, check_key):
 def _grid_point(p, values, parser, options, spec_dir):
     """One grid point: runner.run keyword arguments, simulate tokens and nominal parameters."""
     settings = {**p.base, **{k: v for k, v in values.items() if not _is_param(k)}}
-    controller = settings.get("controller", options["controller"].default)
+    controller = settings.get("controller", DEFAULT_CONTROLLER)
     own = p.controller_options.get(controller, {})
     settings.update(own)
     params = {**p.base_params, **{k: v for k, v in values.items() if _is_param(k)}}
@@ -566,6 +622,10 @@ def package_version():
 def describe(p, backend, chunk_size):
     """The resolved spec for sweep.json."""
     defaults = vars(_simulate_parser().parse_args([]))
+    if defaults.get("controller") is None:   # no --controller: what the models recommend per unit
+        recommended = list(dict.fromkeys(runner.recommended_controller(u) for m in p.models
+                                         for u in PneumaticModel.load(m).units))
+        defaults["controller"] = recommended[0] if len(recommended) == 1 else recommended
     # the metrics window each grid point ran with: one number, or one per grid point if it is an axis
     settle_times = [pt["kwargs"]["settings"].settle_time_s for pt in p.points]
     return {

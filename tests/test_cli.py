@@ -102,7 +102,7 @@ def bad_model(tmp_path, edit):
 
 
 @pytest.mark.parametrize("argv,needle", [
-    (["simulate", "--controller", "pid"], "invalid choice"),
+    (["simulate", "--controller", "pid"], "unknown controller 'pid'"),
     (["simulate", "--duration", "-1"], "must be a finite number > 0"),
     (["simulate", "--beta-bar", "inf"], "must be a finite number > 0"),
     (["simulate", "--seed", "-1"], "must be >= 0"),

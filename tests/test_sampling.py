@@ -207,14 +207,18 @@ class EndRecorder:
         self.final = result
 
 
-def test_unexpected_error_still_reaches_the_logger_with_its_reason(sea, table1):
+def test_a_raising_controller_stops_the_run_and_reaches_the_logger_with_its_reason(sea, table1):
+    from pneuseal_mj.errors import ControllerError
     from pneuseal_mj.plants import MuJoCoPlant
     log = EndRecorder()
-    with pytest.raises(RuntimeError, match="controller bug"):
+    with pytest.raises(ControllerError) as info:
         simulate(MuJoCoPlant(sea), [FailingAt()], [Constant()], [table1], Settings(duration_s=1.0),
                  logger=log)
     r = log.final
-    assert r.n_samples == 300 and r.status == "RuntimeError: controller bug"
+    assert r is info.value.result
+    # the class, the exception's type and message and the sample time, in one line
+    assert r.n_samples == 300 and r.status == ("controller FailingAt (unit 'sea') raised RuntimeError: "
+                                               "controller bug at t = 0.3000 s")
     assert np.all(r.p1 > 5e4)  # derived series filled for the rows after the last chunk too
 
 

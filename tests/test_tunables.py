@@ -112,7 +112,7 @@ def test_a_changed_signature_default_changes_the_help(monkeypatch):
     monkeypatch.setitem(runner.CONTROLLERS, "slow-tde", SlowTDE)
     helps = _help(_simulate_parser())
     assert "slow-tde 400" in helps["--beta-bar"] and "slow-tde 1/7" in helps["--tau-c"]
-    assert "slow-tde" in [a for a in _simulate_parser()._actions if a.dest == "controller"][0].choices
+    assert "slow-tde" in [a for a in _simulate_parser()._actions if a.dest == "controller"][0].help
 
 
 def test_every_tunable_has_a_kind_and_a_description():
@@ -123,13 +123,38 @@ def test_every_tunable_has_a_kind_and_a_description():
 
 
 def test_register_refuses_a_tunable_without_a_kind():
-    class Untyped(ctl.TDE):
-        def __init__(self, dt: POSITIVE, beta_bar=300.0):
+    from pneuseal_mj.registry import ControllerSpecError
+
+    class Untyped(ctl.TDE):   # neither an annotation nor a default says what beta_bar is
+        def __init__(self, dt: POSITIVE, beta_bar=None):
             super().__init__(dt, beta_bar)
 
-    with pytest.raises(TypeError, match=r"annotate the kind of \['beta_bar'\]"):
+    with pytest.raises(ControllerSpecError, match=r"give beta_bar a default and/or a plain annotation"):
         runner.register("untyped", Untyped)
     assert "untyped" not in runner.CONTROLLERS
+
+
+def test_a_plain_default_or_annotation_is_a_kind():
+    """A user writes ``kp: float = 300.0`` or ``kp=300.0``: both become a checked, parsed kind."""
+    from controllers.tunables import FINITE, Flag, Integer, Text
+
+    class Plain:
+        def __init__(self, dt, kp: float = 300.0, kd=20.0, n: int = 3, clamp: bool = True, name: str = "pd"):
+            pass
+
+        def reset(self):
+            pass
+
+        def update(self, t, y, ref):
+            return 0.0
+
+    kinds = {n: t.kind for n, t in tunables(Plain).items()}
+    assert kinds == {"kp": FINITE, "kd": FINITE, "n": Integer(), "clamp": Flag(), "name": Text()}
+    assert kinds["n"].parse("4") == 4 and kinds["clamp"].parse("no") is False
+    with pytest.raises(ValueError, match="'x' is not an integer"):
+        kinds["n"].parse("x")
+    with pytest.raises(ValueError, match="must be true or false"):
+        kinds["clamp"].check("clamp", 1)
 
 
 def test_one_keyword_with_two_kinds_cannot_become_one_option(monkeypatch):

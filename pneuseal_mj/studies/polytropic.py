@@ -34,7 +34,7 @@ def _n_overrides(n):
 
 def polytropic_models():
     """{n: PneumaticModel} of the bundled model with each exponent of ``POLYTROPIC_N``."""
-    from ..batch import apply_overrides
+    from ..overrides import apply_overrides
     from ..model import PneumaticModel
     iso = PneumaticModel.load()
     return {n: apply_overrides(iso, _n_overrides(n)) for n in POLYTROPIC_N}

@@ -30,7 +30,7 @@ class Run:
     noise: bool = False
     settings: dict = field(default_factory=dict)   # Settings overrides besides duration and noise
     group: str = ""                                 # which table/figure of the study it belongs to
-    overrides: dict = field(default_factory=dict)   # model parameters (batch.apply_overrides names)
+    overrides: dict = field(default_factory=dict)   # model parameters (overrides.apply_overrides names)
     reference: str = TRAJECTORY
     initial: str = "rest"                           # or "equilibrium" (runner.run)
 
