@@ -82,6 +82,7 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
+        self._sq_rows, self._sd_rows, self._hq_rows, self._hd_rows = (a[None] for a in (self._sq, self._sd, self._hq, self._hd))
         self._limits = ActuatorLimits(self.model, self._act)
         self.applied_force_n = np.zeros(len(self._act))
         self.force_limited = np.zeros(len(self._act), dtype=bool)
@@ -107,6 +108,14 @@ class MuJoCoPlant:
         self.forces.check(d)
         return Observation(d.qpos[self._hq], d.qvel[self._hd], d.qacc[self._hd],
                            d.qpos[self._sq], d.qvel[self._sd])
+
+    def observe_rows(self):
+        """``observe`` with a leading simulation axis of length 1 (``sampling.SinglePlant``)."""
+        d = self.data
+        mujoco.mj_forward(self.model, d)
+        self.forces.check(d)
+        return Observation(d.qpos[self._hq_rows], d.qvel[self._hd_rows], d.qacc[self._hd_rows],
+                           d.qpos[self._sq_rows], d.qvel[self._sd_rows])
 
     def set_command(self, force_n):
         d, u = self.data, np.asarray(force_n, dtype=float)

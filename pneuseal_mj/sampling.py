@@ -45,6 +45,7 @@ from .sensors import DifferentiatingSensor
 
 # The phase a failure happened in; only a failure while holding (the plant's) keeps row k.
 MEASURE, DECIDE, HOLD, APPLIED = "measure", "decide", "hold", "applied"
+_FIRST = np.zeros(1, dtype=np.intp)   # the ids of a single run
 
 
 def hold_steps(period_s, physics_dt):
@@ -164,6 +165,9 @@ class SinglePlant:
         self._alive[sim] = False
 
     def observe(self):
+        rows = getattr(self.plant, "observe_rows", None)
+        if rows is not None:
+            return rows()
         o = self.plant.observe()
         return Observation(o.theta[None], o.theta_dot[None], o.theta_ddot[None], o.x[None], o.x_dot[None])
 
@@ -296,6 +300,11 @@ class Loop:
         """Start sample k: ``ids``, the simulations that run it (not stopped, not yet at their
         duration: a simulation that reached it stops running without a failure)."""
         self.k = k
+        if self.scalar:   # one simulation, stopped by its first failure: its caller ends the run
+            return _FIRST
+        if k == 0:   # failed before the first sample (the batch's initial forward)
+            for i, err in self.plant.failed().items():
+                self._stop(i, MEASURE, err)
         self.running &= self.n_of > k
         self.ids = np.flatnonzero(self.running)
         return self.ids
@@ -432,6 +441,8 @@ class Loop:
         """Hold ``command`` over the sample period on simulations ``ids`` (the live ones of
         this sample); ``applied``/``limited`` then describe those rows."""
         plant = self.plant
+        if self.scalar:
+            return self._hold_one(plant)
         plant.set_command(self.command)
         plant.advance(self.nsub, ids if self.scalar else ids.astype(np.int32))
         applied = plant.applied_force()[ids]
@@ -457,6 +468,30 @@ class Loop:
                 self._stop(i, APPLIED, DivergenceError(
                     f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at t = {tk:.4f} s "
                     f"exceeds {self._max_force[i]:.3g} N (check the actuator's gear)"))
+        self.applied, self.limited = applied, limited
+        return applied, limited
+
+    def _hold_one(self, plant):
+        """``hold`` of the one simulation of a ``SinglePlant``: the same rules on floats."""
+        plant.set_command(self.command)
+        plant.advance(self.nsub)
+        applied = plant.applied_force()
+        limited = plant.force_limited(_FIRST, self.command, applied)
+        if plant._failed and 0 not in self.failures:
+            err = plant._failed[0]
+            self.failures[0] = (HOLD, err)
+            self.running[0] = False
+            if not isinstance(err, ChamberCollapseError):
+                applied = self.command.copy()   # reset: no meaningful applied force
+                limited = None if limited is None else np.zeros_like(limited)
+        limit = self._max_force[0]
+        for u, f in enumerate(applied[0].tolist()):
+            if not abs(f) <= limit:
+                if 0 not in self.failures:
+                    self._stop(0, APPLIED, DivergenceError(
+                        f"unit '{self.units[u]}': applied motor force {f:.4g} N at t = {self.k * self.L:.4f} s "
+                        f"exceeds {limit:.3g} N (check the actuator's gear)"))
+                break
         self.applied, self.limited = applied, limited
         return applied, limited
 

@@ -21,6 +21,7 @@ and the same ratio for nthread = 1 .. cores (``batch_scaling``).
 import argparse
 import os
 import time
+from pathlib import Path
 
 import mujoco
 
@@ -44,8 +45,11 @@ def closed_loop_seconds(pm, settings):
     return time.perf_counter() - t0
 
 
-def batch_seconds(pm, settings, nsim, nthread):
-    jobs = [batch.BatchJob(settings=settings) for _ in range(nsim)]
+USER_CONTROLLER = str(Path(__file__).resolve().parents[1] / "examples" / "sliding_mode.py") + ":SlidingModeTDE"
+
+
+def batch_seconds(pm, settings, nsim, nthread, controller="tde"):
+    jobs = [batch.BatchJob(controller=controller, settings=settings) for _ in range(nsim)]
     t0 = time.perf_counter()
     out = batch.run_batch(pm, jobs, nthread=nthread)
     elapsed = time.perf_counter() - t0
@@ -89,10 +93,12 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
         after = bare_seconds(pm, nsteps, block)
         return (t / (nsim * nsteps)) / ((before + after) / 2 / nsteps), t / (nsim * nsteps)
 
+    user = []
     for _ in range(repeats):
         for n in threads:
             loop[n].append(ratio(lambda: batch_seconds(pm, settings, nsim, n)))
             raw[n].append(ratio(lambda: raw_batch_seconds(pm, nsim, n, nsteps // block, block)))
+        user.append(ratio(lambda: batch_seconds(pm, settings, nsim, cores, USER_CONTROLLER)))
     med = lambda pairs: sorted(pairs)[len(pairs) // 2]  # noqa: E731
     print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores, median of {repeats}")
     for n in threads:
@@ -101,6 +107,12 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
               f"raw_step_ratio {med(raw[n])[0]:.3f}")
     print(f"batch_raw_step_ratio {med(raw[cores])[0]:.3f}  (Batch.step alone with the callback, all cores)")
     print(f"batch_ratio {med(loop[cores])[0]:.3f}")
+    # the loop's own cost over the raw physics: the ratio of the two ratios of each repeat
+    # (each bracketed by its own bare runs), median over the repeats
+    over = sorted(lp[0] / rw[0] for lp, rw in zip(loop[cores], raw[cores]))
+    print(f"batch_loop_overhead {over[len(over) // 2]:.3f}  (batch_ratio / batch_raw_step_ratio)")
+    print(f"batch_ratio_user_controller {med(user)[0]:.3f}  (examples/sliding_mode.py, plain Python: "
+          "one instance per simulation)")
 
 
 def main(argv=None):

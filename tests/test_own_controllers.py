@@ -310,3 +310,24 @@ def test_the_worked_example_runs_at_a_reduced_size(tmp_path, capsys):
     # Rerun); measured 5.2e-3 and 7.6e-3 (TDE), 2.2e-3 and 7.4e-4 (sliding mode). Without its
     # switching action (gain = 0) the sliding-mode loop never reaches its surface: 7e-2 rad.
     assert all(float(r["sea.rms_error_rad"]) < 2e-2 for r in rows)
+
+
+def test_a_rerun_comparison_overlays_a_user_controller_and_tde(files, tmp_path):
+    """The studies' comparison recording takes the same spec strings: both runs' angles are
+    recorded under their labels, each equal to its own single run."""
+    from test_rerun import Recording, _assert_f32_close
+
+    from pneuseal_mj.studies.runs import Run, simulate_runs
+
+    spec = f"{files / 'pd.py'}:PD"
+    rrd = tmp_path / "cmp.rrd"
+    out = simulate_runs([Run("pd", spec), Run("tde", "tde")], duration_s=0.3, workers=1, log=None, rrd=rrd)
+    assert [o["status"] for o in out] == ["completed", "completed"]
+    rec = Recording(rrd)
+    for label, controller in (("pd", spec), ("tde", "tde")):
+        path = next(p for p in rec.temporal if p.startswith(f"/runs/{label}") and p.endswith("state/hinge_angle_rad"))
+        angle = rec.scalars(path)
+        r = runner.run(controller=controller, references="cosine:0.5:3.141592653589793",
+                       settings=Settings(duration_s=0.3))
+        assert len(angle) == 300
+        _assert_f32_close(angle, r.theta[:, 0])   # the run's curve, sample for sample
