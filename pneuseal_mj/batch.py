@@ -17,6 +17,7 @@ accumulated sample by sample (``SimulationResult.metrics``'s values) and noise i
 
 import os
 import time as _time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import mujoco
@@ -195,8 +196,12 @@ class BatchPlant:
     def _check(self, ids):
         t, want = self._time[ids], self._expected_time[ids]
         reset = ~(np.abs(t - want) <= 1e-9 * np.maximum(1.0, want))
+        # the collapse flag alone, per sample; a flagged simulation's whole block below
+        flagged = reset | (self._userdata[ids, self._block.start + UD["collapsed"]] != 0.0)
+        if not flagged.any():
+            return
         blocks = self._userdata[ids, self._block]
-        for j in np.flatnonzero(reset | (blocks[:, UD["collapsed"]] != 0.0)):
+        for j in np.flatnonzero(flagged):
             i = int(ids[j])
             if not self._alive[i]:
                 continue
@@ -208,6 +213,44 @@ class BatchPlant:
                                              f"before t = {want[j]:.4f} s: the state blew up"))
             else:
                 self.fail(i, collapse_error(self.pmodel, blocks[j]))
+
+
+class BatchGroup:
+    """The simulations ``ids`` of a ``BatchPlant`` as a plant of their own: simulation j of the
+    group is ``ids[j]`` of the batch. Reads and writes touch only the group's rows, so one group
+    can be measured and commanded while another steps."""
+
+    def __init__(self, plant, ids):
+        self.plant = plant
+        self.ids = np.asarray(ids, dtype=np.int32)
+        self.unit_names, self.physics_dt = plant.unit_names, plant.physics_dt
+        self._rows = self.ids[:, None]
+        self._local = np.full(plant.nsim, -1, dtype=np.int64)
+        self._local[self.ids] = np.arange(len(self.ids))
+
+    def observe(self):
+        p, r = self.plant, self._rows
+        return Observation(p._qpos[r, p._hq], p._qvel[r, p._hd], p._qacc[r, p._hd], p._qpos[r, p._sq],
+                           p._qvel[r, p._sd])
+
+    def set_command(self, force_n):
+        self.plant._ctrl[self._rows, self.plant._act] = force_n
+
+    def advance(self, nsteps, ids):
+        self.plant.advance(nsteps, self.ids[ids])
+
+    def applied_force(self):
+        p = self.plant
+        return p.limits.joint_force(p._actuator_force[self._rows, p._act] * p._gear)
+
+    def force_limited(self, ids, command_n, applied_force_n):
+        return self.plant.force_limited(self.ids[ids], command_n, applied_force_n)
+
+    def failed(self):
+        return {int(self._local[i]): e for i, e in self.plant._failed.items() if self._local[i] >= 0}
+
+    def fail(self, sim, error):
+        self.plant.fail(self.ids[sim], error)
 
 
 # --- the batched closed loop -----------------------------------------------------------------
@@ -233,14 +276,48 @@ class BatchOutcome:
     result: SimulationResult = None   # the (partial) result when keep_series=True
 
 
-def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
+OVERLAP_MIN_SIMS = 16   # below this, half a batch is too little physics to hide the loop behind
+
+
+def _store_rows(series, signals, loop, group_ids, active, sims, k, state, force, done):
+    """Row k of each listed simulation's series and controller signals (keep_series)."""
+    command, ref0, meas = loop.command, loop.ref[0], loop.meas
+    for j, (a, i) in enumerate(zip(active.tolist(), sims.tolist())):
+        sr = series[i]
+        sr["theta"][k], sr["theta_dot"][k], sr["theta_ddot"][k], sr["x"][k], sr["x_dot"][k] = (s[j] for s in state)
+        sr["theta_ref"][k] = ref0[a]
+        sr["theta_meas"][k] = meas[a]
+        sr["force"][k] = force[j]       # applied by the actuator (after clamping)
+        sr["command"][k] = command[a]   # what the controllers asked for
+    for lane in loop.lanes:
+        u = lane.unit
+        if lane.controller is not None:
+            names = getattr(lane.controller, "signals", ())
+            if not names:
+                continue
+            vals = lane.controller.signal_values()
+            for jj, a in enumerate(lane.ids.tolist()):
+                i = int(group_ids[a])
+                if done[i] == k + 1:
+                    for name, v in zip(names, vals):
+                        signals[i][u][name][k] = np.broadcast_to(v, lane.ids.shape)[jj]
+        else:
+            c = lane.instances
+            i = int(group_ids[lane.ids[0]])
+            if done[i] == k + 1 and getattr(c, "signals", ()):
+                for name, v in zip(c.signals, c.signal_values()):
+                    signals[i][u][name][k] = v
+
+
+def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overlap=None):
     """Run every job on one ``BatchPlant``; returns one ``BatchOutcome`` per job, in order.
 
     ``model``: path, PneumaticModel or None (bundled default); ``nthread`` None = the machine's
     cores. ``progress(samples_done, samples_total)`` once per chunk. A failing simulation never
     raises out of run_batch; bad input (unknown controller, option or parameter, differing
     control periods) raises ``ParameterError``/``ModelError`` before any simulation. Ctrl-C
-    raises KeyboardInterrupt after restoring the callback slot.
+    raises KeyboardInterrupt after restoring the callback slot. ``overlap``: step one half of the
+    simulations while the other's controllers run (None: from ``OVERLAP_MIN_SIMS`` simulations on).
     """
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     jobs = list(jobs)
@@ -259,66 +336,85 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None):
                        friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
     # keep of each job's model only what the results need
     models = [(pm.units, pm.source, pm.name) for pm in models]
-    loop = Loop(plant, [c for c, _ in built], [r for _, r in built], settings)
-    n_of = loop.n_of
+    n_of = np.array([int(round(s.duration_s / L)) for s in settings])
     n_max = int(n_of.max())
     chunk = settings[0].chunk_samples
+    # Two groups of simulations in a pipeline: one steps on MuJoCo's threads (which release the
+    # GIL) while this thread measures and decides for the other, so the loop's Python work hides
+    # behind the physics. Each group is its own Loop over its rows of the one BatchPlant; every
+    # simulation computes exactly what it would alone (tested against runner.run).
+    overlap = nsim >= OVERLAP_MIN_SIMS if overlap is None else bool(overlap) and nsim >= 2
+    parts = np.array_split(np.arange(nsim), 2) if overlap else [np.arange(nsim)]
+    groups = []
+    for ids in parts:
+        view = BatchGroup(plant, ids)
+        groups.append((view, Loop(view, [built[i][0] for i in ids], [built[i][1] for i in ids],
+                                  [settings[i] for i in ids])))
     metrics = RunningMetrics(n_units, [s.settle_time_s for s in settings], nsim)
     done = np.zeros(nsim, dtype=np.int64)
-    series = None
+    series = signals = None
     if keep_series:
         series = [{k: np.zeros((n, n_units)) for k in SERIES} for n in n_of]
         signals = [[{name: np.zeros(n) for name in getattr(c, "signals", ())} for c in b[0]]
                    for b, n in zip(built, n_of)]
-        stacked = [(lane.unit, lane.ids, lane.controller) for lane in loop.lanes if lane.controller is not None]
-        single = [(lane.unit, int(lane.ids[0]), lane.instances) for lane in loop.lanes
-                  if lane.instances is not None and getattr(lane.instances, "signals", ())]
-    failures = loop.failures
     perf = _time.perf_counter
     wall0 = perf()
     total = int(n_of.sum())
-    with plant, np.errstate(all="ignore"):
-        for k in range(n_max):
-            active = loop.begin(k)
-            if not active.size:
-                break
-            tk = k * L
-            obs = loop.measure(k)
-            loop.decide(k)
-            active = active[loop.running[active]]
-            # the state at t_k, before the hold overwrites the plant's arrays
-            state = (obs.theta[active].copy(), obs.theta_dot[active].copy(), obs.theta_ddot[active].copy(),
-                     obs.x[active].copy(), obs.x_dot[active].copy())
-            force, limited = loop.hold(active)
-            kept = np.array([i not in failures or loop.row_kept(i) for i in active.tolist()], dtype=bool) \
-                if failures else None
-            if kept is not None and not kept.all():
+
+    def finish(g, future, state, active, k):
+        """The hold of group g at sample k is over: its rows of sample k (module docstring)."""
+        view, loop = groups[g]
+        future.result()
+        force, limited = loop.hold_finish(active)
+        failures = loop.failures
+        if failures:
+            kept = np.array([i not in failures or loop.row_kept(i) for i in active.tolist()], dtype=bool)
+            if not kept.all():
                 active, force, state = active[kept], force[kept], tuple(a[kept] for a in state)
                 limited = None if limited is None else limited[kept]
-            metrics.add_sample(active, tk, loop.ref[0, active] - state[0], force.copy(), limited)
-            done[active] = k + 1
-            if series is not None:
-                command, ref0, meas = loop.command, loop.ref[0], loop.meas
-                for j, i in enumerate(active):
-                    sr = series[i]
-                    sr["theta"][k], sr["theta_dot"][k], sr["theta_ddot"][k], sr["x"][k], sr["x_dot"][k] = \
-                        (a[j] for a in state)
-                    sr["theta_ref"][k] = ref0[i]
-                    sr["theta_meas"][k] = meas[i]
-                    sr["force"][k] = force[j]       # applied by the actuator (after clamping)
-                    sr["command"][k] = command[i]   # what the controllers asked for
-                for u, ids, ctl in stacked:
-                    vals = ctl.signal_values()
-                    for jj, i in enumerate(ids):
-                        if done[i] == k + 1:
-                            for name, v in zip(ctl.signals, vals):
-                                signals[i][u][name][k] = np.broadcast_to(v, ids.shape)[jj]
-                for u, i, ctl in single:
-                    if done[i] == k + 1:
-                        for name, v in zip(ctl.signals, ctl.signal_values()):
-                            signals[i][u][name][k] = v
+        sims = view.ids[active]
+        metrics.add_sample(sims, k * L, loop.ref[0, active] - state[0], force.copy(), limited)
+        done[sims] = k + 1
+        if series is not None:
+            _store_rows(series, signals, loop, view.ids, active, sims, k, state, force, done)
+
+    with plant, np.errstate(all="ignore"), ThreadPoolExecutor(1, thread_name_prefix="pneuseal-batch") as pool:
+        pending = None
+        for k in range(n_max):
+            busy = False
+            for g, (view, loop) in enumerate(groups):
+                if pending is not None and pending[0] == g:   # one group: no other to overlap with
+                    finish(*pending)
+                    pending = None
+                active = loop.begin(k)
+                state = None
+                if active.size:
+                    obs = loop.measure(k)
+                    loop.decide(k)
+                    active = active[loop.running[active]]
+                    # the state at t_k, before the hold overwrites the plant's arrays
+                    state = (obs.theta[active], obs.theta_dot[active], obs.theta_ddot[active],
+                             obs.x[active], obs.x_dot[active])
+                    loop.hold_start(active)
+                if pending is not None:
+                    finish(*pending)
+                    pending = None
+                if state is not None:
+                    busy = True
+                    future = pool.submit(view.advance, loop.nsub, active.astype(np.int32))
+                    pending = (g, future, state, active, k)
+            if not busy:
+                break
             if progress is not None and ((k + 1) % chunk == 0 or k + 1 == n_max):
+                if pending is not None:   # once a chunk, the pipeline drains so the count is exact
+                    finish(*pending)
+                    pending = None
                 progress(int(done.sum()), total)
+        if pending is not None:
+            finish(*pending)
+    failures = {int(view.ids[j]): f for view, loop in groups for j, f in loop.failures.items()}
+    stopped = {i: err for i, (_, err) in failures.items()}
+    controller_s = sum(loop.controller_seconds for _, loop in groups)
     stopped = {i: err for i, (_, err) in failures.items()}
     controller_s = loop.controller_seconds
     wall = perf() - wall0

@@ -68,6 +68,25 @@ class ActuatorLimits:
                 | (self.joint_limited & ((applied_force_n <= jlo) | (applied_force_n >= jhi))))
 
 
+def direct_actuators(m, act):
+    """Whether the actuators ``act`` apply their ctrl unchanged to their slide joints: plain
+    motors (no dynamics, gain 1, no bias, gear 1, enabled), each alone on its joint. Then the
+    applied force is the command exactly, and asking MuJoCo for it (``mj_fwdActuation``) can be
+    skipped; limits are ``ActuatorLimits``' to judge."""
+    if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_ACTUATION:
+        return False
+    joints = m.actuator_trnid[act, 0]
+    others = np.isin(m.actuator_trnid[:, 0], joints) & (m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT)
+    return bool(others.sum() == len(act)
+                and (m.actuator_trntype[act] == mujoco.mjtTrn.mjTRN_JOINT).all()
+                and (m.actuator_dyntype[act] == mujoco.mjtDyn.mjDYN_NONE).all()
+                and (m.actuator_gaintype[act] == mujoco.mjtGain.mjGAIN_FIXED).all()
+                and (m.actuator_gainprm[act, 0] == 1.0).all()
+                and (m.actuator_biastype[act] == mujoco.mjtBias.mjBIAS_NONE).all()
+                and (m.actuator_gear[act, 0] == 1.0).all()
+                and not (m.opt.disableactuator & (1 << m.actuator_group[act].clip(0, 30))).any())
+
+
 class MuJoCoPlant:
     """A ``PneumaticModel`` stepped by MuJoCo, with the gas coupling applied by the callback."""
 
@@ -84,6 +103,7 @@ class MuJoCoPlant:
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
         self._sq_rows, self._sd_rows, self._hq_rows, self._hd_rows = (a[None] for a in (self._sq, self._sd, self._hq, self._hd))
         self._limits = ActuatorLimits(self.model, self._act)
+        self._direct = direct_actuators(self.model, self._act) and not self._limits.any
         self.applied_force_n = np.zeros(len(self._act))
         self.force_limited = np.zeros(len(self._act), dtype=bool)
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta, qpos=initial_qpos)
@@ -120,6 +140,9 @@ class MuJoCoPlant:
     def set_command(self, force_n):
         d, u = self.data, np.asarray(force_n, dtype=float)
         d.ctrl[self._act] = u
+        if self._direct:   # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
+            self.applied_force_n = u.copy()
+            return
         # The actuation stage alone, on the state observe() computed, gives what mj_step will
         # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
         mujoco.mj_fwdActuation(self.model, d)

@@ -274,9 +274,13 @@ class Loop:
             for i, per_sim in enumerate(controllers):
                 f0 = None if initial_command is None else initial_command[i]
                 for u, c in enumerate(per_sim):
-                    c.reset()
-                    if f0 is not None and hasattr(c, "start_from"):
-                        c.start_from(f0[u])
+                    try:
+                        c.reset()
+                        if f0 is not None and hasattr(c, "start_from"):
+                            c.start_from(f0[u])
+                    except Exception as exc:  # noqa: BLE001  a user's controller: one line, nothing run
+                        raise ParameterError(f"controller {type(c).__name__} (unit '{units[u]}'): reset "
+                                             f"raised {type(exc).__name__}: {exc}") from None
                 if f0 is not None:
                     self.command[i] = f0
             for u in range(nu):
@@ -420,7 +424,8 @@ class Loop:
                 t0 = perf()
                 try:
                     f = lane.controller.update(tk, y, tuple(self.ref[:, ids, u]))
-                    f = np.broadcast_to(np.asarray(f, dtype=float), ids.shape)
+                    if not (type(f) is np.ndarray and f.shape == ids.shape and f.dtype == np.float64):
+                        f = np.broadcast_to(np.asarray(f, dtype=float), ids.shape)
                 except Exception as exc:  # noqa: BLE001  the stack's simulations share its update
                     spent[u] += perf() - t0
                     err = ControllerError(f"controller {type(lane.controller).__name__} (unit '{self.units[u]}') "
@@ -443,8 +448,18 @@ class Loop:
         plant = self.plant
         if self.scalar:
             return self._hold_one(plant)
-        plant.set_command(self.command)
-        plant.advance(self.nsub, ids if self.scalar else ids.astype(np.int32))
+        self.hold_start(ids)
+        plant.advance(self.nsub, ids.astype(np.int32))
+        return self.hold_finish(ids)
+
+    def hold_start(self, ids):
+        """The first half of ``hold``: the commands written to the plant. Its caller then
+        advances ``ids`` by ``nsub`` steps (perhaps on another thread) and calls ``hold_finish``."""
+        self.plant.set_command(self.command)
+
+    def hold_finish(self, ids):
+        """The second half of ``hold``, after the plant advanced ``ids``."""
+        plant = self.plant
         applied = plant.applied_force()[ids]
         limited = plant.force_limited(ids, self.command[ids], applied)
         failed = plant.failed()
@@ -494,11 +509,6 @@ class Loop:
                 break
         self.applied, self.limited = applied, limited
         return applied, limited
-
-    def signals(self, sim, unit):
-        """(names, values) of the internal signals of simulation ``sim``'s controller of ``unit``."""
-        c = self.controllers[sim][unit]
-        return getattr(c, "signals", ()), c.signal_values() if hasattr(c, "signal_values") else ()
 
     # --- internals ---------------------------------------------------------------------------
     def _stop(self, sim, phase, error):

@@ -224,3 +224,17 @@ def test_clamped_samples_and_applied_force_equal_the_single_runs(old, new):
     assert (expected > 0) == (not geared)
     assert out.metrics[0]["force_limited_samples"] == expected
     np.testing.assert_array_equal(out.result.force, single.force)
+
+
+def test_the_overlapped_pipeline_changes_no_number(outcomes):
+    """Stepping one half of the batch while the other's controllers run (overlap) computes
+    exactly what the batch computes without it, series and metrics alike, failures included."""
+    assert len(JOBS) < batch.OVERLAP_MIN_SIMS   # the fixture ran without overlap
+    piped = batch.run_batch(None, JOBS, nthread=2, keep_series=True, overlap=True)
+    timing = {"controller_us_per_sample"}
+    for a, b in zip(outcomes, piped):
+        assert (a.status, a.error_type, a.n_samples) == (b.status, b.error_type, b.n_samples)
+        for k in a.result.series:
+            assert np.array_equal(a.result.series[k], b.result.series[k], equal_nan=True), k
+        assert [{k: v for k, v in m.items() if k not in timing} for m in a.metrics] == \
+               [{k: v for k, v in m.items() if k not in timing} for m in b.metrics]
