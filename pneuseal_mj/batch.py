@@ -31,7 +31,7 @@ from .metrics import RunningMetrics, row as metrics_row
 from .model import PneumaticModel
 # The parameters by name live in their own module; their names stay importable from here.
 from .overrides import DYNAMICS, apply_overrides, parameter_names, unit_dynamics  # noqa: F401
-from .plants import ActuatorLimits, Observation
+from .plants import ActuatorLimits, Failures, Observation
 from .recorder import derived_series
 from .registry import controller_record
 from .results import SERIES, SimulationResult
@@ -47,7 +47,7 @@ def _per_sim(value, nsim, what):
     return per_item(value, nsim, what, "simulations")
 
 
-class BatchPlant:
+class BatchPlant(Failures):
     """``nsim`` simulations of one model on ``mujoco.batch.Batch``, each with its own parameters.
 
     ``overrides``: None or one dict per simulation (``apply_overrides`` names), or the
@@ -92,8 +92,7 @@ class BatchPlant:
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._time, self._userdata = b.bind("time"), b.bind("userdata")
         self._qacc, self._actuator_force = b.bind("qacc"), b.bind("actuator_force")
-        self._failed = {}
-        self._alive = np.ones(self.nsim, dtype=bool)
+        self._init_failures(self.nsim)
         self._expected_time = np.zeros(self.nsim)
         self._initial = (initial_theta, initial_x)
         self.reset(None, initial_theta, initial_x, forward=False)
@@ -114,19 +113,6 @@ class BatchPlant:
     @property
     def time(self):
         return self._time
-
-    def live(self):
-        """Ids of the simulations that have not failed."""
-        return np.flatnonzero(self._alive).astype(np.int32)
-
-    def failed(self):
-        """Per simulation, the error that stopped it."""
-        return dict(self._failed)
-
-    def fail(self, sim, error):
-        """Stop simulation ``sim`` with ``error`` (e.g. a diverged controller)."""
-        self._failed.setdefault(int(sim), error)
-        self._alive[sim] = False
 
     def observe(self):
         return Observation(self._qpos[:, self._hq], self._qvel[:, self._hd], self._qacc[:, self._hd],

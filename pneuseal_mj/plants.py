@@ -87,6 +87,25 @@ def direct_actuators(m, act):
                 and not (m.opt.disableactuator & (1 << m.actuator_group[act].clip(0, 30))).any())
 
 
+class Failures:
+    """Which simulations of a plant stopped, and why: ``live()`` ids, ``failed()`` {id: error},
+    ``fail(id, error)`` (the first error of a simulation is kept)."""
+
+    def _init_failures(self, nsim):
+        self._failed = {}
+        self._alive = np.ones(nsim, dtype=bool)
+
+    def live(self):
+        return np.flatnonzero(self._alive).astype(np.int32)
+
+    def failed(self):
+        return dict(self._failed)
+
+    def fail(self, sim, error):
+        self._failed.setdefault(int(sim), error)
+        self._alive[sim] = False
+
+
 class MuJoCoPlant:
     """A ``PneumaticModel`` stepped by MuJoCo, with the gas coupling applied by the callback."""
 
@@ -121,16 +140,12 @@ class MuJoCoPlant:
         return self.data.time
 
     def observe(self):
-        # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
-        # acceleration of the current state, which is what an accelerometer reads at t_k.
-        d = self.data
-        mujoco.mj_forward(self.model, d)
-        self.forces.check(d)
-        return Observation(d.qpos[self._hq], d.qvel[self._hd], d.qacc[self._hd],
-                           d.qpos[self._sq], d.qvel[self._sd])
+        return Observation(*(a[0] for a in self.observe_rows()))
 
     def observe_rows(self):
         """``observe`` with a leading simulation axis of length 1 (``sampling.SinglePlant``)."""
+        # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
+        # acceleration of the current state, which is what an accelerometer reads at t_k.
         d = self.data
         mujoco.mj_forward(self.model, d)
         self.forces.check(d)

@@ -39,7 +39,7 @@ import numpy as np
 from controllers.base import Measurement
 
 from .errors import ChamberCollapseError, ControllerError, DivergenceError, ParameterError, SimulationError
-from .plants import Observation
+from .plants import Failures, Observation
 from .registry import is_vectorized
 from .sensors import DifferentiatingSensor
 
@@ -134,7 +134,7 @@ class NoiseStreams:
         return self.pos[j], self.acc[j]
 
 
-class SinglePlant:
+class SinglePlant(Failures):
     """One plant (``plants.MuJoCoPlant`` or the reference plant) with the batch plant's
     interface: a leading simulation axis of length 1, ``live``/``fail``/``failed``."""
 
@@ -142,8 +142,7 @@ class SinglePlant:
         self.plant = plant
         self.unit_names = plant.unit_names
         self.physics_dt = plant.physics_dt
-        self._failed = {}
-        self._alive = np.ones(1, dtype=bool)
+        self._init_failures(1)
         n = len(plant.unit_names)
         self._command = np.zeros(n)
         self._applied = np.zeros(n)
@@ -153,16 +152,6 @@ class SinglePlant:
     @property
     def data(self):
         return self.plant.data
-
-    def live(self):
-        return np.flatnonzero(self._alive)
-
-    def failed(self):
-        return dict(self._failed)
-
-    def fail(self, sim, error):
-        self._failed.setdefault(int(sim), error)
-        self._alive[sim] = False
 
     def observe(self):
         rows = getattr(self.plant, "observe_rows", None)
