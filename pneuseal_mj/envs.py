@@ -590,7 +590,8 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
 
 
 class ControllerPolicy:
-    """One of the package's controllers per unit (``runner.CONTROLLERS``) acting on the env.
+    """A controller per unit acting on the env: any spec (``registry``: a built-in name, an
+    entry-point name, ``PATH.py:CLASS`` or ``MODULE:CLASS``), None for each unit's recommended one.
 
     >>> policy = ControllerPolicy(env)              # TDE with the model's recommended gains
     >>> obs, info = env.reset(seed=0); policy.reset()
@@ -599,7 +600,7 @@ class ControllerPolicy:
     Each unit's controller sees only its unit's observation entries, as in ``simulate``.
     """
 
-    def __init__(self, env, controller="tde", controller_options=None):
+    def __init__(self, env, controller=None, controller_options=None):
         env = env.unwrapped
         self.controllers, _ = build_loop(env.pmodel, controller, controller_options,
                                                 settings=env.settings)
