@@ -264,11 +264,8 @@ class BatchPlant:
             self._qpos[rows, self._hq] = theta
         if x is not None:
             self._qpos[rows, self._sq] = x
-        ud = self._userdata
-        ud[rows, np.arange(self._block.start, self._block.stop)] = 0.0
-        ud[ids, self._block.start + UD["prepared"]] = 1.0
-        ud[ids, self._block.start + UD["friction_mode"]] = self._switches[ids, 0]
-        ud[ids, self._block.start + UD["disturbance_off"]] = self._switches[ids, 1]
+        region = self.forces.region
+        self._userdata[rows, np.arange(region.start, region.stop)] = self.forces.prepared_block(self._switches[ids])
         self._expected_time[ids] = self._time[ids]
         for i in ids:
             self._failed.pop(int(i), None)

@@ -11,9 +11,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .callback import NUSERDATA
+from .callback import userdata_size
 from .errors import ModelError
-from .mjcf import PREFIX, find_units, reserve_optional_slots
+from .mjcf import PREFIX, find_units, reserve_optional_slots, unit_of_text
 
 DEFAULT_MODEL = "pneumatic_sea/pneumatic_sea.xml"
 # beside each model: floor, light and camera around <include file="MODEL.xml"/>, for viewing
@@ -52,7 +52,7 @@ def bundled_models():
 
 def reserve_userdata(spec):
     """Make ``spec`` compile to a model with room for the pneumatic userdata block."""
-    spec.nuserdata = max(spec.nuserdata, NUSERDATA)
+    spec.nuserdata = max(spec.nuserdata, userdata_size(max(1, sum(unit_of_text(t.name) is not None for t in spec.texts))))
     return spec
 
 
@@ -72,20 +72,15 @@ class PneumaticModel:
     ``PneumaticModel(mjmodel, source=...)`` wraps a model built in memory (for instance with
     ``mujoco.MjSpec``; ``build.add_pneumatic_unit`` reserves the userdata it needs).
 
-    The compiled callback keeps each simulation's switches and collapse status in the last
-    ``callback.NUSERDATA`` entries of ``mjData.userdata``, so the model needs ``nuserdata`` at
-    least that large; loading through this class adds them when the file has fewer, and the
+    The compiled callback keeps each simulation's switches, unit layout and collapse status in
+    the last ``callback.userdata_size(n_units)`` entries of ``mjData.userdata``, so the model needs
+    ``nuserdata`` at least that large; loading through this class adds them when the file has fewer, and the
     polytropic exponent's slot (n = 1) to every gas numeric without one.
     """
 
     def __init__(self, mjmodel, source="<in memory>"):
         self.model = mjmodel
         self.source = str(source)
-        if mjmodel.nuserdata < NUSERDATA:
-            raise ModelError(
-                f"{self.source}: the model needs nuserdata >= {NUSERDATA} (<size nuserdata=\"{NUSERDATA}\"/>) "
-                f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
-                "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit")
         if mjmodel.signature == 0:
             # The compiled callback ignores signature-0 models (the compiler's own calls while a
             # model is being built); such a model would silently get no pneumatic forces.
@@ -95,6 +90,12 @@ class PneumaticModel:
         self.units = find_units(mjmodel)
         if not self.units:
             raise ModelError(f"{self.source}: no pneumatic unit declared (<text name=\"{PREFIX}NAME\">)")
+        need = userdata_size(len(self.units))
+        if mjmodel.nuserdata < need:
+            raise ModelError(
+                f"{self.source}: the model needs nuserdata >= {need} (<size nuserdata=\"{need}\"/>) "
+                f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
+                "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit")
         # The model's own name (<mujoco model="...">) is the first entry of the names buffer.
         self.name = bytes(mjmodel.names).split(b"\0", 1)[0].decode() or "model"
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pneuseal_mj import gas, runner
-from pneuseal_mj.callback import PneumaticForces
+from pneuseal_mj.callback import PneumaticForces, userdata_size
 from pneuseal_mj.disturbance import sinusoidal
 from pneuseal_mj.errors import CallbackSlotError, ChamberCollapseError
 from pneuseal_mj.friction import viscous_coulomb
@@ -135,22 +135,6 @@ def test_stepping_a_model_without_pneumatic_parameters_is_not_a_stray_call(sea, 
         assert np.all(do.qfrc_passive == 0.0)
 
 
-def test_the_compiled_callback_reads_the_model_fields_it_looks_for():
-    """The struct words found on two small models point at the same fields of the bundled ones,
-    whose texts, tendons or sensors shift nothing (an empty array points where the next starts)."""
-    import ctypes
-
-    from pneuseal_mj import callback
-    words = callback._struct_layout()
-    for path in (model_path(), model_path("arm2/arm2.xml")):
-        m = PneumaticModel.load(path).model
-        w = np.ctypeslib.as_array((ctypes.c_uint64 * (max(words.values()) + 1)).from_address(m._address))
-        assert w[words["m.nnumeric"]] == m.nnumeric
-        assert w[words["m.name_numericadr"]] == m.name_numericadr.ctypes.data
-        assert w[words["m.numeric_data"]] == m.numeric_data.ctypes.data
-        assert ctypes.string_at(int(w[words["m.names"]]), m.nnames) == bytes(m.names)[:m.nnames]
-
-
 def test_an_unprepared_data_is_named(sea):
     d = sea.make_data()
     with PneumaticForces(sea) as forces:
@@ -158,21 +142,30 @@ def test_an_unprepared_data_is_named(sea):
             forces.check(d)
 
 
-def test_same_structure_other_layout_is_refused(sea):
-    # the friction numeric declared last: same mjModel.signature, other numeric addresses
+def test_same_structure_other_layout_gets_its_own_layout(sea):
+    # the friction numeric declared last: same mjModel.signature, other numeric addresses; each
+    # data carries its model's layout, so both are served at once, each with its own values
     xml = model_path().read_text()
     fr = '    <numeric name="pneuseal:sea:friction" data="0.02 0.02 2 2"/>\n'
     other = PneumaticModel.from_xml_string(xml.replace(fr, "").replace("  </custom>", fr + "  </custom>"))
     assert other.model.signature == sea.model.signature
     assert list(other.model.numeric_adr) != list(sea.model.numeric_adr)
-    same = PneumaticModel.load()
-    with PneumaticForces(sea):
-        with PneumaticForces(same):   # same layout: shares the registry row
-            pass
-        with pytest.raises(CallbackSlotError, match="different pneumatic layout"):
-            with PneumaticForces(other):
-                pass
-        assert mujoco.get_mjcb_passive() is not None
+    u = sea.units[0]
+    state = (0.3, 0.01, 0.2, 0.4, -1.5)   # t, x, theta, x_dot, theta_dot
+    with PneumaticForces(sea) as fa, PneumaticForces(other) as fb:
+        da, db = sea.make_data(), other.make_data()
+        fa.prepare(da)
+        fb.prepare(db)
+        for pm, d in ((sea, da), (other, db)):
+            d.time, d.qpos[:], d.qvel[:] = state[0], state[1:3], state[3:]
+            mujoco.mj_forward(pm.model, d)
+            fp, th = expected_passive(pm.units[0].params, *state)
+            assert d.qfrc_passive[u.slide_dof] == pytest.approx(fp, rel=1e-13, abs=1e-12)
+            assert d.qfrc_passive[u.hinge_dof] == pytest.approx(th, rel=1e-13, abs=1e-12)
+        # a data prepared for one layout, stepped with the other: refused (a stray), not misread
+        mujoco.mj_forward(other.model, da)
+        assert np.all(da.qfrc_passive == 0.0)
+        assert fa.stray_calls() > 0
     assert mujoco.get_mjcb_passive() is None
 
 
@@ -327,7 +320,8 @@ def test_loading_reserves_the_polytropic_slot():
     assert "sea.polytropic_exponent" in batch.parameter_names(iso)
     assert iso.units[0].params.polytropic_exponent == 1.0
     assert list(iso.model.numeric_size) == [13, 4, 6]
-    raw = mujoco.MjModel.from_xml_string(model_path().read_text().replace("<custom>", '<size nuserdata="9"/><custom>'))
+    raw = mujoco.MjModel.from_xml_string(model_path().read_text().replace(
+        "<custom>", f'<size nuserdata="{userdata_size(1)}"/><custom>'))
     assert "sea.polytropic_exponent" not in batch.parameter_names(PneumaticModel(raw))
     adiabatic = batch.apply_overrides(iso, {"sea.polytropic_exponent": 1.4})
     assert adiabatic.units[0].params.polytropic_exponent == 1.4
