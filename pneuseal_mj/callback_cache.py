@@ -39,7 +39,7 @@ import os
 import struct
 import sys
 import tempfile
-from importlib import metadata
+import importlib.util
 from pathlib import Path
 
 import mujoco
@@ -78,7 +78,10 @@ def key(constants):
     parts = {
         "constants": sorted((k, list(v) if isinstance(v, tuple) else v) for k, v in constants.items()),
         "sources": {name: hashlib.sha256((here / name).read_bytes()).hexdigest() for name in _SOURCES},
-        "versions": {name: metadata.version(name) for name in ("numba", "llvmlite")},
+        # the packages' version files (importlib.metadata costs a tenth of a second; numba itself,
+        # which compiles the code, is not imported for this)
+        "versions": {name: hashlib.sha256(_version_file(name).read_bytes()).hexdigest()
+                     for name in ("numba", "llvmlite")},
         "mujoco": mujoco.__version__,
         "python": sys.version,
         "cpu": [ll.get_process_triple(), ll.get_host_cpu_name(), ll.get_host_cpu_features().flatten()],
@@ -86,6 +89,10 @@ def key(constants):
                             if k.startswith("NUMBA_") and k != "NUMBA_CACHE_DIR"),
     }
     return json.dumps(parts, sort_keys=True)
+
+
+def _version_file(package):
+    return Path(importlib.util.find_spec(package).origin).parent / "_version.py"
 
 
 def file_name(key_text):

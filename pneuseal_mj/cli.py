@@ -395,12 +395,16 @@ def cmd_reproduce(args):
     return 0
 
 
-def build_parser():
+def build_parser(simulate_only=False):
+    """The command line; ``simulate_only``: just ``simulate`` (the other commands' options import
+    fit, the studies and the sweep, which a simulation does not need)."""
     parser = _Parser(prog="pneuseal", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
+    if simulate_only:
+        return parser
     fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
@@ -418,7 +422,8 @@ def build_parser():
 
 
 def main(argv=None):
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(simulate_only=argv[:1] == ["simulate"])
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -20,7 +20,11 @@ and the same ratio for nthread = 1 .. cores (``batch_scaling``).
 
 import argparse
 import os
+import statistics
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import mujoco
 
@@ -103,6 +107,35 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
     print(f"batch_ratio {med(loop[cores])[0]:.3f}")
 
 
+def measure_startup(runs=5):
+    """Print startup_ratio: the median wall time of ``pneuseal simulate --duration 0.01 --quiet``
+    over that of ``python -c "import mujoco, numpy"``, ``runs`` of each, interleaved, after one
+    warm-up of each (which also fills the compiled callback's cache if it is empty). Also the
+    same ratio of CPU time (user + system of the child), which a loaded machine distorts less."""
+    import resource
+    pneuseal = Path(sys.executable).with_name("pneuseal")
+    commands = {"simulate": [str(pneuseal), "simulate", "--duration", "0.01", "--quiet"],
+                "import": [sys.executable, "-c", "import mujoco, numpy"]}
+    walls, cpus = {name: [] for name in commands}, {name: [] for name in commands}
+
+    def cpu():
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+
+    for i in range(runs + 1):
+        for name, cmd in commands.items():
+            t0, c0 = time.perf_counter(), cpu()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+            if i:
+                walls[name].append(time.perf_counter() - t0)
+                cpus[name].append(cpu() - c0)
+    med = {name: (statistics.median(walls[name]), statistics.median(cpus[name])) for name in commands}
+    print(f"startup_simulate_s {med['simulate'][0]:.3f} (cpu {med['simulate'][1]:.3f}) "
+          f"startup_import_mujoco_numpy_s {med['import'][0]:.3f} (cpu {med['import'][1]:.3f}), median of {runs}")
+    print(f"startup_cpu_ratio {med['simulate'][1] / med['import'][1]:.3f}")
+    print(f"startup_ratio {med['simulate'][0] / med['import'][0]:.3f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
@@ -111,7 +144,11 @@ def main(argv=None):
     ap.add_argument("--batch-sims", type=int, default=256)
     ap.add_argument("--batch-duration", type=float, default=1.0, help="simulated seconds per batch run")
     ap.add_argument("--no-batch", action="store_true", help="skip the batched-engine benchmark")
+    ap.add_argument("--startup-only", action="store_true", help="only the start-up time (startup_ratio)")
     args = ap.parse_args(argv)
+    measure_startup()
+    if args.startup_only:
+        return
     pm = PneumaticModel.load()
     compiled_callback()
     settings = Settings(duration_s=args.duration)
