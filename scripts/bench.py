@@ -61,12 +61,12 @@ def raw_batch_seconds(pm, nsim, nthread, nsamples, block):
     """The physics alone: Batch.step with the callback, a constant command, no controllers."""
     from mujoco import batch as mjbatch
 
-    from pneuseal_mj.callback import PneumaticForces, UD, userdata_block
+    from pneuseal_mj.callback import PneumaticForces
     b = mjbatch.Batch(pm.model, nsim, nthread=nthread)
-    ud = b.bind("userdata")
-    ud[:, userdata_block(pm.model).start + UD["prepared"]] = 1.0
+    forces = PneumaticForces(pm)
+    b.bind("userdata")[:, forces.region] = forces.prepared_block()
     b.bind("ctrl")[:] = 1.0
-    with PneumaticForces(pm):
+    with forces:
         t0 = time.perf_counter()
         for _ in range(nsamples):
             b.step(nstep=block, stage=mujoco.mjtStage.mjSTAGE_ACC)
