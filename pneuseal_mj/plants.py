@@ -14,24 +14,13 @@ Both expose the same small interface, so every controller runs unchanged on eith
     plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
 """
 
-from typing import NamedTuple
-
 import mujoco
 import numpy as np
 
 from .callback import PneumaticForces
 from .errors import DivergenceError
+from .observation import Observation
 from .reference_plant import ReferencePlant
-
-
-class Observation(NamedTuple):
-    """True state of every unit at one instant; arrays of shape (n_units,)."""
-
-    theta: np.ndarray        # hinge angle [rad]
-    theta_dot: np.ndarray    # [rad/s]
-    theta_ddot: np.ndarray   # [rad/s^2]
-    x: np.ndarray            # piston position [m]
-    x_dot: np.ndarray        # [m/s]
 
 
 class ActuatorLimits:

@@ -35,6 +35,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from .errors import ChamberCollapseError, DivergenceError, ParameterError
+from .observation import Observation
 
 PREFIX = "pneuseal:"
 GAS_VALUES = 12          # A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [, n]
@@ -304,7 +305,6 @@ class ReferencePlant:
 
     # --- plant interface ------------------------------------------------------------------
     def observe(self):
-        from .plants import Observation
         x, th, xd, thd = self.state
         _, thdd = self.accelerations(self.time, self.state)
         return Observation(th.copy(), thd.copy(), thdd, x.copy(), xd.copy())
