@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from controllers.linsys import zoh_discretise
+from controllers import linsys
 
 from . import equilibrium
 from .callback import PneumaticForces
@@ -64,8 +64,7 @@ class LinearPlant:
 
     def discretise(self, dt):
         """(Ad, Bd) of the zero-order-hold sampled plant over dt [s]."""
-        Phi, Gu, _, _ = zoh_discretise(self.A, self.B, np.zeros((len(self.A), 0)), dt)
-        return Phi, Gu
+        return linsys.discretise(self.A, self.B, dt)
 
 
 def _qacc(m, d, qpos, qvel, ctrl):

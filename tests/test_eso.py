@@ -1,33 +1,12 @@
 """The extended state observer alone, on a known fourth-order system."""
 
-import math
-
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 import controllers as ctl
 from controllers.base import Measurement
-from controllers.linsys import expm, zoh_discretise
-
-
-def test_expm_matches_nilpotent_closed_form():
-    # A - g C has the single eigenvalue -1/tau: exp(F t) = e^{-t/tau} sum_j (N t)^j / j!, N^5 = 0
-    tau, t = 1 / 30, 0.01
-    g = np.array(ctl.repeated_pole_gains(tau, 5))
-    F = np.diag(np.ones(4), 1)
-    F[:, 0] -= g
-    N = F + np.eye(5) / tau
-    closed = math.exp(-t / tau) * sum(np.linalg.matrix_power(N * t, j) / math.factorial(j) for j in range(5))
-    np.testing.assert_allclose(expm(F * t), closed, rtol=1e-10, atol=1e-12 * np.abs(closed).max())
-
-
-def test_zoh_ramp_exact_for_integrator_chain():
-    # x' = y for y ramping from y0 to y1 over dt: x(dt) = x0 + dt (y0 + y1) / 2 exactly
-    Phi, Gu, G0, G1 = zoh_discretise([[0.0]], [[1.0]], [[1.0]], 0.1)
-    assert Phi[0, 0] == pytest.approx(1.0)
-    assert Gu[0, 0] == pytest.approx(0.1)
-    assert G0[0, 0] == pytest.approx(0.05)
-    assert G1[0, 0] == pytest.approx(0.05)
+from controllers.linsys import discretise
 
 
 def test_observer_estimates_converge_at_the_pole_rate():
@@ -44,7 +23,7 @@ def test_observer_estimates_converge_at_the_pole_rate():
     A = np.diag(np.ones(4), 1)
     Bu = np.zeros(5)
     Bu[3] = b0
-    Ad, Bd, _, _ = zoh_discretise(A, Bu, np.zeros((5, 0)), L)
+    Ad, Bd = discretise(A, Bu, L)
     x = np.array([0.1, 0.5, -2.0, 10.0, c_lumped])
     F = np.diag(np.ones(4), 1)
     F[:, 0] -= np.array(eso.observer_gains)
