@@ -10,7 +10,7 @@ import os
 import numpy as np
 
 from . import paper
-from .linear import ESO_STABLE_TAU_O, whole_trajectory_tau_o
+from .linear import whole_trajectory_tau_o
 from .plots import COLORS, panels, pyplot
 from .runs import Run
 from .tables import write_metrics, write_tables
@@ -25,7 +25,7 @@ def paper_runs():
     """The paper's TDE, its ESO (tau_o 1/30) and the stable ESO used instead (tau_o 1/400)."""
     tde = Run("TDE (beta_bar 250, tau_c 1/15)", "tde", dict(paper.TDE))
     eso = Run("ESO (paper: tau_o 1/30)", "eso", dict(paper.ESO))
-    eso_s = Run("ESO (deviation: tau_o 1/400)", "eso", {**paper.ESO, "tau_o": ESO_STABLE_TAU_O})
+    eso_s = Run("ESO (deviation: tau_o 1/400)", "eso", {**paper.ESO, "tau_o": paper.ESO_STABLE_TAU_O})
     return [tde, eso, eso_s]
 
 

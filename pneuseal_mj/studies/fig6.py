@@ -17,8 +17,6 @@ from .plots import panels
 from .runs import Run
 from .tables import write_metrics, write_tables
 
-LEARNING_READINGS = ("unit-lead", "normalized", "all-monic")   # the first is the default
-LEARNING_GAMMAS = (0.0, 0.01, 0.05, 0.1)
 LAGCOMP = "lag-compensated"
 LAGCOMP_LABEL = " (deviation: lag-compensated velocity)"
 # sample periods of the TDE-error split [s]: the paper's 1 ms, twice it and two shorter ones
@@ -31,12 +29,12 @@ SPLIT_COLUMNS = ("period_ms", "uncertainties", "status", "rms_error_backward_rad
 
 def runs():
     runs_ = []
-    for reading in LEARNING_READINGS:
-        tag = "" if reading == LEARNING_READINGS[0] else f"{reading}:"
+    for reading in paper.LEARNING_READINGS:
+        tag = "" if reading == paper.LEARNING_READINGS[0] else f"{reading}:"
         learn = [Run(f"TDE + learning, gamma {g:g}" + (f", {reading} gains" if tag else ""), "tde-learning",
                      {"gamma": g, **paper.TDE_LEARNING,
                       "learning_gains": reading}, group=tag + "paper")
-                 for g in LEARNING_GAMMAS]
+                 for g in paper.LEARNING_GAMMAS]
         lagcomp = [Run(r.label + LAGCOMP_LABEL, r.controller, r.options,
                        settings={"velocity_estimate": LAGCOMP}, group=tag + "lagcomp") for r in learn]
         runs_ += learn + lagcomp
@@ -88,8 +86,8 @@ def write(results, outdir, duration_s):
     groups = sorted({r["group"] for r in results})
     by = {g: [r for r in results if r["group"] == g] for g in groups}
     paths = []
-    for reading in LEARNING_READINGS:
-        tag = "" if reading == LEARNING_READINGS[0] else f"{reading}:"
+    for reading in paper.LEARNING_READINGS:
+        tag = "" if reading == paper.LEARNING_READINGS[0] else f"{reading}:"
         stem0 = "fig6" if not tag else f"fig6_{reading}"
         what = f"{reading} gains" + (" (default)" if not tag else "")
         both = by[tag + "paper"] + by[tag + "lagcomp"]

@@ -13,16 +13,9 @@ import os
 import numpy as np
 
 from . import paper
-from .fig6 import LEARNING_READINGS
 from .plots import pyplot
 from .tables import write_tables
 
-# Deviation from the paper, chosen by this analysis: the largest round observer time constant
-# that is stable at every static operating point of the trajectory.
-ESO_STABLE_TAU_O = 1.0 / 400.0
-# ESO stability map: observer time constants 1/30 ... 1/1000 s and operating angles 0 ... 1 rad
-MAP_INV_TAU_O = tuple(float(v) for v in np.round(np.geomspace(30.0, 1000.0, 31), 1))
-MAP_THETA = tuple(float(v) for v in np.round(np.linspace(0.0, 1.0, 11), 2))
 THETA_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)   # static operating points covering the trajectory [rad]
 LEARNING_MAP_GAMMAS = (0.0, 0.001, 0.01, 0.05, 0.1, 0.2, 0.5)
 
@@ -47,7 +40,7 @@ def write(results, outdir, duration_s):
              ("TDE-LPF beta_bar 150, lambda 1500 rad/s", lambda: ctl.TDELowPass(dt, **paper.TDE_LPF)),
              ("ESO b0 150, tau_o 1/30 (paper)", lambda: ctl.ESO(dt, **paper.ESO)),
              ("ESO b0 150, tau_o 1/100", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / 100})),
-             ("ESO b0 150, tau_o 1/400 (deviation used)", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": ESO_STABLE_TAU_O})),
+             ("ESO b0 150, tau_o 1/400 (deviation used)", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": paper.ESO_STABLE_TAU_O})),
              ("ESO b0 150, tau_o 1/1000", lambda: ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / 1000}))]
     for name, make in cases:
         row = {"loop": name, "beta_at_theta0": float(plants[0.0].beta()[0])}
@@ -80,7 +73,7 @@ def learning_gains_study(plants, dt, outdir):
 
     from .. import linearize as lz
     rows = []
-    for reading in LEARNING_READINGS:
+    for reading in paper.LEARNING_READINGS:
         gains = ctl.TDELearning(dt, **paper.TDE_LEARNING, learning_gains=reading).learning_gains
         row = {"reading": reading, "k1..k5": " ".join(f"{k:.4g}" for k in gains)}
         for g in LEARNING_MAP_GAMMAS:
@@ -92,29 +85,29 @@ def learning_gains_study(plants, dt, outdir):
 
 @functools.lru_cache(maxsize=1)
 def eso_stability_map(dt=paper.PERIOD_S):
-    """{scheme: spectral radius, shape (len(MAP_THETA), len(MAP_INV_TAU_O))} of the ESO loop
+    """{scheme: spectral radius, shape (len(paper.MAP_THETA), len(paper.MAP_INV_TAU_O))} of the ESO loop
     (b0 150, tau_c 1/15) linearised at each operating angle."""
     import controllers as ctl
     from controllers.linsys import OBSERVER_DISCRETISATIONS
 
     from .. import linearize as lz
-    plants = [lz.linearize(theta=th) for th in MAP_THETA]
+    plants = [lz.linearize(theta=th) for th in paper.MAP_THETA]
     return {scheme: np.array([[lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / inv}, discretization=scheme), dt).spectral_radius
-                               for inv in MAP_INV_TAU_O] for P in plants])
+                               for inv in paper.MAP_INV_TAU_O] for P in plants])
             for scheme in OBSERVER_DISCRETISATIONS}
 
 
 def whole_trajectory_tau_o():
     """{scheme: tau_o [s] or None}: the map's tau_o stable at every operating angle with the
-    smallest worst-case spectral radius (foh: the round 1/400 s used since the first pass)."""
+    smallest worst-case spectral radius (foh: the round 1/400 s that Fig. 4 uses)."""
     out = {}
     for scheme, rho in eso_stability_map().items():
         worst = rho.max(axis=0)
         ok = np.flatnonzero(worst < 1.0)
         if scheme == "foh" and ok.size:
-            out[scheme] = ESO_STABLE_TAU_O
+            out[scheme] = paper.ESO_STABLE_TAU_O
         else:
-            out[scheme] = 1.0 / MAP_INV_TAU_O[ok[np.argmin(worst[ok])]] if ok.size else None
+            out[scheme] = 1.0 / paper.MAP_INV_TAU_O[ok[np.argmin(worst[ok])]] if ok.size else None
     return out
 
 
@@ -122,34 +115,34 @@ def eso_map_study(outdir):
     rho_map = eso_stability_map()
     rows = []
     for scheme, rho in rho_map.items():
-        for i, th in enumerate(MAP_THETA):
-            stable = [inv for inv, r in zip(MAP_INV_TAU_O, rho[i]) if r < 1.0]
+        for i, th in enumerate(paper.MAP_THETA):
+            stable = [inv for inv, r in zip(paper.MAP_INV_TAU_O, rho[i]) if r < 1.0]
             rows.append({"scheme": scheme, "theta_rad": th,
                          "stable_1_over_tau_o": f"{min(stable):g} ... {max(stable):g}" if stable else "none",
-                         "n_stable_of_grid": f"{len(stable)}/{len(MAP_INV_TAU_O)}",
+                         "n_stable_of_grid": f"{len(stable)}/{len(paper.MAP_INV_TAU_O)}",
                          "min_rho": float(rho[i].min()),
-                         "best_1_over_tau_o": MAP_INV_TAU_O[int(np.argmin(rho[i]))]})
+                         "best_1_over_tau_o": paper.MAP_INV_TAU_O[int(np.argmin(rho[i]))]})
         worst = rho.max(axis=0)
-        stable = [inv for inv, r in zip(MAP_INV_TAU_O, worst) if r < 1.0]
+        stable = [inv for inv, r in zip(paper.MAP_INV_TAU_O, worst) if r < 1.0]
         rows.append({"scheme": scheme, "theta_rad": "all 0 ... 1",
                      "stable_1_over_tau_o": f"{min(stable):g} ... {max(stable):g}" if stable else "none",
-                     "n_stable_of_grid": f"{len(stable)}/{len(MAP_INV_TAU_O)}",
-                     "min_rho": float(worst.min()), "best_1_over_tau_o": MAP_INV_TAU_O[int(np.argmin(worst))]})
+                     "n_stable_of_grid": f"{len(stable)}/{len(paper.MAP_INV_TAU_O)}",
+                     "min_rho": float(worst.min()), "best_1_over_tau_o": paper.MAP_INV_TAU_O[int(np.argmin(worst))]})
     paths = write_tables(rows, os.path.join(outdir, "eso_stability_map"))
     grid = os.path.join(outdir, "eso_stability_grid.csv")
     with open(grid, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["scheme", "theta_rad", "one_over_tau_o", "spectral_radius"])
         for scheme, rho in rho_map.items():
-            for i, th in enumerate(MAP_THETA):
-                for j, inv in enumerate(MAP_INV_TAU_O):
+            for i, th in enumerate(paper.MAP_THETA):
+                for j, inv in enumerate(paper.MAP_INV_TAU_O):
                     w.writerow([scheme, th, inv, f"{rho[i, j]:.6f}"])
     plt = pyplot()
     fig, ax = plt.subplots(1, len(rho_map), figsize=(11, 4), sharey=True)
     for a, (scheme, rho) in zip(ax, rho_map.items()):
-        im = a.pcolormesh(MAP_INV_TAU_O, MAP_THETA, np.log10(rho), cmap="RdBu_r", vmin=-0.004, vmax=0.004,
+        im = a.pcolormesh(paper.MAP_INV_TAU_O, paper.MAP_THETA, np.log10(rho), cmap="RdBu_r", vmin=-0.004, vmax=0.004,
                           shading="nearest")
-        a.contour(MAP_INV_TAU_O, MAP_THETA, rho, levels=[1.0], colors="k", linewidths=1.2)
+        a.contour(paper.MAP_INV_TAU_O, paper.MAP_THETA, rho, levels=[1.0], colors="k", linewidths=1.2)
         a.set_xscale("log")
         a.set_title(f"ESO discretised by {scheme}", fontsize=9)
         a.set_xlabel("1 / tau_o [1/s]")

@@ -14,9 +14,7 @@ import numpy as np
 
 from . import paper
 from .fig4 import paper_runs
-from .fig6 import LEARNING_GAMMAS
 from .fig6 import runs as fig6_runs
-from .linear import ESO_STABLE_TAU_O, MAP_INV_TAU_O, MAP_THETA
 from .plots import pyplot
 from .runs import Run
 from .tables import COLUMNS, fmt, metrics_rows, write_tables
@@ -56,23 +54,23 @@ def runs():
 
 @functools.lru_cache(maxsize=1)
 def polytropic_linear(dt=paper.PERIOD_S):
-    """Per exponent, at the static operating points ``MAP_THETA``: beta, the spectral radius of
+    """Per exponent, at the static operating points ``paper.MAP_THETA``: beta, the spectral radius of
     the Fig. 4 TDE and of the stable ESO (tau_o 1/400, foh), the largest stable tau_o, and the
-    ESO's spectral radius over the map's ``MAP_INV_TAU_O`` ("rho_map")."""
+    ESO's spectral radius over the map's ``paper.MAP_INV_TAU_O`` ("rho_map")."""
     import controllers as ctl
 
     from .. import linearize as lz
     out = {}
     for n, pm in polytropic_models().items():
         rows = []
-        for th in MAP_THETA:
+        for th in paper.MAP_THETA:
             P = lz.linearize(pm, theta=th)
             lim = lz.largest_stable(lambda t: ctl.ESO(dt, **{**paper.ESO, "tau_o": t}), P, dt, 1 / 600, 1 / 10)
             rows.append({"beta": float(P.beta()[0]),
                          "rho_map": [lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / inv}), dt).spectral_radius
-                                     for inv in MAP_INV_TAU_O],
+                                     for inv in paper.MAP_INV_TAU_O],
                          "rho_tde": lz.closed_loop(P, ctl.TDE(dt, **paper.TDE), dt).spectral_radius,
-                         "rho_eso": lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": ESO_STABLE_TAU_O}), dt).spectral_radius,
+                         "rho_eso": lz.closed_loop(P, ctl.ESO(dt, **{**paper.ESO, "tau_o": paper.ESO_STABLE_TAU_O}), dt).spectral_radius,
                          "largest_stable_tau_o_s": lim if lim is not None else float("nan")})
         out[n] = rows
     return out
@@ -81,7 +79,7 @@ def polytropic_linear(dt=paper.PERIOD_S):
 def polytropic_beta_rows():
     lin = polytropic_linear()
     rows = []
-    for i, th in enumerate(MAP_THETA):
+    for i, th in enumerate(paper.MAP_THETA):
         row = {"theta_rad": th}
         for key, col in (("beta", "beta"), ("rho_tde", "rho_tde_250"), ("rho_eso", "rho_eso_400"),
                          ("largest_stable_tau_o_s", "largest_stable_tau_o_s")):
@@ -135,7 +133,7 @@ def polytropic_claims(results):
 
     def whole_band(n):
         worst = np.max([r["rho_map"] for r in lin[n]], axis=0)
-        ok = [inv for inv, w in zip(MAP_INV_TAU_O, worst) if w < 1.0]
+        ok = [inv for inv, w in zip(paper.MAP_INV_TAU_O, worst) if w < 1.0]
         return f"{min(ok):g} ... {max(ok):g}" if ok else "none"
 
     add("linear: max beta over 0 ... 1 rad [rad/s^4/N]", lambda n: max(r["beta"] for r in lin[n]))
@@ -157,7 +155,7 @@ def polytropic_claims(results):
         add(f"{who} RMS force minus that median (spikes) [N]", lambda n, i=i: _force_parts(fig4(n, i))[1])
     add(f"ESO 1/400 holding {HOLD_THETA_RAD:g} rad from its equilibrium", lambda n: fmt_status(by[f"hold:n={n:g}"][0]))
     for key, what in (("rms_error_rad", "RMS error [rad]"), ("rms_force_n", "RMS force [N]")):
-        add(f"Fig. 6 {what}, gamma " + ", ".join(f"{g:g}" for g in LEARNING_GAMMAS),
+        add(f"Fig. 6 {what}, gamma " + ", ".join(f"{g:g}" for g in paper.LEARNING_GAMMAS),
             lambda n, key=key: ", ".join(fmt(_rms(r, key)) for r in by[f"fig6:n={n:g}"]))
     add("Fig. 6 error monotone in gamma", lambda n: str(bool(np.all(np.diff(
         [_rms(r, "rms_error_rad") for r in by[f"fig6:n={n:g}"]]) < 0))))
@@ -188,10 +186,10 @@ def _figure(results, path):
     for n in POLYTROPIC_N:
         c, ls = style[n]
         tag = f"n = {n:g}" + (" (isothermal, paper)" if n == 1.0 else " (adiabatic)")
-        ax[0, 0].plot(MAP_THETA, [r["beta"] for r in lin[n]], color=c, ls=ls, marker="o", ms=3, label=tag)
-        ax[0, 1].plot(MAP_THETA, [r["rho_tde"] for r in lin[n]], color=c, ls=ls, marker="o", ms=3,
+        ax[0, 0].plot(paper.MAP_THETA, [r["beta"] for r in lin[n]], color=c, ls=ls, marker="o", ms=3, label=tag)
+        ax[0, 1].plot(paper.MAP_THETA, [r["rho_tde"] for r in lin[n]], color=c, ls=ls, marker="o", ms=3,
                       label=f"TDE 250, {tag}")
-        ax[0, 1].plot(MAP_THETA, [r["rho_eso"] for r in lin[n]], color=c, ls=ls, marker="s", ms=3, alpha=0.6,
+        ax[0, 1].plot(paper.MAP_THETA, [r["rho_eso"] for r in lin[n]], color=c, ls=ls, marker="s", ms=3, alpha=0.6,
                       label=f"ESO 1/400, {tag}")
         fig4 = [r for r in results if r["group"] == f"fig4:n={n:g}"]
         eso_colour = {1.0: "tab:cyan", 1.4: "tab:orange"}[n]
@@ -200,10 +198,10 @@ def _figure(results, path):
                           lw=lw, label=r["label"].replace(" (beta_bar 250, tau_c 1/15)", "").replace(
                               "(deviation: tau_o 1/400)", "1/400") + ("" if r["status"] == "completed" else " (stopped)"))
         fig6 = [r for r in results if r["group"] == f"fig6:n={n:g}"]
-        ax[1, 1].plot(LEARNING_GAMMAS, [1e3 * _rms(r, "rms_error_rad") for r in fig6], color=c, ls=ls, marker="o",
+        ax[1, 1].plot(paper.LEARNING_GAMMAS, [1e3 * _rms(r, "rms_error_rad") for r in fig6], color=c, ls=ls, marker="o",
                       label=f"RMS error, {tag}")
         tw = ax[1, 1].twinx() if n == POLYTROPIC_N[0] else tw
-        tw.plot(LEARNING_GAMMAS, [_rms(r, "rms_force_n") for r in fig6], color=c, ls=ls, marker="x", alpha=0.5)
+        tw.plot(paper.LEARNING_GAMMAS, [_rms(r, "rms_force_n") for r in fig6], color=c, ls=ls, marker="x", alpha=0.5)
     ax[0, 0].axhline(2 * paper.TDE["beta_bar"], color="gray", lw=0.8, ls=":")
     ax[0, 0].text(0.02, 2 * paper.TDE["beta_bar"] * 0.97, "2 beta_bar (TDE limit, beta_bar 250)", fontsize=7, va="top")
     ax[0, 0].axhline(paper.ESO["b0"], color="gray", lw=0.8, ls="-.")

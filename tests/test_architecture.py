@@ -1,0 +1,178 @@
+"""The layer contract of docs/ARCHITECTURE.md, read from the source: imports point down, never round.
+
+Every import statement of every module is parsed with ``ast``, those inside functions included
+(a lazy import is still a dependency). A module may import its own layer or one below; the
+controllers import nothing of ``pneuseal_mj``; and the graph has no cycle. The lazy table of
+``pneuseal_mj/__init__.py`` (``importlib.import_module`` on a name from ``_API``) is not an
+import statement, so it is the one way up the layers, as intended: ``import pneuseal_mj``
+stays cheap and ``ps.run`` still works.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("pneuseal_mj", "controllers")
+
+# lowest first; a module may import modules of its own layer or of a lower one
+LAYERS = {
+    "support": {"pneuseal_mj", "errors", "files", "memory"},
+    "physics": {"gas", "friction", "disturbance", "schema", "metrics", "trajectories"},
+    "model and callback": {"params", "mjcf", "model", "callback", "build", "equilibrium"},
+    "plants": {"observation", "reference_plant", "plants"},
+    "loop": {"sensors", "recorder", "results", "simulation", "runner", "batch"},
+    "applications": {"__main__", "cli", "sweep", "sweep_figures", "sweep_recording", "perturb", "envs",
+                     "fit", "linearize", "rerun_log", "rerun_scene", "rerun_compare", "viewer", "studies"},
+}
+# The controllers are beside the physics: pure Python/numpy, they import nothing of pneuseal_mj.
+CONTROLLERS_LAYER = "physics"
+
+# Cycles being removed on other branches, closed by an import inside a function. Each entry is
+# the edge that closes its cycle; the restructuring after those branches merge empties the list.
+KNOWN_CYCLE_EDGES = {
+    ("pneuseal_mj.runner", "pneuseal_mj.batch"),                 # runner.run -> batch.apply_overrides
+    ("pneuseal_mj.cli", "pneuseal_mj.sweep"),                    # sweep builds on cli's options
+    ("pneuseal_mj.sweep", "pneuseal_mj.sweep_recording"),        # sweep_* read sweep's rows
+    ("pneuseal_mj.sweep", "pneuseal_mj.sweep_figures"),
+}
+
+
+def modules():
+    found = {}
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            found[".".join(parts)] = path
+    return found
+
+
+def imported(module, path, known):
+    """Project modules ``module`` imports anywhere in its source (functions included)."""
+    is_package = path.name == "__init__.py"
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = module.split(".")
+                if not is_package:
+                    parts.pop()
+                parts = parts[:len(parts) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        else:
+            continue
+        for name in names:
+            while name and name not in known:   # a name inside a module -> that module
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                out.add(name)
+    return out
+
+
+MODULES = modules()
+GRAPH = {m: imported(m, p, MODULES) for m, p in MODULES.items()}
+
+
+def layer(module):
+    if module.split(".")[0] == "controllers":
+        return CONTROLLERS_LAYER
+    short = module.removeprefix("pneuseal_mj.") if module != "pneuseal_mj" else module
+    short = short.split(".")[0] if short.startswith("studies") else short
+    for name, members in LAYERS.items():
+        if short in members:
+            return name
+    raise AssertionError(f"{module} has no layer: add it to LAYERS here and to docs/ARCHITECTURE.md")
+
+
+RANK = {name: i for i, name in enumerate(LAYERS)}
+
+
+def cycles(graph):
+    """Strongly connected components with more than one module (Tarjan, iterative)."""
+    index, low, on_stack, stack, found, counter = {}, {}, set(), [], [], [0]
+    for root in graph:
+        if root in index:
+            continue
+        work = [(root, iter(sorted(graph[root])))]
+        index[root] = low[root] = counter[0]
+        counter[0] += 1
+        stack.append(root)
+        on_stack.add(root)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in index:
+                    index[w] = low[w] = counter[0]
+                    counter[0] += 1
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(sorted(graph[w]))))
+                    break
+                if w in on_stack:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    component = set()
+                    while True:
+                        w = stack.pop()
+                        on_stack.discard(w)
+                        component.add(w)
+                        if w == v:
+                            break
+                    if len(component) > 1:
+                        found.append(component)
+    return found
+
+
+def test_the_parser_sees_imports_inside_functions():
+    # runner imports batch only inside a function: the contract must still see it
+    assert "pneuseal_mj.batch" in GRAPH["pneuseal_mj.runner"]
+    assert "controllers.linsys" in GRAPH["controllers.eso"]        # relative, from a sibling
+    assert "pneuseal_mj.studies.paper" in GRAPH["pneuseal_mj.studies.fig4"]
+    assert len(MODULES) > 40
+
+
+def test_cycle_finder_finds_a_cycle():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [{"a", "b", "c"}]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_every_module_has_a_layer():
+    for module in MODULES:
+        layer(module)
+
+
+def test_imports_point_down_the_layers():
+    upward = [f"{a} ({layer(a)}) imports {b} ({layer(b)})" for a, targets in GRAPH.items() for b in targets
+              if RANK[layer(b)] > RANK[layer(a)]]
+    assert not upward, "imports against the layers:\n" + "\n".join(sorted(upward))
+
+
+def test_controllers_import_nothing_of_the_simulation():
+    outside = [f"{a} imports {b}" for a, targets in GRAPH.items() if a.split(".")[0] == "controllers"
+               for b in targets if b.split(".")[0] != "controllers"]
+    assert not outside, outside
+
+
+def test_no_import_cycles_beyond_the_known_ones():
+    pruned = {a: {b for b in targets if (a, b) not in KNOWN_CYCLE_EDGES} for a, targets in GRAPH.items()}
+    found = cycles(pruned)
+    assert not found, "import cycles: " + "; ".join(" <-> ".join(sorted(c)) for c in found)
+
+
+@pytest.mark.parametrize("edge", sorted(KNOWN_CYCLE_EDGES), ids=lambda e: f"{e[0]}->{e[1]}")
+def test_each_known_cycle_is_still_one(edge):
+    # once a cycle is gone, its entry must go too, or it would hide the next one
+    a, b = edge
+    assert b in GRAPH[a], f"{a} no longer imports {b}: drop it from KNOWN_CYCLE_EDGES"
+    assert any({a, b} <= c for c in cycles(GRAPH)), f"{a} -> {b} closes no cycle now: drop it from KNOWN_CYCLE_EDGES"
