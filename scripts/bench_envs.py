@@ -8,7 +8,7 @@ Prints:
   env_steps_per_s              ``env.step`` alone, actions precomputed (no policy cost)
   env_step_to_simulate_sample_ratio   env_tde_us_per_step / simulate_us_per_sample: the same
                                physics, sensors and controller, so the ratio is the
-                               environment's own overhead (issue 12 requires <= 1.5)
+                               environment's own overhead (the target is <= 1.5)
   vector_env_steps_per_s       ``PneumaticSEAVectorEnv`` with ``--num-envs`` (256) environments on
                                one batch (all threads), actions precomputed: environment steps
                                (environments x vector steps) per second

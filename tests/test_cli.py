@@ -80,19 +80,19 @@ def test_settle_time_sets_the_metrics_window(tmp_path, capsys):
     assert np.array_equal(load_npz(tmp_path / "d.npz")["theta"], z["theta"])
 
 
-def test_the_readme_lists_every_simulate_option():
+def test_the_cli_reference_lists_every_simulate_option():
     # the controller options are generated (test_tunables checks those); this covers the rest
     import argparse
     from pathlib import Path
 
     from pneuseal_mj.cli import add_simulate_arguments
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[1] / "docs" / "CLI.md").read_text()
     block = text[text.index("pneuseal simulate [options]"):text.index("pneuseal reproduce")]
     parser = argparse.ArgumentParser(add_help=False)
     add_simulate_arguments(parser)
     flags = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
     assert "--settle-time" in flags
-    assert not [f for f in flags if f not in block], "README's simulate block lacks an option"
+    assert not [f for f in flags if f not in block], "docs/CLI.md's simulate block lacks an option"
 
 
 def bad_model(tmp_path, edit):

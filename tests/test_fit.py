@@ -1,4 +1,4 @@
-"""`pneuseal fit`, static equilibria and the start at equilibrium (issue 13)."""
+"""`pneuseal fit`, static equilibria and the start at equilibrium."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Hardening (issue 10): results survive closed pipes and Ctrl-C, memory is checked before a run,
+"""Hardening: results survive closed pipes and Ctrl-C, memory is checked before a run,
 --record-every keeps metrics exact, clamped motors are recorded as applied, small input traps."""
 
 import os
@@ -341,8 +341,8 @@ def test_reference_spec_messages_name_the_fields(capsys, spec, needle):
     assert code == 2 and one_line(err) and needle in err and "__init__" not in err
 
 
-def test_readme_example_writes_under_out():
-    text = (ROOT / "README.md").read_text()
+def test_model_docs_example_writes_under_out():
+    text = (ROOT / "docs" / "MODEL.md").read_text()
     assert 'open("elbow_pneumatic.xml"' not in text and "out/elbow_pneumatic.xml" in text
 
 

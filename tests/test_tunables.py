@@ -218,9 +218,9 @@ def test_settings_saved_with_results_are_the_tunables():
     assert math.isclose(ctl.TDELowPass(L).equivalent_beta_bar, 250.0)
 
 
-def test_the_readme_lists_every_generated_controller_option():
+def test_the_cli_reference_lists_every_generated_controller_option():
     from pathlib import Path
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[1] / "docs" / "CLI.md").read_text()
     block = text[text.index("pneuseal simulate [options]"):text.index("pneuseal reproduce")]
     missing = [o.flag for o in cli.controller_option_table().values() if o.flag not in block]
-    assert not missing, f"README's command-line block lacks {missing}"
+    assert not missing, f"docs/CLI.md's command-line block lacks {missing}"
