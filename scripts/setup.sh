@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Create .venv (once) and install pneuseal-mj with its test extra and every optional extra
-# (ray; envs: gymnasium) into it, so the test suite exercises them all. Idempotent.
+# (ray; envs: gymnasium; docs: mkdocs) into it, so the test suite exercises them all. Idempotent.
 # --viewer: also make sure the system packages that render the Rerun viewer headless in the
 # tests are there (Xvfb and Mesa's software Vulkan driver); as root they are installed with
 # apt-get, otherwise a missing one is a one-line error naming what to install.
@@ -25,4 +25,4 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 # constraints.txt: the exact versions the tests ran with (pyproject.toml has the ranges)
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[test,ray,envs]"
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[test,ray,envs,docs]"
