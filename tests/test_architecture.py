@@ -2,7 +2,8 @@
 
 Every import statement of every module is parsed with ``ast``, those inside functions included
 (a lazy import is still a dependency). A module may import its own layer or one below; the
-controllers import nothing of ``pneuseal_mj``; and the graph has no cycle. The lazy table of
+controllers import nothing of ``pneuseal_mj``; no module uses another's private names; and the
+graph has no cycle. The lazy table of
 ``pneuseal_mj/__init__.py`` (``importlib.import_module`` on a name from ``_API``) is not an
 import statement, so it is the one way up the layers, as intended: ``import pneuseal_mj``
 stays cheap and ``ps.run`` still works.
@@ -36,6 +37,15 @@ KNOWN_CYCLE_EDGES = {
     ("pneuseal_mj.cli", "pneuseal_mj.sweep"),                    # sweep builds on cli's options
     ("pneuseal_mj.sweep", "pneuseal_mj.sweep_recording"),        # sweep_* read sweep's rows
     ("pneuseal_mj.sweep", "pneuseal_mj.sweep_figures"),
+}
+
+# Private names used across modules, being removed on other branches (fit.py is being rewritten;
+# runner's is the loop's owner's); the restructuring after those merges empties the list.
+KNOWN_PRIVATE_USES = {
+    ("pneuseal_mj.fit", "pneuseal_mj.runner._with_model_defaults"),
+    ("pneuseal_mj.studies.fit_external", "pneuseal_mj.fit._with_unit"),
+    ("pneuseal_mj.studies.fit_external", "pneuseal_mj.fit._controllers"),
+    ("pneuseal_mj.studies.fit_external", "pneuseal_mj.fit._breakdown"),
 }
 
 
@@ -73,6 +83,37 @@ def imported(module, path, known):
                 name = name.rpartition(".")[0]
             if name and name != module:
                 out.add(name)
+    return out
+
+
+def private_uses(module, path, known):
+    """(module, "other._name") for each private name of another project module used here."""
+    is_package = path.name == "__init__.py"
+    bound, out = {}, set()
+    tree = ast.parse(path.read_text(), str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in known and a.asname:
+                    bound[a.asname] = a.name
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = module.split(".")
+                if not is_package:
+                    parts.pop()
+                parts = parts[:len(parts) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            for a in node.names:
+                if f"{base}.{a.name}" in known:
+                    bound[a.asname or a.name] = f"{base}.{a.name}"
+                elif base in known and a.name.startswith("_") and not a.name.startswith("__"):
+                    out.add((module, f"{base}.{a.name}"))
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound
+                and node.attr.startswith("_") and not node.attr.startswith("__")
+                and bound[node.value.id] != module):
+            out.add((module, f"{bound[node.value.id]}.{node.attr}"))
     return out
 
 
@@ -176,3 +217,19 @@ def test_each_known_cycle_is_still_one(edge):
     a, b = edge
     assert b in GRAPH[a], f"{a} no longer imports {b}: drop it from KNOWN_CYCLE_EDGES"
     assert any({a, b} <= c for c in cycles(GRAPH)), f"{a} -> {b} closes no cycle now: drop it from KNOWN_CYCLE_EDGES"
+
+
+def test_no_module_uses_another_modules_private_names():
+    found = set().union(*(private_uses(m, p, MODULES) for m, p in MODULES.items()))
+    new = sorted(found - KNOWN_PRIVATE_USES)
+    assert not new, "private names used across modules: " + ", ".join(f"{a} uses {b}" for a, b in new)
+    gone = sorted(KNOWN_PRIVATE_USES - found)
+    assert not gone, f"no longer used, drop from KNOWN_PRIVATE_USES: {gone}"
+
+
+def test_the_private_name_check_sees_both_forms(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("from . import fit\nfrom .runner import _hidden\nfit._with_unit(1)\n")
+    known = {"pneuseal_mj", "pneuseal_mj.fit", "pneuseal_mj.runner", "pneuseal_mj.m"}
+    assert private_uses("pneuseal_mj.m", src, known) == {("pneuseal_mj.m", "pneuseal_mj.fit._with_unit"),
+                                                         ("pneuseal_mj.m", "pneuseal_mj.runner._hidden")}
