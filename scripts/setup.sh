@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Create .venv (once) and install pneuseal-mj with its test extra and every optional extra
-# (ray; envs: gymnasium) into it, so the test suite exercises them all. Idempotent, and quick
-# when nothing changed: .venv/.setup-stamp holds the hash of pyproject.toml, constraints.txt,
-# the extras and the venv's Python version of the last install, and a matching stamp skips pip.
-# --force: reinstall anyway (e.g. after changing .venv by hand).
+# (ray; envs: gymnasium; docs: mkdocs) into it, so the test suite exercises them all. Idempotent,
+# and quick when nothing changed: .venv/.setup-stamp holds the hash of pyproject.toml,
+# constraints.txt, the extras and the venv's Python version of the last install, and a matching
+# stamp skips pip. --force: reinstall anyway (e.g. after changing .venv by hand).
 # --viewer: also make sure the system packages that render the Rerun viewer headless in the
 # tests are there (Xvfb and Mesa's software Vulkan driver); as root they are installed with
 # apt-get, otherwise a missing one is a one-line error naming what to install.
@@ -35,7 +35,7 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-EXTRAS="test,ray,envs"
+EXTRAS="test,ray,envs,docs"
 stamp=$( { cat pyproject.toml constraints.txt; echo "extras=$EXTRAS"; grep '^version' .venv/pyvenv.cfg; } | sha256sum | cut -d' ' -f1)
 if [ "$force" = 0 ] && [ -x .venv/bin/pneuseal ] && [ "$(cat .venv/.setup-stamp 2>/dev/null)" = "$stamp" ]; then
   exit 0
