@@ -9,17 +9,17 @@ Three ways to turn the continuous observer into one map per sample, all of the f
 
 * ``"foh"``: exact integration with ``u`` held and ``y`` interpolated linearly from y(k-1) to
   y(k) (first-order hold on the measurement; Gamma_y1 != 0, the newest sample is used);
-* ``"zoh"``: exact integration with both ``u`` and ``y(k-1)`` held (Gamma_y1 = 0):
-  ``scipy.signal.cont2discrete(..., method="zoh")``;
+* ``"zoh"``: exact integration with both ``u`` and ``y(k-1)`` held (Gamma_y1 = 0);
 * ``"euler"``: ``substeps`` forward-Euler steps of dt / substeps (each
   ``cont2discrete(..., method="euler")``), fed the held u(k-1) and y(k-1) (Gamma_y1 = 0): what
   a simple embedded observer integrated at the physics rate does.
 
-``"foh"`` is not ``cont2discrete``'s "foh", which ramps every input (here ``u`` is held) and
-exponentiates the augmented matrix unbalanced: on the observer matrices (gains up to 1e10
-against eigenvalues of -400 s^-1) that loses about 1e-11 relative, against ~1e-15 once the
-matrix is balanced (``scipy.linalg.matrix_balance``, powers of two: exact) before
-``scipy.linalg.expm``; ``hold_ramp`` does that.
+The exact ones ("foh", "zoh") exponentiate the augmented matrix with ``scipy.linalg.expm``
+after balancing it (``scipy.linalg.matrix_balance``, powers of two: exact); ``hold_ramp`` does
+that. ``cont2discrete``'s "zoh" and "foh" exponentiate it unbalanced: on the observer matrices
+(gains up to 1e10 against eigenvalues of -400 s^-1) its "foh" loses about 1e-11 relative
+against ~1e-15 balanced, and its "zoh" overflows at b0 = 1e300 where the balanced one does
+not. Its "foh" also ramps every input, while here ``u`` is held.
 
 scipy is imported by the functions, not by the module: ``import controllers`` (so the default
 ``pneuseal simulate``, whose TDE needs none of this) does not load it.
@@ -40,13 +40,18 @@ def _finite(M):
 def discretise(F, B, dt, method="zoh"):
     """(Phi, Gamma) of x' = F x + B u with u held over one period dt [s]: x(k) = Phi x(k-1) + Gamma u(k-1).
 
-    ``method`` "zoh" integrates exactly; "euler" is one forward-Euler step, (I + dt F, dt B).
+    ``method`` "zoh" integrates exactly (``hold_ramp`` without ramped inputs: the same
+    exponential as ``cont2discrete``'s "zoh", balanced first); "euler" is one forward-Euler
+    step, (I + dt F, dt B), by ``scipy.signal.cont2discrete``.
     """
-    from scipy.signal import cont2discrete
-
     F = _finite(F)
     n = F.shape[0]
     B = _finite(np.asarray(B, float).reshape(n, -1))
+    if method == "zoh":
+        Phi, Gamma, _, _ = hold_ramp(F, B, np.zeros((n, 0)), dt)
+        return Phi, Gamma
+    from scipy.signal import cont2discrete
+
     Phi, Gamma, _, _, _ = cont2discrete((F, B, np.eye(n), np.zeros((n, B.shape[1]))), dt, method=method)
     return Phi, Gamma
 
@@ -72,8 +77,11 @@ def hold_ramp(F, B_hold, G_ramp, dt):
     M[:n, n:n + m] = Bu
     M[:n, n + m:n + m + p] = Gy
     M[n + m:n + m + p, n + m + p:] = np.eye(p)
-    # exp(D^-1 M D) = D^-1 exp(M) D; D holds powers of two, so undoing it is exact
-    Mb, (d, _) = matrix_balance(M * dt, permute=False, separate=True)
+    # exp(D^-1 M D) = D^-1 exp(M) D; D holds powers of two, so undoing it is exact. With
+    # extreme gains (1e300) scipy casts the unused permutation slots of huge scale factors to
+    # int, warning "invalid value in cast"; permute=False never reads them.
+    with np.errstate(invalid="ignore"):
+        Mb, (d, _) = matrix_balance(M * dt, permute=False, separate=True)
     E = expm(Mb) * d[:, None] / d[None, :]
     Phi = E[:n, :n]
     Gu = E[:n, n:n + m]
