@@ -44,15 +44,15 @@ def fig4_rrd(tmp_path_factory):
     return {"rrd": d / "rrd" / "fig4.rrd", "rows": rows}
 
 
-# Property tests (tests/test_fuzz.py): a fixed, derandomized search so CI sees the same inputs
-# every run; no deadline (runs on a loaded machine vary), no example database on disk.
-# HYPOTHESIS_PROFILE=explore searches afresh each run (with PNEUSEAL_FUZZ_SCALE=10: ten times longer).
-import os  # noqa: E402
-
+# Property tests (tests/test_fuzz.py). The default profile "ci": 200 examples per property,
+# derandomized (CI sees the same inputs every run), no example database on disk. "explore"
+# (`pytest tests/test_fuzz.py --hypothesis-profile explore`): a fresh random search each run,
+# 1000 examples per property. Neither uses hypothesis' deadline: a run's wall time on a loaded
+# machine varies 10x; a hang is caught by test_fuzz.time_limit instead.
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 _common = dict(deadline=None, database=None, print_blob=True,
                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-settings.register_profile("ci", derandomize=True, **_common)
-settings.register_profile("explore", derandomize=False, **_common)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+settings.register_profile("ci", max_examples=200, derandomize=True, **_common)
+settings.register_profile("explore", max_examples=1000, derandomize=False, **_common)
+settings.load_profile("ci")

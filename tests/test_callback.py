@@ -8,22 +8,47 @@ import pytest
 
 from pneuseal_mj import gas, runner
 from pneuseal_mj.callback import PneumaticForces
-from pneuseal_mj.disturbance import sinusoidal
 from pneuseal_mj.errors import CallbackSlotError, ChamberCollapseError
-from pneuseal_mj.friction import viscous_coulomb
 from pneuseal_mj.model import PneumaticModel, model_path
 from pneuseal_mj.simulation import Settings
 
 
+def gas_forces(p, x, th, n=None):
+    """(F_piston [N], tau_hinge [N m], scale [N]) of the gas, written here from the physics and
+    not from ``gas.py`` (which the callback compiles): the generalised forces are minus the
+    gradient of the gas energy plus the ambient work on the rod, taken by complex step (exact to
+    round-off, no truncation error for h = 1e-30). ``scale``: the largest term, for tolerances."""
+    n = p.polytropic_exponent if n is None else n
+    C = 3 * p.vane_thickness_m * (p.vane_outer_radius_m**2 - p.vane_inner_radius_m**2) / 2
+    mrt = [p.air_mass_front_kg * p.gas_constant_j_per_kg_k * p.temperature_k,
+           p.air_mass_back_kg * p.gas_constant_j_per_kg_k * p.temperature_k]
+
+    def energy(x, th):   # front chamber shrinks as the piston advances, the hinge opens it
+        V = [p.volume_front_m3 - p.area_front_m2 * x + C * th, p.volume_back_m3 + p.area_back_m2 * x - C * th]
+        V0 = [p.volume_front_m3, p.volume_back_m3]
+        # isothermal: -mRT ln V; polytropic P V^n = P0 V0^n: mRT (V0/V)^(n-1) / (n-1)
+        gas_u = sum(-m * np.log(v) if n == 1.0 else m * (v0 / v) ** (n - 1) / (n - 1)
+                    for m, v, v0 in zip(mrt, V, V0))
+        return gas_u - p.ambient_pressure_pa * (p.area_front_m2 - p.area_back_m2) * x
+
+    h = 1e-30
+    F = -energy(x + 1j * h, th).imag / h
+    tau = -energy(x, th + 1j * h).imag / h
+    P1 = mrt[0] / (p.volume_front_m3 - p.area_front_m2 * x + C * th)
+    return F, tau, max(P1 * p.area_front_m2, p.ambient_pressure_pa * p.area_front_m2, abs(F))
+
+
 def expected_passive(p, t, x, th, xd, thd):
-    F, tau, _, _ = gas.coupling(x, th, *p.geometry(), p.ambient_pressure_pa)
-    f_piston = (F + viscous_coulomb(xd, p.piston_viscous_ns_per_m, p.piston_coulomb_n)
-                + sinusoidal(t, p.piston_disturbance_n, p.piston_disturbance_omega_rad_s,
-                             p.piston_disturbance_phase_rad))
-    t_hinge = (tau + viscous_coulomb(thd, p.hinge_viscous_nms_per_rad, p.hinge_coulomb_nm)
-               + sinusoidal(t, p.hinge_disturbance_nm, p.hinge_disturbance_omega_rad_s,
-                            p.hinge_disturbance_phase_rad))
-    return f_piston, t_hinge
+    """Gas (``gas_forces``), friction -(c_v v + c_c sgn v) and disturbance a sin(w t + phase),
+    each written here; returns (piston force [N], hinge torque [N m], scale [N])."""
+    F, tau, scale = gas_forces(p, x, th)
+    f_piston = (F - p.piston_viscous_ns_per_m * xd - p.piston_coulomb_n * np.sign(xd)
+                + p.piston_disturbance_n * math.sin(p.piston_disturbance_omega_rad_s * t
+                                                    + p.piston_disturbance_phase_rad))
+    t_hinge = (tau - p.hinge_viscous_nms_per_rad * thd - p.hinge_coulomb_nm * np.sign(thd)
+               + p.hinge_disturbance_nm * math.sin(p.hinge_disturbance_omega_rad_s * t
+                                                   + p.hinge_disturbance_phase_rad))
+    return f_piston, t_hinge, scale
 
 
 def test_compiled_forces_equal_the_pure_functions(sea):
@@ -36,10 +61,11 @@ def test_compiled_forces_equal_the_pure_functions(sea):
             t, x, th, xd, thd = rng.uniform([0, -0.05, -1, -1, -3], [5, 0.05, 1, 1, 3])
             d.time, d.qpos[[0, 1]], d.qvel[[0, 1]] = t, (x, th), (xd, thd)
             mujoco.mj_forward(m, d)
-            fp, th_ = expected_passive(u.params, t, x, th, xd, thd)
-            # same arithmetic compiled by numba: agreement to a few ulps (fused multiply-add)
-            assert d.qfrc_passive[u.slide_dof] == pytest.approx(fp, rel=1e-13, abs=1e-12)
-            assert d.qfrc_passive[u.hinge_dof] == pytest.approx(th_, rel=1e-13, abs=1e-12)
+            fp, th_, scale = expected_passive(u.params, t, x, th, xd, thd)
+            # two evaluations of one law in double precision: the forces are differences of
+            # terms up to ``scale`` (~400 N), so they agree to ~10 ulps of it (1e-12 relative)
+            assert d.qfrc_passive[u.slide_dof] == pytest.approx(fp, abs=1e-12 * scale)
+            assert d.qfrc_passive[u.hinge_dof] == pytest.approx(th_, abs=1e-12 * scale)
     assert mujoco.get_mjcb_passive() is None
 
 
@@ -86,9 +112,9 @@ def test_two_models_each_get_their_own_parameters(sea):
             d.qpos[:] = (0.01, 0.2)
             mujoco.mj_forward(pm.model, d)
             p = pm.units[0].params
-            F, tau, _, _ = gas.coupling(0.01, 0.2, *p.geometry(), p.ambient_pressure_pa)
-            assert d.qfrc_passive[0] == pytest.approx(F, rel=1e-13)
-            assert d.qfrc_passive[1] == pytest.approx(tau, rel=1e-13)
+            F, tau, scale = gas_forces(p, 0.01, 0.2)
+            assert d.qfrc_passive[0] == pytest.approx(F, abs=1e-12 * scale)
+            assert d.qfrc_passive[1] == pytest.approx(tau, abs=1e-12 * scale)
         assert da.qfrc_passive[0] != pytest.approx(db.qfrc_passive[0], rel=1e-3)
     assert mujoco.get_mjcb_passive() is None
 
@@ -309,10 +335,10 @@ def test_the_callback_reads_the_polytropic_exponent():
         forces.prepare(d)
         d.qpos[:] = (0.03, -0.4)
         mujoco.mj_forward(pm.model, d)
-        F, tau, _, _ = gas.coupling(0.03, -0.4, *p.geometry(), p.ambient_pressure_pa, 1.4)
-        F1, _, _, _ = gas.coupling(0.03, -0.4, *p.geometry(), p.ambient_pressure_pa)
-        assert d.qfrc_passive[0] == pytest.approx(F, rel=1e-13)
-        assert d.qfrc_passive[1] == pytest.approx(tau, rel=1e-13)
+        F, tau, scale = gas_forces(p, 0.03, -0.4)
+        F1, _, _ = gas_forces(p, 0.03, -0.4, n=1.0)
+        assert d.qfrc_passive[0] == pytest.approx(F, abs=1e-12 * scale)
+        assert d.qfrc_passive[1] == pytest.approx(tau, abs=1e-12 * scale)
         assert abs(F - F1) > 1.0   # the exponent matters at this state
     from pneuseal_mj import batch
     assert "sea.polytropic_exponent" in batch.parameter_names(pm)
@@ -336,6 +362,5 @@ def test_loading_reserves_the_polytropic_slot():
         forces.prepare(d)
         d.qpos[:] = (0.03, -0.4)
         mujoco.mj_forward(adiabatic.model, d)
-    p = iso.units[0].params
-    assert d.qfrc_passive[0] == pytest.approx(
-        gas.coupling(0.03, -0.4, *p.geometry(), p.ambient_pressure_pa, 1.4)[0], rel=1e-13)
+    F, _, scale = gas_forces(iso.units[0].params, 0.03, -0.4, n=1.4)
+    assert d.qfrc_passive[0] == pytest.approx(F, abs=1e-12 * scale)

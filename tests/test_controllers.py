@@ -148,7 +148,7 @@ def test_paper_claim_larger_gamma_more_accurate(learning_runs):
     assert e[-1] < 0.8 * e[0]
 
 
-@pytest.mark.xfail(strict=True, reason="does not reproduce with any reading: RMS force 350, 363, 415, "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="does not reproduce with any reading: RMS force 350, 363, 415, "
                    "535 N for gamma 0, 0.01, 0.05, 0.1 (+53 %, see docs/REPRODUCTION.md)")
 @pytest.mark.slow
 def test_paper_claim_no_significant_increase_in_control_input(learning_runs):

@@ -44,10 +44,18 @@ def test_observer_estimates_converge_at_the_pole_rate():
     A = np.diag(np.ones(4), 1)
     Bu = np.zeros(5)
     Bu[3] = b0
-    Ad, Bd, _, _ = zoh_discretise(A, Bu, np.zeros((5, 0)), L)
+    # A is nilpotent (A^5 = 0), so the series of exp(A L) and of its integral end after five
+    # terms: exact, and sharing no code with the observer's own discretisation (linsys)
+    Ad = sum(np.linalg.matrix_power(A * L, k) / math.factorial(k) for k in range(5))
+    Bd = sum(np.linalg.matrix_power(A, k) * L ** (k + 1) / math.factorial(k + 1) for k in range(5)) @ Bu
     x = np.array([0.1, 0.5, -2.0, 10.0, c_lumped])
     F = np.diag(np.ones(4), 1)
     F[:, 0] -= np.array(eso.observer_gains)
+    # every pole of F at -1/tau_o: N = F + I/tau_o is nilpotent and exp(F t) = e^{-t/tau_o}
+    # sum_{j<5} (N t)^j / j!, a closed form (not linsys.expm, which the observer uses)
+    N = F + np.eye(5) / tau_o
+    exp_F = lambda t: math.exp(-t / tau_o) * sum(  # noqa: E731
+        np.linalg.matrix_power(N * t, j) / math.factorial(j) for j in range(5))
     ref = (0.0,) * 5
     errors, predicted = [], []
     e0 = None
@@ -58,8 +66,8 @@ def test_observer_estimates_converge_at_the_pole_rate():
         if e0 is None:
             e0 = e.copy()     # zh(0) = (y0, 0, 0, 0, 0): known initial error
         errors.append(e.copy())
-        predicted.append(expm(F * (k * L)) @ e0)
-        x = Ad @ x + Bd[:, 0] * u
+        predicted.append(exp_F(k * L) @ e0)
+        x = Ad @ x + Bd * u
     errors, predicted = np.array(errors), np.array(predicted)
     # compare per component relative to the largest initial error of that component's scale
     scale = np.abs(predicted).max(axis=0)

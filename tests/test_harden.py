@@ -1,4 +1,4 @@
-"""Hardening (issue 10): results survive closed pipes and Ctrl-C, memory is checked before a run,
+"""Hardening: results survive closed pipes and Ctrl-C, memory is checked before a run,
 --record-every keeps metrics exact, clamped motors are recorded as applied, small input traps."""
 
 import os
@@ -133,22 +133,49 @@ def test_cli_ctrl_c_exits_130_with_the_partial_npz_and_recording(tmp_path, capsy
 
 @pytest.mark.slow
 def test_sigint_exits_130_with_the_partial_npz(tmp_path):
+    import pty
+    import re
+    import select
+
     out = tmp_path / "r.npz"
+    # stderr on a pseudo-terminal turns the progress line on: Ctrl-C is sent once the loop has
+    # reported its first chunk, so the run is under way and there is always a partial result.
     # A shell without job control starts background jobs with SIGINT ignored, and children
     # inherit that (then Python installs no handler): give the child the default disposition.
-    proc = subprocess.Popen(CLI + ["--duration", "600", "--quiet", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(CLI + ["--duration", "600", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=slave, cwd=tmp_path,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    time.sleep(3.0)   # wherever the signal lands (start-up, compilation, the loop), the exit is clean
+    os.close(slave)
+
+    def read(until, timeout_s=120.0):
+        text, deadline = b"", time.monotonic() + timeout_s
+        while until not in text and time.monotonic() < deadline:
+            if select.select([master], [], [], 1.0)[0]:
+                try:
+                    chunk = os.read(master, 4096)
+                except OSError:   # the child closed the terminal
+                    break
+                if not chunk:
+                    break
+                text += chunk
+        return text
+
+    err = read(b"simulating")
+    assert b"simulating" in err, err
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
-    if out.exists():   # interrupted inside the run: status 130 and the partial result
-        assert proc.returncode == 130, stderr.decode()
-        z = load_npz(out)
-        assert z["status"] == "interrupted" and len(z["t"]) < 600_000
-    else:              # interrupted before the model was loaded: still 130, one line
-        assert proc.returncode == 130, stderr.decode()
-    assert b"Traceback" not in stderr
+    err += read(b"interrupted\r\n")
+    proc.communicate(timeout=120)
+    os.close(master)
+    assert proc.returncode == 130, err
+    z = load_npz(out)
+    assert z["status"] == "interrupted" and 0 < len(z["t"]) < 600_000
+    # the terminal writes \n as \r\n; the progress line is redrawn with \r and no newline
+    text = re.sub(r"\r *simulating +\d+% \(\d+/\d+ samples\)", "", err.decode().replace("\r\n", "\n"))
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("pneuseal: interrupted"), err
+    assert f"{len(z['t'])} samples saved to {out}" in lines[0]
+    assert "Traceback" not in text
 
 
 # --- 3. memory, --record-every, reference overflow ----------------------------------------------
