@@ -46,12 +46,16 @@ def test_tracks_on_both_plants(both_plants, name, plant):
 
 @pytest.mark.parametrize("name", sorted(CASES))
 @pytest.mark.slow
-def test_plants_agree(both_plants, name):
+def test_plants_agree_to_round_off_under_every_controller(both_plants, name):
     a, b = both_plants[name, "numpy"], both_plants[name, "mujoco"]
-    # the same RK4 on the same equations: measured agreement 5 digits; 1 % allows a Coulomb
-    # sign flip landing one step apart
-    np.testing.assert_allclose(a.metrics()[0]["rms_error_rad"], b.metrics()[0]["rms_error_rad"], rtol=1e-2)
-    np.testing.assert_allclose(a.metrics()[0]["rms_force_n"], b.metrics()[0]["rms_force_n"], rtol=1e-2)
+    # the same RK4 on the same equations, written twice: measured over 3 s, max |d theta|
+    # 3.3e-16 rad (TDE forms) and 1.3e-11 rad (ESO, whose fast observer amplifies round-off),
+    # max |d F| 1.1e-9 N and 2.3e-7 N, metrics within 1e-13 and 1e-10 relative; the bounds are
+    # 10 x the ESO's, and no Coulomb sign flip lands on another step (none measured)
+    np.testing.assert_allclose(a.theta, b.theta, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.force, b.force, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(a.metrics()[0]["rms_error_rad"], b.metrics()[0]["rms_error_rad"], rtol=1e-9)
+    np.testing.assert_allclose(a.metrics()[0]["rms_force_n"], b.metrics()[0]["rms_force_n"], rtol=1e-9)
 
 
 def test_learning_with_zero_gamma_is_plain_tde():

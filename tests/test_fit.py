@@ -59,13 +59,15 @@ def sea_fit():
     return fit.fit(model_path(), "link_hinge", "sea", (0.0, 1.0), options=fit.FitOptions(**FAST))
 
 
-def test_fit_of_the_paper_joint_lands_near_table1_and_beta_bar_250(sea_fit):
+def test_fit_of_the_paper_joint_gives_1_1_x_table1_and_beta_bar_290(sea_fit):
     r = sea_fit
     # The reference loads the joint like the paper's own: 1.68 N m of gravity at 1 rad plus D1
-    # (0.61 N m), 25 % margin, chambers >= 40 %: about Table 1's unit.
-    assert 1.0 <= r.size_factor <= 1.3
+    # (0.61 N m), 25 % margin, chambers >= 40 %: Table 1's unit, 10 % larger (measured 1.1;
+    # the factor is rounded up to two digits, so one rounding step of the need is 1.0 .. 1.1).
+    assert r.size_factor == pytest.approx(1.1)
     # beta grows to ~355 at 1 rad; the 1.5 gain margin keeps beta/beta_bar below 2/1.5 there.
-    assert 250 <= r.beta_bar <= 330
+    # Measured 290 (rounded up to two digits): one rounding step either side, 280 .. 300.
+    assert r.beta_bar in (280.0, 290.0, 300.0)
     assert r.tau_c_s == pytest.approx(1 / 15)
     assert r.check["status"] == "completed"
     assert max(p.beta for p in r.points) / r.beta_bar < 2 / r.options.gain_margin + 0.05

@@ -123,10 +123,12 @@ def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
     P = lz.linearize(viscous=False)   # friction off in the run below
     rate = lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / 30), 1e-3).continuous_rates[0].real
     measured = _growth_rate(plant, {"tau_o": 1 / 30})
-    # envelope peaks over half-second windows of a 38 rad/s oscillation (4 cycles each) and
-    # a slower decaying mode: 15 % covers the sampling of the envelope (measured: 3 %)
+    # Envelope peaks over half-second windows of a 38 rad/s oscillation: |theta| peaks every
+    # half period (pi/38 = 0.083 s), so each window's peak sits up to 0.083 s before its end,
+    # and the log ratio over the 2.5 s between windows is off by at most 0.083/2.5 = 3.3 % of
+    # the rate; the slower decaying mode adds less (measured on both plants: -2.84 %). 5 %.
     assert rate > 1.0
-    assert measured == pytest.approx(rate, rel=0.15)
+    assert measured == pytest.approx(rate, rel=0.05)
 
 
 @pytest.mark.parametrize("kind", ["backward", "lag-compensated"])

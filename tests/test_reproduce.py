@@ -81,9 +81,11 @@ def test_fig4_tde_more_accurate_than_eso_at_similar_effort(outdir):
     tde, eso = rows["TDE (beta_bar 250, tau_c 1/15)"], rows["ESO (deviation: tau_o 1/400)"]
     assert rows["ESO (paper: tau_o 1/30)"]["status"].startswith("stopped")
     assert tde["status"] == eso["status"] == "completed"
-    # measured: error 6.4e-4 vs 5.9e-3 rad (x9), RMS force 331 vs 292 N (+13 %)
-    assert float(tde["rms_error_rad"]) < float(eso["rms_error_rad"]) / 5
-    assert abs(float(tde["rms_force_n"]) / float(eso["rms_force_n"]) - 1) < 0.3
+    # measured (deterministic runs): error 6.40e-4 vs 5.91e-3 rad (x9.23), RMS force 331.1 vs
+    # 291.9 N (+13.45 %); the bounds sit 1.5 points / 13 % past the measured values, so "more
+    # accurate at similar effort" keeps its numbers: x8 at least, +16 % at most
+    assert float(tde["rms_error_rad"]) < float(eso["rms_error_rad"]) / 8
+    assert 0.115 < float(tde["rms_force_n"]) / float(eso["rms_force_n"]) - 1 < 0.16
     assert (outdir / "fig4.png").stat().st_size < 150_000
 
 
