@@ -96,11 +96,19 @@ def test_overrides_write_what_they_name(sea):
         batch.apply_overrides(sea, {"sea.piston_mass_kg": 0.0})
 
 
-def test_noise_drawn_per_chunk_equals_one_draw():
-    a = np.random.default_rng(5).normal(0.0, 2.0, (700, 2))
-    r = np.random.default_rng(5)
-    b = np.concatenate([r.normal(0.0, 2.0, (n, 2)) for n in (250, 250, 200)])
-    assert np.array_equal(a, b)
+def test_noise_drawn_per_chunk_does_not_depend_on_the_chunk():
+    # The loops draw sensor noise a chunk at a time; the chunk (``chunk_samples``) changes no
+    # sample, single run or batch, so a noisy run is the same whatever the chunk.
+    runs = [Settings(duration_s=0.7, noise=True, seed=5, chunk_samples=c) for c in (250, 7, 700)]
+    single = [runner.run(settings=s) for s in runs]
+    outs = batch.run_batch(None, [batch.BatchJob(settings=s) for s in runs], nthread=1, keep_series=True)
+    for r, o in zip(single, outs):
+        np.testing.assert_array_equal(r.theta, single[0].theta)
+        np.testing.assert_array_equal(r.force, single[0].force)
+        np.testing.assert_array_equal(o.result.force, single[0].force)
+    # and the noise is there: without it the command differs
+    quiet = runner.run(settings=Settings(duration_s=0.7))
+    assert np.abs(quiet.force - single[0].force).max() > 1e-3
 
 
 def test_batch_plant_interface(sea):

@@ -1,6 +1,7 @@
 """Rerun recordings, read back with rerun's own reader (rr.chunk.RrdReader)."""
 
 import re
+import signal
 import socket
 from collections import defaultdict
 
@@ -13,6 +14,7 @@ import rerun as rr
 from pneuseal_mj import cli, runner
 from pneuseal_mj.errors import SimulationError
 from pneuseal_mj.model import PneumaticModel, bundled_models, model_path
+from pneuseal_mj.params import UnitParams
 from pneuseal_mj.rerun_log import RerunLogger
 from pneuseal_mj.rerun_scene import pressure_colors
 from pneuseal_mj.results import load_npz
@@ -153,6 +155,22 @@ def test_piston_colour_shows_pressure_difference(single):
     rows = rec.temporal["/world/piston/piston_head"]
     assert rows.num_rows == len(npz["t"])
     assert "Cylinders3D:colors" not in rec.static["/world/piston/piston_head"]  # would hide the series
+    packed = np.array(rows.column("Cylinders3D:colors").to_pylist(), dtype=np.uint64)[:, 0]  # 0xRRGGBBAA
+    rgba = np.stack([(packed >> s) & 0xFF for s in (24, 16, 8, 0)], axis=1).astype(np.int64)
+    ambient = UnitParams().ambient_pressure_pa
+    # plumbing: each sample's colour is pressure_colors of that sample's recorded pressures
+    np.testing.assert_array_equal(rgba, pressure_colors(npz["p1"], npz["p2"], ambient))
+    # the mapping, checked without pressure_colors: redder than blue when p1 > p2 and bluer when
+    # p2 > p1 (the run has both), further from grey the larger |p1 - p2|, saturated past ambient
+    dp = (npz["p1"] - npz["p2"]) / ambient
+    assert dp.min() < -0.1 and dp.max() > 0.1
+    clear = np.abs(dp) > 0.02   # a few counts of 8-bit rounding either side of grey
+    assert np.all(np.sign(rgba[clear, 0] - rgba[clear, 2]) == np.sign(dp[clear]))
+    tint = np.abs(rgba[:, :3] - rgba[np.argmin(np.abs(dp)), :3]).sum(axis=1)
+    for side in (dp > 0, dp < 0):
+        order = np.argsort(np.abs(np.clip(dp[side], -1, 1)), kind="stable")
+        assert np.all(np.diff(tint[side][order]) >= -3)   # monotonic up to 8-bit rounding
+    assert len(set(map(tuple, rgba[dp >= 1]))) <= 1   # past one ambient: one full colour
     red_blue = pressure_colors(np.array([2e5, 1e5, 1e5]), np.array([1e5, 2e5, 1e5]), 101325.0)
     assert red_blue[0, 0] > red_blue[0, 2] and red_blue[1, 2] > red_blue[1, 0]
     assert red_blue[2, 0] == red_blue[2, 1] == red_blue[2, 2]
@@ -252,13 +270,34 @@ def test_connect_without_viewer_fails_before_the_run(monkeypatch, capsys):
 
 
 def test_streams_to_a_running_server(tmp_path):
-    # An in-process gRPC server stands in for a viewer (no window in tests).
-    server = rr.RecordingStream("pneuseal-test-server")
-    url = server.serve_grpc(grpc_port=_free_port())
-    rrd = tmp_path / "tee.rrd"
-    result = runner.run(settings=Settings(duration_s=0.2), logger=RerunLogger(rrd=rrd, connect=url))
-    assert len(Recording(rrd).times_ns("/units/sea/state/hinge_angle_rad")) == result.n_samples
-    server.disconnect()
+    # A headless Rerun server (`rerun --save`: no viewer, it writes what it receives to a
+    # file) stands in for a viewer; the test reads back what the server got.
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    port, received = _free_port(), tmp_path / "received.rrd"
+    server = subprocess.Popen([str(Path(sys.executable).with_name("rerun")), "--port", str(port),
+                               "--save", str(received)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while True:   # until it listens
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline and server.poll() is None, "rerun server did not start"
+                time.sleep(0.2)
+        rrd = tmp_path / "tee.rrd"
+        result = runner.run(settings=Settings(duration_s=0.2),
+                            logger=RerunLogger(rrd=rrd, connect=f"rerun+http://127.0.0.1:{port}/proxy"))
+    finally:
+        server.send_signal(signal.SIGINT)   # the server flushes the file and exits
+        server.wait(timeout=60)
+    for rec in (Recording(received), Recording(rrd)):
+        _assert_f32_close(rec.scalars("/units/sea/state/hinge_angle_rad"), result.theta[:, 0])
+        assert len(rec.times_ns("/units/sea/command/motor_force_n")) == result.n_samples
 
 
 def test_logger_needs_a_destination():
