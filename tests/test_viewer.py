@@ -4,6 +4,10 @@ Each test opens a recording in the viewer with ``--screenshot-to`` and checks th
 view region of the blueprint's known layout: the 3D scene is drawn, every plot shows the
 colours of its series (lines and legend entries), the text view shows text. An empty
 recording, or a blueprint that puts other things (or nothing) in these regions, fails.
+Each data view of the default recording is also checked against the run's own samples
+(``curve``): the series' colour spans the plot's time axis and follows the expected curve.
+A recording truncated to its first samples, one of constant series and one with swapped
+entity paths must each fail every data view's curve check (negative controls).
 ``scripts/setup.sh --viewer`` (run by scripts/test.sh) installs xvfb and mesa-vulkan-drivers.
 About 10-30 s per screenshot with software rendering.
 """
@@ -16,6 +20,7 @@ from test_rerun import Recording
 from pneuseal_mj import cli, runner
 from pneuseal_mj.rerun_compare import PALETTE
 from pneuseal_mj.rerun_log import ERROR_ENTITY, SERIES_COLORS, RerunLogger
+from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
 from pneuseal_mj.viewer import WINDOW, VirtualDisplay, screenshot
 
@@ -89,6 +94,83 @@ def check(png, expectations):
     return failures
 
 
+# Curve checks (``curve``). The plot is cut into SEGMENTS slices across its width; in each the
+# rows the series' colour covers must match the range of the expected values of that slice
+# under one affine value -> row map (fitted, 4 iterations without the outliers), within
+# ROW_TOL of the view's height. The viewer draws one averaged value per pixel column when
+# zoomed out, so the expected values are the samples averaged per pixel column first.
+# Measured (rerun 0.41, software rendering), the default recording: matched slices 0.45
+# (tracking error: its legend hides the flat part) to 0.90, time extent 0.90-0.99 of the view's
+# width, fitted span 0.30 (p2, drawn with the larger p1) to 0.90 of the height. The negative
+# controls: truncated to 3 samples, matched <= 0.10 or span <= 0.06 (the angle: 0.80 matched
+# of a curve spanning 0.004); constant, span <= 0.006; swapped, matched <= 0.275. So MIN_FIT
+# sits between 0.275 and 0.45, MIN_SPAN between 0.06 and 0.30; the extent alone catches a
+# series that stops early on a longer timeline (the truncated settled error: 0).
+SEGMENTS = 40
+ROW_TOL = 0.05
+MIN_FIT = 0.35      # fraction of slices matched
+MIN_WIDTH = 0.85    # the series spans this fraction of the view's width
+MIN_SPAN = 0.15     # the fitted curve spans this fraction of the view's height
+
+
+def crop_plot(img, region):
+    """``crop`` up to the view's right border: the time axis ends there."""
+    scale = img.shape[1] / WINDOW[0]
+    x0, x1, y0, y1 = region
+    h = VIEWPORT_BOTTOM - VIEWPORT_TOP
+    return img[int((VIEWPORT_TOP + y0 * h + TITLE) * scale):int((VIEWPORT_TOP + y1 * h - INSET) * scale),
+               int((x0 * WINDOW[0] + INSET) * scale):int((x1 * WINDOW[0] - 2) * scale)]
+
+
+def curve(mask, t, v):
+    """(time extent, fraction of matched slices, fitted span) of the colour ``mask`` (rows,
+    columns) against the expected series ``v`` at times ``t``."""
+    cols = np.flatnonzero(mask.any(axis=0))
+    if cols.size < SEGMENTS:
+        return cols.size / mask.shape[1], 0.0, 0.0
+    c0, c1 = cols[0], cols[-1] + 1
+    px = np.clip(((t - t[0]) / (t[-1] - t[0]) * (c1 - c0)).astype(int), 0, c1 - c0 - 1)
+    count = np.bincount(px, minlength=c1 - c0)
+    mean = np.bincount(px, weights=v, minlength=c1 - c0) / np.maximum(count, 1)
+    seg = np.arange(c1 - c0) * SEGMENTS // (c1 - c0)
+    rows = np.full((SEGMENTS, 2), np.nan)
+    vals = np.full((SEGMENTS, 2), np.nan)
+    for j in range(SEGMENTS):
+        in_seg = seg == j
+        r = np.flatnonzero(mask[:, c0:c1][:, in_seg].any(axis=1))
+        if r.size and count[in_seg].any():
+            m = mean[in_seg][count[in_seg] > 0]
+            rows[j], vals[j] = (r.min(), r.max()), (m.max(), m.min())
+    has = ~np.isnan(rows[:, 0])
+    A = np.column_stack([vals[has].ravel(), np.ones(2 * has.sum())])
+    y = rows[has].ravel()
+    tol = ROW_TOL * mask.shape[0]
+    coef = np.linalg.lstsq(A, y, rcond=None)[0]
+    for _ in range(4):
+        inliers = np.abs(A @ coef - y) <= tol
+        if inliers.sum() < 2:
+            break
+        coef = np.linalg.lstsq(A[inliers], y[inliers], rcond=None)[0]
+    ok = (np.abs(A @ coef - y) <= tol).reshape(-1, 2).all(axis=1)
+    span = abs(coef[0]) * (np.nanmax(vals) - np.nanmin(vals)) / mask.shape[0]
+    return (c1 - c0) / mask.shape[1], ok.sum() / SEGMENTS, span
+
+
+def curve_failures(png, t, series, views):
+    """Failures of ``views`` (name, region, colour, series key or "error", t_min [s]) against
+    the run's samples: times ``t`` [s] and ``series`` {key: values} (an npz or result.series)."""
+    img = np.asarray(Image.open(png).convert("RGB")).astype(np.int16)
+    get = lambda k: np.asarray(series[k]).reshape(len(t), -1)[:, 0]  # noqa: E731
+    failures = []
+    for name, region, rgb, key, t_min in views:
+        v = get("theta_ref") - get("theta") if key == "error" else get(key)
+        keep = t >= t_min
+        width, fit, span = curve(color_mask(crop_plot(img, region), rgb), t[keep], v[keep])
+        if width < MIN_WIDTH or fit < MIN_FIT or span < MIN_SPAN:
+            failures.append(f"{name}: time extent {width:.2f}, matched slices {fit:.2f}, span {span:.2f}")
+    return failures
+
+
 RED, BLUE = SERIES_COLORS[ERROR_ENTITY], SERIES_COLORS["pneumatics/p2_back_pa"]
 DEFAULT = [
     ("3D scene", SCENE, "chroma", None),
@@ -99,6 +181,14 @@ DEFAULT = [
     ("settled error scale", SETTLED, "span", RED),
     ("force", FORCE, "colors", [SERIES_COLORS["command/motor_force_n"]]),
     ("pressures", PRESSURE, "colors", [SERIES_COLORS["pneumatics/p1_front_pa"], BLUE]),
+]
+DATA_VIEWS = [   # the default recording's data views, for ``curve_failures``
+    ("angle", ANGLE, SERIES_COLORS["state/hinge_angle_rad"], "theta", 0.0),
+    ("error", ERROR, RED, "error", 0.0),
+    ("settled error", SETTLED, RED, "error", SETTLE_S),
+    ("force", FORCE, SERIES_COLORS["command/motor_force_n"], "force", 0.0),
+    ("pressure p1", PRESSURE, SERIES_COLORS["pneumatics/p1_front_pa"], "p1", 0.0),
+    ("pressure p2", PRESSURE, BLUE, "p2", 0.0),
 ]
 
 
@@ -147,11 +237,54 @@ def display():
 
 
 def test_default_recording_in_the_viewer(tmp_path, display):
-    rrd = tmp_path / "default.rrd"
-    assert cli.main(["simulate", "--rrd", str(rrd), "--quiet"]) == 0   # the default run, 10 s
+    rrd, npz = tmp_path / "default.rrd", tmp_path / "default.npz"
+    # the default run, 10 s
+    assert cli.main(["simulate", "--rrd", str(rrd), "--out", str(npz), "--quiet"]) == 0
     png = screenshot(rrd, tmp_path / "default.png", display)
     assert Image.open(png).size == (2 * WINDOW[0], 2 * WINDOW[1])
     assert check(png, DEFAULT) == [], png
+    z = load_npz(npz)
+    assert curve_failures(png, z["t"], z, DATA_VIEWS) == [], png
+
+
+class _Doctored:
+    """A result whose series are replaced (the rest is the run's)."""
+
+    def __init__(self, result, series):
+        self._result, self.series = result, series
+
+    def __getattr__(self, name):
+        return getattr(self._result, name)
+
+
+class NegativeControl(RerunLogger):
+    """Records a run wrongly: "truncated" (its first 3 samples only), "constant" (every series
+    held at its first value) or "swapped" (angle and force, p1 and p2 under each other's paths)."""
+
+    def __init__(self, how, **kwargs):
+        super().__init__(**kwargs)
+        self.how = how
+
+    def _send(self, result, stop):
+        if self.how == "truncated":
+            return super()._send(result, min(stop, 3))
+        series = dict(result.series)
+        if self.how == "constant":
+            series = {k: np.broadcast_to(v[:1], v.shape) for k, v in series.items()}
+        else:
+            for a, b in (("theta", "force"), ("p1", "p2")):
+                series[a], series[b] = result.series[b], result.series[a]
+        return super()._send(_Doctored(result, series), stop)
+
+
+@pytest.mark.parametrize("how", ["truncated", "constant", "swapped"])
+def test_negative_controls_fail_every_data_view(tmp_path, display, how):
+    # Each control fails every data view; the measured margins are above SEGMENTS.
+    rrd = tmp_path / f"{how}.rrd"
+    result = runner.run(logger=NegativeControl(how, rrd=rrd))   # the default run, 10 s
+    png = screenshot(rrd, tmp_path / f"{how}.png", display)
+    failures = curve_failures(png, result.t, result.series, DATA_VIEWS)
+    assert [f.split(":")[0] for f in failures] == [name for name, *_ in DATA_VIEWS], failures
 
 
 def test_study_recording_in_the_viewer(tmp_path, display, fig4_rrd):
