@@ -76,5 +76,6 @@ def test_observer_estimates_converge_at_the_pole_rate():
     assert np.all(np.abs(errors - predicted) <= 5e-3 * scale)
     # after 20 time constants the repeated pole (t^4 e^{-t/tau}) leaves < 1e-3 of the peak
     assert np.all(np.abs(errors[-1]) < 1e-3 * scale)
-    # lumped term: the remaining 1.6e-4 of the peak error is the first-order-hold floor
+    # lumped term: the remaining 1.6e-4 of the peak error is the first-order-hold floor;
+    # measured 0.37 % off c, 1 % is 2.7 x that
     assert eso._z[4] == pytest.approx(c_lumped, rel=1e-2)

@@ -24,13 +24,14 @@ def test_default_scenario_tracks_well_below_a_milliradian():
 def test_tde_error_scales_with_the_sampling_period():
     # With the uncertainties off the remaining error is pure TDE error: H changes over the
     # delay of one sample, so the error is proportional to L (first-order in L).
-    # 1 s of metrics after a 1 s settle: the ratio is 1.994 (2 s after 2 s: 1.998), and a loop
-    # whose differentiator ignores L fails it just as the longer run does
+    # 1 s of metrics after a 1 s settle: the ratio is 1.994 (2 s after 2 s: 1.998), 0.3 % off
+    # first order (the O(L^2) remainder); 1 % is 3 x that, and a loop whose differentiator
+    # ignores L fails it just as the longer run does
     errs = []
     for L in (1e-3, 5e-4):
         s = Settings(duration_s=2.0, settle_time_s=1.0, control_period_s=L, friction=False, disturbance=False)
         errs.append(runner.run(settings=s).metrics()[0]["rms_error_rad"])
-    assert errs[0] / errs[1] == pytest.approx(2.0, rel=0.05)
+    assert errs[0] / errs[1] == pytest.approx(2.0, rel=0.01)
 
 
 @pytest.mark.slow
