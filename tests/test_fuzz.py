@@ -43,10 +43,11 @@ from pneuseal_mj.results import load_npz
 from pneuseal_mj.schema import BY_NAME, NONNEGATIVE_RANGE, POSITIVE_RANGE
 from pneuseal_mj.simulation import Settings
 
-# Per-example wall-time limit [s]. The slowest example measured on the loaded 2-core machine
-# (7 agents) took 1.9 s (a 0.04 s run of the two-joint model through the CLI, model compile
-# included); 30 s is 15 x that, so only a run that does not end (a hang) reaches it.
-EXAMPLE_LIMIT_S = 30.0
+# Per-example wall-time limit [s]: only a run that does not end (a hang) may reach it. Examples
+# take 0.05-0.5 s, but a model with a new layout compiles the callback first, and on a loaded
+# 2-core machine (7 agents) one exploration example passed 30 s once and not on its replay (a
+# stall of the machine, not of the code); 120 s keeps that from failing a test.
+EXAMPLE_LIMIT_S = 120.0
 MIN_COMPLETED_SHARE = 0.5
 PHYSICAL_STOPS = (ChamberCollapseError, DivergenceError)
 
