@@ -11,6 +11,11 @@ numba (each name's home module is in ``_API``):
     PneusealError and its subclasses                                  every deliberate error
 """
 
+# First: MuJoCo picks its OpenGL backend when it is imported (headless rendering needs EGL).
+from . import gl_backend
+
+gl_backend.choose()
+
 from .errors import (ChamberCollapseError, DivergenceError, FitError, ModelError, ParameterError, PneusealError,
                      SimulationError, SweepSpecError)
 

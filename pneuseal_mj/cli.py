@@ -147,6 +147,36 @@ def add_simulate_arguments(p):
                         "(default URL rerun+http://127.0.0.1:9876/proxy)")
 
 
+def add_video_arguments(p):
+    """``--video`` and its options (simulate); rendering is imported only when asked for."""
+    p.add_argument("--video", default=None, metavar="FILE.mp4",
+                   help="also write an H.264 MP4 of the run, drawn offscreen after it (needs the video extra)")
+    p.add_argument("--video-size", type=_video_size, default="640x480", metavar="WxH",
+                   help="video frame size in pixels, even numbers (default 640x480)")
+    p.add_argument("--video-fps", type=_positive, default=30.0, metavar="N",
+                   help="video frames per second of simulated time (default 30)")
+    p.add_argument("--camera", default=None, metavar="NAME",
+                   help="camera of the video: a camera of the model's scene.xml (default its first) or 'free'")
+
+
+def _video_size(text):
+    from .render import parse_size  # noqa: PLC0415  keeps mujoco out of the parser's imports
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def make_video(args, pmodel, settings):
+    """A ``video.Video`` for --video (every check made now, before the run), or None."""
+    if not getattr(args, "video", None):
+        return None
+    from .video import Video  # noqa: PLC0415  rendering only when asked for
+
+    size = args.video_size if isinstance(args.video_size, tuple) else _video_size(args.video_size)
+    return Video(args.video, pmodel, settings, size, args.video_fps, args.camera)
+
+
 def controller_options(args):
     """The controller keywords given on the command line, checked against the controller."""
     table = controller_option_table()
@@ -312,11 +342,13 @@ def cmd_simulate(args):
         _warn("--seed has no effect without --noise")
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
     run_args = run_arguments(args, pmodel)  # bad options fail here, before a logger opens
+    video = make_video(args, pmodel, run_args["settings"])  # path, ffmpeg, OpenGL, camera: now
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     code, message = 0, None
     try:
         result = runner.run(model=pmodel, **run_args, initial=args.initial,
-                            progress=Progress(not args.quiet), logger=logger)
+                            progress=Progress(not args.quiet), logger=logger,
+                            on_sample=video.sampler if video else None)
     except SimulationInterrupted as exc:
         result, code, message = exc.result, 130, "pneuseal: interrupted"
     except SimulationError as exc:
@@ -328,6 +360,7 @@ def cmd_simulate(args):
         save_npz(result, args.out)
         if code:
             message += f" ({result.n_samples} samples saved to {args.out})"
+    frames = video.write(result) if video is not None else None  # also the frames of a stopped run
     if result is not None:
         _limit_warning(result)
 
@@ -337,6 +370,8 @@ def cmd_simulate(args):
                 print(f"  saved {args.out}")
             if getattr(args, "rrd", None):
                 print(f"  saved Rerun recording {args.rrd}")
+            if frames is not None:
+                print(f"  saved video {args.video} ({frames} frames)")
         _stdout(report)
     if message:
         print(message, file=sys.stderr)
@@ -400,6 +435,7 @@ def build_parser():
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
+    add_video_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
     fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
     add_fit_arguments(fit)

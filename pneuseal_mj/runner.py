@@ -105,7 +105,7 @@ def build_loop(pmodel, controller="tde", controller_options=None, references=Non
 
 def run(model=None, controller="tde", controller_options=None, references=None, settings=None,
         logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None,
-        initial="rest", overrides=None):
+        initial="rest", overrides=None, on_sample=None):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -124,6 +124,7 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
     from, so the first held command is that force: no start-up kick).
     ``overrides``: ``{"UNIT.FIELD": value}`` written into a copy of the model first
     (``batch.apply_overrides``), so any batch simulation can be rerun alone.
+    ``on_sample``: ``simulate``'s per-sample hook (video frames, the live viewer).
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
@@ -155,4 +156,4 @@ def run(model=None, controller="tde", controller_options=None, references=None, 
                     metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
                               "initial": initial,
                               **({"overrides": dict(overrides)} if overrides else {})},
-                    initial_command=command)
+                    initial_command=command, on_sample=on_sample)

@@ -105,7 +105,7 @@ def check_periods(controllers, period_s):
 
 
 def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
-             progress=None, metadata=None, initial_command=None):
+             progress=None, metadata=None, initial_command=None, on_sample=None):
     """Run the closed loop and return a ``SimulationResult``.
 
     ``controllers`` and ``references`` have one entry per unit of ``plant`` (decentralised:
@@ -118,6 +118,8 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     ``initial_command`` [N] (one per unit): the motor forces held before t_0, e.g. those of a
     static equilibrium the plant starts at; every controller starts from its own unit's
     (``Controller.start_from``). Default: zero, the plant at rest with no force.
+    ``on_sample(k, plant)``, if given, is called after sample k's physics steps (the plant at
+    t_{k+1}); an exception it raises ends the run as any other would.
 
     Before allocating, raises ``MemoryBudgetError`` if the arrays cannot fit in the memory
     available. On a collapse or divergence raises ``SimulationError`` (or a subclass), on
@@ -227,6 +229,8 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
                 f_s[j] = command
             rec.done = done = k + 1
             plant.advance(nsub)
+            if on_sample is not None:
+                on_sample(k, plant)
             if done - base >= chunk:
                 rec.flush(done)
                 base = done
