@@ -378,6 +378,50 @@ def cmd_simulate(args):
     return code
 
 
+def cmd_view(args):
+    """The closed loop live in MuJoCo's viewer (``live.LiveRun`` on ``runner.run``): closing the
+    window ends the run with exit 0 and its results saved; backspace starts it over."""
+    from . import live  # noqa: PLC0415  the viewer (GLFW) only for this command
+
+    if args.out:
+        check_writable(args.out)
+    pmodel = PneumaticModel.load(args.model)
+    run_args = run_arguments(args, pmodel)
+    hook = None
+    window = live.Window(pmodel, key_callback=lambda key: hook.key(key) if hook is not None else None)
+    code, message = 0, None
+    try:
+        while True:
+            hook = live.LiveRun(window, run_args["settings"].control_period_s, args.speed)
+            logger = rerun_logger(args, pmodel)
+            try:
+                result = runner.run(model=pmodel, **run_args, initial=args.initial, logger=logger, on_sample=hook)
+            except live.RestartRequested:
+                continue
+            except live.ViewerClosed as exc:
+                result = exc.result
+            except SimulationInterrupted as exc:
+                result, code, message = exc.result, 130, "pneuseal: interrupted"
+            except SimulationError as exc:
+                result, code, message = exc.result, 1, f"pneuseal: simulation stopped: {exc}"
+            break
+    finally:
+        window.close()
+    if args.out:
+        save_npz(result, args.out)
+
+    def report():
+        print_summary(result)
+        if args.out:
+            print(f"  saved {args.out}")
+        if getattr(args, "rrd", None):
+            print(f"  saved Rerun recording {args.rrd}")
+    _stdout(report)
+    if message:
+        print(message, file=sys.stderr)
+    return code
+
+
 def add_fit_arguments(p):
     p.add_argument("model", help="MJCF file holding the hinge (any model that loads in MuJoCo)")
     p.add_argument("--joint", required=True, help="the hinge to make pneumatic")
@@ -437,6 +481,11 @@ def build_parser():
     add_simulate_arguments(sim)
     add_video_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
+    view = sub.add_parser("view", help="run the closed loop live in MuJoCo's viewer (pause, restart, drag a body)")
+    add_simulate_arguments(view)
+    view.add_argument("--speed", type=_positive, default=1.0,
+                      help="simulated seconds per wall-clock second (default 1: real time)")
+    view.set_defaults(func=cmd_view)
     fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)

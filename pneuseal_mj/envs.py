@@ -66,12 +66,16 @@ from .batch import DYNAMICS, BatchPlant, apply_overrides
 from .errors import DivergenceError, ParameterError, SimulationError
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
 from .perturb import draw, nominal_values, parse_spec
+from .live import Window
 from .plants import MuJoCoPlant
+from .render import FrameRenderer
 from .sensors import DifferentiatingSensor
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
 OBS_PER_UNIT = 10
+RENDER_MODES = ("rgb_array", "human")
+HUMAN_INTERVAL_S = 1 / 60   # [s] wall time between window updates in "human" mode (steps are faster)
 OBSERVATION_FIELDS = (
     ("position_rad", "measured angle"), ("velocity_rad_s", "backward difference of the position"),
     ("acceleration_rad_s2", "measured acceleration"), ("jerk_rad_s3", "backward difference of the acceleration"),
@@ -236,9 +240,15 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         every reset draws those parameters anew (domain randomisation).
       extra_observations: add true pressures and piston state (Dict observation).
       initial_theta, initial_x: per-unit initial hinge angle [rad] and piston position [m].
+      render_mode: None, "rgb_array" (``render()`` returns the current state drawn offscreen,
+        (height, width, 3) uint8) or "human" (``render()`` shows it in MuJoCo's viewer
+        window, also called by every ``reset`` and ``step``); ``metadata["render_fps"]`` is
+        1 / control_period_s, one frame per step (``render.FrameRenderer``, docs/VIDEO.md).
+      render_size: (width, height) [pixels] of rgb_array frames; camera: as ``--camera``
+        (None: the first camera of the model's scene.xml).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1.0 / _RUN.control_period_s}
 
     def __init__(self, model=None, control_period_s=_RUN.control_period_s, duration_s=_RUN.duration_s,
                  reference=None, noise=_RUN.noise, position_noise_rad=_RUN.position_noise_rad,
@@ -247,9 +257,10 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
                  friction=_RUN.friction, disturbance=_RUN.disturbance,
                  max_force_n=DEFAULT_MAX_FORCE_N, error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
                  max_abs_angle_rad=_RUN.max_abs_angle_rad, perturb=None, extra_observations=False,
-                 initial_theta=None, initial_x=None, render_mode=None):
-        if render_mode is not None:
-            raise ParameterError(f"render_mode: this environment does not render, got {render_mode!r}")
+                 initial_theta=None, initial_x=None, render_mode=None, render_size=(640, 480), camera=None):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ParameterError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        self.render_mode, self._render_size, self._camera, self._drawing = render_mode, render_size, camera, None
         if isinstance(model, PneumaticModel):
             # An own MjModel: the callback takes one holder per model object, and several
             # environments (a SyncVectorEnv) may be made from one PneumaticModel.
@@ -267,6 +278,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
             acceleration_noise_rad_s2=acceleration_noise_rad_s2, velocity_estimate=velocity_estimate,
             sensor_startup=sensor_startup, max_abs_angle_rad=max_abs_angle_rad).validate()
         L = self.settings.control_period_s
+        self.metadata = {**self.metadata, "render_fps": 1.0 / L}   # one frame per step
         ratio = L / self.pmodel.timestep
         self.frame_skip = int(round(ratio))
         if self.frame_skip < 1 or abs(ratio - self.frame_skip) > 1e-9 * ratio:
@@ -342,6 +354,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         self._done = False
         self._true, self._pressure = true, None
         self._observation = episode.measure(true.theta, true.theta_ddot)
+        self._render_human()
         return self._output(), self._info(np.zeros(len(self.unit_names)), False, "running")
 
     def step(self, action):
@@ -369,6 +382,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         truncated = episode.k >= self.n_steps
         if truncated:
             self._release()
+        self._render_human()
         return (self._output(), reward, False, truncated,
                 self._info(force, clipped, "completed" if truncated else "running"))
 
@@ -408,9 +422,32 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         if self._plant is not None and self._plant.forces.active:
             self._plant.__exit__(None, None, None)
 
+    # --- rendering -------------------------------------------------------------------------
+    def render(self):
+        """The current state drawn (rgb_array: an (height, width, 3) uint8 array; human: shown
+        in the viewer window, returns None)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: make the environment with "
+                            "render_mode='rgb_array' or 'human'")
+            return None
+        if self._plant is None:
+            raise ParameterError("call reset() before render()")
+        if self._drawing is None:
+            self._drawing = (FrameRenderer(self.pmodel, *self._render_size, camera=self._camera)
+                             if self.render_mode == "rgb_array" else Window(self.pmodel))
+        return self._drawing.show(self._plant.data.qpos, min_interval_s=HUMAN_INTERVAL_S) if self.render_mode == "human" \
+            else self._drawing.frame(self._plant.data.qpos)
+
+    def _render_human(self):
+        if self.render_mode == "human":
+            self.render()
+
     def close(self):
         self._release()
         self._plant = None
+        if self._drawing is not None:
+            self._drawing.close()
+            self._drawing = None
 
 
 class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):

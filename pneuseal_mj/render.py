@@ -54,8 +54,15 @@ def display_model(pmodel):
     """An ``MjModel`` to draw ``pmodel``'s configurations with (same qpos layout and bodies).
 
     The scene beside the model file if it matches, else the model file, both without the
-    pneumatic numerics; a model built in memory is drawn from a copy of itself.
+    pneumatic numerics; a model built in memory is drawn from a copy of itself. Shadows come
+    from a map of at most ``SHADOW_MAP`` pixels a side.
     """
+    m = _display_model(pmodel)
+    m.vis.quality.shadowsize = min(m.vis.quality.shadowsize, SHADOW_MAP)
+    return m
+
+
+def _display_model(pmodel):
     source = Path(pmodel.source)
     if not source.is_file():
         return copy.copy(pmodel.model)
@@ -110,7 +117,6 @@ class FrameRenderer:
         m = display_model(pmodel)
         g = m.vis.global_
         g.offwidth, g.offheight = max(g.offwidth, width), max(g.offheight, height)
-        m.vis.quality.shadowsize = min(m.vis.quality.shadowsize, SHADOW_MAP)
         self.model, self.camera = m, camera_id(m, camera)
         self.width, self.height = width, height
         try:
