@@ -260,7 +260,10 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
                  initial_theta=None, initial_x=None, render_mode=None, render_size=(640, 480), camera=None):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ParameterError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
-        self.render_mode, self._render_size, self._camera, self._drawing = render_mode, render_size, camera, None
+        if not (isinstance(render_size, (tuple, list)) and len(render_size) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8192 for v in render_size)):
+            raise ParameterError(f"render_size must be (width, height) in pixels, got {render_size!r}")
+        self.render_mode, self._render_size, self._camera, self._drawing = render_mode, tuple(render_size), camera, None
         if isinstance(model, PneumaticModel):
             # An own MjModel: the callback takes one holder per model object, and several
             # environments (a SyncVectorEnv) may be made from one PneumaticModel.
@@ -470,12 +473,17 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
     ``_key`` masks); ``status`` and ``parameters`` are object arrays.
     """
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1.0 / _RUN.control_period_s,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs, nthread=None, **kwargs):
         if not (isinstance(num_envs, numbers.Integral) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.config = config = PneumaticSEAEnv(**kwargs)
+        if config.render_mode == "human":
+            raise ParameterError("the vector environment renders rgb_array only (one frame per environment)")
+        self.render_mode, self._drawing = config.render_mode, None
+        self.metadata = {**self.metadata, "render_fps": config.metadata["render_fps"]}
         dynamics = [p.name for p in config.perturbations if p.field in DYNAMICS]
         if dynamics:
             raise ParameterError(f"the vector environment perturbs UnitParams fields only; {dynamics} "
@@ -647,7 +655,22 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
             group.update({f"_{k}": mask.copy() for k in list(group)})
         return info
 
+    def render(self):
+        """rgb_array: a tuple with every environment's current state drawn offscreen."""
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: make the environment with render_mode='rgb_array'")
+            return None
+        if self.plant is None or not self._started:
+            raise ParameterError("call reset() before render() (and do not render a closed environment)")
+        c = self.config
+        if self._drawing is None:
+            self._drawing = FrameRenderer(c.pmodel, *c._render_size, camera=c._camera)
+        return tuple(self._drawing.frame(q) for q in self.plant.batch.bind("qpos"))
+
     def close_extras(self, **kwargs):
+        if self._drawing is not None:
+            self._drawing.close()
+            self._drawing = None
         if self._entered:
             self._entered = False
             self.plant.__exit__(None, None, None)

@@ -1,0 +1,232 @@
+"""``pneuseal view``: the closed loop of ``pneuseal simulate`` shown live in MuJoCo's viewer.
+
+Two kinds of test. The hook's logic (pacing, pause, restart, close, perturbation) runs against a
+stand-in window, in-process and without a display. The real viewer runs under Xvfb (``xvfb``,
+installed by ``scripts/setup.sh --viewer``, with Mesa's GLX for GLFW): a screenshot of the X
+screen (the x11grab device of imageio-ffmpeg's ffmpeg) must show the model, the run's angles
+must be those of ``pneuseal simulate`` sample for sample, and a perturbation set in the viewer
+must arrive in ``Window.perturbation``.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneuseal_mj import cli, live, runner
+from pneuseal_mj.simulation import Settings
+
+from test_video import orange
+
+ROOT = Path(__file__).resolve().parent.parent
+PNEUSEAL = str(Path(sys.executable).with_name("pneuseal"))
+
+
+class FakeWindow:
+    """Duck-typed ``live.Window``: counts updates, applies a chosen force, closes on request."""
+
+    def __init__(self, pmodel=None, key_callback=None, force=None, body=2):
+        self.key_callback = key_callback
+        self.nbody = 3
+        self.perturbation = np.zeros((self.nbody, 6))
+        if force is not None:
+            self.perturbation[body, :3] = force
+        self.shown = []
+        self.running = True
+        self.on_show = None
+
+    def is_running(self):
+        return self.running
+
+    def show(self, qpos, texts=None, min_interval_s=0.0):
+        self.shown.append((qpos.copy(), texts))
+        if self.on_show is not None:
+            self.on_show(self)
+
+    def close(self):
+        self.running = False
+
+
+def run(duration_s, window, speed=50.0):
+    """A run of the default model through the hook; returns (result or None, the exception)."""
+    hook = live.LiveRun(window, 1e-3, speed)
+    try:
+        return runner.run(settings=Settings(duration_s=duration_s), on_sample=hook), hook
+    except live.ViewerClosed as exc:
+        return exc.result, hook
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """``pneuseal simulate``'s run (no hook) of 0.5 s."""
+    return runner.run(settings=Settings(duration_s=0.5))
+
+
+def test_untouched_run_is_simulates_run_sample_for_sample(reference):
+    window = FakeWindow()
+    result, _ = run(0.5, window)
+    assert np.array_equal(result.theta, reference.theta) and np.array_equal(result.force, reference.force)
+    assert len(window.shown) >= 2   # the window was updated during the run
+
+
+def test_a_drag_force_reaches_the_plant(reference):
+    result, _ = run(0.5, FakeWindow(force=(5.0, 0.0, 0.0)))   # 5 N along x on the link
+    # the negative control of the test above: the hook does pass the viewer's force on. The
+    # controller rejects most of it (about 3e-4 rad is left); an untouched run is equal bit for
+    # bit, so 1e-5 rad is far above what rounding could give and well below the effect.
+    assert np.abs(result.theta - reference.theta).max() > 1e-5
+
+
+def test_closing_the_window_ends_the_run_keeping_its_samples(reference):
+    window = FakeWindow()
+    window.on_show = lambda w: w.close() if len(w.shown) >= 3 else None
+    result, _ = run(0.5, window, speed=1.0)
+    n = len(result.t)
+    assert 0 < n < 500 and result.status.startswith("the viewer window was closed")
+    assert np.array_equal(result.theta, reference.theta[:n])
+
+
+def test_real_time_pacing_and_pause():
+    window = FakeWindow()
+    hook = live.LiveRun(window, 1e-3, speed=1.0)
+    state = {"paused_at": None}
+
+    def pause_once(w):
+        if state["paused_at"] is None and len(w.shown) >= 2:
+            state["paused_at"] = time.perf_counter()
+            hook.key(live.KEY_PAUSE)
+            threading.Timer(0.5, hook.key, (live.KEY_PAUSE,)).start()
+    window.on_show = pause_once
+    t0 = time.perf_counter()
+    result = runner.run(settings=Settings(duration_s=0.3), on_sample=hook)
+    wall = time.perf_counter() - t0
+    assert result.status == "completed"
+    # never ahead of real time: 0.3 s simulated takes >= 0.3 s, plus the 0.5 s pause
+    assert wall >= 0.3 + 0.5
+    assert any(t and "paused" in t[1] for _, t in window.shown)
+
+
+def test_view_command_restarts_on_backspace_and_saves_on_close(monkeypatch, tmp_path, capsys, reference):
+    windows = []
+
+    class Scripted(FakeWindow):
+        def __init__(self, pmodel, key_callback=None):
+            super().__init__(pmodel, key_callback)
+            windows.append(self)
+            self.runs = 0
+
+        def show(self, qpos, texts=None, min_interval_s=0.0):
+            super().show(qpos, texts)
+            if len(self.shown) == 2:
+                self.key_callback(live.KEY_RESTART)          # the first run starts over ...
+            elif len(self.shown) == 6:
+                self.close()                                 # ... the second is closed
+
+    runs = []
+
+    class Counted(live.LiveRun):
+        def __init__(self, *args):
+            super().__init__(*args)
+            runs.append(self)
+
+    monkeypatch.setattr(live, "Window", Scripted)
+    monkeypatch.setattr(live, "LiveRun", Counted)
+    out = tmp_path / "view.npz"
+    code = cli.main(["view", "--duration", "0.5", "--speed", "1", "--out", str(out)])
+    assert code == 0
+    r = np.load(out)
+    n = len(r["t"])
+    assert 0 < n < 500
+    assert len(runs) == 2 and runs[0].restart and not runs[1].restart
+    assert np.array_equal(r["theta"], reference.theta[:n, 0])   # the second run began at t = 0
+    assert f"saved {out}" in capsys.readouterr().out
+    assert len(windows) == 1 and not windows[0].running
+
+
+# --- the real viewer, under Xvfb ------------------------------------------------------------
+@pytest.fixture(scope="module")
+def display():
+    from pneuseal_mj.viewer import VirtualDisplay
+    with VirtualDisplay(size=(800, 600)) as d:
+        yield str(d)
+
+
+def grab(display, png):
+    import imageio_ffmpeg
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", "x11grab",
+                    "-video_size", "800x600", "-i", display, "-frames:v", "1", str(png)],
+                   check=True, timeout=60)
+    from PIL import Image
+    return np.asarray(Image.open(png).convert("RGB"))
+
+
+@pytest.mark.slow
+def test_view_under_xvfb_shows_the_model_and_runs_simulates_loop(display, tmp_path):
+    out, ref = tmp_path / "view.npz", tmp_path / "simulate.npz"
+    env = {**os.environ, "DISPLAY": display}
+    env.pop("MUJOCO_GL", None)
+    proc = subprocess.Popen([PNEUSEAL, "view", "--duration", "1", "--speed", "0.2", "--out", str(out)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    shot, seen = None, 0
+    try:
+        deadline = time.monotonic() + 240
+        while proc.poll() is None and time.monotonic() < deadline:
+            frame = grab(display, tmp_path / "shot.png")
+            seen = int(orange(frame).sum())
+            if seen >= 50:   # the link and cuff: several hundred pixels in an 800 x 600 window
+                shot = frame
+                break
+            time.sleep(1.0)
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    assert shot is not None, f"no screenshot showed the model (last had {seen} orange pixels)"
+    subprocess.run([PNEUSEAL, "simulate", "--duration", "1", "--quiet", "--out", str(ref)], check=True)
+    a, b = np.load(out), np.load(ref)
+    assert np.array_equal(a["theta"], b["theta"])   # the viewer changes no physics
+
+
+# In a process of its own: GLFW keeps its X connection until the process exits, and an X
+# server going away under a live connection ends the process (Xlib's I/O error handler).
+DRAG = """
+import mujoco, numpy as np
+from pneuseal_mj import live
+from pneuseal_mj.model import PneumaticModel
+window = live.Window(PneumaticModel.load(None))
+m, d, h = window.model, window.data, window.handle
+window.show(np.zeros(m.nq))
+link = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "link")
+before = window.perturbation.copy()
+p = h.perturb
+p.select, p.localpos[:] = link, 0.0
+scene = mujoco.MjvScene(m, 100)
+mujoco.mjv_updateScene(m, d, mujoco.MjvOption(), None, h.cam, mujoco.mjtCatBit.mjCAT_ALL, scene)
+mujoco.mjv_initPerturb(m, d, scene, p)
+p.active = int(mujoco.mjtPertBit.mjPERT_TRANSLATE)
+p.refselpos[:] = p.refselpos + [0.1, 0.0, 0.0]   # what a mouse drag of 10 cm along x sets
+window.show(np.zeros(m.nq))
+import json
+print(json.dumps({"link": link, "before": before.tolist(), "after": window.perturbation.tolist()}))
+window.close()
+"""
+
+
+@pytest.mark.slow
+def test_real_viewer_writes_a_drag_into_the_perturbation(display):
+    env = {**os.environ, "DISPLAY": display}
+    env.pop("MUJOCO_GL", None)
+    done = subprocess.run([sys.executable, "-c", DRAG], env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    link, before, after = out["link"], np.array(out["before"]), np.array(out["after"])
+    assert not before.any()                                   # nothing dragged: no force
+    assert after[link, 0] > 0                                 # dragged along +x: pulled along +x
+    assert not np.delete(after, link, axis=0).any()           # on that body only
