@@ -19,6 +19,7 @@ it ends the run by raising ``ViewerClosed`` (window closed) or ``RestartRequeste
 factor is shown in the window's top-right corner.
 """
 
+import threading
 import time
 
 import mujoco
@@ -32,6 +33,7 @@ RTF_WINDOW_S = 0.5      # [s] of wall time the shown real-time factor is measure
 KEY_PAUSE = 32          # GLFW key codes: space
 KEY_RESTART = 259       # backspace
 PAUSED_POLL_S = 1 / 30  # [s] how often a paused run looks at the window
+CLOSE_TIMEOUT_S = 10.0  # [s] for the viewer's threads to end once the window is closed
 
 
 class ViewerClosed(SimulationError):
@@ -51,12 +53,16 @@ class Window:
 
         self.model = display_model(pmodel)
         self.data = mujoco.MjData(self.model)
+        before = set(threading.enumerate())
         try:
             self.handle = mujoco.viewer.launch_passive(self.model, self.data, key_callback=key_callback)
         except Exception as exc:  # noqa: BLE001  GLFW's errors have no common type
             reason = " ".join(str(exc).split()) or type(exc).__name__
             raise RenderError(f"cannot open MuJoCo's viewer window (it needs a display): {reason}") from None
         self._last = -np.inf
+        # the viewer's threads (launch_passive does not return them): close() waits for them,
+        # since GLFW torn down at exit under a still-running render loop crashes the process
+        self._threads = [t for t in threading.enumerate() if t not in before]
 
     def is_running(self):
         return self.handle.is_running()
@@ -82,6 +88,9 @@ class Window:
 
     def close(self):
         self.handle.close()
+        for t in self._threads:
+            t.join(timeout=CLOSE_TIMEOUT_S)
+        self._threads = []
 
 
 class LiveRun:

@@ -179,7 +179,7 @@ def test_view_under_xvfb_shows_the_model_and_runs_simulates_loop(display, tmp_pa
         while proc.poll() is None and time.monotonic() < deadline:
             frame = grab(display, tmp_path / "shot.png")
             seen = int(orange(frame).sum())
-            if seen >= 50:   # the link and cuff: several hundred pixels in an 800 x 600 window
+            if seen >= 50:   # link and cuff fill thousands of the 800 x 600 pixels (15k measured)
                 shot = frame
                 break
             time.sleep(1.0)
@@ -230,3 +230,39 @@ def test_real_viewer_writes_a_drag_into_the_perturbation(display):
     assert not before.any()                                   # nothing dragged: no force
     assert after[link, 0] > 0                                 # dragged along +x: pulled along +x
     assert not np.delete(after, link, axis=0).any()           # on that body only
+
+
+HUMAN = """
+import json, subprocess, sys
+import imageio_ffmpeg, numpy as np
+from PIL import Image
+import gymnasium as gym
+from pneuseal_mj import envs
+env = gym.make("pneuseal/PneumaticSEA-v0", render_mode="human", duration_s=0.2)
+policy = envs.ControllerPolicy(env)
+obs, info = env.reset(seed=0)
+done = False
+while not done:   # "human": every step shows itself (at most 60 window updates per second)
+    obs, _, term, trunc, info = env.step(policy(obs, info))
+    done = term or trunc
+assert env.render() is None
+png = sys.argv[1]
+subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", "x11grab", "-video_size",
+                "800x600", "-i", sys.argv[2], "-frames:v", "1", png], check=True, timeout=60)
+frame = np.asarray(Image.open(png).convert("RGB"))
+r, b = frame[..., 0].astype(int), frame[..., 2].astype(int)
+print(json.dumps({"status": info["status"], "orange": int(((r > 100) & (r - b > 60)).sum())}))
+env.close()
+"""
+
+
+@pytest.mark.slow
+def test_human_render_mode_shows_the_episode_in_the_viewer(display, tmp_path):
+    env = {**os.environ, "DISPLAY": display}
+    env.pop("MUJOCO_GL", None)
+    done = subprocess.run([sys.executable, "-c", HUMAN, str(tmp_path / "human.png"), display], env=env,
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["status"] == "completed"
+    assert out["orange"] >= 50, out   # the same bound as the view's screenshot
