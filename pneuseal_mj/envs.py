@@ -66,7 +66,7 @@ from .batch import DYNAMICS, BatchPlant, apply_overrides
 from .errors import DivergenceError, ParameterError, SimulationError
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
 from .perturb import draw, nominal_values, parse_spec
-from .live import Window
+from .live import Window, require_display
 from .plants import MuJoCoPlant
 from .render import FrameRenderer
 from .sensors import DifferentiatingSensor
@@ -260,6 +260,8 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
                  initial_theta=None, initial_x=None, render_mode=None, render_size=(640, 480), camera=None):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ParameterError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        if render_mode == "human":
+            require_display()   # now, not at the first reset
         if not (isinstance(render_size, (tuple, list)) and len(render_size) == 2
                 and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8192 for v in render_size)):
             raise ParameterError(f"render_size must be (width, height) in pixels, got {render_size!r}")

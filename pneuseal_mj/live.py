@@ -19,8 +19,10 @@ it ends the run by raising ``ViewerClosed`` (window closed) or ``RestartRequeste
 factor is shown in the window's top-right corner.
 """
 
+import os
 import threading
 import time
+import warnings
 
 import mujoco
 import numpy as np
@@ -44,6 +46,22 @@ class RestartRequested(SimulationError):
     """The user asked for the run to start over (backspace)."""
 
 
+def require_display():
+    """RenderError unless GLFW can start (a display to open a window on).
+
+    The viewer's own thread would end the whole process on a failed GLFW start (MuJoCo's error
+    handler exits), so this is tried first, where it is an error.
+    """
+    import glfw  # noqa: PLC0415  a dependency of mujoco; only when a window is wanted
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # GLFW's own warning says what the error says
+        started = glfw.init()
+    if not started:
+        raise RenderError("cannot open MuJoCo's viewer window: GLFW found no display "
+                          f"(DISPLAY={os.environ.get('DISPLAY', '')!r})")
+
+
 class Window:
     """MuJoCo's viewer showing ``pmodel``'s configurations; ``key_callback(keycode)`` gets the
     keys pressed in it (from the viewer's thread). Raises ``RenderError`` without a display."""
@@ -51,6 +69,7 @@ class Window:
     def __init__(self, pmodel, key_callback=None):
         import mujoco.viewer  # noqa: PLC0415  GLFW: only when a window is wanted
 
+        require_display()
         self.model = display_model(pmodel)
         self.data = mujoco.MjData(self.model)
         before = set(threading.enumerate())

@@ -59,7 +59,9 @@ EXPECTED_CHECKER_ADVICE = ("symmetric and normalized space", "minimum value is -
 def checked(env):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        # render modes: tests/test_video.py (rgb_array) and tests/test_live_view.py ("human"
+        # needs a display: under Xvfb)
+        check_env(env.unwrapped, skip_render_check=True)
     unexpected = [str(w.message) for w in caught
                   if not any(a in str(w.message) for a in EXPECTED_CHECKER_ADVICE)]
     assert not unexpected
@@ -305,7 +307,7 @@ def test_extra_observations_are_the_true_pressures_and_piston_state():
     ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "distribution": "cauchy"}}}, "distribution"),
     ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "sigma": 1}}}, "sigma"),
     ({"perturb": {"samples": 10}}, "UNIT.FIELD"),
-    ({"render_mode": "human"}, "render"),
+    ({"render_mode": "depth"}, "render_mode"),
 ])
 def test_bad_constructor_arguments_are_one_line_errors(kwargs, match):
     with pytest.raises(ParameterError, match=match) as exc:

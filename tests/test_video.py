@@ -9,6 +9,7 @@ moved".
 """
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -192,6 +193,29 @@ def test_rgb_array_frames_on_every_registered_id():
         assert np.abs(info["theta_rad"]).max() > 0.05   # the arm moved ...
         assert (orange(first) ^ orange(last)).sum() > 0, env_id   # ... and the picture with it
         env.close()
+
+
+@pytest.mark.slow
+def test_gymnasium_render_checker_passes_on_rgb_array():
+    import gymnasium as gym
+    from gymnasium.utils.passive_env_checker import env_render_passive_checker
+    from pneuseal_mj import envs
+    for env_id in envs.registered_ids():
+        env = gym.make(env_id, render_mode="rgb_array", render_size=(64, 48), duration_s=0.01)
+        env.reset(seed=0)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            env_render_passive_checker(env.unwrapped)
+        assert not [str(w.message) for w in caught], env_id
+        env.close()
+
+
+def test_human_mode_without_a_display_is_a_named_error(monkeypatch):
+    from pneuseal_mj import envs
+    from pneuseal_mj.render import RenderError
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(RenderError, match="display"):
+        envs.PneumaticSEAEnv(render_mode="human", duration_s=0.01)
 
 
 @pytest.mark.slow
