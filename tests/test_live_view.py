@@ -92,23 +92,46 @@ def test_closing_the_window_ends_the_run_keeping_its_samples(reference):
     assert np.array_equal(result.theta, reference.theta[:n])
 
 
-def test_real_time_pacing_and_pause():
+class Timed(live.LiveRun):
+    """LiveRun noting the wall time of its first and last sample (the run without its set-up)."""
+
+    def __call__(self, k, plant):
+        super().__call__(k, plant)
+        now = time.perf_counter()
+        self.first = getattr(self, "first", now)
+        self.last = now
+
+
+def test_real_time_pacing_never_runs_ahead():
+    hook = Timed(FakeWindow(), 1e-3, speed=0.5)
+    result = runner.run(settings=Settings(duration_s=0.2), on_sample=hook)
+    assert result.status == "completed"
+    # samples 0 .. 199 end at t = 0.001 .. 0.2 s: at half speed that span takes >= 0.398 s of
+    # wall time, whatever the machine (sleeping only ever adds); unpaced it takes the compute
+    # time, about 0.1-0.2 s here
+    assert hook.last - hook.first >= (0.2 - 1e-3) / 0.5
+
+
+def test_pause_blocks_the_run_until_resumed():
     window = FakeWindow()
-    hook = live.LiveRun(window, 1e-3, speed=1.0)
-    state = {"paused_at": None}
+    hook = Timed(window, 1e-3, speed=1.0)
 
     def pause_once(w):
-        if state["paused_at"] is None and len(w.shown) >= 2:
-            state["paused_at"] = time.perf_counter()
+        if len(w.shown) == 2:
             hook.key(live.KEY_PAUSE)
             threading.Timer(0.5, hook.key, (live.KEY_PAUSE,)).start()
     window.on_show = pause_once
-    t0 = time.perf_counter()
     result = runner.run(settings=Settings(duration_s=0.3), on_sample=hook)
-    wall = time.perf_counter() - t0
     assert result.status == "completed"
-    # never ahead of real time: 0.3 s simulated takes >= 0.3 s, plus the 0.5 s pause
-    assert wall >= 0.3 + 0.5
+    assert hook.last - hook.first >= 0.3 - 1e-3 + 0.5
+    # while paused the window is updated (every PAUSED_POLL_S) with one unchanging state: 0.5 s
+    # gives about 15 updates; 5 leaves room for a loaded machine, and a run that does not block
+    # shows a moving arm on every update
+    same, longest = 1, 1
+    for (a, _), (b, _) in zip(window.shown, window.shown[1:]):
+        same = same + 1 if np.array_equal(a, b) else 1
+        longest = max(longest, same)
+    assert longest >= 5
     assert any(t and "paused" in t[1] for _, t in window.shown)
 
 
