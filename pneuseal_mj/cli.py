@@ -469,7 +469,8 @@ def cmd_fit(args):
 
 def cmd_reproduce(args):
     from .studies import main_reproduce
-    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd):
+    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd,
+                               video_dir=args.video):
         print(path)
     return 0
 
@@ -496,6 +497,9 @@ def build_parser():
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.add_argument("--rrd", default=None, metavar="DIR",
                      help="also write one Rerun recording per study, DIR/<study>.rrd, with its runs overlaid")
+    rep.add_argument("--video", default=None, metavar="DIR",
+                     help="also an MP4 of every run of a simulating study, DIR/<study>/<NN>-<label>.mp4 "
+                          "(640x480, 30 frames/s; drawn offscreen after each run)")
     rep.set_defaults(func=cmd_reproduce)
     from . import sweep  # noqa: PLC0415  sweep builds on this module
     sweep.add_arguments(sub)

@@ -258,3 +258,17 @@ def test_bad_render_arguments_are_parameter_errors():
     env = envs.PneumaticSEAEnv(render_mode="rgb_array")
     with pytest.raises(ParameterError, match="reset"):
         env.render()
+
+
+@pytest.mark.slow
+def test_reproduce_video_dir_writes_one_mp4_per_run(tmp_path):
+    from pneuseal_mj.studies import run_study, study_runs
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    paths = run_study("fig4", str(tmp_path / "out"), workers=1, duration_s=0.1, log=None, video_dir=str(videos))
+    mp4 = sorted((videos / "fig4").glob("*.mp4"))
+    assert len(mp4) == len(study_runs("fig4")) and all(str(p) in paths for p in mp4)
+    for p in mp4:
+        meta, frames = read_mp4(p)
+        assert meta["size"] == (640, 480) and len(frames) == math.floor(0.1 * 30 + 1e-9) + 1
+        assert orange(frames[-1]).sum() >= 20

@@ -35,18 +35,35 @@ class Run:
     initial: str = "rest"                           # or "equilibrium" (runner.run)
 
 
-def _execute(run, duration_s, keep_result=False):
+def video_path(video_dir, study, index, label):
+    """``<video_dir>/<study>/<index>-<label>.mp4`` (index: unique when labels repeat across a
+    study's groups), the label made a file name; None without a directory."""
+    if video_dir is None:
+        return None
+    name = "".join(c if c.isalnum() or c in "-_.=" else "_" for c in label).strip("_")
+    return os.path.join(video_dir, study, f"{index:02d}-{name}.mp4")
+
+
+def _execute(run, duration_s, keep_result=False, video=None):
     """Worker: one simulation; returns plain arrays (picklable) and metrics, and with
-    ``keep_result`` the whole SimulationResult as "result"."""
+    ``keep_result`` the whole SimulationResult as "result". ``video``: also write the run's
+    MP4 there (``video.Video``, default size and frame rate)."""
     from .. import runner
+    from ..model import PneumaticModel
     from ..simulation import Settings
     settings = Settings(duration_s=duration_s, noise=run.noise, **run.settings)
+    pmodel = PneumaticModel.load(None)
+    if video is not None:
+        from ..video import Video
+        video = Video(video, pmodel, settings)
     try:
-        r = runner.run(controller=run.controller, controller_options=run.options,
+        r = runner.run(model=pmodel, controller=run.controller, controller_options=run.options,
                        references=run.reference, settings=settings, overrides=run.overrides or None,
-                       initial=run.initial)
+                       initial=run.initial, on_sample=video.sampler if video is not None else None)
     except SimulationError as exc:
         r = exc.result
+    if video is not None:
+        video.write(r)
     # a run stopped before the settle time has no samples after it: report its whole span
     m = r.metrics()[0] if r.status == "completed" else r.metrics(settle_time_s=0.0)[0]
     return {"label": run.label, "controller": run.controller, "options": run.options,
@@ -56,21 +73,22 @@ def _execute(run, duration_s, keep_result=False):
             **({"result": r} if keep_result else {})}
 
 
-def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=None):
+def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=None, videos=None):
     """Results in the order of ``runs``. ``rrd``: also write a Rerun recording comparing the
-    runs there (``rerun_compare``)."""
+    runs there (``rerun_compare``). ``videos``: one MP4 path per run (or None)."""
     out = [None] * len(runs)
     keep = rrd is not None
+    videos = videos or [None] * len(runs)
     t0 = time.perf_counter()
     if workers <= 1:
         for i, r in enumerate(runs):
-            out[i] = _execute(r, duration_s, keep)
+            out[i] = _execute(r, duration_s, keep, videos[i])
             _log(log, i + 1, len(runs), out[i], t0)
     else:
         # forkserver, not fork: a mujoco.batch.Batch alive in this process (a test's, an
         # environment's) would be freed in a forked child, which hangs it.
         with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
-            futs = {pool.submit(_execute, r, duration_s, keep): i for i, r in enumerate(runs)}
+            futs = {pool.submit(_execute, r, duration_s, keep, v): i for i, (r, v) in enumerate(zip(runs, videos))}
             for n, f in enumerate(as_completed(futs), 1):
                 out[futs[f]] = f.result()
                 _log(log, n, len(runs), out[futs[f]], t0)
