@@ -23,6 +23,7 @@ import os
 import threading
 import time
 import warnings
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -70,6 +71,10 @@ class Window:
         import mujoco.viewer  # noqa: PLC0415  GLFW: only when a window is wanted
 
         require_display()
+        if not Path(pmodel.source).is_file():
+            # the display copy of a model built in memory keeps its pneumatic numerics, and the
+            # viewer's own mj_forward on it would reach the gas callback
+            raise RenderError(f"MuJoCo's viewer shows models loaded from a file, not {pmodel.source}")
         self.model = display_model(pmodel)
         self.data = mujoco.MjData(self.model)
         before = set(threading.enumerate())
