@@ -172,6 +172,14 @@ def test_view_command_restarts_on_backspace_and_saves_on_close(monkeypatch, tmp_
     assert len(windows) == 1 and not windows[0].running
 
 
+def test_view_without_a_display_exits_2_with_one_line(monkeypatch, tmp_path, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert cli.main(["view", "--duration", "0.1", "--out", str(tmp_path / "v.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "display" in err and err.count("\n") == 1 and not (tmp_path / "v.npz").exists()
+
+
 # --- the real viewer, under Xvfb ------------------------------------------------------------
 @pytest.fixture(scope="module")
 def display():
