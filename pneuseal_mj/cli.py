@@ -152,6 +152,36 @@ def add_simulate_arguments(p):
                         "(default URL rerun+http://127.0.0.1:9876/proxy)")
 
 
+def add_video_arguments(p):
+    """``--video`` and its options (simulate); rendering is imported only when asked for."""
+    p.add_argument("--video", default=None, metavar="FILE.mp4",
+                   help="also write an H.264 MP4 of the run, drawn offscreen after it (needs the video extra)")
+    p.add_argument("--video-size", type=_video_size, default="640x480", metavar="WxH",
+                   help="video frame size in pixels, even numbers (default 640x480)")
+    p.add_argument("--video-fps", type=_positive, default=30.0, metavar="N",
+                   help="video frames per second of simulated time (default 30)")
+    p.add_argument("--camera", default=None, metavar="NAME",
+                   help="camera of the video: a camera of the model's scene.xml (default its first) or 'free'")
+
+
+def _video_size(text):
+    from .render import parse_size  # noqa: PLC0415  keeps mujoco out of the parser's imports
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def make_video(args, pmodel, settings):
+    """A ``video.Video`` for --video (every check made now, before the run), or None."""
+    if not getattr(args, "video", None):
+        return None
+    from .video import Video  # noqa: PLC0415  rendering only when asked for
+
+    size = args.video_size if isinstance(args.video_size, tuple) else _video_size(args.video_size)
+    return Video(args.video, pmodel, settings, size, args.video_fps, args.camera)
+
+
 def controller_specs(args, pmodel):
     """The controller spec of each unit: ``--controller``, else the one the model recommends."""
     if args.controller is not None:
@@ -349,11 +379,13 @@ def cmd_simulate(args):
         _warn("--seed has no effect without --noise")
     pmodel = PneumaticModel.load(args.model)  # once, for the units, the logger and the run
     run_args = run_arguments(args, pmodel)  # bad options fail here, before a logger opens
+    video = make_video(args, pmodel, run_args["settings"])  # path, ffmpeg, OpenGL, camera: now
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     code, message = 0, None
     try:
         result = runner.run(model=pmodel, **run_args, initial=args.initial,
-                            progress=Progress(not args.quiet), logger=logger)
+                            progress=Progress(not args.quiet), logger=logger,
+                            on_sample=video.sampler if video else None)
     except SimulationInterrupted as exc:
         result, code, message = exc.result, 130, "pneuseal: interrupted"
     except SimulationError as exc:
@@ -366,6 +398,7 @@ def cmd_simulate(args):
         save_npz(result, args.out)
         if code:
             message += f" ({result.n_samples} samples saved to {args.out})"
+    frames = video.write(result) if video is not None else None  # also the frames of a stopped run
     if result is not None:
         _limit_warning(result)
 
@@ -375,7 +408,53 @@ def cmd_simulate(args):
                 print(f"  saved {args.out}")
             if getattr(args, "rrd", None):
                 print(f"  saved Rerun recording {args.rrd}")
+            if frames is not None:
+                print(f"  saved video {args.video} ({frames} frames)")
         _stdout(report)
+    if message:
+        print(message, file=sys.stderr)
+    return code
+
+
+def cmd_view(args):
+    """The closed loop live in MuJoCo's viewer (``live.LiveRun`` on ``runner.run``): closing the
+    window ends the run with exit 0 and its results saved; backspace starts it over."""
+    from . import live  # noqa: PLC0415  the viewer (GLFW) only for this command
+
+    if args.out:
+        check_writable(args.out)
+    pmodel = PneumaticModel.load(args.model)
+    run_args = run_arguments(args, pmodel)
+    hook = None
+    window = live.Window(pmodel, key_callback=lambda key: hook.key(key) if hook is not None else None)
+    code, message = 0, None
+    try:
+        while True:
+            hook = live.LiveRun(window, run_args["settings"].control_period_s, args.speed)
+            logger = rerun_logger(args, pmodel)
+            try:
+                result = runner.run(model=pmodel, **run_args, initial=args.initial, logger=logger, on_sample=hook)
+            except live.RestartRequested:
+                continue
+            except live.ViewerClosed as exc:
+                result = exc.result
+            except SimulationInterrupted as exc:
+                result, code, message = exc.result, 130, "pneuseal: interrupted"
+            except SimulationError as exc:
+                result, code, message = exc.result, 1, f"pneuseal: simulation stopped: {exc}"
+            break
+    finally:
+        window.close()
+    if args.out:
+        save_npz(result, args.out)
+
+    def report():
+        print_summary(result)
+        if args.out:
+            print(f"  saved {args.out}")
+        if getattr(args, "rrd", None):
+            print(f"  saved Rerun recording {args.rrd}")
+    _stdout(report)
     if message:
         print(message, file=sys.stderr)
     return code
@@ -467,7 +546,8 @@ def cmd_controllers(args):
 
 def cmd_reproduce(args):
     from .studies import main_reproduce
-    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd):
+    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd,
+                               video_dir=args.video):
         print(path)
     return 0
 
@@ -479,9 +559,15 @@ def build_parser(simulate_only=False):
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
+    add_video_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
     if simulate_only:
         return parser
+    view = sub.add_parser("view", help="run the closed loop live in MuJoCo's viewer (pause, restart, drag a body)")
+    add_simulate_arguments(view)
+    view.add_argument("--speed", type=_positive, default=1.0,
+                      help="simulated seconds per wall-clock second (default 1: real time)")
+    view.set_defaults(func=cmd_view)
     ctl = sub.add_parser("controllers", help="list the available controllers with their tunables")
     ctl.add_argument("spec", nargs="*", help="controller specs to describe (default: every registered "
                                              "and entry-point controller), e.g. my_ctl.py:PD")
@@ -496,6 +582,9 @@ def build_parser(simulate_only=False):
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
     rep.add_argument("--rrd", default=None, metavar="DIR",
                      help="also write one Rerun recording per study, DIR/<study>.rrd, with its runs overlaid")
+    rep.add_argument("--video", default=None, metavar="DIR",
+                     help="also an MP4 of every run of a simulating study, DIR/<study>/<NN>-<label>.mp4 "
+                          "(640x480, 30 frames/s; drawn offscreen after each run)")
     rep.set_defaults(func=cmd_reproduce)
     from . import sweep  # noqa: PLC0415  sweep builds on this module
     sweep.add_arguments(sub)

@@ -68,12 +68,16 @@ from .errors import ParameterError
 from .loop_build import build_loop, per_item
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
 from .perturb import draw, nominal_values, parse_spec
+from .live import Window, require_display
 from .plants import MuJoCoPlant, Observation
+from .render import FrameRenderer
 from .sampling import Loop, SinglePlant, hold_steps
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
 OBS_PER_UNIT = 10
+RENDER_MODES = ("rgb_array", "human")
+HUMAN_INTERVAL_S = 1 / 60   # [s] wall time between window updates in "human" mode (steps are faster)
 OBSERVATION_FIELDS = (
     ("position_rad", "measured angle"), ("velocity_rad_s", "backward difference of the position"),
     ("acceleration_rad_s2", "measured acceleration"), ("jerk_rad_s3", "backward difference of the acceleration"),
@@ -205,9 +209,15 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         every reset draws those parameters anew (domain randomisation).
       extra_observations: add true pressures and piston state (Dict observation).
       initial_theta, initial_x: per-unit initial hinge angle [rad] and piston position [m].
+      render_mode: None, "rgb_array" (``render()`` returns the current state drawn offscreen,
+        (height, width, 3) uint8) or "human" (``render()`` shows it in MuJoCo's viewer
+        window, also called by every ``reset`` and ``step``); ``metadata["render_fps"]`` is
+        1 / control_period_s, one frame per step (``render.FrameRenderer``, docs/VIDEO.md).
+      render_size: (width, height) [pixels] of rgb_array frames; camera: as ``--camera``
+        (None: the first camera of the model's scene.xml).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1.0 / _RUN.control_period_s}
 
     def __init__(self, model=None, control_period_s=_RUN.control_period_s, duration_s=_RUN.duration_s,
                  reference=None, noise=_RUN.noise, position_noise_rad=_RUN.position_noise_rad,
@@ -216,9 +226,15 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
                  friction=_RUN.friction, disturbance=_RUN.disturbance,
                  max_force_n=DEFAULT_MAX_FORCE_N, error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
                  max_abs_angle_rad=_RUN.max_abs_angle_rad, perturb=None, extra_observations=False,
-                 initial_theta=None, initial_x=None, render_mode=None):
-        if render_mode is not None:
-            raise ParameterError(f"render_mode: this environment does not render, got {render_mode!r}")
+                 initial_theta=None, initial_x=None, render_mode=None, render_size=(640, 480), camera=None):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ParameterError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        if render_mode == "human":
+            require_display()   # now, not at the first reset
+        if not (isinstance(render_size, (tuple, list)) and len(render_size) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8192 for v in render_size)):
+            raise ParameterError(f"render_size must be (width, height) in pixels, got {render_size!r}")
+        self.render_mode, self._render_size, self._camera, self._drawing = render_mode, tuple(render_size), camera, None
         if isinstance(model, PneumaticModel):
             # An own MjModel: the callback takes one holder per model object, and several
             # environments (a SyncVectorEnv) may be made from one PneumaticModel.
@@ -236,6 +252,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
             acceleration_noise_rad_s2=acceleration_noise_rad_s2, velocity_estimate=velocity_estimate,
             sensor_startup=sensor_startup, max_abs_angle_rad=max_abs_angle_rad).validate()
         L = self.settings.control_period_s
+        self.metadata = {**self.metadata, "render_fps": 1.0 / L}   # one frame per step
         self.frame_skip = hold_steps(L, self.pmodel.timestep)
         self.n_steps = int(round(self.settings.duration_s / L))
         self.max_force_n = _finite_number("max_force_n", max_force_n, 0.0, strict=True)
@@ -308,6 +325,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
             raise
         self._done = False
         self._remember()
+        self._render_human()
         return self._output(), self._info(np.zeros(len(self.unit_names)), False, "running")
 
     def _remember(self):
@@ -339,6 +357,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         truncated = episode.k >= self.n_steps
         if truncated:
             self._release()
+        self._render_human()
         return (self._output(), reward, False, truncated,
                 self._info(force, clipped, "completed" if truncated else "running"))
 
@@ -378,9 +397,32 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         if self._plant is not None and self._plant.forces.active:
             self._plant.__exit__(None, None, None)
 
+    # --- rendering -------------------------------------------------------------------------
+    def render(self):
+        """The current state drawn (rgb_array: an (height, width, 3) uint8 array; human: shown
+        in the viewer window, returns None)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: make the environment with "
+                            "render_mode='rgb_array' or 'human'")
+            return None
+        if self._plant is None:
+            raise ParameterError("call reset() before render()")
+        if self._drawing is None:
+            self._drawing = (FrameRenderer(self.pmodel, *self._render_size, camera=self._camera)
+                             if self.render_mode == "rgb_array" else Window(self.pmodel))
+        return self._drawing.show(self._plant.data.qpos, min_interval_s=HUMAN_INTERVAL_S) if self.render_mode == "human" \
+            else self._drawing.frame(self._plant.data.qpos)
+
+    def _render_human(self):
+        if self.render_mode == "human":
+            self.render()
+
     def close(self):
         self._release()
         self._plant = None
+        if self._drawing is not None:
+            self._drawing.close()
+            self._drawing = None
 
 
 class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
@@ -403,12 +445,17 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
     ``_key`` masks); ``status`` and ``parameters`` are object arrays.
     """
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 1.0 / _RUN.control_period_s,
+                "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs, nthread=None, **kwargs):
         if not (isinstance(num_envs, numbers.Integral) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.config = config = PneumaticSEAEnv(**kwargs)
+        if config.render_mode == "human":
+            raise ParameterError("the vector environment renders rgb_array only (one frame per environment)")
+        self.render_mode, self._drawing = config.render_mode, None
+        self.metadata = {**self.metadata, "render_fps": config.metadata["render_fps"]}
         dynamics = [p.name for p in config.perturbations if p.field in DYNAMICS]
         if dynamics:
             raise ParameterError(f"the vector environment perturbs UnitParams fields only; {dynamics} "
@@ -579,7 +626,22 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
             group.update({f"_{k}": mask.copy() for k in list(group)})
         return info
 
+    def render(self):
+        """rgb_array: a tuple with every environment's current state drawn offscreen."""
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: make the environment with render_mode='rgb_array'")
+            return None
+        if self.plant is None or not self._started:
+            raise ParameterError("call reset() before render() (and do not render a closed environment)")
+        c = self.config
+        if self._drawing is None:
+            self._drawing = FrameRenderer(c.pmodel, *c._render_size, camera=c._camera)
+        return tuple(self._drawing.frame(q) for q in self.plant.batch.bind("qpos"))
+
     def close_extras(self, **kwargs):
+        if self._drawing is not None:
+            self._drawing.close()
+            self._drawing = None
         if self._entered:
             self._entered = False
             self.plant.__exit__(None, None, None)

@@ -20,7 +20,7 @@ from .simulation import Settings, simulate
 
 def run(model=None, controller=None, controller_options=None, references=None, settings=None,
         logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None,
-        initial="rest", overrides=None):
+        initial="rest", overrides=None, on_sample=None):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -40,6 +40,7 @@ def run(model=None, controller=None, controller_options=None, references=None, s
     from, so the first held command is that force: no start-up kick).
     ``overrides``: ``{"UNIT.FIELD": value}`` written into a copy of the model first
     (``overrides.apply_overrides``), so any batch simulation can be rerun alone.
+    ``on_sample``: ``simulate``'s per-sample hook (video frames, the live viewer).
     """
     settings = (settings or Settings()).validate()
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
@@ -70,4 +71,4 @@ def run(model=None, controller=None, controller_options=None, references=None, s
                     metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
                               "initial": initial,
                               **({"overrides": dict(overrides)} if overrides else {})},
-                    initial_command=command)
+                    initial_command=command, on_sample=on_sample)

@@ -107,6 +107,8 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     ``initial_command`` [N] (one per unit): the motor forces held before t_0, e.g. those of a
     static equilibrium the plant starts at; every controller starts from its own unit's
     (``Controller.start_from``). Default: zero, the plant at rest with no force.
+    ``on_sample(k, plant)``, if given, is called after sample k's physics steps (the plant at
+    t_{k+1}); an exception it raises ends the run as any other would.
 
     The sample's rules are ``sampling.Loop``'s, shared with the batch and the environments.
     Before allocating, raises ``MemoryBudgetError`` if the arrays cannot fit in the memory

@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Create .venv (once) and install pneuseal-mj with its test extra and every optional extra
-# (ray; envs: gymnasium; docs: mkdocs) into it, so the test suite exercises them all. Idempotent,
+# (ray; envs: gymnasium; docs: mkdocs; video: imageio-ffmpeg, moviepy) into it, so the test suite exercises them all. Idempotent,
 # and quick when nothing changed: .venv/.setup-stamp holds the hash of pyproject.toml,
 # constraints.txt, the extras and the venv's Python version of the last install, and a matching
 # stamp skips pip. --force: reinstall anyway (e.g. after changing .venv by hand).
 # --viewer: also make sure the system packages that render the Rerun viewer headless in the
-# tests are there (Xvfb and Mesa's software Vulkan driver); as root they are installed with
-# apt-get, otherwise a missing one is a one-line error naming what to install.
+# tests are there (Xvfb and Mesa's software Vulkan driver), and those MuJoCo renders with
+# (EGL offscreen: videos, rgb_array; GLX under Xvfb: pneuseal view); as root they are installed
+# with apt-get, otherwise a missing one is a one-line error naming what to install.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 viewer=0 force=0
@@ -21,6 +22,9 @@ if [ "$viewer" = 1 ]; then
   need=()
   command -v Xvfb >/dev/null 2>&1 || need+=(xvfb)
   compgen -G "/usr/share/vulkan/icd.d/lvp_icd*.json" >/dev/null || need+=(mesa-vulkan-drivers)
+  for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libglx-mesa0; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "ok installed" || need+=("$pkg")
+  done
   if [ ${#need[@]} -gt 0 ]; then
     if [ "$(id -u)" -ne 0 ]; then
       echo "scripts/setup.sh: the viewer tests need the Debian packages ${need[*]}: run 'sudo apt-get install ${need[*]}'" >&2
@@ -35,7 +39,7 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-EXTRAS="test,ray,envs,docs"
+EXTRAS="test,ray,envs,docs,video"
 stamp=$( { cat pyproject.toml constraints.txt; echo "extras=$EXTRAS"; grep '^version' .venv/pyvenv.cfg; } | sha256sum | cut -d' ' -f1)
 if [ "$force" = 0 ] && [ -x .venv/bin/pneuseal ] && [ "$(cat .venv/.setup-stamp 2>/dev/null)" = "$stamp" ]; then
   exit 0

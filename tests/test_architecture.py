@@ -19,7 +19,7 @@ PACKAGES = ("pneuseal_mj", "controllers")
 
 # lowest first; a module may import modules of its own layer or of a lower one
 LAYERS = {
-    "support": {"pneuseal_mj", "errors", "files", "memory"},
+    "support": {"pneuseal_mj", "errors", "files", "memory", "gl_backend"},
     "physics": {"gas", "friction", "disturbance", "schema", "metrics", "trajectories"},
     "model and callback": {"params", "mjcf", "model", "overrides", "struct_layout", "callback_kernel",
                            "callback_cache", "callback", "build", "equilibrium"},
@@ -27,7 +27,8 @@ LAYERS = {
     "loop": {"sensors", "registry", "recorder", "results", "sampling", "simulation", "loop_build", "runner",
              "batch"},
     "applications": {"__main__", "cli", "sweep", "sweep_figures", "sweep_recording", "perturb", "envs",
-                     "fit", "linearize", "rerun_log", "rerun_scene", "rerun_compare", "viewer", "studies"},
+                     "fit", "linearize", "rerun_log", "rerun_scene", "rerun_compare", "viewer", "studies",
+                     "render", "video", "live"},
 }
 # The controllers are beside the physics: pure Python/numpy, they import nothing of pneuseal_mj.
 CONTROLLERS_LAYER = "physics"
