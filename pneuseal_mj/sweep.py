@@ -1,429 +1,39 @@
-"""``pneuseal sweep SPEC.toml --out DIR``: many simulations from one TOML file.
-
-The file has up to four sections (format and examples: docs/SWEEP.md):
-
-    [base]      settings shared by every run: any ``pneuseal simulate`` option under its long
-                name with ``_`` for ``-`` (duration, controller, beta_bar, noise, reference, ...),
-                and model parameters ``UNIT.FIELD`` (absolute, SI; see ``batch.parameter_names``)
-    [grid]      axes: the same keys, each with a list of values; every combination runs
-    [perturb]   ``samples`` (>= 1) and ``seed``, and per model parameter
-                ``{ relative = R, distribution = "uniform" | "normal" }``: each sample draws
-                nominal x (1 + R u), u uniform on [-1, 1) or standard normal
-    [options.NAME]  options of controller NAME (one value each), applied only at the grid
-                points whose controller is NAME: a ``controller`` axis compares controllers,
-                each with its own settings, on the same perturbed plants
-
-Run r is grid point ``r // samples`` (grid points in the order of ``itertools.product`` over
-the axes as written) with perturbation sample ``r % samples``. Sample s draws the same u at
-every grid point (common random numbers: grid points are compared on the same perturbed
-plants), and each parameter has its own stream seeded by (seed, name), so the drawn values
-depend only on the spec and the seed. Any row reruns alone as one ``pneuseal simulate``:
-``simulate_command(DIR, run)`` (CLI: ``pneuseal sweep-command DIR RUN``) gives it.
+"""``pneuseal sweep SPEC.toml --out DIR``: run a sweep file (``sweep_plan``) and keep its results.
 
 Runs go in chunks to ``batch.run_batch``: on this machine's threads (``backend="local"``) or
 as Ray tasks (``backend="ray"``), each task building its model and batch in its own process.
 Only metrics come back unless series are kept, so memory is bounded by the chunk, not the sweep.
+
+The results survive the sweep's end, however it ends: every chunk's rows are appended to
+runs.csv and flushed to disk, sweep.json (replaced atomically) says whether the sweep is
+running, interrupted or completed, and ``--resume`` runs only the rows runs.csv lacks (or holds
+torn) after checking that the plan (its hash) and the package version are those of DIR.
+A DIR holding another sweep's results is never written over without ``--overwrite``.
 """
 
-import argparse
 import csv
-import itertools
+import hashlib
+import io
 import json
 import logging
-import math
 import os
 import socket
 import sys
 import time
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-
-from . import batch, cli, perturb, runner
-from .errors import ParameterError, PneusealError, SweepSpecError
+from . import batch, sweep_figures, sweep_recording
+from .errors import PneusealError, SweepSpecError
 from .model import PneumaticModel
 from .results import save_npz
+from .sweep_plan import chunks, plan, row, run_of, simulate_command, simulate_options, simulate_parser
 
 try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
+    import fcntl
+except ImportError:  # not POSIX: no lock against a second sweep in the same DIR
+    fcntl = None
 
-SECTIONS = ("base", "grid", "perturb", "options")
-# simulate options that are about output, not about the run
-NOT_SETTINGS = {"help", "out", "quiet", "rrd", "rerun", "param"}
-METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
 RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'
-
-
-class _SpecParser(argparse.ArgumentParser):
-    """The simulate options, raising instead of exiting, to check spec values one by one."""
-
-    def error(self, message):
-        raise SweepSpecError(message)
-
-
-def _simulate_parser():
-    p = _SpecParser(prog="pneuseal simulate", add_help=False)
-    cli.add_simulate_arguments(p)
-    return p
-
-
-def simulate_options(parser=None):
-    """{setting name: argparse action} for every simulate option a sweep may set."""
-    parser = parser or _simulate_parser()
-    return {a.dest: a for a in parser._actions if a.option_strings and a.dest not in NOT_SETTINGS}
-
-
-def _long_option(action):
-    return next(o for o in action.option_strings if o.startswith("--"))
-
-
-def setting_tokens(action, value, where):
-    """The simulate command-line tokens for one setting value (floats at full precision)."""
-    opt = _long_option(action)
-    if isinstance(action, argparse._StoreTrueAction):
-        if not isinstance(value, bool):
-            raise SweepSpecError(f"{where}: expected true or false, got {value!r}")
-        return [opt] if value else []
-    if isinstance(action, argparse._AppendAction):
-        values = value if isinstance(value, list) else [value]
-        if not values or not all(isinstance(v, str) for v in values):
-            raise SweepSpecError(f"{where}: expected a string or a list of strings, got {value!r}")
-        return [t for v in values for t in (opt, v)]
-    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
-        raise SweepSpecError(f"{where}: expected a number or a string, got {value!r}")
-    return [opt, repr(value) if isinstance(value, float) else str(value)]
-
-
-def cell(value):
-    """A CSV cell: floats as repr (round-trips exactly), None as empty, bools as TOML."""
-    if value is None:
-        return ""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, list):
-        return json.dumps(value)
-    return str(value)
-
-
-@dataclass
-class Plan:
-    """A validated sweep: everything needed to expand, run and rerun it."""
-
-    spec_path: str
-    spec: dict
-    base: dict                    # setting -> value
-    base_params: dict             # UNIT.FIELD -> value
-    axes: list                    # [(key, [values])]
-    perturb: list                 # [Perturbation]
-    samples: int
-    seed: int
-    models: dict                  # resolved model path (str or None) -> PneumaticModel
-    unit_names: list
-    points: list = field(default_factory=list)   # per grid point: dict of runner.run kwargs + tokens
-    controller_options: dict = field(default_factory=dict)  # [options.NAME]: NAME -> {setting: value}
-    draws: dict = field(default_factory=dict)    # parameter -> (samples,) standard draws
-
-    @property
-    def n_runs(self):
-        return len(self.points) * self.samples
-
-    def columns(self):
-        per_unit = [f"{u}.{m}" for u in self.unit_names for m in METRICS]
-        per_controller = [option_column(n, k) for n, opts in self.controller_options.items() for k in opts]
-        return (["run", "status"] + [k for k, _ in self.axes] + per_controller
-                + [p.name for p in self.perturb] + per_unit)
-
-
-def option_column(controller, key):
-    """The runs.csv column of an ``[options.NAME]`` setting: its value where NAME runs, else empty."""
-    return f"options.{controller}.{key}"
-
-
-def _is_param(key):
-    return "." in key
-
-
-def load_spec(path):
-    path = Path(path)
-    try:
-        text = path.read_bytes().decode()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SweepSpecError(f"{path}: cannot read the sweep file ({getattr(exc, 'strerror', None) or exc})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepSpecError(f"{path}: not a TOML file ({exc})") from None
-
-
-def _resolve_model(value, spec_dir, where):
-    if value is None:
-        return None
-    if not isinstance(value, str):
-        raise SweepSpecError(f"{where}: expected a path string, got {value!r}")
-    p = Path(value)
-    return str(p if p.is_absolute() else (spec_dir / p).resolve())
-
-
-def plan(spec_path, spec=None):
-    """Read and check a sweep file; raises ``SweepSpecError`` naming the offending key.
-
-    Everything is checked here, before any simulation: sections and keys, every value against
-    the simulate option it sets, every grid point's controller options and references, and
-    every run's model parameters.
-    """
-    spec_path = Path(spec_path)
-    spec = load_spec(spec_path) if spec is None else spec
-    for key in spec:
-        if key not in SECTIONS:
-            raise SweepSpecError(f"unknown section [{key}]; a sweep file has [base], [grid], [perturb] "
-                                 f"and [options.CONTROLLER]")
-        if not isinstance(spec[key], dict):
-            raise SweepSpecError(f"{key}: must be a table [{key}]")
-    parser = _simulate_parser()
-    options = simulate_options(parser)
-    base_all, grid, perturb_section, options_section = (spec.get(s, {}) for s in SECTIONS)
-
-    # model(s) first: parameter names depend on the units
-    spec_dir = spec_path.resolve().parent
-    where = "grid.model" if "model" in grid else "base.model"
-    if "model" in grid:
-        model_values = grid["model"] if isinstance(grid["model"], list) else None
-        if not model_values:
-            raise SweepSpecError("grid.model: expected a non-empty list of model paths")
-        paths = [_resolve_model(v, spec_dir, where) for v in model_values]
-    else:
-        paths = [_resolve_model(base_all.get("model"), spec_dir, where)]
-    models = {}
-    for p in paths:
-        if p not in models:
-            try:
-                models[p] = PneumaticModel.load(p)
-            except PneusealError as exc:
-                raise SweepSpecError(f"{where}: {exc}") from None
-    names = set.intersection(*(set(batch.parameter_names(m)) for m in models.values()))
-    unit_names = list(dict.fromkeys(u for m in models.values() for u in m.unit_names))
-
-    def check_key(section, key):
-        if _is_param(key):
-            if key not in names:
-                raise SweepSpecError(f"{section}.{key}: unknown model parameter; parameters are UNIT.FIELD "
-                                     f"with UNIT in {unit_names} and FIELD a UnitParams field or one of "
-                                     f"{list(batch.DYNAMICS)}")
-        elif key not in options:
-            raise SweepSpecError(f"{section}.{key}: unknown setting; settings are the long `pneuseal simulate` "
-                                 f"options with _ for - ({', '.join(sorted(options))}) and model "
-                                 f"parameters UNIT.FIELD")
-
-    def check_value(section, key, value):
-        where = f"{section}.{key}"
-        if _is_param(key):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise SweepSpecError(f"{where}: expected a finite number, got {value!r}")
-            return float(value)
-        if key == "model":
-            return value
-        try:
-            parser.parse_args(setting_tokens(options[key], value, where))
-        except SweepSpecError as exc:
-            raise SweepSpecError(f"{where} = {value!r}: {exc}") from None
-        return value
-
-    base, base_params = {}, {}
-    for key, value in base_all.items():
-        check_key("base", key)
-        value = check_value("base", key, value)
-        (base_params if _is_param(key) else base)[key] = value
-    axes = []
-    for key, values in grid.items():
-        check_key("grid", key)
-        if key in base_all:
-            raise SweepSpecError(f"grid.{key}: also set in [base]; give it in one place")
-        if not isinstance(values, list):
-            raise SweepSpecError(f"grid.{key}: expected a list of values, got {values!r}")
-        if not values:
-            raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
-        axes.append((key, [check_value("grid", key, v) for v in values]))
-
-    per_controller = _controller_options(options_section, base_all, grid, options, check_value)
-    samples, seed, perturbations = _perturbations(perturb_section, dict(axes), check_key)
-    p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names,
-             controller_options=per_controller)
-    p.draws = {q.name: perturb.standard_draws(seed, q, samples) for q in perturbations}
-    for values in itertools.product(*(v for _, v in axes)) if axes else [()]:
-        p.points.append(_grid_point(p, dict(zip((k for k, _ in axes), values)), parser, options, spec_dir))
-    _check_overrides(p)
-    return p
-
-
-def _controller_options(section, base_all, grid, options, check_value):
-    """``[options.NAME]`` tables: {NAME: {setting: value}}, each a controller of this sweep and
-    each setting one of NAME's options, given nowhere else (else which value applies is unclear)."""
-    used = grid.get("controller") or [base_all.get("controller", options["controller"].default)]
-    table = cli.controller_option_table()
-    out = {}
-    for name, values in section.items():
-        where = f"options.{name}"
-        if not isinstance(values, dict):
-            raise SweepSpecError(f"{where}: expected a table [options.CONTROLLER] of that controller's "
-                                 f"options, e.g. [options.eso] tau_o = 0.0025")
-        if name not in runner.CONTROLLERS:
-            raise SweepSpecError(f"[{where}]: unknown controller {name!r}; controllers are {sorted(runner.CONTROLLERS)}")
-        if name not in used:
-            raise SweepSpecError(f"[{where}]: controller {name!r} does not run in this sweep "
-                                 f"(its controllers: {', '.join(used)})")
-        accepted = runner.controller_parameters(name)
-        own = sorted(o.dest for o in table.values() if o.keyword in accepted)
-        for key, value in values.items():
-            if key not in own:
-                raise SweepSpecError(f"{where}.{key}: not an option of controller {name}; its options are "
-                                     f"{', '.join(own)}")
-            for section_name, section_values in (("base", base_all), ("grid", grid)):
-                if key in section_values:
-                    raise SweepSpecError(f"{where}.{key}: also set in [{section_name}]; give it in one place")
-            if isinstance(value, list):
-                raise SweepSpecError(f"{where}.{key}: expected one value, got a list (an axis inside an "
-                                     f"options table is not supported)")
-            check_value(where, key, value)
-        out[name] = dict(values)
-    return out
-
-
-def _perturbations(section, axes, check_key):
-    try:
-        samples, seed, out = perturb.parse_section(section)
-    except ParameterError as exc:
-        raise SweepSpecError(str(exc)) from None
-    for q in out:
-        check_key("perturb", q.name)
-        if q.name in axes:
-            raise SweepSpecError(f"perturb.{q.name}: also a [grid] axis; a parameter is either swept or perturbed")
-    return samples, seed, list(out)
-
-
-def _grid_point(p, values, parser, options, spec_dir):
-    """One grid point: runner.run keyword arguments, simulate tokens and nominal parameters."""
-    settings = {**p.base, **{k: v for k, v in values.items() if not _is_param(k)}}
-    controller = settings.get("controller", options["controller"].default)
-    own = p.controller_options.get(controller, {})
-    settings.update(own)
-    params = {**p.base_params, **{k: v for k, v in values.items() if _is_param(k)}}
-    model_path = _resolve_model(settings.pop("model", None), spec_dir, "model")
-    pmodel = p.models[model_path]
-    tokens = ["--model", model_path] if model_path else []
-    for key, value in settings.items():
-        tokens += setting_tokens(options[key], value, key)
-    where = "grid point " + (", ".join(f"{k}={v!r}" for k, v in values.items()) if values else "[base]")
-    try:
-        args = parser.parse_args(tokens)
-        kwargs = cli.run_arguments(args, pmodel)
-        if args.initial != "rest":
-            raise PneusealError("initial: the batch engine starts every simulation at rest; "
-                                "--initial equilibrium is for single runs")
-        kwargs["settings"].validate()
-        runner.build_loop(pmodel, kwargs["controller"], kwargs["controller_options"], kwargs["references"],
-                          kwargs["settings"])
-    except PneusealError as exc:
-        raise SweepSpecError(f"{where}: {exc}") from None
-    try:
-        nominal = perturb.nominal_values(pmodel, p.perturb, params)
-    except ParameterError as exc:
-        raise SweepSpecError(str(exc)) from None
-    kwargs.pop("overrides")
-    return dict(model=model_path, values=values, tokens=tokens, params=params, nominal=nominal,
-                kwargs=kwargs, where=where, options={option_column(controller, k): v for k, v in own.items()})
-
-
-def drawn(p, point, sample):
-    """The perturbed parameters' absolute values of one run."""
-    out = {}
-    for q in p.perturb:
-        out[q.name] = q.value(point["nominal"][q.name], p.draws[q.name][sample])
-    return out
-
-
-def _check_overrides(p):
-    """Every run's model parameters are physical, before anything runs."""
-    for point in p.points:
-        pmodel = p.models[point["model"]]
-        body = any(n.split(".", 1)[1] in batch.DYNAMICS
-                   for n in list(point["params"]) + [q.name for q in p.perturb])
-        for s in range(p.samples):
-            overrides = {**point["params"], **drawn(p, point, s)}
-            try:
-                if body:
-                    batch.apply_overrides(pmodel, overrides)
-                else:
-                    _check_unit_params(pmodel, overrides)
-            except PneusealError as exc:
-                keys = ", ".join(sorted(overrides))
-                raise SweepSpecError(f"{point['where']}, sample {s} ({keys}): {exc}") from None
-
-
-def _check_unit_params(pmodel, overrides):
-    per_unit = {}
-    for name, value in overrides.items():
-        unit, field_name = name.split(".", 1)
-        per_unit.setdefault(unit, {})[field_name] = value
-    for unit, values in per_unit.items():
-        replace(pmodel.unit(unit).params, **values).validate(unit)
-
-
-@dataclass
-class Run:
-    run: int
-    point: dict
-    sample: int
-    drawn: dict
-
-    @property
-    def overrides(self):
-        return {**self.point["params"], **self.drawn}
-
-    def job(self):
-        return batch.BatchJob(**self.point["kwargs"], overrides=self.overrides, label=f"run {self.run}")
-
-
-def run_of(p, r):
-    """Run ``r`` of the sweep: grid point ``r // samples``, perturbation sample ``r % samples``."""
-    point = p.points[r // p.samples]
-    return Run(r, point, r % p.samples, drawn(p, point, r % p.samples))
-
-
-def runs(p, start=0):
-    """Every run of the sweep in order, generated lazily."""
-    for r in range(start, p.n_runs):
-        yield run_of(p, r)
-
-
-def chunks(p, size):
-    """Consecutive runs on one model, at most ``size`` per chunk."""
-    chunk = []
-    for r in runs(p):
-        if chunk and (len(chunk) == size or chunk[0].point["model"] != r.point["model"]):
-            yield chunk
-            chunk = []
-        chunk.append(r)
-    if chunk:
-        yield chunk
-
-
-def row(p, r, outcome):
-    """The runs.csv row of one run: metrics only for completed runs."""
-    values = {"run": r.run, "status": outcome.status}
-    values.update(r.point["values"])
-    values.update(r.point["options"])
-    values.update(r.drawn)
-    if outcome.status == "completed":
-        pmodel = p.models[r.point["model"]]
-        for unit, m in zip(pmodel.unit_names, outcome.metrics):
-            values.update({f"{unit}.{k}": m[k] for k in METRICS})
-    return [cell(values.get(c)) for c in p.columns()]
-
 
 # --- backends ---------------------------------------------------------------------------
 
@@ -466,6 +76,9 @@ def import_ray():
 
 
 REACH_TIMEOUT_S = 5.0
+# Ray's own default for tasks, made explicit: how often a chunk whose worker process or node
+# died is rerun before the sweep stops (its rows kept, for --resume).
+RAY_TASK_RETRIES = 3
 
 
 def check_reachable(address, timeout_s=REACH_TIMEOUT_S):
@@ -506,7 +119,12 @@ class RayBackend:
             where = f"the Ray cluster at {address}" if address else "a local Ray instance"
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise PneusealError(f"--backend ray: cannot start or reach {where}: {first}") from None
-        self.task = self.ray.remote(num_cpus=self.threads)(_chunk_task)
+        # A worker process or node that dies takes its task with it: Ray reruns such a task
+        # elsewhere up to RAY_TASK_RETRIES times (a chunk is independent of where it runs, so
+        # the rerun gives the same rows). An exception raised by the chunk itself is not
+        # retried: the simulation is deterministic and would raise again.
+        self.task = self.ray.remote(num_cpus=self.threads, max_retries=RAY_TASK_RETRIES,
+                                    retry_exceptions=False)(_chunk_task)
 
     def run(self, p, chunk_list, keep_series):
         ray = self.ray
@@ -528,7 +146,16 @@ class RayBackend:
                     return
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    yield pending.pop(ref), ray.get(ref)
+                    chunk = pending.pop(ref)
+                    try:
+                        outcomes = ray.get(ref)
+                    except ray.exceptions.RayError as exc:
+                        text = str(exc).strip()
+                        first = text.splitlines()[0] if text else type(exc).__name__
+                        raise PneusealError(f"--backend ray: the task of runs {chunk[0].run}-{chunk[-1].run} "
+                                            f"failed ({type(exc).__name__}: {first}); the finished rows are "
+                                            f"kept, --resume runs the rest") from None
+                    yield chunk, outcomes
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
@@ -538,6 +165,12 @@ class RayBackend:
 
 
 # --- outputs ----------------------------------------------------------------------------
+
+# What a sweep writes in DIR (--overwrite removes these and nothing else)
+RESULT_FILES = ("runs.csv", "sweep.json")
+WRITTEN_PATTERNS = ("runs.csv", "runs.csv.tmp", "sweep.json", "sweep.json.tmp", "series/run_*.npz",
+                    "metrics_vs_*.png", "rms_error_distribution.png", "failed_share.png")
+
 
 def check_outdir(out):
     """Create DIR if needed and check runs.csv can be written there (before any simulation)."""
@@ -555,6 +188,29 @@ def check_outdir(out):
     return out
 
 
+class DirectoryLock:
+    """An exclusive lock on DIR while a sweep writes there (``flock`` on the directory itself,
+    so nothing is created in it; the kernel drops it when the process dies, even by SIGKILL)."""
+
+    def __init__(self, out):
+        self.fd = None
+        if fcntl is None:
+            return
+        self.fd = os.open(out, os.O_RDONLY)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self.fd)
+            self.fd = None
+            raise SweepSpecError(f"--out {out}: another sweep is running there; wait for it or "
+                                 f"stop it first") from None
+
+    def release(self):
+        if self.fd is not None:
+            os.close(self.fd)   # closing the descriptor releases the lock
+            self.fd = None
+
+
 def package_version():
     from importlib.metadata import PackageNotFoundError, version
     try:
@@ -564,11 +220,11 @@ def package_version():
 
 
 def describe(p, backend, chunk_size):
-    """The resolved spec for sweep.json."""
-    defaults = vars(_simulate_parser().parse_args([]))
+    """The resolved spec for sweep.json, with ``plan_hash``: the hash of what decides the rows."""
+    defaults = vars(simulate_parser().parse_args([]))
     # the metrics window each grid point ran with: one number, or one per grid point if it is an axis
     settle_times = [pt["kwargs"]["settings"].settle_time_s for pt in p.points]
-    return {
+    info = {
         "pneuseal_mj_version": package_version(),
         "spec_file": str(Path(p.spec_path).resolve()),
         "spec": p.spec,
@@ -591,42 +247,54 @@ def describe(p, backend, chunk_size):
         "chunk_size": chunk_size,
         "rerun": "pneuseal sweep-command DIR RUN prints the pneuseal simulate command of one row",
     }
+    info["plan_hash"] = plan_hash(p, info)
+    return info
 
 
-def simulate_command(outdir, run):
-    """The ``pneuseal simulate`` argv that reruns row ``run`` of a finished sweep in ``outdir``.
+def plan_hash(p, info):
+    """sha256 of everything that decides the rows: the resolved settings, axes, options,
+    perturbations and nominal values, the columns, every grid point's simulate tokens, the
+    draws and the models' MJCF text. Not the backend or chunk size (a run's row does not
+    depend on them), nor the spec file's path or layout."""
+    h = hashlib.sha256()
+    h.update(json.dumps([info["resolved"], info["columns"], info["runs"], [pt["tokens"] for pt in p.points]],
+                        sort_keys=True, default=str).encode())
+    for name in sorted(p.draws):
+        h.update(name.encode())
+        h.update(p.draws[name].tobytes())
+    for path, pmodel in p.models.items():
+        source = Path(path) if path else Path(pmodel.source)
+        h.update(source.read_bytes() if source.is_file() else str(source).encode())
+    return h.hexdigest()
 
-    The spec (sweep.json) gives the grid point's settings; the row (runs.csv) gives the drawn
-    parameter values, which are written at full precision, so the rerun is the same simulation.
-    """
-    outdir = Path(outdir)
+
+def _fsync_dir(path):
     try:
-        info = json.loads((outdir / "sweep.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise PneusealError(f"{outdir}: no readable sweep.json ({exc})") from None
-    p = plan(info["spec_file"], info["spec"])  # the spec as it ran, even if the file changed since
-    if not 0 <= run < p.n_runs:
-        raise PneusealError(f"run {run} is not in the sweep (0 .. {p.n_runs - 1})")
-    with open(outdir / "runs.csv", newline="") as fh:
-        found = next((r for r in csv.DictReader(fh) if int(r["run"]) == run), None)
-    if found is None:
-        raise PneusealError(f"run {run} has no row in {outdir / 'runs.csv'} (interrupted sweep?)")
-    point = p.points[run // p.samples]
-    params = {**{k: cell(v) for k, v in point["params"].items()}, **{q.name: found[q.name] for q in p.perturb}}
-    return (["pneuseal", "simulate", *point["tokens"]]
-            + [t for name, v in params.items() for t in ("--param", f"{name}={v}")])
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
-def read_rows(csv_path):
-    """The rows of a runs.csv as dicts of cells (text)."""
-    with open(csv_path, newline="") as fh:
-        return list(csv.DictReader(fh))
+def _replace_atomically(path, write):
+    """``write(fh)`` into PATH.tmp, flushed to disk, then renamed over PATH: a reader (or a
+    crash) sees the old file or the new one, never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    tmp.replace(path)
+    _fsync_dir(path.parent)
 
 
 def _write_json(path, data):
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    tmp.replace(path)
+    _replace_atomically(path, lambda fh: fh.write(json.dumps(data, indent=2, default=str) + "\n"))
 
 
 def _sort_rows(path):
@@ -636,23 +304,141 @@ def _sort_rows(path):
         rows = list(reader)
     if any(int(a[0]) > int(b[0]) for a, b in zip(rows, rows[1:])):
         rows.sort(key=lambda r: int(r[0]))
-        with open(path, "w", newline="") as fh:
+
+        def write(fh):
             w = csv.writer(fh)
             w.writerow(header)
             w.writerows(rows)
+        _replace_atomically(path, write)
     return len(rows)
 
 
-def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
-              keep_series=False, figures=True, rrd=None, rrd_runs=None, log=None):
-    """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the run count.
+def previous_sweep(out):
+    """DIR's sweep.json as a dict, None when DIR holds no sweep results, or a SweepSpecError
+    when it holds results this version cannot read as a sweep."""
+    out = Path(out)
+    if not any((out / name).exists() for name in RESULT_FILES):
+        return None
+    try:
+        info = json.loads((out / "sweep.json").read_text())
+        if not isinstance(info, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "strerror", None) or exc
+        raise SweepSpecError(f"--out {out}: holds a runs.csv but no readable sweep.json ({reason}); "
+                             f"use --overwrite to replace it") from None
+    return info
 
-    ``rrd``: also a Rerun recording of the metrics and of ``rrd_runs`` chosen runs
-    (``sweep_recording``), written once every run has finished.
-    Raises ``SweepSpecError`` (bad file) or ``PneusealError`` before any simulation; on Ctrl-C
-    the rows of the finished chunks are in runs.csv and ``KeyboardInterrupt`` propagates.
+
+def check_previous(out, info, resume, overwrite):
+    """Refuse, before anything is written, to write over another sweep's results.
+
+    Returns the previous sweep.json when ``resume`` continues it, else None.
     """
-    from . import sweep_recording
+    out = Path(out)
+    if not out.is_dir():
+        return None
+    try:
+        previous = previous_sweep(out)
+    except SweepSpecError:
+        if overwrite:
+            return None
+        raise
+    if previous is None or overwrite:
+        return None
+    if not resume:
+        raise SweepSpecError(f"--out {out}: already holds a sweep's results (runs.csv, sweep.json); "
+                             f"--resume continues it (same spec), --overwrite replaces them")
+    theirs = previous.get("pneuseal_mj_version")
+    if theirs != info["pneuseal_mj_version"]:
+        raise SweepSpecError(f"--resume: {out} was written by pneuseal-mj {theirs}, this is "
+                             f"{info['pneuseal_mj_version']}; rows of two versions may differ, use --overwrite")
+    if previous.get("plan_hash") != info["plan_hash"]:
+        raise SweepSpecError(f"--resume: {out} holds another sweep (its plan hash differs from this "
+                             f"spec's: other settings, axes, draws or model); use --overwrite to replace it")
+    return previous
+
+
+def remove_results(out):
+    """--overwrite: the files a sweep writes in DIR, and nothing else."""
+    for pattern in WRITTEN_PATTERNS:
+        for path in out.glob(pattern):
+            path.unlink()
+
+
+class ExistingRows:
+    """What a resumed sweep keeps of runs.csv: the complete, intact rows of this plan."""
+
+    def __init__(self, p, csv_path):
+        self.done, self.failed, self.dropped = set(), 0, []
+        self.header_ok = False
+        self.rewrite = False
+        if not csv_path.exists():
+            return
+        data = csv_path.read_bytes()
+        # A row is complete only with its line terminator: a crash mid-write leaves the last
+        # line without one (or half a line of zeros after a power cut).
+        end = data.rfind(b"\n") + 1
+        if end < len(data):
+            self.dropped.append(("torn last line", data[end:end + 40]))
+            self.rewrite = True
+        try:
+            lines = list(csv.reader(io.StringIO(data[:end].decode(), newline="")))
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise SweepSpecError(f"--resume: {csv_path} is damaged ({exc}); use --overwrite") from None
+        columns = p.columns()
+        if not lines or lines[0] != columns:
+            if lines:
+                raise SweepSpecError(f"--resume: {csv_path} has other columns than this sweep; use --overwrite")
+            self.rewrite = True
+            return
+        self.header_ok = True
+        self.rows = {}
+        fixed = len(columns) - len(p.unit_names) * 4   # run, status, axes, options, draws
+        for line in lines[1:]:
+            try:
+                run = int(line[0])
+                intact = (len(line) == len(columns) and 0 <= run < p.n_runs and run not in self.rows
+                          and line[1] != "")
+                if intact:   # the row's own cells are this plan's (the draws, to the last bit)
+                    expected = row(p, run_of(p, run), batch.BatchOutcome(""))
+                    intact = expected[2:fixed] == line[2:fixed]
+            except (ValueError, IndexError):
+                intact = False
+            if not intact:
+                self.dropped.append(("damaged row", ",".join(line)[:40]))
+                self.rewrite = True
+                continue
+            self.rows[run] = line
+            self.failed += line[1] != "completed"
+        self.done = set(self.rows)
+
+    def write_back(self, csv_path, columns):
+        """runs.csv as the intact rows only (atomically), when anything was dropped."""
+        def write(fh):
+            w = csv.writer(fh)
+            w.writerow(columns)
+            w.writerows(self.rows[r] for r in sorted(self.done))
+        if not self.header_ok:
+            self.rows = {}
+            self.done = set()
+        _replace_atomically(csv_path, write)
+
+
+def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
+              keep_series=False, figures=True, rrd=None, rrd_runs=None, log=None, resume=False,
+              overwrite=False):
+    """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the number
+    of rows in runs.csv.
+
+    ``resume``: continue the sweep DIR holds (same plan hash and package version), running
+    only its missing or torn rows; ``overwrite``: replace what DIR holds. Without either, a
+    DIR holding a sweep's results is refused. ``rrd``: also a Rerun recording of the metrics
+    and of ``rrd_runs`` chosen runs (``sweep_recording``), written once every run has finished.
+    Raises ``SweepSpecError`` (bad file or options, DIR refused) or ``PneusealError`` before
+    any simulation, and before anything in DIR is touched; on Ctrl-C the rows of the finished
+    chunks are in runs.csv and ``KeyboardInterrupt`` propagates.
+    """
     log = log or sys.stderr
     if chunk_size < 1:
         raise SweepSpecError(f"--chunk-size {chunk_size}: must be >= 1")
@@ -660,91 +446,126 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
         raise SweepSpecError(f"--threads {threads}: must be >= 1")
     if address and backend != "ray":
         raise SweepSpecError("--address applies to --backend ray only")
+    if resume and overwrite:
+        raise SweepSpecError("--resume and --overwrite: give one (continue DIR's sweep, or replace it)")
     sweep_recording.check_options(rrd, rrd_runs, out)
     if backend == "ray":
         import_ray()
         if address:
             check_reachable(address)   # before --out is made: an unreachable head leaves nothing
     p = plan(spec_path)
-    out = check_outdir(out)
-    if rrd is not None:
-        sweep_recording.check_options(rrd, rrd_runs, out)   # now that --out exists
-    ray_backend = RayBackend(address, threads) if backend == "ray" else None
-
-    def execute(chunk_list, keep):
-        return (ray_backend.run(p, chunk_list, keep) if ray_backend
-                else local_backend(p, chunk_list, threads, keep))
-
+    info = describe(p, backend, chunk_size)
+    out = Path(out)
+    lock = DirectoryLock(out) if out.is_dir() else None
+    ray_backend = None
     try:
-        info = describe(p, backend, chunk_size)
-        written = _run_chunks(p, out, execute, chunk_size, keep_series, info, log)
+        previous = check_previous(out, info, resume, overwrite)
+        out = check_outdir(out)
+        lock = lock or DirectoryLock(out)
+        if rrd is not None:
+            sweep_recording.check_options(rrd, rrd_runs, out)   # now that --out exists
+        existing = ExistingRows(p, out / "runs.csv") if previous is not None else None
+        ray_backend = RayBackend(address, threads) if backend == "ray" else None
+        if overwrite:   # only once the backend is up: a Ray that fails to start loses nothing
+            remove_results(out)
+
+        def execute(chunk_list, keep):
+            return (ray_backend.run(p, chunk_list, keep) if ray_backend
+                    else local_backend(p, chunk_list, threads, keep))
+
+        written = _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing)
         if figures:
-            from .sweep_figures import write_figures
-            for path in write_figures(out, p):
+            for path in sweep_figures.write_figures(out, p):
                 print(f"  wrote {path}", file=log)
         if rrd is not None:
-            chosen = sweep_recording.write(p, out / "runs.csv", rrd, rrd_runs or sweep_recording.DEFAULT_RUNS,
-                                           execute, log=log)
+            chosen = sweep_recording.write(p, out / "runs.csv", rrd,
+                                           rrd_runs or sweep_recording.DEFAULT_RUNS, execute, log=log)
             info["rrd"] = {"path": str(rrd), "runs": [{"run": run, "chosen": why} for run, why in chosen]}
             _write_json(out / "sweep.json", info)
             print(f"  wrote {rrd}", file=log)
     finally:
         if ray_backend is not None:
             ray_backend.close()
+        if lock is not None:
+            lock.release()
     return written
 
 
-def _run_chunks(p, out, execute, chunk_size, keep_series, info, log):
-    """Every chunk through ``execute``, rows appended to runs.csv as chunks finish."""
-    info.update(status="running", runs_written=0)
+def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=None):
+    """Every run runs.csv lacks through ``execute``, rows appended as chunks finish.
+
+    Each chunk's rows are flushed to disk (fsync) before sweep.json counts them, so after a
+    crash runs.csv holds at least the rows sweep.json says, and at most one torn line more.
+    """
+    csv_path = out / "runs.csv"
+    columns = p.columns()
+    done, failed = set(), 0
+    if existing is not None:
+        if existing.rewrite:
+            existing.write_back(csv_path, columns)
+        done, failed = existing.done, existing.failed
+        for why, text in existing.dropped:
+            print(f"sweep: runs.csv: {why} ({text!r}...) dropped; that run is redone", file=log)
+        info["resumed"] = True
+    todo = [r for r in range(p.n_runs) if r not in done]
+    if existing is not None:
+        print(f"sweep: resuming {out}: {len(done)} of {p.n_runs} runs already in runs.csv, "
+              f"{len(todo)} to run", file=log, flush=True)
+    written = len(done)
+    info.update(status="running", runs_written=written, runs_failed=failed)
     _write_json(out / "sweep.json", info)
     if keep_series:
         (out / "series").mkdir(exist_ok=True)
-    csv_path = out / "runs.csv"
-    n_chunks = sum(1 for _ in _chunk_sizes(p, chunk_size))
-    written = failed = 0
+    n_chunks = sum(1 for _ in _chunk_sizes(p, chunk_size, todo))
     t0 = time.perf_counter()
-    status = "failed"
+    status = "interrupted"
     try:
-        with open(csv_path, "w", newline="") as fh:
+        with open(csv_path, "a", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow(p.columns())
-            fh.flush()
-            for i, (chunk, outcomes) in enumerate(execute(chunks(p, chunk_size), keep_series), 1):
+            if fh.tell() == 0:
+                writer.writerow(columns)
+                fh.flush()
+                os.fsync(fh.fileno())
+            for i, (chunk, outcomes) in enumerate(execute(chunks(p, chunk_size, todo), keep_series), 1):
                 for r, o in zip(chunk, outcomes):
                     writer.writerow(row(p, r, o))
                     failed += o.status != "completed"
                     if keep_series and o.result is not None:
                         save_npz(o.result, out / "series" / f"run_{r.run:06d}.npz")
                 fh.flush()
+                os.fsync(fh.fileno())
                 written += len(chunk)
+                info.update(runs_written=written, runs_failed=failed)
+                _write_json(out / "sweep.json", info)
                 elapsed = time.perf_counter() - t0
-                left = elapsed / written * (p.n_runs - written)
+                left = elapsed / (written - len(done)) * (p.n_runs - written)
                 print(f"sweep: chunk {i}/{n_chunks} done (runs {chunk[0].run}-{chunk[-1].run}): "
                       f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, ~{left:.0f} s left",
                       file=log, flush=True)
         status = "completed"
-    except KeyboardInterrupt:
-        status = "interrupted"
+    except Exception as exc:
+        info["error"] = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise
     finally:  # on every exit path: rows in run order, and sweep.json saying how far it got
         n = _sort_rows(csv_path)
         info.update(status=status, runs_written=n, runs_failed=failed,
                     wall_time_s=time.perf_counter() - t0)
+        if status == "completed":
+            info.pop("error", None)
         _write_json(out / "sweep.json", info)
-    return written
+    return n
 
 
-def _chunk_sizes(p, size):
+def _chunk_sizes(p, size, run_ids=None):
     """The sizes ``chunks`` will give, without building the runs."""
     model, n = None, 0
-    for point in p.points:
-        for _ in range(p.samples):
-            if n and (n == size or point["model"] != model):
-                yield n
-                n = 0
-            model = point["model"]
-            n += 1
+    for r in range(p.n_runs) if run_ids is None else run_ids:
+        point = p.points[r // p.samples]
+        if n and (n == size or point["model"] != model):
+            yield n
+            n = 0
+        model = point["model"]
+        n += 1
     if n:
         yield n
 
@@ -753,10 +574,11 @@ def cmd_sweep(args):
     try:
         run_sweep(args.spec, args.out, backend=args.backend, address=args.address,
                   chunk_size=args.chunk_size, threads=args.threads, keep_series=args.keep_series,
-                  figures=not args.no_figures, rrd=args.rrd, rrd_runs=args.rrd_runs)
+                  figures=not args.no_figures, rrd=args.rrd, rrd_runs=args.rrd_runs,
+                  resume=args.resume, overwrite=args.overwrite)
     except KeyboardInterrupt:
-        print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'}",
-              file=sys.stderr)
+        print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'} "
+              f"(--resume continues)", file=sys.stderr)
         return 130
     also = f"; recording {args.rrd}" if args.rrd else ""
     print(f"wrote {Path(args.out) / 'runs.csv'} and {Path(args.out) / 'sweep.json'}{also}")
@@ -773,6 +595,10 @@ def add_arguments(sub):
     sw = sub.add_parser("sweep", help="many simulations from a TOML sweep file (docs/SWEEP.md)")
     sw.add_argument("spec", metavar="SPEC.toml", help="the sweep file (docs/SWEEP.md)")
     sw.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
+    sw.add_argument("--resume", action="store_true",
+                    help="continue the interrupted sweep in DIR (same spec): run only its missing rows")
+    sw.add_argument("--overwrite", action="store_true",
+                    help="replace the sweep results DIR holds (without it, or --resume, they are kept)")
     sw.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="local: batches on this machine's threads (default); ray: chunks as Ray tasks")
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep import METRICS, cell, read_rows
+from .sweep_plan import METRICS, cell, read_rows
 
 MAX_LINES = 6
 LABELS = {"rms_error_rad": "RMS error [rad]", "max_abs_error_rad": "max |error| [rad]",

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sweep
+from . import sweep_plan
 from .errors import PneusealError, SweepSpecError
 from .files import check_writable
 
@@ -108,7 +108,7 @@ def table(rows, chosen):
     and the status, the longest text, last."""
     why = {run: ", ".join(reasons) for run, reasons in chosen}
     columns = list(rows[0]) if rows else []
-    metrics = [c for c in columns if c.endswith(sweep.METRICS)]
+    metrics = [c for c in columns if c.endswith(sweep_plan.METRICS)]
     inputs = [c for c in columns if c not in metrics and c not in ("run", "status")]
     return [{"run": r["run"], "chosen": why.get(int(r["run"]), ""),
              **{c: _number(r[c]) for c in metrics + inputs}, "status": r["status"]} for r in rows]
@@ -133,7 +133,7 @@ def bar_axis(p):
 
 
 def rerun(p, chosen_runs, execute):
-    """Simulate ``chosen_runs`` (``sweep.Run``) again with their series: {run: BatchOutcome}.
+    """Simulate ``chosen_runs`` (``sweep_plan.Run``) again with their series: {run: BatchOutcome}.
 
     ``execute(chunk_list, keep_series)`` is the sweep's backend, yielding (chunk, outcomes);
     the runs are grouped into one chunk per model, as the sweep's chunks are.
@@ -150,9 +150,9 @@ def check_reproduced(p, r, outcome, row):
     if outcome.status != row["status"]:
         raise PneusealError(f"run {r.run} rerun for the recording ended '{outcome.status}', "
                             f"its runs.csv row says '{row['status']}'; no recording written")
-    again = dict(zip(p.columns(), sweep.row(p, r, outcome)))
+    again = dict(zip(p.columns(), sweep_plan.row(p, r, outcome)))
     for col in p.columns():
-        if not col.endswith(sweep.METRICS) or again[col] == row[col]:
+        if not col.endswith(sweep_plan.METRICS) or again[col] == row[col]:
             continue
         a, b = (float(x) if x else math.nan for x in (again[col], row[col]))
         ok = (abs(a - b) <= ERROR_TOLERANCE_RAD if col.endswith("_rad")
@@ -165,10 +165,10 @@ def check_reproduced(p, r, outcome, row):
 def write(p, csv_path, path, n_runs, execute, title=None, log=None):
     """Choose, rerun, check and record; returns [(run, reasons)] of the recorded runs."""
     from .rerun_compare import write_comparison
-    rows = sweep.read_rows(csv_path)
+    rows = sweep_plan.read_rows(csv_path)
     chosen = choose(rows, n_runs, p.unit_names)
     by_run = {int(r["run"]): r for r in rows}
-    runs = [sweep.run_of(p, run) for run, _ in chosen]
+    runs = [sweep_plan.run_of(p, run) for run, _ in chosen]
     if log is not None:
         print(f"sweep: rerunning {len(runs)} chosen runs with their series for {path}", file=log, flush=True)
     t0 = time.perf_counter()

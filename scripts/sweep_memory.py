@@ -59,15 +59,15 @@ def child_sweep(samples, duration, chunk_size):
 
 def child_end_steps(rows):
     """Plan a sweep of ``rows`` samples and sort + plot a synthetic runs.csv of that size."""
-    from pneuseal_mj import sweep
+    from pneuseal_mj import sweep, sweep_plan
     from pneuseal_mj.sweep_figures import write_figures
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
         spec.write_text(SPEC.format(duration=10.0, samples=rows))
         before = _status_kb("VmHWM")
-        p = sweep.plan(spec)
+        p = sweep_plan.plan(spec)
         rng = random.Random(0)
-        order = list(sweep.runs(p))
+        order = list(sweep_plan.runs(p))
         rng.shuffle(order)  # as a Ray sweep writes them: out of order
         with open(Path(d) / "runs.csv", "w", newline="") as fh:
             w = csv.writer(fh)

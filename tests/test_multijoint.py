@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pneuseal_mj import build, cli, gas, runner
+from pneuseal_mj import build, cli, gas, run_options, runner
 from pneuseal_mj.callback import PneumaticForces
 from pneuseal_mj.errors import ChamberCollapseError, DivergenceError, PneusealError
 from pneuseal_mj.model import PneumaticModel, model_path
@@ -201,15 +201,15 @@ def test_cli_per_joint_references_and_options(tmp_path, capsys):
 def test_joint_option_errors(item, match):
     args = argparse.Namespace(joint_option=[item])
     with pytest.raises(PneusealError, match=match):
-        cli.joint_options(args, {}, ["shoulder", "elbow"])
+        run_options.joint_options(args, {}, ["shoulder", "elbow"])
 
 
 def test_joint_options_override_the_all_unit_options():
     names = ["shoulder", "elbow"]
     args = argparse.Namespace(joint_option=["elbow:tau-c=0.05"])
-    assert cli.joint_options(args, {"tau_c": 0.1}, names) == [{"tau_c": 0.1}, {"tau_c": 0.05}]
+    assert run_options.joint_options(args, {"tau_c": 0.1}, names) == [{"tau_c": 0.1}, {"tau_c": 0.05}]
     args.joint_option = None
-    assert cli.joint_options(args, {"tau_c": 0.1}, names) == {"tau_c": 0.1}
+    assert run_options.joint_options(args, {"tau_c": 0.1}, names) == {"tau_c": 0.1}
 
 
 def test_model_recommended_controller_settings_apply_unless_overridden():

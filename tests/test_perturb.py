@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuseal_mj import envs, perturb, sweep
+from pneuseal_mj import envs, perturb, sweep_plan
 from pneuseal_mj.errors import ParameterError, SweepSpecError
 
 ROBUSTNESS = Path(__file__).resolve().parents[1] / "docs" / "sweeps" / "robustness_tde.toml"
@@ -15,16 +15,16 @@ ROBUSTNESS = Path(__file__).resolve().parents[1] / "docs" / "sweeps" / "robustne
 def test_the_robustness_sweeps_draws_are_those_of_before_the_merge_of_the_two_parsers():
     # Golden values: computed by the sweep's own _standard_draws/drawn (commit 87132a9, before
     # perturb.py took them over) for all 200 samples x 15 parameters of robustness_tde.toml.
-    p = sweep.plan(ROBUSTNESS)
+    p = sweep_plan.plan(ROBUSTNESS)
     h = hashlib.sha256()
     for point in p.points:
         for s in range(p.samples):
-            for k, v in sweep.drawn(p, point, s).items():
+            for k, v in sweep_plan.drawn(p, point, s).items():
                 h.update(k.encode())
                 h.update(np.float64(v).tobytes())
     assert h.hexdigest() == "83f3650998b7ac6428341f70ba6599ebb09c837181dde68257ca173d0e6284b5"
-    assert sweep.drawn(p, p.points[0], 0)["sea.area_front_m2"] == 0.0009490071244404177
-    assert sweep.drawn(p, p.points[0], 199)["sea.piston_coulomb_n"] == 1.860121717541754
+    assert sweep_plan.drawn(p, p.points[0], 0)["sea.area_front_m2"] == 0.0009490071244404177
+    assert sweep_plan.drawn(p, p.points[0], 199)["sea.piston_coulomb_n"] == 1.860121717541754
 
 
 @pytest.mark.parametrize("entry,match", [
@@ -40,7 +40,7 @@ def test_sweep_and_env_refuse_the_same_spec_with_the_same_message(tmp_path, entr
     spec = tmp_path / "s.toml"
     spec.write_text(f'[perturb]\nsamples = 2\n"{name}" = {{ {fields} }}\n')
     with pytest.raises(SweepSpecError) as from_sweep:
-        sweep.plan(spec)
+        sweep_plan.plan(spec)
     assert str(from_sweep.value) == str(from_env.value)
 
 

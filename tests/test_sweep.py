@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuseal_mj import batch, sweep
+from pneuseal_mj import batch, sweep, sweep_plan
 from pneuseal_mj.cli import main
 from pneuseal_mj.errors import SweepSpecError
 from pneuseal_mj.model import model_path
@@ -33,7 +33,7 @@ seed = 7
 "sea.air_mass_front_kg" = { relative = 0.1, distribution = "uniform" }
 "sea.piston_disturbance_n" = { relative = 0.5, distribution = "normal" }
 """
-METRIC_COLUMNS = [f"sea.{m}" for m in sweep.METRICS]
+METRIC_COLUMNS = [f"sea.{m}" for m in sweep_plan.METRICS]
 
 
 def write(tmp_path, text, name="spec.toml"):
@@ -80,7 +80,7 @@ def test_runs_csv_columns_rows_and_draws(local_sweep):
     spec, out = local_sweep
     rows = read_rows(out / "runs.csv")
     # full precision: the cells are the drawn values exactly
-    for r, row in zip(sweep.runs(sweep.plan(spec)), rows):
+    for r, row in zip(sweep_plan.runs(sweep_plan.plan(spec)), rows):
         assert {k: float(row[k]) for k in r.drawn} == r.drawn
     assert list(rows[0]) == ["run", "status", "beta_bar", "tau_c", "sea.air_mass_front_kg",
                              "sea.piston_disturbance_n", *METRIC_COLUMNS]
@@ -110,7 +110,7 @@ def test_runs_csv_columns_rows_and_draws(local_sweep):
 def test_a_row_reruns_exactly_as_one_simulate(local_sweep, tmp_path, capsys):
     _, out = local_sweep
     row = read_rows(out / "runs.csv")[5]
-    argv = sweep.simulate_command(out, 5)
+    argv = sweep_plan.simulate_command(out, 5)
     assert argv[:2] == ["pneuseal", "simulate"]
     assert f"sea.air_mass_front_kg={row['sea.air_mass_front_kg']}" in argv
     assert argv[argv.index("--settle-time") + 1] == "0.3"
@@ -158,7 +158,7 @@ def compare_sweep(tmp_path_factory):
 
 def test_options_tables_apply_only_at_their_controllers_grid_points(compare_sweep):
     spec, out = compare_sweep
-    p = sweep.plan(spec)
+    p = sweep_plan.plan(spec)
     assert [pt["kwargs"]["controller_options"] for pt in p.points] == [{"beta_bar": 400.0}, {"tau_o": 0.0025}]
     rows = read_rows(out / "runs.csv")
     assert list(rows[0])[:6] == ["run", "status", "controller", "options.eso.tau_o", "options.tde.beta_bar",
@@ -178,7 +178,7 @@ def test_options_tables_apply_only_at_their_controllers_grid_points(compare_swee
 def test_an_options_row_reruns_exactly_as_one_simulate(compare_sweep, tmp_path, capsys, run, option, absent):
     _, out = compare_sweep
     row = read_rows(out / "runs.csv")[run]
-    argv = sweep.simulate_command(out, run)
+    argv = sweep_plan.simulate_command(out, run)
     i = argv.index(option[0])
     assert argv[i:i + 2] == option and absent not in argv
     npz = tmp_path / "row.npz"
@@ -191,9 +191,9 @@ def test_an_options_row_reruns_exactly_as_one_simulate(compare_sweep, tmp_path, 
 def test_the_one_file_robustness_study_is_the_two_files_runs():
     # planned only (400 runs of 4 s would not be a fast test): same settings, same draws
     sweeps = Path(__file__).resolve().parents[1] / "docs" / "sweeps"
-    both = sweep.plan(sweeps / "robustness_both.toml")
+    both = sweep_plan.plan(sweeps / "robustness_both.toml")
     for i, name in enumerate(("robustness_tde.toml", "robustness_eso.toml")):
-        alone = sweep.plan(sweeps / name)
+        alone = sweep_plan.plan(sweeps / name)
         assert both.points[i]["kwargs"] == alone.points[0]["kwargs"], name
         assert both.points[i]["nominal"] == alone.points[0]["nominal"], name
         assert list(both.draws) == list(alone.draws) and all(
@@ -202,7 +202,7 @@ def test_the_one_file_robustness_study_is_the_two_files_runs():
 
 
 def test_an_options_table_of_the_default_controller(tmp_path):
-    p = sweep.plan(write(tmp_path, "[options.tde]\nbeta_bar = 400.0\n"))   # no controller given: tde
+    p = sweep_plan.plan(write(tmp_path, "[options.tde]\nbeta_bar = 400.0\n"))   # no controller given: tde
     assert p.points[0]["tokens"] == ["--beta-bar", "400.0"]
     assert p.columns()[:3] == ["run", "status", "options.tde.beta_bar"]
 
@@ -256,43 +256,43 @@ def test_failed_runs_keep_their_status_and_no_metrics(tmp_path, capsys):
 
 
 def test_sweep_json_gives_each_grid_points_settle_time(tmp_path):
-    base = sweep.plan(write(tmp_path, "[base]\nsettle_time = 0.25\n[grid]\nbeta_bar = [250.0, 300.0]\n"))
+    base = sweep_plan.plan(write(tmp_path, "[base]\nsettle_time = 0.25\n[grid]\nbeta_bar = [250.0, 300.0]\n"))
     assert sweep.describe(base, "local", 64)["resolved"]["settle_time_s"] == 0.25
-    default = sweep.plan(write(tmp_path, "[grid]\nbeta_bar = [250.0, 300.0]\n", "default.toml"))
+    default = sweep_plan.plan(write(tmp_path, "[grid]\nbeta_bar = [250.0, 300.0]\n", "default.toml"))
     assert sweep.describe(default, "local", 64)["resolved"]["settle_time_s"] == 2.0
-    axis = sweep.plan(write(tmp_path, "[grid]\nsettle_time = [0.5, 1]\nbeta_bar = [250.0, 300.0]\n", "axis.toml"))
+    axis = sweep_plan.plan(write(tmp_path, "[grid]\nsettle_time = [0.5, 1]\nbeta_bar = [250.0, 300.0]\n", "axis.toml"))
     assert [pt["kwargs"]["settings"].settle_time_s for pt in axis.points] == [0.5, 0.5, 1.0, 1.0]
     assert sweep.describe(axis, "local", 64)["resolved"]["settle_time_s"] == [0.5, 0.5, 1.0, 1.0]
     assert ["--settle-time", "1"] == axis.points[2]["tokens"][:2]
 
 
 def test_draws_depend_only_on_spec_and_seed(tmp_path):
-    a = sweep.plan(write(tmp_path, SPEC))
-    b = sweep.plan(write(tmp_path, SPEC, "again.toml"))
-    drawn = lambda p: [r.drawn for r in sweep.runs(p)]  # noqa: E731
+    a = sweep_plan.plan(write(tmp_path, SPEC))
+    b = sweep_plan.plan(write(tmp_path, SPEC, "again.toml"))
+    drawn = lambda p: [r.drawn for r in sweep_plan.runs(p)]  # noqa: E731
     assert drawn(a) == drawn(b)
-    other = sweep.plan(write(tmp_path, SPEC.replace("seed = 7", "seed = 8"), "seed8.toml"))
+    other = sweep_plan.plan(write(tmp_path, SPEC.replace("seed = 7", "seed = 8"), "seed8.toml"))
     assert drawn(other) != drawn(a)
     # adding a parameter leaves the others' draws alone
-    more = sweep.plan(write(tmp_path, SPEC + '"sea.temperature_k" = { relative = 0.01 }\n', "more.toml"))
+    more = sweep_plan.plan(write(tmp_path, SPEC + '"sea.temperature_k" = { relative = 0.01 }\n', "more.toml"))
     for x, y in zip(drawn(a), drawn(more)):
         assert {k: y[k] for k in x} == x and 293 * 0.99 <= y["sea.temperature_k"] <= 293 * 1.01
     # nominal x (1 + relative u): uniform u in [-1, 1)
-    u = np.array([(r.drawn["sea.air_mass_front_kg"] / 3.6123e-4 - 1) / 0.1 for r in sweep.runs(a)])
+    u = np.array([(r.drawn["sea.air_mass_front_kg"] / 3.6123e-4 - 1) / 0.1 for r in sweep_plan.runs(a)])
     assert np.all(np.abs(u) <= 1)
 
 
 def test_chunks_split_at_size_and_model(tmp_path):
-    p = sweep.plan(write(tmp_path, SPEC))
-    assert [len(c) for c in sweep.chunks(p, 3)] == [3, 3, 2] == list(sweep._chunk_sizes(p, 3))
+    p = sweep_plan.plan(write(tmp_path, SPEC))
+    assert [len(c) for c in sweep_plan.chunks(p, 3)] == [3, 3, 2] == list(sweep._chunk_sizes(p, 3))
     # a model axis: one model per chunk; relative paths are relative to the spec file
     (tmp_path / "copy.xml").write_text(model_path().read_text())
-    p = sweep.plan(write(tmp_path, f"""
+    p = sweep_plan.plan(write(tmp_path, f"""
         [grid]
         model = ["{model_path()}", "copy.xml"]
         beta_bar = [250.0, 400.0]
     """, "models.toml"))
-    chunks = list(sweep.chunks(p, 3))
+    chunks = list(sweep_plan.chunks(p, 3))
     assert [len(c) for c in chunks] == [2, 2] == list(sweep._chunk_sizes(p, 3))
     assert chunks[1][0].point["model"] == str(tmp_path / "copy.xml")
 
@@ -486,7 +486,7 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
 
 def test_spec_errors_are_named_exceptions(tmp_path):
     with pytest.raises(SweepSpecError, match="grid.beta_bar"):
-        sweep.plan(write(tmp_path, "[grid]\nbeta_bar = []\n"))
+        sweep_plan.plan(write(tmp_path, "[grid]\nbeta_bar = []\n"))
 
 
 def test_a_remote_worker_builds_the_model_from_the_shipped_text(tmp_path):

@@ -8,7 +8,7 @@ from test_rerun import F32_EPS, Recording
 from test_rerun_compare import _bar_values, blueprint_views
 from test_sweep import run_cli, write
 
-from pneuseal_mj import batch, sweep
+from pneuseal_mj import batch, sweep, sweep_plan
 from pneuseal_mj import sweep_recording as sr
 from pneuseal_mj.batch import BatchOutcome
 from pneuseal_mj.cli import main
@@ -41,7 +41,7 @@ controller = "eso"
 [grid]
 tau_o = [0.0333, 0.0025, 0.005]
 """
-METRICS = [f"sea.{m}" for m in sweep.METRICS]
+METRICS = [f"sea.{m}" for m in sweep_plan.METRICS]
 REL_F32 = float(F32_EPS)  # float32 storage: each value within half an ulp, so any RMS or max too
 L_S = Settings().control_period_s
 
@@ -63,7 +63,7 @@ def recorded(tmp_path_factory):
     spec = write(d, SPEC)
     out = d / "out"
     assert main(["sweep", str(spec), "--out", str(out), "--rrd", str(out / "sweep.rrd"), "--no-figures"]) == 0
-    rows = sweep.read_rows(out / "runs.csv")
+    rows = sweep_plan.read_rows(out / "runs.csv")
     return spec, out, Recording(out / "sweep.rrd"), rows
 
 
@@ -137,12 +137,12 @@ def test_a_rerun_equals_its_row_to_the_last_bit(recorded):
     # The batch engine reproduces a run whatever the other runs of its batch: the chosen runs
     # (and one the default does not choose), rerun together, give their runs.csv rows exactly.
     spec, out, _, rows = recorded
-    p = sweep.plan(spec)
-    runs = [sweep.run_of(p, r) for r in (3, 4, 2, 0, 7)]
+    p = sweep_plan.plan(spec)
+    runs = [sweep_plan.run_of(p, r) for r in (3, 4, 2, 0, 7)]
     outcomes = sr.rerun(p, runs, lambda chunks, keep: sweep.local_backend(p, chunks, None, keep))
     for r in runs:
         o = outcomes[r.run]
-        assert sweep.row(p, r, o) == list(rows[r.run].values())
+        assert sweep_plan.row(p, r, o) == list(rows[r.run].values())
         assert o.result is not None and o.result.n_samples == o.n_samples
 
 
@@ -153,7 +153,7 @@ def _outcomes_from_rows(p, rows, change):
             outs = []
             for r in chunk:
                 row = rows[r.run]
-                metrics = [{m: float(row[f"sea.{m}"]) if row[f"sea.{m}"] else None for m in sweep.METRICS}]
+                metrics = [{m: float(row[f"sea.{m}"]) if row[f"sea.{m}"] else None for m in sweep_plan.METRICS}]
                 outs.append(change(r.run, BatchOutcome(row["status"], metrics=metrics)))
             yield chunk, outs
     return execute
@@ -161,7 +161,7 @@ def _outcomes_from_rows(p, rows, change):
 
 def test_a_rerun_that_is_not_its_row_writes_no_recording(recorded, tmp_path):
     spec, out, _, rows = recorded
-    p = sweep.plan(spec)
+    p = sweep_plan.plan(spec)
     best = expected_choice(rows, 1)[0][0]
 
     def shifted(by, col="rms_error_rad"):
@@ -179,7 +179,7 @@ def test_a_rerun_that_is_not_its_row_writes_no_recording(recorded, tmp_path):
             sr.write(p, out / "runs.csv", path, 5, _outcomes_from_rows(p, rows, change))
         assert "no recording written" in str(info.value) and not path.exists()
     # within the batch contract (1e-10 rad, forces 1e-9 relative) a rerun passes the check
-    for r in (sweep.run_of(p, best),):
+    for r in (sweep_plan.run_of(p, best),):
         o = _outcomes_from_rows(p, rows, shifted(5e-11))
         (_, (outcome,)), = o([[r]], True)
         sr.check_reproduced(p, r, outcome, rows[best])
@@ -193,7 +193,7 @@ def test_ray_backend_records_against_the_grid_axis(tmp_path, capsys):
                                 "--rrd", rrd, "--rrd-runs", "3", "--no-figures")
     assert code == 0, err
     assert str(rrd) in stdout
-    rows = sweep.read_rows(tmp_path / "out" / "runs.csv")
+    rows = sweep_plan.read_rows(tmp_path / "out" / "runs.csv")
     assert [r["status"] == "completed" for r in rows] == [False, True, True]
     best, worst = sorted((1, 2), key=lambda i: float(rows[i]["sea.rms_error_rad"]))
     # two completed runs: the lower median is the best one, recorded once with both reasons

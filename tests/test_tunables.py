@@ -15,7 +15,7 @@ import pytest
 
 import controllers as ctl
 from controllers.tunables import POSITIVE, Choice, format_value, tunables
-from pneuseal_mj import cli, linearize, runner
+from pneuseal_mj import cli, linearize, run_options, runner
 from pneuseal_mj.errors import ParameterError, PneusealError
 from pneuseal_mj.model import PneumaticModel
 from pneuseal_mj.plants import MuJoCoPlant
@@ -32,7 +32,7 @@ def _help(parser):
 
 def _simulate_parser():
     p = argparse.ArgumentParser()
-    cli.add_simulate_arguments(p)
+    run_options.add_simulate_arguments(p)
     return p
 
 
@@ -84,7 +84,7 @@ def _signature_defaults():
 
 def test_the_help_states_every_controllers_true_default():
     helps = _help(_simulate_parser())
-    table = cli.controller_option_table()
+    table = run_options.controller_option_table()
     assert set(table) == set(_signature_defaults())
     for keyword, defaults in _signature_defaults().items():
         text = helps[table[keyword].flag]
@@ -149,7 +149,7 @@ TEXTS = ["0", "-1", "1", "0.5", "250", "nan", "inf", "-inf", "1e300", "x", "", "
 @pytest.mark.parametrize("keyword", sorted(_signature_defaults()))
 def test_the_cli_accepts_a_value_exactly_when_the_constructor_does(keyword):
     """The option's type and the constructor's check are one function: same verdict on every text."""
-    option = cli.controller_option_table()[keyword]
+    option = run_options.controller_option_table()[keyword]
     parser = _simulate_parser()
     name = next(iter(option.defaults))
     for text in TEXTS:
@@ -182,14 +182,14 @@ def test_joint_options_parse_each_value_as_its_option_does():
     names = ["sea"]
     args = argparse.Namespace(joint_option=["sea:eso-discretization=zoh", "sea:learning_gains=normalized",
                                             "sea:euler-substeps=3", "sea:beta-bar=400"])
-    assert cli.joint_options(args, {}, names) == [
+    assert run_options.joint_options(args, {}, names) == [
         {"discretization": "zoh", "learning_gains": "normalized", "euler_substeps": 3, "beta_bar": 400.0}]
     for item, reason in [("sea:beta_bar=-5", "'-5' must be a finite number > 0"),
                          ("sea:gamma=-0.1", "'-0.1' must be a finite number >= 0"),
                          ("sea:eso-discretization=rk4", "'rk4' must be one of foh, zoh, euler"),
                          ("sea:wobble=x", "'x' is not a number")]:
         with pytest.raises(PneusealError, match=reason):
-            cli.joint_options(argparse.Namespace(joint_option=[item]), {}, names)
+            run_options.joint_options(argparse.Namespace(joint_option=[item]), {}, names)
 
 
 def test_defaults_read_from_the_signature_elsewhere():
@@ -222,5 +222,5 @@ def test_the_readme_lists_every_generated_controller_option():
     from pathlib import Path
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     block = text[text.index("pneuseal simulate [options]"):text.index("pneuseal reproduce")]
-    missing = [o.flag for o in cli.controller_option_table().values() if o.flag not in block]
+    missing = [o.flag for o in run_options.controller_option_table().values() if o.flag not in block]
     assert not missing, f"README's command-line block lacks {missing}"
