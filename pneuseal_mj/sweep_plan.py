@@ -44,6 +44,9 @@ SECTIONS = ("base", "grid", "perturb", "options")
 # simulate options that are about output, not about the run
 NOT_SETTINGS = {"out", "quiet", "rrd", "rerun", "param"}
 METRICS = ("rms_error_rad", "max_abs_error_rad", "rms_force_n", "max_abs_force_n")
+# A bound on one sweep's runs, checked before anything is allocated: a million runs of 10 s
+# is weeks of one machine's time, and the plan checks every run's parameters up front.
+MAX_RUNS = 1_000_000
 
 
 class _SpecParser(argparse.ArgumentParser):
@@ -227,6 +230,11 @@ def plan(spec_path, spec=None):
 
     per_controller = _controller_options(options_section, base_all, grid, parser, check_value)
     samples, seed, perturbations = _perturbations(perturb_section, dict(axes), check_key)
+    n_runs = math.prod(len(v) for _, v in axes) * samples
+    if n_runs > MAX_RUNS:   # before the draws (8 B per run and parameter) and the grid are built
+        sizes = " x ".join([*(str(len(v)) for _, v in axes), f"{samples} samples"])
+        raise SweepSpecError(f"{n_runs} runs ({sizes}): more than the {MAX_RUNS} a sweep file may have; "
+                             f"split it into several sweeps")
     p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names,
              controller_options=per_controller)
     p.draws = {q.name: perturb.standard_draws(seed, q, samples) for q in perturbations}

@@ -31,7 +31,7 @@ import time
 
 from ..errors import ParameterError
 from ..files import check_writable
-from .runs import DURATION_S, prepare_outdir, rrd_path, simulate_runs
+from .runs import DURATION_S, check_outdir, prepare_outdir, rrd_path, simulate_runs
 
 STUDIES = ("fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "polytropic")   # what `all` runs
 # also run by name: the two-joint arm is not the paper's single joint, and it has its own report
@@ -65,7 +65,9 @@ def main_reproduce(which, outdir, workers=2, log=sys.stderr, rrd_dir=None):
     if which != "all" and which not in STUDIES + NAMED_ONLY:
         raise ParameterError(f"unknown study {which!r}; choose from {', '.join(STUDIES + NAMED_ONLY)}, all")
     studies = STUDIES if which == "all" else (which,)
-    # before any progress line: a bad directory is one line of error
+    # before any progress line: a bad directory is one line of error, and none is made
+    if rrd_dir is not None:
+        check_outdir(rrd_dir, "Rerun recording directory")
     prepare_outdir(outdir)
     if rrd_dir is not None:
         prepare_outdir(rrd_dir, "Rerun recording directory")

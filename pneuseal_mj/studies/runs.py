@@ -98,10 +98,21 @@ def _log(log, i, n, res, t0):
         log.flush()
 
 
-def prepare_outdir(outdir, what="output directory"):
-    """Create ``outdir`` if needed and check it takes files: ParameterError otherwise."""
+def check_outdir(outdir, what="output directory"):
+    """ParameterError unless ``outdir`` is a directory or could be created as one, without
+    creating anything (so a second directory can be checked before the first is made)."""
     if os.path.exists(outdir) and not os.path.isdir(outdir):
         raise ParameterError(f"{what} {outdir} is an existing file, not a directory")
+    ancestor = os.path.dirname(os.path.abspath(outdir))
+    while not os.path.exists(ancestor):
+        ancestor = os.path.dirname(ancestor)
+    if not os.path.isdir(ancestor):
+        raise ParameterError(f"cannot create {what} {outdir}: {ancestor} is a file")
+
+
+def prepare_outdir(outdir, what="output directory"):
+    """Create ``outdir`` if needed and check it takes files: ParameterError otherwise."""
+    check_outdir(outdir, what)
     try:
         os.makedirs(outdir, exist_ok=True)
     except OSError as exc:
