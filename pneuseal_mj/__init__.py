@@ -24,7 +24,7 @@ _API = {
     "run": ("runner", "run"),
     "BatchJob": ("batch", "BatchJob"),
     "run_batch": ("batch", "run_batch"),
-    "plan_sweep": ("sweep", "plan"),
+    "plan_sweep": ("sweep_plan", "plan"),
     "run_sweep": ("sweep", "run_sweep"),
     "PneumaticSEAEnv": ("envs", "PneumaticSEAEnv"),
     "PneumaticSEAVectorEnv": ("envs", "PneumaticSEAVectorEnv"),

@@ -9,6 +9,11 @@ the sweep: planning (draws for every sample) and, on a synthetic runs.csv of ``-
 sorting and drawing the figures, without simulating them.
 
     python scripts/sweep_memory.py --sizes 32 64 128 --duration 10 --chunk-size 16
+    python scripts/sweep_memory.py --sizes 10000 --duration 1 --settle-time 0.5 --chunk-size 64 \
+        --backend ray --rows 0     # through a local Ray instance: also the workers' RSS
+
+Every sweep's runs.csv is checked before it is deleted: one row per run, in run order, each
+completed with its metrics (``rows_ok``).
 """
 
 import argparse
@@ -31,30 +36,59 @@ def _status_kb(key):
     raise KeyError(key)
 
 
-class _Recorder:
-    """A log for run_sweep that notes the RSS at every progress line."""
+def _workers_kb():
+    """The summed RSS of this process's Ray worker processes (titled ray::...) [kB]."""
+    import psutil
+    total = 0
+    for proc in psutil.Process().children(recursive=True):
+        try:
+            if proc.cmdline()[:1] and proc.cmdline()[0].startswith("ray::"):
+                total += proc.memory_info().rss // 1024
+        except psutil.Error:
+            pass
+    return total
 
-    def __init__(self):
-        self.rss_kb = []
+
+class _Recorder:
+    """A log for run_sweep that notes the RSS at every progress line (and the Ray workers')."""
+
+    def __init__(self, workers=False):
+        self.rss_kb, self.workers_kb, self.workers = [], [], workers
 
     def write(self, text):
         if text.startswith("sweep: chunk"):
             self.rss_kb.append(_status_kb("VmRSS"))
+            if self.workers:
+                self.workers_kb.append(_workers_kb())
 
     def flush(self):
         pass
 
 
-def child_sweep(samples, duration, chunk_size):
+def _rows_ok(csv_path, n):
+    """runs.csv holds runs 0..n-1 in order, each completed with finite metrics."""
+    with open(csv_path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    metrics = [c for c in rows[0] if c.endswith("_rad") or c.endswith("_n")] if rows else []
+    return (len(rows) == n and [int(r["run"]) for r in rows] == list(range(n))
+            and all(r["status"] == "completed" and all(r[c] and float(r[c]) >= 0 for c in metrics) for r in rows))
+
+
+def child_sweep(samples, duration, chunk_size, backend="local", settle_time=None):
     from pneuseal_mj.sweep import run_sweep
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
-        spec.write_text(SPEC.format(duration=duration, samples=samples))
-        rec = _Recorder()
+        text = SPEC.format(duration=duration, samples=samples)
+        if settle_time is not None:   # runs shorter than the default 2 s settle time need it for metrics
+            text = text.replace("[base]\n", f"[base]\nsettle_time = {settle_time}\n")
+        spec.write_text(text)
+        rec = _Recorder(workers=backend == "ray")
         t0 = time.perf_counter()
-        run_sweep(spec, Path(d) / "out", chunk_size=chunk_size, figures=True, log=rec)
+        run_sweep(spec, Path(d) / "out", backend=backend, chunk_size=chunk_size, figures=True, log=rec)
         wall = time.perf_counter() - t0
-    print(json.dumps({"runs": samples, "rss_kb": rec.rss_kb, "peak_kb": _status_kb("VmHWM"), "wall_s": wall}))
+        ok = _rows_ok(Path(d) / "out" / "runs.csv", samples)
+    print(json.dumps({"runs": samples, "rss_kb": rec.rss_kb, "workers_kb": rec.workers_kb,
+                      "peak_kb": _status_kb("VmHWM"), "wall_s": wall, "rows_ok": ok}))
 
 
 def child_end_steps(rows):
@@ -81,6 +115,15 @@ def child_end_steps(rows):
     print(json.dumps({"rows": rows, "peak_kb": _status_kb("VmHWM"), "before_kb": before}))
 
 
+def _slope(values):
+    """Least-squares growth per step of ``values`` (nan for fewer than two)."""
+    if len(values) < 2:
+        return float("nan")
+    k = range(len(values))
+    mk, mr = sum(k) / len(values), sum(values) / len(values)
+    return sum((a - mk) * (b - mr) for a, b in zip(k, values)) / sum((a - mk) ** 2 for a in k)
+
+
 def _child(args):
     out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -91,30 +134,35 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64, 128])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--chunk-size", type=int, default=16)
-    ap.add_argument("--rows", type=int, default=10_000)
+    ap.add_argument("--settle-time", type=float, default=None, help="[s]; below --duration for metrics")
+    ap.add_argument("--backend", choices=("local", "ray"), default="local")
+    ap.add_argument("--rows", type=int, default=10_000, help="end steps on this many rows (0: skip)")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         kind, *rest = args.child
         if kind == "sweep":
-            child_sweep(int(rest[0]), float(rest[1]), int(rest[2]))
+            child_sweep(int(rest[0]), float(rest[1]), int(rest[2]), rest[3],
+                        None if rest[4] == "-" else float(rest[4]))
         else:
             child_end_steps(int(rest[0]))
         return
-    print(f"sweeps of {args.duration:g} s simulations, chunk size {args.chunk_size}")
-    print("runs chunks peak_rss_mb rss_first_chunk_mb rss_last_chunk_mb growth_per_chunk_kb wall_s")
+    print(f"sweeps of {args.duration:g} s simulations, chunk size {args.chunk_size}, backend {args.backend}")
+    print("runs chunks rows_ok peak_rss_mb rss_first_chunk_mb rss_last_chunk_mb growth_per_chunk_kb wall_s"
+          + (" workers_rss_first_mb workers_rss_last_mb workers_max_mb workers_growth_per_chunk_kb"
+             if args.backend == "ray" else ""))
+    settle = "-" if args.settle_time is None else str(args.settle_time)
     for n in args.sizes:
-        r = _child(["--child", "sweep", str(n), str(args.duration), str(args.chunk_size)])
+        r = _child(["--child", "sweep", str(n), str(args.duration), str(args.chunk_size), args.backend, settle])
         rss = r["rss_kb"]
-        tail = rss[1:]
-        if len(tail) >= 2:
-            k = range(len(tail))
-            mk, mr = sum(k) / len(tail), sum(tail) / len(tail)
-            slope = sum((a - mk) * (b - mr) for a, b in zip(k, tail)) / sum((a - mk) ** 2 for a in k)
-        else:
-            slope = float("nan")
-        print(f"{n} {len(rss)} {r['peak_kb'] / 1024:.1f} {rss[0] / 1024:.1f} {rss[-1] / 1024:.1f} "
-              f"{slope:.1f} {r['wall_s']:.1f}")
+        line = (f"{n} {len(rss)} {r['rows_ok']} {r['peak_kb'] / 1024:.1f} {rss[0] / 1024:.1f} "
+                f"{rss[-1] / 1024:.1f} {_slope(rss[1:]):.1f} {r['wall_s']:.1f}")
+        w = r["workers_kb"]
+        if w:
+            line += f" {w[0] / 1024:.1f} {w[-1] / 1024:.1f} {max(w) / 1024:.1f} {_slope(w[1:]):.1f}"
+        print(line, flush=True)
+    if not args.rows:
+        return
     e = _child(["--child", "end", str(args.rows)])
     print(f"end_steps_rows {e['rows']} peak_rss_mb {e['peak_kb'] / 1024:.1f} "
           f"(plan, shuffled runs.csv, sort, figures; {e['before_kb'] / 1024:.1f} MB before)")
