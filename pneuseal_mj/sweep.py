@@ -17,8 +17,10 @@ import io
 import json
 import logging
 import os
+import signal
 import socket
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -570,7 +572,14 @@ def _chunk_sizes(p, size, run_ids=None):
         yield n
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
+
+
 def cmd_sweep(args):
+    # `kill PID` (SIGTERM) stops the sweep as Ctrl-C does: the rows kept, sweep.json "interrupted"
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main else None
     try:
         run_sweep(args.spec, args.out, backend=args.backend, address=args.address,
                   chunk_size=args.chunk_size, threads=args.threads, keep_series=args.keep_series,
@@ -580,6 +589,9 @@ def cmd_sweep(args):
         print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'} "
               f"(--resume continues)", file=sys.stderr)
         return 130
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
     also = f"; recording {args.rrd}" if args.rrd else ""
     print(f"wrote {Path(args.out) / 'runs.csv'} and {Path(args.out) / 'sweep.json'}{also}")
     return 0

@@ -60,6 +60,10 @@ class _Recorder:
             self.rss_kb.append(_status_kb("VmRSS"))
             if self.workers:
                 self.workers_kb.append(_workers_kb())
+            # the progress line with the RSS, so that a long sweep shows its numbers as it goes
+            extra = f", workers {self.workers_kb[-1] / 1024:.1f} MB" if self.workers else ""
+            sys.stderr.write(f"{text.strip()} | RSS {self.rss_kb[-1] / 1024:.1f} MB{extra}\n")
+            sys.stderr.flush()
 
     def flush(self):
         pass
@@ -125,7 +129,8 @@ def _slope(values):
 
 
 def _child(args):
-    out = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True, check=True)
+    # the child's stderr (its progress lines) passes through
+    out = subprocess.run([sys.executable, __file__, *args], stdout=subprocess.PIPE, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from pneuseal_mj import cli, fit, studies, sweep_plan
@@ -45,6 +45,7 @@ def files_under(d):
 
 
 def assert_refused(code, err, d, before):
+    event("refused")
     lines = err.strip().splitlines()
     assert code == 2, (code, err)
     assert len(lines) == 1 and lines[0].startswith("pneuseal: error: "), err
@@ -161,6 +162,7 @@ def check_sweep_text(text, capsys, raw=None):
             assert_refused(code, err, d, before)
             return "refused"
         assert 1 <= p.n_runs <= sweep_plan.MAX_RUNS
+        event("valid plan")
         return "valid"
 
 
@@ -252,6 +254,7 @@ def test_generated_fit_arguments(argv, capsys, monkeypatch):
         try:
             code, err = call(argv, capsys)
         except Reached:
+            event("accepted (reached the expensive part)")
             return
         assert_refused(code, err, d, before)
 
@@ -285,6 +288,7 @@ def test_generated_reproduce_options(argv, capsys, monkeypatch):
         try:
             code, err = call(argv, capsys)
         except Reached:
+            event("accepted (reached the expensive part)")
             return
         assert_refused(code, err, d, before)
 

@@ -115,6 +115,28 @@ def test_ctrl_c_then_resume_runs_only_the_missing_rows(reference, tmp_path, monk
     assert info["status"] == "completed" and info["runs_written"] == N_RUNS and info["resumed"]
 
 
+def test_sigterm_stops_the_sweep_as_ctrl_c_does(reference, tmp_path, monkeypatch, capsys):
+    spec, expected = reference
+    out = tmp_path / "out"
+    real = batch.run_batch
+    calls = []
+
+    def run_batch(pmodel, jobs, **kw):
+        calls.append(len(jobs))
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)   # `kill PID` while the second chunk runs
+        return real(pmodel, jobs, **kw)
+    monkeypatch.setattr(batch, "run_batch", run_batch)
+    code, _, err = run_cli(capsys, "sweep", spec, "--out", out, "--chunk-size", 2, "--no-figures")
+    assert code == 130 and "--resume continues" in err
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL     # restored
+    info = json.loads((out / "sweep.json").read_text())
+    assert info["status"] == "interrupted" and 2 <= info["runs_written"] <= 4
+    monkeypatch.undo()
+    assert run_cli(capsys, "sweep", spec, "--out", out, "--resume", "--no-figures")[0] == 0
+    assert text(out / "runs.csv") == expected
+
+
 def test_a_torn_last_line_is_detected_and_that_run_redone(reference, tmp_path, monkeypatch, capsys):
     """As after a power cut: sweep.json still says running, runs.csv ends in half a row."""
     spec, expected = reference
