@@ -223,13 +223,18 @@ def build_parser():
     return parser
 
 
+def _one_line(message):
+    """The message on one line: a control character in it (a newline in a sweep file's key) escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message))
+
+
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except PneusealError as exc:
-        print(f"pneuseal: error: {exc}", file=sys.stderr)
+        print(f"pneuseal: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pneuseal: interrupted", file=sys.stderr)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 from hypothesis import event, given, settings
+from hypothesis.control import currently_in_test_context
 from hypothesis import strategies as st
 
 from pneuseal_mj import cli, fit, studies, sweep_plan
@@ -45,7 +46,8 @@ def files_under(d):
 
 
 def assert_refused(code, err, d, before):
-    event("refused")
+    if currently_in_test_context():   # counted in --hypothesis-show-statistics
+        event("refused")
     lines = err.strip().splitlines()
     assert code == 2, (code, err)
     assert len(lines) == 1 and lines[0].startswith("pneuseal: error: "), err
@@ -302,3 +304,12 @@ def test_a_bad_rrd_dir_creates_no_outdir(argv, tmp_path, capsys, monkeypatch):
     argv = [str(tmp_path / a) if prev in ("--outdir", "--rrd") else a for prev, a in zip([None, *argv], argv)]
     code, err = call(argv, capsys)
     assert_refused(code, err, tmp_path, ["afile"])
+
+
+@pytest.mark.parametrize("text", ['"\\r" = false\n', '[base]\n"dur\\nation" = 1.0\n', '[grid]\n"a\\u2028b" = [1]\n'])
+def test_a_key_with_a_line_break_is_still_one_line(text, tmp_path, capsys):
+    """Found by the generated sweep files: a key holding a newline split the error in two."""
+    (tmp_path / "s.toml").write_text(text)
+    code, err = call(["sweep", tmp_path / "s.toml", "--out", tmp_path / "out"], capsys)
+    assert_refused(code, err, tmp_path, ["s.toml"])
+    assert "\\" in err     # the control character is shown escaped
