@@ -155,7 +155,7 @@ def run_sweeps(spec_dir, workdir):
 def analyse(workdir, figures):
     """Compare the sweeps' ``workdir/<controller>/runs.csv``; writes ``figures/sweep_robustness``
     .png and .md and returns the report's lines."""
-    from ..sweep import METRICS
+    from ..sweep_plan import METRICS
     work = Path(workdir)
     rows = {c: read(work / c / "runs.csv") for c in CONTROLLERS}
     s = {c: summarise(rows[c]) for c in CONTROLLERS}
