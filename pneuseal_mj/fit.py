@@ -53,6 +53,9 @@ from .trajectories import Cosine, from_spec
 START = "equilibrium"   # the start the recommended settings assume
 
 
+MAX_CHECK_DURATION_S = 600.0   # [s]; the default check is 4 s
+
+
 @dataclass
 class FitOptions:
     """The fit's stated margins and search limits (SI)."""
@@ -84,8 +87,10 @@ class FitOptions:
             raise ParameterError(f"gain_margin must be >= 1, got {self.gain_margin}")
         if not self.min_decay_rate_1_s >= 0:
             raise ParameterError(f"min_decay_rate_1_s must be >= 0, got {self.min_decay_rate_1_s}")
-        if not self.check_duration_s > 0:
-            raise ParameterError(f"check duration must be > 0, got {self.check_duration_s}")
+        if not 0 < self.check_duration_s <= MAX_CHECK_DURATION_S:
+            # the check samples the reference and simulates this long: bounded before allocating
+            raise ParameterError(f"check duration must be > 0 and at most {MAX_CHECK_DURATION_S:g} s, "
+                                 f"got {self.check_duration_s}")
         return self
 
 

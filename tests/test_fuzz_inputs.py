@@ -214,6 +214,16 @@ numbers_as_text = st.one_of(floats.map(repr), st.sampled_from(["nan", "inf", "-1
 
 @st.composite
 def fit_argv(draw):
+    if draw(st.booleans()):   # a valid fit with one option drawn at random: reaches deeper checks
+        argv = ["fit", "arm", "--joint", "elbow", "--name", "u", "-o", "out.xml"]
+        option = draw(st.sampled_from(["--range", "--reference", "--check-duration", "--volume-floor",
+                                       "--torque-margin", "--gain-margin", "--min-decay-rate"]))
+        if option == "--range":
+            return argv + [option, draw(st.sampled_from(["0.1", "0", "1.2"])), draw(numbers_as_text)]
+        if option == "--reference":
+            return argv + [option, draw(st.one_of(st.sampled_from(
+                ["cosine:0.3:3.14:0.5", "constant:0.2", "cosine:1:3.14159", "cosine:nan:1"]), texts))]
+        return argv + [option, draw(numbers_as_text)]
     model = draw(st.sampled_from(["arm", "bundled", "missing", "dir", "text", "unicode"]))
     argv = ["fit", model]
     if draw(st.integers(0, 9)):
@@ -313,3 +323,14 @@ def test_a_key_with_a_line_break_is_still_one_line(text, tmp_path, capsys):
     code, err = call(["sweep", tmp_path / "s.toml", "--out", tmp_path / "out"], capsys)
     assert_refused(code, err, tmp_path, ["s.toml"])
     assert "\\" in err     # the control character is shown escaped
+
+
+@pytest.mark.parametrize("duration", ["1e12", "1e5"])
+def test_a_huge_fit_check_duration_is_refused_at_once(duration, tmp_path, capsys):
+    """Found by the generated fit arguments: 1e12 s was a MemoryError traceback (the check's
+    time grid), 1e5 s a minutes-long loop before anything was checked."""
+    (tmp_path / "arm.xml").write_text(ARM)
+    code, err = call(["fit", tmp_path / "arm.xml", "--joint", "elbow", "--name", "u", "-o", tmp_path / "o.xml",
+                      "--check-duration", duration], capsys)
+    assert_refused(code, err, tmp_path, ["arm.xml"])
+    assert "at most 600 s" in err
