@@ -26,20 +26,14 @@ LAYERS = {
     "plants": {"observation", "reference_plant", "plants"},
     "loop": {"sensors", "registry", "recorder", "results", "sampling", "simulation", "loop_build", "runner",
              "batch"},
-    "applications": {"__main__", "cli", "sweep", "sweep_figures", "sweep_recording", "perturb", "envs",
+    "applications": {"__main__", "cli", "run_options", "sweep_plan", "sweep", "sweep_figures", "sweep_recording",
+                     "perturb", "envs",
                      "fit", "linearize", "rerun_log", "rerun_scene", "rerun_compare", "viewer", "studies",
                      "render", "video", "live"},
 }
 # The controllers are beside the physics: pure Python/numpy, they import nothing of pneuseal_mj.
 CONTROLLERS_LAYER = "physics"
 
-# Cycles being removed on other branches, closed by an import inside a function. Each entry is
-# the edge that closes its cycle; the restructuring after those branches merge empties the list.
-KNOWN_CYCLE_EDGES = {
-    ("pneuseal_mj.cli", "pneuseal_mj.sweep"),                    # sweep builds on cli's options
-    ("pneuseal_mj.sweep", "pneuseal_mj.sweep_recording"),        # sweep_* read sweep's rows
-    ("pneuseal_mj.sweep", "pneuseal_mj.sweep_figures"),
-}
 
 # Private names used across modules, being removed on other branches (fit.py is being rewritten;
 # runner's is the loop's owner's); the restructuring after those merges empties the list.
@@ -206,18 +200,9 @@ def test_controllers_import_nothing_of_the_simulation():
     assert not outside, outside
 
 
-def test_no_import_cycles_beyond_the_known_ones():
-    pruned = {a: {b for b in targets if (a, b) not in KNOWN_CYCLE_EDGES} for a, targets in GRAPH.items()}
-    found = cycles(pruned)
+def test_no_import_cycles():
+    found = cycles(GRAPH)
     assert not found, "import cycles: " + "; ".join(" <-> ".join(sorted(c)) for c in found)
-
-
-@pytest.mark.parametrize("edge", sorted(KNOWN_CYCLE_EDGES), ids=lambda e: f"{e[0]}->{e[1]}")
-def test_each_known_cycle_is_still_one(edge):
-    # once a cycle is gone, its entry must go too, or it would hide the next one
-    a, b = edge
-    assert b in GRAPH[a], f"{a} no longer imports {b}: drop it from KNOWN_CYCLE_EDGES"
-    assert any({a, b} <= c for c in cycles(GRAPH)), f"{a} -> {b} closes no cycle now: drop it from KNOWN_CYCLE_EDGES"
 
 
 def test_no_module_uses_another_modules_private_names():
