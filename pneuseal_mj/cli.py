@@ -105,8 +105,8 @@ def add_controller_arguments(p):
 
 def add_simulate_arguments(p):
     d = Settings()   # the run's defaults are Settings' own
-    p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
-                   help="controller on every unit (default: tde)")
+    p.add_argument("--controller", default=None, choices=sorted(runner.CONTROLLERS),
+                   help="controller on every unit (default: the one the model recommends per unit, else tde)")
     p.add_argument("--duration", type=_positive, default=d.duration_s,
                    help=f"simulated time [s] (default {d.duration_s:g})")
     p.add_argument("--settle-time", type=_nonnegative, default=d.settle_time_s, metavar="S",
@@ -151,6 +151,8 @@ def controller_options(args):
     """The controller keywords given on the command line, checked against the controller."""
     table = controller_option_table()
     opts = {o.keyword: getattr(args, o.dest) for o in table.values() if getattr(args, o.dest, None) is not None}
+    if args.controller is None:   # per unit, as the model recommends: checked where each is built
+        return opts
     accepted = runner.controller_parameters(args.controller)
     for key in opts:
         if key not in accepted:
@@ -344,13 +346,19 @@ def cmd_simulate(args):
 
 
 def add_fit_arguments(p):
-    p.add_argument("model", help="MJCF file holding the hinge (any model that loads in MuJoCo)")
-    p.add_argument("--joint", required=True, help="the hinge to make pneumatic")
-    p.add_argument("--name", required=True, help="the unit's name")
-    p.add_argument("--range", nargs=2, type=float, default=None, metavar=("LO", "HI"),
-                   help="operating range [rad] (default: the joint's limits)")
-    p.add_argument("--reference", default=None, metavar="SPEC",
-                   help="reference to fit and check on (default: cosine over the range, period 2 s)")
+    p.add_argument("model", help="MJCF file holding the hinges (any model that loads in MuJoCo)")
+    p.add_argument("--joint", required=True, action="append",
+                   help="a hinge to make pneumatic; repeat for several, all fitted together")
+    p.add_argument("--name", action="append", default=None,
+                   help="the unit's name, once per --joint in joint order (default: from the joint, "
+                        "elbow_joint -> elbow)")
+    p.add_argument("--range", nargs=2, type=float, action="append", default=None, metavar=("LO", "HI"),
+                   help="operating range [rad], once per --joint in joint order (default: the joint's limits)")
+    p.add_argument("--reference", action="append", default=None, metavar="SPEC",
+                   help="reference to fit and check on, once per --joint in joint order "
+                        "(default: cosine over the range, period 2 s)")
+    p.add_argument("--controller", action="append", default=None, metavar="SPEC",
+                   help="a candidate controller besides tde and tde-learning; repeatable")
     p.add_argument("-o", "--out", required=True, metavar="OUT.xml", help="fitted model to write")
     p.add_argument("--report", default=None, metavar="PREFIX",
                    help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)")
@@ -377,14 +385,17 @@ def cmd_fit(args):
     opts = fit.FitOptions(volume_floor=args.volume_floor, torque_margin=args.torque_margin,
                           gain_margin=args.gain_margin, min_decay_rate_1_s=args.min_decay_rate,
                           check_duration_s=args.check_duration)
-    result = fit.fit(args.model, args.joint, args.name, args.range, args.reference, opts)
+    result = fit.fit_joints(args.model, args.joint, args.name, args.range, args.reference, opts,
+                            args.controller)
     for path in fit.write(result, args.out, prefix):
         print(f"  wrote {path}")
-    c = result.check
-    print(f"unit {result.unit} on {result.joint}: size {result.size_factor:g}x Table 1, "
-          f"beta_bar {result.beta_bar:g}, tau_c {result.tau_c_s:.4g} s, start {result.start} "
-          f"(piston {result.piston_rest_m:.4g} m, motor {result.start_force_n:.4g} N); check: {c['status']}, "
-          f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad")
+    print(f"controller {result.controller} (best check of {', '.join(c.name for c in result.candidates)})")
+    for r in result.joints:
+        c = r.check
+        print(f"unit {r.unit} on {r.joint}: size {r.size_factor:g}x Table 1, "
+              f"beta_bar {r.beta_bar:g}, tau_c {r.tau_c_s:.4g} s, start {r.start} "
+              f"(piston {r.piston_rest_m:.4g} m, motor {r.start_force_n:.4g} N); check: {c['status']}, "
+              f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad")
     return 0
 
 
@@ -401,7 +412,7 @@ def build_parser():
     sim = sub.add_parser("simulate", help="run one closed-loop (or open-loop) simulation")
     add_simulate_arguments(sim)
     sim.set_defaults(func=cmd_simulate)
-    fit = sub.add_parser("fit", help="size a unit and its TDE settings for a hinge of any model")
+    fit = sub.add_parser("fit", help="size units and choose their controller for hinges of any model")
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
     rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4 and of the studies beyond it")

@@ -1,31 +1,36 @@
-"""Fit a pneumatic unit and its TDE settings to one hinge of any MJCF model (``pneuseal fit``).
+"""Fit pneumatic units and their controller to the hinges of any MJCF model (``pneuseal fit``).
 
-From the joint's own dynamics in the model, with every other joint held as its own actuators
-hold it (position servos sag under their loads; their damping, armature, gravity and the
-inertial coupling are MuJoCo's), the fit chooses:
+One or several hinges are fitted together. From the joints' own dynamics in the model, with
+every other joint held as its own actuators hold it (position servos sag under their loads;
+their damping, armature, gravity and the inertial coupling are MuJoCo's), the fit chooses:
 
-1. **Size** (``build.scaled`` factor s of Table 1's unit). The torque the joint needs along the
-   reference is MuJoCo's inverse dynamics of the hinge (``mj_inverse``: inertia incl. armature
-   and coupling, gravity, joint damping and springs) plus the unit's own hinge friction and the
-   amplitude of its hinge disturbance. At size s, pressures at a given (x, theta) are those of
-   Table 1 and the torque is s times Table 1's, so the torque reachable at theta without either
-   chamber falling below ``volume_floor`` of its trapped volume is s tau_1(theta): s is the
-   smallest factor (two significant digits, rounded up) for which that covers the demand
-   times (1 + ``torque_margin``) at every sample of the reference.
-2. **Start.** The piston's rest position and the motor force at the reference's start: the
+1. **Size** (``build.scaled`` factor s of Table 1's unit, per joint). The torque each joint
+   needs along the references is MuJoCo's inverse dynamics with every fitted hinge on its own
+   reference at once (``mj_inverse``: coupled inertia incl. armature, Coriolis, gravity, joint
+   damping and springs) plus the unit's own hinge friction and the amplitude of its hinge
+   disturbance. At size s, pressures at a given (x, theta) are those of Table 1 and the torque
+   is s times Table 1's, so the torque reachable at theta without either chamber falling below
+   ``volume_floor`` of its trapped volume is s tau_1(theta): s is the smallest factor (two
+   significant digits, rounded up) for which that covers the demand times (1 +
+   ``torque_margin``) at every sample of the references.
+2. **Start.** The pistons' rest positions and the motor forces at the references' start: the
    static equilibrium there (``equilibrium.solve``). The recommendation assumes the run starts
    there (``runner.run(initial="equilibrium")``, ``pneuseal simulate --initial equilibrium``).
-3. **Gains** (TDE beta_bar, tau_c). The sampled-data loop (``linearize.closed_loop``: plant,
-   sensors, controllers) is assembled at operating points across the range: the static
-   equilibria, and the states along the reference where the piston also carries the dynamic
-   load (``linearize.linearize_at``): beta = d theta''''/dF grows with chamber compression, so
-   the points that matter are on the trajectory, not at rest. beta_bar is the smallest value
-   (two significant digits, rounded up) for which every point stays stable with the plant's
-   input gain multiplied by ``gain_margin`` (TDE tolerates beta underestimated by less than
-   about 2: the margin keeps beta / beta_bar below 2 / gain_margin). tau_c is the paper's 1/15
-   s unless no beta_bar works with it, then slower candidates are tried.
-4. **Check.** A nonlinear run of the fitted model on the reference from the equilibrium; the
-   fit fails if it does not complete.
+3. **Gains**, for every candidate controller (TDE, TDE with learning, any other given). The
+   coupled sampled-data loop of all units (``linearize.closed_loop``: plant, sensors, one
+   controller per unit) is assembled at operating points: static equilibria across each
+   joint's range (the other fitted joints at either end of theirs), and the states along the
+   references where the pistons also carry the dynamic load (``linearize.linearize_at``):
+   beta = d theta''''/dF grows with chamber compression, so the points that matter are on the
+   trajectory, not at rest. beta_bar (per joint) is the smallest for which every point stays
+   stable with the units' input gains multiplied by ``gain_margin`` (all together and each
+   alone) and the slowest mode decays at ``min_decay_rate_1_s`` or faster: first one scale on
+   every joint's largest beta, then each joint lowered on its own; two significant digits,
+   rounded up. tau_c is the candidate's default, else ``tau_c_candidates_s`` in turn.
+4. **Check.** A nonlinear run per candidate, all fitted joints together on their references
+   from the equilibrium. The candidate whose run tracks best (smallest RMS over the joints of
+   their RMS errors) is recommended and stored in the model (``pneuseal:U:controller`` holds
+   ``controller=NAME beta_bar=... tau_c=...``). The fit fails if no candidate completes.
 
 Any condition that cannot be met raises ``FitError`` naming it and by how much.
 """
@@ -38,19 +43,18 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
-import controllers as ctl
-
 from . import build, equilibrium, gas, runner
 from .errors import FitError, ModelError, ParameterError, SimulationError
 from .equilibrium import piston_for_torque
 from .linearize import closed_loop, linearize_at
 from .model import PneumaticModel
-from .mjcf import PREFIX, existing_units, read_text
+from .mjcf import PREFIX, controller_text, existing_units, read_text
 from .params import UnitParams
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
 START = "equilibrium"   # the start the recommended settings assume
+CANDIDATES = ("tde", "tde-learning")   # controllers every fit tries
 
 
 @dataclass
@@ -70,8 +74,11 @@ class FitOptions:
     reference_points: int = 40          # samples of the reference (a cosine's whole period, else the check)
     check_duration_s: float = 4.0       # nonlinear check on the reference
     control_period_s: float = Settings().control_period_s
+    controllers: tuple = CANDIDATES     # candidate controllers the nonlinear check chooses from
 
     def validate(self):
+        if not self.controllers:
+            raise ParameterError("the fit needs at least one candidate controller")
         if not 0 < self.volume_floor < 1:
             raise ParameterError(f"volume_floor must be in (0, 1), got {self.volume_floor}")
         for name in ("torque_margin",):
@@ -131,10 +138,14 @@ class FitResult:
     notes: list
     start_theta_rad: float = 0.0
     spec: object = field(repr=False, default=None)
+    controller: str = "tde"           # the recommended controller
+    settings: dict = None             # its settings for this unit (beta_bar, tau_c, ...)
+    arm: object = field(repr=False, default=None)   # the ArmFit this joint belongs to
 
     @property
     def controller_settings(self):
-        return {"beta_bar": self.beta_bar, "tau_c": self.tau_c_s}
+        return dict(self.settings) if self.settings is not None else {"beta_bar": self.beta_bar,
+                                                                      "tau_c": self.tau_c_s}
 
     def rows(self):
         out = []
@@ -157,17 +168,20 @@ class FitResult:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
         return buf.getvalue()
 
-    def to_markdown(self):
+    def to_markdown(self, heading="#"):
         o = self.options
         worst = max(self.points, key=lambda p: p.beta)
         lo_gm = min(self.points, key=lambda p: p.gain_margin)
+        tau_c = (f"**{self.tau_c_s:.4g} s** (1/{1 / self.tau_c_s:.3g})" if math.isfinite(self.tau_c_s)
+                 else "(the controller has none)")
         lines = [
-            f"# Fit of unit `{self.unit}` on joint `{self.joint}` ({self.model_source})", "",
+            f"{heading} Fit of unit `{self.unit}` on joint `{self.joint}` ({self.model_source})", "",
             f"Range {self.range_rad[0]:g} to {self.range_rad[1]:g} rad; reference {self.reference}.", "",
             "| recommendation | value |", "|---|---|",
             f"| size factor (Table 1 = 1) | **{self.size_factor:g}** (needed {self.size_needed:.3g}: {self.size_where}) |",
-            f"| TDE beta_bar | **{self.beta_bar:g}** |",
-            f"| TDE tau_c | **{self.tau_c_s:.4g} s** (1/{1 / self.tau_c_s:.3g}) |",
+            f"| controller | **{self.controller}** ({mjcf_text(self.controller, self.controller_settings)}) |",
+            f"| beta_bar | **{self.beta_bar:g}** |",
+            f"| tau_c | {tau_c} |",
             f"| start | **{self.start}**: piston at {self.piston_rest_m:.4g} m, motor force "
             f"{self.start_force_n:.4g} N at theta = {self.start_theta_rad:.4g} rad |",
             "",
@@ -200,6 +214,11 @@ class FitResult:
         for r in rows:
             lines.append("| " + " | ".join(_fmt(r[k]) for k in keys) + " |")
         return "\n".join(lines) + "\n"
+
+
+def mjcf_text(name, settings):
+    """The controller text a unit stores for controller ``name`` with ``settings``."""
+    return controller_text({"controller": name, **settings})
 
 
 def _fmt(v):
@@ -278,56 +297,84 @@ def joint_range(m, joint, given=None):
     return lo, hi
 
 
-def _with_unit(spec, joint, name, size, controller_defaults=None):
+def unit_name_for(joint):
+    """A unit name derived from its hinge: ``elbow_joint`` -> ``elbow`` (':' and spaces -> '_')."""
+    base = joint[:-len("_joint")] if joint.endswith("_joint") and len(joint) > len("_joint") else joint
+    return "".join("_" if c == ":" or c.isspace() else c for c in base)
+
+
+def with_units(spec, joints, names, sizes, controller_defaults=None):
+    """(a copy of ``spec`` with a unit of size ``sizes[k]`` on each hinge ``joints[k]``, named
+    ``names[k]``, with ``controller_defaults[k]``; its compiled ``PneumaticModel``)."""
     s = spec.copy()
-    build.add_pneumatic_unit(s, joint, name, build.scaled(UnitParams(), size),
-                             controller_defaults=controller_defaults)
+    for k, (joint, name, size) in enumerate(zip(joints, names, sizes)):
+        build.add_pneumatic_unit(s, joint, name, build.scaled(UnitParams(), size),
+                                 controller_defaults=controller_defaults[k] if controller_defaults else None)
     return s, PneumaticModel(s.compile(), source="<fit>")
+
+
+def with_unit(spec, joint, name, size, controller_defaults=None):
+    """``with_units`` for one hinge."""
+    return with_units(spec, [joint], [name], [size], [controller_defaults])
 
 
 # --- torque demand and reach --------------------------------------------------------------------
 
-def _sample_times(ref, opts):
-    """Reference sample times: one whole period of a cosine (whatever the check's length), else
-    the check's span."""
-    span = opts.check_duration_s
-    if isinstance(ref, Cosine) and ref.omega_rad_s > 0:
-        span = 2 * math.pi / ref.omega_rad_s
-    return np.linspace(0.0, span, opts.reference_points, endpoint=False)
+def _sample_times(refs, opts):
+    """Reference sample times: one whole period of the slowest cosine (whatever the check's
+    length), else the check's span."""
+    refs = refs if isinstance(refs, (list, tuple)) else [refs]
+    spans = [2 * math.pi / r.omega_rad_s if isinstance(r, Cosine) and r.omega_rad_s > 0
+             else opts.check_duration_s for r in refs]
+    return np.linspace(0.0, max(spans), opts.reference_points, endpoint=False)
 
 
-def _rest_angles(pmodel, index):
-    """Hinge angles at which the other units are held (their qpos0)."""
+def _rest_angles(pmodel):
+    """Hinge angles at which the units are held when not on a reference (their qpos0)."""
     return np.array([pmodel.model.qpos0[u.hinge_qpos] for u in pmodel.units])
 
 
-def demand(pmodel, index, theta, theta_dot, theta_ddot, qpos):
-    """Torque [N m] unit ``index`` must put on its hinge: ``mj_inverse`` with the other joints
-    held still (qacc = 0) at ``qpos``, plus the unit's hinge friction. Gas forces excluded."""
+def demands(pmodel, indices, theta, theta_dot, theta_ddot, qpos):
+    """Torques [N m] units ``indices`` must put on their hinges, each hinge at ``theta[k]`` with
+    ``theta_dot[k]``, ``theta_ddot[k]`` at once (coupled inertia, Coriolis, gravity:
+    ``mj_inverse``), every other joint held still (qacc = 0) at ``qpos``, plus each unit's hinge
+    friction. Gas forces excluded."""
     m = pmodel.model
-    u = pmodel.units[index]
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
-    d.qpos[u.hinge_qpos] = theta
     d.qvel[:] = 0.0
-    d.qvel[u.hinge_dof] = theta_dot
     d.qacc[:] = 0.0
-    d.qacc[u.hinge_dof] = theta_ddot
+    for k, i in enumerate(indices):
+        u = pmodel.units[i]
+        d.qpos[u.hinge_qpos] = theta[k]
+        d.qvel[u.hinge_dof] = theta_dot[k]
+        d.qacc[u.hinge_dof] = theta_ddot[k]
     mujoco.mj_inverse(m, d)   # no pneumatic callback is active here: qfrc_passive has no gas
-    p = u.params
-    return float(d.qfrc_inverse[u.hinge_dof] + p.hinge_viscous_nms_per_rad * theta_dot
-                 + p.hinge_coulomb_nm * np.sign(theta_dot))
+    out = []
+    for k, i in enumerate(indices):
+        u = pmodel.units[i]
+        p = u.params
+        out.append(float(d.qfrc_inverse[u.hinge_dof] + p.hinge_viscous_nms_per_rad * theta_dot[k]
+                         + p.hinge_coulomb_nm * np.sign(theta_dot[k])))
+    return np.array(out)
 
 
-def _breakdown(pmodel, index, theta, theta_dot, theta_ddot, qpos, disturbance):
-    """A demand split into its static, velocity (damping, friction) and inertial parts [N m],
-    plus D1: (text, {part: torque})."""
-    static = demand(pmodel, index, theta, 0.0, 0.0, qpos)
-    moving = demand(pmodel, index, theta, theta_dot, 0.0, qpos)
-    total = demand(pmodel, index, theta, theta_dot, theta_ddot, qpos)
+def demand(pmodel, index, theta, theta_dot, theta_ddot, qpos):
+    """``demands`` of one unit, the other joints held still."""
+    return float(demands(pmodel, [index], [theta], [theta_dot], [theta_ddot], qpos)[0])
+
+
+def breakdown(pmodel, indices, k, theta, theta_dot, theta_ddot, qpos, disturbance):
+    """Unit ``indices[k]``'s demand split into its static, velocity (damping, friction, Coriolis)
+    and inertial parts [N m], plus D1: (text, {part: torque}). ``theta`` etc.: every fitted
+    hinge's, as ``demands`` takes them."""
+    zero = np.zeros(len(indices))
+    static = demands(pmodel, indices, theta, zero, zero, qpos)[k]
+    moving = demands(pmodel, indices, theta, theta_dot, zero, qpos)[k]
+    total = demands(pmodel, indices, theta, theta_dot, theta_ddot, qpos)[k]
     parts = {"static": static, "velocity (damping, friction)": moving - static,
              "inertial": total - moving, "disturbance D1": disturbance}
-    return ", ".join(f"{k} {v:+.3g}" for k, v in parts.items()) + " N m", parts
+    return ", ".join(f"{key} {v:+.3g}" for key, v in parts.items()) + " N m", parts
 
 
 def _diagnosis(pmodel, index, parts, total, theta_dot):
@@ -359,228 +406,541 @@ def gas_torque(params, x, theta):
 
 # --- linear analysis ------------------------------------------------------------------------------
 
-def _controllers(pmodel, index, beta_bar, tau_c, dt):
-    """The fitted unit's TDE and the other units' controllers with their recommended settings."""
-    out = []
-    for i, u in enumerate(pmodel.units):
-        if i == index:
-            out.append(ctl.TDE(dt=dt, beta_bar=beta_bar, tau_c=tau_c))
-        else:
-            opts = runner._with_model_defaults(u, "tde", {})
-            out.append(runner.make_controller("tde", dt, opts))
+def gain_settings(name, beta_bar, tau_c):
+    """The keyword settings of controller ``name`` the fit tunes: beta_bar and tau_c, those it takes."""
+    accepted = runner.controller_parameters(name)
+    out = {}
+    if "beta_bar" in accepted and beta_bar is not None:
+        out["beta_bar"] = float(beta_bar)
+    if "tau_c" in accepted and tau_c is not None and math.isfinite(tau_c):
+        out["tau_c"] = float(tau_c)
     return out
 
 
-def _scaled_input(plant, index, k):
+def loop_controllers(pmodel, indices, name, settings, dt):
+    """One controller per unit: controller ``name`` with ``settings[k]`` on unit ``indices[k]``,
+    every other unit the controller its model text recommends (else TDE) with its settings."""
+    out = []
+    for i, u in enumerate(pmodel.units):
+        if i in indices:
+            out.append(runner.make_controller(name, dt, settings[indices.index(i)]))
+        else:
+            other = u.controller_name or "tde"
+            out.append(runner.make_controller(other, dt, runner.with_model_defaults(u, other, {})))
+    return out
+
+
+def _scaled_input(plant, columns, k):
     B = plant.B.copy()
-    B[:, index] *= k
+    B[:, columns] *= k
     return replace(plant, B=B)
 
 
-def _rho(plant, cs, dt, index, k=1.0):
-    p = plant if k == 1.0 else _scaled_input(plant, index, k)
+def _rho(plant, cs, dt, columns=(), k=1.0):
+    p = plant if k == 1.0 else _scaled_input(plant, list(columns), k)
     return closed_loop(p, cs, dt).spectral_radius
 
 
-def _gain_margin(plant, cs, dt, index, hi=16.0):
-    """Largest factor k in [1, hi] on the unit's input gain keeping the loop stable (1 % steps)."""
-    if _rho(plant, cs, dt, index) >= 1:
+def _scalings(indices):
+    """The input-gain uncertainties checked: every fitted unit's at once, then each alone."""
+    return [list(indices)] + ([[i] for i in indices] if len(indices) > 1 else [])
+
+
+def _gain_margin(plant, cs, dt, indices, hi=16.0):
+    """Largest factor k in [1, hi] on the units' input gains (all at once and each alone) keeping
+    the loop stable (1 % steps)."""
+    if _rho(plant, cs, dt) >= 1:
         return 0.0
-    if _rho(plant, cs, dt, index, hi) < 1:
-        return hi
-    lo = 1.0
-    while hi / lo > 1.01:
-        mid = math.sqrt(lo * hi)
-        if _rho(plant, cs, dt, index, mid) < 1:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    out = hi
+    for cols in _scalings(indices):
+        if _rho(plant, cs, dt, cols, hi) < 1:
+            continue
+        lo, top = 1.0, hi
+        while top / lo > 1.01:
+            mid = math.sqrt(lo * top)
+            if _rho(plant, cs, dt, cols, mid) < 1:
+                lo = mid
+            else:
+                top = mid
+        out = min(out, lo)
+    return out
 
 
-def _choose_beta_bar(plants, pmodel, index, tau_c, opts):
-    """Smallest beta_bar meeting, at every operating point: the slowest closed-loop mode decays
-    at ``min_decay_rate_1_s`` or faster, and the loop stays stable with the unit's input gain
-    times ``gain_margin``.
+def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts):
+    """Smallest beta_bar per fitted unit meeting, at every operating point: the slowest
+    closed-loop mode decays at ``min_decay_rate_1_s`` or faster, and the loop stays stable with
+    the units' input gains times ``gain_margin`` (all at once and each alone).
 
     These hold on a window of beta_bar only (too small: the TDE recursion diverges once beta /
     beta_bar exceeds about 2; too large: the command follows the estimate too slowly and the
-    slowest mode creeps towards 1), so the window is found on a log grid from min(beta) / 10 to
-    ``beta_bar_max``, its lower edge refined by bisection and rounded up to two significant
-    digits. Returns (beta_bar or None, (worst slowest rate [1/s], beta_bar, point index)) where
-    the second item is the best any margin-stable grid value achieved (for the error message).
+    slowest mode creeps towards 1). One scale s on every unit's largest beta, beta_bar_k = s
+    w_k, is searched on a log grid from min(beta) / 10 to ``beta_bar_max``, its lower edge
+    refined by bisection; with several units each is then lowered alone by bisection (down to a
+    quarter) while the conditions hold; each is rounded up to two significant digits. Returns
+    (beta_bars or None, (worst slowest rate [1/s], beta_bars, point index)) where the second
+    item is the best any margin-stable grid value achieved (for the error message).
     """
     dt = opts.control_period_s
     rho_max = math.exp(-opts.min_decay_rate_1_s * dt)
     best = (-math.inf, None, None)
+    n = len(indices)
 
-    def ok(bb):
+    def ok(bbs):
         nonlocal best
-        cs = _controllers(pmodel, index, bb, tau_c, dt)
+        cs = loop_controllers(pmodel, indices, name, [gain_settings(name, b, tau_c) for b in bbs], dt)
         rates = []
         for p in plants:
-            if _rho(p, cs, dt, index, opts.gain_margin) >= 1:
+            if any(_rho(p, cs, dt, cols, opts.gain_margin) >= 1 for cols in _scalings(indices)):
                 return False
-            rates.append(-math.log(max(_rho(p, cs, dt, index), 1e-300)) / dt)
+            rates.append(-math.log(max(_rho(p, cs, dt), 1e-300)) / dt)
         k = int(np.argmin(rates))
         if rates[k] > best[0]:
-            best = (rates[k], bb, k)
+            best = (rates[k], list(bbs), k)
         return _rho_ok(rates[k], rho_max, dt)
 
-    betas = [float(p.beta()[index]) for p in plants]
-    grid = np.geomspace(max(min(betas) / 10, 1e-3), opts.beta_bar_max, 49)
-    first = next((i for i, bb in enumerate(grid) if ok(bb)), None)
+    betas = np.array([[float(p.beta()[i]) for i in indices] for p in plants])
+    w = betas.max(axis=0)
+    w = np.where(w > 0, w, 1.0)
+    grid = np.geomspace(max(betas.min() / 10, 1e-3), opts.beta_bar_max, 49) / w.max()
+    first = next((i for i, s in enumerate(grid) if ok(s * w)), None)
     if first is None:
         return None, best
     hi = grid[first]
     lo = grid[first - 1] if first > 0 else hi
     while hi / lo > 1.005:
         mid = math.sqrt(lo * hi)
-        if ok(mid):
+        if ok(mid * w):
             hi = mid
         else:
             lo = mid
-    bb = _round_up(hi)
-    return (bb if ok(bb) else hi), best
+    bbs = hi * w
+    if n > 1:
+        for k in range(n):
+            top, low = bbs[k], bbs[k] / 4
+            trial = bbs.copy()
+            trial[k] = low
+            if ok(trial):
+                bbs = trial
+                continue
+            while top / low > 1.01:
+                mid = math.sqrt(low * top)
+                trial[k] = mid
+                if ok(trial):
+                    top = mid
+                else:
+                    low = mid
+            bbs[k] = top
+    rounded = np.array([_round_up(b) for b in bbs])
+    return (rounded if ok(rounded) else bbs), best
 
 
 def _rho_ok(rate, rho_max, dt):
     return math.exp(-rate * dt) <= rho_max
 
 
+def coupling(plant, indices, beta_bars):
+    """What decentralised loops ignore at one operating point, from the linearised input matrix
+    beta_ij = d theta_i''''/dF_j of the fitted units: the largest cross-gain |beta_ij / beta_ii|
+    (i != j), and the spectral radius of the TDE command recursion I - diag(1/beta_bar) beta
+    against the decentralised prediction max_i |1 - beta_ii / beta_bar_i| (coupling ignored)."""
+    B = plant.input_matrix()[np.ix_(indices, indices)]
+    d = np.diag(B)
+    n = len(indices)
+    cross = max((abs(B[i, j] / d[i]) for i in range(n) for j in range(n) if i != j), default=0.0)
+    G = np.eye(n) - B / np.asarray(beta_bars, float)[:, None]
+    return {"cross_gain": float(cross),
+            "recursion_radius": float(np.abs(np.linalg.eigvals(G)).max()),
+            "decentralised_radius": float(np.abs(1 - d / np.asarray(beta_bars, float)).max())}
+
+
+# --- the results of a fit of several joints -----------------------------------------------------
+
+@dataclass
+class Candidate:
+    """One candidate controller: its gains within the margins and its nonlinear check."""
+
+    name: str
+    status: str                      # "completed", why the run stopped, or why it has no gains
+    beta_bars: list = None           # per fitted unit (None: no gains within the margins)
+    tau_c_s: float = math.nan
+    settings: list = None            # per fitted unit, the keyword settings stored in the model
+    rms_error_rad: list = None       # per fitted unit, the check's RMS error after the settle time
+    max_abs_error_rad: list = None
+    score_rad: float = math.nan      # RMS over the fitted units of their RMS errors
+    min_gain_margin_left: float = math.nan   # smallest gain margin / the required one
+    max_spectral_radius: float = math.nan    # largest over the operating points
+    checks: list = field(repr=False, default=None)   # per fitted unit, the check dict
+    rho: list = field(repr=False, default=None)      # per operating point
+    gm: list = field(repr=False, default=None)
+
+
+@dataclass
+class ArmFit:
+    """A fit of one or more joints together (``fit_joints``)."""
+
+    model_source: str
+    joints: list                # FitResult per fitted joint (the recommended controller's numbers)
+    candidates: list            # Candidate per controller tried
+    controller: str             # the recommended one
+    coupling: list              # per operating point: kind, t_s, angles, cross_gain, radii
+    options: FitOptions
+    notes: list
+    spec: object = field(repr=False, default=None)
+
+    def rows(self):
+        out = []
+        for j in self.joints:
+            for r in j.rows():
+                out.append({"unit": j.unit, "joint": j.joint, **r})
+        return out
+
+    def to_csv(self):
+        rows = self.rows()
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+        return buf.getvalue()
+
+    def to_markdown(self):
+        o = self.options
+        units = ", ".join(f"`{j.unit}` on `{j.joint}`" for j in self.joints)
+        lines = [f"# Fit of {units} ({self.model_source})", "",
+                 f"Recommended controller: **{self.controller}** (the candidate whose nonlinear check "
+                 "tracks best, all fitted joints on their references together from the equilibrium).", "",
+                 "## Candidates", "",
+                 "Each candidate's beta_bar (and tau_c) are the smallest meeting the same margins (gain "
+                 f"margin {o.gain_margin:g} on the units' input gains, all at once and each alone; slowest "
+                 f"mode >= {o.min_decay_rate_1_s:g} 1/s) at every operating point; its check is "
+                 f"{o.check_duration_s:g} s with friction and disturbances on, RMS after the settle time.", "",
+                 "| controller | beta_bar | tau_c [s] | check | " + " | ".join(
+                     f"RMS error {j.unit} [rad]" for j in self.joints)
+                 + " | RMS over joints [rad] | smallest gain margin left | largest spectral radius |",
+                 "|---|---|---|---|" + "---|" * len(self.joints) + "---|---|---|"]
+        for c in self.candidates:
+            bb = " / ".join(f"{b:g}" for b in c.beta_bars) if c.beta_bars is not None else "-"
+            tc = f"{c.tau_c_s:.4g}" if math.isfinite(c.tau_c_s) else "-"
+            errs = c.rms_error_rad or [None] * len(self.joints)
+            mark = "**" if c.name == self.controller else ""
+            lines.append(f"| {mark}{c.name}{mark} | {bb} | {tc} | {c.status} | "
+                         + " | ".join(_fmt(e) for e in errs)
+                         + f" | {_fmt(c.score_rad)} | {_fmt(c.min_gain_margin_left)} | {_fmt(c.max_spectral_radius)} |")
+        lines.append("")
+        if len(self.joints) > 1:
+            lines += ["## Coupling", "",
+                      "What the decentralised loops ignore, from the linearised input matrix beta_ij = "
+                      "d theta_i''''/dF_j at each operating point, under the recommended beta_bar: the "
+                      "largest cross-gain |beta_ij / beta_ii|, and the spectral radius of the TDE command "
+                      "recursion I - diag(1/beta_bar) beta against the decentralised prediction "
+                      "max |1 - beta_ii/beta_bar_i| (each loop alone).", ""]
+            cp = self.coupling
+            worst = max(cp, key=lambda r: r["cross_gain"])
+            rec = max(cp, key=lambda r: r["recursion_radius"])
+            lines += [f"Largest cross-gain {worst['cross_gain']:.3g} ({worst['kind']}, angles "
+                      f"{_angles(worst['angles'])} rad). Largest recursion radius {rec['recursion_radius']:.3g} "
+                      f"where the decentralised prediction is {rec['decentralised_radius']:.3g} ({rec['kind']}, "
+                      f"angles {_angles(rec['angles'])} rad).", "",
+                      "| kind | t [s] | angles [rad] | cross-gain | recursion radius | decentralised prediction |",
+                      "|---|---|---|---|---|---|"]
+            for r in cp:
+                lines.append(f"| {r['kind']} | {_fmt(r['t_s'])} | {_angles(r['angles'])} | {r['cross_gain']:.3g} | "
+                             f"{r['recursion_radius']:.3g} | {r['decentralised_radius']:.3g} |")
+            lines.append("")
+        for n in self.notes:
+            lines.append(f"- {n}")
+        if self.notes:
+            lines.append("")
+        for j in self.joints:
+            lines.append(j.to_markdown(heading="##"))
+        return "\n".join(lines)
+
+
+def _angles(a):
+    return "(" + ", ".join(f"{v:.3g}" for v in a) + ")"
+
+
 # --- the fit --------------------------------------------------------------------------------------
 
-def fit(model_path, joint, name, range_rad=None, reference=None, options=None):
-    """Fit unit ``name`` to hinge ``joint`` of the MJCF file ``model_path``; returns ``FitResult``.
+def _per_joint(value, n, what, is_single):
+    if value is None:
+        return [None] * n
+    if is_single(value):
+        if n != 1:
+            raise ParameterError(f"{what}: one given for {n} joints; give one per joint, in joint order")
+        return [value]
+    value = list(value)
+    if len(value) != n:
+        raise ParameterError(f"{what}: {len(value)} given for {n} joints; give one per joint, in joint order")
+    return value
+
+
+def _static_combos(ranges, points):
+    """Fitted angles of the static points: each joint across its range, the others at the low
+    and at the high end of theirs (one sweep for one joint)."""
+    n = len(ranges)
+    out = []
+    for k, (lo, hi) in enumerate(ranges):
+        ends = (0, 1) if n > 1 else (0,)
+        for e in ends:
+            for th in np.linspace(lo, hi, points):
+                combo = tuple(float(th) if i == k else float(ranges[i][e]) for i in range(n))
+                if combo not in out:
+                    out.append(combo)
+    return out
+
+
+@dataclass
+class _LoopPoint:
+    kind: str
+    t_s: float
+    angles: tuple
+    qpos: np.ndarray
+    ctrl: np.ndarray
+    per: list       # OperatingPoint per fitted unit
+
+
+def _loop_point(pm, indices, params, kind, t, angles, qpos, ctrl):
+    per = [_point(pm, i, params[k], kind, t, angles[k], qpos, ctrl) for k, i in enumerate(indices)]
+    c = ctrl.copy()
+    for i, p in zip(indices, per):
+        c[pm.units[i].actuator] = p.force_n
+    return _LoopPoint(kind, float(t), tuple(float(a) for a in angles), qpos.copy(), c, per)
+
+
+def fit_joints(model_path, joints, names=None, ranges=None, references=None, options=None,
+               controllers=None):
+    """Fit a unit to each hinge ``joints[k]`` of the MJCF file ``model_path``, all together;
+    returns ``ArmFit``.
+
+    ``names``: the units' names (default: derived from the joints, ``unit_name_for``);
+    ``ranges``: one (lo, hi) [rad] or None (the joint's limits) per joint; ``references``: one
+    trajectory or text spec or None (a cosine over the range, period 2 s) per joint;
+    ``controllers``: candidate controllers besides ``options.controllers`` (specs as
+    ``runner.make_controller`` takes them). Raises ``ModelError``/``ParameterError`` for bad
+    input and ``FitError`` when no size or gain meets the conditions or no candidate's check
+    completes.
+    """
+    opts = (options or FitOptions()).validate()
+    joints = [joints] if isinstance(joints, str) else list(joints)
+    n = len(joints)
+    if n == 0:
+        raise ParameterError("give at least one joint to fit")
+    if len(set(joints)) != n:
+        raise ParameterError(f"a joint is listed twice: {joints}")
+    names = [unit_name_for(j) for j in joints] if names is None else _per_joint(names, n, "--name", lambda v: isinstance(v, str))
+    if len(set(names)) != n:
+        raise ParameterError(f"two units would share a name: {names}")
+    ranges = _per_joint(ranges, n, "--range", lambda v: len(v) == 2 and not isinstance(v[0], (list, tuple)))
+    references = _per_joint(references, n, "--reference", lambda v: not isinstance(v, (list, tuple)))
+    candidates = list(dict.fromkeys([*opts.controllers, *(controllers or [])]))
+    for c in candidates:
+        runner.controller_parameters(c)   # an unknown controller is an input error, before any work
+    spec = load_spec(model_path)
+    notes = []
+    for j, nm in zip(joints, names):
+        notes += prepare(spec, j, nm)
+    # The other joints' configuration at each angle does not depend on the units' sizes; units
+    # of the largest allowed size hold any load they can hold without deep compression, so
+    # Newton finds the equilibria even where Table 1's unit could not. Reach is Table 1's times s.
+    _, pm1 = with_units(spec, joints, names, [opts.max_size_factor] * n)
+    m = pm1.model
+    rngs = [joint_range(m, j, r) for j, r in zip(joints, ranges)]
+    refs = []
+    for (lo, hi), r in zip(rngs, references):
+        if r is None:
+            refs.append(Cosine((hi - lo) / 2, math.pi, lo))
+        else:
+            refs.append(from_spec(r) if isinstance(r, str) else r)
+    idx = [pm1.unit_names.index(nm) for nm in names]
+    dt = opts.control_period_s
+    t_check = np.arange(0.0, opts.check_duration_s, dt)
+    where_j = (lambda k: f"joint {joints[k]!r}: ") if n > 1 else (lambda k: "")
+    for k, ((lo, hi), ref) in enumerate(zip(rngs, refs)):
+        q_check = np.array([ref.derivatives(t)[0] for t in t_check])
+        if q_check.min() < lo - 1e-9 or q_check.max() > hi + 1e-9:
+            raise ParameterError(f"{where_j(k)}the reference spans {q_check.min():.4g} to {q_check.max():.4g} "
+                                 f"rad, outside the range {lo:g} to {hi:g} rad")
+    rest = _rest_angles(pm1)
+
+    def angles(ths):
+        a = rest.copy()
+        a[idx] = ths
+        return a
+
+    # 1. size: the coupled demand along the references against the Table 1 unit's reach
+    p1 = UnitParams()
+    d1 = p1.hinge_disturbance_nm
+    times = _sample_times(refs, opts)
+    refpts = []
+    need, where, diagnosis = [0.0] * n, [""] * n, [""] * n
+    for t in times:
+        ths, thds, thdds = (np.array(v) for v in zip(*(r.derivatives(t)[:3] for r in refs)))
+        eq = equilibrium.solve(pm1, angles(ths))
+        taus = demands(pm1, idx, ths, thds, thdds, eq.qpos)
+        for k in range(n):
+            th, tau = ths[k], taus[k]
+            x_lo, x_hi = stroke(p1, th, opts.volume_floor)
+            if x_lo >= x_hi:
+                raise FitError("range", f"{where_j(k)}theta = {th:.3g} rad exceeds the vane's swept volume: "
+                               f"no piston position keeps both chambers above {opts.volume_floor:.0%}")
+            reach_hi, reach_lo = gas_torque(p1, x_hi, th), gas_torque(p1, x_lo, th)
+            for tau_d in (tau + d1, tau - d1):
+                reach = reach_hi if tau_d > 0 else reach_lo
+                if tau_d * reach <= 0:   # this direction is not reachable at any size
+                    raise FitError("size", f"{where_j(k)}at theta = {th:.3g} rad the unit cannot push "
+                                   f"{tau_d:+.3g} N m with both chambers above {opts.volume_floor:.0%} (its "
+                                   f"torque there is {reach_lo:.3g} to {reach_hi:.3g} N m per unit size)")
+                s = (1 + opts.torque_margin) * tau_d / reach
+                if s > need[k]:
+                    text, parts = breakdown(pm1, idx, k, ths, thds, thdds, eq.qpos, tau_d - tau)
+                    need[k] = s
+                    where[k] = f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: {text}"
+                    diagnosis[k] = _diagnosis(pm1, idx[k], parts, tau_d, thds[k])
+        refpts.append((t, ths, taus, eq))
+    sizes = [max(_round_up(v), opts.min_size_factor) for v in need]
+    for k in range(n):
+        if sizes[k] > opts.max_size_factor:
+            raise FitError("size", f"{where_j(k)}the unit would have to be {need[k]:.3g}x Table 1 (limit "
+                           f"{opts.max_size_factor:g}x) to reach, with both chambers above "
+                           f"{opts.volume_floor:.0%} of their volume, {1 + opts.torque_margin:g} x {where[k]}")
+
+    # 2. the fitted units; static and reference operating points of the coupled loop
+    _, pm = with_units(spec, joints, names, sizes)
+    params = [pm.units[i].params for i in idx]
+    points = []
+    for combo in _static_combos(rngs, opts.static_points):
+        eq = equilibrium.solve(pm, angles(combo))
+        points.append(_loop_point(pm, idx, params, "static", math.nan, combo, eq.qpos, eq.ctrl))
+    for t, ths, taus, eq1 in refpts:
+        # the other joints sit as with any units (each only holds its own hinge); the pistons
+        # where the gas carries each unit's whole demand, dynamic part included
+        q = eq1.qpos.copy()
+        for k, i in enumerate(idx):
+            x_lo, x_hi = stroke(params[k], ths[k], opts.volume_floor)
+            q[pm.units[i].slide_qpos] = piston_for_torque(params[k], ths[k], taus[k], x_lo, x_hi)
+        points.append(_loop_point(pm, idx, params, "reference", t, ths, q, eq1.ctrl))
+    # the model's other units' loops change with these settings: their ranges are checked too
+    for i, (vlo, vhi) in other_ranges(pm, idx).items():
+        for th in np.linspace(vlo, vhi, min(5, opts.static_points)):
+            a = rest.copy()
+            a[i] = th
+            eq = equilibrium.solve(pm, a)
+            points.append(_loop_point(pm, idx, params, f"static, {pm.units[i].name} at {th:.3g} rad",
+                                      math.nan, tuple(rest[idx]), eq.qpos, eq.ctrl))
+    plants = [linearize_at(pm, p.qpos, ctrl=p.ctrl) for p in points]
+    for p, plant in zip(points, plants):
+        beta = plant.beta()
+        for k, i in enumerate(idx):
+            p.per[k].beta = float(beta[i])
+
+    # 3. gains per candidate, within the same margins
+    results = []
+    for c in candidates:
+        accepted = runner.controller_parameters(c)
+        cand = Candidate(c, "no gains within the margins")
+        if "beta_bar" not in accepted:
+            bbs, tc, bests = None, math.nan, []
+            cs = loop_controllers(pm, idx, c, [{}] * n, dt)
+            try:
+                good = all(all(_rho(p, cs, dt, cols, opts.gain_margin) < 1 for cols in _scalings(idx))
+                           and _rho(p, cs, dt) <= math.exp(-opts.min_decay_rate_1_s * dt) for p in plants)
+            except ParameterError as exc:   # no linear model of this controller
+                good, cand.status = False, f"no linear analysis: {exc}"
+            if good:
+                bbs, cand.settings = [], [{}] * n
+        else:
+            tcs = [runner.default(c, "tau_c")] if "tau_c" in accepted else [None]
+            if "tau_c" in accepted:
+                tcs += [v for v in opts.tau_c_candidates_s if v not in tcs]
+            bests, bbs = [], None
+            for tc in tcs:
+                bbs, best = _choose_beta_bar(plants, pm, idx, c, tc, opts)
+                if bbs is not None:
+                    break
+                bests.append((tc if tc is not None else math.nan, best))
+            if bbs is not None:
+                cand.settings = [gain_settings(c, b, tc) for b in bbs]
+                cand.beta_bars = [float(b) for b in bbs]
+                cand.tau_c_s = tc if tc is not None else math.nan
+            else:
+                cand.status = "no gains within the margins: " + _gain_failure(bests, points, plants, opts, pm, idx)
+        if cand.settings is not None:
+            cs = loop_controllers(pm, idx, c, cand.settings, dt)
+            cand.rho = [_rho(plant, cs, dt) for plant in plants]
+            cand.gm = [_gain_margin(plant, cs, dt, idx) for plant in plants]
+            cand.min_gain_margin_left = min(cand.gm) / opts.gain_margin
+            cand.max_spectral_radius = max(cand.rho)
+        results.append(cand)
+    if all(c.settings is None for c in results):
+        if len(results) == 1:
+            raise FitError("gain", results[0].status[len("no gains within the margins: "):]
+                           if results[0].status.startswith("no gains within the margins: ") else results[0].status)
+        raise FitError("gain", "no candidate controller has gains within the margins: "
+                       + "; ".join(f"{c.name}: {c.status}" for c in results))
+
+    # 4. start and the nonlinear check of every candidate with gains
+    th0 = np.array([r.derivatives(0.0)[0] for r in refs])
+    eq0 = equilibrium.solve(pm, angles(th0))
+    finals = {}
+    for cand in results:
+        if cand.settings is None:
+            continue
+        final_spec, final = with_units(spec, joints, names, sizes,
+                                       [{"controller": cand.name, **s} for s in cand.settings])
+        for k, i in enumerate(idx):
+            lo, hi = rngs[k]
+            final_spec.add_text(name=f"{PREFIX}{names[k]}:fit",
+                                data=f"start={START} size_factor={sizes[k]!r} "
+                                     f"piston_rest_m={float(eq0.x[i])!r} start_force_n={float(eq0.force[i])!r} "
+                                     f"range_rad={lo!r},{hi!r}")
+        checks, status = run_check(final, idx, refs, rest, opts, params)
+        cand.status, cand.checks = status, checks
+        if status == "completed":
+            cand.rms_error_rad = [ch["rms_error_rad"] for ch in checks]
+            cand.max_abs_error_rad = [ch["max_abs_error_rad"] for ch in checks]
+            cand.score_rad = float(np.sqrt(np.mean(np.square(cand.rms_error_rad))))
+        finals[cand.name] = final_spec
+    done = [c for c in results if c.status == "completed"]
+    if not done:
+        raise FitError("check", "the nonlinear run on the references from the equilibrium stopped: "
+                       + "; ".join(f"{c.name}: {c.status}" for c in results))
+    chosen = min(done, key=lambda c: c.score_rad)
+    cs = loop_controllers(pm, idx, chosen.name, chosen.settings, dt)
+    for p, rho, gm in zip(points, chosen.rho, chosen.gm):
+        for op in p.per:
+            op.spectral_radius = rho
+            op.slowest_rate_1_s = -math.log(max(rho, 1e-300)) / dt
+            op.gain_margin = gm
+    bb_for_coupling = [s.get("beta_bar", math.nan) for s in chosen.settings]
+    cp = [{"kind": p.kind, "t_s": p.t_s, "angles": p.angles, **coupling(plant, idx, bb_for_coupling)}
+          for p, plant in zip(points, plants)] if n > 1 else []
+    arm = ArmFit(str(model_path), [], results, chosen.name, cp, opts, notes, finals[chosen.name])
+    for k, i in enumerate(idx):
+        s = chosen.settings[k]
+        arm.joints.append(FitResult(
+            str(model_path), joints[k], names[k], rngs[k], refs[k].settings(), opts, sizes[k], need[k],
+            where[k], diagnosis[k], s.get("beta_bar", math.nan), s.get("tau_c", math.nan),
+            float(eq0.x[i]), float(eq0.force[i]), START, [p.per[k] for p in points], chosen.checks[k],
+            notes, float(th0[k]), arm.spec, chosen.name, dict(s), arm))
+    return arm
+
+
+def fit(model_path, joint, name, range_rad=None, reference=None, options=None, controllers=None):
+    """Fit unit ``name`` to hinge ``joint`` of the MJCF file ``model_path``; returns its
+    ``FitResult`` (``.arm``: the whole ``ArmFit``, with every candidate's numbers).
 
     ``reference``: a trajectory or text spec (default: a cosine over the range, period 2 s).
     Raises ``ModelError``/``ParameterError`` for bad input and ``FitError`` when no size or
     gain meets the conditions.
     """
-    opts = (options or FitOptions()).validate()
-    spec = load_spec(model_path)
-    notes = prepare(spec, joint, name)
-    # The other joints' configuration at each angle does not depend on the unit's size; a unit of
-    # the largest allowed size holds any load it can hold without deep compression, so Newton
-    # finds the equilibria even where Table 1's unit could not. Reach is Table 1's times s.
-    _, pm1 = _with_unit(spec, joint, name, opts.max_size_factor)
-    m = pm1.model
-    lo, hi = joint_range(m, joint, range_rad)
-    if reference is None:
-        ref = Cosine((hi - lo) / 2, math.pi, lo)
-    else:
-        ref = from_spec(reference) if isinstance(reference, str) else reference
-    index = pm1.unit_names.index(name)
-    p1 = replace(UnitParams(), slide_joint=pm1.units[index].params.slide_joint, hinge_joint=joint)
-    dt = opts.control_period_s
-    t_check = np.arange(0.0, opts.check_duration_s, dt)
-    q_check = np.array([ref.derivatives(t)[0] for t in t_check])
-    if q_check.min() < lo - 1e-9 or q_check.max() > hi + 1e-9:
-        raise ParameterError(f"the reference spans {q_check.min():.4g} to {q_check.max():.4g} rad, "
-                             f"outside the range {lo:g} to {hi:g} rad")
-    rest = _rest_angles(pm1, index)
-
-    def angles(theta):
-        a = rest.copy()
-        a[index] = theta
-        return a
-
-    # 1. size: demand along the reference against the Table 1 unit's reach
-    times = _sample_times(ref, opts)
-    refpts = []
-    need, where, diagnosis = 0.0, "", ""
-    d1 = p1.hinge_disturbance_nm
-    for t in times:
-        th, thd, thdd = ref.derivatives(t)[:3]
-        eq = equilibrium.solve(pm1, angles(th))
-        tau = demand(pm1, index, th, thd, thdd, eq.qpos)
-        x_lo, x_hi = stroke(p1, th, opts.volume_floor)
-        if x_lo >= x_hi:
-            raise FitError("range", f"theta = {th:.3g} rad exceeds the vane's swept volume: no piston "
-                           f"position keeps both chambers above {opts.volume_floor:.0%}")
-        reach_hi, reach_lo = gas_torque(p1, x_hi, th), gas_torque(p1, x_lo, th)
-        for tau_d in (tau + d1, tau - d1):
-            reach = reach_hi if tau_d > 0 else reach_lo
-            if tau_d * reach <= 0:   # this direction is not reachable at any size
-                raise FitError("size", f"at theta = {th:.3g} rad the unit cannot push {tau_d:+.3g} N m "
-                               f"with both chambers above {opts.volume_floor:.0%} (its torque there is "
-                               f"{reach_lo:.3g} to {reach_hi:.3g} N m per unit size)")
-            s = (1 + opts.torque_margin) * tau_d / reach
-            if s > need:
-                text, parts = _breakdown(pm1, index, th, thd, thdd, eq.qpos, tau_d - tau)
-                need, where = s, f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: {text}"
-                diagnosis = _diagnosis(pm1, index, parts, tau_d, thd)
-        refpts.append((t, th, tau, eq))
-    size = max(_round_up(need), opts.min_size_factor)
-    if size > opts.max_size_factor:
-        raise FitError("size", f"the unit would have to be {need:.3g}x Table 1 (limit "
-                       f"{opts.max_size_factor:g}x) to reach, with both chambers above "
-                       f"{opts.volume_floor:.0%} of their volume, {1 + opts.torque_margin:g} x {where}")
-
-    # 2. the fitted unit; static and reference operating points
-    _, pm = _with_unit(spec, joint, name, size)
-    params = pm.units[index].params
-    points = []
-    for th in np.linspace(lo, hi, opts.static_points):
-        eq = equilibrium.solve(pm, angles(th))
-        points.append(_point(pm, index, params, "static", math.nan, th, eq.qpos, eq.ctrl))
-    for t, th, tau, eq1 in refpts:
-        # the other joints sit as with any unit (it only holds its own hinge); the piston
-        # where the gas carries the whole demand, dynamic part included
-        x_lo, x_hi = stroke(params, th, opts.volume_floor)
-        q = eq1.qpos.copy()
-        q[pm.units[index].slide_qpos] = piston_for_torque(params, th, tau, x_lo, x_hi)
-        points.append(_point(pm, index, params, "reference", t, th, q, eq1.ctrl))
-    # the other units' loops change with this one's settings: their ranges are checked too
-    for i, (vlo, vhi) in other_ranges(pm, index).items():
-        for th in np.linspace(vlo, vhi, min(5, opts.static_points)):
-            a = rest.copy()
-            a[i] = th
-            eq = equilibrium.solve(pm, a)
-            points.append(_point(pm, index, params, f"static, {pm.units[i].name} at {th:.3g} rad",
-                                 math.nan, float(rest[index]), eq.qpos, eq.ctrl))
-    plants = [linearize_at(pm, p.qpos, ctrl=p.ctrl) for p in points]
-    for p, plant in zip(points, plants):
-        p.beta = float(plant.beta()[index])
-
-    # 3. gains
-    bb = tau_c = None
-    bests = []
-    for tc in opts.tau_c_candidates_s:
-        bb, best = _choose_beta_bar(plants, pm, index, tc, opts)
-        if bb is not None:
-            tau_c = tc
-            break
-        bests.append((tc, best))
-    if bb is None:
-        raise FitError("gain", _gain_failure(bests, points, plants, opts, pm, index))
-    cs = _controllers(pm, index, bb, tau_c, dt)
-    for p, plant in zip(points, plants):
-        p.spectral_radius = _rho(plant, cs, dt, index)
-        p.slowest_rate_1_s = -math.log(max(p.spectral_radius, 1e-300)) / dt
-        p.gain_margin = _gain_margin(plant, cs, dt, index)
-
-    # 4. start and nonlinear check
-    th0 = ref.derivatives(0.0)[0]
-    eq0 = equilibrium.solve(pm, angles(th0))
-    settings = {"beta_bar": bb, "tau_c": tau_c}
-    final_spec, final = _with_unit(spec, joint, name, size, controller_defaults=settings)
-    final_spec.add_text(name=f"{PREFIX}{name}:fit",
-                        data=f"start={START} size_factor={size!r} piston_rest_m={float(eq0.x[index])!r} "
-                             f"start_force_n={float(eq0.force[index])!r} range_rad={lo!r},{hi!r}")
-    check = run_check(final, index, ref, rest, opts, params)
-    if check["status"] != "completed":
-        raise FitError("check", f"the nonlinear run on the reference from the equilibrium stopped: "
-                       f"{check['status']}")
-    return FitResult(str(model_path), joint, name, (lo, hi), ref.settings(), opts, size, need, where,
-                     diagnosis, bb, tau_c, float(eq0.x[index]), float(eq0.force[index]), START, points, check,
-                     notes, th0, final_spec)
+    return fit_joints(model_path, [joint], [name], [range_rad], [reference], options, controllers).joints[0]
 
 
-def _slow_model_mode(plant, pm, index, rate_min):
+def _slow_model_mode(plant, pm, rate_min):
     """(rate [1/s], joint name) of the slowest open-loop mode not on any unit's joints (those
-    have their controllers), if it decays slower than ``rate_min``: no controller on this joint
-    can speed it up."""
+    have their controllers), if it decays slower than ``rate_min``: no controller on the fitted
+    joints can speed it up."""
     m = pm.model
     nv = m.nv
     units = {d for u in pm.units for d in (u.hinge_dof, u.slide_dof)}
@@ -595,20 +955,21 @@ def _slow_model_mode(plant, pm, index, rate_min):
     return None
 
 
-def _gain_failure(bests, points, plants, opts, pm, index):
+def _gain_failure(bests, points, plants, opts, pm, indices):
     tried = ", ".join(f"1/{1 / c:.3g}" for c in opts.tau_c_candidates_s)
     head = (f"no beta_bar <= {opts.beta_bar_max:g} with tau_c in {tried} s keeps every operating "
             f"point stable with gain margin {opts.gain_margin:g} and its slowest mode faster than "
             f"{opts.min_decay_rate_1_s:g} 1/s")
     stable = [(tc, b) for tc, b in bests if b[1] is not None]
     m = pm.model
-    dof = pm.units[index].hinge_dof
-    joint = f" (the joint's damping {m.dof_damping[dof]:.3g} N m s/rad, armature {m.dof_armature[dof]:.3g} kg m^2)"
-    slow = _slow_model_mode(plants[0], pm, index, opts.min_decay_rate_1_s)
+    joint = "; ".join(f"the joint's damping {m.dof_damping[pm.units[i].hinge_dof]:.3g} N m s/rad, armature "
+                      f"{m.dof_armature[pm.units[i].hinge_dof]:.3g} kg m^2" for i in indices)
+    joint = f" ({joint})"
+    slow = _slow_model_mode(plants[0], pm, opts.min_decay_rate_1_s)
     if slow is not None:
         joint += (f"; the model itself has a mode decaying at {slow[0]:.3g} 1/s, mostly joint "
                   f"{slow[1]!r}, which no controller on this joint can speed up")
-    others = [u.name for i, u in enumerate(pm.units) if i != index]
+    others = [u.name for i, u in enumerate(pm.units) if i not in indices]
     if others:
         joint += (f"; its loop is coupled to unit(s) {', '.join(others)} under their recommended "
                   "settings (decentralised TDE loops interact through the mass matrix)")
@@ -616,18 +977,21 @@ def _gain_failure(bests, points, plants, opts, pm, index):
         return head + ": none is stable with that margin" + joint
     tc, (rate, bb, k) = max(stable, key=lambda item: item[1][0])
     p = points[k]
-    return (head + f"; best: tau_c = 1/{1 / tc:.3g} s, beta_bar = {bb:.3g}: slowest mode "
-            f"{rate:.3g} 1/s at theta = {p.theta_rad:.3g} rad ({p.kind}), short by "
-            f"{opts.min_decay_rate_1_s - rate:.2g} 1/s" + joint)
+    tc_text = f"tau_c = 1/{1 / tc:.3g} s, " if math.isfinite(tc) else ""
+    return (head + f"; best: {tc_text}beta_bar = {' / '.join(f'{b:.3g}' for b in bb)}: slowest mode "
+            f"{rate:.3g} 1/s at theta = {_angles(p.angles) if len(p.angles) > 1 else f'{p.angles[0]:.3g}'} "
+            f"rad ({p.kind}), short by {opts.min_decay_rate_1_s - rate:.2g} 1/s" + joint)
 
 
-def other_ranges(pm, index):
-    """{unit index: (lo, hi) [rad]} of the model's other units: the range recorded by their own
-    fit (``pneuseal:V:fit``), else their hinge's limits, else only their rest angle (omitted)."""
+def other_ranges(pm, indices):
+    """{unit index: (lo, hi) [rad]} of the model's units not in ``indices`` (an index or a list):
+    the range recorded by their own fit (``pneuseal:V:fit``), else their hinge's limits, else
+    only their rest angle (omitted)."""
+    indices = [indices] if isinstance(indices, int) else list(indices)
     m = pm.model
     out = {}
     for i, v in enumerate(pm.units):
-        if i == index:
+        if i in indices:
             continue
         tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXT, f"{PREFIX}{v.name}:fit")
         rng = None
@@ -659,77 +1023,99 @@ def _point(pm, index, params, kind, t, th, qpos, ctrl):
                           float(P1), float(P2), force, qpos.copy(), ctrl)
 
 
-def run_check(pmodel, index, ref, rest, opts, params):
-    """Nonlinear run of the fitted model on the reference from the equilibrium (other units hold)."""
+def run_check(pmodel, indices, refs, rest, opts, params):
+    """Nonlinear run of the fitted model, units ``indices`` on ``refs`` from the equilibrium, each
+    under the controller its model text recommends (the other units hold their rest angles).
+    Returns (one check dict per fitted unit, the run's status)."""
     from .trajectories import Constant
-    refs = [ref if i == index else Constant(float(rest[i])) for i in range(len(pmodel.units))]
+    all_refs = [refs[indices.index(i)] if i in indices else Constant(float(rest[i]))
+                for i in range(len(pmodel.units))]
     settle = min(2.0, opts.check_duration_s / 2)
     st = Settings(duration_s=opts.check_duration_s, control_period_s=opts.control_period_s,
                   settle_time_s=settle)
     try:
-        res = runner.run(pmodel, references=refs, settings=st, initial=START)
+        res = runner.run(pmodel, references=all_refs, settings=st, initial=START)
         status = res.status
     except SimulationError as exc:
         res, status = exc.result, str(exc)
-    out = {"status": status, "duration_s": opts.check_duration_s, "settle_s": settle}
+    outs = [{"status": status, "duration_s": opts.check_duration_s, "settle_s": settle} for _ in indices]
     if res is not None and res.n_samples:
-        met = res.metrics()[index]
-        A1, A2, V10, V20, _, _, C = params.geometry()
-        V1, V2 = gas.volumes(res.x[:, index], res.theta[:, index], A1, A2, V10, V20, C)
-        out.update(rms_error_rad=met["rms_error_rad"], max_abs_error_rad=met["max_abs_error_rad"],
-                   rms_force_n=met["rms_force_n"], max_abs_force_n=met["max_abs_force_n"],
-                   min_volume_ratio=float(min((V1 / V10).min(), (V2 / V20).min())),
-                   samples=res.n_samples)
-        cfg = pmodel.units[index].controller_defaults
-        cs = _controllers(pmodel, index, cfg["beta_bar"], cfg["tau_c"], opts.control_period_s)
-        rows = along_run(pmodel, index, res, cs, every_s=0.2)
-        if rows:
-            out.update(max_beta_over_beta_bar=max(r[5] for r in rows) / cfg["beta_bar"],
-                       max_spectral_radius=max(r[6] for r in rows))
-    return out
+        mets = res.metrics()
+        names = [u.controller_name or "tde" for u in pmodel.units]
+        cs = [runner.make_controller(nm, opts.control_period_s, runner.with_model_defaults(u, nm, {}))
+              for u, nm in zip(pmodel.units, names)]
+        rows = along_run(pmodel, indices, res, cs, every_s=0.2)
+        for k, i in enumerate(indices):
+            met = mets[i]
+            A1, A2, V10, V20, _, _, C = params[k].geometry()
+            V1, V2 = gas.volumes(res.x[:, i], res.theta[:, i], A1, A2, V10, V20, C)
+            outs[k].update(rms_error_rad=met["rms_error_rad"], max_abs_error_rad=met["max_abs_error_rad"],
+                           rms_force_n=met["rms_force_n"], max_abs_force_n=met["max_abs_force_n"],
+                           min_volume_ratio=float(min((V1 / V10).min(), (V2 / V20).min())),
+                           samples=res.n_samples)
+            bb = pmodel.units[i].controller_defaults.get("beta_bar")
+            if rows and bb:
+                outs[k].update(max_beta_over_beta_bar=max(r[5][k] for r in rows) / bb,
+                               max_spectral_radius=max(r[6] for r in rows))
+    return outs, status
 
 
-def along_run(pmodel, index, result, controllers, every_s=0.1, max_points=60):
+def along_run(pmodel, indices, result, controllers, every_s=0.1, max_points=60):
     """Linearised loop at states a run visited: (t, theta, x, V1/V10, V2/V20, beta, rho) rows.
 
-    The recorded hinge angle and piston position of unit ``index`` (the other joints placed at
-    their equilibrium for that angle, velocities zero) are linearised by ``linearize_at`` and
-    closed with ``controllers``. This is where a loop stable at rest loses stability: beta
-    follows the compression the motion needs, not the static one.
+    The recorded hinge angles and piston positions of units ``indices`` (the other joints placed
+    at their equilibrium for those angles, velocities zero) are linearised by ``linearize_at``
+    and closed with ``controllers``. This is where a loop stable at rest loses stability: beta
+    follows the compression the motion needs, not the static one. ``indices``: one unit index
+    (its values as numbers) or a list (each value a list, one entry per unit in it).
     """
+    single = isinstance(indices, (int, np.integer))
+    idx = [int(indices)] if single else list(indices)
     dt = result.settings["control_period_s"]
     step = max(1, int(round(every_s / dt)))
     ks = list(range(0, result.n_samples, step))[:max_points]
-    u = pmodel.units[index]
-    rest = _rest_angles(pmodel, index)
-    A1, A2, V10, V20, _, _, C = u.params.geometry()
+    rest = _rest_angles(pmodel)
     rows = []
     for k in ks:
-        th, x = float(result.theta[k, index]), float(result.x[k, index])
+        ths = [float(result.theta[k, i]) for i in idx]
+        xs = [float(result.x[k, i]) for i in idx]
         a = rest.copy()
-        a[index] = th
+        a[idx] = ths
         try:
             eq = equilibrium.solve(pmodel, a)
         except ParameterError:
             continue
         q = eq.qpos.copy()
-        q[u.slide_qpos] = x
-        V1, V2 = gas.volumes(x, th, A1, A2, V10, V20, C)
-        if min(V1, V2) <= 0:
+        v1s, v2s = [], []
+        for i, th, x in zip(idx, ths, xs):
+            u = pmodel.units[i]
+            q[u.slide_qpos] = x
+            A1, A2, V10, V20, _, _, C = u.params.geometry()
+            V1, V2 = gas.volumes(x, th, A1, A2, V10, V20, C)
+            v1s.append(V1 / V10)
+            v2s.append(V2 / V20)
+        if min(min(v1s), min(v2s)) <= 0:
             break
         plant = linearize_at(pmodel, q, ctrl=eq.ctrl)
         rho = closed_loop(plant, controllers, dt).spectral_radius
-        rows.append((float(result.t[k]), th, x, V1 / V10, V2 / V20, float(plant.beta()[index]), rho))
+        betas = [float(plant.beta()[i]) for i in idx]
+        if single:
+            rows.append((float(result.t[k]), ths[0], xs[0], v1s[0], v2s[0], betas[0], rho))
+        else:
+            rows.append((float(result.t[k]), ths, xs, v1s, v2s, betas, rho))
     return rows
 
 
 def write(result, out_path, report_prefix=None):
-    """Write the fitted model (full precision) and its report (Markdown and CSV); returns paths."""
+    """Write the fitted model (full precision) and its report (Markdown and CSV); returns paths.
+
+    ``result``: an ``ArmFit`` or one joint's ``FitResult`` (then its fit's whole report)."""
     from pathlib import Path
+    report = result.arm if getattr(result, "arm", None) is not None else result
     out = Path(out_path)
     prefix = Path(report_prefix) if report_prefix else out.with_suffix("")
     md, cv = Path(f"{prefix}.fit.md"), Path(f"{prefix}.fit.csv")
-    out.write_text(build.to_xml(result.spec))
-    md.write_text(result.to_markdown())
-    cv.write_text(result.to_csv())
+    out.write_text(build.to_xml(report.spec))
+    md.write_text(report.to_markdown())
+    cv.write_text(report.to_csv())
     return out, md, cv

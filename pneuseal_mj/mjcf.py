@@ -6,7 +6,7 @@ A unit named ``U`` lives in the model's ``<custom>`` section, so a model file is
     <numeric name="pneuseal:U:gas"         data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [n]"/>
     <numeric name="pneuseal:U:friction"    data="hinge_viscous hinge_coulomb piston_viscous piston_coulomb"/>
     <numeric name="pneuseal:U:disturbance" data="hinge_amp hinge_omega hinge_phase piston_amp piston_omega piston_phase"/>
-    <text    name="pneuseal:U:controller"  data="beta_bar=400 tau_c=0.05"/>   (optional)
+    <text    name="pneuseal:U:controller"  data="[controller=tde-learning] beta_bar=400 tau_c=0.05"/>   (optional)
     <text    name="pneuseal:U:fit"         data="start=... range_rad=lo,hi ..."/>  (optional, fit.py)
 
 Which value sits in which slot of which numeric, its SI unit and its valid range are the table
@@ -18,7 +18,8 @@ a loaded model's exponent can be overridden like any other value (the size of a 
 structure, fixed when the model is compiled).
 
 The optional controller text holds the model author's recommended controller settings for that
-joint (keyword=value, numbers); command-line or Python options override them.
+joint (keyword=value, numbers), and optionally which controller (``controller=NAME``, e.g. the
+one ``pneuseal fit`` chose); command-line or Python options override them.
 
 Units (SI): areas m^2, volumes m^3, air masses kg, R J/(kg K), T K, lengths m, pressure Pa;
 hinge friction N m s/rad and N m, piston friction N s/m and N; disturbance amplitudes N m
@@ -88,10 +89,19 @@ def parse_joint_text(text, where):
 
 
 def parse_controller_text(text, where):
-    """Parse ``"key=value key=value"`` (numbers) into a dict of recommended controller settings."""
+    """Parse ``"[controller=NAME] key=value key=value"`` into a dict of recommended settings:
+    numbers, plus under ``"controller"`` the recommended controller's spec (a registered name,
+    ``PATH.py:CLASS`` or ``MODULE:CLASS``; text without whitespace) when the text names one."""
     out = {}
     for tok in text.split():
         key, sep, value = tok.partition("=")
+        if key in out:
+            raise ModelError(f"{where}: {key} is given twice")
+        if key == "controller":
+            if not value:
+                raise ModelError(f"{where}: controller= names no controller")
+            out[key] = value
+            continue
         try:
             if not sep or not key:
                 raise ValueError
@@ -104,8 +114,12 @@ def parse_controller_text(text, where):
 
 
 def controller_text(settings):
-    """Inverse of ``parse_controller_text``."""
-    return " ".join(f"{k}={float(v)!r}" for k, v in settings.items())
+    """Inverse of ``parse_controller_text`` (the controller's name first, if any)."""
+    name = settings.get("controller")
+    if name is not None and (not isinstance(name, str) or not name or any(c.isspace() for c in name)):
+        raise ModelError(f"controller {name!r}: a recommended controller is text without whitespace")
+    head = [f"controller={name}"] if name is not None else []
+    return " ".join(head + [f"{k}={float(v)!r}" for k, v in settings.items() if k != "controller"])
 
 
 # --- the numerics --------------------------------------------------------------------------
@@ -190,6 +204,7 @@ class Unit:
     hinge_dof: int
     actuator: int
     controller_defaults: dict = field(default_factory=dict)  # from <text name="pneuseal:U:controller">
+    controller_name: str = None   # the controller that text recommends (its controller=), or None
 
 
 def read_text(m, i):
@@ -232,8 +247,9 @@ def find_units(m):
             raise ModelError(f"{name}: expected exactly one actuator on joint {slide!r}, found {len(act)}")
         ctl_name = controller_text_name(unit_name)
         ctl = parse_controller_text(read_text(m, texts[ctl_name]), ctl_name) if ctl_name in texts else {}
+        recommended = ctl.pop("controller", None)
         units.append(Unit(unit_name, params, int(m.jnt_qposadr[sj]), int(m.jnt_dofadr[sj]),
-                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0], ctl))
+                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0], ctl, recommended))
     used = [u.slide_dof for u in units] + [u.hinge_dof for u in units]
     if len(set(used)) != len(used):
         raise ModelError("two pneumatic units share a joint")

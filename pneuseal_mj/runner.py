@@ -81,6 +81,9 @@ def _with_model_defaults(unit, name, options):
     return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
 
 
+with_model_defaults = _with_model_defaults   # public: fit.py builds the loops a run would
+
+
 def per_item(value, n, what, items="pneumatic units"):
     """Broadcast one value to n items (units, simulations), or check a list has one entry each."""
     if isinstance(value, (list, tuple)):
@@ -90,7 +93,7 @@ def per_item(value, n, what, items="pneumatic units"):
     return [value] * n
 
 
-def build_loop(pmodel, controller="tde", controller_options=None, references=None, settings=None):
+def build_loop(pmodel, controller=None, controller_options=None, references=None, settings=None):
     """(controllers, references) of a run, one per unit, as ``run`` builds them."""
     settings = settings or Settings()
     n = len(pmodel.units)
@@ -98,19 +101,23 @@ def build_loop(pmodel, controller="tde", controller_options=None, references=Non
     options = per_item(controller_options or {}, n, "controller options")
     refs = per_item(references if references is not None else Cosine(), n, "references")
     refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
+    # no controller named: the one each unit's model text recommends, else TDE
+    names = [c if c is not None else (u.controller_name or "tde") for u, c in zip(pmodel.units, names)]
     options = [_with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
     controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
     return controllers, refs
 
 
-def run(model=None, controller="tde", controller_options=None, references=None, settings=None,
+def run(model=None, controller=None, controller_options=None, references=None, settings=None,
         logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None,
         initial="rest", overrides=None):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
     ``controller`` / ``controller_options``: a name from ``CONTROLLERS`` and its options, or
-    lists with one entry per unit (decentralised control with per-joint settings). Settings a
+    lists with one entry per unit (decentralised control with per-joint settings). None (or a
+    None entry): the controller the model recommends for that unit (``controller=`` in its
+    controller text), else "tde". Settings a
     model recommends for a unit (``<text name="pneuseal:U:controller">``) fill in whatever
     ``controller_options`` leave out.
     ``references``: trajectories (objects or text specs such as ``"cosine:0.5:3.14159"``), one

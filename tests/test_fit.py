@@ -15,8 +15,9 @@ from pneuseal_mj.simulation import Settings
 DT = Settings().control_period_s   # the loop's sample period: controllers are given it
 
 # Fewer operating points and a shorter check than the CLI's defaults keep the tests fast; the
-# conditions are the same.
-FAST = dict(static_points=5, reference_points=16, check_duration_s=2.0)
+# conditions are the same. TDE is the only candidate here (the TDE-specific assertions below);
+# the choice among candidates is tested in tests/test_fit_joints.py.
+FAST = dict(static_points=5, reference_points=16, check_duration_s=2.0, controllers=("tde",))
 
 # A user's model: a forearm (1.5 kg, COM 0.15 m) on a shoulder held by a position servo, so the
 # elbow's static load and the shoulder's sag depend on each other through gravity and inertia.
@@ -109,7 +110,7 @@ def test_equilibrium_holds_the_other_joints_where_their_servos_do(arm):
     import mujoco
     spec = fit.load_spec(arm)
     fit.prepare(spec, "elbow", "elbow")
-    _, pm = fit._with_unit(spec, "elbow", "elbow", 2.0)
+    _, pm = fit.with_unit(spec, "elbow", "elbow", 2.0)
     eq = equilibrium.solve(pm, [0.8])
     assert eq.residual < 1e-9
     m = pm.model

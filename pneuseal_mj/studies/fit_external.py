@@ -38,7 +38,7 @@ def issue_scenario(path):
     equilibrium; yields the lines of its tables."""
     spec = fit.load_spec(path)
     fit.prepare(spec, "elbow_joint", "elbow")
-    _, pm = fit._with_unit(spec, "elbow_joint", "elbow", 9.0)
+    _, pm = fit.with_unit(spec, "elbow_joint", "elbow", 9.0)
     yield "\n| start | beta_bar | reference | outcome | at | beta/beta_bar along the run (max) | smallest chamber |"
     yield "|---|---|---|---|---|---|---|"
     for init in ("rest", "equilibrium"):
@@ -51,14 +51,14 @@ def issue_scenario(path):
                 except SimulationError as exc:
                     res = exc.result
                     outcome, at = "diverged", f"{res.n_samples * res.settings['control_period_s']:.3f} s"
-                cs = fit._controllers(pm, 0, bb, runner.default("tde", "tau_c"), res.settings["control_period_s"])
+                cs = fit.loop_controllers(pm, [0], "tde", [{"beta_bar": bb}], res.settings["control_period_s"])
                 rows = fit.along_run(pm, 0, res, cs, every_s=0.05 if res.n_samples > 100 else 0.002)
                 bmax = max(r[5] for r in rows) / bb if rows else float("nan")
                 vmin = min(min(r[3], r[4]) for r in rows) if rows else float("nan")
                 yield f"| {init} | {bb:g} | {ref} | {outcome} | {at} | {bmax:.3g} | {vmin:.2f} |"
     # the demand the cosine puts on the elbow, against what a 9x unit reaches
     ref = fit.from_spec("cosine:0.15:3.14159")
-    pm1 = fit._with_unit(spec, "elbow_joint", "elbow", 1.0)[1]
+    pm1 = fit.with_unit(spec, "elbow_joint", "elbow", 1.0)[1]
     p1 = pm1.units[0].params
     worst = max(((t, *ref.derivatives(t)[:3]) for t in np.linspace(0, 2, 81)), key=lambda r: abs(r[2]))
     t, th, thd, thdd = worst
@@ -66,7 +66,7 @@ def issue_scenario(path):
     tau = fit.demand(pm1, 0, th, thd, thdd, eq.qpos)
     x_lo, x_hi = fit.stroke(p1, th, 0.4)
     yield (f"\nat t = {t:.3g} s (theta {th:.3g} rad, {thd:.3g} rad/s): demand {tau:.4g} N m = "
-           + fit._breakdown(pm1, 0, th, thd, thdd, eq.qpos, 0.0)[0]
+           + fit.breakdown(pm1, [0], 0, [th], [thd], [thdd], eq.qpos, 0.0)[0]
            + f"; a 9x unit reaches {9 * fit.gas_torque(p1, x_lo, th):.4g} to {9 * fit.gas_torque(p1, x_hi, th):.4g} N m "
            f"with both chambers >= 40 %")
     # from rest: the first state is not an equilibrium; beta there
