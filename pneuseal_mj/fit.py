@@ -75,6 +75,7 @@ class FitOptions:
     check_duration_s: float = 4.0       # nonlinear check on the reference
     control_period_s: float = Settings().control_period_s
     controllers: tuple = CANDIDATES     # candidate controllers the nonlinear check chooses from
+    gamma_factors: tuple = (1.0, 1 / 3, 1 / 10)   # learning factors tried, x the controller's default
 
     def validate(self):
         if not self.controllers:
@@ -406,15 +407,31 @@ def gas_torque(params, x, theta):
 
 # --- linear analysis ------------------------------------------------------------------------------
 
-def gain_settings(name, beta_bar, tau_c):
-    """The keyword settings of controller ``name`` the fit tunes: beta_bar and tau_c, those it takes."""
+def gain_settings(name, beta_bar, tau_c, gamma=None):
+    """The keyword settings of controller ``name`` the fit tunes: beta_bar, tau_c and the
+    learning factor gamma, those it takes."""
     accepted = runner.controller_parameters(name)
     out = {}
-    if "beta_bar" in accepted and beta_bar is not None:
-        out["beta_bar"] = float(beta_bar)
-    if "tau_c" in accepted and tau_c is not None and math.isfinite(tau_c):
-        out["tau_c"] = float(tau_c)
+    for key, value in (("beta_bar", beta_bar), ("tau_c", tau_c), ("gamma", gamma)):
+        if key in accepted and value is not None and math.isfinite(value):
+            out[key] = float(value)
     return out
+
+
+def _tunings(name, opts):
+    """(tau_c, gamma) pairs tried in turn for controller ``name`` (None: it takes no such setting):
+    its default tau_c, then ``tau_c_candidates_s``; for each, its default gamma times
+    ``gamma_factors`` (more learning first)."""
+    accepted = runner.controller_parameters(name)
+    tcs = [None]
+    if "tau_c" in accepted:
+        tcs = [runner.default(name, "tau_c")]
+        tcs += [v for v in opts.tau_c_candidates_s if v not in tcs]
+    gammas = [None]
+    if "gamma" in accepted:
+        g0 = runner.default(name, "gamma")
+        gammas = list(dict.fromkeys(g0 * f for f in opts.gamma_factors))
+    return [(tc, g) for tc in tcs for g in gammas]
 
 
 def loop_controllers(pmodel, indices, name, settings, dt):
@@ -466,7 +483,7 @@ def _gain_margin(plant, cs, dt, indices, hi=16.0):
     return out
 
 
-def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts):
+def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts, gamma=None):
     """Smallest beta_bar per fitted unit meeting, at every operating point: the slowest
     closed-loop mode decays at ``min_decay_rate_1_s`` or faster, and the loop stays stable with
     the units' input gains times ``gain_margin`` (all at once and each alone).
@@ -487,7 +504,7 @@ def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts):
 
     def ok(bbs):
         nonlocal best
-        cs = loop_controllers(pmodel, indices, name, [gain_settings(name, b, tau_c) for b in bbs], dt)
+        cs = loop_controllers(pmodel, indices, name, [gain_settings(name, b, tau_c, gamma) for b in bbs], dt)
         rates = []
         for p in plants:
             if any(_rho(p, cs, dt, cols, opts.gain_margin) >= 1 for cols in _scalings(indices)):
@@ -501,7 +518,8 @@ def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts):
     betas = np.array([[float(p.beta()[i]) for i in indices] for p in plants])
     w = betas.max(axis=0)
     w = np.where(w > 0, w, 1.0)
-    grid = np.geomspace(max(betas.min() / 10, 1e-3), opts.beta_bar_max, 49) / w.max()
+    # ~9 % steps: the window of a coupled loop with learning can be that narrow (arm2: 10 %)
+    grid = np.geomspace(max(betas.min() / 10, 1e-3), opts.beta_bar_max, 97) / w.max()
     first = next((i for i, s in enumerate(grid) if ok(s * w)), None)
     if first is None:
         return None, best
@@ -850,17 +868,14 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
             if good:
                 bbs, cand.settings = [], [{}] * n
         else:
-            tcs = [runner.default(c, "tau_c")] if "tau_c" in accepted else [None]
-            if "tau_c" in accepted:
-                tcs += [v for v in opts.tau_c_candidates_s if v not in tcs]
             bests, bbs = [], None
-            for tc in tcs:
-                bbs, best = _choose_beta_bar(plants, pm, idx, c, tc, opts)
+            for tc, g in _tunings(c, opts):
+                bbs, best = _choose_beta_bar(plants, pm, idx, c, tc, opts, g)
                 if bbs is not None:
                     break
                 bests.append((tc if tc is not None else math.nan, best))
             if bbs is not None:
-                cand.settings = [gain_settings(c, b, tc) for b in bbs]
+                cand.settings = [gain_settings(c, b, tc, g) for b in bbs]
                 cand.beta_bars = [float(b) for b in bbs]
                 cand.tau_c_s = tc if tc is not None else math.nan
             else:
@@ -962,7 +977,8 @@ def _gain_failure(bests, points, plants, opts, pm, indices):
             f"{opts.min_decay_rate_1_s:g} 1/s")
     stable = [(tc, b) for tc, b in bests if b[1] is not None]
     m = pm.model
-    joint = "; ".join(f"the joint's damping {m.dof_damping[pm.units[i].hinge_dof]:.3g} N m s/rad, armature "
+    joint = "; ".join((f"{pm.units[i].params.hinge_joint}: " if len(indices) > 1 else "the joint's ")
+                      + f"damping {m.dof_damping[pm.units[i].hinge_dof]:.3g} N m s/rad, armature "
                       f"{m.dof_armature[pm.units[i].hinge_dof]:.3g} kg m^2" for i in indices)
     joint = f" ({joint})"
     slow = _slow_model_mode(plants[0], pm, opts.min_decay_rate_1_s)
