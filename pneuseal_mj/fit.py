@@ -23,8 +23,7 @@ their damping, armature, gravity and the inertial coupling are MuJoCo's), the fi
    references where the pistons also carry the dynamic load (``linearize.linearize_at``):
    beta = d theta''''/dF grows with chamber compression, so the points that matter are on the
    trajectory, not at rest. beta_bar (per joint) is the smallest for which every point stays
-   stable with the units' input gains multiplied by ``gain_margin`` (all together and each
-   alone) and the slowest mode decays at ``min_decay_rate_1_s`` or faster: first one scale on
+   stable with the units' input gains multiplied by ``gain_margin`` (all together) and the slowest mode decays at ``min_decay_rate_1_s`` or faster: first one scale on
    every joint's largest beta, then each joint lowered on its own; two significant digits,
    rounded up. tau_c is the candidate's default, else ``tau_c_candidates_s`` in turn.
 4. **Check.** A nonlinear run per candidate, all fitted joints together on their references
@@ -459,12 +458,17 @@ def _rho(plant, cs, dt, columns=(), k=1.0):
 
 
 def _scalings(indices):
-    """The input-gain uncertainties checked: every fitted unit's at once, then each alone."""
-    return [list(indices)] + ([[i] for i in indices] if len(indices) > 1 else [])
+    """The input-gain uncertainty checked: every fitted unit's input gain times the margin at once.
+
+    Scaling one unit's alone was checked too at first; it never bound (arm2, the Panda's three
+    hinges): with beta = M^-1 (a positive diagonal), diag(k, 1) beta has its eigenvalues between
+    those of beta and k beta (Ostrowski), so the joint scaling is the stricter one for the TDE
+    recursion; the linearised beta is that product only approximately."""
+    return [list(indices)]
 
 
 def _gain_margin(plant, cs, dt, indices, hi=16.0):
-    """Largest factor k in [1, hi] on the units' input gains (all at once and each alone) keeping
+    """Largest factor k in [1, hi] on the units' input gains (all at once) keeping
     the loop stable (1 % steps)."""
     if _rho(plant, cs, dt) >= 1:
         return 0.0
@@ -486,7 +490,7 @@ def _gain_margin(plant, cs, dt, indices, hi=16.0):
 def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts, gamma=None):
     """Smallest beta_bar per fitted unit meeting, at every operating point: the slowest
     closed-loop mode decays at ``min_decay_rate_1_s`` or faster, and the loop stays stable with
-    the units' input gains times ``gain_margin`` (all at once and each alone).
+    the units' input gains times ``gain_margin`` (all at once).
 
     These hold on a window of beta_bar only (too small: the TDE recursion diverges once beta /
     beta_bar exceeds about 2; too large: the command follows the estimate too slowly and the
@@ -629,7 +633,7 @@ class ArmFit:
                  "tracks best, all fitted joints on their references together from the equilibrium).", "",
                  "## Candidates", "",
                  "Each candidate's beta_bar (and tau_c) are the smallest meeting the same margins (gain "
-                 f"margin {o.gain_margin:g} on the units' input gains, all at once and each alone; slowest "
+                 f"margin {o.gain_margin:g} on the units' input gains, all at once; slowest "
                  f"mode >= {o.min_decay_rate_1_s:g} 1/s) at every operating point; its check is "
                  f"{o.check_duration_s:g} s with friction and disturbances on, RMS after the settle time.", "",
                  "| controller | beta_bar | tau_c [s] | check | " + " | ".join(

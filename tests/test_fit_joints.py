@@ -185,7 +185,7 @@ def test_arm2_joint_fit_is_stable_where_the_hand_chosen_settings_are_not(arm2_fi
     for angles in ([1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.0, 0.0]):
         plant, cs = _loop(pm, angles)
         assert closed_loop(plant, cs, DT).spectral_radius < 1
-        for cols in ([0, 1], [0], [1]):
+        for cols in ([0, 1], [0], [1]):   # each alone too: implied by both at once (fit._scalings)
             B = plant.B.copy()
             B[:, cols] *= gm
             assert closed_loop(replace(plant, B=B), cs, DT).spectral_radius < 1
