@@ -22,10 +22,14 @@ from ..model import PneumaticModel, model_path
 from ..simulation import Settings
 
 
+TDE_ONLY = fit.FitOptions(controllers=("tde",))   # the one-joint table: TDE, as first fitted
+
+
 def fit_case(label, model, joint, name, rng, outdir, reference=None, options=None):
-    """(the case's table row, its FitResult or None if the fit was refused)."""
+    """(the case's table row, its FitResult or None if the fit was refused); TDE only unless
+    ``options`` say otherwise (``joint_study`` lets the check choose)."""
     try:
-        r = fit.fit(model, joint, name, rng, reference, options)
+        r = fit.fit(model, joint, name, rng, reference, options or TDE_ONLY)
     except PneusealError as exc:
         return f"| {label} | refused: {exc} |", None
     out, md, cv = fit.write(r, Path(outdir) / f"fit_{label}.xml")
@@ -99,7 +103,7 @@ def study(outdir, ur5e=None, myoelbow=None):
     if ur5e:
         yield fit_case("ur5e_elbow", ur5e, "elbow_joint", "elbow", (0.0, 0.3), outdir)[0]
         yield fit_case("ur5e_elbow_slow", ur5e, "elbow_joint", "elbow", (0.0, 0.3), outdir,
-                       "cosine:0.15:0.314159", fit.FitOptions(check_duration_s=20.0))[0]
+                       "cosine:0.15:0.314159", fit.FitOptions(check_duration_s=20.0, controllers=("tde",)))[0]
         yield from issue_scenario(ur5e)
 
 
