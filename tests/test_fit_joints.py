@@ -8,6 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
+import controllers as ctl
+from controllers.tunables import POSITIVE
 from pneuseal_mj import build, cli, equilibrium, fit, mjcf, runner
 from pneuseal_mj.errors import ModelError, ParameterError
 from pneuseal_mj.linearize import closed_loop, linearize
@@ -278,3 +280,38 @@ def test_cli_fits_two_joints_and_simulate_runs_the_recommendation(tmp_path, caps
                      "--range", "0", "0.5", "-o", str(tmp_path / "x.xml")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--range: 1 given for 2 joints" in err
+
+
+class _Hold(ctl.Controller):
+    """Holds the start command: no beta_bar, no linear model.
+
+    Args:
+        dt: sample period L [s]
+    """
+
+    def __init__(self, dt: POSITIVE):
+        self.dt = dt
+        self.reset()
+
+    def reset(self):
+        self.previous_command = 0.0
+
+    def update(self, t, y, ref):
+        return self.previous_command
+
+
+@pytest.fixture
+def hold_registered():
+    runner.register("test-hold", _Hold)
+    try:
+        yield "test-hold"
+    finally:
+        runner.CONTROLLERS.pop("test-hold")
+
+
+def test_a_candidate_without_a_linear_model_is_reported_and_never_recommended(hold_registered):
+    r = fit.fit(model_path(), "link_hinge", "sea", (0.0, 1.0), controllers=[hold_registered],
+                options=fit.FitOptions(**{**FAST, "controllers": ("tde",)}))
+    by = {c.name: c for c in r.arm.candidates}
+    assert by[hold_registered].status.startswith("no linear analysis") and by[hold_registered].settings is None
+    assert r.controller == "tde" and by["tde"].status == "completed"
