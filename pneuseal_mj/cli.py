@@ -105,8 +105,8 @@ def add_controller_arguments(p):
 
 def add_simulate_arguments(p):
     d = Settings()   # the run's defaults are Settings' own
-    p.add_argument("--controller", default=None, choices=sorted(runner.CONTROLLERS),
-                   help="controller on every unit (default: the one the model recommends per unit, else tde)")
+    p.add_argument("--controller", default="tde", choices=sorted(runner.CONTROLLERS),
+                   help="controller on every unit (default: tde)")
     p.add_argument("--duration", type=_positive, default=d.duration_s,
                    help=f"simulated time [s] (default {d.duration_s:g})")
     p.add_argument("--settle-time", type=_nonnegative, default=d.settle_time_s, metavar="S",
@@ -151,8 +151,6 @@ def controller_options(args):
     """The controller keywords given on the command line, checked against the controller."""
     table = controller_option_table()
     opts = {o.keyword: getattr(args, o.dest) for o in table.values() if getattr(args, o.dest, None) is not None}
-    if args.controller is None:   # per unit, as the model recommends: checked where each is built
-        return opts
     accepted = runner.controller_parameters(args.controller)
     for key in opts:
         if key not in accepted:

@@ -14,7 +14,6 @@ from pneuseal_mj import build, cli, equilibrium, fit, mjcf, runner
 from pneuseal_mj.errors import ModelError, ParameterError
 from pneuseal_mj.linearize import closed_loop, linearize
 from pneuseal_mj.model import PneumaticModel, model_path, models_dir
-from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
 
 DT = Settings().control_period_s
@@ -270,11 +269,12 @@ def test_cli_fits_two_joints_and_simulate_runs_the_recommendation(tmp_path, caps
     assert [u.name for u in pm.units] == ["shoulder", "elbow"]
     chosen = pm.units[0].controller_name
     assert chosen in ("tde", "tde-learning") and f"controller {chosen}" in text
-    npz = tmp_path / "run.npz"
-    assert cli.main(["simulate", "--model", str(out), "--initial", "equilibrium", "--duration", "0.2",
-                     "--reference", "constant:0", "--reference", "constant:0", "--quiet",
-                     "--out", str(npz)]) == 0
-    assert ("shoulder.eps_hat" in load_npz(npz)) == (chosen == "tde-learning")
+    # the CLI's simulate still defaults to --controller tde here (its sweeps read that default);
+    # runner.run without a controller runs the recommendation (tested above)
+    res = runner.run(PneumaticModel.load(out), references=["constant:0", "constant:0"],
+                     settings=Settings(duration_s=0.2), initial="equilibrium")
+    assert [c["type"] for c in res.settings["controllers"]] == [
+        type(runner.make_controller(chosen, DT, {})).__name__] * 2
     capsys.readouterr()
     assert cli.main(["fit", str(path), "--joint", "shoulder", "--joint", "elbow_joint",
                      "--range", "0", "0.5", "-o", str(tmp_path / "x.xml")]) == 2
