@@ -12,8 +12,6 @@ stays cheap and ``ps.run`` still works.
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("pneuseal_mj", "controllers")
 
@@ -35,13 +33,7 @@ LAYERS = {
 CONTROLLERS_LAYER = "physics"
 
 
-# Private names used across modules, being removed on other branches (fit.py is being rewritten;
-# runner's is the loop's owner's); the restructuring after those merges empties the list.
-KNOWN_PRIVATE_USES = {
-    ("pneuseal_mj.studies.fit_external", "pneuseal_mj.fit._with_unit"),
-    ("pneuseal_mj.studies.fit_external", "pneuseal_mj.fit._controllers"),
-    ("pneuseal_mj.studies.fit_external", "pneuseal_mj.fit._breakdown"),
-}
+KNOWN_PRIVATE_USES = set()   # none left: a module uses another's public names only
 
 
 def modules():
