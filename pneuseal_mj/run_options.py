@@ -146,7 +146,10 @@ def add_simulate_arguments(p):
 def controller_specs(args, pmodel):
     """The controller spec of each unit: ``--controller``, else the one the model recommends."""
     if args.controller is not None:
-        runner.resolve(args.controller)   # a bad spec is one line before anything runs
+        try:   # a bad spec is one line, naming the option, before anything runs
+            runner.resolve(args.controller)
+        except PneusealError as exc:
+            raise PneusealError(f"--controller: {exc}") from None
         return [args.controller] * len(pmodel.units)
     return [runner.recommended_controller(u) for u in pmodel.units]
 

@@ -436,7 +436,7 @@ class ExistingRows:
 
 def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
               keep_series=False, figures=True, rrd=None, rrd_runs=None, log=None, resume=False,
-              overwrite=False):
+              overwrite=False, video=None):
     """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the number
     of rows in runs.csv.
 
@@ -444,6 +444,8 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
     only its missing or torn rows; ``overwrite``: replace what DIR holds. Without either, a
     DIR holding a sweep's results is refused. ``rrd``: also a Rerun recording of the metrics
     and of ``rrd_runs`` chosen runs (``sweep_recording``), written once every run has finished.
+    ``video``: a directory (needs ``rrd``) for an MP4 of each of those chosen runs,
+    ``VIDEO/run_NNNNNN.mp4``, each rerun alone as ``sweep-command`` prints it (docs/VIDEO.md).
     Raises ``SweepSpecError`` (bad file or options, DIR refused) or ``PneusealError`` before
     any simulation, and before anything in DIR is touched; on Ctrl-C the rows of the finished
     chunks are in runs.csv and ``KeyboardInterrupt`` propagates.
@@ -458,6 +460,8 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
     if resume and overwrite:
         raise SweepSpecError("--resume and --overwrite: give one (continue DIR's sweep, or replace it)")
     sweep_recording.check_options(rrd, rrd_runs, out)
+    if video is not None:
+        check_video_dir(video, rrd)
     if backend == "ray":
         import_ray()
         if address:
@@ -492,6 +496,10 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
             info["rrd"] = {"path": str(rrd), "runs": [{"run": run, "chosen": why} for run, why in chosen]}
             _write_json(out / "sweep.json", info)
             print(f"  wrote {rrd}", file=log)
+            if video is not None:
+                for run, _ in chosen:
+                    path, frames = run_video(out, run, Path(video))
+                    print(f"  wrote {path} ({frames} frames)", file=log)
     finally:
         if ray_backend is not None:
             ray_backend.close()
@@ -583,6 +591,37 @@ def _terminate(signum, frame):
     raise KeyboardInterrupt
 
 
+def check_video_dir(video, rrd):
+    """``--video DIR``: with ``--rrd`` (its chosen runs are the ones filmed), DIR writable, the
+    video extra and OpenGL there; one ``PneusealError`` line otherwise, before anything runs."""
+    from .video import check_video_path, ffmpeg_writer
+
+    if rrd is None:
+        raise SweepSpecError("--video DIR films the runs the --rrd recording shows in full: give --rrd too")
+    if not Path(video).is_dir():
+        raise SweepSpecError(f"--video {video}: not a directory (make it first)")
+    check_video_path(Path(video) / "run_000000.mp4")
+    ffmpeg_writer()
+
+
+def run_video(out, run, video_dir):
+    """Rerun sweep row ``run`` alone (its ``sweep-command``) and write its MP4; (path, frames)."""
+    from .errors import SimulationError
+    from .run_options import run_arguments
+    from .video import Video
+
+    args = simulate_parser().parse_args(simulate_command(out, run)[2:])
+    pmodel = PneumaticModel.load(args.model)
+    run_args = run_arguments(args, pmodel)
+    path = video_dir / f"run_{run:06d}.mp4"
+    film = Video(str(path), pmodel, run_args["settings"])
+    try:
+        result = runner.run(model=pmodel, **run_args, initial=args.initial, on_sample=film.sampler)
+    except SimulationError as exc:   # a failed row is filmed up to its stop
+        result = exc.result
+    return path, film.write(result)
+
+
 def cmd_sweep(args):
     # `kill PID` (SIGTERM) stops the sweep as Ctrl-C does: the rows kept, sweep.json "interrupted"
     in_main = threading.current_thread() is threading.main_thread()
@@ -591,7 +630,7 @@ def cmd_sweep(args):
         run_sweep(args.spec, args.out, backend=args.backend, address=args.address,
                   chunk_size=args.chunk_size, threads=args.threads, keep_series=args.keep_series,
                   figures=not args.no_figures, rrd=args.rrd, rrd_runs=args.rrd_runs,
-                  resume=args.resume, overwrite=args.overwrite)
+                  resume=args.resume, overwrite=args.overwrite, video=args.video)
     except KeyboardInterrupt:
         print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'} "
               f"(--resume continues)", file=sys.stderr)
@@ -632,6 +671,9 @@ def add_arguments(sub):
                          "chosen ones (best, worst, median by RMS error, failed), rerun after the sweep")
     sw.add_argument("--rrd-runs", type=int, default=None, metavar="N",
                     help="how many runs the recording shows in full (default 5)")
+    sw.add_argument("--video", default=None, metavar="DIR",
+                    help="also an MP4 of each run the --rrd recording shows in full, DIR/run_NNNNNN.mp4 "
+                         "(the video extra)")
     sw.set_defaults(func=cmd_sweep)
     sc = sub.add_parser("sweep-command", help="print the pneuseal simulate command of one sweep row")
     sc.add_argument("dir", metavar="DIR")

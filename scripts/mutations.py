@@ -117,21 +117,24 @@ MUTATIONS = [
     ("rerun-piston-colour-sign", "pneuseal_mj/rerun_scene.py",
      "s = np.clip((np.asarray(p1_pa) - np.asarray(p2_pa)) / ambient_pa",
      "s = np.clip((np.asarray(p2_pa) - np.asarray(p1_pa)) / ambient_pa", ["tests/test_rerun.py", "-m", "not slow"]),
-    # --- LOOP GROUP: the sampled-data loops (simulation.py, batch.py's run_batch). These ----
-    # snippets follow the loops as they are now; when the loops are rewritten, re-target them.
-    ("loop-hold-one-step-short", "pneuseal_mj/simulation.py",
-     "            rec.done = done = k + 1\n            plant.advance(nsub)\n",
-     "            rec.done = done = k + 1\n            plant.advance(nsub - 1)\n", SENSORS + ["tests/test_tde.py"]),
-    ("loop-reference-one-sample-late", "pneuseal_mj/simulation.py",
-     "            tk = k * L\n            j = k - base\n",
-     "            tk = (k + 1) * L\n            j = k - base\n", SENSORS + ["tests/test_tde.py"]),
+    # --- the sampled-data loop (sampling.py, shared by the single run, the batch and the
+    # environments) and the batch's per-simulation writes (batch.py)
+    ("loop-hold-one-step-short", "pneuseal_mj/sampling.py",
+     "        plant.set_command(self.command)\n        plant.advance(self.nsub)\n",
+     "        plant.set_command(self.command)\n        plant.advance(self.nsub - 1)\n", SENSORS + ["tests/test_tde.py"]),
+    ("loop-reference-one-sample-late", "pneuseal_mj/sampling.py",
+     "                values[g] = v = r.derivatives(tk)\n",
+     "                values[g] = v = r.derivatives(tk + self.L)\n", SENSORS + ["tests/test_tde.py"]),
     ("batch-force-row-of-the-first-simulation", "pneuseal_mj/batch.py",
      'sr["force"][k] = force[j]', 'sr["force"][k] = force[0]', ["tests/test_batch.py"]),
     ("batch-reference-of-the-first-simulation", "pneuseal_mj/batch.py",
-     'sr["theta_ref"][k] = ref[0, i]', 'sr["theta_ref"][k] = ref[0, 0]', ["tests/test_batch.py"]),
-    ("batch-position-noise-stream", "pneuseal_mj/batch.py",
-     "noise_pos[:m, i] = pr.normal(0.0, s.position_noise_rad, (m, n_units))",
-     "noise_pos[:m, i] = ar.normal(0.0, s.position_noise_rad, (m, n_units))", ["tests/test_batch.py"]),
+     'sr["theta_ref"][k] = ref0[a]', 'sr["theta_ref"][k] = ref0[0]', ["tests/test_batch.py"]),
+    ("batch-position-noise-stream", "pneuseal_mj/sampling.py",
+     "self.pos[:m, i] = pr.normal(0.0, sp, (m, n_units))",
+     "self.pos[:m, i] = ar.normal(0.0, sp, (m, n_units))", ["tests/test_batch.py"]),
+    ("batch-instance-controller-sees-another-simulation", "pneuseal_mj/sampling.py",
+     "y = Measurement(*(float(a[i]) for a in y))", "y = Measurement(*(float(a[0]) for a in y))",
+     ["tests/test_own_controllers.py"]),
 ]
 
 

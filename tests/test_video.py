@@ -272,3 +272,26 @@ def test_reproduce_video_dir_writes_one_mp4_per_run(tmp_path):
         meta, frames = read_mp4(p)
         assert meta["size"] == (640, 480) and len(frames) == math.floor(0.1 * 30 + 1e-9) + 1
         assert orange(frames[-1]).sum() >= 20
+
+
+def test_sweep_video_dir_films_each_run_the_recording_shows(tmp_path, capsys):
+    """``pneuseal sweep --rrd R --video DIR``: one MP4 per run the recording shows in full, each
+    the row rerun alone (its frames those of a 0.3 s run at 30 fps); without --rrd one line."""
+    import json
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('[base]\nduration = 0.3\nsettle_time = 0.1\n[grid]\nbeta_bar = [250.0, 400.0]\n')
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    assert exit_code(["sweep", str(spec), "--out", str(tmp_path / "none"), "--video", str(videos)]) == 2
+    assert "give --rrd too" in capsys.readouterr().err and not (tmp_path / "none").exists()
+    out = tmp_path / "out"
+    assert exit_code(["sweep", str(spec), "--out", str(out), "--no-figures", "--rrd", str(tmp_path / "s.rrd"),
+                      "--video", str(videos)]) == 0, capsys.readouterr().err
+    chosen = [c["run"] for c in json.loads((out / "sweep.json").read_text())["rrd"]["runs"]]
+    mp4 = sorted(videos.glob("*.mp4"))
+    assert [p.name for p in mp4] == [f"run_{r:06d}.mp4" for r in sorted(chosen)] and len(mp4) == 2
+    for p in mp4:
+        meta, frames = read_mp4(p)
+        assert meta["size"] == (640, 480) and len(frames) == math.floor(0.3 * 30 + 1e-9) + 1
+        assert orange(frames[-1]).sum() >= 20
