@@ -331,3 +331,42 @@ def test_a_rerun_comparison_overlays_a_user_controller_and_tde(files, tmp_path):
                        settings=Settings(duration_s=0.3))
         assert len(angle) == 300
         _assert_f32_close(angle, r.theta[:, 0])   # the run's curve, sample for sample
+
+
+def test_every_loop_gives_the_controller_the_reference_at_its_own_sample_time():
+    """Sample k: update(t_k, y, ref) with t_k = k L and ref = reference.derivatives(t_k), and row
+    k's theta_ref is its first entry, in a single run and in a batch (one instance per
+    simulation) alike. A reference one sample early or late fails this."""
+    from pneuseal_mj.trajectories import Cosine
+
+    seen = []
+
+    class Spy:
+        def __init__(self, dt):
+            self.dt = dt
+
+        def reset(self):
+            pass
+
+        def update(self, t, y, ref):
+            seen.append((t, tuple(ref)))
+            return 0.0
+
+    runner.register("spy-for-test", Spy)
+    try:
+        ref = Cosine(0.3, 2.0)
+        s = Settings(duration_s=0.02)
+        single = runner.run(controller="spy-for-test", references=ref, settings=s)
+        alone, seen[:] = list(seen), []
+        outs = batch.run_batch(None, [batch.BatchJob(controller="spy-for-test", references=ref, settings=s)] * 2,
+                               keep_series=True, nthread=1)
+        batched, seen[:] = list(seen), []
+    finally:
+        del runner.CONTROLLERS["spy-for-test"]
+    L = s.control_period_s
+    expected = [(k * L, tuple(ref.derivatives(k * L))) for k in range(20)]
+    assert alone == expected
+    assert batched == [e for e in expected for _ in range(2)]   # two simulations, sample by sample
+    want = [e[1][0] for e in expected]
+    assert single.theta_ref[:, 0].tolist() == want
+    assert all(o.result.theta_ref[:, 0].tolist() == want for o in outs)
