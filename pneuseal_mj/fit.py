@@ -59,6 +59,16 @@ CANDIDATES = ("tde", "tde-learning")   # controllers every fit tries
 MAX_CHECK_DURATION_S = 600.0   # [s]; the default check is 4 s
 
 
+def csv_text(rows):
+    """The report's CSV: one line per row dict, floats to 6 significant digits."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
 @dataclass
 class FitOptions:
     """The fit's stated margins and search limits (SI)."""
@@ -165,13 +175,7 @@ class FitResult:
         return out
 
     def to_csv(self):
-        rows = self.rows()
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-        return buf.getvalue()
+        return csv_text(self.rows())
 
     def to_markdown(self, heading="#"):
         o = self.options
@@ -622,13 +626,7 @@ class ArmFit:
         return out
 
     def to_csv(self):
-        rows = self.rows()
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-        return buf.getvalue()
+        return csv_text(self.rows())
 
     def to_markdown(self):
         o = self.options
