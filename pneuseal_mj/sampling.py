@@ -204,8 +204,8 @@ class Loop:
     floats with one simulation, of (nsim,) arrays in a batch), ``ref_values`` (per unit and
     reference group, the five derivatives at t_k; group 0 with one simulation) and, in a batch
     only, ``meas`` (the measured angle [rad], (nsim, n_units)) and ``ref`` (5, nsim, n_units). After ``decide(k)``: ``command`` [N] (nsim,
-    n_units). After ``hold()``: ``applied`` [N] and ``limited`` (None: the model has no
-    limits), (len(ids), n_units) for the ``ids`` held. ``failures``: {sim: (phase, error)}.
+    n_units). ``hold(ids)`` returns ``(applied, limited)``: the applied force [N] and the clamp
+    flags (None: the model has no limits), (len(ids), n_units) for the ``ids`` held. ``failures``: {sim: (phase, error)}.
     ``controller_seconds`` [s]: per unit, the time spent in the controllers' updates.
     """
 
@@ -231,7 +231,6 @@ class Loop:
         self.ref = np.zeros((5, nsim, nu))
         self.meas = np.zeros((nsim, nu))
         self.controller_seconds = np.zeros(nu)
-        self.applied = self.limited = None
         self.obs = None
         # one sample past the duration: an environment observes t_N after its last step
         self.noise = NoiseStreams(settings, nu, settings[0].chunk_samples,
@@ -239,7 +238,6 @@ class Loop:
         self.k, self.ids = 0, np.arange(nsim)
         sensors = [[DifferentiatingSensor(L, s.velocity_estimate, s.sensor_startup) for s in settings]
                    for _ in units]
-        self.independent = independent
         if independent:   # per simulation and unit: simulations with their own sample index
             self.sensors = [[row[i] for row in sensors] for i in range(nsim)]
             self.measurements_of = [None] * nsim
@@ -472,7 +470,6 @@ class Loop:
                 self._stop(i, APPLIED, DivergenceError(
                     f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at t = {tk:.4f} s "
                     f"exceeds {self._max_force[i]:.3g} N (check the actuator's gear)"))
-        self.applied, self.limited = applied, limited
         return applied, limited
 
     def _hold_one(self, plant):
@@ -496,7 +493,6 @@ class Loop:
                         f"unit '{self.units[u]}': applied motor force {f:.4g} N at t = {self.k * self.L:.4f} s "
                         f"exceeds {limit:.3g} N (check the actuator's gear)"))
                 break
-        self.applied, self.limited = applied, limited
         return applied, limited
 
     # --- internals ---------------------------------------------------------------------------
