@@ -8,11 +8,20 @@ the class docstring (``tunables``).
 """
 
 from .base import Controller, Measurement, poly_gains, repeated_pole_gains
+from .eso import ESO
 from .open_loop import OpenLoop
 from .tde import TDE
-from .eso import ESO
 from .tde_learning import TDELearning
 from .tde_lpf import TDELowPass
 
-__all__ = ["Controller", "Measurement", "poly_gains", "repeated_pole_gains", "OpenLoop", "TDE",
-           "TDELearning", "TDELowPass", "ESO"]
+__all__ = [
+    "Controller",
+    "Measurement",
+    "poly_gains",
+    "repeated_pole_gains",
+    "OpenLoop",
+    "TDE",
+    "TDELearning",
+    "TDELowPass",
+    "ESO",
+]

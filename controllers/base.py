@@ -43,8 +43,8 @@ class Controller(abc.ABC):
     # runs one instance per simulation with floats (a controller using max/min/if on floats)
     vectorized: bool = False
     signals: tuple = ()
-    signal_units: dict = {}   # signal name -> SI unit, for labels (e.g. {"H_hat": "rad/s^4"})
-    batch_shape: tuple = ()   # () for one joint; (nsim,) for a stack (see ``stack``)
+    signal_units: dict = {}  # signal name -> SI unit, for labels (e.g. {"H_hat": "rad/s^4"})
+    batch_shape: tuple = ()  # () for one joint; (nsim,) for a stack (see ``stack``)
 
     @classmethod
     def stack(cls, controllers):
@@ -137,11 +137,15 @@ def stack(objects):
         if all(_same(v, value) for v in values[1:]):
             continue
         if isinstance(value, tuple):
-            out.__dict__[name] = tuple(np.array(col, dtype=float) for col in zip(*values))
-        elif isinstance(value, (int, float, np.ndarray, np.floating)) and not isinstance(value, bool):
+            out.__dict__[name] = tuple(
+                np.array(col, dtype=float) for col in zip(*values, strict=False)
+            )
+        elif isinstance(value, (int, float, np.ndarray, np.floating)) and not isinstance(
+            value, bool
+        ):
             out.__dict__[name] = np.stack([np.asarray(v, dtype=float) for v in values])
         else:
-            out.__dict__[name] = list(values)   # settings that never enter the arithmetic
+            out.__dict__[name] = list(values)  # settings that never enter the arithmetic
     out.batch_shape = (len(objects),)
     out.reset()
     return out

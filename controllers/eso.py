@@ -44,13 +44,19 @@ class ESO(Controller):
         euler_substeps: forward-Euler steps per sample of the euler discretisation
     """
 
-    vectorized = True   # update is array arithmetic: one stack serves a batch
+    vectorized = True  # update is array arithmetic: one stack serves a batch
     signals = ("z1", "z2", "z3", "z4", "z5")
     signal_units = {"z1": "rad", "z2": "rad/s", "z3": "rad/s^2", "z4": "rad/s^3", "z5": "rad/s^4"}
 
-    def __init__(self, dt: POSITIVE, b0: POSITIVE = 150.0, tau_c: POSITIVE = 1.0 / 15.0,
-                 tau_o: POSITIVE = 1.0 / 30.0, discretization: Choice(OBSERVER_DISCRETISATIONS) = "foh",
-                 euler_substeps: Count(1) = 10):
+    def __init__(
+        self,
+        dt: POSITIVE,
+        b0: POSITIVE = 150.0,
+        tau_c: POSITIVE = 1.0 / 15.0,
+        tau_o: POSITIVE = 1.0 / 30.0,
+        discretization: Choice(OBSERVER_DISCRETISATIONS) = "foh",
+        euler_substeps: Count(1) = 10,
+    ):
         self.discretization = check(self, "discretization", discretization)
         self.euler_substeps = check(self, "euler_substeps", euler_substeps)
         self.dt = POSITIVE.check("dt", dt)
@@ -111,10 +117,16 @@ class ESO(Controller):
         return z
 
     def update(self, t, y, ref):
-        z1, z2, z3, z4, z5 = self.observe(y.position).T   # scalars, or (nsim,) rows of a stack
+        z1, z2, z3, z4, z5 = self.observe(y.position).T  # scalars, or (nsim,) rows of a stack
         k1, k2, k3, k4 = self.gains
-        u = (ref[4] - z5 + k1 * (ref[3] - z4) + k2 * (ref[2] - z3) + k3 * (ref[1] - z2)
-             + k4 * (ref[0] - z1)) / self.b0
+        u = (
+            ref[4]
+            - z5
+            + k1 * (ref[3] - z4)
+            + k2 * (ref[2] - z3)
+            + k3 * (ref[1] - z2)
+            + k4 * (ref[0] - z1)
+        ) / self.b0
         self.previous_command = u
         return u
 
@@ -142,6 +154,13 @@ class ESO(Controller):
         return Ac, Bc, Ac[6:7].copy(), Bc[6:7].copy()
 
     def settings(self):
-        return {"dt": self.dt, "b0": self.b0, "tau_c": self.tau_c, "tau_o": self.tau_o,
-                "gains": list(self.gains), "observer_gains": list(self.observer_gains),
-                "discretization": self.discretization, "euler_substeps": self.euler_substeps}
+        return {
+            "dt": self.dt,
+            "b0": self.b0,
+            "tau_c": self.tau_c,
+            "tau_o": self.tau_o,
+            "gains": list(self.gains),
+            "observer_gains": list(self.observer_gains),
+            "discretization": self.discretization,
+            "euler_substeps": self.euler_substeps,
+        }

@@ -52,7 +52,9 @@ def discretise(F, B, dt, method="zoh"):
         return Phi, Gamma
     from scipy.signal import cont2discrete
 
-    Phi, Gamma, _, _, _ = cont2discrete((F, B, np.eye(n), np.zeros((n, B.shape[1]))), dt, method=method)
+    Phi, Gamma, _, _, _ = cont2discrete(
+        (F, B, np.eye(n), np.zeros((n, B.shape[1]))), dt, method=method
+    )
     return Phi, Gamma
 
 
@@ -74,9 +76,9 @@ def hold_ramp(F, B_hold, G_ramp, dt):
     N = n + m + 2 * p
     M = np.zeros((N, N))
     M[:n, :n] = F
-    M[:n, n:n + m] = Bu
-    M[:n, n + m:n + m + p] = Gy
-    M[n + m:n + m + p, n + m + p:] = np.eye(p)
+    M[:n, n : n + m] = Bu
+    M[:n, n + m : n + m + p] = Gy
+    M[n + m : n + m + p, n + m + p :] = np.eye(p)
     # exp(D^-1 M D) = D^-1 exp(M) D; D holds powers of two, so undoing it is exact. With
     # extreme gains (1e300) scipy casts the unused permutation slots of huge scale factors to
     # int, warning "invalid value in cast"; permute=False never reads them.
@@ -84,9 +86,9 @@ def hold_ramp(F, B_hold, G_ramp, dt):
         Mb, (d, _) = matrix_balance(M * dt, permute=False, separate=True)
     E = expm(Mb) * d[:, None] / d[None, :]
     Phi = E[:n, :n]
-    Gu = E[:n, n:n + m]
-    G0 = E[:n, n + m:n + m + p]
-    Gr = E[:n, n + m + p:] / dt          # per unit of (y(k) - y(k-1))
+    Gu = E[:n, n : n + m]
+    G0 = E[:n, n + m : n + m + p]
+    Gr = E[:n, n + m + p :] / dt  # per unit of (y(k) - y(k-1))
     return Phi, Gu, G0 - Gr, Gr
 
 
@@ -97,7 +99,9 @@ def observer_matrices(F, B_hold, G_meas, dt, scheme="foh", substeps=10):
     by "euler" only. ``u`` and ``y`` are scalars here (one input, one measurement).
     """
     if scheme not in OBSERVER_DISCRETISATIONS:
-        raise ValueError(f"discretization must be one of {OBSERVER_DISCRETISATIONS}, got {scheme!r}")
+        raise ValueError(
+            f"discretization must be one of {OBSERVER_DISCRETISATIONS}, got {scheme!r}"
+        )
     F = _finite(F)
     n = F.shape[0]
     b = np.asarray(B_hold, float).reshape(n)
@@ -113,7 +117,7 @@ def observer_matrices(F, B_hold, G_meas, dt, scheme="foh", substeps=10):
     S, inputs = discretise(F, np.column_stack((b, g)), dt / substeps, method="euler")
     Phi = np.eye(n)
     Gamma = np.zeros((n, 2))
-    for _ in range(substeps):       # x_{j+1} = S x_j + h (b u + g y)
+    for _ in range(substeps):  # x_{j+1} = S x_j + h (b u + g y)
         Gamma = S @ Gamma + inputs
         Phi = S @ Phi
     return Phi, Gamma[:, 0], Gamma[:, 1], np.zeros(n)

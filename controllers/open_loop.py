@@ -17,7 +17,7 @@ class OpenLoop(Controller):
         frequency_hz: open-loop force frequency f [Hz]
     """
 
-    vectorized = True   # update is array arithmetic: one stack serves a batch
+    vectorized = True  # update is array arithmetic: one stack serves a batch
     signals = ()
 
     def __init__(self, dt: POSITIVE, amplitude_n: FINITE = 20.0, frequency_hz: NONNEGATIVE = 1.0):

@@ -26,7 +26,7 @@ class TDE(Controller):
         tau_c: time constant of the error poles (1 + tau_c s)^4 [s]
     """
 
-    vectorized = True   # update is array arithmetic: one stack serves a batch
+    vectorized = True  # update is array arithmetic: one stack serves a batch
     signals = ("H_hat", "v")
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4"}
 
@@ -45,8 +45,13 @@ class TDE(Controller):
     def outer_loop(self, y, ref):
         """v of eq. (26): desired snap plus error feedback [rad/s^4]."""
         c1, c2, c3, c4 = self.gains
-        return (ref[4] + c1 * (ref[3] - y.jerk) + c2 * (ref[2] - y.acceleration)
-                + c3 * (ref[1] - y.velocity) + c4 * (ref[0] - y.position))
+        return (
+            ref[4]
+            + c1 * (ref[3] - y.jerk)
+            + c2 * (ref[2] - y.acceleration)
+            + c3 * (ref[1] - y.velocity)
+            + c4 * (ref[0] - y.position)
+        )
 
     def increment(self, y, ref):
         """beta_bar times the command change, v - z1'''' [rad/s^4] (w of eq. 32 without learning)."""

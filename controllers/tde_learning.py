@@ -41,8 +41,8 @@ import math
 import numpy as np
 
 from .base import repeated_pole_gains
-from .tunables import NONNEGATIVE, POSITIVE, Kind, check
 from .tde import TDE
+from .tunables import NONNEGATIVE, POSITIVE, Kind, check
 
 LEARNING_GAIN_READINGS = ("normalized", "all-monic", "unit-lead")
 DEFAULT_LEARNING_GAINS = "unit-lead"
@@ -57,13 +57,16 @@ class LearningGainsKind(Kind):
         """The reading name, or the five numbers as a tuple of floats."""
         if isinstance(value, str):
             if value not in LEARNING_GAIN_READINGS:
-                raise ValueError(f"{name} must be one of {LEARNING_GAIN_READINGS} or five numbers, "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"{name} must be one of {LEARNING_GAIN_READINGS} or five numbers, got {value!r}"
+                )
             return value
         try:
             ks = tuple(float(k) for k in value)
         except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a reading name or five numbers, got {value!r}") from None
+            raise ValueError(
+                f"{name} must be a reading name or five numbers, got {value!r}"
+            ) from None
         if len(ks) != 5 or not all(math.isfinite(k) for k in ks):
             raise ValueError(f"{name} needs five finite numbers k1..k5, got {value!r}")
         return ks
@@ -71,10 +74,14 @@ class LearningGainsKind(Kind):
     def parse(self, text):
         """A reading name or five comma-separated numbers k1,k2,k3,k4,k5."""
         try:
-            return self.check("learning_gains", text if text in LEARNING_GAIN_READINGS else text.split(","))
+            return self.check(
+                "learning_gains", text if text in LEARNING_GAIN_READINGS else text.split(",")
+            )
         except ValueError:
-            raise ValueError(f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} "
-                             "or five numbers k1,k2,k3,k4,k5") from None
+            raise ValueError(
+                f"{text!r}: expected one of {', '.join(LEARNING_GAIN_READINGS)} "
+                "or five numbers k1,k2,k3,k4,k5"
+            ) from None
 
 
 LEARNING_GAINS = LearningGainsKind()
@@ -90,10 +97,10 @@ def learning_gains(tau_l, reading=DEFAULT_LEARNING_GAINS):
         return tuple(k / g[0] for k in g)
     if reading == "all-monic":
         return tuple(g)
-    return (1.0, *g[:4])   # unit-lead
+    return (1.0, *g[:4])  # unit-lead
 
 
-_gains = learning_gains   # the constructor's argument of the same name shadows it
+_gains = learning_gains  # the constructor's argument of the same name shadows it
 
 
 class TDELearning(TDE):
@@ -110,12 +117,20 @@ class TDELearning(TDE):
     signals = ("H_hat", "v", "xi", "eps_hat")
     signal_units = {"H_hat": "rad/s^4", "v": "rad/s^4", "xi": "rad/s^4", "eps_hat": "rad/s^4"}
 
-    def __init__(self, dt: POSITIVE, beta_bar: POSITIVE = 250.0, tau_c: POSITIVE = 1.0 / 20.0,
-                 gamma: NONNEGATIVE = 0.1, tau_l: POSITIVE = 1.0 / 20.0,
-                 learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS):
+    def __init__(
+        self,
+        dt: POSITIVE,
+        beta_bar: POSITIVE = 250.0,
+        tau_c: POSITIVE = 1.0 / 20.0,
+        gamma: NONNEGATIVE = 0.1,
+        tau_l: POSITIVE = 1.0 / 20.0,
+        learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS,
+    ):
         self.gamma = check(self, "gamma", gamma)
         self.tau_l = check(self, "tau_l", tau_l)
-        self.learning_gains_reading = learning_gains if isinstance(learning_gains, str) else "explicit"
+        self.learning_gains_reading = (
+            learning_gains if isinstance(learning_gains, str) else "explicit"
+        )
         self.learning_gains = _gains(tau_l, learning_gains)
         super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c)
 
@@ -127,8 +142,13 @@ class TDELearning(TDE):
     def learning_error(self, y, ref):
         """xi of eq. (30) [rad/s^4]."""
         k1, k2, k3, k4, k5 = self.learning_gains
-        return (k1 * (ref[4] - y.snap) + k2 * (ref[3] - y.jerk) + k3 * (ref[2] - y.acceleration)
-                + k4 * (ref[1] - y.velocity) + k5 * (ref[0] - y.position))
+        return (
+            k1 * (ref[4] - y.snap)
+            + k2 * (ref[3] - y.jerk)
+            + k3 * (ref[2] - y.acceleration)
+            + k4 * (ref[1] - y.velocity)
+            + k5 * (ref[0] - y.position)
+        )
 
     def increment(self, y, ref):
         """w of eq. (32) [rad/s^4]: the command change times beta_bar; updates eps_hat."""
@@ -145,7 +165,7 @@ class TDELearning(TDE):
         s["learning_gains_reading"] = self.learning_gains_reading
         return s
 
-    command_filter = 1.0   # a of eq. (34): the share of the new command that reaches the motor
+    command_filter = 1.0  # a of eq. (34): the share of the new command that reaches the motor
 
     def state_space(self):
         """(Ac, Bc, Cc, Dc) with zero reference; state (F(k-1), eps_hat(k-1)).

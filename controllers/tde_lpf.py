@@ -38,14 +38,27 @@ class TDELowPass(TDELearning):
     signals = ("H_hat", "v", "xi", "eps_hat", "F_unfiltered")
     signal_units = {**TDELearning.signal_units, "F_unfiltered": "N"}
 
-    def __init__(self, dt: POSITIVE, beta_bar: POSITIVE = 150.0, tau_c: POSITIVE = 1.0 / 15.0,
-                 lpf_cutoff_rad_s: POSITIVE = 1500.0, gamma: NONNEGATIVE = 0.0,
-                 tau_l: POSITIVE = 1.0 / 20.0, learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS):
+    def __init__(
+        self,
+        dt: POSITIVE,
+        beta_bar: POSITIVE = 150.0,
+        tau_c: POSITIVE = 1.0 / 15.0,
+        lpf_cutoff_rad_s: POSITIVE = 1500.0,
+        gamma: NONNEGATIVE = 0.0,
+        tau_l: POSITIVE = 1.0 / 20.0,
+        learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS,
+    ):
         self.lpf_cutoff_rad_s = check(self, "lpf_cutoff_rad_s", lpf_cutoff_rad_s)
         lam_l = self.lpf_cutoff_rad_s * dt
         self.command_filter = lam_l / (1.0 + lam_l)
-        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l,
-                         learning_gains=learning_gains)
+        super().__init__(
+            dt=dt,
+            beta_bar=beta_bar,
+            tau_c=tau_c,
+            gamma=gamma,
+            tau_l=tau_l,
+            learning_gains=learning_gains,
+        )
         self.equivalent_beta_bar = equivalent_beta_bar(beta_bar, self.lpf_cutoff_rad_s, dt)
 
     def reset(self):

@@ -48,8 +48,11 @@ class Real(Kind):
 
     def __init__(self, minimum=-math.inf, strict=True):
         self.minimum, self.strict = minimum, strict
-        self.requirement = ("a finite number" if minimum == -math.inf
-                            else f"a finite number {'>' if strict else '>='} {minimum:g}")
+        self.requirement = (
+            "a finite number"
+            if minimum == -math.inf
+            else f"a finite number {'>' if strict else '>='} {minimum:g}"
+        )
 
     def valid(self, v):
         return math.isfinite(v) and (v > self.minimum if self.strict else v >= self.minimum)
@@ -158,7 +161,7 @@ def as_kind(annotation, default):
     plain = annotation if annotation is not None else type(default) if default is not None else None
     if plain is None:
         return None
-    for t, kind in PLAIN_KINDS.items():   # bool before int would matter: bool is an int subclass
+    for t, kind in PLAIN_KINDS.items():  # bool before int would matter: bool is an int subclass
         if plain is t:
             return kind
     return None
@@ -166,18 +169,18 @@ def as_kind(annotation, default):
 
 class Tunable(NamedTuple):
     name: str
-    kind: Any           # Real, Count, Choice, ... or any object with the same four members;
-                        # None if neither the annotation nor the default says
+    kind: Any  # Real, Count, Choice, ... or any object with the same four members;
+    # None if neither the annotation nor the default says
     default: Any
-    description: str    # from the class docstring's ``Args:`` section ("" if missing)
+    description: str  # from the class docstring's ``Args:`` section ("" if missing)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def tunables(cls):
     """{name: Tunable} of ``cls``'s constructor arguments, in signature order, without ``dt``."""
     docs = descriptions(cls)
     out = {}
-    try:   # string annotations (``from __future__ import annotations``) evaluated where possible
+    try:  # string annotations (``from __future__ import annotations``) evaluated where possible
         parameters = inspect.signature(cls, eval_str=True).parameters
     except Exception:  # noqa: BLE001  a name the module cannot resolve: keep the strings
         parameters = inspect.signature(cls).parameters

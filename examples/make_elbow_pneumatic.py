@@ -19,11 +19,16 @@ from pneuseal_mj.simulation import Settings
 
 def make(out_path):
     spec = mujoco.MjSpec.from_file(str(Path(__file__).with_name("elbow.xml")))
-    build.use_paper_options(spec)                      # RK4 at 0.1 ms, contacts off
-    build.add_pneumatic_unit(spec, "elbow", "elbow", UnitParams(),   # Table 1 unit
-                             controller_defaults={"beta_bar": 250.0})
+    build.use_paper_options(spec)  # RK4 at 0.1 ms, contacts off
+    build.add_pneumatic_unit(
+        spec,
+        "elbow",
+        "elbow",
+        UnitParams(),  # Table 1 unit
+        controller_defaults={"beta_bar": 250.0},
+    )
     Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    Path(out_path).write_text(build.to_xml(spec))      # full-precision MJCF, complete on its own
+    Path(out_path).write_text(build.to_xml(spec))  # full-precision MJCF, complete on its own
     return PneumaticModel.load(out_path)
 
 
@@ -32,7 +37,9 @@ def main(argv=None):
     pmodel = make(argv[0] if argv else "out/elbow_pneumatic.xml")
     result = runner.run(pmodel, settings=Settings(duration_s=4.0))
     for m in result.metrics():
-        print(f"{m['unit']}: RMS error {m['rms_error_rad']:.2e} rad, max |F_m| {m['max_abs_force_n']:.0f} N")
+        print(
+            f"{m['unit']}: RMS error {m['rms_error_rad']:.2e} rad, max |F_m| {m['max_abs_force_n']:.0f} N"
+        )
     return result
 
 

@@ -41,8 +41,15 @@ class SlidingModeTDE:
     signals = ("s",)
     signal_units = {"s": "rad/s^3"}
 
-    def __init__(self, dt, beta_bar: float = 250.0, tau_s: float = 1.0 / 15.0, gain: float = 4000.0,
-                 boundary: float = 20.0, max_force_n: float = 5000.0):
+    def __init__(
+        self,
+        dt,
+        beta_bar: float = 250.0,
+        tau_s: float = 1.0 / 15.0,
+        gain: float = 4000.0,
+        boundary: float = 20.0,
+        max_force_n: float = 5000.0,
+    ):
         if not (beta_bar > 0 and tau_s > 0 and gain >= 0 and boundary > 0 and max_force_n > 0):
             raise ValueError("beta_bar, tau_s, boundary and max_force_n must be > 0 and gain >= 0")
         self.dt = dt
@@ -68,7 +75,7 @@ class SlidingModeTDE:
         v = ref[4] + self.l1 * e3 + self.l2 * e2 + self.l3 * e1 + self.gain * saturated
         command = self.previous_command + (v - y.snap) / self.beta_bar
         if not math.isfinite(command):
-            return command   # the loop stops this simulation and says why
+            return command  # the loop stops this simulation and says why
         command = max(-self.max_force_n, min(self.max_force_n, command))
         self.previous_command = command
         return command

@@ -16,8 +16,16 @@ from . import gl_backend
 
 gl_backend.choose()
 
-from .errors import (ChamberCollapseError, DivergenceError, FitError, ModelError, ParameterError, PneusealError,
-                     SimulationError, SweepSpecError)
+from .errors import (  # noqa: E402  after the OpenGL backend is chosen
+    ChamberCollapseError,
+    DivergenceError,
+    FitError,
+    ModelError,
+    ParameterError,
+    PneusealError,
+    SimulationError,
+    SweepSpecError,
+)
 
 # public name -> (module, attribute)
 _API = {
@@ -35,8 +43,17 @@ _API = {
     "PneumaticSEAVectorEnv": ("envs", "PneumaticSEAVectorEnv"),
 }
 
-__all__ = [*_API, "PneusealError", "ModelError", "ParameterError", "SweepSpecError", "SimulationError",
-           "ChamberCollapseError", "DivergenceError", "FitError"]
+__all__ = [
+    *_API,
+    "PneusealError",
+    "ModelError",
+    "ParameterError",
+    "SweepSpecError",
+    "SimulationError",
+    "ChamberCollapseError",
+    "DivergenceError",
+    "FitError",
+]
 
 
 def __getattr__(name):
@@ -46,7 +63,7 @@ def __getattr__(name):
 
     module, attribute = _API[name]
     value = getattr(importlib.import_module(f".{module}", __name__), attribute)
-    globals()[name] = value   # later look-ups skip this function
+    globals()[name] = value  # later look-ups skip this function
     return value
 
 

@@ -27,8 +27,10 @@ from mujoco import batch as mjbatch
 from .callback import UD, PneumaticForces, collapse_error, switches, userdata_block
 from .errors import DivergenceError, ParameterError, SimulationError
 from .loop_build import build_loop, per_item
-from .metrics import RunningMetrics, row as metrics_row
+from .metrics import RunningMetrics
+from .metrics import row as metrics_row
 from .model import PneumaticModel
+
 # The parameters by name live in their own module; their names stay importable from here.
 from .overrides import DYNAMICS, apply_overrides, parameter_names, unit_dynamics  # noqa: F401
 from .plants import ActuatorLimits, Failures, Observation
@@ -42,6 +44,7 @@ _BODY_FIELDS = ("body_mass", "body_inertia", "body_ipos")
 
 
 # --- the plant over a simulation axis ------------------------------------------------------
+
 
 def _per_sim(value, nsim, what):
     return per_item(value, nsim, what, "simulations")
@@ -58,8 +61,17 @@ class BatchPlant(Failures):
     and left out of later calls.
     """
 
-    def __init__(self, pmodel, nsim, nthread=None, overrides=None, friction=True, disturbance=True,
-                 initial_theta=None, initial_x=None):
+    def __init__(
+        self,
+        pmodel,
+        nsim,
+        nthread=None,
+        overrides=None,
+        friction=True,
+        disturbance=True,
+        initial_theta=None,
+        initial_x=None,
+    ):
         pmodel = pmodel if isinstance(pmodel, PneumaticModel) else PneumaticModel.load(pmodel)
         self.pmodel = pmodel
         self.nsim = int(nsim)
@@ -70,19 +82,34 @@ class BatchPlant(Failures):
         nthread = os.cpu_count() if nthread is None else int(nthread)
         self.batch = mjbatch.Batch(pmodel.model, self.nsim, nthread=nthread)
         # model copies only to read their values from: not kept (memory grows with nsim)
-        models = [o if isinstance(o, PneumaticModel) else apply_overrides(pmodel, o) if o else pmodel
-                  for o in _per_sim(overrides, self.nsim, "overrides")]
+        models = [
+            o if isinstance(o, PneumaticModel) else apply_overrides(pmodel, o) if o else pmodel
+            for o in _per_sim(overrides, self.nsim, "overrides")
+        ]
         base = pmodel.model
         for field in ("numeric_data", *_BODY_FIELDS):
-            if any(not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in models):
+            if any(
+                not np.array_equal(getattr(p.model, field), getattr(base, field)) for p in models
+            ):
                 rows = self.batch.expand(field)
                 for i, p in enumerate(models):
                     rows[i] = getattr(p.model, field)
-        if self.batch.expanded("body_mass") is not None or self.batch.expanded("body_inertia") is not None \
-                or self.batch.expanded("body_ipos") is not None:
+        if (
+            self.batch.expanded("body_mass") is not None
+            or self.batch.expanded("body_inertia") is not None
+            or self.batch.expanded("body_ipos") is not None
+        ):
             self.batch.set_const()
-        self._switches = np.array([switches(f, d) for f, d in zip(
-            _per_sim(friction, self.nsim, "friction"), _per_sim(disturbance, self.nsim, "disturbance"))])
+        self._switches = np.array(
+            [
+                switches(f, d)
+                for f, d in zip(
+                    _per_sim(friction, self.nsim, "friction"),
+                    _per_sim(disturbance, self.nsim, "disturbance"),
+                    strict=True,
+                )
+            ]
+        )
         self.forces = PneumaticForces(pmodel)
         self._block = userdata_block(base)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
@@ -115,8 +142,13 @@ class BatchPlant(Failures):
         return self._time
 
     def observe(self):
-        return Observation(self._qpos[:, self._hq], self._qvel[:, self._hd], self._qacc[:, self._hd],
-                           self._qpos[:, self._sq], self._qvel[:, self._sd])
+        return Observation(
+            self._qpos[:, self._hq],
+            self._qvel[:, self._hd],
+            self._qacc[:, self._hd],
+            self._qpos[:, self._sq],
+            self._qvel[:, self._sd],
+        )
 
     def applied_force(self):
         """Force the actuators applied over the last advance [N] (after clamping, gear and the
@@ -128,24 +160,33 @@ class BatchPlant(Failures):
         over the last advance (``ActuatorLimits.clamped``), or None when the model has none."""
         if not self.limits.any:
             return None
-        return self.limits.clamped(command_n, self._actuator_force[ids][:, self._act], applied_force_n)
+        return self.limits.clamped(
+            command_n, self._actuator_force[ids][:, self._act], applied_force_n
+        )
 
     def set_command(self, force_n):
         self._ctrl[:, self._act] = force_n
 
     def reset(self, ids=None, initial_theta=None, initial_x=None, forward=True):
         """Back to the initial state (the model's defaults, then the given angles/positions)."""
-        ids = np.arange(self.nsim, dtype=np.int32) if ids is None else np.asarray(ids, dtype=np.int32)
+        ids = (
+            np.arange(self.nsim, dtype=np.int32) if ids is None else np.asarray(ids, dtype=np.int32)
+        )
         self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
-        theta, x = (initial_theta, initial_x) if (initial_theta is not None or initial_x is not None) \
+        theta, x = (
+            (initial_theta, initial_x)
+            if (initial_theta is not None or initial_x is not None)
             else self._initial
+        )
         rows = ids[:, None]
         if theta is not None:
             self._qpos[rows, self._hq] = theta
         if x is not None:
             self._qpos[rows, self._sq] = x
         region = self.forces.region
-        self._userdata[rows, np.arange(region.start, region.stop)] = self.forces.prepared_block(self._switches[ids])
+        self._userdata[rows, np.arange(region.start, region.stop)] = self.forces.prepared_block(
+            self._switches[ids]
+        )
         self._expected_time[ids] = self._time[ids]
         for i in ids:
             self._failed.pop(int(i), None)
@@ -190,10 +231,22 @@ class BatchPlant(Failures):
                 continue
             if reset[j]:
                 w = self.batch.warning[i]
-                bad = [x.name[7:] for x in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                                            mujoco.mjtWarning.mjWARN_BADQVEL) if w[int(x), 1]]
-                self.fail(i, DivergenceError(f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
-                                             f"before t = {want[j]:.4f} s: the state blew up"))
+                bad = [
+                    x.name[7:]
+                    for x in (
+                        mujoco.mjtWarning.mjWARN_BADQACC,
+                        mujoco.mjtWarning.mjWARN_BADQPOS,
+                        mujoco.mjtWarning.mjWARN_BADQVEL,
+                    )
+                    if w[int(x), 1]
+                ]
+                self.fail(
+                    i,
+                    DivergenceError(
+                        f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
+                        f"before t = {want[j]:.4f} s: the state blew up"
+                    ),
+                )
             else:
                 self.fail(i, collapse_error(self.pmodel, blocks[j]))
 
@@ -213,8 +266,13 @@ class BatchGroup:
 
     def observe(self):
         p, r = self.plant, self._rows
-        return Observation(p._qpos[r, p._hq], p._qvel[r, p._hd], p._qacc[r, p._hd], p._qpos[r, p._sq],
-                           p._qvel[r, p._sd])
+        return Observation(
+            p._qpos[r, p._hq],
+            p._qvel[r, p._hd],
+            p._qacc[r, p._hd],
+            p._qpos[r, p._sq],
+            p._qvel[r, p._sd],
+        )
 
     def set_command(self, force_n):
         self.plant._ctrl[self._rows, self.plant._act] = force_n
@@ -230,13 +288,16 @@ class BatchGroup:
         return self.plant.force_limited(self.ids[ids], command_n, applied_force_n)
 
     def failed(self):
-        return {int(self._local[i]): e for i, e in self.plant._failed.items() if self._local[i] >= 0}
+        return {
+            int(self._local[i]): e for i, e in self.plant._failed.items() if self._local[i] >= 0
+        }
 
     def fail(self, sim, error):
         self.plant.fail(self.ids[sim], error)
 
 
 # --- the batched closed loop -----------------------------------------------------------------
+
 
 @dataclass
 class BatchJob:
@@ -252,26 +313,28 @@ class BatchJob:
 
 @dataclass
 class BatchOutcome:
-    status: str                 # "completed" or the message of the error that stopped it
-    error_type: str = None      # None, "ChamberCollapseError", "DivergenceError", ...
-    metrics: list = None        # per unit: the keys and values of SimulationResult.metrics()
-    n_samples: int = 0          # samples computed
-    result: SimulationResult = None   # the (partial) result when keep_series=True
+    status: str  # "completed" or the message of the error that stopped it
+    error_type: str = None  # None, "ChamberCollapseError", "DivergenceError", ...
+    metrics: list = None  # per unit: the keys and values of SimulationResult.metrics()
+    n_samples: int = 0  # samples computed
+    result: SimulationResult = None  # the (partial) result when keep_series=True
 
 
-OVERLAP_MIN_SIMS = 16   # below this, half a batch is too little physics to hide the loop behind
+OVERLAP_MIN_SIMS = 16  # below this, half a batch is too little physics to hide the loop behind
 
 
 def _store_rows(series, signals, loop, group_ids, active, sims, k, state, force, done):
     """Row k of each listed simulation's series and controller signals (keep_series)."""
     command, ref0, meas = loop.command, loop.ref[0], loop.meas
-    for j, (a, i) in enumerate(zip(active.tolist(), sims.tolist())):
+    for j, (a, i) in enumerate(zip(active.tolist(), sims.tolist(), strict=False)):
         sr = series[i]
-        sr["theta"][k], sr["theta_dot"][k], sr["theta_ddot"][k], sr["x"][k], sr["x_dot"][k] = (s[j] for s in state)
+        sr["theta"][k], sr["theta_dot"][k], sr["theta_ddot"][k], sr["x"][k], sr["x_dot"][k] = (
+            s[j] for s in state
+        )
         sr["theta_ref"][k] = ref0[a]
         sr["theta_meas"][k] = meas[a]
-        sr["force"][k] = force[j]       # applied by the actuator (after clamping)
-        sr["command"][k] = command[a]   # what the controllers asked for
+        sr["force"][k] = force[j]  # applied by the actuator (after clamping)
+        sr["command"][k] = command[a]  # what the controllers asked for
     for lane in loop.lanes:
         u = lane.unit
         if lane.controller is not None:
@@ -282,13 +345,13 @@ def _store_rows(series, signals, loop, group_ids, active, sims, k, state, force,
             for jj, a in enumerate(lane.ids.tolist()):
                 i = int(group_ids[a])
                 if done[i] == k + 1:
-                    for name, v in zip(names, vals):
+                    for name, v in zip(names, vals, strict=False):
                         signals[i][u][name][k] = np.broadcast_to(v, lane.ids.shape)[jj]
         else:
             c = lane.instances
             i = int(group_ids[lane.ids[0]])
             if done[i] == k + 1 and getattr(c, "signals", ()):
-                for name, v in zip(c.signals, c.signal_values()):
+                for name, v in zip(c.signals, c.signal_values(), strict=False):
                     signals[i][u][name][k] = v
 
 
@@ -310,13 +373,23 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     settings = [(j.settings or Settings()).validate() for j in jobs]
     L = settings[0].control_period_s
     if any(s.control_period_s != L for s in settings):
-        raise ParameterError("all jobs of a batch need one control period; run one batch per period")
+        raise ParameterError(
+            "all jobs of a batch need one control period; run one batch per period"
+        )
     # per-job model (overrides), controllers and references, exactly as runner.run builds them
     models = [apply_overrides(pmodel, j.overrides) if j.overrides else pmodel for j in jobs]
-    built = [build_loop(pm, j.controller, j.controller_options, j.references, s)
-             for pm, j, s in zip(models, jobs, settings)]
-    plant = BatchPlant(pmodel, nsim, nthread, overrides=models,
-                       friction=[s.friction for s in settings], disturbance=[s.disturbance for s in settings])
+    built = [
+        build_loop(pm, j.controller, j.controller_options, j.references, s)
+        for pm, j, s in zip(models, jobs, settings, strict=False)
+    ]
+    plant = BatchPlant(
+        pmodel,
+        nsim,
+        nthread,
+        overrides=models,
+        friction=[s.friction for s in settings],
+        disturbance=[s.disturbance for s in settings],
+    )
     # keep of each job's model only what the results need
     models = [(pm.units, pm.source, pm.name) for pm in models]
     n_of = np.array([int(round(s.duration_s / L)) for s in settings])
@@ -331,15 +404,26 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     groups = []
     for ids in parts:
         view = BatchGroup(plant, ids)
-        groups.append((view, Loop(view, [built[i][0] for i in ids], [built[i][1] for i in ids],
-                                  [settings[i] for i in ids])))
+        groups.append(
+            (
+                view,
+                Loop(
+                    view,
+                    [built[i][0] for i in ids],
+                    [built[i][1] for i in ids],
+                    [settings[i] for i in ids],
+                ),
+            )
+        )
     metrics = RunningMetrics(n_units, [s.settle_time_s for s in settings], nsim)
     done = np.zeros(nsim, dtype=np.int64)
     series = signals = None
     if keep_series:
         series = [{k: np.zeros((n, n_units)) for k in SERIES} for n in n_of]
-        signals = [[{name: np.zeros(n) for name in getattr(c, "signals", ())} for c in b[0]]
-                   for b, n in zip(built, n_of)]
+        signals = [
+            [{name: np.zeros(n) for name in getattr(c, "signals", ())} for c in b[0]]
+            for b, n in zip(built, n_of, strict=False)
+        ]
     perf = _time.perf_counter
     wall0 = perf()
     total = int(n_of.sum())
@@ -351,7 +435,9 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
         force, limited = loop.hold_finish(active)
         failures = loop.failures
         if failures:
-            kept = np.array([i not in failures or loop.row_kept(i) for i in active.tolist()], dtype=bool)
+            kept = np.array(
+                [i not in failures or loop.row_kept(i) for i in active.tolist()], dtype=bool
+            )
             if not kept.all():
                 active, force, state = active[kept], force[kept], tuple(a[kept] for a in state)
                 limited = None if limited is None else limited[kept]
@@ -361,12 +447,16 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
         if series is not None:
             _store_rows(series, signals, loop, view.ids, active, sims, k, state, force, done)
 
-    with plant, np.errstate(all="ignore"), ThreadPoolExecutor(1, thread_name_prefix="pneuseal-batch") as pool:
+    with (
+        plant,
+        np.errstate(all="ignore"),
+        ThreadPoolExecutor(1, thread_name_prefix="pneuseal-batch") as pool,
+    ):
         pending = None
         for k in range(n_max):
             busy = False
             for g, (view, loop) in enumerate(groups):
-                if pending is not None and pending[0] == g:   # one group: no other to overlap with
+                if pending is not None and pending[0] == g:  # one group: no other to overlap with
                     finish(*pending)
                     pending = None
                 active = loop.begin(k)
@@ -376,8 +466,13 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
                     loop.decide(k)
                     active = active[loop.running[active]]
                     # the state at t_k, before the hold overwrites the plant's arrays
-                    state = (obs.theta[active], obs.theta_dot[active], obs.theta_ddot[active],
-                             obs.x[active], obs.x_dot[active])
+                    state = (
+                        obs.theta[active],
+                        obs.theta_dot[active],
+                        obs.theta_ddot[active],
+                        obs.x[active],
+                        obs.x_dot[active],
+                    )
                     loop.hold_start(active)
                 if pending is not None:
                     finish(*pending)
@@ -389,7 +484,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
             if not busy:
                 break
             if progress is not None and ((k + 1) % chunk == 0 or k + 1 == n_max):
-                if pending is not None:   # once a chunk, the pipeline drains so the count is exact
+                if pending is not None:  # once a chunk, the pipeline drains so the count is exact
                     finish(*pending)
                     pending = None
                 progress(int(done.sum()), total)
@@ -402,25 +497,56 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     controller_s = loop.controller_seconds
     wall = perf() - wall0
     outcomes = []
-    for i, (job, s, (ctls, refs), (units, source, model_name)) in enumerate(zip(jobs, settings, built, models)):
+    for i, (job, s, (ctls, refs), (units, source, model_name)) in enumerate(
+        zip(jobs, settings, built, models, strict=False)
+    ):
         err = stopped.get(i)
         status = "completed" if err is None else str(err)
         n = int(done[i])
         result = None
         if series is not None:
             sr = {k: v[:n] for k, v in series[i].items()}
-            derived_series([u.params for u in units], sr["x"], sr["theta"], sr["p1"], sr["p2"], sr["k_x"], sr["k_theta"])
+            derived_series(
+                [u.params for u in units],
+                sr["x"],
+                sr["theta"],
+                sr["p1"],
+                sr["p2"],
+                sr["k_x"],
+                sr["k_theta"],
+            )
             result = SimulationResult(
-                list(plant.unit_names), np.arange(n) * L, sr, [{k: v[:n] for k, v in sig.items()} for sig in signals[i]],
-                settings={**asdict(s), "controllers": [controller_record(c) for c in ctls],
-                          "references": [r.settings() for r in refs], "model": source, "model_name": model_name,
-                          "plant": "mujoco-batch", "overrides": dict(job.overrides or {}), "label": job.label},
-                status=status, controller_seconds=controller_s / nsim, wall_time_s=wall / nsim,
-                signal_units=[dict(getattr(c, "signal_units", {})) for c in ctls])
+                list(plant.unit_names),
+                np.arange(n) * L,
+                sr,
+                [{k: v[:n] for k, v in sig.items()} for sig in signals[i]],
+                settings={
+                    **asdict(s),
+                    "controllers": [controller_record(c) for c in ctls],
+                    "references": [r.settings() for r in refs],
+                    "model": source,
+                    "model_name": model_name,
+                    "plant": "mujoco-batch",
+                    "overrides": dict(job.overrides or {}),
+                    "label": job.label,
+                },
+                status=status,
+                controller_seconds=controller_s / nsim,
+                wall_time_s=wall / nsim,
+                signal_units=[dict(getattr(c, "signal_units", {})) for c in ctls],
+            )
         per_unit_s = controller_s / nsim
-        rows = [metrics_row(name, float(metrics.settle_time_s[i]), metrics.unit(u, i),
-                            per_unit_s[u] / n * 1e6 if n else None, int(metrics.limited[i, u]))
-                for u, name in enumerate(plant.unit_names)]
-        outcomes.append(BatchOutcome(status, None if err is None else type(err).__name__, rows, n, result))
+        rows = [
+            metrics_row(
+                name,
+                float(metrics.settle_time_s[i]),
+                metrics.unit(u, i),
+                per_unit_s[u] / n * 1e6 if n else None,
+                int(metrics.limited[i, u]),
+            )
+            for u, name in enumerate(plant.unit_names)
+        ]
+        outcomes.append(
+            BatchOutcome(status, None if err is None else type(err).__name__, rows, n, result)
+        )
     return outcomes
-

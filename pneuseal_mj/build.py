@@ -28,15 +28,15 @@ from xml.etree import ElementTree
 import mujoco
 import numpy as np
 
+from . import mjcf
 from .errors import ModelError, ParameterError
 from .files import check_writable
-from . import mjcf
 from .model import reserve_userdata
 from .params import UnitParams
 
-PISTON_MASS_KG = 1.5          # paper Section 2: B = 1.5 kg
-PISTON_INERTIA_KGM2 = 1e-3    # irrelevant for a slide; only keeps the body's inertia valid
-PISTON_STROKE_M = 0.12        # half-length of the drawn cylinder housing (visual only)
+PISTON_MASS_KG = 1.5  # paper Section 2: B = 1.5 kg
+PISTON_INERTIA_KGM2 = 1e-3  # irrelevant for a slide; only keeps the body's inertia valid
+PISTON_STROKE_M = 0.12  # half-length of the drawn cylinder housing (visual only)
 
 _UNIT_FIELDS = {f.name for f in fields(UnitParams)} - {"slide_joint", "hinge_joint"}
 
@@ -63,11 +63,15 @@ def scaled(params, factor):
     f, r = float(factor), math.sqrt(float(factor))
     return replace(
         params,
-        area_front_m2=params.area_front_m2 * f, area_back_m2=params.area_back_m2 * f,
-        volume_front_m3=params.volume_front_m3 * f, volume_back_m3=params.volume_back_m3 * f,
-        air_mass_front_kg=params.air_mass_front_kg * f, air_mass_back_kg=params.air_mass_back_kg * f,
+        area_front_m2=params.area_front_m2 * f,
+        area_back_m2=params.area_back_m2 * f,
+        volume_front_m3=params.volume_front_m3 * f,
+        volume_back_m3=params.volume_back_m3 * f,
+        air_mass_front_kg=params.air_mass_front_kg * f,
+        air_mass_back_kg=params.air_mass_back_kg * f,
         vane_outer_radius_m=params.vane_outer_radius_m * r,
-        vane_inner_radius_m=params.vane_inner_radius_m * r)
+        vane_inner_radius_m=params.vane_inner_radius_m * r,
+    )
 
 
 def _hinge_anchor(spec, hinge):
@@ -75,15 +79,24 @@ def _hinge_anchor(spec, hinge):
     try:
         m = spec.copy().compile()
     except ValueError as exc:
-        raise ModelError(f"the model does not compile: {str(exc).strip().splitlines()[0]}") from None
+        raise ModelError(
+            f"the model does not compile: {str(exc).strip().splitlines()[0]}"
+        ) from None
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
     return d.xanchor[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, hinge)].copy()
 
 
-def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
-                       piston_axis=(1.0, 0.0, 0.0), piston_mass_kg=PISTON_MASS_KG,
-                       controller_defaults=None):
+def add_pneumatic_unit(
+    spec,
+    hinge_joint,
+    name,
+    params=None,
+    piston_pos=None,
+    piston_axis=(1.0, 0.0, 0.0),
+    piston_mass_kg=PISTON_MASS_KG,
+    controller_defaults=None,
+):
     """Make the hinge ``hinge_joint`` of ``spec`` pneumatic; returns the stored ``UnitParams``.
 
     ``name``: the unit's name (no ':' or spaces); the slide, piston body and motor are named
@@ -102,8 +115,10 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
     if joint is None:
         raise ModelError(f"unit {name!r}: no joint named {hinge_joint!r} in the model")
     if joint.type != mujoco.mjtJoint.mjJNT_HINGE:
-        raise ModelError(f"unit {name!r}: joint {hinge_joint!r} is a {joint.type.name[6:].lower()} joint, "
-                         "not a hinge")
+        raise ModelError(
+            f"unit {name!r}: joint {hinge_joint!r} is a {joint.type.name[6:].lower()} joint, "
+            "not a hinge"
+        )
     units = mjcf.existing_units(spec)
     if name in units:
         raise ModelError(f"the model already has a pneumatic unit named {name!r}")
@@ -117,7 +132,9 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
         raise ModelError(f"unit {name!r}: piston_mass_kg must be > 0, got {piston_mass_kg}")
     axis = np.asarray(piston_axis, dtype=float)
     if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
-        raise ModelError(f"unit {name!r}: piston_axis must be a non-zero 3-vector, got {piston_axis!r}")
+        raise ModelError(
+            f"unit {name!r}: piston_axis must be a non-zero 3-vector, got {piston_axis!r}"
+        )
     axis = axis / np.linalg.norm(axis)
     params = replace(params or UnitParams(), slide_joint=slide, hinge_joint=hinge_joint)
     params.validate(mjcf.unit_text_name(name))
@@ -125,26 +142,56 @@ def add_pneumatic_unit(spec, hinge_joint, name, params=None, piston_pos=None,
         piston_pos = _hinge_anchor(spec, hinge_joint) + (-0.4, 0.15 * len(units), 0.2)
 
     bore = math.sqrt(params.area_front_m2 / math.pi)
-    rod = math.sqrt((params.area_front_m2 - params.area_back_m2) / math.pi) if (
-        params.area_front_m2 > params.area_back_m2) else 0.3 * bore
+    rod = (
+        math.sqrt((params.area_front_m2 - params.area_back_m2) / math.pi)
+        if (params.area_front_m2 > params.area_back_m2)
+        else 0.3 * bore
+    )
     visual = dict(contype=0, conaffinity=0, density=0.0)
     spec.worldbody.add_geom(
-        name=f"{name}_cylinder", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[bore * 1.01, 0, 0],
-        fromto=[*(np.asarray(piston_pos) - PISTON_STROKE_M * axis), *(np.asarray(piston_pos) + PISTON_STROKE_M * axis)],
-        rgba=[0.7, 0.7, 0.75, 0.3], **visual)
+        name=f"{name}_cylinder",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[bore * 1.01, 0, 0],
+        fromto=[
+            *(np.asarray(piston_pos) - PISTON_STROKE_M * axis),
+            *(np.asarray(piston_pos) + PISTON_STROKE_M * axis),
+        ],
+        rgba=[0.7, 0.7, 0.75, 0.3],
+        **visual,
+    )
     # ipos must be given: without it spec.to_xml() silently drops the <inertial> element.
-    body = spec.worldbody.add_body(name=body_name, pos=list(map(float, piston_pos)), mass=piston_mass_kg,
-                                   ipos=[0.0, 0.0, 0.0], inertia=[PISTON_INERTIA_KGM2] * 3,
-                                   explicitinertial=True)
+    body = spec.worldbody.add_body(
+        name=body_name,
+        pos=list(map(float, piston_pos)),
+        mass=piston_mass_kg,
+        ipos=[0.0, 0.0, 0.0],
+        inertia=[PISTON_INERTIA_KGM2] * 3,
+        explicitinertial=True,
+    )
     body.add_joint(name=slide, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=list(axis))
-    body.add_geom(name=f"{name}_head", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[bore, 0, 0],
-                  fromto=[*(-0.01 * axis), *(0.01 * axis)], rgba=[0.2, 0.4, 0.8, 1], **visual)
-    body.add_geom(name=f"{name}_rod", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[rod, 0, 0],
-                  fromto=[*(-(PISTON_STROKE_M + 0.04) * axis), *(-0.01 * axis)], rgba=[0.5, 0.5, 0.5, 1],
-                  **visual)
+    body.add_geom(
+        name=f"{name}_head",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[bore, 0, 0],
+        fromto=[*(-0.01 * axis), *(0.01 * axis)],
+        rgba=[0.2, 0.4, 0.8, 1],
+        **visual,
+    )
+    body.add_geom(
+        name=f"{name}_rod",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        size=[rod, 0, 0],
+        fromto=[*(-(PISTON_STROKE_M + 0.04) * axis), *(-0.01 * axis)],
+        rgba=[0.5, 0.5, 0.5, 1],
+        **visual,
+    )
     # Unclamped motor force F_m [N] on the piston, as in the paper.
-    spec.add_actuator(name=motor, target=slide, trntype=mujoco.mjtTrn.mjTRN_JOINT,
-                      ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE)
+    spec.add_actuator(
+        name=motor,
+        target=slide,
+        trntype=mujoco.mjtTrn.mjTRN_JOINT,
+        ctrllimited=mujoco.mjtLimited.mjLIMITED_FALSE,
+    )
     mjcf.write_unit(spec, name, params, controller_defaults)
     reserve_userdata(spec)
     return params
@@ -162,7 +209,7 @@ def remove_pneumatic_unit(spec, name):
             spec.delete(a)
     joint = spec.joint(slide)
     if joint is not None:
-        spec.delete(joint.parent)   # the piston body and everything on it
+        spec.delete(joint.parent)  # the piston body and everything on it
     geom = spec.geom(f"{name}_cylinder")
     if geom is not None:
         spec.delete(geom)
@@ -172,8 +219,17 @@ def remove_pneumatic_unit(spec, name):
 # --- planar chains from a parameter file -------------------------------------------------
 
 _TOP_KEYS = {"name", "timestep_s", "gravity_m_s2", "base_pos_m", "unit", "link"}
-_LINK_KEYS = {"name", "joint", "length_m", "mass_kg", "com_m", "inertia_kgm2", "radius_m", "unit",
-              "controller"}
+_LINK_KEYS = {
+    "name",
+    "joint",
+    "length_m",
+    "mass_kg",
+    "com_m",
+    "inertia_kgm2",
+    "radius_m",
+    "unit",
+    "controller",
+}
 _UNIT_EXTRA = {"size_factor", "piston_mass_kg"}
 
 
@@ -221,11 +277,15 @@ def read_parameters(source):
             try:
                 import tomllib
             except ImportError:  # Python 3.10
-                raise ModelError(f"{path}: reading TOML needs Python >= 3.11; use a .json file") from None
+                raise ModelError(
+                    f"{path}: reading TOML needs Python >= 3.11; use a .json file"
+                ) from None
             return tomllib.loads(text), str(path)
     except (ValueError, json.JSONDecodeError) as exc:  # TOMLDecodeError is a ValueError
         raise ModelError(f"{path}: malformed {path.suffix[1:].upper()}: {exc}") from None
-    raise ModelError(f"{path}: chain parameter files are .toml or .json, not {path.suffix or 'no suffix'!r}")
+    raise ModelError(
+        f"{path}: chain parameter files are .toml or .json, not {path.suffix or 'no suffix'!r}"
+    )
 
 
 def planar_chain(source):
@@ -264,33 +324,57 @@ def planar_chain(source):
     for i, link in enumerate(links):
         lw = f"{where}: link {i + 1}"
         _check_keys(link, _LINK_KEYS, lw)
-        missing = sorted({"name", "joint", "length_m", "mass_kg", "com_m", "inertia_kgm2"} - set(link))
+        missing = sorted(
+            {"name", "joint", "length_m", "mass_kg", "com_m", "inertia_kgm2"} - set(link)
+        )
         if missing:
             raise ModelError(f"{lw}: missing key(s) {missing}")
         for key in ("name", "joint"):
-            if not isinstance(link[key], str) or not link[key] or any(c in link[key] for c in ": \t"):
+            if (
+                not isinstance(link[key], str)
+                or not link[key]
+                or any(c in link[key] for c in ": \t")
+            ):
                 raise ModelError(f"{lw}: {key} must be a non-empty string without ':' or spaces")
             if (key, link[key]) in seen:
-                raise ModelError(f"{lw}: {key} {link[key]!r} is used twice; link and joint names must be unique")
+                raise ModelError(
+                    f"{lw}: {key} {link[key]!r} is used twice; link and joint names must be unique"
+                )
             seen.add((key, link[key]))
         length = _number(link["length_m"], f"{lw}: length_m", positive=True)
         mass = _number(link["mass_kg"], f"{lw}: mass_kg", positive=True)
         com = _number(link["com_m"], f"{lw}: com_m")
         inertia = link["inertia_kgm2"]
-        inertia = ([_number(inertia, f"{lw}: inertia_kgm2", positive=True)] * 3
-                   if not isinstance(inertia, list) else _vector(inertia, f"{lw}: inertia_kgm2"))
+        inertia = (
+            [_number(inertia, f"{lw}: inertia_kgm2", positive=True)] * 3
+            if not isinstance(inertia, list)
+            else _vector(inertia, f"{lw}: inertia_kgm2")
+        )
         if min(inertia) <= 0:
             raise ModelError(f"{lw}: inertia_kgm2 must be positive, got {inertia}")
         radius = _number(link.get("radius_m", 0.02), f"{lw}: radius_m", positive=True)
         try:
-            body = parent.add_body(name=link["name"], pos=pos, mass=mass, ipos=[0.0, 0.0, -com],
-                                   inertia=inertia, explicitinertial=True)
+            body = parent.add_body(
+                name=link["name"],
+                pos=pos,
+                mass=mass,
+                ipos=[0.0, 0.0, -com],
+                inertia=inertia,
+                explicitinertial=True,
+            )
         except ValueError as exc:
             raise ModelError(f"{lw}: {exc}") from None
         body.add_joint(name=link["joint"], type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0])
-        body.add_geom(name=f"{link['name']}_geom", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[radius, 0, 0],
-                      fromto=[0, 0, 0, 0, 0, -length], rgba=[0.9, 0.5, 0.2, 1],
-                      contype=0, conaffinity=0, density=0.0)
+        body.add_geom(
+            name=f"{link['name']}_geom",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[radius, 0, 0],
+            fromto=[0, 0, 0, 0, 0, -length],
+            rgba=[0.9, 0.5, 0.2, 1],
+            contype=0,
+            conaffinity=0,
+            density=0.0,
+        )
         unit = link.get("unit", {})
         if unit is not False:
             over = {**defaults, **_unit_overrides(unit, f"{lw}: [link.unit]")}
@@ -310,9 +394,15 @@ def planar_chain(source):
         raise ModelError(f"{where}: no pneumatic unit (every link has unit = false)")
     for k, (joint, params, piston_mass, ctl) in enumerate(units):
         # Master cylinders in a column behind the base, off the body (visual placement only).
-        add_pneumatic_unit(spec, joint, joint, params, piston_mass_kg=piston_mass,
-                           piston_pos=[base[0] - 0.5, 0.0, base[2] + 0.3 - 0.15 * k],
-                           controller_defaults=ctl)
+        add_pneumatic_unit(
+            spec,
+            joint,
+            joint,
+            params,
+            piston_mass_kg=piston_mass,
+            piston_pos=[base[0] - 0.5, 0.0, base[2] + 0.3 - 0.15 * k],
+            controller_defaults=ctl,
+        )
     return spec
 
 
@@ -360,14 +450,18 @@ def chain_xml(source):
     """The MJCF text of a chain, with a header naming the parameter file it came from."""
     spec = planar_chain(source)
     origin = Path(source).name if not isinstance(source, dict) else "a parameter dict"
-    header = (f"<!-- Generated by pneuseal_mj.build from {origin}; edit that file and regenerate:\n"
-              f"     python -m pneuseal_mj.build {origin} -o {spec.modelname}.xml -->\n")
+    header = (
+        f"<!-- Generated by pneuseal_mj.build from {origin}; edit that file and regenerate:\n"
+        f"     python -m pneuseal_mj.build {origin} -o {spec.modelname}.xml -->\n"
+    )
     return header + to_xml(spec)
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m pneuseal_mj.build",
-                                description="Write the MJCF of a planar pneumatic chain.")
+    p = argparse.ArgumentParser(
+        prog="python -m pneuseal_mj.build",
+        description="Write the MJCF of a planar pneumatic chain.",
+    )
     p.add_argument("parameters", help="chain parameter file (.toml or .json)")
     p.add_argument("-o", "--out", required=True, help="MJCF file to write")
     args = p.parse_args(argv)

@@ -55,26 +55,42 @@ from .schema import BY_NAME, GROUPS, OPTIONAL, slot
 # joint addresses, then each parameter group's numeric id, address and size (a group's optional
 # values are read only where its numeric has their slots).
 _GROUP_NAMES = tuple(GROUPS)
-LAYOUT = ("slide_qpos", "slide_dof", "hinge_qpos", "hinge_dof",
-          *(f"{g}_id" for g in _GROUP_NAMES), *(f"{g}_adr" for g in _GROUP_NAMES),
-          *(f"{g}_size" for g in _GROUP_NAMES))
+LAYOUT = (
+    "slide_qpos",
+    "slide_dof",
+    "hinge_qpos",
+    "hinge_dof",
+    *(f"{g}_id" for g in _GROUP_NAMES),
+    *(f"{g}_adr" for g in _GROUP_NAMES),
+    *(f"{g}_size" for g in _GROUP_NAMES),
+)
 NLAYOUT = len(LAYOUT)
 
 # The header of the pneumatic block: the last NUSERDATA entries of mjData.userdata (float64).
 # The unit layout (NLAYOUT values per unit) comes right before it.
-USERDATA = ("prepared", "friction_mode", "disturbance_off",
-            "collapsed", "collapsed_unit", "collapsed_chamber", "collapsed_time_s",
-            "collapsed_piston_x_m", "collapsed_volume_m3",
-            "signature_high", "signature_low", "nunits")
+USERDATA = (
+    "prepared",
+    "friction_mode",
+    "disturbance_off",
+    "collapsed",
+    "collapsed_unit",
+    "collapsed_chamber",
+    "collapsed_time_s",
+    "collapsed_piston_x_m",
+    "collapsed_volume_m3",
+    "signature_high",
+    "signature_low",
+    "nunits",
+)
 NUSERDATA = len(USERDATA)
 UD = {name: i for i, name in enumerate(USERDATA)}
 # friction_mode values
 FRICTION_MODES = {True: 0.0, False: 1.0, "viscous": 2.0}
 
 _lock = threading.Lock()
-_compiled = None   # the numba cfunc, compiled (or loaded from the cache) on first use
-_stray = None      # its stray-call counter, an int64 array of one element
-_active = {}       # id(mjModel) -> PneumaticForces, to refuse the same model twice
+_compiled = None  # the numba cfunc, compiled (or loaded from the cache) on first use
+_stray = None  # its stray-call counter, an int64 array of one element
+_active = {}  # id(mjModel) -> PneumaticForces, to refuse the same model twice
 
 
 def userdata_size(nunits):
@@ -88,8 +104,17 @@ def layout_table(pmodel):
     rows = []
     for u in pmodel.units:
         ids = [mjcf.numeric_id(m, u.name, g) for g in _GROUP_NAMES]
-        rows.append((u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, *ids,
-                     *(int(m.numeric_adr[i]) for i in ids), *(int(m.numeric_size[i]) for i in ids)))
+        rows.append(
+            (
+                u.slide_qpos,
+                u.slide_dof,
+                u.hinge_qpos,
+                u.hinge_dof,
+                *ids,
+                *(int(m.numeric_adr[i]) for i in ids),
+                *(int(m.numeric_size[i]) for i in ids),
+            )
+        )
     return np.array(rows, dtype=np.float64).reshape(len(rows), NLAYOUT)
 
 
@@ -111,29 +136,61 @@ def kernel_constants():
     indexes. All of it is in the compiled code's cache key (``callback_kernel``)."""
     c = dict(struct_layout.offsets())
     c["prefix"] = tuple(mjcf.PREFIX.encode())
-    c.update(NHEAD=NUSERDATA, NLAYOUT=NLAYOUT, NGROUPS=len(_GROUP_NAMES),
-             G_GAS=_GROUP_NAMES.index("gas"), G_FRIC=_GROUP_NAMES.index("friction"),
-             G_DIST=_GROUP_NAMES.index("disturbance"),
-             L_SQ=LAYOUT.index("slide_qpos"), L_SD=LAYOUT.index("slide_dof"),
-             L_HQ=LAYOUT.index("hinge_qpos"), L_HD=LAYOUT.index("hinge_dof"),
-             L_ID=LAYOUT.index(f"{_GROUP_NAMES[0]}_id"), L_ADR=LAYOUT.index(f"{_GROUP_NAMES[0]}_adr"),
-             L_SIZE=LAYOUT.index(f"{_GROUP_NAMES[0]}_size"))
-    for key, name in (("U_PREP", "prepared"), ("U_FRIC", "friction_mode"), ("U_DIST", "disturbance_off"),
-                      ("U_COL", "collapsed"), ("U_UNIT", "collapsed_unit"), ("U_CH", "collapsed_chamber"),
-                      ("U_T", "collapsed_time_s"), ("U_X", "collapsed_piston_x_m"),
-                      ("U_V", "collapsed_volume_m3"), ("U_SIGH", "signature_high"),
-                      ("U_SIGL", "signature_low"), ("U_NUNITS", "nunits")):
+    c.update(
+        NHEAD=NUSERDATA,
+        NLAYOUT=NLAYOUT,
+        NGROUPS=len(_GROUP_NAMES),
+        G_GAS=_GROUP_NAMES.index("gas"),
+        G_FRIC=_GROUP_NAMES.index("friction"),
+        G_DIST=_GROUP_NAMES.index("disturbance"),
+        L_SQ=LAYOUT.index("slide_qpos"),
+        L_SD=LAYOUT.index("slide_dof"),
+        L_HQ=LAYOUT.index("hinge_qpos"),
+        L_HD=LAYOUT.index("hinge_dof"),
+        L_ID=LAYOUT.index(f"{_GROUP_NAMES[0]}_id"),
+        L_ADR=LAYOUT.index(f"{_GROUP_NAMES[0]}_adr"),
+        L_SIZE=LAYOUT.index(f"{_GROUP_NAMES[0]}_size"),
+    )
+    for key, name in (
+        ("U_PREP", "prepared"),
+        ("U_FRIC", "friction_mode"),
+        ("U_DIST", "disturbance_off"),
+        ("U_COL", "collapsed"),
+        ("U_UNIT", "collapsed_unit"),
+        ("U_CH", "collapsed_chamber"),
+        ("U_T", "collapsed_time_s"),
+        ("U_X", "collapsed_piston_x_m"),
+        ("U_V", "collapsed_volume_m3"),
+        ("U_SIGH", "signature_high"),
+        ("U_SIGL", "signature_low"),
+        ("U_NUNITS", "nunits"),
+    ):
         c[key] = UD[name]
-    for key, name in (("A1", "area_front_m2"), ("A2", "area_back_m2"), ("V10", "volume_front_m3"),
-                      ("V20", "volume_back_m3"), ("M1", "air_mass_front_kg"), ("M2", "air_mass_back_kg"),
-                      ("R", "gas_constant_j_per_kg_k"), ("T", "temperature_k"), ("DELTA", "vane_thickness_m"),
-                      ("RO", "vane_outer_radius_m"), ("RI", "vane_inner_radius_m"),
-                      ("PATM", "ambient_pressure_pa"), ("HV", "hinge_viscous_nms_per_rad"),
-                      ("HC", "hinge_coulomb_nm"), ("PV", "piston_viscous_ns_per_m"),
-                      ("PC", "piston_coulomb_n"), ("HA", "hinge_disturbance_nm"),
-                      ("HW", "hinge_disturbance_omega_rad_s"), ("HP", "hinge_disturbance_phase_rad"),
-                      ("PA", "piston_disturbance_n"), ("PW", "piston_disturbance_omega_rad_s"),
-                      ("PP", "piston_disturbance_phase_rad"), ("NPOLY", "polytropic_exponent")):
+    for key, name in (
+        ("A1", "area_front_m2"),
+        ("A2", "area_back_m2"),
+        ("V10", "volume_front_m3"),
+        ("V20", "volume_back_m3"),
+        ("M1", "air_mass_front_kg"),
+        ("M2", "air_mass_back_kg"),
+        ("R", "gas_constant_j_per_kg_k"),
+        ("T", "temperature_k"),
+        ("DELTA", "vane_thickness_m"),
+        ("RO", "vane_outer_radius_m"),
+        ("RI", "vane_inner_radius_m"),
+        ("PATM", "ambient_pressure_pa"),
+        ("HV", "hinge_viscous_nms_per_rad"),
+        ("HC", "hinge_coulomb_nm"),
+        ("PV", "piston_viscous_ns_per_m"),
+        ("PC", "piston_coulomb_n"),
+        ("HA", "hinge_disturbance_nm"),
+        ("HW", "hinge_disturbance_omega_rad_s"),
+        ("HP", "hinge_disturbance_phase_rad"),
+        ("PA", "piston_disturbance_n"),
+        ("PW", "piston_disturbance_omega_rad_s"),
+        ("PP", "piston_disturbance_phase_rad"),
+        ("NPOLY", "polytropic_exponent"),
+    ):
         c[key] = slot(name)
     # the optional polytropic exponent: read where the gas numeric has its slot, else its default
     assert OPTIONAL["gas"] == ("polytropic_exponent",), "the callback reads one optional gas value"
@@ -156,7 +213,11 @@ def compiled_callback():
 
 def switches(friction=True, disturbance=True):
     """(friction_mode, disturbance_off) userdata values for the given switches."""
-    if friction not in FRICTION_MODES or isinstance(friction, (int, float)) and not isinstance(friction, bool):
+    if (
+        friction not in FRICTION_MODES
+        or isinstance(friction, (int, float))
+        and not isinstance(friction, bool)
+    ):
         raise ValueError(f"friction must be True, False or 'viscous', got {friction!r}")
     return FRICTION_MODES[friction], 0.0 if disturbance else 1.0
 
@@ -166,10 +227,13 @@ def collapse_error(pmodel, block):
     if block[UD["collapsed"]] == 0.0:
         return None
     u = pmodel.units[int(block[UD["collapsed_unit"]])]
-    return ChamberCollapseError(u.name, int(block[UD["collapsed_chamber"]]),
-                                float(block[UD["collapsed_time_s"]]),
-                                float(block[UD["collapsed_piston_x_m"]]),
-                                float(block[UD["collapsed_volume_m3"]]))
+    return ChamberCollapseError(
+        u.name,
+        int(block[UD["collapsed_chamber"]]),
+        float(block[UD["collapsed_time_s"]]),
+        float(block[UD["collapsed_piston_x_m"]]),
+        float(block[UD["collapsed_volume_m3"]]),
+    )
 
 
 class PneumaticForces:
@@ -195,7 +259,8 @@ class PneumaticForces:
         if m.nuserdata < userdata_size(len(self.layout)):
             raise CallbackSlotError(
                 f"{pmodel.source}: the model needs nuserdata >= {userdata_size(len(self.layout))} for the "
-                f"pneumatic block of {len(self.layout)} unit(s), has {m.nuserdata}")
+                f"pneumatic block of {len(self.layout)} unit(s), has {m.nuserdata}"
+            )
         self.block = userdata_block(m)
         self.region = slice(self.block.start - self.layout.size, self.block.stop)
         head = np.zeros(NUSERDATA)
@@ -232,11 +297,14 @@ class PneumaticForces:
         m = self.pmodel.model
         with _lock:
             if id(m) in _active:
-                raise CallbackSlotError(f"{self.pmodel.source}: pneumatic forces already active for this model")
+                raise CallbackSlotError(
+                    f"{self.pmodel.source}: pneumatic forces already active for this model"
+                )
             current = mujoco.get_mjcb_passive()
             if current is not None and not _active:
                 raise CallbackSlotError(
-                    f"the MuJoCo passive callback slot is taken by {current!r}; remove it first")
+                    f"the MuJoCo passive callback slot is taken by {current!r}; remove it first"
+                )
             _active[id(m)] = self
             self._entered = True
             if not current:
@@ -270,9 +338,12 @@ class PneumaticForces:
         if err is not None:
             raise err
         if block[UD["prepared"]] != 1.0:
-            raise CallbackSlotError("this data was not prepared: call PneumaticForces.prepare(data) after "
-                                    "creating or resetting it (mj_resetData clears the switches)")
+            raise CallbackSlotError(
+                "this data was not prepared: call PneumaticForces.prepare(data) after "
+                "creating or resetting it (mj_resetData clears the switches)"
+            )
         if self.stray_calls():
             raise CallbackSlotError(
                 "the pneumatic callback was called for a model without active PneumaticForces; "
-                "enter PneumaticForces(model) for every model you step")
+                "enter PneumaticForces(model) for every model you step"
+            )

@@ -34,19 +34,19 @@ Why this is safe:
 
 import ctypes
 import hashlib
+import importlib.util
 import json
 import os
 import struct
 import sys
 import tempfile
-import importlib.util
 from pathlib import Path
 
 import mujoco
 
 from .errors import CallbackSlotError
 
-SYMBOL = "pneuseal_passive"   # callback_kernel.SYMBOL (that module imports numba)
+SYMBOL = "pneuseal_passive"  # callback_kernel.SYMBOL (that module imports numba)
 _SOURCES = ("callback_kernel.py", "gas.py", "friction.py", "disturbance.py")
 _MAGIC = b"pneuseal-mj compiled passive callback\n"
 
@@ -57,6 +57,7 @@ STATS = {"loaded": 0, "compiled": 0, "rejected": 0}
 
 def _llvm():
     import llvmlite.binding as ll
+
     ll.initialize_native_target()
     ll.initialize_native_asmprinter()
     return ll
@@ -76,17 +77,30 @@ def key(constants):
     ll = _llvm()
     here = Path(__file__).resolve().parent
     parts = {
-        "constants": sorted((k, list(v) if isinstance(v, tuple) else v) for k, v in constants.items()),
-        "sources": {name: hashlib.sha256((here / name).read_bytes()).hexdigest() for name in _SOURCES},
+        "constants": sorted(
+            (k, list(v) if isinstance(v, tuple) else v) for k, v in constants.items()
+        ),
+        "sources": {
+            name: hashlib.sha256((here / name).read_bytes()).hexdigest() for name in _SOURCES
+        },
         # the packages' version files (importlib.metadata costs a tenth of a second; numba itself,
         # which compiles the code, is not imported for this)
-        "versions": {name: hashlib.sha256(_version_file(name).read_bytes()).hexdigest()
-                     for name in ("numba", "llvmlite")},
+        "versions": {
+            name: hashlib.sha256(_version_file(name).read_bytes()).hexdigest()
+            for name in ("numba", "llvmlite")
+        },
         "mujoco": mujoco.__version__,
         "python": sys.version,
-        "cpu": [ll.get_process_triple(), ll.get_host_cpu_name(), ll.get_host_cpu_features().flatten()],
-        "numba_env": sorted((k, v) for k, v in os.environ.items()
-                            if k.startswith("NUMBA_") and k != "NUMBA_CACHE_DIR"),
+        "cpu": [
+            ll.get_process_triple(),
+            ll.get_host_cpu_name(),
+            ll.get_host_cpu_features().flatten(),
+        ],
+        "numba_env": sorted(
+            (k, v)
+            for k, v in os.environ.items()
+            if k.startswith("NUMBA_") and k != "NUMBA_CACHE_DIR"
+        ),
     }
     return json.dumps(parts, sort_keys=True)
 
@@ -100,7 +114,9 @@ def file_name(key_text):
 
 
 def _encode(key_text, code):
-    header = json.dumps({"key": key_text, "sha256": hashlib.sha256(code).hexdigest(), "size": len(code)})
+    header = json.dumps(
+        {"key": key_text, "sha256": hashlib.sha256(code).hexdigest(), "size": len(code)}
+    )
     return _MAGIC + header.encode() + b"\n" + code
 
 
@@ -108,13 +124,18 @@ def _decode(blob, key_text):
     """The machine code in ``blob`` if it is intact and compiled for ``key_text``, else None."""
     if not blob.startswith(_MAGIC):
         return None
-    header, sep, code = blob[len(_MAGIC):].partition(b"\n")
+    header, sep, code = blob[len(_MAGIC) :].partition(b"\n")
     try:
         meta = json.loads(header)
     except ValueError:
         return None
-    if (not sep or not isinstance(meta, dict) or meta.get("key") != key_text or meta.get("size") != len(code)
-            or meta.get("sha256") != hashlib.sha256(code).hexdigest()):
+    if (
+        not sep
+        or not isinstance(meta, dict)
+        or meta.get("key") != key_text
+        or meta.get("size") != len(code)
+        or meta.get("sha256") != hashlib.sha256(code).hexdigest()
+    ):
         return None
     return code
 
@@ -144,7 +165,7 @@ def store_code(key_text, code):
             try:
                 with os.fdopen(fd, "wb") as f:
                     f.write(_encode(key_text, code))
-                os.chmod(tmp, 0o644)   # mkstemp's 0600 would hide it from other users
+                os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide it from other users
                 os.replace(tmp, folder / file_name(key_text))
             except BaseException:
                 os.unlink(tmp)
@@ -158,21 +179,25 @@ def store_code(key_text, code):
 def undefined_symbols(code):
     """Names of the external symbols an ELF64 little-endian object file needs."""
     if code[:4] != b"\x7fELF" or code[4] != 2 or code[5] != 1:
-        raise CallbackSlotError("the compiled callback is not an ELF64 little-endian object; unsupported platform")
-    shoff, = struct.unpack_from("<Q", code, 0x28)
+        raise CallbackSlotError(
+            "the compiled callback is not an ELF64 little-endian object; unsupported platform"
+        )
+    (shoff,) = struct.unpack_from("<Q", code, 0x28)
     shentsize, shnum = struct.unpack_from("<HH", code, 0x3A)
-    sections = [struct.unpack_from("<IIQQQQIIQQ", code, shoff + i * shentsize) for i in range(shnum)]
+    sections = [
+        struct.unpack_from("<IIQQQQIIQQ", code, shoff + i * shentsize) for i in range(shnum)
+    ]
     out = []
     for sh in sections:
-        if sh[1] != 2:   # SHT_SYMTAB
+        if sh[1] != 2:  # SHT_SYMTAB
             continue
         offset, size, link, entsize = sh[4], sh[5], sh[6], sh[9]
         strtab = sections[link][4]
         for j in range(1, size // entsize):
             name, info, _, shndx, _, _ = struct.unpack_from("<IBBHQQ", code, offset + j * entsize)
-            if shndx == 0 and name:   # SHN_UNDEF
+            if shndx == 0 and name:  # SHN_UNDEF
                 end = code.index(b"\0", strtab + name)
-                out.append(code[strtab + name:end].decode())
+                out.append(code[strtab + name : end].decode())
     return out
 
 
@@ -197,7 +222,9 @@ class LoadedCallback:
         ll = _llvm()
         missing = [s for s in undefined_symbols(code) if not _resolve(ll, s)]
         if missing:
-            raise CallbackSlotError(f"the compiled callback needs {missing}, which this process does not provide")
+            raise CallbackSlotError(
+                f"the compiled callback needs {missing}, which this process does not provide"
+            )
         target = ll.Target.from_triple(ll.get_process_triple())
         machine = target.create_target_machine(codemodel="jitdefault", jit=True)
         self._engine = ll.create_mcjit_compiler(ll.parse_assembly(""), machine)
@@ -208,7 +235,7 @@ class LoadedCallback:
             raise CallbackSlotError(f"the compiled callback has no function {SYMBOL!r}")
         self.ctypes = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_void_p)(self.address)
         out = ctypes.c_int64(0)
-        self.ctypes(None, ctypes.addressof(out))   # a null model: the callback reports its counter
+        self.ctypes(None, ctypes.addressof(out))  # a null model: the callback reports its counter
         self.counter_address = out.value
 
 
@@ -220,6 +247,7 @@ def compiled(constants):
         STATS["loaded"] += 1
     else:
         from . import callback_kernel
+
         code = callback_kernel.compile_object(constants)
         STATS["compiled"] += 1
         store_code(key_text, code)

@@ -31,6 +31,7 @@ from . import disturbance, friction, gas
 SIGNATURE = types.void(types.voidptr, types.voidptr)
 SYMBOL = "pneuseal_passive"
 
+
 def _pointer_cast(element):
     """An intrinsic turning an int64 address into a typed pointer (numba has no such cast)."""
     ptr = types.CPointer(element)
@@ -39,7 +40,9 @@ def _pointer_cast(element):
     def cast(typingctx, address):
         def codegen(context, builder, signature, args):
             return builder.inttoptr(args[0], context.get_value_type(ptr))
+
         return ptr(types.int64), codegen
+
     return cast
 
 
@@ -53,6 +56,7 @@ u8ptr = _pointer_cast(types.uint8)
 def address_of(typingctx, pointer):
     def codegen(context, builder, signature, args):
         return builder.ptrtoint(args[0], context.get_value_type(types.int64))
+
     return types.int64(pointer), codegen
 
 
@@ -62,6 +66,7 @@ _COUNTER = "pneuseal_stray_calls"
 @intrinsic
 def counter_address(typingctx):
     """Address of the stray-call counter: a global of the compiled code, 0 when loaded."""
+
     def codegen(context, builder, signature, args):
         module = builder.module
         gv = module.globals.get(_COUNTER)
@@ -70,16 +75,19 @@ def counter_address(typingctx):
             gv.linkage = "internal"
             gv.initializer = ir.Constant(ir.IntType(64), 0)
         return builder.ptrtoint(gv, context.get_value_type(types.int64))
+
     return types.int64(), codegen
 
 
 @intrinsic
 def atomic_increment(typingctx, address):
     """``*(int64 *) address += 1`` atomically (calls from several threads of a batch)."""
+
     def codegen(context, builder, signature, args):
         ptr = builder.inttoptr(args[0], ir.IntType(64).as_pointer())
         builder.atomic_rmw("add", ptr, ir.Constant(ir.IntType(64), 1), "monotonic")
         return context.get_dummy_value()
+
     return types.void(types.int64), codegen
 
 
@@ -107,17 +115,23 @@ def kernel(c):
     tuple of byte codes), as a closure over them: numba compiles them in as constants."""
     PREFIX = c["prefix"]
     O_NUD, O_NNUM, O_SIG = c["mjModel.nuserdata"], c["mjModel.nnumeric"], c["mjModel.signature"]
-    O_NADR, O_NSIZE, O_NDATA = c["mjModel.numeric_adr"], c["mjModel.numeric_size"], c["mjModel.numeric_data"]
+    O_NADR, O_NSIZE, O_NDATA = (
+        c["mjModel.numeric_adr"],
+        c["mjModel.numeric_size"],
+        c["mjModel.numeric_data"],
+    )
     O_NAMEADR, O_NAMES = c["mjModel.name_numericadr"], c["mjModel.names"]
     O_TIME, O_QPOS, O_QVEL = c["mjData.time"], c["mjData.qpos"], c["mjData.qvel"]
     O_QFRC, O_UD = c["mjData.qfrc_passive"], c["mjData.userdata"]
     NHEAD, NLAYOUT = c["NHEAD"], c["NLAYOUT"]
-    U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH = (c[k] for k in ("U_PREP", "U_FRIC", "U_DIST", "U_COL",
-                                                                  "U_UNIT", "U_CH"))
-    U_T, U_X, U_V, U_SIGH, U_SIGL, U_NUNITS = (c[k] for k in ("U_T", "U_X", "U_V", "U_SIGH", "U_SIGL",
-                                                              "U_NUNITS"))
+    U_PREP, U_FRIC, U_DIST, U_COL, U_UNIT, U_CH = (
+        c[k] for k in ("U_PREP", "U_FRIC", "U_DIST", "U_COL", "U_UNIT", "U_CH")
+    )
+    U_T, U_X, U_V, U_SIGH, U_SIGL, U_NUNITS = (
+        c[k] for k in ("U_T", "U_X", "U_V", "U_SIGH", "U_SIGL", "U_NUNITS")
+    )
     SQ, SD, HQ, HD = c["L_SQ"], c["L_SD"], c["L_HQ"], c["L_HD"]
-    L_ID, L_ADR, L_SIZE = c["L_ID"], c["L_ADR"], c["L_SIZE"]   # first column of each triple
+    L_ID, L_ADR, L_SIZE = c["L_ID"], c["L_ADR"], c["L_SIZE"]  # first column of each triple
     NGROUPS, G_GAS, G_FRIC, G_DIST = c["NGROUPS"], c["G_GAS"], c["G_FRIC"], c["G_DIST"]
     A1, A2, V10, V20 = c["A1"], c["A2"], c["V10"], c["V20"]
     M1, M2, R, T = c["M1"], c["M2"], c["R"], c["T"]
@@ -143,17 +157,22 @@ def kernel(c):
         nnum = i64ptr(m + O_NNUM)[0]
         num_adr = i32ptr(i64ptr(m + O_NADR)[0])
         num_size = i32ptr(i64ptr(m + O_NSIZE)[0])
-        ud = f64ptr(i64ptr(d + O_UD)[0] + 8 * (nud - NHEAD))   # dereferenced only if nud >= NHEAD
+        ud = f64ptr(i64ptr(d + O_UD)[0] + 8 * (nud - NHEAD))  # dereferenced only if nud >= NHEAD
         nunits = 0
-        if (nud >= NHEAD and ud[U_PREP] == 1.0 and ud[U_SIGH] == float((signature >> 32) & 0xFFFFFFFF)
-                and ud[U_SIGL] == float(signature & 0xFFFFFFFF)):
+        if (
+            nud >= NHEAD
+            and ud[U_PREP] == 1.0
+            and ud[U_SIGH] == float((signature >> 32) & 0xFFFFFFFF)
+            and ud[U_SIGL] == float(signature & 0xFFFFFFFF)
+        ):
             nunits = int(ud[U_NUNITS])
             if NHEAD + nunits * NLAYOUT > nud:
                 nunits = 0
         if nunits < 1:
             # switches unknown: never guess them; a model with pneumatic parameters was left out
-            if carries_pneumatic_parameters(u8ptr(i64ptr(m + O_NAMES)[0]), i32ptr(i64ptr(m + O_NAMEADR)[0]),
-                                            nnum, PREFIX):
+            if carries_pneumatic_parameters(
+                u8ptr(i64ptr(m + O_NAMES)[0]), i32ptr(i64ptr(m + O_NAMEADR)[0]), nnum, PREFIX
+            ):
                 atomic_increment(counter_address())
             return
         layout = f64ptr(i64ptr(d + O_UD)[0] + 8 * (nud - NHEAD - nunits * NLAYOUT))
@@ -162,8 +181,12 @@ def kernel(c):
             lo = u * NLAYOUT
             for g in range(NGROUPS):
                 i = int(layout[lo + L_ID + g])
-                if (i < 0 or i >= nnum or num_adr[i] != int(layout[lo + L_ADR + g])
-                        or num_size[i] != int(layout[lo + L_SIZE + g])):
+                if (
+                    i < 0
+                    or i >= nnum
+                    or num_adr[i] != int(layout[lo + L_ADR + g])
+                    or num_size[i] != int(layout[lo + L_SIZE + g])
+                ):
                     atomic_increment(counter_address())
                     return
         num = f64ptr(i64ptr(m + O_NDATA)[0])
@@ -183,8 +206,19 @@ def kernel(c):
             m2RT = num[g + M2] * num[g + R] * num[g + T]
             C = swept(num[g + DELTA], num[g + RO], num[g + RI])
             n = num[g + NPOLY] if int(layout[lo + L_SIZE + G_GAS]) > NPOLY else N_DEFAULT
-            fx, tau, v1, v2 = coupling(x, th, num[g + A1], num[g + A2], num[g + V10], num[g + V20],
-                                       m1RT, m2RT, C, num[g + PATM], n)
+            fx, tau, v1, v2 = coupling(
+                x,
+                th,
+                num[g + A1],
+                num[g + A2],
+                num[g + V10],
+                num[g + V20],
+                m1RT,
+                m2RT,
+                C,
+                num[g + PATM],
+                n,
+            )
             if v1 <= 0.0 or v2 <= 0.0:
                 if ud[U_COL] == 0.0:
                     ud[U_COL] = 1.0
@@ -225,11 +259,13 @@ def compile_object(constants):
         fn = ir.Function(module, ir.FunctionType(ir.VoidType(), [voidptr, voidptr]), SYMBOL)
         builder = ir.IRBuilder(fn.append_basic_block())
         args = [types.voidptr, types.voidptr]
-        callee = ir.Function(module, ctx.call_conv.get_function_type(types.void, args), cres.fndesc.llvm_func_name)
+        callee = ir.Function(
+            module, ctx.call_conv.get_function_type(types.void, args), cres.fndesc.llvm_func_name
+        )
         # The status is always "ok": nothing in the kernel raises under numpy's error model.
         ctx.call_conv.call_function(builder, callee, types.void, args, list(fn.args))
         builder.ret_void()
         library.add_ir_module(module)
         library.finalize()
-        library.get_pointer_to_function(SYMBOL)   # emits the object code
+        library.get_pointer_to_function(SYMBOL)  # emits the object code
         return bytes(library._get_compiled_object())

@@ -18,9 +18,18 @@ from .errors import PneusealError, SimulationError, SimulationInterrupted
 from .files import check_writable
 from .model import PneumaticModel
 from .results import save_npz
+
 # The simulate options live in run_options (sweeps read them too); their names stay importable here.
-from .run_options import (positive, add_simulate_arguments, controller_option_table,  # noqa: F401
-                          controller_options, joint_options, run_arguments, settings_from)
+from .run_options import (  # noqa: F401
+    add_simulate_arguments,
+    controller_option_table,
+    controller_options,
+    joint_options,
+    positive,
+    run_arguments,
+    settings_from,
+)
+
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):
@@ -29,18 +38,37 @@ class _Parser(argparse.ArgumentParser):
 
 def add_video_arguments(p):
     """``--video`` and its options (simulate); rendering is imported only when asked for."""
-    p.add_argument("--video", default=None, metavar="FILE.mp4",
-                   help="also write an H.264 MP4 of the run, drawn offscreen after it (needs the video extra)")
-    p.add_argument("--video-size", type=_video_size, default="640x480", metavar="WxH",
-                   help="video frame size in pixels, even numbers (default 640x480)")
-    p.add_argument("--video-fps", type=positive, default=30.0, metavar="N",
-                   help="video frames per second of simulated time (default 30)")
-    p.add_argument("--camera", default=None, metavar="NAME",
-                   help="camera of the video: a camera of the model's scene.xml (default its first) or 'free'")
+    p.add_argument(
+        "--video",
+        default=None,
+        metavar="FILE.mp4",
+        help="also write an H.264 MP4 of the run, drawn offscreen after it (needs the video extra)",
+    )
+    p.add_argument(
+        "--video-size",
+        type=_video_size,
+        default="640x480",
+        metavar="WxH",
+        help="video frame size in pixels, even numbers (default 640x480)",
+    )
+    p.add_argument(
+        "--video-fps",
+        type=positive,
+        default=30.0,
+        metavar="N",
+        help="video frames per second of simulated time (default 30)",
+    )
+    p.add_argument(
+        "--camera",
+        default=None,
+        metavar="NAME",
+        help="camera of the video: a camera of the model's scene.xml (default its first) or 'free'",
+    )
 
 
 def _video_size(text):
-    from .render import parse_size  # noqa: PLC0415  keeps mujoco out of the parser's imports
+    from .render import parse_size  # keeps mujoco out of the parser's imports
+
     try:
         return parse_size(text)
     except ValueError as exc:
@@ -51,7 +79,7 @@ def make_video(args, pmodel, settings):
     """A ``video.Video`` for --video (every check made now, before the run), or None."""
     if not getattr(args, "video", None):
         return None
-    from .video import Video  # noqa: PLC0415  rendering only when asked for
+    from .video import Video  # rendering only when asked for
 
     size = args.video_size if isinstance(args.video_size, tuple) else _video_size(args.video_size)
     return Video(args.video, pmodel, settings, size, args.video_fps, args.camera)
@@ -79,25 +107,43 @@ def print_summary(result, out=None):
     every = result.settings.get("record_every", 1)
     kept = f" ({result.n_samples} kept, every {every})" if every > 1 else ""
     sim_time = result.n_simulated * result.settings["control_period_s"]
-    print(f"model {result.settings.get('model_name')} ({result.settings.get('model')}), "
-          f"controller {', '.join(c['type'] for c in result.settings['controllers'])}, "
-          f"{result.n_simulated} samples{kept}, status: {result.status}", file=out)
+    print(
+        f"model {result.settings.get('model_name')} ({result.settings.get('model')}), "
+        f"controller {', '.join(c['type'] for c in result.settings['controllers'])}, "
+        f"{result.n_simulated} samples{kept}, status: {result.status}",
+        file=out,
+    )
     stopped_at = result.n_simulated * result.settings["control_period_s"]
     for m in result.metrics():
-        limited = (f", motor force limited by the model on {m['force_limited_samples']} samples"
-                   if m.get("force_limited_samples") else "")
+        limited = (
+            f", motor force limited by the model on {m['force_limited_samples']} samples"
+            if m.get("force_limited_samples")
+            else ""
+        )
         if not m["samples_after_settle"]:
-            why = ("run longer for tracking metrics" if result.status == "completed"
-                   else f"the run stopped at t = {stopped_at:.4g} s, before it")
-            print(f"  unit {m['unit']}: no samples after the {m['settle_time_s']:g} s settle time "
-                  f"({why}){limited}", file=out)
+            why = (
+                "run longer for tracking metrics"
+                if result.status == "completed"
+                else f"the run stopped at t = {stopped_at:.4g} s, before it"
+            )
+            print(
+                f"  unit {m['unit']}: no samples after the {m['settle_time_s']:g} s settle time "
+                f"({why}){limited}",
+                file=out,
+            )
             continue
-        print(f"  unit {m['unit']}: after {m['settle_time_s']:g} s: RMS error {m['rms_error_rad']:.3e} rad, "
-              f"max |error| {m['max_abs_error_rad']:.3e} rad, RMS |F_m| {m['rms_force_n']:.1f} N, "
-              f"max |F_m| {m['max_abs_force_n']:.1f} N{limited}", file=out)
+        print(
+            f"  unit {m['unit']}: after {m['settle_time_s']:g} s: RMS error {m['rms_error_rad']:.3e} rad, "
+            f"max |error| {m['max_abs_error_rad']:.3e} rad, RMS |F_m| {m['rms_force_n']:.1f} N, "
+            f"max |F_m| {m['max_abs_force_n']:.1f} N{limited}",
+            file=out,
+        )
     rtf = sim_time / result.wall_time_s if result.wall_time_s > 0 else float("inf")
-    print(f"  wall time {result.wall_time_s:.2f} s for {sim_time:.2f} s simulated "
-          f"(real-time factor {rtf:.1f})", file=out)
+    print(
+        f"  wall time {result.wall_time_s:.2f} s for {sim_time:.2f} s simulated "
+        f"(real-time factor {rtf:.1f})",
+        file=out,
+    )
 
 
 def rerun_logger(args, pmodel=None):
@@ -131,20 +177,30 @@ def _limit_warning(result):
     """One line when the model's actuator limits clamped the controller's command."""
     hit = [m for m in result.metrics() if m.get("force_limited_samples")]
     if hit:
-        units = ", ".join(f"'{m['unit']}' on {m['force_limited_samples']} of {result.n_simulated} samples"
-                          for m in hit)
-        _warn(f"the model's actuator limits clamped the motor force of unit {units}; "
-              "'force' holds the applied force, 'command' the controller's")
+        units = ", ".join(
+            f"'{m['unit']}' on {m['force_limited_samples']} of {result.n_simulated} samples"
+            for m in hit
+        )
+        _warn(
+            f"the model's actuator limits clamped the motor force of unit {units}; "
+            "'force' holds the applied force, 'command' the controller's"
+        )
 
 
-ESO_HINT = (f"; the paper's ESO gains (tau_o = {format_value(runner.default('eso', 'tau_o'))} s) are "
-            "unstable on this plant, --tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)")
+ESO_HINT = (
+    f"; the paper's ESO gains (tau_o = {format_value(runner.default('eso', 'tau_o'))} s) are "
+    "unstable on this plant, --tau-o 0.0025 (1/400 s) is stable (docs/REPRODUCTION.md)"
+)
 
 
 def cmd_simulate(args):
     if args.out:
         check_writable(args.out)
-    if args.out and getattr(args, "rrd", None) and Path(args.out).resolve() == Path(args.rrd).resolve():
+    if (
+        args.out
+        and getattr(args, "rrd", None)
+        and Path(args.out).resolve() == Path(args.rrd).resolve()
+    ):
         raise PneusealError(f"--out and --rrd name the same file {args.out}")
     if args.seed is not None and not args.noise:
         _warn("--seed has no effect without --noise")
@@ -154,15 +210,24 @@ def cmd_simulate(args):
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     code, message = 0, None
     try:
-        result = runner.run(model=pmodel, **run_args, initial=args.initial,
-                            progress=Progress(not args.quiet), logger=logger,
-                            on_sample=video.sampler if video else None)
+        result = runner.run(
+            model=pmodel,
+            **run_args,
+            initial=args.initial,
+            progress=Progress(not args.quiet),
+            logger=logger,
+            on_sample=video.sampler if video else None,
+        )
     except SimulationInterrupted as exc:
         result, code, message = exc.result, 130, "pneuseal: interrupted"
     except SimulationError as exc:
         result, code, message = exc.result, 1, f"pneuseal: simulation stopped: {exc}"
-        if (args.controller == "eso" and args.tau_o is None and not args.joint_option
-                and not any(o.startswith("tau_o") for o in args.controller_option or ())):
+        if (
+            args.controller == "eso"
+            and args.tau_o is None
+            and not args.joint_option
+            and not any(o.startswith("tau_o") for o in args.controller_option or ())
+        ):
             message += ESO_HINT
     # Results first: a closed stdout or a second Ctrl-C while printing must not lose them.
     if result is not None and args.out:
@@ -181,6 +246,7 @@ def cmd_simulate(args):
                 print(f"  saved Rerun recording {args.rrd}")
             if frames is not None:
                 print(f"  saved video {args.video} ({frames} frames)")
+
         _stdout(report)
     if message:
         print(message, file=sys.stderr)
@@ -190,21 +256,25 @@ def cmd_simulate(args):
 def cmd_view(args):
     """The closed loop live in MuJoCo's viewer (``live.LiveRun`` on ``runner.run``): closing the
     window ends the run with exit 0 and its results saved; backspace starts it over."""
-    from . import live  # noqa: PLC0415  the viewer (GLFW) only for this command
+    from . import live  # the viewer (GLFW) only for this command
 
     if args.out:
         check_writable(args.out)
     pmodel = PneumaticModel.load(args.model)
     run_args = run_arguments(args, pmodel)
     hook = None
-    window = live.Window(pmodel, key_callback=lambda key: hook.key(key) if hook is not None else None)
+    window = live.Window(
+        pmodel, key_callback=lambda key: hook.key(key) if hook is not None else None
+    )
     code, message = 0, None
     try:
         while True:
             hook = live.LiveRun(window, run_args["settings"].control_period_s, args.speed)
             logger = rerun_logger(args, pmodel)
             try:
-                result = runner.run(model=pmodel, **run_args, initial=args.initial, logger=logger, on_sample=hook)
+                result = runner.run(
+                    model=pmodel, **run_args, initial=args.initial, logger=logger, on_sample=hook
+                )
             except live.RestartRequested:
                 continue
             except live.ViewerClosed as exc:
@@ -225,6 +295,7 @@ def cmd_view(args):
             print(f"  saved {args.out}")
         if getattr(args, "rrd", None):
             print(f"  saved Rerun recording {args.rrd}")
+
     _stdout(report)
     if message:
         print(message, file=sys.stderr)
@@ -233,60 +304,127 @@ def cmd_view(args):
 
 def add_fit_arguments(p):
     p.add_argument("model", help="MJCF file holding the hinges (any model that loads in MuJoCo)")
-    p.add_argument("--joint", required=True, action="append",
-                   help="a hinge to make pneumatic; repeat for several, all fitted together")
-    p.add_argument("--name", action="append", default=None,
-                   help="the unit's name, once per --joint in joint order (default: from the joint, "
-                        "elbow_joint -> elbow)")
-    p.add_argument("--range", nargs=2, type=float, action="append", default=None, metavar=("LO", "HI"),
-                   help="operating range [rad], once per --joint in joint order (default: the joint's limits)")
-    p.add_argument("--reference", action="append", default=None, metavar="SPEC",
-                   help="reference to fit and check on, once per --joint in joint order "
-                        "(default: cosine over the range, period 2 s)")
-    p.add_argument("--controller", action="append", default=None, metavar="SPEC",
-                   help="a candidate controller besides tde and tde-learning; repeatable")
+    p.add_argument(
+        "--joint",
+        required=True,
+        action="append",
+        help="a hinge to make pneumatic; repeat for several, all fitted together",
+    )
+    p.add_argument(
+        "--name",
+        action="append",
+        default=None,
+        help="the unit's name, once per --joint in joint order (default: from the joint, "
+        "elbow_joint -> elbow)",
+    )
+    p.add_argument(
+        "--range",
+        nargs=2,
+        type=float,
+        action="append",
+        default=None,
+        metavar=("LO", "HI"),
+        help="operating range [rad], once per --joint in joint order (default: the joint's limits)",
+    )
+    p.add_argument(
+        "--reference",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="reference to fit and check on, once per --joint in joint order "
+        "(default: cosine over the range, period 2 s)",
+    )
+    p.add_argument(
+        "--controller",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="a candidate controller besides tde and tde-learning; repeatable",
+    )
     p.add_argument("-o", "--out", required=True, metavar="OUT.xml", help="fitted model to write")
-    p.add_argument("--report", default=None, metavar="PREFIX",
-                   help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)")
-    from .fit import FitOptions   # noqa: PLC0415  fit's defaults are FitOptions' own
+    p.add_argument(
+        "--report",
+        default=None,
+        metavar="PREFIX",
+        help="report files PREFIX.fit.md and PREFIX.fit.csv (default: OUT without .xml)",
+    )
+    from .fit import FitOptions  # fit's defaults are FitOptions' own
+
     d = FitOptions()
-    p.add_argument("--check-duration", type=positive, default=d.check_duration_s,
-                   help=f"nonlinear check on the reference [s] (default {d.check_duration_s:g})")
-    p.add_argument("--volume-floor", type=positive, default=d.volume_floor,
-                   help=f"smallest chamber volume allowed, fraction of its trapped volume (default {d.volume_floor:g})")
-    p.add_argument("--torque-margin", type=float, default=d.torque_margin,
-                   help=f"reachable torque >= (1 + margin) x demand (default {d.torque_margin:g})")
-    p.add_argument("--gain-margin", type=positive, default=d.gain_margin,
-                   help=f"loop stable with the unit's input gain x this at every point (default {d.gain_margin:g})")
-    p.add_argument("--min-decay-rate", type=float, default=d.min_decay_rate_1_s,
-                   help=f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})")
+    p.add_argument(
+        "--check-duration",
+        type=positive,
+        default=d.check_duration_s,
+        help=f"nonlinear check on the reference [s] (default {d.check_duration_s:g})",
+    )
+    p.add_argument(
+        "--volume-floor",
+        type=positive,
+        default=d.volume_floor,
+        help=f"smallest chamber volume allowed, fraction of its trapped volume (default {d.volume_floor:g})",
+    )
+    p.add_argument(
+        "--torque-margin",
+        type=float,
+        default=d.torque_margin,
+        help=f"reachable torque >= (1 + margin) x demand (default {d.torque_margin:g})",
+    )
+    p.add_argument(
+        "--gain-margin",
+        type=positive,
+        default=d.gain_margin,
+        help=f"loop stable with the unit's input gain x this at every point (default {d.gain_margin:g})",
+    )
+    p.add_argument(
+        "--min-decay-rate",
+        type=float,
+        default=d.min_decay_rate_1_s,
+        help=f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})",
+    )
 
 
 def cmd_fit(args):
-    from . import fit
     from pathlib import Path
+
+    from . import fit
+
     prefix = args.report or str(Path(args.out).with_suffix(""))
     for path in (args.out, f"{prefix}.fit.md", f"{prefix}.fit.csv"):
         check_writable(path)
-    opts = fit.FitOptions(volume_floor=args.volume_floor, torque_margin=args.torque_margin,
-                          gain_margin=args.gain_margin, min_decay_rate_1_s=args.min_decay_rate,
-                          check_duration_s=args.check_duration)
-    result = fit.fit_joints(args.model, args.joint, args.name, args.range, args.reference, opts,
-                            args.controller)
+    opts = fit.FitOptions(
+        volume_floor=args.volume_floor,
+        torque_margin=args.torque_margin,
+        gain_margin=args.gain_margin,
+        min_decay_rate_1_s=args.min_decay_rate,
+        check_duration_s=args.check_duration,
+    )
+    result = fit.fit_joints(
+        args.model, args.joint, args.name, args.range, args.reference, opts, args.controller
+    )
     for path in fit.write(result, args.out, prefix):
         print(f"  wrote {path}")
-    print(f"controller {result.controller} (best check of {', '.join(c.name for c in result.candidates)})")
+    print(
+        f"controller {result.controller} (best check of {', '.join(c.name for c in result.candidates)})"
+    )
     for r in result.joints:
         c = r.check
-        print(f"unit {r.unit} on {r.joint}: size {r.size_factor:g}x Table 1, "
-              f"beta_bar {r.beta_bar:g}, tau_c {r.tau_c_s:.4g} s, start {r.start} "
-              f"(piston {r.piston_rest_m:.4g} m, motor {r.start_force_n:.4g} N); check: {c['status']}, "
-              f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad")
+        print(
+            f"unit {r.unit} on {r.joint}: size {r.size_factor:g}x Table 1, "
+            f"beta_bar {r.beta_bar:g}, tau_c {r.tau_c_s:.4g} s, start {r.start} "
+            f"(piston {r.piston_rest_m:.4g} m, motor {r.start_force_n:.4g} N); check: {c['status']}, "
+            f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad"
+        )
     return 0
 
 
-_KIND_LABELS = {"Real": "number", "Count": "integer", "Integer": "integer", "Flag": "true|false",
-                "Choice": "name", "Text": "text"}
+_KIND_LABELS = {
+    "Real": "number",
+    "Count": "integer",
+    "Integer": "integer",
+    "Flag": "true|false",
+    "Choice": "name",
+    "Text": "text",
+}
 
 
 def controller_listing(specs=None):
@@ -302,17 +440,26 @@ def controller_listing(specs=None):
     lines = []
     for name, r in entries:
         doc = (r.cls.__doc__ or "").strip().splitlines()
-        origin = {"registered": "built in", "entry-point": f"entry point {r.source.get('class')}",
-                  "file": r.source.get("path"), "module": r.source.get("module")}[r.source["kind"]]
-        lines.append(f"{name}  ({origin}; {'vectorized' if is_vectorized(r.cls) else 'one instance per simulation'})")
+        origin = {
+            "registered": "built in",
+            "entry-point": f"entry point {r.source.get('class')}",
+            "file": r.source.get("path"),
+            "module": r.source.get("module"),
+        }[r.source["kind"]]
+        lines.append(
+            f"{name}  ({origin}; {'vectorized' if is_vectorized(r.cls) else 'one instance per simulation'})"
+        )
         if doc:
             lines.append(f"    {doc[0]}")
         for t in tunables(r.cls).values():
             kind = t.kind.metavar or _KIND_LABELS.get(type(t.kind).__name__, type(t.kind).__name__)
             req = getattr(t.kind, "requirement", None) or (
-                "one of " + ", ".join(t.kind.choices) if t.kind.choices else "")
-            lines.append(f"    --controller-option {t.name}=...  {kind}{f' ({req})' if req else ''}, "
-                         f"default {format_value(t.default)}{': ' + t.description if t.description else ''}")
+                "one of " + ", ".join(t.kind.choices) if t.kind.choices else ""
+            )
+            lines.append(
+                f"    --controller-option {t.name}=...  {kind}{f' ({req})' if req else ''}, "
+                f"default {format_value(t.default)}{': ' + t.description if t.description else ''}"
+            )
     for name, message in ({} if specs else entry_point_errors()).items():
         lines.append(f"{name}  (does not load: {message})")
     return lines
@@ -326,8 +473,14 @@ def cmd_controllers(args):
 
 def cmd_reproduce(args):
     from .studies import main_reproduce
-    for path in main_reproduce(args.study, args.outdir, workers=max(1, args.workers), rrd_dir=args.rrd,
-                               video_dir=args.video):
+
+    for path in main_reproduce(
+        args.study,
+        args.outdir,
+        workers=max(1, args.workers),
+        rrd_dir=args.rrd,
+        video_dir=args.video,
+    ):
         print(path)
     return 0
 
@@ -343,30 +496,54 @@ def build_parser(simulate_only=False):
     sim.set_defaults(func=cmd_simulate)
     if simulate_only:
         return parser
-    view = sub.add_parser("view", help="run the closed loop live in MuJoCo's viewer (pause, restart, drag a body)")
+    view = sub.add_parser(
+        "view", help="run the closed loop live in MuJoCo's viewer (pause, restart, drag a body)"
+    )
     add_simulate_arguments(view)
-    view.add_argument("--speed", type=positive, default=1.0,
-                      help="simulated seconds per wall-clock second (default 1: real time)")
+    view.add_argument(
+        "--speed",
+        type=positive,
+        default=1.0,
+        help="simulated seconds per wall-clock second (default 1: real time)",
+    )
     view.set_defaults(func=cmd_view)
     ctl = sub.add_parser("controllers", help="list the available controllers with their tunables")
-    ctl.add_argument("spec", nargs="*", help="controller specs to describe (default: every registered "
-                                             "and entry-point controller), e.g. my_ctl.py:PD")
+    ctl.add_argument(
+        "spec",
+        nargs="*",
+        help="controller specs to describe (default: every registered "
+        "and entry-point controller), e.g. my_ctl.py:PD",
+    )
     ctl.set_defaults(func=cmd_controllers)
-    fit = sub.add_parser("fit", help="size units and choose their controller for hinges of any model")
+    fit = sub.add_parser(
+        "fit", help="size units and choose their controller for hinges of any model"
+    )
     add_fit_arguments(fit)
     fit.set_defaults(func=cmd_fit)
-    rep = sub.add_parser("reproduce", help="figures and tables of the paper's Section 4 and of the studies beyond it")
-    from .studies import NAMED_ONLY, STUDIES  # noqa: PLC0415  the study list lives with the studies
+    rep = sub.add_parser(
+        "reproduce", help="figures and tables of the paper's Section 4 and of the studies beyond it"
+    )
+    from .studies import NAMED_ONLY, STUDIES  # the study list lives with the studies
+
     rep.add_argument("study", choices=[*STUDIES, *NAMED_ONLY, "all"])
     rep.add_argument("--outdir", required=True, help="output directory (created if missing)")
     rep.add_argument("--workers", type=int, default=2, help="parallel simulations (default 2)")
-    rep.add_argument("--rrd", default=None, metavar="DIR",
-                     help="also write one Rerun recording per study, DIR/<study>.rrd, with its runs overlaid")
-    rep.add_argument("--video", default=None, metavar="DIR",
-                     help="also an MP4 of every run of a simulating study, DIR/<study>/<NN>-<label>.mp4 "
-                          "(640x480, 30 frames/s; drawn offscreen after each run)")
+    rep.add_argument(
+        "--rrd",
+        default=None,
+        metavar="DIR",
+        help="also write one Rerun recording per study, DIR/<study>.rrd, with its runs overlaid",
+    )
+    rep.add_argument(
+        "--video",
+        default=None,
+        metavar="DIR",
+        help="also an MP4 of every run of a simulating study, DIR/<study>/<NN>-<label>.mp4 "
+        "(640x480, 30 frames/s; drawn offscreen after each run)",
+    )
     rep.set_defaults(func=cmd_reproduce)
-    from . import sweep  # noqa: PLC0415  sweep builds on this module
+    from . import sweep  # sweep builds on this module
+
     sweep.add_arguments(sub)
     return parser
 

@@ -65,10 +65,10 @@ from controllers.base import Measurement
 from . import gas
 from .batch import DYNAMICS, BatchPlant, apply_overrides
 from .errors import ParameterError
+from .live import Window, require_display
 from .loop_build import build_loop, per_item
 from .model import DEFAULT_MODEL, PneumaticModel, bundled_models, models_dir
 from .perturb import draw, nominal_values, parse_spec
-from .live import Window, require_display
 from .plants import MuJoCoPlant, Observation
 from .render import FrameRenderer
 from .sampling import Loop, SinglePlant, hold_steps
@@ -77,20 +77,24 @@ from .trajectories import Cosine, from_spec
 
 OBS_PER_UNIT = 10
 RENDER_MODES = ("rgb_array", "human")
-HUMAN_INTERVAL_S = 1 / 60   # [s] wall time between window updates in "human" mode (steps are faster)
+HUMAN_INTERVAL_S = 1 / 60  # [s] wall time between window updates in "human" mode (steps are faster)
 OBSERVATION_FIELDS = (
-    ("position_rad", "measured angle"), ("velocity_rad_s", "backward difference of the position"),
-    ("acceleration_rad_s2", "measured acceleration"), ("jerk_rad_s3", "backward difference of the acceleration"),
+    ("position_rad", "measured angle"),
+    ("velocity_rad_s", "backward difference of the position"),
+    ("acceleration_rad_s2", "measured acceleration"),
+    ("jerk_rad_s3", "backward difference of the acceleration"),
     ("snap_rad_s4", "second backward difference of the acceleration"),
-    ("theta_d_rad", "reference"), ("theta_d1_rad_s", "reference velocity"),
-    ("theta_d2_rad_s2", "reference acceleration"), ("theta_d3_rad_s3", "reference jerk"),
+    ("theta_d_rad", "reference"),
+    ("theta_d1_rad_s", "reference velocity"),
+    ("theta_d2_rad_s2", "reference acceleration"),
+    ("theta_d3_rad_s3", "reference jerk"),
     ("theta_d4_rad_s4", "reference snap"),
 )
 # Covers the TDE's largest command on the bundled models (4.56 kN in the first samples of the
 # default SEA run, 1.97 kN on the arm's elbow), so the TDE policy is never clipped.
 DEFAULT_MAX_FORCE_N = 5000.0
-_FIRST = np.zeros(1, dtype=np.intp)   # the one simulation of a single environment
-_RUN = Settings()   # the environment's run defaults are those of simulate's Settings
+_FIRST = np.zeros(1, dtype=np.intp)  # the one simulation of a single environment
+_RUN = Settings()  # the environment's run defaults are those of simulate's Settings
 
 
 def _finite_number(name, value, minimum=None, strict=False):
@@ -114,7 +118,9 @@ def _episode_seed(seed, rng):
 
 def _reward(error, force, error_weight, force_weight):
     """Reward of a step from the errors [rad] and forces [N] over the last axis (units)."""
-    return -error_weight * (error * error).sum(axis=-1) - force_weight * (force * force).sum(axis=-1)
+    return -error_weight * (error * error).sum(axis=-1) - force_weight * (force * force).sum(
+        axis=-1
+    )
 
 
 def _terminal_reward(force, force_weight, termination_penalty):
@@ -131,16 +137,20 @@ def _check_actions(action, shape, max_force_n, unit_names):
     a = np.array(action, dtype=np.float64)
     if a.shape != shape:
         if a.size != math.prod(shape):
-            raise ParameterError(f"action must hold one force [N] per unit ({', '.join(unit_names)})"
-                                 f"{' per environment' if len(shape) > 1 else ''}: shape {shape}, got {a.shape}")
+            raise ParameterError(
+                f"action must hold one force [N] per unit ({', '.join(unit_names)})"
+                f"{' per environment' if len(shape) > 1 else ''}: shape {shape}, got {a.shape}"
+            )
         a = a.reshape(shape)
     if (np.abs(a) <= max_force_n).all():  # the usual case; False for NaN
         return a, np.zeros(shape[:-1], dtype=bool) if len(shape) > 1 else False
     if not np.isfinite(a).all():
         where = np.argwhere(~np.isfinite(a))[0]
         env = f"environment {where[0]}, " if len(shape) > 1 else ""
-        raise ParameterError(f"action for {env}unit '{unit_names[where[-1]]}' is {a[tuple(where)]}: "
-                             "forces must be finite (nothing was integrated)")
+        raise ParameterError(
+            f"action for {env}unit '{unit_names[where[-1]]}' is {a[tuple(where)]}: "
+            "forces must be finite (nothing was integrated)"
+        )
     clipped = np.minimum(np.maximum(a, -max_force_n), max_force_n)
     return clipped, (clipped != a).any(axis=-1)
 
@@ -161,22 +171,26 @@ class _Episode:
         self.parameters = {}
         self.pmodel = env.pmodel
         if env.perturbations:
-            self.parameters = draw(env.perturbations, env._nominal, np.random.default_rng(perturb_ss))
+            self.parameters = draw(
+                env.perturbations, env._nominal, np.random.default_rng(perturb_ss)
+            )
             self.pmodel = apply_overrides(env.pmodel, self.parameters)
         # gas.pressures' arguments after (x, theta): (A1, A2, V10, V20, m1RT, m2RT, C, n) of each
         # unit, and the same as arrays over units
-        self.unit_geometry = [(*u.params.geometry(), u.params.polytropic_exponent) for u in self.pmodel.units]
-        self.geometry = tuple(np.array(g) for g in zip(*self.unit_geometry))
+        self.unit_geometry = [
+            (*u.params.geometry(), u.params.polytropic_exponent) for u in self.pmodel.units
+        ]
+        self.geometry = tuple(np.array(g) for g in zip(*self.unit_geometry, strict=False))
         self.settings = replace(env.settings, seed=seed)
 
 
 def _observation(measurements, references):
     """The observation vector from each unit's ``Measurement`` and five reference derivatives."""
     obs = np.empty(OBS_PER_UNIT * len(measurements))
-    for i, (y, r) in enumerate(zip(measurements, references)):
+    for i, (y, r) in enumerate(zip(measurements, references, strict=False)):
         j = OBS_PER_UNIT * i
-        obs[j:j + 5] = y
-        obs[j + 5:j + 10] = r
+        obs[j : j + 5] = y
+        obs[j + 5 : j + 10] = r
     return obs
 
 
@@ -219,22 +233,55 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1.0 / _RUN.control_period_s}
 
-    def __init__(self, model=None, control_period_s=_RUN.control_period_s, duration_s=_RUN.duration_s,
-                 reference=None, noise=_RUN.noise, position_noise_rad=_RUN.position_noise_rad,
-                 acceleration_noise_rad_s2=_RUN.acceleration_noise_rad_s2,
-                 velocity_estimate=_RUN.velocity_estimate, sensor_startup=_RUN.sensor_startup,
-                 friction=_RUN.friction, disturbance=_RUN.disturbance,
-                 max_force_n=DEFAULT_MAX_FORCE_N, error_weight=1e4, force_weight=1e-6, termination_penalty=1e3,
-                 max_abs_angle_rad=_RUN.max_abs_angle_rad, perturb=None, extra_observations=False,
-                 initial_theta=None, initial_x=None, render_mode=None, render_size=(640, 480), camera=None):
+    def __init__(
+        self,
+        model=None,
+        control_period_s=_RUN.control_period_s,
+        duration_s=_RUN.duration_s,
+        reference=None,
+        noise=_RUN.noise,
+        position_noise_rad=_RUN.position_noise_rad,
+        acceleration_noise_rad_s2=_RUN.acceleration_noise_rad_s2,
+        velocity_estimate=_RUN.velocity_estimate,
+        sensor_startup=_RUN.sensor_startup,
+        friction=_RUN.friction,
+        disturbance=_RUN.disturbance,
+        max_force_n=DEFAULT_MAX_FORCE_N,
+        error_weight=1e4,
+        force_weight=1e-6,
+        termination_penalty=1e3,
+        max_abs_angle_rad=_RUN.max_abs_angle_rad,
+        perturb=None,
+        extra_observations=False,
+        initial_theta=None,
+        initial_x=None,
+        render_mode=None,
+        render_size=(640, 480),
+        camera=None,
+    ):
         if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ParameterError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+            raise ParameterError(
+                f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}"
+            )
         if render_mode == "human":
-            require_display()   # now, not at the first reset
-        if not (isinstance(render_size, (tuple, list)) and len(render_size) == 2
-                and all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8192 for v in render_size)):
-            raise ParameterError(f"render_size must be (width, height) in pixels, got {render_size!r}")
-        self.render_mode, self._render_size, self._camera, self._drawing = render_mode, tuple(render_size), camera, None
+            require_display()  # now, not at the first reset
+        if not (
+            isinstance(render_size, (tuple, list))
+            and len(render_size) == 2
+            and all(
+                isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 8192
+                for v in render_size
+            )
+        ):
+            raise ParameterError(
+                f"render_size must be (width, height) in pixels, got {render_size!r}"
+            )
+        self.render_mode, self._render_size, self._camera, self._drawing = (
+            render_mode,
+            tuple(render_size),
+            camera,
+            None,
+        )
         if isinstance(model, PneumaticModel):
             # An own MjModel: the callback takes one holder per model object, and several
             # environments (a SyncVectorEnv) may be made from one PneumaticModel.
@@ -244,15 +291,24 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         n = len(self.pmodel.units)
         self.unit_names = list(self.pmodel.unit_names)
         if not isinstance(noise, bool) or not isinstance(disturbance, bool):
-            raise ParameterError(f"noise and disturbance must be True or False, got {noise!r}, {disturbance!r}")
+            raise ParameterError(
+                f"noise and disturbance must be True or False, got {noise!r}, {disturbance!r}"
+            )
         # Settings checks the loop's and sensors' arguments exactly as simulate does.
         self.settings = Settings(
-            duration_s=duration_s, control_period_s=control_period_s, friction=friction,
-            disturbance=disturbance, noise=noise, position_noise_rad=position_noise_rad,
-            acceleration_noise_rad_s2=acceleration_noise_rad_s2, velocity_estimate=velocity_estimate,
-            sensor_startup=sensor_startup, max_abs_angle_rad=max_abs_angle_rad).validate()
+            duration_s=duration_s,
+            control_period_s=control_period_s,
+            friction=friction,
+            disturbance=disturbance,
+            noise=noise,
+            position_noise_rad=position_noise_rad,
+            acceleration_noise_rad_s2=acceleration_noise_rad_s2,
+            velocity_estimate=velocity_estimate,
+            sensor_startup=sensor_startup,
+            max_abs_angle_rad=max_abs_angle_rad,
+        ).validate()
         L = self.settings.control_period_s
-        self.metadata = {**self.metadata, "render_fps": 1.0 / L}   # one frame per step
+        self.metadata = {**self.metadata, "render_fps": 1.0 / L}  # one frame per step
         self.frame_skip = hold_steps(L, self.pmodel.timestep)
         self.n_steps = int(round(self.settings.duration_s / L))
         self.max_force_n = _finite_number("max_force_n", max_force_n, 0.0, strict=True)
@@ -273,10 +329,13 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         self.action_space = spaces.Box(-self.max_force_n, self.max_force_n, (n,), np.float64)
         measured = spaces.Box(-np.inf, np.inf, (OBS_PER_UNIT * n,), np.float64)
         if self.extra_observations:
-            self.observation_space = spaces.Dict({
-                "measured": measured,
-                "pressure_pa": spaces.Box(0.0, np.inf, (2 * n,), np.float64),
-                "piston": spaces.Box(-np.inf, np.inf, (2 * n,), np.float64)})
+            self.observation_space = spaces.Dict(
+                {
+                    "measured": measured,
+                    "pressure_pa": spaces.Box(0.0, np.inf, (2 * n,), np.float64),
+                    "piston": spaces.Box(-np.inf, np.inf, (2 * n,), np.float64),
+                }
+            )
         else:
             self.observation_space = measured
         self._plant = None
@@ -290,10 +349,12 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         try:
             v = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            v = np.full(n + 1, np.nan)   # refused below
+            v = np.full(n + 1, np.nan)  # refused below
         v = np.broadcast_to(v, (n,)) if v.ndim == 0 else v
         if v.shape != (n,) or not np.isfinite(v).all():
-            raise ParameterError(f"{name} must be one finite value or one per unit ({n}), got {value!r}")
+            raise ParameterError(
+                f"{name} must be one finite value or one per unit ({n}), got {value!r}"
+            )
         return v.copy()
 
     @property
@@ -304,7 +365,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
     # --- episode ---------------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
         if seed is not None:
-            seed = _episode_seed(seed, None)   # a named error for a bad seed, before Gymnasium's
+            seed = _episode_seed(seed, None)  # a named error for a bad seed, before Gymnasium's
         super().reset(seed=seed)
         if options:
             raise ParameterError(f"reset takes no options, got {sorted(options)}")
@@ -312,7 +373,9 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         s = self.settings
         self._release()
         self._episode = episode
-        self._plant = MuJoCoPlant(episode.pmodel, s.friction, s.disturbance, self.initial_theta, self.initial_x)
+        self._plant = MuJoCoPlant(
+            episode.pmodel, s.friction, s.disturbance, self.initial_theta, self.initial_x
+        )
         # the sample's rules are simulate's (sampling.Loop); the agent decides instead of a controller
         self._loop = Loop(SinglePlant(self._plant), None, [self.references], [episode.settings])
         # The plant holds its slot in the MuJoCo callback while the episode runs (entering and
@@ -339,7 +402,9 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
     def step(self, action):
         if self._done:
             raise ParameterError("the episode has ended (or never started): call reset() first")
-        force, clipped = _check_actions(action, self.action_space.shape, self.max_force_n, self.unit_names)
+        force, clipped = _check_actions(
+            action, self.action_space.shape, self.max_force_n, self.unit_names
+        )
         clipped = bool(clipped)  # a 0-d array when clipped
         loop, episode = self._loop, self._episode
         loop.command[0] = force
@@ -349,26 +414,48 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         if loop.failures:
             self._release()
             reward = _terminal_reward(force, self.force_weight, self.termination_penalty)
-            return self._output(), reward, True, False, self._info(force, clipped, str(loop.failures[0][1]))
+            return (
+                self._output(),
+                reward,
+                True,
+                False,
+                self._info(force, clipped, str(loop.failures[0][1])),
+            )
         episode.k += 1
         self._remember()
         obs = self._observation
-        reward = float(_reward(obs[5::OBS_PER_UNIT] - self._true.theta, force, self.error_weight, self.force_weight))
+        reward = float(
+            _reward(
+                obs[5::OBS_PER_UNIT] - self._true.theta, force, self.error_weight, self.force_weight
+            )
+        )
         truncated = episode.k >= self.n_steps
         if truncated:
             self._release()
         self._render_human()
-        return (self._output(), reward, False, truncated,
-                self._info(force, clipped, "completed" if truncated else "running"))
+        return (
+            self._output(),
+            reward,
+            False,
+            truncated,
+            self._info(force, clipped, "completed" if truncated else "running"),
+        )
 
     def _pressures(self):
         """True chamber pressures (P1, P2) [Pa] at the last valid sample, computed once."""
         if self._pressure is None:
             # unit by unit on floats: numpy's per-call overhead on arrays of one or two units
             # would be the largest cost of a step
-            per_unit = [gas.pressures(x, theta, *g) for x, theta, g in zip(
-                self._true.x.tolist(), self._true.theta.tolist(), self._episode.unit_geometry)]
-            self._pressure = tuple(np.array(p) for p in zip(*per_unit))
+            per_unit = [
+                gas.pressures(x, theta, *g)
+                for x, theta, g in zip(
+                    self._true.x.tolist(),
+                    self._true.theta.tolist(),
+                    self._episode.unit_geometry,
+                    strict=True,
+                )
+            ]
+            self._pressure = tuple(np.array(p) for p in zip(*per_unit, strict=False))
         return self._pressure
 
     def _output(self):
@@ -376,20 +463,33 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         if not self.extra_observations:
             return obs
         p1, p2 = self._pressures()
-        return {"measured": obs, "pressure_pa": np.column_stack((p1, p2)).reshape(-1),
-                "piston": np.column_stack((self._true.x, self._true.x_dot)).reshape(-1)}
+        return {
+            "measured": obs,
+            "pressure_pa": np.column_stack((p1, p2)).reshape(-1),
+            "piston": np.column_stack((self._true.x, self._true.x_dot)).reshape(-1),
+        }
 
     def _info(self, force, clipped, status):
         true = self._true  # fresh arrays from observe(), never written to afterwards
         ref = self._observation[5::OBS_PER_UNIT].copy()
         p1, p2 = self._pressures()
-        return {"time_s": self._episode.k * self.settings.control_period_s,
-                "theta_rad": true.theta, "theta_dot_rad_s": true.theta_dot,
-                "theta_ddot_rad_s2": true.theta_ddot, "x_m": true.x, "x_dot_m_s": true.x_dot,
-                "theta_ref_rad": ref, "error_rad": ref - true.theta,
-                "pressure_front_pa": p1, "pressure_back_pa": p2, "force_n": force,
-                "action_clipped": clipped, "status": status, "seed": self._episode.seed,
-                "parameters": dict(self._episode.parameters)}
+        return {
+            "time_s": self._episode.k * self.settings.control_period_s,
+            "theta_rad": true.theta,
+            "theta_dot_rad_s": true.theta_dot,
+            "theta_ddot_rad_s2": true.theta_ddot,
+            "x_m": true.x,
+            "x_dot_m_s": true.x_dot,
+            "theta_ref_rad": ref,
+            "error_rad": ref - true.theta,
+            "pressure_front_pa": p1,
+            "pressure_back_pa": p2,
+            "force_n": force,
+            "action_clipped": clipped,
+            "status": status,
+            "seed": self._episode.seed,
+            "parameters": dict(self._episode.parameters),
+        }
 
     def _release(self):
         """End the episode: give the plant's slot in the MuJoCo callback back."""
@@ -402,16 +502,24 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         """The current state drawn (rgb_array: an (height, width, 3) uint8 array; human: shown
         in the viewer window, returns None)."""
         if self.render_mode is None:
-            gym.logger.warn("render() without a render_mode: make the environment with "
-                            "render_mode='rgb_array' or 'human'")
+            gym.logger.warn(
+                "render() without a render_mode: make the environment with "
+                "render_mode='rgb_array' or 'human'"
+            )
             return None
         if self._plant is None:
             raise ParameterError("call reset() before render()")
         if self._drawing is None:
-            self._drawing = (FrameRenderer(self.pmodel, *self._render_size, camera=self._camera)
-                             if self.render_mode == "rgb_array" else Window(self.pmodel))
-        return self._drawing.show(self._plant.data.qpos, min_interval_s=HUMAN_INTERVAL_S) if self.render_mode == "human" \
+            self._drawing = (
+                FrameRenderer(self.pmodel, *self._render_size, camera=self._camera)
+                if self.render_mode == "rgb_array"
+                else Window(self.pmodel)
+            )
+        return (
+            self._drawing.show(self._plant.data.qpos, min_interval_s=HUMAN_INTERVAL_S)
+            if self.render_mode == "human"
             else self._drawing.frame(self._plant.data.qpos)
+        )
 
     def _render_human(self):
         if self.render_mode == "human":
@@ -445,21 +553,32 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
     ``_key`` masks); ``status`` and ``parameters`` are object arrays.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 1.0 / _RUN.control_period_s,
-                "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 1.0 / _RUN.control_period_s,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
 
     def __init__(self, num_envs, nthread=None, **kwargs):
-        if not (isinstance(num_envs, numbers.Integral) and not isinstance(num_envs, bool) and num_envs >= 1):
+        if not (
+            isinstance(num_envs, numbers.Integral)
+            and not isinstance(num_envs, bool)
+            and num_envs >= 1
+        ):
             raise ParameterError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.config = config = PneumaticSEAEnv(**kwargs)
         if config.render_mode == "human":
-            raise ParameterError("the vector environment renders rgb_array only (one frame per environment)")
+            raise ParameterError(
+                "the vector environment renders rgb_array only (one frame per environment)"
+            )
         self.render_mode, self._drawing = config.render_mode, None
         self.metadata = {**self.metadata, "render_fps": config.metadata["render_fps"]}
         dynamics = [p.name for p in config.perturbations if p.field in DYNAMICS]
         if dynamics:
-            raise ParameterError(f"the vector environment perturbs UnitParams fields only; {dynamics} "
-                                 "change the mass matrix: use PneumaticSEAEnv for them")
+            raise ParameterError(
+                f"the vector environment perturbs UnitParams fields only; {dynamics} "
+                "change the mass matrix: use PneumaticSEAEnv for them"
+            )
         if nthread is not None and not (isinstance(nthread, numbers.Integral) and nthread >= 1):
             raise ParameterError(f"nthread must be None or an integer >= 1, got {nthread!r}")
         self.num_envs = n = int(num_envs)
@@ -469,8 +588,15 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
         self.observation_space = batch_space(config.observation_space, n)
         self.action_space = batch_space(config.action_space, n)
         s = config.settings
-        self.plant = BatchPlant(config.pmodel, n, nthread, friction=s.friction, disturbance=s.disturbance,
-                                initial_theta=config.initial_theta, initial_x=config.initial_x)
+        self.plant = BatchPlant(
+            config.pmodel,
+            n,
+            nthread,
+            friction=s.friction,
+            disturbance=s.disturbance,
+            initial_theta=config.initial_theta,
+            initial_x=config.initial_x,
+        )
         # the sample's rules are simulate's (sampling.Loop), each environment with its own
         # sample index (they reset one by one); the agent decides instead of a controller
         self._loop = Loop(self.plant, None, [config.references] * n, [s] * n, independent=True)
@@ -480,8 +606,10 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
         self._rngs = [None] * n
         self._episodes = [None] * n
         self._obs = np.zeros((n, OBS_PER_UNIT * nu))
-        self._state = {k: np.zeros((n, nu)) for k in ("theta", "theta_dot", "theta_ddot", "x", "x_dot")}
-        self._geometry = np.zeros((8, n, nu))   # _Episode.geometry of each environment
+        self._state = {
+            k: np.zeros((n, nu)) for k in ("theta", "theta_dot", "theta_ddot", "x", "x_dot")
+        }
+        self._geometry = np.zeros((8, n, nu))  # _Episode.geometry of each environment
         self._force = np.zeros((n, nu))
         self._clipped = np.zeros(n, dtype=bool)
         self._status = np.full(n, "running", dtype=object)
@@ -502,13 +630,17 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
                 raise ParameterError(f"seed: got {len(seed)} seeds for {n} environments")
             seeds = [None if x is None else _episode_seed(x, None) for x in seed]
         else:
-            raise ParameterError(f"seed must be None, an integer >= 0 or one per environment, got {seed!r}")
+            raise ParameterError(
+                f"seed must be None, an integer >= 0 or one per environment, got {seed!r}"
+            )
         super().reset(seed=seeds[0])
         ids = np.arange(n)
         if mask is not None:
             mask = np.asarray(mask)
             if mask.shape != (n,) or mask.dtype != np.bool_ or not mask.any():
-                raise ParameterError(f"reset_mask must be a boolean array of shape ({n},) with a True entry")
+                raise ParameterError(
+                    f"reset_mask must be a boolean array of shape ({n},) with a True entry"
+                )
             ids = np.flatnonzero(mask)
             if not self._started and ids.size < n:
                 raise ParameterError("the first reset must reset every environment (no reset_mask)")
@@ -524,16 +656,18 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
 
     def _reset_envs(self, ids, seeds):
         config = self.config
-        for i, seed in zip(ids, seeds):
+        for i, seed in zip(ids, seeds, strict=False):
             if seed is not None or self._rngs[i] is None:
                 # as gymnasium.Env.reset does: a seed makes a new generator, else keep the old one
-                self._rngs[i], _ = seeding.np_random(None if seed is None else _episode_seed(seed, None))
+                self._rngs[i], _ = seeding.np_random(
+                    None if seed is None else _episode_seed(seed, None)
+                )
             episode = _Episode(config, _episode_seed(seed, self._rngs[i]))
             self._episodes[i] = episode
             if self._numeric is not None:
                 self._numeric[i] = episode.pmodel.model.numeric_data
             self._geometry[:, i] = episode.geometry
-        self.plant.reset(np.asarray(ids, dtype=np.int32))   # ctrl back to 0, as in a new MjData
+        self.plant.reset(np.asarray(ids, dtype=np.int32))  # ctrl back to 0, as in a new MjData
         loop = self._loop
         loop.restart(ids, [self._episodes[i].settings for i in ids])
         true = loop.measure_each(ids, np.zeros(self.num_envs, dtype=np.int64))
@@ -546,14 +680,20 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
 
     def _store(self, ids, true):
         """Keep the true state of environments ``ids`` (their last valid sample)."""
-        for key, value in zip(("theta", "theta_dot", "theta_ddot", "x", "x_dot"), true):
+        for key, value in zip(
+            ("theta", "theta_dot", "theta_ddot", "x", "x_dot"), true, strict=True
+        ):
             self._state[key][ids] = value[ids]
 
     def step(self, actions):
         if not self._started or self.plant is None:
-            raise ParameterError("call reset() before step() (and do not step a closed environment)")
+            raise ParameterError(
+                "call reset() before step() (and do not step a closed environment)"
+            )
         config, n = self.config, self.num_envs
-        force, clipped = _check_actions(actions, self.action_space.shape, config.max_force_n, self.unit_names)
+        force, clipped = _check_actions(
+            actions, self.action_space.shape, config.max_force_n, self.unit_names
+        )
         rewards = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
@@ -575,7 +715,9 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
                 if failure is not None:
                     terminated[i] = True
                     self._status[i] = str(failure[1])
-                    rewards[i] = _terminal_reward(force[i], config.force_weight, config.termination_penalty)
+                    rewards[i] = _terminal_reward(
+                        force[i], config.force_weight, config.termination_penalty
+                    )
                     continue
                 self._episodes[i].k += 1
                 self._obs[i] = _observation(loop.measurements_of[i], loop.ref[:, i, :].T)
@@ -601,8 +743,11 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
             return obs
         p1, p2 = self._pressures()
         n = self.num_envs
-        return {"measured": obs, "pressure_pa": np.stack((p1, p2), axis=-1).reshape(n, -1),
-                "piston": np.stack((self._state["x"], self._state["x_dot"]), axis=-1).reshape(n, -1)}
+        return {
+            "measured": obs,
+            "pressure_pa": np.stack((p1, p2), axis=-1).reshape(n, -1),
+            "piston": np.stack((self._state["x"], self._state["x_dot"]), axis=-1).reshape(n, -1),
+        }
 
     def _info(self, ids):
         """The single environment's info keys batched as ``SyncVectorEnv`` batches them: arrays
@@ -612,14 +757,26 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
         ref = self._obs[:, 5::OBS_PER_UNIT].copy()
         p1, p2 = self._pressures()
         t = np.array([e.k for e in self._episodes]) * self.config.settings.control_period_s
-        info = {"time_s": t, "theta_rad": st["theta"].copy(), "theta_dot_rad_s": st["theta_dot"].copy(),
-                "theta_ddot_rad_s2": st["theta_ddot"].copy(), "x_m": st["x"].copy(),
-                "x_dot_m_s": st["x_dot"].copy(), "theta_ref_rad": ref, "error_rad": ref - st["theta"],
-                "pressure_front_pa": p1, "pressure_back_pa": p2, "force_n": self._force.copy(),
-                "action_clipped": self._clipped.copy(), "status": self._status.copy(),
-                "seed": np.array([e.seed for e in self._episodes], dtype=np.int64),
-                "parameters": {name: np.array([e.parameters[name] for e in self._episodes])
-                               for name in self._episodes[0].parameters}}
+        info = {
+            "time_s": t,
+            "theta_rad": st["theta"].copy(),
+            "theta_dot_rad_s": st["theta_dot"].copy(),
+            "theta_ddot_rad_s2": st["theta_ddot"].copy(),
+            "x_m": st["x"].copy(),
+            "x_dot_m_s": st["x_dot"].copy(),
+            "theta_ref_rad": ref,
+            "error_rad": ref - st["theta"],
+            "pressure_front_pa": p1,
+            "pressure_back_pa": p2,
+            "force_n": self._force.copy(),
+            "action_clipped": self._clipped.copy(),
+            "status": self._status.copy(),
+            "seed": np.array([e.seed for e in self._episodes], dtype=np.int64),
+            "parameters": {
+                name: np.array([e.parameters[name] for e in self._episodes])
+                for name in self._episodes[0].parameters
+            },
+        }
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[ids] = True
         for group in (info, info["parameters"]):
@@ -629,10 +786,14 @@ class PneumaticSEAVectorEnv(_ClosedWhenCollected, VectorEnv):
     def render(self):
         """rgb_array: a tuple with every environment's current state drawn offscreen."""
         if self.render_mode is None:
-            gym.logger.warn("render() without a render_mode: make the environment with render_mode='rgb_array'")
+            gym.logger.warn(
+                "render() without a render_mode: make the environment with render_mode='rgb_array'"
+            )
             return None
         if self.plant is None or not self._started:
-            raise ParameterError("call reset() before render() (and do not render a closed environment)")
+            raise ParameterError(
+                "call reset() before render() (and do not render a closed environment)"
+            )
         c = self.config
         if self._drawing is None:
             self._drawing = FrameRenderer(c.pmodel, *c._render_size, camera=c._camera)
@@ -664,8 +825,9 @@ class ControllerPolicy:
 
     def __init__(self, env, controller=None, controller_options=None):
         env = env.unwrapped
-        self.controllers, _ = build_loop(env.pmodel, controller, controller_options,
-                                                settings=env.settings)
+        self.controllers, _ = build_loop(
+            env.pmodel, controller, controller_options, settings=env.settings
+        )
         self._extra = env.extra_observations
         self.reset()
 
@@ -674,19 +836,25 @@ class ControllerPolicy:
             c.reset()
 
     def __call__(self, observation, info):
-        obs = (observation["measured"] if self._extra else observation).tolist()  # same values, faster scalars
+        obs = (
+            observation["measured"] if self._extra else observation
+        ).tolist()  # same values, faster scalars
         t = info["time_s"]
         out = np.empty(len(self.controllers))
         for i, c in enumerate(self.controllers):
             j = OBS_PER_UNIT * i
-            out[i] = c.update(t, Measurement(*obs[j:j + 5]), tuple(obs[j + 5:j + 10]))
+            out[i] = c.update(t, Measurement(*obs[j : j + 5]), tuple(obs[j + 5 : j + 10]))
         return out
 
 
 # --- registration ----------------------------------------------------------------------------
 def _env_id(relpath):
     folder = relpath.split("/")[0]
-    name = "PneumaticSEA" if relpath == DEFAULT_MODEL else "".join(w.capitalize() for w in folder.split("_"))
+    name = (
+        "PneumaticSEA"
+        if relpath == DEFAULT_MODEL
+        else "".join(w.capitalize() for w in folder.split("_"))
+    )
     return f"pneuseal/{name}-v0"
 
 
@@ -703,9 +871,12 @@ def register():
     """Register every bundled model's environment (idempotent; done on import)."""
     for env_id, rel in registered_ids().items():
         if env_id not in gym.registry:
-            gym.register(env_id, entry_point="pneuseal_mj.envs:PneumaticSEAEnv",
-                         vector_entry_point="pneuseal_mj.envs:PneumaticSEAVectorEnv",
-                         kwargs={"model": str(models_dir() / rel)})
+            gym.register(
+                env_id,
+                entry_point="pneuseal_mj.envs:PneumaticSEAEnv",
+                vector_entry_point="pneuseal_mj.envs:PneumaticSEAVectorEnv",
+                kwargs={"model": str(models_dir() / rel)},
+            )
 
 
 register()

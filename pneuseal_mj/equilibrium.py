@@ -33,7 +33,7 @@ class Equilibrium:
     theta: np.ndarray
     x: np.ndarray
     force: np.ndarray
-    residual: float          # max |qacc| at the solution [rad/s^2 or m/s^2]
+    residual: float  # max |qacc| at the solution [rad/s^2 or m/s^2]
 
 
 def piston_for_torque(params, theta, torque, x_lo, x_hi):
@@ -59,14 +59,16 @@ def _piston_guess(pmodel, qpos, floor=1e-3):
     m = pmodel.model
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
-    mujoco.mj_inverse(m, d)   # at rest, qacc = 0; called outside the gas callback
+    mujoco.mj_inverse(m, d)  # at rest, qacc = 0; called outside the gas callback
     q = qpos.copy()
     for u in pmodel.units:
         A1, A2, V10, V20, _, _, C = u.params.geometry()
         th = qpos[u.hinge_qpos]
         x_lo, x_hi = (C * th - (1 - floor) * V20) / A2, ((1 - floor) * V10 + C * th) / A1
         if x_lo < x_hi:
-            q[u.slide_qpos] = piston_for_torque(u.params, th, d.qfrc_inverse[u.hinge_dof], x_lo, x_hi)
+            q[u.slide_qpos] = piston_for_torque(
+                u.params, th, d.qfrc_inverse[u.hinge_dof], x_lo, x_hi
+            )
     return q
 
 
@@ -90,8 +92,10 @@ def solve(model, theta=None, ctrl=None, qpos=None, tol=1e-10, max_iter=50, step=
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     m = pmodel.model
     if m.nq != m.nv:
-        raise ParameterError(f"{pmodel.source}: static equilibria need hinge/slide joints only "
-                             "(nq == nv); the model has a ball or free joint")
+        raise ParameterError(
+            f"{pmodel.source}: static equilibria need hinge/slide joints only "
+            "(nq == nv); the model has a ball or free joint"
+        )
     nv, n = m.nv, len(pmodel.units)
     sq, sd, hq, hd, act = pmodel.index_arrays()
     theta = np.zeros(n) if theta is None else np.broadcast_to(np.asarray(theta, float), (n,)).copy()
@@ -108,8 +112,8 @@ def solve(model, theta=None, ctrl=None, qpos=None, tol=1e-10, max_iter=50, step=
 
     def residual(z):
         qq, uu = q.copy(), u.copy()
-        qq[free] = z[:len(free)]
-        uu[act] = z[len(free):]
+        qq[free] = z[: len(free)]
+        uu[act] = z[len(free) :]
         return _qacc(m, d, forces, qq, uu)
 
     def trial(z):
@@ -131,14 +135,21 @@ def solve(model, theta=None, ctrl=None, qpos=None, tol=1e-10, max_iter=50, step=
                 e[j] = step * scale[j]
                 rp, rm = trial(z + e), trial(z - e)
                 if rp is None or rm is None:
-                    raise ParameterError(f"no static equilibrium at theta = {theta} rad: a chamber "
-                                         "is crushed near the solution")
+                    raise ParameterError(
+                        f"no static equilibrium at theta = {theta} rad: a chamber "
+                        "is crushed near the solution"
+                    )
                 J[:, j] = (rp - rm) / (2 * e[j])
             if np.linalg.cond(J) > 1e13:
-                dead = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[free[j]]))
-                        for j in range(len(free)) if np.abs(J[:, j]).max() < 1e-9]
-                raise ParameterError(f"no static equilibrium at theta = {theta} rad: nothing holds "
-                                     f"joint(s) {dead or 'of the model'} at rest (no actuator, spring or load)")
+                dead = [
+                    mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[free[j]]))
+                    for j in range(len(free))
+                    if np.abs(J[:, j]).max() < 1e-9
+                ]
+                raise ParameterError(
+                    f"no static equilibrium at theta = {theta} rad: nothing holds "
+                    f"joint(s) {dead or 'of the model'} at rest (no actuator, spring or load)"
+                )
             dz = np.linalg.solve(J, -r)
             norm0, alpha = np.abs(r).max(), 1.0
             while alpha > 1e-6:
@@ -147,12 +158,16 @@ def solve(model, theta=None, ctrl=None, qpos=None, tol=1e-10, max_iter=50, step=
                     break
                 alpha *= 0.5
             else:
-                raise ParameterError(f"no static equilibrium found at theta = {theta} rad "
-                                     f"(Newton stalled at max |qacc| = {norm0:.3g})")
+                raise ParameterError(
+                    f"no static equilibrium found at theta = {theta} rad "
+                    f"(Newton stalled at max |qacc| = {norm0:.3g})"
+                )
             z, r = z + alpha * dz, rn
         else:
-            raise ParameterError(f"no static equilibrium found at theta = {theta} rad "
-                                 f"(max |qacc| = {np.abs(r).max():.3g} after {max_iter} steps)")
-    q[free] = z[:len(free)]
-    u[act] = z[len(free):]
+            raise ParameterError(
+                f"no static equilibrium found at theta = {theta} rad "
+                f"(max |qacc| = {np.abs(r).max():.3g} after {max_iter} steps)"
+            )
+    q[free] = z[: len(free)]
+    u[act] = z[len(free) :]
     return Equilibrium(q, u, theta, q[sq].copy(), u[act].copy(), float(np.abs(r).max()))

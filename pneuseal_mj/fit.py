@@ -43,20 +43,20 @@ import mujoco
 import numpy as np
 
 from . import build, equilibrium, gas, runner
-from .errors import FitError, ModelError, ParameterError, SimulationError
 from .equilibrium import piston_for_torque
+from .errors import FitError, ModelError, ParameterError, SimulationError
 from .linearize import closed_loop, linearize_at
-from .model import PneumaticModel
 from .mjcf import PREFIX, controller_text, existing_units, read_text
+from .model import PneumaticModel
 from .params import UnitParams
 from .simulation import Settings
 from .trajectories import Cosine, from_spec
 
-START = "equilibrium"   # the start the recommended settings assume
-CANDIDATES = ("tde", "tde-learning")   # controllers every fit tries
+START = "equilibrium"  # the start the recommended settings assume
+CANDIDATES = ("tde", "tde-learning")  # controllers every fit tries
 
 
-MAX_CHECK_DURATION_S = 600.0   # [s]; the default check is 4 s
+MAX_CHECK_DURATION_S = 600.0  # [s]; the default check is 4 s
 
 
 def csv_text(rows):
@@ -73,21 +73,25 @@ def csv_text(rows):
 class FitOptions:
     """The fit's stated margins and search limits (SI)."""
 
-    volume_floor: float = 0.4           # min chamber volume / its trapped volume V_i0
-    torque_margin: float = 0.25         # reach >= (1 + margin) x demand
-    gain_margin: float = 1.5            # stable with the unit's input gain x gain_margin
-    min_decay_rate_1_s: float = 2.0     # slowest closed-loop mode at least this fast [1/s]
+    volume_floor: float = 0.4  # min chamber volume / its trapped volume V_i0
+    torque_margin: float = 0.25  # reach >= (1 + margin) x demand
+    gain_margin: float = 1.5  # stable with the unit's input gain x gain_margin
+    min_decay_rate_1_s: float = 2.0  # slowest closed-loop mode at least this fast [1/s]
     # TDE's default (the paper's 1/15 s) first
     tau_c_candidates_s: tuple = (runner.default("tde", "tau_c"), 1 / 30, 1 / 60, 1 / 10, 1 / 5)
     max_size_factor: float = 100.0
-    min_size_factor: float = 0.1        # floor for joints that need (almost) no torque
+    min_size_factor: float = 0.1  # floor for joints that need (almost) no torque
     beta_bar_max: float = 1e5
-    static_points: int = 9              # equilibria across the range
-    reference_points: int = 40          # samples of the reference (a cosine's whole period, else the check)
-    check_duration_s: float = 4.0       # nonlinear check on the reference
+    static_points: int = 9  # equilibria across the range
+    reference_points: int = 40  # samples of the reference (a cosine's whole period, else the check)
+    check_duration_s: float = 4.0  # nonlinear check on the reference
     control_period_s: float = Settings().control_period_s
-    controllers: tuple = CANDIDATES     # candidate controllers the nonlinear check chooses from
-    gamma_factors: tuple = (1.0, 1 / 3, 1 / 10)   # learning factors tried, x the controller's default
+    controllers: tuple = CANDIDATES  # candidate controllers the nonlinear check chooses from
+    gamma_factors: tuple = (
+        1.0,
+        1 / 3,
+        1 / 10,
+    )  # learning factors tried, x the controller's default
 
     def validate(self):
         if not self.controllers:
@@ -98,37 +102,41 @@ class FitOptions:
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ParameterError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.min_size_factor <= self.max_size_factor:
-            raise ParameterError(f"need 0 < min_size_factor <= max_size_factor, got "
-                                 f"{self.min_size_factor}, {self.max_size_factor}")
+            raise ParameterError(
+                f"need 0 < min_size_factor <= max_size_factor, got "
+                f"{self.min_size_factor}, {self.max_size_factor}"
+            )
         if not self.gain_margin >= 1:
             raise ParameterError(f"gain_margin must be >= 1, got {self.gain_margin}")
         if not self.min_decay_rate_1_s >= 0:
             raise ParameterError(f"min_decay_rate_1_s must be >= 0, got {self.min_decay_rate_1_s}")
         if not 0 < self.check_duration_s <= MAX_CHECK_DURATION_S:
             # the check samples the reference and simulates this long: bounded before allocating
-            raise ParameterError(f"check duration must be > 0 and at most {MAX_CHECK_DURATION_S:g} s, "
-                                 f"got {self.check_duration_s}")
+            raise ParameterError(
+                f"check duration must be > 0 and at most {MAX_CHECK_DURATION_S:g} s, "
+                f"got {self.check_duration_s}"
+            )
         return self
 
 
 @dataclass
 class OperatingPoint:
-    kind: str                  # "static" (equilibrium) or "reference" (dynamic load on the piston)
-    t_s: float                 # reference time (static: nan)
+    kind: str  # "static" (equilibrium) or "reference" (dynamic load on the piston)
+    t_s: float  # reference time (static: nan)
     theta_rad: float
-    torque_nm: float           # torque the unit carries there [N m]
+    torque_nm: float  # torque the unit carries there [N m]
     x_m: float
-    v1_ratio: float            # V1 / V10
+    v1_ratio: float  # V1 / V10
     v2_ratio: float
     p1_pa: float
     p2_pa: float
-    force_n: float             # motor force balancing the gas on the piston there [N]
+    force_n: float  # motor force balancing the gas on the piston there [N]
     qpos: np.ndarray = field(repr=False, default=None)
     ctrl: np.ndarray = field(repr=False, default=None)
     beta: float = math.nan
     spectral_radius: float = math.nan
-    slowest_rate_1_s: float = math.nan     # decay rate of the slowest closed-loop mode [1/s]
-    gain_margin: float = math.nan   # largest factor on the unit's input gain keeping it stable
+    slowest_rate_1_s: float = math.nan  # decay rate of the slowest closed-loop mode [1/s]
+    gain_margin: float = math.nan  # largest factor on the unit's input gain keeping it stable
 
 
 @dataclass
@@ -140,9 +148,9 @@ class FitResult:
     reference: dict
     options: FitOptions
     size_factor: float
-    size_needed: float          # before rounding
-    size_where: str             # where the demand binds
-    size_diagnosis: str         # what sets the size
+    size_needed: float  # before rounding
+    size_where: str  # where the demand binds
+    size_diagnosis: str  # what sets the size
     beta_bar: float
     tau_c_s: float
     piston_rest_m: float
@@ -153,25 +161,40 @@ class FitResult:
     notes: list
     start_theta_rad: float = 0.0
     spec: object = field(repr=False, default=None)
-    controller: str = "tde"           # the recommended controller
-    settings: dict = None             # its settings for this unit (beta_bar, tau_c, ...)
-    arm: object = field(repr=False, default=None)   # the ArmFit this joint belongs to
+    controller: str = "tde"  # the recommended controller
+    settings: dict = None  # its settings for this unit (beta_bar, tau_c, ...)
+    arm: object = field(repr=False, default=None)  # the ArmFit this joint belongs to
 
     @property
     def controller_settings(self):
-        return dict(self.settings) if self.settings is not None else {"beta_bar": self.beta_bar,
-                                                                      "tau_c": self.tau_c_s}
+        return (
+            dict(self.settings)
+            if self.settings is not None
+            else {"beta_bar": self.beta_bar, "tau_c": self.tau_c_s}
+        )
 
     def rows(self):
         out = []
         for p in self.points:
-            out.append({
-                "kind": p.kind, "t_s": p.t_s, "theta_rad": p.theta_rad, "torque_nm": p.torque_nm,
-                "x_m": p.x_m, "v1_over_v10": p.v1_ratio, "v2_over_v20": p.v2_ratio,
-                "p1_kpa": p.p1_pa / 1e3, "p2_kpa": p.p2_pa / 1e3, "motor_force_n": p.force_n,
-                "beta": p.beta, "beta_over_beta_bar": p.beta / self.beta_bar,
-                "spectral_radius": p.spectral_radius, "slowest_rate_1_s": p.slowest_rate_1_s,
-                "gain_margin_left": p.gain_margin / self.options.gain_margin})
+            out.append(
+                {
+                    "kind": p.kind,
+                    "t_s": p.t_s,
+                    "theta_rad": p.theta_rad,
+                    "torque_nm": p.torque_nm,
+                    "x_m": p.x_m,
+                    "v1_over_v10": p.v1_ratio,
+                    "v2_over_v20": p.v2_ratio,
+                    "p1_kpa": p.p1_pa / 1e3,
+                    "p2_kpa": p.p2_pa / 1e3,
+                    "motor_force_n": p.force_n,
+                    "beta": p.beta,
+                    "beta_over_beta_bar": p.beta / self.beta_bar,
+                    "spectral_radius": p.spectral_radius,
+                    "slowest_rate_1_s": p.slowest_rate_1_s,
+                    "gain_margin_left": p.gain_margin / self.options.gain_margin,
+                }
+            )
         return out
 
     def to_csv(self):
@@ -181,12 +204,18 @@ class FitResult:
         o = self.options
         worst = max(self.points, key=lambda p: p.beta)
         lo_gm = min(self.points, key=lambda p: p.gain_margin)
-        tau_c = (f"**{self.tau_c_s:.4g} s** (1/{1 / self.tau_c_s:.3g})" if math.isfinite(self.tau_c_s)
-                 else "(the controller has none)")
+        tau_c = (
+            f"**{self.tau_c_s:.4g} s** (1/{1 / self.tau_c_s:.3g})"
+            if math.isfinite(self.tau_c_s)
+            else "(the controller has none)"
+        )
         lines = [
-            f"{heading} Fit of unit `{self.unit}` on joint `{self.joint}` ({self.model_source})", "",
-            f"Range {self.range_rad[0]:g} to {self.range_rad[1]:g} rad; reference {self.reference}.", "",
-            "| recommendation | value |", "|---|---|",
+            f"{heading} Fit of unit `{self.unit}` on joint `{self.joint}` ({self.model_source})",
+            "",
+            f"Range {self.range_rad[0]:g} to {self.range_rad[1]:g} rad; reference {self.reference}.",
+            "",
+            "| recommendation | value |",
+            "|---|---|",
             f"| size factor (Table 1 = 1) | **{self.size_factor:g}** (needed {self.size_needed:.3g}: {self.size_where}) |",
             f"| controller | **{self.controller}** ({mjcf_text(self.controller, self.controller_settings)}) |",
             f"| beta_bar | **{self.beta_bar:g}** |",
@@ -194,16 +223,19 @@ class FitResult:
             f"| start | **{self.start}**: piston at {self.piston_rest_m:.4g} m, motor force "
             f"{self.start_force_n:.4g} N at theta = {self.start_theta_rad:.4g} rad |",
             "",
-            self.size_diagnosis, "",
+            self.size_diagnosis,
+            "",
             f"Margins: chambers >= {o.volume_floor:.0%} of their trapped volume; reach >= "
             f"{1 + o.torque_margin:g} x demand; at every operating point the sampled loop (L = "
             f"{o.control_period_s * 1e3:g} ms) stays stable with the unit's input gain x "
-            f"{o.gain_margin:g} and its slowest mode decays at >= {o.min_decay_rate_1_s:g} 1/s.", "",
+            f"{o.gain_margin:g} and its slowest mode decays at >= {o.min_decay_rate_1_s:g} 1/s.",
+            "",
             f"Largest beta {worst.beta:.4g} ({worst.kind}, theta = {worst.theta_rad:.3g} rad, "
             f"V1/V10 = {worst.v1_ratio:.2f}, V2/V20 = {worst.v2_ratio:.2f}): beta/beta_bar = "
             f"{worst.beta / self.beta_bar:.3g}. Smallest gain margin left: "
             f"{lo_gm.gain_margin / o.gain_margin:.3g} x the required {o.gain_margin:g} "
-            f"({lo_gm.kind}, theta = {lo_gm.theta_rad:.3g} rad).", "",
+            f"({lo_gm.kind}, theta = {lo_gm.theta_rad:.3g} rad).",
+            "",
             f"Nonlinear check ({self.check['duration_s']:g} s on the reference from the "
             f"equilibrium, friction and disturbances on): {self.check['status']}; RMS error "
             f"{_fmt(self.check.get('rms_error_rad'))} rad after {self.check['settle_s']:g} s, "
@@ -211,7 +243,9 @@ class FitResult:
             f"{_fmt(self.check.get('min_volume_ratio'))} of its volume, RMS |F_m| "
             f"{_fmt(self.check.get('rms_force_n'))} N. Linearised at the states it visited "
             f"(every 0.2 s): beta/beta_bar up to {_fmt(self.check.get('max_beta_over_beta_bar'))}, "
-            f"spectral radius up to {_fmt(self.check.get('max_spectral_radius'))}.", ""]
+            f"spectral radius up to {_fmt(self.check.get('max_spectral_radius'))}.",
+            "",
+        ]
         for n in self.notes:
             lines.append(f"- {n}")
         if self.notes:
@@ -243,11 +277,12 @@ def _round_up(value, digits=2):
     if value <= 0:
         return value
     e = math.floor(math.log10(value)) - digits + 1
-    q = 10.0 ** e
+    q = 10.0**e
     return math.ceil(value / q - 1e-9) * q
 
 
 # --- loading and preparing the model ----------------------------------------------------------
+
 
 def load_spec(path):
     """``MjSpec`` of an MJCF file; a missing or malformed file is a one-line ``ModelError``."""
@@ -278,7 +313,9 @@ def prepare(spec, joint, name):
             notes.append(f"replaced the model's unit {unit!r} on {joint}")
     for a in list(spec.actuators):
         if a.trntype == mujoco.mjtTrn.mjTRN_JOINT and a.target == joint:
-            notes.append(f"removed actuator {a.name or '(unnamed)'!r} on {joint}: the unit drives it")
+            notes.append(
+                f"removed actuator {a.name or '(unnamed)'!r} on {joint}: the unit drives it"
+            )
             spec.delete(a)
     if len(spec.keys):
         notes.append(f"dropped {len(spec.keys)} keyframe(s): their sizes no longer match")
@@ -301,14 +338,20 @@ def joint_range(m, joint, given=None):
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise ParameterError(f"range {lo:g} to {hi:g} rad: need finite LO < HI")
     if limited and (lo < lim[0] - 1e-12 or hi > lim[1] + 1e-12):
-        raise ParameterError(f"range {lo:g} to {hi:g} rad is outside joint {joint!r}'s limits "
-                             f"{lim[0]:g} to {lim[1]:g} rad")
+        raise ParameterError(
+            f"range {lo:g} to {hi:g} rad is outside joint {joint!r}'s limits "
+            f"{lim[0]:g} to {lim[1]:g} rad"
+        )
     return lo, hi
 
 
 def unit_name_for(joint):
     """A unit name derived from its hinge: ``elbow_joint`` -> ``elbow`` (':' and spaces -> '_')."""
-    base = joint[:-len("_joint")] if joint.endswith("_joint") and len(joint) > len("_joint") else joint
+    base = (
+        joint[: -len("_joint")]
+        if joint.endswith("_joint") and len(joint) > len("_joint")
+        else joint
+    )
     return "".join("_" if c == ":" or c.isspace() else c for c in base)
 
 
@@ -316,9 +359,14 @@ def with_units(spec, joints, names, sizes, controller_defaults=None):
     """(a copy of ``spec`` with a unit of size ``sizes[k]`` on each hinge ``joints[k]``, named
     ``names[k]``, with ``controller_defaults[k]``; its compiled ``PneumaticModel``)."""
     s = spec.copy()
-    for k, (joint, name, size) in enumerate(zip(joints, names, sizes)):
-        build.add_pneumatic_unit(s, joint, name, build.scaled(UnitParams(), size),
-                                 controller_defaults=controller_defaults[k] if controller_defaults else None)
+    for k, (joint, name, size) in enumerate(zip(joints, names, sizes, strict=False)):
+        build.add_pneumatic_unit(
+            s,
+            joint,
+            name,
+            build.scaled(UnitParams(), size),
+            controller_defaults=controller_defaults[k] if controller_defaults else None,
+        )
     return s, PneumaticModel(s.compile(), source="<fit>")
 
 
@@ -329,12 +377,17 @@ def with_unit(spec, joint, name, size, controller_defaults=None):
 
 # --- torque demand and reach --------------------------------------------------------------------
 
+
 def _sample_times(refs, opts):
     """Reference sample times: one whole period of the slowest cosine (whatever the check's
     length), else the check's span."""
     refs = refs if isinstance(refs, (list, tuple)) else [refs]
-    spans = [2 * math.pi / r.omega_rad_s if isinstance(r, Cosine) and r.omega_rad_s > 0
-             else opts.check_duration_s for r in refs]
+    spans = [
+        2 * math.pi / r.omega_rad_s
+        if isinstance(r, Cosine) and r.omega_rad_s > 0
+        else opts.check_duration_s
+        for r in refs
+    ]
     return np.linspace(0.0, max(spans), opts.reference_points, endpoint=False)
 
 
@@ -358,13 +411,18 @@ def demands(pmodel, indices, theta, theta_dot, theta_ddot, qpos):
         d.qpos[u.hinge_qpos] = theta[k]
         d.qvel[u.hinge_dof] = theta_dot[k]
         d.qacc[u.hinge_dof] = theta_ddot[k]
-    mujoco.mj_inverse(m, d)   # no pneumatic callback is active here: qfrc_passive has no gas
+    mujoco.mj_inverse(m, d)  # no pneumatic callback is active here: qfrc_passive has no gas
     out = []
     for k, i in enumerate(indices):
         u = pmodel.units[i]
         p = u.params
-        out.append(float(d.qfrc_inverse[u.hinge_dof] + p.hinge_viscous_nms_per_rad * theta_dot[k]
-                         + p.hinge_coulomb_nm * np.sign(theta_dot[k])))
+        out.append(
+            float(
+                d.qfrc_inverse[u.hinge_dof]
+                + p.hinge_viscous_nms_per_rad * theta_dot[k]
+                + p.hinge_coulomb_nm * np.sign(theta_dot[k])
+            )
+        )
     return np.array(out)
 
 
@@ -381,8 +439,12 @@ def breakdown(pmodel, indices, k, theta, theta_dot, theta_ddot, qpos, disturbanc
     static = demands(pmodel, indices, theta, zero, zero, qpos)[k]
     moving = demands(pmodel, indices, theta, theta_dot, zero, qpos)[k]
     total = demands(pmodel, indices, theta, theta_dot, theta_ddot, qpos)[k]
-    parts = {"static": static, "velocity (damping, friction)": moving - static,
-             "inertial": total - moving, "disturbance D1": disturbance}
+    parts = {
+        "static": static,
+        "velocity (damping, friction)": moving - static,
+        "inertial": total - moving,
+        "disturbance D1": disturbance,
+    }
     return ", ".join(f"{key} {v:+.3g}" for key, v in parts.items()) + " N m", parts
 
 
@@ -394,9 +456,11 @@ def _diagnosis(pmodel, index, parts, total, theta_dot):
     if name.startswith("velocity"):
         m = pmodel.model
         b = m.dof_damping[pmodel.units[index].hinge_dof]
-        text += (f"; the joint's own damping is {b:.3g} N m s/rad, at {abs(theta_dot):.3g} rad/s. "
-                 "A slower reference, or a model without that damping (a gearbox's, not an "
-                 "exoskeleton's), needs a smaller unit")
+        text += (
+            f"; the joint's own damping is {b:.3g} N m s/rad, at {abs(theta_dot):.3g} rad/s. "
+            "A slower reference, or a model without that damping (a gearbox's, not an "
+            "exoskeleton's), needs a smaller unit"
+        )
     elif name == "inertial":
         text += "; a slower reference needs a smaller unit"
     return text + "."
@@ -414,6 +478,7 @@ def gas_torque(params, x, theta):
 
 
 # --- linear analysis ------------------------------------------------------------------------------
+
 
 def gain_settings(name, beta_bar, tau_c, gamma=None):
     """The keyword settings of controller ``name`` the fit tunes: beta_bar, tau_c and the
@@ -517,7 +582,9 @@ def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts, gamma=None):
 
     def ok(bbs):
         nonlocal best
-        cs = loop_controllers(pmodel, indices, name, [gain_settings(name, b, tau_c, gamma) for b in bbs], dt)
+        cs = loop_controllers(
+            pmodel, indices, name, [gain_settings(name, b, tau_c, gamma) for b in bbs], dt
+        )
         rates = []
         for p in plants:
             if any(_rho(p, cs, dt, cols, opts.gain_margin) >= 1 for cols in _scalings(indices)):
@@ -579,29 +646,32 @@ def coupling(plant, indices, beta_bars):
     n = len(indices)
     cross = max((abs(B[i, j] / d[i]) for i in range(n) for j in range(n) if i != j), default=0.0)
     G = np.eye(n) - B / np.asarray(beta_bars, float)[:, None]
-    return {"cross_gain": float(cross),
-            "recursion_radius": float(np.abs(np.linalg.eigvals(G)).max()),
-            "decentralised_radius": float(np.abs(1 - d / np.asarray(beta_bars, float)).max())}
+    return {
+        "cross_gain": float(cross),
+        "recursion_radius": float(np.abs(np.linalg.eigvals(G)).max()),
+        "decentralised_radius": float(np.abs(1 - d / np.asarray(beta_bars, float)).max()),
+    }
 
 
 # --- the results of a fit of several joints -----------------------------------------------------
+
 
 @dataclass
 class Candidate:
     """One candidate controller: its gains within the margins and its nonlinear check."""
 
     name: str
-    status: str                      # "completed", why the run stopped, or why it has no gains
-    beta_bars: list = None           # per fitted unit (None: no gains within the margins)
+    status: str  # "completed", why the run stopped, or why it has no gains
+    beta_bars: list = None  # per fitted unit (None: no gains within the margins)
     tau_c_s: float = math.nan
-    settings: list = None            # per fitted unit, the keyword settings stored in the model
-    rms_error_rad: list = None       # per fitted unit, the check's RMS error after the settle time
+    settings: list = None  # per fitted unit, the keyword settings stored in the model
+    rms_error_rad: list = None  # per fitted unit, the check's RMS error after the settle time
     max_abs_error_rad: list = None
-    score_rad: float = math.nan      # RMS over the fitted units of their RMS errors
-    min_gain_margin_left: float = math.nan   # smallest gain margin / the required one
-    max_spectral_radius: float = math.nan    # largest over the operating points
-    checks: list = field(repr=False, default=None)   # per fitted unit, the check dict
-    rho: list = field(repr=False, default=None)      # per operating point
+    score_rad: float = math.nan  # RMS over the fitted units of their RMS errors
+    min_gain_margin_left: float = math.nan  # smallest gain margin / the required one
+    max_spectral_radius: float = math.nan  # largest over the operating points
+    checks: list = field(repr=False, default=None)  # per fitted unit, the check dict
+    rho: list = field(repr=False, default=None)  # per operating point
     gm: list = field(repr=False, default=None)
 
 
@@ -610,10 +680,10 @@ class ArmFit:
     """A fit of one or more joints together (``fit_joints``)."""
 
     model_source: str
-    joints: list                # FitResult per fitted joint (the recommended controller's numbers)
-    candidates: list            # Candidate per controller tried
-    controller: str             # the recommended one
-    coupling: list              # per operating point: kind, t_s, angles, cross_gain, radii
+    joints: list  # FitResult per fitted joint (the recommended controller's numbers)
+    candidates: list  # Candidate per controller tried
+    controller: str  # the recommended one
+    coupling: list  # per operating point: kind, t_s, angles, cross_gain, radii
     options: FitOptions
     notes: list
     spec: object = field(repr=False, default=None)
@@ -631,46 +701,63 @@ class ArmFit:
     def to_markdown(self):
         o = self.options
         units = ", ".join(f"`{j.unit}` on `{j.joint}`" for j in self.joints)
-        lines = [f"# Fit of {units} ({self.model_source})", "",
-                 f"Recommended controller: **{self.controller}** (the candidate whose nonlinear check "
-                 "tracks best, all fitted joints on their references together from the equilibrium).", "",
-                 "## Candidates", "",
-                 "Each candidate's beta_bar (and tau_c) are the smallest meeting the same margins (gain "
-                 f"margin {o.gain_margin:g} on the units' input gains, all at once; slowest "
-                 f"mode >= {o.min_decay_rate_1_s:g} 1/s) at every operating point; its check is "
-                 f"{o.check_duration_s:g} s with friction and disturbances on, RMS after the settle time.", "",
-                 "| controller | beta_bar | tau_c [s] | check | " + " | ".join(
-                     f"RMS error {j.unit} [rad]" for j in self.joints)
-                 + " | RMS over joints [rad] | smallest gain margin left | largest spectral radius |",
-                 "|---|---|---|---|" + "---|" * len(self.joints) + "---|---|---|"]
+        lines = [
+            f"# Fit of {units} ({self.model_source})",
+            "",
+            f"Recommended controller: **{self.controller}** (the candidate whose nonlinear check "
+            "tracks best, all fitted joints on their references together from the equilibrium).",
+            "",
+            "## Candidates",
+            "",
+            "Each candidate's beta_bar (and tau_c) are the smallest meeting the same margins (gain "
+            f"margin {o.gain_margin:g} on the units' input gains, all at once; slowest "
+            f"mode >= {o.min_decay_rate_1_s:g} 1/s) at every operating point; its check is "
+            f"{o.check_duration_s:g} s with friction and disturbances on, RMS after the settle time.",
+            "",
+            "| controller | beta_bar | tau_c [s] | check | "
+            + " | ".join(f"RMS error {j.unit} [rad]" for j in self.joints)
+            + " | RMS over joints [rad] | smallest gain margin left | largest spectral radius |",
+            "|---|---|---|---|" + "---|" * len(self.joints) + "---|---|---|",
+        ]
         for c in self.candidates:
             bb = " / ".join(f"{b:g}" for b in c.beta_bars) if c.beta_bars is not None else "-"
             tc = f"{c.tau_c_s:.4g}" if math.isfinite(c.tau_c_s) else "-"
             errs = c.rms_error_rad or [None] * len(self.joints)
             mark = "**" if c.name == self.controller else ""
-            lines.append(f"| {mark}{c.name}{mark} | {bb} | {tc} | {c.status} | "
-                         + " | ".join(_fmt(e) for e in errs)
-                         + f" | {_fmt(c.score_rad)} | {_fmt(c.min_gain_margin_left)} | {_fmt(c.max_spectral_radius)} |")
+            lines.append(
+                f"| {mark}{c.name}{mark} | {bb} | {tc} | {c.status} | "
+                + " | ".join(_fmt(e) for e in errs)
+                + f" | {_fmt(c.score_rad)} | {_fmt(c.min_gain_margin_left)} | {_fmt(c.max_spectral_radius)} |"
+            )
         lines.append("")
         if len(self.joints) > 1:
-            lines += ["## Coupling", "",
-                      "What the decentralised loops ignore, from the linearised input matrix beta_ij = "
-                      "d theta_i''''/dF_j at each operating point, under the recommended beta_bar: the "
-                      "largest cross-gain |beta_ij / beta_ii|, and the spectral radius of the TDE command "
-                      "recursion I - diag(1/beta_bar) beta against the decentralised prediction "
-                      "max |1 - beta_ii/beta_bar_i| (each loop alone).", ""]
+            lines += [
+                "## Coupling",
+                "",
+                "What the decentralised loops ignore, from the linearised input matrix beta_ij = "
+                "d theta_i''''/dF_j at each operating point, under the recommended beta_bar: the "
+                "largest cross-gain |beta_ij / beta_ii|, and the spectral radius of the TDE command "
+                "recursion I - diag(1/beta_bar) beta against the decentralised prediction "
+                "max |1 - beta_ii/beta_bar_i| (each loop alone).",
+                "",
+            ]
             cp = self.coupling
             worst = max(cp, key=lambda r: r["cross_gain"])
             rec = max(cp, key=lambda r: r["recursion_radius"])
-            lines += [f"Largest cross-gain {worst['cross_gain']:.3g} ({worst['kind']}, angles "
-                      f"{_angles(worst['angles'])} rad). Largest recursion radius {rec['recursion_radius']:.3g} "
-                      f"where the decentralised prediction is {rec['decentralised_radius']:.3g} ({rec['kind']}, "
-                      f"angles {_angles(rec['angles'])} rad).", "",
-                      "| kind | t [s] | angles [rad] | cross-gain | recursion radius | decentralised prediction |",
-                      "|---|---|---|---|---|---|"]
+            lines += [
+                f"Largest cross-gain {worst['cross_gain']:.3g} ({worst['kind']}, angles "
+                f"{_angles(worst['angles'])} rad). Largest recursion radius {rec['recursion_radius']:.3g} "
+                f"where the decentralised prediction is {rec['decentralised_radius']:.3g} ({rec['kind']}, "
+                f"angles {_angles(rec['angles'])} rad).",
+                "",
+                "| kind | t [s] | angles [rad] | cross-gain | recursion radius | decentralised prediction |",
+                "|---|---|---|---|---|---|",
+            ]
             for r in cp:
-                lines.append(f"| {r['kind']} | {_fmt(r['t_s'])} | {_angles(r['angles'])} | {r['cross_gain']:.3g} | "
-                             f"{r['recursion_radius']:.3g} | {r['decentralised_radius']:.3g} |")
+                lines.append(
+                    f"| {r['kind']} | {_fmt(r['t_s'])} | {_angles(r['angles'])} | {r['cross_gain']:.3g} | "
+                    f"{r['recursion_radius']:.3g} | {r['decentralised_radius']:.3g} |"
+                )
             lines.append("")
         for n in self.notes:
             lines.append(f"- {n}")
@@ -687,16 +774,21 @@ def _angles(a):
 
 # --- the fit --------------------------------------------------------------------------------------
 
+
 def _per_joint(value, n, what, is_single):
     if value is None:
         return [None] * n
     if is_single(value):
         if n != 1:
-            raise ParameterError(f"{what}: one given for {n} joints; give one per joint, in joint order")
+            raise ParameterError(
+                f"{what}: one given for {n} joints; give one per joint, in joint order"
+            )
         return [value]
     value = list(value)
     if len(value) != n:
-        raise ParameterError(f"{what}: {len(value)} given for {n} joints; give one per joint, in joint order")
+        raise ParameterError(
+            f"{what}: {len(value)} given for {n} joints; give one per joint, in joint order"
+        )
     return value
 
 
@@ -722,19 +814,20 @@ class _LoopPoint:
     angles: tuple
     qpos: np.ndarray
     ctrl: np.ndarray
-    per: list       # OperatingPoint per fitted unit
+    per: list  # OperatingPoint per fitted unit
 
 
 def _loop_point(pm, indices, params, kind, t, angles, qpos, ctrl):
     per = [_point(pm, i, params[k], kind, t, angles[k], qpos, ctrl) for k, i in enumerate(indices)]
     c = ctrl.copy()
-    for i, p in zip(indices, per):
+    for i, p in zip(indices, per, strict=False):
         c[pm.units[i].actuator] = p.force_n
     return _LoopPoint(kind, float(t), tuple(float(a) for a in angles), qpos.copy(), c, per)
 
 
-def fit_joints(model_path, joints, names=None, ranges=None, references=None, options=None,
-               controllers=None):
+def fit_joints(
+    model_path, joints, names=None, ranges=None, references=None, options=None, controllers=None
+):
     """Fit a unit to each hinge ``joints[k]`` of the MJCF file ``model_path``, all together;
     returns ``ArmFit``.
 
@@ -753,26 +846,34 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
         raise ParameterError("give at least one joint to fit")
     if len(set(joints)) != n:
         raise ParameterError(f"a joint is listed twice: {joints}")
-    names = [unit_name_for(j) for j in joints] if names is None else _per_joint(names, n, "--name", lambda v: isinstance(v, str))
+    names = (
+        [unit_name_for(j) for j in joints]
+        if names is None
+        else _per_joint(names, n, "--name", lambda v: isinstance(v, str))
+    )
     if len(set(names)) != n:
         raise ParameterError(f"two units would share a name: {names}")
-    ranges = _per_joint(ranges, n, "--range", lambda v: len(v) == 2 and not isinstance(v[0], (list, tuple)))
-    references = _per_joint(references, n, "--reference", lambda v: not isinstance(v, (list, tuple)))
+    ranges = _per_joint(
+        ranges, n, "--range", lambda v: len(v) == 2 and not isinstance(v[0], (list, tuple))
+    )
+    references = _per_joint(
+        references, n, "--reference", lambda v: not isinstance(v, (list, tuple))
+    )
     candidates = list(dict.fromkeys([*opts.controllers, *(controllers or [])]))
     for c in candidates:
-        runner.controller_parameters(c)   # an unknown controller is an input error, before any work
+        runner.controller_parameters(c)  # an unknown controller is an input error, before any work
     spec = load_spec(model_path)
     notes = []
-    for j, nm in zip(joints, names):
+    for j, nm in zip(joints, names, strict=False):
         notes += prepare(spec, j, nm)
     # The other joints' configuration at each angle does not depend on the units' sizes; units
     # of the largest allowed size hold any load they can hold without deep compression, so
     # Newton finds the equilibria even where Table 1's unit could not. Reach is Table 1's times s.
     _, pm1 = with_units(spec, joints, names, [opts.max_size_factor] * n)
     m = pm1.model
-    rngs = [joint_range(m, j, r) for j, r in zip(joints, ranges)]
+    rngs = [joint_range(m, j, r) for j, r in zip(joints, ranges, strict=False)]
     refs = []
-    for (lo, hi), r in zip(rngs, references):
+    for (lo, hi), r in zip(rngs, references, strict=False):
         if r is None:
             refs.append(Cosine((hi - lo) / 2, math.pi, lo))
         else:
@@ -781,11 +882,13 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
     dt = opts.control_period_s
     t_check = np.arange(0.0, opts.check_duration_s, dt)
     where_j = (lambda k: f"joint {joints[k]!r}: ") if n > 1 else (lambda k: "")
-    for k, ((lo, hi), ref) in enumerate(zip(rngs, refs)):
+    for k, ((lo, hi), ref) in enumerate(zip(rngs, refs, strict=False)):
         q_check = np.array([ref.derivatives(t)[0] for t in t_check])
         if q_check.min() < lo - 1e-9 or q_check.max() > hi + 1e-9:
-            raise ParameterError(f"{where_j(k)}the reference spans {q_check.min():.4g} to {q_check.max():.4g} "
-                                 f"rad, outside the range {lo:g} to {hi:g} rad")
+            raise ParameterError(
+                f"{where_j(k)}the reference spans {q_check.min():.4g} to {q_check.max():.4g} "
+                f"rad, outside the range {lo:g} to {hi:g} rad"
+            )
     rest = _rest_angles(pm1)
 
     def angles(ths):
@@ -800,35 +903,48 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
     refpts = []
     need, where, diagnosis = [0.0] * n, [""] * n, [""] * n
     for t in times:
-        ths, thds, thdds = (np.array(v) for v in zip(*(r.derivatives(t)[:3] for r in refs)))
+        ths, thds, thdds = (
+            np.array(v) for v in zip(*(r.derivatives(t)[:3] for r in refs), strict=False)
+        )
         eq = equilibrium.solve(pm1, angles(ths))
         taus = demands(pm1, idx, ths, thds, thdds, eq.qpos)
         for k in range(n):
             th, tau = ths[k], taus[k]
             x_lo, x_hi = stroke(p1, th, opts.volume_floor)
             if x_lo >= x_hi:
-                raise FitError("range", f"{where_j(k)}theta = {th:.3g} rad exceeds the vane's swept volume: "
-                               f"no piston position keeps both chambers above {opts.volume_floor:.0%}")
+                raise FitError(
+                    "range",
+                    f"{where_j(k)}theta = {th:.3g} rad exceeds the vane's swept volume: "
+                    f"no piston position keeps both chambers above {opts.volume_floor:.0%}",
+                )
             reach_hi, reach_lo = gas_torque(p1, x_hi, th), gas_torque(p1, x_lo, th)
             for tau_d in (tau + d1, tau - d1):
                 reach = reach_hi if tau_d > 0 else reach_lo
-                if tau_d * reach <= 0:   # this direction is not reachable at any size
-                    raise FitError("size", f"{where_j(k)}at theta = {th:.3g} rad the unit cannot push "
-                                   f"{tau_d:+.3g} N m with both chambers above {opts.volume_floor:.0%} (its "
-                                   f"torque there is {reach_lo:.3g} to {reach_hi:.3g} N m per unit size)")
+                if tau_d * reach <= 0:  # this direction is not reachable at any size
+                    raise FitError(
+                        "size",
+                        f"{where_j(k)}at theta = {th:.3g} rad the unit cannot push "
+                        f"{tau_d:+.3g} N m with both chambers above {opts.volume_floor:.0%} (its "
+                        f"torque there is {reach_lo:.3g} to {reach_hi:.3g} N m per unit size)",
+                    )
                 s = (1 + opts.torque_margin) * tau_d / reach
                 if s > need[k]:
                     text, parts = breakdown(pm1, idx, k, ths, thds, thdds, eq.qpos, tau_d - tau)
                     need[k] = s
-                    where[k] = f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: {text}"
+                    where[k] = (
+                        f"{abs(tau_d):.3g} N m at theta = {th:.3g} rad, t = {t:.3g} s: {text}"
+                    )
                     diagnosis[k] = _diagnosis(pm1, idx[k], parts, tau_d, thds[k])
         refpts.append((t, ths, taus, eq))
     sizes = [max(_round_up(v), opts.min_size_factor) for v in need]
     for k in range(n):
         if sizes[k] > opts.max_size_factor:
-            raise FitError("size", f"{where_j(k)}the unit would have to be {need[k]:.3g}x Table 1 (limit "
-                           f"{opts.max_size_factor:g}x) to reach, with both chambers above "
-                           f"{opts.volume_floor:.0%} of their volume, {1 + opts.torque_margin:g} x {where[k]}")
+            raise FitError(
+                "size",
+                f"{where_j(k)}the unit would have to be {need[k]:.3g}x Table 1 (limit "
+                f"{opts.max_size_factor:g}x) to reach, with both chambers above "
+                f"{opts.volume_floor:.0%} of their volume, {1 + opts.torque_margin:g} x {where[k]}",
+            )
 
     # 2. the fitted units; static and reference operating points of the coupled loop
     _, pm = with_units(spec, joints, names, sizes)
@@ -851,10 +967,20 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
             a = rest.copy()
             a[i] = th
             eq = equilibrium.solve(pm, a)
-            points.append(_loop_point(pm, idx, params, f"static, {pm.units[i].name} at {th:.3g} rad",
-                                      math.nan, tuple(rest[idx]), eq.qpos, eq.ctrl))
+            points.append(
+                _loop_point(
+                    pm,
+                    idx,
+                    params,
+                    f"static, {pm.units[i].name} at {th:.3g} rad",
+                    math.nan,
+                    tuple(rest[idx]),
+                    eq.qpos,
+                    eq.ctrl,
+                )
+            )
     plants = [linearize_at(pm, p.qpos, ctrl=p.ctrl) for p in points]
-    for p, plant in zip(points, plants):
+    for p, plant in zip(points, plants, strict=False):
         beta = plant.beta()
         for k, i in enumerate(idx):
             p.per[k].beta = float(beta[i])
@@ -868,9 +994,12 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
             bbs, tc, bests = None, math.nan, []
             cs = loop_controllers(pm, idx, c, [{}] * n, dt)
             try:
-                good = all(all(_rho(p, cs, dt, cols, opts.gain_margin) < 1 for cols in _scalings(idx))
-                           and _rho(p, cs, dt) <= math.exp(-opts.min_decay_rate_1_s * dt) for p in plants)
-            except ParameterError as exc:   # no linear model of this controller
+                good = all(
+                    all(_rho(p, cs, dt, cols, opts.gain_margin) < 1 for cols in _scalings(idx))
+                    and _rho(p, cs, dt) <= math.exp(-opts.min_decay_rate_1_s * dt)
+                    for p in plants
+                )
+            except ParameterError as exc:  # no linear model of this controller
                 good, cand.status = False, f"no linear analysis: {exc}"
             if good:
                 bbs, cand.settings = [], [{}] * n
@@ -886,7 +1015,9 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
                 cand.beta_bars = [float(b) for b in bbs]
                 cand.tau_c_s = tc if tc is not None else math.nan
             else:
-                cand.status = "no gains within the margins: " + _gain_failure(bests, points, plants, opts, pm, idx)
+                cand.status = "no gains within the margins: " + _gain_failure(
+                    bests, points, plants, opts, pm, idx
+                )
         if cand.settings is not None:
             cs = loop_controllers(pm, idx, c, cand.settings, dt)
             cand.rho = [_rho(plant, cs, dt) for plant in plants]
@@ -896,10 +1027,17 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
         results.append(cand)
     if all(c.settings is None for c in results):
         if len(results) == 1:
-            raise FitError("gain", results[0].status[len("no gains within the margins: "):]
-                           if results[0].status.startswith("no gains within the margins: ") else results[0].status)
-        raise FitError("gain", "no candidate controller has gains within the margins: "
-                       + "; ".join(f"{c.name}: {c.status}" for c in results))
+            raise FitError(
+                "gain",
+                results[0].status[len("no gains within the margins: ") :]
+                if results[0].status.startswith("no gains within the margins: ")
+                else results[0].status,
+            )
+        raise FitError(
+            "gain",
+            "no candidate controller has gains within the margins: "
+            + "; ".join(f"{c.name}: {c.status}" for c in results),
+        )
 
     # 4. start and the nonlinear check of every candidate with gains
     th0 = np.array([r.derivatives(0.0)[0] for r in refs])
@@ -908,14 +1046,17 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
     for cand in results:
         if cand.settings is None:
             continue
-        final_spec, final = with_units(spec, joints, names, sizes,
-                                       [{"controller": cand.name, **s} for s in cand.settings])
+        final_spec, final = with_units(
+            spec, joints, names, sizes, [{"controller": cand.name, **s} for s in cand.settings]
+        )
         for k, i in enumerate(idx):
             lo, hi = rngs[k]
-            final_spec.add_text(name=f"{PREFIX}{names[k]}:fit",
-                                data=f"start={START} size_factor={sizes[k]!r} "
-                                     f"piston_rest_m={float(eq0.x[i])!r} start_force_n={float(eq0.force[i])!r} "
-                                     f"range_rad={lo!r},{hi!r}")
+            final_spec.add_text(
+                name=f"{PREFIX}{names[k]}:fit",
+                data=f"start={START} size_factor={sizes[k]!r} "
+                f"piston_rest_m={float(eq0.x[i])!r} start_force_n={float(eq0.force[i])!r} "
+                f"range_rad={lo!r},{hi!r}",
+            )
         checks, status = run_check(final, idx, refs, rest, opts, params)
         cand.status, cand.checks = status, checks
         if status == "completed":
@@ -925,26 +1066,62 @@ def fit_joints(model_path, joints, names=None, ranges=None, references=None, opt
         finals[cand.name] = final_spec
     done = [c for c in results if c.status == "completed"]
     if not done:
-        raise FitError("check", "the nonlinear run on the references from the equilibrium stopped: "
-                       + "; ".join(f"{c.name}: {c.status}" for c in results))
+        raise FitError(
+            "check",
+            "the nonlinear run on the references from the equilibrium stopped: "
+            + "; ".join(f"{c.name}: {c.status}" for c in results),
+        )
     chosen = min(done, key=lambda c: c.score_rad)
     cs = loop_controllers(pm, idx, chosen.name, chosen.settings, dt)
-    for p, rho, gm in zip(points, chosen.rho, chosen.gm):
+    for p, rho, gm in zip(points, chosen.rho, chosen.gm, strict=False):
         for op in p.per:
             op.spectral_radius = rho
             op.slowest_rate_1_s = -math.log(max(rho, 1e-300)) / dt
             op.gain_margin = gm
     bb_for_coupling = [s.get("beta_bar", math.nan) for s in chosen.settings]
-    cp = [{"kind": p.kind, "t_s": p.t_s, "angles": p.angles, **coupling(plant, idx, bb_for_coupling)}
-          for p, plant in zip(points, plants)] if n > 1 else []
+    cp = (
+        [
+            {
+                "kind": p.kind,
+                "t_s": p.t_s,
+                "angles": p.angles,
+                **coupling(plant, idx, bb_for_coupling),
+            }
+            for p, plant in zip(points, plants, strict=False)
+        ]
+        if n > 1
+        else []
+    )
     arm = ArmFit(str(model_path), [], results, chosen.name, cp, opts, notes, finals[chosen.name])
     for k, i in enumerate(idx):
         s = chosen.settings[k]
-        arm.joints.append(FitResult(
-            str(model_path), joints[k], names[k], rngs[k], refs[k].settings(), opts, sizes[k], need[k],
-            where[k], diagnosis[k], s.get("beta_bar", math.nan), s.get("tau_c", math.nan),
-            float(eq0.x[i]), float(eq0.force[i]), START, [p.per[k] for p in points], chosen.checks[k],
-            notes, float(th0[k]), arm.spec, chosen.name, dict(s), arm))
+        arm.joints.append(
+            FitResult(
+                str(model_path),
+                joints[k],
+                names[k],
+                rngs[k],
+                refs[k].settings(),
+                opts,
+                sizes[k],
+                need[k],
+                where[k],
+                diagnosis[k],
+                s.get("beta_bar", math.nan),
+                s.get("tau_c", math.nan),
+                float(eq0.x[i]),
+                float(eq0.force[i]),
+                START,
+                [p.per[k] for p in points],
+                chosen.checks[k],
+                notes,
+                float(th0[k]),
+                arm.spec,
+                chosen.name,
+                dict(s),
+                arm,
+            )
+        )
     return arm
 
 
@@ -956,7 +1133,9 @@ def fit(model_path, joint, name, range_rad=None, reference=None, options=None, c
     Raises ``ModelError``/``ParameterError`` for bad input and ``FitError`` when no size or
     gain meets the conditions.
     """
-    return fit_joints(model_path, [joint], [name], [range_rad], [reference], options, controllers).joints[0]
+    return fit_joints(
+        model_path, [joint], [name], [range_rad], [reference], options, controllers
+    ).joints[0]
 
 
 def _slow_model_mode(plant, pm, rate_min):
@@ -973,37 +1152,50 @@ def _slow_model_mode(plant, pm, rate_min):
         amp = np.abs(V[:nv, i]) + np.abs(V[nv:, i])
         dof = int(np.argmax(amp))
         if dof not in units:
-            return -float(w[i].real), mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[dof]))
+            return -float(w[i].real), mujoco.mj_id2name(
+                m, mujoco.mjtObj.mjOBJ_JOINT, int(m.dof_jntid[dof])
+            )
     return None
 
 
 def _gain_failure(bests, points, plants, opts, pm, indices):
     tried = ", ".join(f"1/{1 / c:.3g}" for c in opts.tau_c_candidates_s)
-    head = (f"no beta_bar <= {opts.beta_bar_max:g} with tau_c in {tried} s keeps every operating "
-            f"point stable with gain margin {opts.gain_margin:g} and its slowest mode faster than "
-            f"{opts.min_decay_rate_1_s:g} 1/s")
+    head = (
+        f"no beta_bar <= {opts.beta_bar_max:g} with tau_c in {tried} s keeps every operating "
+        f"point stable with gain margin {opts.gain_margin:g} and its slowest mode faster than "
+        f"{opts.min_decay_rate_1_s:g} 1/s"
+    )
     stable = [(tc, b) for tc, b in bests if b[1] is not None]
     m = pm.model
-    joint = "; ".join((f"{pm.units[i].params.hinge_joint}: " if len(indices) > 1 else "the joint's ")
-                      + f"damping {m.dof_damping[pm.units[i].hinge_dof]:.3g} N m s/rad, armature "
-                      f"{m.dof_armature[pm.units[i].hinge_dof]:.3g} kg m^2" for i in indices)
+    joint = "; ".join(
+        (f"{pm.units[i].params.hinge_joint}: " if len(indices) > 1 else "the joint's ")
+        + f"damping {m.dof_damping[pm.units[i].hinge_dof]:.3g} N m s/rad, armature "
+        f"{m.dof_armature[pm.units[i].hinge_dof]:.3g} kg m^2"
+        for i in indices
+    )
     joint = f" ({joint})"
     slow = _slow_model_mode(plants[0], pm, opts.min_decay_rate_1_s)
     if slow is not None:
-        joint += (f"; the model itself has a mode decaying at {slow[0]:.3g} 1/s, mostly joint "
-                  f"{slow[1]!r}, which no controller on this joint can speed up")
+        joint += (
+            f"; the model itself has a mode decaying at {slow[0]:.3g} 1/s, mostly joint "
+            f"{slow[1]!r}, which no controller on this joint can speed up"
+        )
     others = [u.name for i, u in enumerate(pm.units) if i not in indices]
     if others:
-        joint += (f"; its loop is coupled to unit(s) {', '.join(others)} under their recommended "
-                  "settings (decentralised TDE loops interact through the mass matrix)")
+        joint += (
+            f"; its loop is coupled to unit(s) {', '.join(others)} under their recommended "
+            "settings (decentralised TDE loops interact through the mass matrix)"
+        )
     if not stable:
         return head + ": none is stable with that margin" + joint
     tc, (rate, bb, k) = max(stable, key=lambda item: item[1][0])
     p = points[k]
     tc_text = f"tau_c = 1/{1 / tc:.3g} s, " if math.isfinite(tc) else ""
-    return (head + f"; best: {tc_text}beta_bar = {' / '.join(f'{b:.3g}' for b in bb)}: slowest mode "
-            f"{rate:.3g} 1/s at theta = {_angles(p.angles) if len(p.angles) > 1 else f'{p.angles[0]:.3g}'} "
-            f"rad ({p.kind}), short by {opts.min_decay_rate_1_s - rate:.2g} 1/s" + joint)
+    return (
+        head + f"; best: {tc_text}beta_bar = {' / '.join(f'{b:.3g}' for b in bb)}: slowest mode "
+        f"{rate:.3g} 1/s at theta = {_angles(p.angles) if len(p.angles) > 1 else f'{p.angles[0]:.3g}'} "
+        f"rad ({p.kind}), short by {opts.min_decay_rate_1_s - rate:.2g} 1/s" + joint
+    )
 
 
 def other_ranges(pm, indices):
@@ -1042,8 +1234,20 @@ def _point(pm, index, params, kind, t, th, qpos, ctrl):
     force = -float(gas.coupling(x, th, *params.geometry(), params.ambient_pressure_pa)[0])
     ctrl = ctrl.copy()
     ctrl[u.actuator] = force
-    return OperatingPoint(kind, float(t), float(th), gas_torque(params, x, th), x, V1 / V10, V2 / V20,
-                          float(P1), float(P2), force, qpos.copy(), ctrl)
+    return OperatingPoint(
+        kind,
+        float(t),
+        float(th),
+        gas_torque(params, x, th),
+        x,
+        V1 / V10,
+        V2 / V20,
+        float(P1),
+        float(P2),
+        force,
+        qpos.copy(),
+        ctrl,
+    )
 
 
 def run_check(pmodel, indices, refs, rest, opts, params):
@@ -1051,35 +1255,51 @@ def run_check(pmodel, indices, refs, rest, opts, params):
     under the controller its model text recommends (the other units hold their rest angles).
     Returns (one check dict per fitted unit, the run's status)."""
     from .trajectories import Constant
-    all_refs = [refs[indices.index(i)] if i in indices else Constant(float(rest[i]))
-                for i in range(len(pmodel.units))]
+
+    all_refs = [
+        refs[indices.index(i)] if i in indices else Constant(float(rest[i]))
+        for i in range(len(pmodel.units))
+    ]
     settle = min(2.0, opts.check_duration_s / 2)
-    st = Settings(duration_s=opts.check_duration_s, control_period_s=opts.control_period_s,
-                  settle_time_s=settle)
+    st = Settings(
+        duration_s=opts.check_duration_s,
+        control_period_s=opts.control_period_s,
+        settle_time_s=settle,
+    )
     try:
         res = runner.run(pmodel, references=all_refs, settings=st, initial=START)
         status = res.status
     except SimulationError as exc:
         res, status = exc.result, str(exc)
-    outs = [{"status": status, "duration_s": opts.check_duration_s, "settle_s": settle} for _ in indices]
+    outs = [
+        {"status": status, "duration_s": opts.check_duration_s, "settle_s": settle} for _ in indices
+    ]
     if res is not None and res.n_samples:
         mets = res.metrics()
         names = [u.controller_name or "tde" for u in pmodel.units]
-        cs = [runner.make_controller(nm, opts.control_period_s, runner.with_model_defaults(u, nm, {}))
-              for u, nm in zip(pmodel.units, names)]
+        cs = [
+            runner.make_controller(nm, opts.control_period_s, runner.with_model_defaults(u, nm, {}))
+            for u, nm in zip(pmodel.units, names, strict=False)
+        ]
         rows = along_run(pmodel, indices, res, cs, every_s=0.2)
         for k, i in enumerate(indices):
             met = mets[i]
             A1, A2, V10, V20, _, _, C = params[k].geometry()
             V1, V2 = gas.volumes(res.x[:, i], res.theta[:, i], A1, A2, V10, V20, C)
-            outs[k].update(rms_error_rad=met["rms_error_rad"], max_abs_error_rad=met["max_abs_error_rad"],
-                           rms_force_n=met["rms_force_n"], max_abs_force_n=met["max_abs_force_n"],
-                           min_volume_ratio=float(min((V1 / V10).min(), (V2 / V20).min())),
-                           samples=res.n_samples)
+            outs[k].update(
+                rms_error_rad=met["rms_error_rad"],
+                max_abs_error_rad=met["max_abs_error_rad"],
+                rms_force_n=met["rms_force_n"],
+                max_abs_force_n=met["max_abs_force_n"],
+                min_volume_ratio=float(min((V1 / V10).min(), (V2 / V20).min())),
+                samples=res.n_samples,
+            )
             bb = pmodel.units[i].controller_defaults.get("beta_bar")
             if rows and bb:
-                outs[k].update(max_beta_over_beta_bar=max(r[5][k] for r in rows) / bb,
-                               max_spectral_radius=max(r[6] for r in rows))
+                outs[k].update(
+                    max_beta_over_beta_bar=max(r[5][k] for r in rows) / bb,
+                    max_spectral_radius=max(r[6] for r in rows),
+                )
     return outs, status
 
 
@@ -1110,7 +1330,7 @@ def along_run(pmodel, indices, result, controllers, every_s=0.1, max_points=60):
             continue
         q = eq.qpos.copy()
         v1s, v2s = [], []
-        for i, th, x in zip(idx, ths, xs):
+        for i, th, x in zip(idx, ths, xs, strict=False):
             u = pmodel.units[i]
             q[u.slide_qpos] = x
             A1, A2, V10, V20, _, _, C = u.params.geometry()
@@ -1134,6 +1354,7 @@ def write(result, out_path, report_prefix=None):
 
     ``result``: an ``ArmFit`` or one joint's ``FitResult`` (then its fit's whole report)."""
     from pathlib import Path
+
     report = result.arm if getattr(result, "arm", None) is not None else result
     out = Path(out_path)
     prefix = Path(report_prefix) if report_prefix else out.with_suffix("")

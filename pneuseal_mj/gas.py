@@ -81,20 +81,27 @@ def potential_energy(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, P_atm, n=1.0):
 def stiffness_x(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
     """Translational stiffness k_x = -dF_piston/dx [N/m] (eq. 10; n P_i A_i^2 / V_i summed)."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return (n * gas_product(m1RT, V10, V1, n) * A1**2 / V1**2
-            + n * gas_product(m2RT, V20, V2, n) * A2**2 / V2**2)
+    return (
+        n * gas_product(m1RT, V10, V1, n) * A1**2 / V1**2
+        + n * gas_product(m2RT, V20, V2, n) * A2**2 / V2**2
+    )
 
 
 def stiffness_theta(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
     """Rotational stiffness k_theta = -dtau_hinge/dtheta [N m/rad] (eqs. 12-13)."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return C**2 * (n * gas_product(m1RT, V10, V1, n) / V1**2 + n * gas_product(m2RT, V20, V2, n) / V2**2)
+    return C**2 * (
+        n * gas_product(m1RT, V10, V1, n) / V1**2 + n * gas_product(m2RT, V20, V2, n) / V2**2
+    )
 
 
 def stiffness_cross(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, n=1.0):
     """Cross stiffness dtau_hinge/dx = dF_piston/dtheta [N/rad]: how the piston drives the hinge."""
     V1, V2 = volumes(x, theta, A1, A2, V10, V20, C)
-    return C * (n * gas_product(m1RT, V10, V1, n) * A1 / V1**2 + n * gas_product(m2RT, V20, V2, n) * A2 / V2**2)
+    return C * (
+        n * gas_product(m1RT, V10, V1, n) * A1 / V1**2
+        + n * gas_product(m2RT, V20, V2, n) * A2 / V2**2
+    )
 
 
 def transmission_ratio(A1, C):

@@ -12,7 +12,10 @@ import ctypes
 import os
 
 # backend name -> shared libraries that provide it (any one)
-HEADLESS = (("egl", ("libEGL.so.1", "libEGL.so")), ("osmesa", ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")))
+HEADLESS = (
+    ("egl", ("libEGL.so.1", "libEGL.so")),
+    ("osmesa", ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")),
+)
 
 
 def loadable(name):

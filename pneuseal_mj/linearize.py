@@ -116,17 +116,24 @@ def linearize_at(model, qpos, qvel=None, ctrl=None, viscous=True, rel_step=1e-6)
         for j in range(nv):
             e = np.zeros(nv)
             e[j] = h
-            A[nv:, j] = (_qacc(m, d, qpos + e, qvel, ctrl) - _qacc(m, d, qpos - e, qvel, ctrl)) / (2 * h)
-            A[nv:, nv + j] = (_qacc(m, d, qpos, qvel + e, ctrl) - _qacc(m, d, qpos, qvel - e, ctrl)) / (2 * h)
+            A[nv:, j] = (_qacc(m, d, qpos + e, qvel, ctrl) - _qacc(m, d, qpos - e, qvel, ctrl)) / (
+                2 * h
+            )
+            A[nv:, nv + j] = (
+                _qacc(m, d, qpos, qvel + e, ctrl) - _qacc(m, d, qpos, qvel - e, ctrl)
+            ) / (2 * h)
         B = np.zeros((2 * nv, nu))
         for j in range(nu):
             e = np.zeros(nu)
-            e[j] = h * 1e3   # forces are O(1e2) N: a 1e-3 N step
-            B[nv:, j] = (_qacc(m, d, qpos, qvel, ctrl + e) - _qacc(m, d, qpos, qvel, ctrl - e)) / (2 * h * 1e3)
+            e[j] = h * 1e3  # forces are O(1e2) N: a 1e-3 N step
+            B[nv:, j] = (_qacc(m, d, qpos, qvel, ctrl + e) - _qacc(m, d, qpos, qvel, ctrl - e)) / (
+                2 * h * 1e3
+            )
         forces.check(d)
     B = B[:, act]
-    return LinearPlant(A, B, np.concatenate((qpos, qvel)), ctrl[act].copy(), hq.copy(), nv + hd,
-                       pmodel.unit_names)
+    return LinearPlant(
+        A, B, np.concatenate((qpos, qvel)), ctrl[act].copy(), hq.copy(), nv + hd, pmodel.unit_names
+    )
 
 
 # --- sensors and controllers as discrete LTI systems -----------------------------------
@@ -137,8 +144,8 @@ def linearize_at(model, qpos, qvel=None, ctrl=None, viscous=True, rel_step=1e-6)
 
 @dataclass
 class LoopAnalysis:
-    matrix: np.ndarray          # closed-loop transition matrix over one sample
-    eigenvalues: np.ndarray     # discrete-time, |lambda| < 1 stable
+    matrix: np.ndarray  # closed-loop transition matrix over one sample
+    eigenvalues: np.ndarray  # discrete-time, |lambda| < 1 stable
     dt: float
 
     @property
@@ -152,7 +159,7 @@ class LoopAnalysis:
     @property
     def continuous_rates(self):
         """ln(lambda) / L [1/s], sorted by real part, largest (least stable) first."""
-        with np.errstate(divide="ignore", invalid="ignore"):   # deadbeat sensor states: lambda = 0
+        with np.errstate(divide="ignore", invalid="ignore"):  # deadbeat sensor states: lambda = 0
             s = np.log(self.eigenvalues.astype(complex)) / self.dt
         return s[np.argsort(-s.real)]
 
@@ -189,10 +196,10 @@ def closed_loop(plant, controllers, dt, velocity_estimate="backward"):
         si = slice(off_s + 3 * i, off_s + 3 * i + 3)
         ci = slice(off_c, off_c + nc[i])
         # sensor input (pos, acc) as rows over the plant state
-        Y = np.vstack((C_pos[i], C_acc[i]))               # (2, nx)
+        Y = np.vstack((C_pos[i], C_acc[i]))  # (2, nx)
         # measurement m = Cs xs + Ds Y x
-        m_x = Ds @ Y                                       # (5, nx)
-        m_s = Cs                                           # (5, 3)
+        m_x = Ds @ Y  # (5, nx)
+        m_s = Cs  # (5, 3)
         # command u_i = Cc xc + Dc m
         u_x, u_s, u_c = Dc @ m_x, Dc @ m_s, Cc
         M[:nx, :nx] += np.outer(Bd[:, i], u_x[0])
@@ -214,8 +221,10 @@ def largest_stable(make_controller, plant, dt, lo, hi, tol=1e-4):
     (the caller checks monotonicity on a grid; see docs/REPRODUCTION.md). Returns None if
     unstable at ``lo``, ``hi`` if stable there.
     """
+
     def ok(p):
         return closed_loop(plant, make_controller(p), dt).stable
+
     if not ok(lo):
         return None
     if ok(hi):

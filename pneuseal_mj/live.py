@@ -31,10 +31,10 @@ import numpy as np
 from .errors import SimulationError
 from .render import RenderError, display_model
 
-SYNC_HZ = 60.0          # window updates per second of wall time, at most [1/s]
-RTF_WINDOW_S = 0.5      # [s] of wall time the shown real-time factor is measured over
-KEY_PAUSE = 32          # GLFW key codes: space
-KEY_RESTART = 259       # backspace
+SYNC_HZ = 60.0  # window updates per second of wall time, at most [1/s]
+RTF_WINDOW_S = 0.5  # [s] of wall time the shown real-time factor is measured over
+KEY_PAUSE = 32  # GLFW key codes: space
+KEY_RESTART = 259  # backspace
 PAUSED_POLL_S = 1 / 30  # [s] how often a paused run looks at the window
 CLOSE_TIMEOUT_S = 10.0  # [s] for the viewer's threads to end once the window is closed
 
@@ -53,14 +53,16 @@ def require_display():
     The viewer's own thread would end the whole process on a failed GLFW start (MuJoCo's error
     handler exits), so this is tried first, where it is an error.
     """
-    import glfw  # noqa: PLC0415  a dependency of mujoco; only when a window is wanted
+    import glfw  # a dependency of mujoco; only when a window is wanted
 
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")   # GLFW's own warning says what the error says
+        warnings.simplefilter("ignore")  # GLFW's own warning says what the error says
         started = glfw.init()
     if not started:
-        raise RenderError("cannot open MuJoCo's viewer window: GLFW found no display "
-                          f"(DISPLAY={os.environ.get('DISPLAY', '')!r})")
+        raise RenderError(
+            "cannot open MuJoCo's viewer window: GLFW found no display "
+            f"(DISPLAY={os.environ.get('DISPLAY', '')!r})"
+        )
 
 
 class Window:
@@ -68,21 +70,27 @@ class Window:
     keys pressed in it (from the viewer's thread). Raises ``RenderError`` without a display."""
 
     def __init__(self, pmodel, key_callback=None):
-        import mujoco.viewer  # noqa: PLC0415  GLFW: only when a window is wanted
+        import mujoco.viewer  # GLFW: only when a window is wanted
 
         require_display()
         if not Path(pmodel.source).is_file():
             # the display copy of a model built in memory keeps its pneumatic numerics, and the
             # viewer's own mj_forward on it would reach the gas callback
-            raise RenderError(f"MuJoCo's viewer shows models loaded from a file, not {pmodel.source}")
+            raise RenderError(
+                f"MuJoCo's viewer shows models loaded from a file, not {pmodel.source}"
+            )
         self.model = display_model(pmodel)
         self.data = mujoco.MjData(self.model)
         before = set(threading.enumerate())
         try:
-            self.handle = mujoco.viewer.launch_passive(self.model, self.data, key_callback=key_callback)
+            self.handle = mujoco.viewer.launch_passive(
+                self.model, self.data, key_callback=key_callback
+            )
         except Exception as exc:  # noqa: BLE001  GLFW's errors have no common type
             reason = " ".join(str(exc).split()) or type(exc).__name__
-            raise RenderError(f"cannot open MuJoCo's viewer window (it needs a display): {reason}") from None
+            raise RenderError(
+                f"cannot open MuJoCo's viewer window (it needs a display): {reason}"
+            ) from None
         self._last = -np.inf
         # the viewer's threads (launch_passive does not return them): close() waits for them,
         # since GLFW torn down at exit under a still-running render loop crashes the process
@@ -124,10 +132,10 @@ class LiveRun:
         self.window, self.L, self.speed = window, control_period_s, speed
         self.paused = False
         self.restart = False
-        self.rtf = float("nan")   # real-time factor over the last sync interval
+        self.rtf = float("nan")  # real-time factor over the last sync interval
         self._t0 = None
-        self._mark = None         # (simulated, wall) time where the real-time factor is measured from
-        self._synced = None       # wall time the last window update ended
+        self._mark = None  # (simulated, wall) time where the real-time factor is measured from
+        self._synced = None  # wall time the last window update ended
 
     def key(self, keycode):
         """Window key handler (viewer thread): space pauses and resumes, backspace restarts."""
@@ -138,7 +146,10 @@ class LiveRun:
 
     def _texts(self, t):
         state = "paused" if self.paused else f"{self.rtf:.2f}"
-        return ("time [s]\nreal-time factor\nspace: pause, backspace: restart", f"{t:.3f}\n{state}\n")
+        return (
+            "time [s]\nreal-time factor\nspace: pause, backspace: restart",
+            f"{t:.3f}\n{state}\n",
+        )
 
     def _check(self, t):
         if not self.window.is_running():

@@ -36,8 +36,10 @@ def with_model_defaults(unit, spec, options):
     accepted = _accepted(spec)
     unknown = sorted(set(unit.controller_defaults) - known - accepted)
     if unknown:
-        raise ParameterError(f"unit '{unit.name}': the model recommends unknown controller "
-                             f"setting(s) {unknown}; known: {sorted(known | accepted)}")
+        raise ParameterError(
+            f"unit '{unit.name}': the model recommends unknown controller "
+            f"setting(s) {unknown}; known: {sorted(known | accepted)}"
+        )
     return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
 
 
@@ -55,10 +57,18 @@ def build_loop(pmodel, controller=None, controller_options=None, references=None
     settings = settings or Settings()
     n = len(pmodel.units)
     names = per_item(controller, n, "controller")
-    names = [recommended_controller(u) if c is None else c for u, c in zip(pmodel.units, names)]
+    names = [
+        recommended_controller(u) if c is None else c
+        for u, c in zip(pmodel.units, names, strict=False)
+    ]
     options = per_item(controller_options or {}, n, "controller options")
     refs = per_item(references if references is not None else Cosine(), n, "references")
     refs = [from_spec(r) if isinstance(r, str) else r for r in refs]
-    options = [with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options)]
-    controllers = [make_controller(c, settings.control_period_s, o) for c, o in zip(names, options)]
+    options = [
+        with_model_defaults(u, c, o) for u, c, o in zip(pmodel.units, names, options, strict=False)
+    ]
+    controllers = [
+        make_controller(c, settings.control_period_s, o)
+        for c, o in zip(names, options, strict=False)
+    ]
     return controllers, refs

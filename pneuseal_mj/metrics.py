@@ -18,10 +18,14 @@ class RunningMetrics:
     where the loop reports it)."""
 
     def __init__(self, n_units, settle_time_s, nsim=1):
-        self.settle_time_s = np.broadcast_to(np.asarray(settle_time_s, dtype=np.float64), (nsim,)).copy()
+        self.settle_time_s = np.broadcast_to(
+            np.asarray(settle_time_s, dtype=np.float64), (nsim,)
+        ).copy()
         self.simulated = np.zeros(nsim, dtype=np.int64)
         self.after_settle = np.zeros(nsim, dtype=np.int64)
-        self.sum_e2, self.max_e, self.sum_f2, self.max_f = (np.zeros((nsim, n_units)) for _ in range(4))
+        self.sum_e2, self.max_e, self.sum_f2, self.max_f = (
+            np.zeros((nsim, n_units)) for _ in range(4)
+        )
         self.limited = np.zeros((nsim, n_units), dtype=np.int64)
 
     def add_block(self, sim, t, error, force, limited):
@@ -66,16 +70,24 @@ class RunningMetrics:
         of error and force (None when no sample is at or after the settle time)."""
         n = int(self.after_settle[sim])
         value = lambda v: float(v) if n else None  # noqa: E731
-        return {"samples_after_settle": n, "rms_error_rad": value(np.sqrt(self.sum_e2[sim, i] / max(n, 1))),
-                "max_abs_error_rad": value(self.max_e[sim, i]),
-                "rms_force_n": value(np.sqrt(self.sum_f2[sim, i] / max(n, 1))),
-                "max_abs_force_n": value(self.max_f[sim, i])}
+        return {
+            "samples_after_settle": n,
+            "rms_error_rad": value(np.sqrt(self.sum_e2[sim, i] / max(n, 1))),
+            "max_abs_error_rad": value(self.max_e[sim, i]),
+            "rms_force_n": value(np.sqrt(self.sum_f2[sim, i] / max(n, 1))),
+            "max_abs_force_n": value(self.max_f[sim, i]),
+        }
 
 
 def row(unit, settle_time_s, stats, controller_us, limited):
     """One unit's ``SimulationResult.metrics()`` entry. The key order is that of the studies'
     and sweeps' CSV columns."""
     stats = dict(stats)
-    return {"unit": unit, "samples_after_settle": stats.pop("samples_after_settle"),
-            "settle_time_s": settle_time_s, **stats, "controller_us_per_sample": controller_us,
-            "force_limited_samples": limited}
+    return {
+        "unit": unit,
+        "samples_after_settle": stats.pop("samples_after_settle"),
+        "settle_time_s": settle_time_s,
+        **stats,
+        "controller_us_per_sample": controller_us,
+        "force_limited_samples": limited,
+    }

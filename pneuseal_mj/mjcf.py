@@ -60,12 +60,13 @@ def controller_text_name(unit):
 
 def unit_of_text(name):
     """The unit a ``<text>`` named ``name`` declares, or None (another text)."""
-    if not name or not name.startswith(PREFIX) or ":" in name[len(PREFIX):]:
+    if not name or not name.startswith(PREFIX) or ":" in name[len(PREFIX) :]:
         return None
-    return name[len(PREFIX):]
+    return name[len(PREFIX) :]
 
 
 # --- the text entries ----------------------------------------------------------------------
+
 
 def joint_text(slide, hinge):
     """Inverse of ``parse_joint_text``."""
@@ -74,7 +75,7 @@ def joint_text(slide, hinge):
 
 def parse_joint_text(text, where):
     """Parse ``"slide=NAME hinge=NAME"`` into (slide, hinge)."""
-    expected = f"expected data=\"slide=<joint> hinge=<joint>\", got {text!r}"
+    expected = f'expected data="slide=<joint> hinge=<joint>", got {text!r}'
     pairs = {}
     for tok in text.split():
         key, sep, value = tok.partition("=")
@@ -116,20 +117,25 @@ def parse_controller_text(text, where):
 def controller_text(settings):
     """Inverse of ``parse_controller_text`` (the controller's name first, if any)."""
     name = settings.get("controller")
-    if name is not None and (not isinstance(name, str) or not name or any(c.isspace() for c in name)):
-        raise ModelError(f"controller {name!r}: a recommended controller is text without whitespace")
+    if name is not None and (
+        not isinstance(name, str) or not name or any(c.isspace() for c in name)
+    ):
+        raise ModelError(
+            f"controller {name!r}: a recommended controller is text without whitespace"
+        )
     head = [f"controller={name}"] if name is not None else []
     return " ".join(head + [f"{k}={float(v)!r}" for k, v in settings.items() if k != "controller"])
 
 
 # --- the numerics --------------------------------------------------------------------------
 
+
 def group_values(params, group):
     """The values of numeric ``group`` for ``params``, in slot order; the optional ones only
     if some differs from its default (so a file without them keeps its layout)."""
     values = [float(getattr(params, f)) for f in GROUPS[group]]
     optional = [float(getattr(params, f)) for f in OPTIONAL[group]]
-    if any(v != BY_NAME[f].default for v, f in zip(optional, OPTIONAL[group])):
+    if any(v != BY_NAME[f].default for v, f in zip(optional, OPTIONAL[group], strict=False)):
         values += optional
     return values
 
@@ -140,15 +146,18 @@ def from_groups(slide, hinge, groups, where):
     for name, names in GROUPS.items():
         data = groups.get(name)
         if data is None:
-            raise ModelError(f"{where}: missing <numeric name=\"{where}:{name}\">")
+            raise ModelError(f'{where}: missing <numeric name="{where}:{name}">')
         optional = OPTIONAL[name]
         counts = range(len(names), len(names) + len(optional) + 1)
         if len(data) not in counts:
             raise ModelError(
                 f"{where}:{name} has {len(data)} values, expected {len(names)} ({' '.join(names)})"
-                + "".join(f" or {len(names) + k + 1} (... {' '.join(optional[:k + 1])})"
-                          for k in range(len(optional))))
-        values.update(zip(names + optional, (float(v) for v in data)))
+                + "".join(
+                    f" or {len(names) + k + 1} (... {' '.join(optional[: k + 1])})"
+                    for k in range(len(optional))
+                )
+            )
+        values.update(zip(names + optional, (float(v) for v in data), strict=False))
     return UnitParams(slide_joint=slide, hinge_joint=hinge, **values).validate(where)
 
 
@@ -183,14 +192,19 @@ def reserve_optional_slots(spec):
     """
     for numeric in spec.numerics:
         for group, rows in GROUP_ROWS.items():
-            if (numeric.name.startswith(PREFIX) and numeric.name.endswith(f":{group}")
-                    and len(numeric.data) == len(GROUPS[group]) and OPTIONAL[group]):
+            if (
+                numeric.name.startswith(PREFIX)
+                and numeric.name.endswith(f":{group}")
+                and len(numeric.data) == len(GROUPS[group])
+                and OPTIONAL[group]
+            ):
                 numeric.data = [*numeric.data, *(p.default for p in rows if p.optional)]
                 numeric.size = len(rows)
     return spec
 
 
 # --- a compiled model ----------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Unit:
@@ -203,14 +217,16 @@ class Unit:
     hinge_qpos: int
     hinge_dof: int
     actuator: int
-    controller_defaults: dict = field(default_factory=dict)  # from <text name="pneuseal:U:controller">
-    controller_name: str = None   # the controller that text recommends (its controller=), or None
+    controller_defaults: dict = field(
+        default_factory=dict
+    )  # from <text name="pneuseal:U:controller">
+    controller_name: str = None  # the controller that text recommends (its controller=), or None
 
 
 def read_text(m, i):
     """The data of ``<text>`` number ``i`` of compiled model ``m``."""
     adr, size = int(m.text_adr[i]), int(m.text_size[i])
-    return bytes(m.text_data[adr:adr + size]).split(b"\0", 1)[0].decode()
+    return bytes(m.text_data[adr : adr + size]).split(b"\0", 1)[0].decode()
 
 
 def _joint(m, name, kind, where):
@@ -230,7 +246,7 @@ def find_units(m):
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_NUMERIC, i)
         if name and name.startswith(PREFIX):
             adr, size = int(m.numeric_adr[i]), int(m.numeric_size[i])
-            numerics[name] = m.numeric_data[adr:adr + size].copy()
+            numerics[name] = m.numeric_data[adr : adr + size].copy()
     units = []
     for name, i in texts.items():
         unit_name = unit_of_text(name)
@@ -241,15 +257,35 @@ def find_units(m):
         params = from_groups(slide, hinge, groups, name)
         sj = _joint(m, slide, mujoco.mjtJoint.mjJNT_SLIDE, name)
         hj = _joint(m, hinge, mujoco.mjtJoint.mjJNT_HINGE, name)
-        act = [a for a in range(m.nu)
-               if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == sj]
+        act = [
+            a
+            for a in range(m.nu)
+            if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_trnid[a, 0] == sj
+        ]
         if len(act) != 1:
-            raise ModelError(f"{name}: expected exactly one actuator on joint {slide!r}, found {len(act)}")
+            raise ModelError(
+                f"{name}: expected exactly one actuator on joint {slide!r}, found {len(act)}"
+            )
         ctl_name = controller_text_name(unit_name)
-        ctl = parse_controller_text(read_text(m, texts[ctl_name]), ctl_name) if ctl_name in texts else {}
+        ctl = (
+            parse_controller_text(read_text(m, texts[ctl_name]), ctl_name)
+            if ctl_name in texts
+            else {}
+        )
         recommended = ctl.pop("controller", None)
-        units.append(Unit(unit_name, params, int(m.jnt_qposadr[sj]), int(m.jnt_dofadr[sj]),
-                          int(m.jnt_qposadr[hj]), int(m.jnt_dofadr[hj]), act[0], ctl, recommended))
+        units.append(
+            Unit(
+                unit_name,
+                params,
+                int(m.jnt_qposadr[sj]),
+                int(m.jnt_dofadr[sj]),
+                int(m.jnt_qposadr[hj]),
+                int(m.jnt_dofadr[hj]),
+                act[0],
+                ctl,
+                recommended,
+            )
+        )
     used = [u.slide_dof for u in units] + [u.hinge_dof for u in units]
     if len(set(used)) != len(used):
         raise ModelError("two pneumatic units share a joint")
@@ -257,6 +293,7 @@ def find_units(m):
 
 
 # --- a spec being edited -------------------------------------------------------------------
+
 
 def existing_units(spec):
     """{unit name: hinge joint name} of the units already declared in the spec."""
@@ -274,7 +311,9 @@ def write_unit(spec, name, params, controller_defaults=None):
     Settings that would not load again raise ``ModelError`` before anything is written."""
     text = controller_text(controller_defaults or {})
     parse_controller_text(text, controller_text_name(name))  # same check as on loading
-    spec.add_text(name=unit_text_name(name), data=joint_text(params.slide_joint, params.hinge_joint))
+    spec.add_text(
+        name=unit_text_name(name), data=joint_text(params.slide_joint, params.hinge_joint)
+    )
     for group in GROUPS:
         values = group_values(params, group)
         spec.add_numeric(name=numeric_name(name, group), data=values, size=len(values))

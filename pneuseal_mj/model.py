@@ -33,8 +33,10 @@ def models_dir():
         # not installed: only a checkout's own models/, never another folder named models
         if (_CHECKOUT_MODELS / DEFAULT_MODEL).is_file():
             return _CHECKOUT_MODELS
-        raise ModelError("pneuseal_mj.models is not installed and no models/ folder is beside "
-                         f"pneuseal_mj/ ({_CHECKOUT_MODELS}): install the package (pip install -e .)") from None
+        raise ModelError(
+            "pneuseal_mj.models is not installed and no models/ folder is beside "
+            f"pneuseal_mj/ ({_CHECKOUT_MODELS}): install the package (pip install -e .)"
+        ) from None
 
 
 def model_path(name=DEFAULT_MODEL):
@@ -52,7 +54,10 @@ def bundled_models():
 
 def reserve_userdata(spec):
     """Make ``spec`` compile to a model with room for the pneumatic userdata block."""
-    spec.nuserdata = max(spec.nuserdata, userdata_size(max(1, sum(unit_of_text(t.name) is not None for t in spec.texts))))
+    spec.nuserdata = max(
+        spec.nuserdata,
+        userdata_size(max(1, sum(unit_of_text(t.name) is not None for t in spec.texts))),
+    )
     return spec
 
 
@@ -61,7 +66,10 @@ def _compile(make_spec, where):
         return reserve_optional_slots(reserve_userdata(make_spec())).compile()
     except ValueError as exc:
         # MuJoCo's message spans lines ("XML parse error 8:", then the reason): keep it all, on one.
-        reason = " ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or "unknown error"
+        reason = (
+            " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+            or "unknown error"
+        )
         raise ModelError(f"{where}: malformed MJCF: {reason}") from None
 
 
@@ -86,16 +94,20 @@ class PneumaticModel:
             # model is being built); such a model would silently get no pneumatic forces.
             raise ModelError(
                 f"{self.source}: the model has no compilation signature (an unpickled or copied "
-                "MjModel?); load or compile it again, e.g. PneumaticModel.from_xml_string")
+                "MjModel?); load or compile it again, e.g. PneumaticModel.from_xml_string"
+            )
         self.units = find_units(mjmodel)
         if not self.units:
-            raise ModelError(f"{self.source}: no pneumatic unit declared (<text name=\"{PREFIX}NAME\">)")
+            raise ModelError(
+                f'{self.source}: no pneumatic unit declared (<text name="{PREFIX}NAME">)'
+            )
         need = userdata_size(len(self.units))
         if mjmodel.nuserdata < need:
             raise ModelError(
-                f"{self.source}: the model needs nuserdata >= {need} (<size nuserdata=\"{need}\"/>) "
+                f'{self.source}: the model needs nuserdata >= {need} (<size nuserdata="{need}"/>) '
                 f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
-                "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit")
+                "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit"
+            )
         # The model's own name (<mujoco model="...">) is the first entry of the names buffer.
         self.name = bytes(mjmodel.names).split(b"\0", 1)[0].decode() or "model"
 
@@ -146,5 +158,11 @@ class PneumaticModel:
 
     def index_arrays(self):
         """Integer arrays (slide_qpos, slide_dof, hinge_qpos, hinge_dof, actuator), one entry per unit."""
-        cols = zip(*[(u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, u.actuator) for u in self.units])
+        cols = zip(
+            *[
+                (u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, u.actuator)
+                for u in self.units
+            ],
+            strict=True,
+        )
         return tuple(np.array(c, dtype=np.intp) for c in cols)

@@ -12,8 +12,8 @@ import numpy as np
 class Observation(NamedTuple):
     """True state of every unit at one instant; arrays of shape (n_units,)."""
 
-    theta: np.ndarray        # hinge angle [rad]
-    theta_dot: np.ndarray    # [rad/s]
-    theta_ddot: np.ndarray   # [rad/s^2]
-    x: np.ndarray            # piston position [m]
-    x_dot: np.ndarray        # [m/s]
+    theta: np.ndarray  # hinge angle [rad]
+    theta_dot: np.ndarray  # [rad/s]
+    theta_ddot: np.ndarray  # [rad/s^2]
+    x: np.ndarray  # piston position [m]
+    x_dot: np.ndarray  # [m/s]

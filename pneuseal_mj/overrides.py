@@ -25,8 +25,11 @@ def parameter_names(pmodel):
     a numeric is structure, the same in every model copy. ``PneumaticModel.load`` and
     ``from_xml_string`` store it (n = 1) in every model; a wrapped raw MjModel may not.
     """
-    return [f"{u.name}.{f}" for u in pmodel.units
-            for f in (*mjcf.stored_fields(pmodel.model, u.name), *DYNAMICS)]
+    return [
+        f"{u.name}.{f}"
+        for u in pmodel.units
+        for f in (*mjcf.stored_fields(pmodel.model, u.name), *DYNAMICS)
+    ]
 
 
 def unit_dynamics(m, u):
@@ -45,7 +48,11 @@ def unit_dynamics(m, u):
 
 
 def _hinge_body(m, u):
-    jid = int(np.flatnonzero((m.jnt_qposadr == u.hinge_qpos) & (m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE))[0])
+    jid = int(
+        np.flatnonzero(
+            (m.jnt_qposadr == u.hinge_qpos) & (m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+        )[0]
+    )
     return jid, int(m.jnt_bodyid[jid])
 
 
@@ -61,8 +68,10 @@ def apply_overrides(pmodel, overrides):
     known = set(parameter_names(pmodel))
     for name in overrides:
         if name not in known:
-            raise ParameterError(f"unknown parameter {name!r}; parameters are UNIT.FIELD, e.g. "
-                                 f"{parameter_names(pmodel)[:2]} (see batch.parameter_names)")
+            raise ParameterError(
+                f"unknown parameter {name!r}; parameters are UNIT.FIELD, e.g. "
+                f"{parameter_names(pmodel)[:2]} (see batch.parameter_names)"
+            )
     m = copy.copy(pmodel.model)
     for name, value in overrides.items():
         unit, field = name.split(".", 1)
@@ -92,7 +101,14 @@ def apply_overrides(pmodel, overrides):
                 along = (r @ a) * a
                 m.body_ipos[body] = m.jnt_pos[jid] + along + (r - along) * (mgh / mgh0)
             target = I0 if inertia is None else inertia
-            _set_axis_inertia(m, u, jid, body, target, f"{u.name}.{'link_inertia_kgm2' if inertia is not None else 'mgh_nm'}")
+            _set_axis_inertia(
+                m,
+                u,
+                jid,
+                body,
+                target,
+                f"{u.name}.{'link_inertia_kgm2' if inertia is not None else 'mgh_nm'}",
+            )
         if mass is not None or mgh is not None or inertia is not None:
             mujoco.mj_setConst(m, mujoco.MjData(m))
     out = PneumaticModel(m, source=pmodel.source)
@@ -114,8 +130,10 @@ def _set_axis_inertia(m, u, jid, body, target, name):
     inertia = m.body_inertia[body].copy()
     inertia[j] += target - I_now
     if not inertia[j] > 0:
-        raise ModelError(f"{name} = {target}: the link's inertia about the hinge would be "
-                         f"{inertia[j]:.4g} kg m^2 (<= 0)")
+        raise ModelError(
+            f"{name} = {target}: the link's inertia about the hinge would be "
+            f"{inertia[j]:.4g} kg m^2 (<= 0)"
+        )
     # keep a physical body (triangle inequality): the other two moments, which a hinge about
     # this axis does not feel, grow to half of it if they must
     others = [i for i in range(3) if i != j]

@@ -37,7 +37,8 @@ class UnitParams:
     @property
     def swept_volume_m3_per_rad(self):
         return gas.swept_volume_per_radian(
-            self.vane_thickness_m, self.vane_outer_radius_m, self.vane_inner_radius_m)
+            self.vane_thickness_m, self.vane_outer_radius_m, self.vane_inner_radius_m
+        )
 
     @property
     def m1RT_j(self):
@@ -49,8 +50,15 @@ class UnitParams:
 
     def geometry(self):
         """(A1, A2, V10, V20, m1RT, m2RT, C): the arguments the ``gas`` functions share."""
-        return (self.area_front_m2, self.area_back_m2, self.volume_front_m3,
-                self.volume_back_m3, self.m1RT_j, self.m2RT_j, self.swept_volume_m3_per_rad)
+        return (
+            self.area_front_m2,
+            self.area_back_m2,
+            self.volume_front_m3,
+            self.volume_back_m3,
+            self.m1RT_j,
+            self.m2RT_j,
+            self.swept_volume_m3_per_rad,
+        )
 
     def without_friction(self):
         return replace(self, **{f: 0.0 for f in FRICTION_FIELDS})
@@ -82,15 +90,24 @@ class UnitParams:
             if not p.in_range(getattr(self, p.name)):
                 raise ModelError(f"{where}: {schema.range_message(p.name, getattr(self, p.name))}")
         if self.vane_inner_radius_m >= self.vane_outer_radius_m:
-            raise ModelError(f"{where}: vane_inner_radius_m must be smaller than vane_outer_radius_m")
+            raise ModelError(
+                f"{where}: vane_inner_radius_m must be smaller than vane_outer_radius_m"
+            )
         # Each value may be finite while the gas law at rest overflows (huge areas, tiny volumes).
         try:
             g, n = self.geometry(), self.polytropic_exponent
-            rest = [*g, *gas.pressures(0.0, 0.0, *g, n), *gas.coupling(0.0, 0.0, *g, self.ambient_pressure_pa, n),
-                    gas.stiffness_x(0.0, 0.0, *g, n), gas.stiffness_theta(0.0, 0.0, *g, n)]
+            rest = [
+                *g,
+                *gas.pressures(0.0, 0.0, *g, n),
+                *gas.coupling(0.0, 0.0, *g, self.ambient_pressure_pa, n),
+                gas.stiffness_x(0.0, 0.0, *g, n),
+                gas.stiffness_theta(0.0, 0.0, *g, n),
+            ]
         except (OverflowError, ZeroDivisionError):
             rest = [math.inf]
         if not all(math.isfinite(v) for v in rest):
-            raise ModelError(f"{where}: the gas law overflows at rest (pressures or stiffnesses are not "
-                             "finite): areas, volumes or air masses are out of any physical range")
+            raise ModelError(
+                f"{where}: the gas law overflows at rest (pressures or stiffnesses are not "
+                "finite): areas, volumes or air masses are out of any physical range"
+            )
         return self

@@ -28,9 +28,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .overrides import DYNAMICS, parameter_names, unit_dynamics
-from .errors import ParameterError
 from . import schema
+from .errors import ParameterError
+from .overrides import DYNAMICS, parameter_names, unit_dynamics
 from .params import UnitParams
 
 DISTRIBUTIONS = ("uniform", "normal")
@@ -69,8 +69,10 @@ def parse_spec(spec):
     refused. Whether UNIT and FIELD exist in a model is ``nominal_values``' check.
     """
     if not isinstance(spec, dict):
-        raise ParameterError(f"perturb: expected a mapping of 'UNIT.FIELD' to "
-                             f"{{relative = ..., distribution = ...}}, got {type(spec).__name__}")
+        raise ParameterError(
+            f"perturb: expected a mapping of 'UNIT.FIELD' to "
+            f"{{relative = ..., distribution = ...}}, got {type(spec).__name__}"
+        )
     return tuple(_entry(str(key), entry) for key, entry in spec.items())
 
 
@@ -78,26 +80,40 @@ def _entry(key, entry):
     where = f"perturb.{key}"
     unit, dot, field_name = key.partition(".")
     if not (dot and unit and field_name):
-        raise ParameterError(f"{where}: not a model parameter; only model parameters UNIT.FIELD are perturbed")
+        raise ParameterError(
+            f"{where}: not a model parameter; only model parameters UNIT.FIELD are perturbed"
+        )
     if not isinstance(entry, dict):
-        raise ParameterError(f'{where}: expected {{ relative = R, distribution = "uniform" }}, got {entry!r}')
+        raise ParameterError(
+            f'{where}: expected {{ relative = R, distribution = "uniform" }}, got {entry!r}'
+        )
     for k in entry:
         if k not in ("relative", "distribution"):
             raise ParameterError(f"{where}.{k}: unknown key (relative, distribution)")
     rel = entry.get("relative")
-    if isinstance(rel, bool) or not isinstance(rel, (int, float)) or not (math.isfinite(rel) and rel > 0):
+    if (
+        isinstance(rel, bool)
+        or not isinstance(rel, (int, float))
+        or not (math.isfinite(rel) and rel > 0)
+    ):
         raise ParameterError(f"{where}.relative: expected a finite number > 0, got {rel!r}")
     dist = entry.get("distribution", "uniform")
     if dist not in DISTRIBUTIONS:
-        raise ParameterError(f"{where}.distribution: {dist!r}; choose from {', '.join(DISTRIBUTIONS)}")
+        raise ParameterError(
+            f"{where}.distribution: {dist!r}; choose from {', '.join(DISTRIBUTIONS)}"
+        )
     if field_name in POSITIVE + NONNEGATIVE:
         strict = field_name in POSITIVE
         what = "non-positive" if strict else "negative"
         if dist == "normal":
-            raise ParameterError(f"{where}: a normal distribution can make {field_name} {what}; "
-                                 f"use a uniform one with relative < 1")
+            raise ParameterError(
+                f"{where}: a normal distribution can make {field_name} {what}; "
+                f"use a uniform one with relative < 1"
+            )
         if rel > 1 or (strict and rel == 1):
-            raise ParameterError(f"{where}: relative = {rel} can make {field_name} {what}; use relative < 1")
+            raise ParameterError(
+                f"{where}: relative = {rel} can make {field_name} {what}; use relative < 1"
+            )
     return Perturbation(key, float(rel), dist)
 
 
@@ -118,7 +134,9 @@ def parse_section(section):
         raise ParameterError(f"perturb.seed: expected an integer >= 0, got {seed!r}")
     out = parse_spec({k: v for k, v in section.items() if k not in ("samples", "seed")})
     if not out:
-        raise ParameterError("perturb: no model parameter to perturb (samples alone would repeat the same run)")
+        raise ParameterError(
+            "perturb: no model parameter to perturb (samples alone would repeat the same run)"
+        )
     return samples, seed, out
 
 
@@ -141,20 +159,28 @@ def nominal_values(pmodel, perturbations, overrides=None):
     out = {}
     for p in perturbations:
         if p.name not in known:
-            raise ParameterError(f"perturb.{p.name}: no such parameter; units are "
-                                 f"{pmodel.unit_names}, fields {list(UNIT_FIELDS) + list(DYNAMICS)}")
-        out[p.name] = float(overrides[p.name]) if p.name in overrides else model_value(pmodel, p.name)
+            raise ParameterError(
+                f"perturb.{p.name}: no such parameter; units are "
+                f"{pmodel.unit_names}, fields {list(UNIT_FIELDS) + list(DYNAMICS)}"
+            )
+        out[p.name] = (
+            float(overrides[p.name]) if p.name in overrides else model_value(pmodel, p.name)
+        )
         if out[p.name] == 0.0:
-            raise ParameterError(f"perturb.{p.name}: its nominal value is 0, so a relative perturbation "
-                                 f"does nothing")
+            raise ParameterError(
+                f"perturb.{p.name}: its nominal value is 0, so a relative perturbation does nothing"
+            )
     _check_radii(pmodel, perturbations, out, overrides)
     return out
 
 
 def _check_radii(pmodel, perturbations, nominal, overrides):
     """Over the whole support of the draws, each vane's inner radius stays below its outer one."""
-    support = {p.name: (nominal[p.name] * (1 - p.relative), nominal[p.name] * (1 + p.relative))
-               for p in perturbations if p.distribution == "uniform"}
+    support = {
+        p.name: (nominal[p.name] * (1 - p.relative), nominal[p.name] * (1 + p.relative))
+        for p in perturbations
+        if p.distribution == "uniform"
+    }
     for unit in pmodel.unit_names:
         inner, outer = f"{unit}.vane_inner_radius_m", f"{unit}.vane_outer_radius_m"
         if inner not in support and outer not in support:
@@ -164,13 +190,17 @@ def _check_radii(pmodel, perturbations, nominal, overrides):
         lo = support.get(outer, (fixed(outer), None))[0]
         if not hi < lo:
             key = outer if outer in support else inner
-            raise ParameterError(f"perturb.{key}: some draws make {inner} ({hi:.4g} m) >= "
-                                 f"{outer} ({lo:.4g} m); use a smaller relative")
+            raise ParameterError(
+                f"perturb.{key}: some draws make {inner} ({hi:.4g} m) >= "
+                f"{outer} ({lo:.4g} m); use a smaller relative"
+            )
 
 
 def standard_draws(seed, perturbation, samples):
     """u for ``samples`` samples: a stream per (seed, parameter name), independent of the others."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(perturbation.name.encode())]))
+    rng = np.random.default_rng(
+        np.random.SeedSequence([seed, zlib.crc32(perturbation.name.encode())])
+    )
     if perturbation.distribution == "uniform":
         return rng.uniform(-1.0, 1.0, samples)
     return rng.standard_normal(samples)

@@ -40,7 +40,7 @@ class ActuatorLimits:
         joints = m.actuator_trnid[act, 0]
         self.joint_limited = m.jnt_actfrclimited[joints].astype(bool)
         self.joint_range = m.jnt_actfrcrange[joints].T
-        self._any_joint = bool(self.joint_limited.any())   # read per sample by the batch loop
+        self._any_joint = bool(self.joint_limited.any())  # read per sample by the batch loop
         self.any = bool(self.ctrl_limited.any() or self.force_limited.any() or self._any_joint)
 
     def joint_force(self, force_n):
@@ -52,9 +52,11 @@ class ActuatorLimits:
     def clamped(self, command_n, actuator_force, applied_force_n):
         """Per unit, whether a limit clamped ``command_n``: a clamped value equals its bound exactly."""
         (clo, chi), (flo, fhi), (jlo, jhi) = self.ctrl_range, self.force_range, self.joint_range
-        return ((self.ctrl_limited & ((command_n < clo) | (command_n > chi)))
-                | (self.force_limited & ((actuator_force <= flo) | (actuator_force >= fhi)))
-                | (self.joint_limited & ((applied_force_n <= jlo) | (applied_force_n >= jhi))))
+        return (
+            (self.ctrl_limited & ((command_n < clo) | (command_n > chi)))
+            | (self.force_limited & ((actuator_force <= flo) | (actuator_force >= fhi)))
+            | (self.joint_limited & ((applied_force_n <= jlo) | (applied_force_n >= jhi)))
+        )
 
 
 def direct_actuators(m, act):
@@ -65,15 +67,19 @@ def direct_actuators(m, act):
     if m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_ACTUATION:
         return False
     joints = m.actuator_trnid[act, 0]
-    others = np.isin(m.actuator_trnid[:, 0], joints) & (m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT)
-    return bool(others.sum() == len(act)
-                and (m.actuator_trntype[act] == mujoco.mjtTrn.mjTRN_JOINT).all()
-                and (m.actuator_dyntype[act] == mujoco.mjtDyn.mjDYN_NONE).all()
-                and (m.actuator_gaintype[act] == mujoco.mjtGain.mjGAIN_FIXED).all()
-                and (m.actuator_gainprm[act, 0] == 1.0).all()
-                and (m.actuator_biastype[act] == mujoco.mjtBias.mjBIAS_NONE).all()
-                and (m.actuator_gear[act, 0] == 1.0).all()
-                and not (m.opt.disableactuator & (1 << m.actuator_group[act].clip(0, 30))).any())
+    others = np.isin(m.actuator_trnid[:, 0], joints) & (
+        m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
+    )
+    return bool(
+        others.sum() == len(act)
+        and (m.actuator_trntype[act] == mujoco.mjtTrn.mjTRN_JOINT).all()
+        and (m.actuator_dyntype[act] == mujoco.mjtDyn.mjDYN_NONE).all()
+        and (m.actuator_gaintype[act] == mujoco.mjtGain.mjGAIN_FIXED).all()
+        and (m.actuator_gainprm[act, 0] == 1.0).all()
+        and (m.actuator_biastype[act] == mujoco.mjtBias.mjBIAS_NONE).all()
+        and (m.actuator_gear[act, 0] == 1.0).all()
+        and not (m.opt.disableactuator & (1 << m.actuator_group[act].clip(0, 30))).any()
+    )
 
 
 class Failures:
@@ -98,8 +104,15 @@ class Failures:
 class MuJoCoPlant:
     """A ``PneumaticModel`` stepped by MuJoCo, with the gas coupling applied by the callback."""
 
-    def __init__(self, pmodel, friction=True, disturbance=True, initial_theta=None, initial_x=None,
-                 initial_qpos=None):
+    def __init__(
+        self,
+        pmodel,
+        friction=True,
+        disturbance=True,
+        initial_theta=None,
+        initial_x=None,
+        initial_qpos=None,
+    ):
         """``initial_qpos``: the full configuration to start from (e.g. ``equilibrium.solve``'s,
         which also places the joints that are not pneumatic); applied before the units' values."""
         self.pmodel = pmodel
@@ -109,7 +122,9 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
-        self._sq_rows, self._sd_rows, self._hq_rows, self._hd_rows = (a[None] for a in (self._sq, self._sd, self._hq, self._hd))
+        self._sq_rows, self._sd_rows, self._hq_rows, self._hd_rows = (
+            a[None] for a in (self._sq, self._sd, self._hq, self._hd)
+        )
         self._limits = ActuatorLimits(self.model, self._act)
         self._direct = direct_actuators(self.model, self._act) and not self._limits.any
         self.applied_force_n = np.zeros(len(self._act))
@@ -138,13 +153,18 @@ class MuJoCoPlant:
         d = self.data
         mujoco.mj_forward(self.model, d)
         self.forces.check(d)
-        return Observation(d.qpos[self._hq_rows], d.qvel[self._hd_rows], d.qacc[self._hd_rows],
-                           d.qpos[self._sq_rows], d.qvel[self._sd_rows])
+        return Observation(
+            d.qpos[self._hq_rows],
+            d.qvel[self._hd_rows],
+            d.qacc[self._hd_rows],
+            d.qpos[self._sq_rows],
+            d.qvel[self._sd_rows],
+        )
 
     def set_command(self, force_n):
         d, u = self.data, np.asarray(force_n, dtype=float)
         d.ctrl[self._act] = u
-        if self._direct:   # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
+        if self._direct:  # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
             self.applied_force_n = u.copy()
             return
         # The actuation stage alone, on the state observe() computed, gives what mj_step will
@@ -152,7 +172,9 @@ class MuJoCoPlant:
         mujoco.mj_fwdActuation(self.model, d)
         self.applied_force_n = d.qfrc_actuator[self._sd]  # fancy indexing: a copy
         if self._limits.any:  # most models: skip the comparisons (a few us per sample)
-            self.force_limited = self._limits.clamped(u, d.actuator_force[self._act], self.applied_force_n)
+            self.force_limited = self._limits.clamped(
+                u, d.actuator_force[self._act], self.applied_force_n
+            )
 
     def advance(self, nsteps):
         d = self.data
@@ -162,10 +184,19 @@ class MuJoCoPlant:
         # userdata zeroed: checked before the callback's status) and only warns; the clock not
         # arriving where it should is the cheap way to notice.
         if not abs(d.time - t_end) <= 1e-9 * max(1.0, t_end):
-            bad = [w.name[7:] for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                                        mujoco.mjtWarning.mjWARN_BADQVEL) if d.warning[int(w)].number]
-            raise DivergenceError(f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
-                                  f"before t = {t_end:.4f} s: the state blew up")
+            bad = [
+                w.name[7:]
+                for w in (
+                    mujoco.mjtWarning.mjWARN_BADQACC,
+                    mujoco.mjtWarning.mjWARN_BADQPOS,
+                    mujoco.mjtWarning.mjWARN_BADQVEL,
+                )
+                if d.warning[int(w)].number
+            ]
+            raise DivergenceError(
+                f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
+                f"before t = {t_end:.4f} s: the state blew up"
+            )
         self.forces.check(d)
 
 

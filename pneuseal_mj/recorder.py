@@ -53,12 +53,15 @@ def check_memory(n_kept, n_units, n_signals, nbody):
     hint = "shorten the run"
     room = (available - MEMORY_HEADROOM_BYTES) / (MEMORY_MARGIN * row)
     if room >= 1:
-        hint += (f" or keep every Nth sample with N >= {_count(math.ceil(n_kept / math.floor(room)))} "
-                 "(record_every, --record-every)")
+        hint += (
+            f" or keep every Nth sample with N >= {_count(math.ceil(n_kept / math.floor(room)))} "
+            "(record_every, --record-every)"
+        )
     raise MemoryBudgetError(
         f"the run would hold {memory.format_bytes(held)} of results ({_count(n_kept)} samples of {row} B) "
         f"and needs {MEMORY_MARGIN:g}x that plus {memory.format_bytes(MEMORY_HEADROOM_BYTES)}, "
-        f"but {memory.format_bytes(available)} of memory is available: {hint}")
+        f"but {memory.format_bytes(available)} of memory is available: {hint}"
+    )
 
 
 class Recorder:
@@ -71,26 +74,44 @@ class Recorder:
     number of samples whose rows are complete. ``logger`` and ``progress`` as in ``simulate``.
     """
 
-    def __init__(self, plant, controllers, references, unit_params, settings, n, logger=None,
-                 progress=None, metadata=None):
+    def __init__(
+        self,
+        plant,
+        controllers,
+        references,
+        unit_params,
+        settings,
+        n,
+        logger=None,
+        progress=None,
+        metadata=None,
+    ):
         n_units = len(plant.unit_names)
         every = settings.record_every
         n_kept = -(-n // every)
         record_poses = bool(getattr(logger, "record_body_poses", False)) and hasattr(plant, "data")
         nbody = plant.model.nbody if record_poses else 0
-        check_memory(n_kept, n_units, sum(len(getattr(c, "signals", ())) for c in controllers), nbody)
+        check_memory(
+            n_kept, n_units, sum(len(getattr(c, "signals", ())) for c in controllers), nbody
+        )
         L = settings.control_period_s
         self.result = SimulationResult(
-            list(plant.unit_names), np.arange(0, n, every) * L,
+            list(plant.unit_names),
+            np.arange(0, n, every) * L,
             {k: np.zeros((n_kept, n_units)) for k in SERIES},
             [{name: np.zeros(n_kept) for name in getattr(c, "signals", ())} for c in controllers],
-            settings={**asdict(settings), "controllers": [controller_record(c) for c in controllers],
-                      "references": [r.settings() for r in references], **(metadata or {})},
+            settings={
+                **asdict(settings),
+                "controllers": [controller_record(c) for c in controllers],
+                "references": [r.settings() for r in references],
+                **(metadata or {}),
+            },
             controller_seconds=np.zeros(n_units),
             xpos=np.zeros((n_kept, nbody, 3)) if record_poses else None,
             xquat=np.zeros((n_kept, nbody, 4)) if record_poses else None,
             signal_units=[dict(getattr(c, "signal_units", {})) for c in controllers],
-            running=RunningMetrics(n_units, settings.settle_time_s))
+            running=RunningMetrics(n_units, settings.settle_time_s),
+        )
         chunk = settings.chunk_samples
         self.n, self.every, self.dt, self.unit_params = n, every, L, unit_params
         self.logger, self.progress = logger, progress
@@ -99,9 +120,9 @@ class Recorder:
         self.signals = [{name: np.zeros(chunk) for name in s} for s in self.result.signals]
         self.xpos = np.zeros((chunk, nbody, 3)) if record_poses else None
         self.xquat = np.zeros((chunk, nbody, 4)) if record_poses else None
-        self.start = 0   # simulated sample held in buffer row 0
-        self.done = 0    # samples whose rows are complete (set by the loop)
-        self.kept = 0    # rows of the result filled
+        self.start = 0  # simulated sample held in buffer row 0
+        self.done = 0  # samples whose rows are complete (set by the loop)
+        self.kept = 0  # rows of the result filled
         self.bad = None  # (series, time [s]) of the first non-finite value stored, if any
         self.wall0 = _time.perf_counter()
 
@@ -117,24 +138,35 @@ class Recorder:
         if m <= 0:
             return self.kept, self.kept
         t = (self.start + np.arange(m)) * self.dt
-        r.running.add_block(0, t, b["theta_ref"][:m] - b["theta"][:m], b["force"][:m], self.limited[:m])
+        r.running.add_block(
+            0, t, b["theta_ref"][:m] - b["theta"][:m], b["force"][:m], self.limited[:m]
+        )
         rows = np.arange((-self.start) % self.every, m, self.every)
         dst = slice(self.kept, self.kept + len(rows))
         for k, a in b.items():
             r.series[k][dst] = a[rows]
-        for mine, theirs in zip(self.signals, r.signals):
+        for mine, theirs in zip(self.signals, r.signals, strict=False):
             for name, a in mine.items():
                 theirs[name][dst] = a[rows]
         if self.xpos is not None:
             r.xpos[dst], r.xquat[dst] = self.xpos[rows], self.xquat[rows]
         s = r.series
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            derived_series(self.unit_params, s["x"][dst], s["theta"][dst], s["p1"][dst], s["p2"][dst],
-                           s["k_x"][dst], s["k_theta"][dst])
+            derived_series(
+                self.unit_params,
+                s["x"][dst],
+                s["theta"][dst],
+                s["p1"][dst],
+                s["p2"][dst],
+                s["k_x"][dst],
+                s["k_theta"][dst],
+            )
         end = dst.stop
         # Last line of defence (the loop checks the command, the angle and the applied force):
         # no non-finite value is kept. Rows from the first bad one on are dropped.
-        arrays = [(k, a) for k, a in s.items()] + [(k, a) for sig in r.signals for k, a in sig.items()]
+        arrays = [(k, a) for k, a in s.items()] + [
+            (k, a) for sig in r.signals for k, a in sig.items()
+        ]
         for k, a in arrays if end > dst.start else ():  # a chunk may keep no row (every > chunk)
             bad = ~np.isfinite(a[dst].reshape(end - dst.start, -1)).all(axis=1)
             if bad.any():
@@ -151,7 +183,9 @@ class Recorder:
         if self.logger is not None and last > first:
             self.logger.chunk(self.result, first, last)
         if report and self.bad:
-            raise DivergenceError(f"{self.bad[0]} is not finite at t = {self.bad[1]:.4f} s (diverged)")
+            raise DivergenceError(
+                f"{self.bad[0]} is not finite at t = {self.bad[1]:.4f} s (diverged)"
+            )
         if report and self.progress is not None:
             self.progress(stop, self.n)
 

@@ -38,9 +38,9 @@ from .errors import ChamberCollapseError, DivergenceError, ParameterError
 from .observation import Observation
 
 PREFIX = "pneuseal:"
-GAS_VALUES = 12          # A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [, n]
-FRICTION_VALUES = 4      # hinge viscous, hinge Coulomb, piston viscous, piston Coulomb
-DISTURBANCE_VALUES = 6   # hinge a omega phi, piston a omega phi
+GAS_VALUES = 12  # A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [, n]
+FRICTION_VALUES = 4  # hinge viscous, hinge Coulomb, piston viscous, piston Coulomb
+DISTURBANCE_VALUES = 6  # hinge a omega phi, piston a omega phi
 _ROTATIONS = ("quat", "euler", "axisangle", "xyaxes", "zaxis")
 _JOINT_PHYSICS = ("damping", "stiffness", "armature", "frictionloss", "range", "springref")
 
@@ -56,7 +56,7 @@ def _numeric(el, what):
     vals = _floats(el.get("data"), what)
     size = el.get("size")
     if size is not None and int(size) > len(vals):
-        vals += [0.0] * (int(size) - len(vals))   # MJCF pads a sized numeric with zeros
+        vals += [0.0] * (int(size) - len(vals))  # MJCF pads a sized numeric with zeros
     return vals
 
 
@@ -87,14 +87,18 @@ class _Mjcf:
         for d in self.root.iter("default"):
             for j in d.iter("joint"):
                 if any(j.get(a) for a in _JOINT_PHYSICS):
-                    raise ParameterError(f"{self.where}: joint defaults with physics the reference plant "
-                                         "does not model")
+                    raise ParameterError(
+                        f"{self.where}: joint defaults with physics the reference plant "
+                        "does not model"
+                    )
         comp = self.root.find("compiler")
         if comp is not None and comp.get("inertiafromgeom") == "true":
             raise ParameterError(f"{self.where}: inertiafromgeom='true' is not supported")
         opt = self.root.find("option")
         self.timestep = float(opt.get("timestep", 0.002)) if opt is not None else 0.002
-        self.gravity = _vec(opt, "gravity", [0, 0, -9.81]) if opt is not None else np.array([0, 0, -9.81])
+        self.gravity = (
+            _vec(opt, "gravity", [0, 0, -9.81]) if opt is not None else np.array([0, 0, -9.81])
+        )
         flag = opt.find("flag") if opt is not None else None
         if flag is not None and flag.get("gravity") == "disable":
             self.gravity = np.zeros(3)
@@ -107,24 +111,31 @@ class _Mjcf:
                 name = el.get("name", "")
                 if not name.startswith(PREFIX):
                     continue
-                if el.tag == "text" and ":" not in name[len(PREFIX):]:
-                    texts.append((name[len(PREFIX):], el.get("data", "")))
+                if el.tag == "text" and ":" not in name[len(PREFIX) :]:
+                    texts.append((name[len(PREFIX) :], el.get("data", "")))
                 elif el.tag == "numeric":
                     numerics[name] = _numeric(el, name)
         units = []
         for unit, data in texts:
             pairs = dict(tok.split("=", 1) for tok in data.split() if "=" in tok)
             if "slide" not in pairs or "hinge" not in pairs:
-                raise ParameterError(f"{PREFIX}{unit}: expected 'slide=<joint> hinge=<joint>', got {data!r}")
+                raise ParameterError(
+                    f"{PREFIX}{unit}: expected 'slide=<joint> hinge=<joint>', got {data!r}"
+                )
             groups = []
-            for group, counts in (("gas", (GAS_VALUES, GAS_VALUES + 1)), ("friction", (FRICTION_VALUES,)),
-                                  ("disturbance", (DISTURBANCE_VALUES,))):
+            for group, counts in (
+                ("gas", (GAS_VALUES, GAS_VALUES + 1)),
+                ("friction", (FRICTION_VALUES,)),
+                ("disturbance", (DISTURBANCE_VALUES,)),
+            ):
                 key = f"{PREFIX}{unit}:{group}"
                 if key not in numerics:
-                    raise ParameterError(f"{self.where}: missing <numeric name=\"{key}\">")
+                    raise ParameterError(f'{self.where}: missing <numeric name="{key}">')
                 if len(numerics[key]) not in counts:
-                    raise ParameterError(f"{key}: {len(numerics[key])} values, expected "
-                                         f"{' or '.join(map(str, counts))}")
+                    raise ParameterError(
+                        f"{key}: {len(numerics[key])} values, expected "
+                        f"{' or '.join(map(str, counts))}"
+                    )
                 groups.append(numerics[key])
             units.append((unit, pairs["slide"], pairs["hinge"], *groups))
         if not units:
@@ -140,24 +151,36 @@ class _Mjcf:
         if j.get("type", "hinge") != kind:
             raise ParameterError(f"{self.where}: joint {name!r} must be a {kind} joint")
         if j.get("class") or any(j.get(a) not in (None, "0", "0 0") for a in _JOINT_PHYSICS):
-            raise ParameterError(f"{self.where}: joint {name!r} has a class or damping/stiffness/"
-                                 "armature/friction loss/limits the reference plant does not model")
+            raise ParameterError(
+                f"{self.where}: joint {name!r} has a class or damping/stiffness/"
+                "armature/friction loss/limits the reference plant does not model"
+            )
         body = self.parent[j]
         if len(body.findall("joint")) + len(body.findall("freejoint")) != 1:
             raise ParameterError(f"{self.where}: body of joint {name!r} has more than one joint")
         for b in body.iter("body"):
             if b is not body and (b.find("joint") is not None or b.find("freejoint") is not None):
-                raise ParameterError(f"{self.where}: joint {name!r} carries jointed bodies: the model "
-                                     "couples its joints (use the MuJoCo plant)")
+                raise ParameterError(
+                    f"{self.where}: joint {name!r} carries jointed bodies: the model "
+                    "couples its joints (use the MuJoCo plant)"
+                )
         if body.find("body") is not None:
-            raise ParameterError(f"{self.where}: body of joint {name!r} has child bodies (not supported)")
+            raise ParameterError(
+                f"{self.where}: body of joint {name!r} has child bodies (not supported)"
+            )
         up = body
         while up is not None and up.tag == "body":
             if any(up.get(a) for a in _ROTATIONS):
-                raise ParameterError(f"{self.where}: rotated bodies are not supported ({up.get('name')!r})")
-            if up is not body and (up.find("joint") is not None or up.find("freejoint") is not None):
-                raise ParameterError(f"{self.where}: joint {name!r} sits on a jointed body: the model "
-                                     "couples its joints (use the MuJoCo plant)")
+                raise ParameterError(
+                    f"{self.where}: rotated bodies are not supported ({up.get('name')!r})"
+                )
+            if up is not body and (
+                up.find("joint") is not None or up.find("freejoint") is not None
+            ):
+                raise ParameterError(
+                    f"{self.where}: joint {name!r} sits on a jointed body: the model "
+                    "couples its joints (use the MuJoCo plant)"
+                )
             up = self.parent.get(up)
         return body, j
 
@@ -165,7 +188,9 @@ class _Mjcf:
         """(mass [kg], COM in the body frame [m], inertia tensor about the COM [kg m^2])."""
         el = body.find("inertial")
         if el is None or any(el.get(a) for a in _ROTATIONS):
-            raise ParameterError(f"{self.where}: body of joint {name!r} needs an unrotated <inertial>")
+            raise ParameterError(
+                f"{self.where}: body of joint {name!r} needs an unrotated <inertial>"
+            )
         mass = float(el.get("mass"))
         if el.get("fullinertia"):
             xx, yy, zz, xy, xz, yz = _floats(el.get("fullinertia"), "fullinertia")
@@ -177,14 +202,19 @@ class _Mjcf:
     def gear(self, slide):
         acts = [a for sec in self.root.iter("actuator") for a in sec if a.get("joint") == slide]
         if len(acts) != 1:
-            raise ParameterError(f"{self.where}: expected one actuator on joint {slide!r}, found {len(acts)}")
+            raise ParameterError(
+                f"{self.where}: expected one actuator on joint {slide!r}, found {len(acts)}"
+            )
         a = acts[0]
         if a.tag not in ("motor", "general") or any(
-                a.get(k) for k in ("gainprm", "biasprm", "dyntype", "gaintype", "biastype")):
+            a.get(k) for k in ("gainprm", "biasprm", "dyntype", "gaintype", "biastype")
+        ):
             raise ParameterError(f"{self.where}: actuator on {slide!r} is not a plain motor")
         for rng, lim in (("ctrlrange", "ctrllimited"), ("forcerange", "forcelimited")):
             if a.get(rng) and a.get(lim) != "false":
-                raise ParameterError(f"{self.where}: clamped actuator on {slide!r} is not supported")
+                raise ParameterError(
+                    f"{self.where}: clamped actuator on {slide!r} is not supported"
+                )
         return _floats(a.get("gear", "1"), "gear")[0]
 
 
@@ -205,13 +235,43 @@ class ReferencePlant:
         self.physics_dt = doc.timestep
         if not self.physics_dt > 0:
             raise ParameterError(f"physics timestep must be > 0, got {self.physics_dt}")
-        cols = {k: np.zeros(n) for k in (
-            "A1", "A2", "V10", "V20", "P10", "P20", "n", "C", "Patm", "cv_h", "cc_h", "cv_p", "cc_p",
-            "a_h", "w_h", "ph_h", "a_p", "w_p", "ph_p", "B", "I", "g_cos", "g_sin", "f_slide", "gear")}
+        cols = {
+            k: np.zeros(n)
+            for k in (
+                "A1",
+                "A2",
+                "V10",
+                "V20",
+                "P10",
+                "P20",
+                "n",
+                "C",
+                "Patm",
+                "cv_h",
+                "cc_h",
+                "cv_p",
+                "cc_p",
+                "a_h",
+                "w_h",
+                "ph_h",
+                "a_p",
+                "w_p",
+                "ph_p",
+                "B",
+                "I",
+                "g_cos",
+                "g_sin",
+                "f_slide",
+                "gear",
+            )
+        }
         for i, (name, slide, hinge, g, fr, di) in enumerate(units):
             A1, A2, V10, V20, m1, m2, R, T, delta, r_out, r_in, Patm = g[:12]
             n_poly = g[12] if len(g) == 13 else 1.0
-            if min(A1, A2, V10, V20, m1, m2, R, T, delta, r_out, r_in, n_poly) <= 0 or r_in >= r_out:
+            if (
+                min(A1, A2, V10, V20, m1, m2, R, T, delta, r_out, r_in, n_poly) <= 0
+                or r_in >= r_out
+            ):
                 raise ParameterError(f"{PREFIX}{name}:gas: non-physical values {g}")
             c = cols
             c["A1"][i], c["A2"][i], c["V10"][i], c["V20"][i], c["Patm"][i] = A1, A2, V10, V20, Patm
@@ -245,7 +305,7 @@ class ReferencePlant:
             c["g_sin"][i] = a @ np.cross(np.cross(a, r_perp), G)
             c["gear"][i] = doc.gear(slide)
         self.p = cols
-        self.state = np.zeros((4, n))   # rows: x, theta, x_dot, theta_dot
+        self.state = np.zeros((4, n))  # rows: x, theta, x_dot, theta_dot
         if initial_x is not None:
             self.state[0] = initial_x
         if initial_theta is not None:
@@ -257,8 +317,10 @@ class ReferencePlant:
     def from_model(cls, pmodel, **kwargs):
         """The reference twin of a loaded ``PneumaticModel``: it re-reads the model's MJCF file."""
         if not os.path.isfile(pmodel.source):
-            raise ParameterError(f"{pmodel.source}: the reference plant reads an MJCF file; this model "
-                                 "was built in memory (use the MuJoCo plant, or save it first)")
+            raise ParameterError(
+                f"{pmodel.source}: the reference plant reads an MJCF file; this model "
+                "was built in memory (use the MuJoCo plant, or save it first)"
+            )
         return cls(pmodel.source, **kwargs)
 
     def __enter__(self):
@@ -297,10 +359,22 @@ class ReferencePlant:
             raise ChamberCollapseError(self.unit_names[i], chamber, t, float(x[i]), float(volume))
         p = self.p
         F, tau = self.gas_forces(x, th)
-        f_piston = (F - p["cv_p"] * xd - p["cc_p"] * np.sign(xd) + p["a_p"] * np.sin(p["w_p"] * t + p["ph_p"])
-                    + p["gear"] * self.command + p["f_slide"])
-        t_hinge = (tau - p["cv_h"] * thd - p["cc_h"] * np.sign(thd) + p["a_h"] * np.sin(p["w_h"] * t + p["ph_h"])
-                   + p["g_cos"] * np.cos(th) + p["g_sin"] * np.sin(th))
+        f_piston = (
+            F
+            - p["cv_p"] * xd
+            - p["cc_p"] * np.sign(xd)
+            + p["a_p"] * np.sin(p["w_p"] * t + p["ph_p"])
+            + p["gear"] * self.command
+            + p["f_slide"]
+        )
+        t_hinge = (
+            tau
+            - p["cv_h"] * thd
+            - p["cc_h"] * np.sign(thd)
+            + p["a_h"] * np.sin(p["w_h"] * t + p["ph_h"])
+            + p["g_cos"] * np.cos(th)
+            + p["g_sin"] * np.sin(th)
+        )
         return f_piston / p["B"], t_hinge / p["I"]
 
     # --- plant interface ------------------------------------------------------------------

@@ -47,9 +47,9 @@ class ControllerSpecError(ParameterError):
 
 
 class Resolved(NamedTuple):
-    spec: str          # as given
+    spec: str  # as given
     cls: type
-    source: dict       # {"kind": "registered"|"entry-point"|"file"|"module", ...}
+    source: dict  # {"kind": "registered"|"entry-point"|"file"|"module", ...}
 
     @property
     def name(self):
@@ -75,13 +75,17 @@ _cache = {}
 def resolve(spec, base_dir=None):
     """The controller ``spec`` names (module docstring); ``base_dir`` anchors relative file paths."""
     if not isinstance(spec, str) or not spec.strip():
-        raise ControllerSpecError(f"controller must be a name, PATH.py:CLASS or MODULE:CLASS, got {spec!r}")
+        raise ControllerSpecError(
+            f"controller must be a name, PATH.py:CLASS or MODULE:CLASS, got {spec!r}"
+        )
     key = (spec, None if base_dir is None else str(base_dir))
     hit = _cache.get(key) or (_cache.get(spec) if spec in CONTROLLERS else None)
     if hit is not None:
         return hit
     if spec in CONTROLLERS:
-        out = Resolved(spec, CONTROLLERS[spec], {"kind": "registered", "class": _qualname(CONTROLLERS[spec])})
+        out = Resolved(
+            spec, CONTROLLERS[spec], {"kind": "registered", "class": _qualname(CONTROLLERS[spec])}
+        )
         _cache[spec] = out
         return out
     where, sep, attr = spec.rpartition(":")
@@ -90,9 +94,16 @@ def resolve(spec, base_dir=None):
         if cls is None:
             raise ControllerSpecError(
                 f"unknown controller {spec!r}; choose from {', '.join(sorted(available()))}, "
-                "or give PATH.py:CLASS or MODULE:CLASS")
-        out = Resolved(spec, _check_class(_load_entry_point(cls), f"controller {spec!r}"),
-                       {"kind": "entry-point", "class": _qualname(cls) if isinstance(cls, type) else cls.value})
+                "or give PATH.py:CLASS or MODULE:CLASS"
+            )
+        out = Resolved(
+            spec,
+            _check_class(_load_entry_point(cls), f"controller {spec!r}"),
+            {
+                "kind": "entry-point",
+                "class": _qualname(cls) if isinstance(cls, type) else cls.value,
+            },
+        )
     elif where.endswith(".py") or "/" in where or "\\" in where:
         out = _from_file(spec, where, attr, base_dir)
     else:
@@ -105,7 +116,12 @@ def spec_base_dir(spec, base_dir):
     """``spec`` with a relative file path made absolute against ``base_dir`` (others unchanged):
     how a sweep file's ``controller = "my.py:C"`` keeps meaning that file from anywhere."""
     where, sep, attr = spec.rpartition(":")
-    if sep and (where.endswith(".py") or "/" in where) and not Path(where).is_absolute() and base_dir:
+    if (
+        sep
+        and (where.endswith(".py") or "/" in where)
+        and not Path(where).is_absolute()
+        and base_dir
+    ):
         return f"{(Path(base_dir) / where).resolve()}:{attr}"
     return spec
 
@@ -118,7 +134,7 @@ def available():
             try:
                 out[name] = _load_entry_point(ep)
             except ControllerSpecError:
-                continue   # listed by ``pneuseal controllers`` with its error, not here
+                continue  # listed by ``pneuseal controllers`` with its error, not here
     return out
 
 
@@ -153,8 +169,10 @@ def make_controller(spec, dt, options=None):
     table = tunables(cls)
     unknown = set(options) - set(table)
     if unknown:
-        raise ParameterError(f"{cls.__name__} takes no option(s) {sorted(unknown)}; it takes {sorted(table)}")
-    for key, value in options.items():   # plain kinds checked here: a user class need not check
+        raise ParameterError(
+            f"{cls.__name__} takes no option(s) {sorted(unknown)}; it takes {sorted(table)}"
+        )
+    for key, value in options.items():  # plain kinds checked here: a user class need not check
         kind = table[key].kind
         try:
             options[key] = kind.check(key, value) if kind is not None else value
@@ -166,7 +184,7 @@ def make_controller(spec, dt, options=None):
         raise ParameterError(f"{cls.__name__}: {exc}") from None
     try:
         controller._pneuseal_source = resolve(spec).record()
-    except AttributeError:   # __slots__: the record then names the class only
+    except AttributeError:  # __slots__: the record then names the class only
         pass
     return controller
 
@@ -195,6 +213,7 @@ def is_vectorized(cls):
 
 # --- internals ---------------------------------------------------------------------------
 
+
 def _qualname(cls):
     return f"{cls.__module__}:{cls.__qualname__}"
 
@@ -204,19 +223,27 @@ def _check_class(cls, what):
         raise ControllerSpecError(f"{what} is {type(cls).__name__} {cls!r}, not a class")
     missing = [m for m in ("reset", "update") if not callable(getattr(cls, m, None))]
     if missing:
-        raise ControllerSpecError(f"{what}: class {cls.__name__} has no {' or '.join(missing)} method "
-                                  "(a controller has reset() and update(t, y, ref))")
+        raise ControllerSpecError(
+            f"{what}: class {cls.__name__} has no {' or '.join(missing)} method "
+            "(a controller has reset() and update(t, y, ref))"
+        )
     try:
         params = inspect.signature(cls).parameters
     except (TypeError, ValueError) as exc:
-        raise ControllerSpecError(f"{what}: cannot read the constructor of {cls.__name__} ({exc})") from None
+        raise ControllerSpecError(
+            f"{what}: cannot read the constructor of {cls.__name__} ({exc})"
+        ) from None
     if "dt" not in params:
-        raise ControllerSpecError(f"{what}: {cls.__name__}'s constructor needs a dt argument, the sample "
-                                  "period [s] the loop gives it")
+        raise ControllerSpecError(
+            f"{what}: {cls.__name__}'s constructor needs a dt argument, the sample "
+            "period [s] the loop gives it"
+        )
     bad = [t.name for t in tunables(cls).values() if t.kind is None]
     if bad:
-        raise ControllerSpecError(f"{what}: {cls.__name__}: give {', '.join(bad)} a default and/or a "
-                                  "plain annotation (float, int, bool, str) or a controllers.tunables kind")
+        raise ControllerSpecError(
+            f"{what}: {cls.__name__}: give {', '.join(bad)} a default and/or a "
+            "plain annotation (float, int, bool, str) or a controllers.tunables kind"
+        )
     return cls
 
 
@@ -242,15 +269,21 @@ def _from_file(spec, where, attr, base_dir):
         module.__file__ = str(path)
         sys.modules[name] = module
         try:
-            exec(code, module.__dict__)   # noqa: S102  the user's own controller file
+            exec(code, module.__dict__)  # noqa: S102  the user's own controller file
         except Exception as exc:  # noqa: BLE001  any error of the user's module is one line
             del sys.modules[name]
             line = _line_in(exc, str(path))
-            raise ControllerSpecError(f"{path}{line}: importing it raised {type(exc).__name__}: {exc}") from None
+            raise ControllerSpecError(
+                f"{path}{line}: importing it raised {type(exc).__name__}: {exc}"
+            ) from None
     cls = getattr(module, attr, None)
     if cls is None:
-        classes = sorted(n for n, v in vars(module).items() if isinstance(v, type) and v.__module__ == name)
-        raise ControllerSpecError(f"{path}: no class {attr!r}" + (f" (classes: {', '.join(classes)})" if classes else ""))
+        classes = sorted(
+            n for n, v in vars(module).items() if isinstance(v, type) and v.__module__ == name
+        )
+        raise ControllerSpecError(
+            f"{path}: no class {attr!r}" + (f" (classes: {', '.join(classes)})" if classes else "")
+        )
     _check_class(cls, f"{path}:{attr}")
     return Resolved(spec, cls, {"kind": "file", "path": str(path), "sha256": digest, "class": attr})
 
@@ -259,8 +292,9 @@ def _from_module(spec, module_name, attr):
     try:
         module = importlib.import_module(module_name)
     except Exception as exc:  # noqa: BLE001  ImportError or the module's own error: one line
-        raise ControllerSpecError(f"controller module {module_name!r} does not import "
-                                  f"({type(exc).__name__}: {exc})") from None
+        raise ControllerSpecError(
+            f"controller module {module_name!r} does not import ({type(exc).__name__}: {exc})"
+        ) from None
     cls = getattr(module, attr, None)
     if cls is None:
         raise ControllerSpecError(f"module {module_name} has no class {attr!r}")
@@ -295,10 +329,17 @@ def _load_entry_point(ep):
     try:
         return ep.load()
     except Exception as exc:  # noqa: BLE001  the package's own error, as one line
-        raise ControllerSpecError(f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) does not load "
-                                  f"({type(exc).__name__}: {exc})") from None
+        raise ControllerSpecError(
+            f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) does not load "
+            f"({type(exc).__name__}: {exc})"
+        ) from None
 
 
-for _name, _cls in (("tde", builtin.TDE), ("open-loop", builtin.OpenLoop), ("tde-learning", builtin.TDELearning),
-                    ("tde-lpf", builtin.TDELowPass), ("eso", builtin.ESO)):
+for _name, _cls in (
+    ("tde", builtin.TDE),
+    ("open-loop", builtin.OpenLoop),
+    ("tde-learning", builtin.TDELearning),
+    ("tde-lpf", builtin.TDELowPass),
+    ("eso", builtin.ESO),
+):
     register(_name, _cls)

@@ -26,11 +26,13 @@ from .errors import PneusealError
 from .mjcf import PREFIX
 from .model import SCENE
 
-INSTALL_HINT = ("without a display MuJoCo renders with EGL (Debian packages libegl1 libegl-mesa0 "
-                "libgl1-mesa-dri; as root: bash scripts/setup.sh --viewer) and needs MUJOCO_GL=egl set "
-                "before mujoco is imported")
+INSTALL_HINT = (
+    "without a display MuJoCo renders with EGL (Debian packages libegl1 libegl-mesa0 "
+    "libgl1-mesa-dri; as root: bash scripts/setup.sh --viewer) and needs MUJOCO_GL=egl set "
+    "before mujoco is imported"
+)
 FREE_CAMERA = "free"
-SHADOW_MAP = 1024   # [pixels a side]
+SHADOW_MAP = 1024  # [pixels a side]
 
 
 class RenderError(PneusealError):
@@ -71,11 +73,11 @@ def _display_model(pmodel):
         try:
             m = _compile_without_units(scene)
         except ValueError:
-            m = None   # a scene.xml that is not this model's: draw the model itself
+            m = None  # a scene.xml that is not this model's: draw the model itself
         if m is not None and _same_layout(m, pmodel.model):
             return m
     m = _compile_without_units(source)
-    if not _same_layout(m, pmodel.model):   # the file changed since it was loaded
+    if not _same_layout(m, pmodel.model):  # the file changed since it was loaded
         return copy.copy(pmodel.model)
     return m
 
@@ -90,7 +92,9 @@ def camera_id(m, camera=None):
     cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera)
     if cid < 0:
         names = [m.camera(i).name for i in range(m.ncam)]
-        raise RenderError(f"camera {camera!r} not in the model; cameras: {', '.join([*names, FREE_CAMERA])}")
+        raise RenderError(
+            f"camera {camera!r} not in the model; cameras: {', '.join([*names, FREE_CAMERA])}"
+        )
     return cid
 
 
@@ -101,7 +105,9 @@ def parse_size(text):
         raise ValueError(f"expected WIDTHxHEIGHT in pixels, e.g. 640x480, got {text!r}")
     w, h = int(w), int(h)
     if w < 16 or h < 16 or w % 2 or h % 2 or w > 8192 or h > 8192:
-        raise ValueError(f"width and height must be even numbers of pixels from 16 to 8192, got {text!r}")
+        raise ValueError(
+            f"width and height must be even numbers of pixels from 16 to 8192, got {text!r}"
+        )
     return w, h
 
 
@@ -123,8 +129,10 @@ class FrameRenderer:
             self.renderer = mujoco.Renderer(m, height, width)
         except Exception as exc:  # noqa: BLE001  GLFW, EGL and OSMesa each fail their own way
             reason = " ".join(str(exc).split()) or type(exc).__name__
-            raise RenderError(f"cannot render offscreen (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: "
-                              f"{reason}); {INSTALL_HINT}") from None
+            raise RenderError(
+                f"cannot render offscreen (MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r}: "
+                f"{reason}); {INSTALL_HINT}"
+            ) from None
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         self.data = mujoco.MjData(m)
 
@@ -149,7 +157,7 @@ class FrameRenderer:
 
 def draw_text(image, lines):
     """``image`` (H, W, 3 uint8) with ``lines`` of text in a dark box at its top-left corner."""
-    from PIL import Image, ImageDraw, ImageFont  # noqa: PLC0415  pillow comes with matplotlib
+    from PIL import Image, ImageDraw, ImageFont  # pillow comes with matplotlib
 
     h = image.shape[0]
     picture = Image.fromarray(image)

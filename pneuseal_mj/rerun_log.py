@@ -66,6 +66,7 @@ SERIES_ENTITIES = (
 ERROR_ENTITY = "controller/tracking_error_rad"
 SIGNAL_GROUP = "controller/internal"
 
+
 class RerunLogger:
     """Logger for ``simulate()`` / ``runner.run(logger=...)`` that streams to Rerun.
 
@@ -85,10 +86,20 @@ class RerunLogger:
 
     record_body_poses = True
 
-    def __init__(self, rrd=None, spawn=False, connect=None, model=None, application_id="pneuseal",
-                 spawn_port=DEFAULT_PORT, flush_interval_s=0.5):
+    def __init__(
+        self,
+        rrd=None,
+        spawn=False,
+        connect=None,
+        model=None,
+        application_id="pneuseal",
+        spawn_port=DEFAULT_PORT,
+        flush_interval_s=0.5,
+    ):
         if rrd is None and not spawn and not connect:
-            raise ParameterError("RerunLogger needs a destination: rrd=PATH, spawn=True or connect=URL")
+            raise ParameterError(
+                "RerunLogger needs a destination: rrd=PATH, spawn=True or connect=URL"
+            )
         if rrd is not None:
             check_writable(rrd)
         self.rrd = None if rrd is None else str(rrd)
@@ -102,15 +113,22 @@ class RerunLogger:
                 # rr.spawn ignores the call unless given an enabled recording; the viewer of
                 # this interpreter's environment is preferred over whatever is first on PATH.
                 own = Path(sys.executable).with_name("rerun")
-                rr.spawn(port=spawn_port, connect=False, recording=rr.RecordingStream(application_id),
-                         executable_path=str(own) if own.is_file() else None)
-            except Exception as exc:  # the viewer binary is missing or failed to start
+                rr.spawn(
+                    port=spawn_port,
+                    connect=False,
+                    recording=rr.RecordingStream(application_id),
+                    executable_path=str(own) if own.is_file() else None,
+                )
+            except Exception as exc:  # noqa: BLE001  the viewer binary is missing or failed to start
                 first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
                 raise ParameterError(f"cannot start the Rerun viewer: {first}") from None
             self.spawn_url = f"rerun+http://127.0.0.1:{spawn_port}/proxy"
             # rr.spawn waits for the port but only warns when a viewer without a display exits.
-            _probe_viewer(self.spawn_url, wait_s=SPAWN_RECHECK_S,
-                          what="the spawned Rerun viewer (it needs a display) is not listening")
+            _probe_viewer(
+                self.spawn_url,
+                wait_s=SPAWN_RECHECK_S,
+                what="the spawned Rerun viewer (it needs a display) is not listening",
+            )
         if connect:
             _probe_viewer(connect)
         self.rec = None
@@ -129,7 +147,7 @@ class RerunLogger:
             sinks.append(rr.GrpcSink(url))
         try:
             self.rec.set_sinks(*sinks, default_blueprint=self.blueprint)
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001  rerun raises its own types for a bad sink
             raise ParameterError(f"cannot open the Rerun recording: {exc}") from None
         self._log_static(pmodel, result)
         self._sent = 0
@@ -154,9 +172,16 @@ class RerunLogger:
         if self.rec is None:
             return
         self._send(result, result.n_samples)
-        self.rec.log("run/status", rr.TextDocument(
-            f"{result.status}: {result.n_samples} samples, wall time {result.wall_time_s:.3f} s"), static=True)
-        self.rec.send_property("outcome", rr.AnyValues(status=result.status, samples=result.n_samples))
+        self.rec.log(
+            "run/status",
+            rr.TextDocument(
+                f"{result.status}: {result.n_samples} samples, wall time {result.wall_time_s:.3f} s"
+            ),
+            static=True,
+        )
+        self.rec.send_property(
+            "outcome", rr.AnyValues(status=result.status, samples=result.n_samples)
+        )
         # disconnect() flushes and writes the file footer; the reader sees no rows without it.
         self.rec.disconnect()
         self.rec = None
@@ -173,19 +198,28 @@ class RerunLogger:
         settle_s = float(result.settings.get("settle_time_s", 0.0))
 
         def plot(name, leaves, **kwargs):
-            return rrb.TimeSeriesView(origin="/units", name=name,
-                                      contents=[f"/{u}/{leaf}" for u in units for leaf in leaves], **kwargs)
+            return rrb.TimeSeriesView(
+                origin="/units",
+                name=name,
+                contents=[f"/{u}/{leaf}" for u in units for leaf in leaves],
+                **kwargs,
+            )
 
         more = rrb.Tabs(
             plot("Piston position x [m]", ["state/piston_position_m"]),
             # differs from the applied force only where the model's ctrlrange/forcerange clamps it
-            plot("Applied and commanded force [N]", ["command/motor_force_n", "command/commanded_force_n"]),
+            plot(
+                "Applied and commanded force [N]",
+                ["command/motor_force_n", "command/commanded_force_n"],
+            ),
             plot("Stiffness k_x [N/m]", ["pneumatics/k_x_n_per_m"]),
             plot("Stiffness k_θ [N m/rad]", ["pneumatics/k_theta_nm_per_rad"]),
             plot("Controller internals", [f"{SIGNAL_GROUP}/**"]),
             rrb.TextDocumentView(origin="/run", name="Run"),
         )
-        left = rrb.Vertical(rrb.Spatial3DView(origin="/world", name="MuJoCo scene"), more, row_shares=[2, 1])
+        left = rrb.Vertical(
+            rrb.Spatial3DView(origin="/world", name="MuJoCo scene"), more, row_shares=[2, 1]
+        )
         return layout_blueprint(left, main_plots(plot, settle_s))
 
     def _log_static(self, pmodel, result):
@@ -193,25 +227,38 @@ class RerunLogger:
         settings = jsonable(result.settings)
         controllers = ", ".join(c.get("type", "?") for c in settings.get("controllers", []))
         rec.send_recording_name(f"{pmodel.name}: {controllers}, {settings.get('duration_s')} s")
-        rec.send_property("run", rr.AnyValues(
-            model_name=pmodel.name, model=pmodel.source, units=list(result.unit_names),
-            controllers=controllers, duration_s=float(settings.get("duration_s", 0.0)),
-            control_period_s=float(settings.get("control_period_s", 0.0)),
-            settings_json=json.dumps(settings)))
+        rec.send_property(
+            "run",
+            rr.AnyValues(
+                model_name=pmodel.name,
+                model=pmodel.source,
+                units=list(result.unit_names),
+                controllers=controllers,
+                duration_s=float(settings.get("duration_s", 0.0)),
+                control_period_s=float(settings.get("control_period_s", 0.0)),
+                settings_json=json.dumps(settings),
+            ),
+        )
         single = len(result.unit_names) == 1
 
         def style(i, leaf, label):
             color = SERIES_COLORS.get(leaf) if single else None
-            return {"names": [f"{result.unit_names[i]}: {label}"], **({"colors": [color]} if color else {})}
+            return {
+                "names": [f"{result.unit_names[i]}: {label}"],
+                **({"colors": [color]} if color else {}),
+            }
 
         self.layout.log_static(rec, result, style)
 
 
 # Colours of the single-unit plots; several units get Rerun's automatic colours.
 SERIES_COLORS = {
-    "state/hinge_angle_rad": (40, 110, 230), "reference/desired_angle_rad": (120, 120, 120),
-    ERROR_ENTITY: (220, 60, 40), "command/motor_force_n": (40, 160, 80),
-    "pneumatics/p1_front_pa": (220, 60, 40), "pneumatics/p2_back_pa": (30, 80, 230),
+    "state/hinge_angle_rad": (40, 110, 230),
+    "reference/desired_angle_rad": (120, 120, 120),
+    ERROR_ENTITY: (220, 60, 40),
+    "command/motor_force_n": (40, 160, 80),
+    "pneumatics/p1_front_pa": (220, 60, 40),
+    "pneumatics/p2_back_pa": (30, 80, 230),
 }
 ERROR_LABEL = "tracking error θ_d - θ [rad]"
 # The right-hand column of every blueprint (view names; the tests look them up by name).
@@ -239,8 +286,11 @@ def load_pmodel(model, result):
 def settled_range(settle_s):
     """Visible time range t >= settle_s on the sim timeline: the plot's y axis then fits the
     settled error instead of the start-up transient, which is ten times larger."""
-    return rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=settle_s),
-                                end=rrb.TimeRangeBoundary.infinite())
+    return rrb.VisibleTimeRange(
+        TIMELINE,
+        start=rrb.TimeRangeBoundary.absolute(seconds=settle_s),
+        end=rrb.TimeRangeBoundary.infinite(),
+    )
 
 
 def main_plots(plot, settle_s, y_ranges=None):
@@ -257,9 +307,11 @@ def main_plots(plot, settle_s, y_ranges=None):
     settled = SETTLED_ERROR_VIEW.format(settle=settle_s)
     return rrb.Vertical(
         view(ANGLE_VIEW, ["state/hinge_angle_rad", "reference/desired_angle_rad"]),
-        rrb.Horizontal(view(ERROR_VIEW, [ERROR_ENTITY]),
-                       view(settled, [ERROR_ENTITY], time_ranges=settled_range(settle_s)),
-                       column_shares=[1, 1]),
+        rrb.Horizontal(
+            view(ERROR_VIEW, [ERROR_ENTITY]),
+            view(settled, [ERROR_ENTITY], time_ranges=settled_range(settle_s)),
+            column_shares=[1, 1],
+        ),
         view(FORCE_VIEW, ["command/motor_force_n"]),
         view(PRESSURE_VIEW, ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]),
     )
@@ -268,9 +320,11 @@ def main_plots(plot, settle_s, y_ranges=None):
 def layout_blueprint(left, right):
     """Left column (3D and extras) beside the plots; panels collapsed; the time cursor follows
     the end of the data, so a finished recording opens on its last state."""
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[1, 1]),
-                         rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
-                         collapse_panels=True)
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[1, 1]),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
+        collapse_panels=True,
+    )
 
 
 def time_index(t_s):
@@ -292,21 +346,34 @@ class RunLayout:
         self.scene = Scene(pmodel, prefix)
         self.scene.check(result)
         self.world = self.scene.world
-        unit_parts = unique_parts([path_part(n, f"unit{i}") for i, n in enumerate(result.unit_names)])
+        unit_parts = unique_parts(
+            [path_part(n, f"unit{i}") for i, n in enumerate(result.unit_names)]
+        )
         self.unit_paths = [f"{prefix}units/{u}" for u in unit_parts]
         self.signal_paths = [
-            [(name, f"{unit}/{SIGNAL_GROUP}/{leaf}")
-             for name, leaf in zip(sig, unique_parts([path_part(n, "signal") for n in sig]))]
-            for unit, sig in zip(self.unit_paths, result.signals)]
+            [
+                (name, f"{unit}/{SIGNAL_GROUP}/{leaf}")
+                for name, leaf in zip(
+                    sig, unique_parts([path_part(n, "signal") for n in sig]), strict=True
+                )
+            ]
+            for unit, sig in zip(self.unit_paths, result.signals, strict=False)
+        ]
 
     def log_static(self, rec, result, style):
         """Static data: settings text, series styles, shapes. ``style(unit_index, leaf,
         label)`` gives the SeriesLines keywords (names, colors) of a unit's series."""
         settings = jsonable(result.settings)
-        rec.log(f"{self.prefix}run/settings", rr.TextDocument(
-            f"# {self.pmodel.name}\n\nModel file: `{self.pmodel.source}`\n\n```json\n"
-            f"{json.dumps(settings, indent=2)}\n```\n", media_type=rr.MediaType.MARKDOWN), static=True)
-        for i, (unit, uname) in enumerate(zip(self.unit_paths, result.unit_names)):
+        rec.log(
+            f"{self.prefix}run/settings",
+            rr.TextDocument(
+                f"# {self.pmodel.name}\n\nModel file: `{self.pmodel.source}`\n\n```json\n"
+                f"{json.dumps(settings, indent=2)}\n```\n",
+                media_type=rr.MediaType.MARKDOWN,
+            ),
+            static=True,
+        )
+        for i, unit in enumerate(self.unit_paths):
             for _, leaf, label in SERIES_ENTITIES + ((None, ERROR_ENTITY, ERROR_LABEL),):
                 rec.log(f"{unit}/{leaf}", rr.SeriesLines(**style(i, leaf, label)), static=True)
             units_of = result.signal_units[i] if result.signal_units else {}
@@ -322,8 +389,11 @@ class RunLayout:
         for i, unit in enumerate(self.unit_paths):
             for key, leaf, _ in SERIES_ENTITIES:
                 send(f"{unit}/{leaf}", index, scalars(scalars=result.series[key][sl, i]))
-            send(f"{unit}/{ERROR_ENTITY}", index,
-                 scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))
+            send(
+                f"{unit}/{ERROR_ENTITY}",
+                index,
+                scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]),
+            )
             for name, path in self.signal_paths[i]:
                 send(path, index, scalars(scalars=result.signals[i][name][sl]))
         self.scene.send(rec, index, result, sl)
@@ -338,7 +408,9 @@ def _probe_viewer(url, wait_s=0.0, what="no Rerun viewer reachable"):
     deadline = _now() + wait_s
     while True:
         try:
-            socket.create_connection((parsed.hostname, parsed.port or DEFAULT_PORT), timeout=2.0).close()
+            socket.create_connection(
+                (parsed.hostname, parsed.port or DEFAULT_PORT), timeout=2.0
+            ).close()
             return
         except OSError as exc:
             if _now() >= deadline:

@@ -39,7 +39,11 @@ def _rgba8(rgba):
 def pressure_colors(p1_pa, p2_pa, ambient_pa):
     """(n, 4) uint8 RGBA from the chamber pressure difference (see module docstring)."""
     s = np.clip((np.asarray(p1_pa) - np.asarray(p2_pa)) / ambient_pa, -1.0, 1.0)[:, None]
-    grey, red, blue = np.array([200.0, 200.0, 200.0]), np.array([220.0, 40.0, 30.0]), np.array([30.0, 80.0, 230.0])
+    grey, red, blue = (
+        np.array([200.0, 200.0, 200.0]),
+        np.array([220.0, 40.0, 30.0]),
+        np.array([30.0, 80.0, 230.0]),
+    )
     rgb = np.where(s >= 0, grey + s * (red - grey), grey - s * (blue - grey))
     out = np.empty((len(s), 4), dtype=np.uint8)
     out[:, :3] = (rgb + 0.5).astype(np.uint8)
@@ -61,21 +65,38 @@ def geom_archetype(m, g, with_color=True):
         return rr.Ellipsoids3D, dict(half_sizes=[size], fill_mode=_SOLID, **color)
     if t == _G.mjGEOM_CAPSULE:
         # Rerun's capsule runs from its origin to +z * length; MuJoCo's is centred.
-        return rr.Capsules3D, dict(lengths=[2 * size[1]], radii=[size[0]],
-                                   translations=[[0.0, 0.0, -size[1]]], fill_mode=_SOLID, **color)
+        return rr.Capsules3D, dict(
+            lengths=[2 * size[1]],
+            radii=[size[0]],
+            translations=[[0.0, 0.0, -size[1]]],
+            fill_mode=_SOLID,
+            **color,
+        )
     if t == _G.mjGEOM_CYLINDER:
-        return rr.Cylinders3D, dict(lengths=[2 * size[1]], radii=[size[0]], fill_mode=_SOLID, **color)
+        return rr.Cylinders3D, dict(
+            lengths=[2 * size[1]], radii=[size[0]], fill_mode=_SOLID, **color
+        )
     if t == _G.mjGEOM_PLANE:
-        half = [size[0] or _FALLBACK_PLANE_HALF_M, size[1] or _FALLBACK_PLANE_HALF_M, _PLANE_HALF_THICKNESS_M]
-        return rr.Boxes3D, dict(half_sizes=[half], centers=[[0.0, 0.0, -_PLANE_HALF_THICKNESS_M]],
-                                fill_mode=_SOLID, **color)
+        half = [
+            size[0] or _FALLBACK_PLANE_HALF_M,
+            size[1] or _FALLBACK_PLANE_HALF_M,
+            _PLANE_HALF_THICKNESS_M,
+        ]
+        return rr.Boxes3D, dict(
+            half_sizes=[half],
+            centers=[[0.0, 0.0, -_PLANE_HALF_THICKNESS_M]],
+            fill_mode=_SOLID,
+            **color,
+        )
     if t == _G.mjGEOM_MESH:
         mid = int(m.geom_dataid[g])
         va, vn = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
         fa, fn = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
-        return rr.Mesh3D, dict(vertex_positions=m.mesh_vert[va:va + vn],
-                               triangle_indices=m.mesh_face[fa:fa + fn],
-                               **({"albedo_factor": _rgba8(rgba)} if with_color else {}))
+        return rr.Mesh3D, dict(
+            vertex_positions=m.mesh_vert[va : va + vn],
+            triangle_indices=m.mesh_face[fa : fa + fn],
+            **({"albedo_factor": _rgba8(rgba)} if with_color else {}),
+        )
     return None
 
 
@@ -105,8 +126,12 @@ class Scene:
         m = pmodel.model
         self.pmodel = pmodel
         self.world = f"{prefix}world"
-        body_names = unique_parts([path_part(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b), f"body{b}")
-                                   for b in range(m.nbody)])
+        body_names = unique_parts(
+            [
+                path_part(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b), f"body{b}")
+                for b in range(m.nbody)
+            ]
+        )
         body_entity = [f"{self.world}/{n}" for n in body_names]
         self.geoms = []  # (geom id, entity path, archetype class, kwargs)
         geom_names = {}
@@ -122,17 +147,25 @@ class Scene:
         with_geoms = sorted({int(m.geom_bodyid[g]) for g, *_ in self.geoms})
         self.body_paths = [(b, body_entity[b]) for b in with_geoms if b != 0]
         # A unit's piston is the body its slide joint moves.
-        slide_body = {i: int(m.jnt_bodyid[np.flatnonzero(m.jnt_qposadr == u.slide_qpos)[0]])
-                      for i, u in enumerate(pmodel.units)}
+        slide_body = {
+            i: int(m.jnt_bodyid[np.flatnonzero(m.jnt_qposadr == u.slide_qpos)[0]])
+            for i, u in enumerate(pmodel.units)
+        }
         self.ambient_pa = [u.params.ambient_pressure_pa for u in pmodel.units]
-        self.piston_geoms = [(i, path, arch) for i in slide_body for g, path, arch, _ in self.geoms
-                             if int(m.geom_bodyid[g]) == slide_body[i] and arch is not rr.Mesh3D]
+        self.piston_geoms = [
+            (i, path, arch)
+            for i in slide_body
+            for g, path, arch, _ in self.geoms
+            if int(m.geom_bodyid[g]) == slide_body[i] and arch is not rr.Mesh3D
+        ]
 
     def check(self, result):
         """Refuse a result whose recorded poses are of another model (``ParameterError``)."""
         nbody = self.pmodel.model.nbody
         if result.xpos is not None and result.xpos.shape[1] != nbody:
-            raise ParameterError(f"Rerun model has {nbody} bodies, the run records {result.xpos.shape[1]}")
+            raise ParameterError(
+                f"Rerun model has {nbody} bodies, the run records {result.xpos.shape[1]}"
+            )
 
     def log_static(self, rec, result):
         """The shapes; and, when the result has no body poses (e.g. the numpy plant), the
@@ -141,15 +174,25 @@ class Scene:
         rec.log(self.world, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         pistons = {p for _, p, _ in self.piston_geoms}
         for g, path, archetype, kwargs in self.geoms:
-            rec.log(path, rr.Transform3D(translation=m.geom_pos[g], quaternion=_xyzw(m.geom_quat[g])), static=True)
+            rec.log(
+                path,
+                rr.Transform3D(translation=m.geom_pos[g], quaternion=_xyzw(m.geom_quat[g])),
+                static=True,
+            )
             if path in pistons:
-                kwargs = {k: v for k, v in kwargs.items() if k != "colors"}  # colours are per sample
+                kwargs = {
+                    k: v for k, v in kwargs.items() if k != "colors"
+                }  # colours are per sample
             rec.log(path, archetype(**kwargs), static=True)
         if result.xpos is None:
             d = mujoco.MjData(m)
             mujoco.mj_kinematics(m, d)
             for b, path in self.body_paths:
-                rec.log(path, rr.Transform3D(translation=d.xpos[b], quaternion=_xyzw(d.xquat[b])), static=True)
+                rec.log(
+                    path,
+                    rr.Transform3D(translation=d.xpos[b], quaternion=_xyzw(d.xquat[b])),
+                    static=True,
+                )
 
     def send(self, rec, index, result, sl):
         """Rows ``sl`` of the result at the time ``index``: body poses and piston colours, one
@@ -157,11 +200,17 @@ class Scene:
         send = rec.send_columns
         if result.xpos is not None:
             for b, path in self.body_paths:
-                send(path, index, rr.Transform3D.columns(
-                    translation=result.xpos[sl, b], quaternion=_xyzw(result.xquat[sl, b])))
+                send(
+                    path,
+                    index,
+                    rr.Transform3D.columns(
+                        translation=result.xpos[sl, b], quaternion=_xyzw(result.xquat[sl, b])
+                    ),
+                )
         for i, path, archetype in self.piston_geoms:
-            colors = pressure_colors(result.series["p1"][sl, i], result.series["p2"][sl, i],
-                                     self.ambient_pa[i])
+            colors = pressure_colors(
+                result.series["p1"][sl, i], result.series["p2"][sl, i], self.ambient_pa[i]
+            )
             send(path, index, archetype.columns(colors=colors))
 
 

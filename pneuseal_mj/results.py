@@ -21,8 +21,21 @@ from .metrics import RunningMetrics
 # Per-unit series, each (n_samples, n_units). "force" is the force the motor applied to the
 # piston [N] (after the model's ctrlrange/forcerange and gear); "command" is what the
 # controller asked for [N]. The two differ only where the model limits its motor.
-SERIES = ("theta", "theta_dot", "theta_ddot", "theta_ref", "theta_meas", "x", "x_dot", "force",
-          "command", "p1", "p2", "k_x", "k_theta")
+SERIES = (
+    "theta",
+    "theta_dot",
+    "theta_ddot",
+    "theta_ref",
+    "theta_meas",
+    "x",
+    "x_dot",
+    "force",
+    "command",
+    "p1",
+    "p2",
+    "k_x",
+    "k_theta",
+)
 DERIVED = ("p1", "p2", "k_x", "k_theta")  # computed from x and theta (recorder.derived_series)
 
 
@@ -43,12 +56,12 @@ class SimulationResult:
     signals: list
     settings: dict = field(default_factory=dict)
     status: str = "completed"
-    controller_seconds: np.ndarray = None   # total update() time per unit [s]
+    controller_seconds: np.ndarray = None  # total update() time per unit [s]
     wall_time_s: float = 0.0
-    xpos: np.ndarray = None                 # (n, nbody, 3) body positions, when recorded
-    xquat: np.ndarray = None                # (n, nbody, 4) body quaternions (w x y z)
-    signal_units: list = None               # per unit: signal name -> unit
-    running: RunningMetrics = None          # metrics over every simulated sample (one simulation)
+    xpos: np.ndarray = None  # (n, nbody, 3) body positions, when recorded
+    xquat: np.ndarray = None  # (n, nbody, 4) body quaternions (w x y z)
+    signal_units: list = None  # per unit: signal name -> unit
+    running: RunningMetrics = None  # metrics over every simulated sample (one simulation)
 
     def __getattr__(self, name):
         series = self.__dict__.get("series")
@@ -74,10 +87,19 @@ class SimulationResult:
         """A copy holding only the first n samples."""
         cut = lambda a: None if a is None else a[:n].copy()  # noqa: E731
         return SimulationResult(
-            self.unit_names, self.t[:n].copy(), {k: v[:n].copy() for k, v in self.series.items()},
-            [{k: v[:n].copy() for k, v in s.items()} for s in self.signals], dict(self.settings),
-            self.status, self.controller_seconds, self.wall_time_s, cut(self.xpos), cut(self.xquat),
-            self.signal_units, None if self.running is None else self.running.copy())
+            self.unit_names,
+            self.t[:n].copy(),
+            {k: v[:n].copy() for k, v in self.series.items()},
+            [{k: v[:n].copy() for k, v in s.items()} for s in self.signals],
+            dict(self.settings),
+            self.status,
+            self.controller_seconds,
+            self.wall_time_s,
+            cut(self.xpos),
+            cut(self.xquat),
+            self.signal_units,
+            None if self.running is None else self.running.copy(),
+        )
 
     def metrics(self, settle_time_s=None):
         """Per-unit tracking and effort metrics over the samples at or after the settle time.
@@ -99,11 +121,23 @@ class SimulationResult:
                 stats = run.unit(i)
             else:
                 e, f = self.error[keep, i], self.series["force"][keep, i]
-                stats = {"samples_after_settle": int(keep.sum()), "rms_error_rad": rms(e),
-                         "max_abs_error_rad": peak(e), "rms_force_n": rms(f), "max_abs_force_n": peak(f)}
-            us = (float(self.controller_seconds[i]) / self.n_simulated * 1e6
-                  if self.controller_seconds is not None and self.n_simulated else None)
-            out.append(metrics.row(name, settle, stats, us, None if run is None else int(run.limited[0, i])))
+                stats = {
+                    "samples_after_settle": int(keep.sum()),
+                    "rms_error_rad": rms(e),
+                    "max_abs_error_rad": peak(e),
+                    "rms_force_n": rms(f),
+                    "max_abs_force_n": peak(f),
+                }
+            us = (
+                float(self.controller_seconds[i]) / self.n_simulated * 1e6
+                if self.controller_seconds is not None and self.n_simulated
+                else None
+            )
+            out.append(
+                metrics.row(
+                    name, settle, stats, us, None if run is None else int(run.limited[0, i])
+                )
+            )
         return out
 
 
@@ -128,7 +162,7 @@ def save_npz(result, path):
     for name, arr in result.series.items():
         arrays[name] = arr[:, 0] if single else arr
     arrays["error"] = arrays["theta_ref"] - arrays["theta"]
-    for unit, sig in zip(result.unit_names, result.signals):
+    for unit, sig in zip(result.unit_names, result.signals, strict=False):
         for name, arr in sig.items():
             arrays[f"{unit}.{name}"] = arr
             if single:

@@ -13,14 +13,34 @@ from .loop_build import build_loop, per_item, recommended_controller, with_model
 from .model import PneumaticModel
 from .overrides import apply_overrides
 from .plants import MuJoCoPlant, NumpyPlant
+
 # The controller table and spec resolution live in ``registry``; their names stay importable here.
-from .registry import (CONTROLLERS, controller_parameters, default, make_controller,  # noqa: F401
-                       register, resolve)
+from .registry import (  # noqa: F401
+    CONTROLLERS,
+    controller_parameters,
+    default,
+    make_controller,
+    register,
+    resolve,
+)
 from .simulation import Settings, simulate
 
-def run(model=None, controller=None, controller_options=None, references=None, settings=None,
-        logger=None, progress=None, plant="mujoco", initial_theta=None, initial_x=None,
-        initial="rest", overrides=None, on_sample=None):
+
+def run(
+    model=None,
+    controller=None,
+    controller_options=None,
+    references=None,
+    settings=None,
+    logger=None,
+    progress=None,
+    plant="mujoco",
+    initial_theta=None,
+    initial_x=None,
+    initial="rest",
+    overrides=None,
+    on_sample=None,
+):
     """Simulate a model under one controller per unit; returns ``SimulationResult``.
 
     ``model``: a path, a ``PneumaticModel`` or None (the bundled single-joint SEA).
@@ -46,29 +66,53 @@ def run(model=None, controller=None, controller_options=None, references=None, s
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     if overrides:
         if plant != "mujoco":
-            raise ParameterError("parameter overrides apply to the MuJoCo plant; the reference plant "
-                                 "reads the model file on its own")
+            raise ParameterError(
+                "parameter overrides apply to the MuJoCo plant; the reference plant "
+                "reads the model file on its own"
+            )
         pmodel = apply_overrides(pmodel, overrides)
     controllers, refs = build_loop(pmodel, controller, controller_options, references, settings)
     params = [u.params for u in pmodel.units]
     qpos = command = None
     if initial == "equilibrium":
         if initial_theta is not None or initial_x is not None:
-            raise ParameterError("initial='equilibrium' solves the initial angles and piston "
-                                 "positions; do not give initial_theta or initial_x")
+            raise ParameterError(
+                "initial='equilibrium' solves the initial angles and piston "
+                "positions; do not give initial_theta or initial_x"
+            )
         eq = equilibrium.solve(pmodel, [r.derivatives(0.0)[0] for r in refs])
         qpos, command, initial_theta, initial_x = eq.qpos, eq.force, eq.theta, eq.x
     elif initial != "rest":
         raise ParameterError(f"unknown initial state {initial!r} (rest, equilibrium)")
     if plant == "mujoco":
-        p = MuJoCoPlant(pmodel, settings.friction, settings.disturbance, initial_theta, initial_x, qpos)
+        p = MuJoCoPlant(
+            pmodel, settings.friction, settings.disturbance, initial_theta, initial_x, qpos
+        )
     elif plant == "numpy":
-        p = NumpyPlant.from_model(pmodel, friction=settings.friction, disturbance=settings.disturbance,
-                                  initial_theta=initial_theta, initial_x=initial_x)
+        p = NumpyPlant.from_model(
+            pmodel,
+            friction=settings.friction,
+            disturbance=settings.disturbance,
+            initial_theta=initial_theta,
+            initial_x=initial_x,
+        )
     else:
         raise ParameterError(f"unknown plant {plant!r} (mujoco, numpy)")
-    return simulate(p, controllers, refs, params, settings, logger=logger, progress=progress,
-                    metadata={"model": pmodel.source, "model_name": pmodel.name, "plant": plant,
-                              "initial": initial,
-                              **({"overrides": dict(overrides)} if overrides else {})},
-                    initial_command=command, on_sample=on_sample)
+    return simulate(
+        p,
+        controllers,
+        refs,
+        params,
+        settings,
+        logger=logger,
+        progress=progress,
+        metadata={
+            "model": pmodel.source,
+            "model_name": pmodel.name,
+            "plant": plant,
+            "initial": initial,
+            **({"overrides": dict(overrides)} if overrides else {}),
+        },
+        initial_command=command,
+        on_sample=on_sample,
+    )

@@ -38,14 +38,20 @@ import numpy as np
 
 from controllers.base import Measurement
 
-from .errors import ChamberCollapseError, ControllerError, DivergenceError, ParameterError, SimulationError
+from .errors import (
+    ChamberCollapseError,
+    ControllerError,
+    DivergenceError,
+    ParameterError,
+    SimulationError,
+)
 from .plants import Failures, Observation
 from .registry import is_vectorized
 from .sensors import DifferentiatingSensor
 
 # The phase a failure happened in; only a failure while holding (the plant's) keeps row k.
 MEASURE, DECIDE, HOLD, APPLIED = "measure", "decide", "hold", "applied"
-_FIRST = np.zeros(1, dtype=np.intp)   # the ids of a single run
+_FIRST = np.zeros(1, dtype=np.intp)  # the ids of a single run
 
 
 def hold_steps(period_s, physics_dt):
@@ -53,8 +59,9 @@ def hold_steps(period_s, physics_dt):
     ratio = period_s / physics_dt
     nsub = int(round(ratio))
     if nsub < 1 or abs(ratio - nsub) > 1e-9 * ratio:
-        raise ParameterError(f"control period {period_s} s is not a whole number of physics steps "
-                             f"({physics_dt} s)")
+        raise ParameterError(
+            f"control period {period_s} s is not a whole number of physics steps ({physics_dt} s)"
+        )
     return nsub
 
 
@@ -67,7 +74,9 @@ def check_periods(controllers, period_s):
     for c in controllers:
         dt = getattr(c, "dt", period_s)
         if not abs(dt - period_s) <= 1e-12:
-            raise ParameterError(f"controller {type(c).__name__} has dt = {dt} s, loop period is {period_s} s")
+            raise ParameterError(
+                f"controller {type(c).__name__} has dt = {dt} s, loop period is {period_s} s"
+            )
 
 
 class NoiseStreams:
@@ -83,14 +92,19 @@ class NoiseStreams:
     def __init__(self, settings, n_units, chunk, n_samples=None):
         self.nsim, self.chunk = len(settings), int(chunk)
         self.noisy = [i for i, s in enumerate(settings) if s.noise]
-        self.sd = {i: (settings[i].position_noise_rad, settings[i].acceleration_noise_rad_s2) for i in self.noisy}
-        self.rngs = {i: [np.random.default_rng(q) for q in np.random.SeedSequence(settings[i].seed).spawn(2)]
-                     for i in self.noisy}
-        self.n_samples = n_samples   # per simulation: no draws beyond its end (None: unbounded)
+        self.sd = {
+            i: (settings[i].position_noise_rad, settings[i].acceleration_noise_rad_s2)
+            for i in self.noisy
+        }
+        self.rngs = {
+            i: [np.random.default_rng(q) for q in np.random.SeedSequence(settings[i].seed).spawn(2)]
+            for i in self.noisy
+        }
+        self.n_samples = n_samples  # per simulation: no draws beyond its end (None: unbounded)
         self.pos = np.zeros((self.chunk, self.nsim, n_units))
         self.acc = np.zeros((self.chunk, self.nsim, n_units))
         self.start = None
-        self.sim_start = np.full(self.nsim, -1)   # per simulation, for ``row``
+        self.sim_start = np.full(self.nsim, -1)  # per simulation, for ``row``
 
     def reseed(self, sim, settings):
         """Simulation ``sim`` starts anew (its sample 0) with the noise of ``settings``."""
@@ -98,7 +112,9 @@ class NoiseStreams:
             if sim not in self.noisy:
                 self.noisy.append(sim)
             self.sd[sim] = (settings.position_noise_rad, settings.acceleration_noise_rad_s2)
-            self.rngs[sim] = [np.random.default_rng(q) for q in np.random.SeedSequence(settings.seed).spawn(2)]
+            self.rngs[sim] = [
+                np.random.default_rng(q) for q in np.random.SeedSequence(settings.seed).spawn(2)
+            ]
         elif sim in self.noisy:
             self.noisy.remove(sim)
         self.pos[:, sim] = self.acc[:, sim] = 0.0
@@ -158,7 +174,9 @@ class SinglePlant(Failures):
         if rows is not None:
             return rows()
         o = self.plant.observe()
-        return Observation(o.theta[None], o.theta_dot[None], o.theta_ddot[None], o.x[None], o.x_dot[None])
+        return Observation(
+            o.theta[None], o.theta_dot[None], o.theta_ddot[None], o.x[None], o.x_dot[None]
+        )
 
     def set_command(self, force_n):
         self._command = force_n[0]
@@ -209,7 +227,9 @@ class Loop:
     ``controller_seconds`` [s]: per unit, the time spent in the controllers' updates.
     """
 
-    def __init__(self, plant, controllers, references, settings, initial_command=None, independent=False):
+    def __init__(
+        self, plant, controllers, references, settings, initial_command=None, independent=False
+    ):
         self.plant = plant
         self.nsim = nsim = len(settings)
         self.units = units = list(plant.unit_names)
@@ -217,7 +237,9 @@ class Loop:
         self.settings = settings
         self.L = L = settings[0].control_period_s
         if any(s.control_period_s != L for s in settings):
-            raise ParameterError("all simulations of a batch need one control period; run one batch per period")
+            raise ParameterError(
+                "all simulations of a batch need one control period; run one batch per period"
+            )
         self.nsub = hold_steps(L, plant.physics_dt)
         self.scalar = isinstance(plant, SinglePlant)
         self.max_force = np.array([s.max_abs_force_n for s in settings])
@@ -233,21 +255,36 @@ class Loop:
         self.controller_seconds = np.zeros(nu)
         self.obs = None
         # one sample past the duration: an environment observes t_N after its last step
-        self.noise = NoiseStreams(settings, nu, settings[0].chunk_samples,
-                                  [int(round(s.duration_s / L)) + 1 for s in settings])
+        self.noise = NoiseStreams(
+            settings,
+            nu,
+            settings[0].chunk_samples,
+            [int(round(s.duration_s / L)) + 1 for s in settings],
+        )
         self.k, self.ids = 0, np.arange(nsim)
-        sensors = [[DifferentiatingSensor(L, s.velocity_estimate, s.sensor_startup) for s in settings]
-                   for _ in units]
-        if independent:   # per simulation and unit: simulations with their own sample index
+        sensors = [
+            [DifferentiatingSensor(L, s.velocity_estimate, s.sensor_startup) for s in settings]
+            for _ in units
+        ]
+        if independent:  # per simulation and unit: simulations with their own sample index
             self.sensors = [[row[i] for row in sensors] for i in range(nsim)]
             self.measurements_of = [None] * nsim
         else:
-            self.sensors = [row[0] if self.scalar else DifferentiatingSensor.stack(row) for row in sensors]
+            self.sensors = [
+                row[0] if self.scalar else DifferentiatingSensor.stack(row) for row in sensors
+            ]
         # references evaluated once per unit and sample for each group of equal ones
         self._ref_groups = []
         for u in range(nu):
-            groups = _groups([(type(r[u]).__name__, repr(r[u].settings()) if hasattr(r[u], "settings") else id(r[u]))
-                              for r in references])
+            groups = _groups(
+                [
+                    (
+                        type(r[u]).__name__,
+                        repr(r[u].settings()) if hasattr(r[u], "settings") else id(r[u]),
+                    )
+                    for r in references
+                ]
+            )
             self._ref_groups.append([(ids, references[ids[0]][u]) for ids in groups.values()])
         self.ref_values = [[None] * len(g) for g in self._ref_groups]
         self._ref_index = [np.zeros(nsim, dtype=np.intp) for _ in units]
@@ -266,14 +303,18 @@ class Loop:
                         if f0 is not None and hasattr(c, "start_from"):
                             c.start_from(f0[u])
                     except Exception as exc:  # noqa: BLE001  a user's controller: one line, nothing run
-                        raise ParameterError(f"controller {type(c).__name__} (unit '{units[u]}'): reset "
-                                             f"raised {type(exc).__name__}: {exc}") from None
+                        raise ParameterError(
+                            f"controller {type(c).__name__} (unit '{units[u]}'): reset "
+                            f"raised {type(exc).__name__}: {exc}"
+                        ) from None
                 if f0 is not None:
                     self.command[i] = f0
             for u in range(nu):
                 for cls, ids in _groups([type(c[u]) for c in controllers]).items():
                     if not self.scalar and is_vectorized(cls):
-                        self.lanes.append(self._lane(u, ids, cls.stack([controllers[i][u] for i in ids]), None))
+                        self.lanes.append(
+                            self._lane(u, ids, cls.stack([controllers[i][u] for i in ids]), None)
+                        )
                     else:
                         for i in ids:
                             self.lanes.append(self._lane(u, np.array([i]), None, controllers[i][u]))
@@ -291,9 +332,9 @@ class Loop:
         """Start sample k: ``ids``, the simulations that run it (not stopped, not yet at their
         duration: a simulation that reached it stops running without a failure)."""
         self.k = k
-        if self.scalar:   # one simulation, stopped by its first failure: its caller ends the run
+        if self.scalar:  # one simulation, stopped by its first failure: its caller ends the run
             return _FIRST
-        if k == 0:   # failed before the first sample (the batch's initial forward)
+        if k == 0:  # failed before the first sample (the batch's initial forward)
             for i, err in self.plant.failed().items():
                 self._stop(i, MEASURE, err)
         self.running &= self.n_of > k
@@ -310,20 +351,26 @@ class Loop:
             row_t, row_a = th[0], thdd[0]
             limit = self._max_angle[0]
             for u in range(self.n_units):
-                if not abs(row_t[u]) <= limit:   # also catches NaN
+                if not abs(row_t[u]) <= limit:  # also catches NaN
                     self._stop(0, MEASURE, _angle_error(self.units[u], row_t[u], tk, limit))
                     return obs
-            self.measurements = [s.measure(row_t[u] + npos[0, u], row_a[u] + nacc[0, u])
-                                 for u, s in enumerate(self.sensors)]
+            self.measurements = [
+                s.measure(row_t[u] + npos[0, u], row_a[u] + nacc[0, u])
+                for u, s in enumerate(self.sensors)
+            ]
         else:
             act = self.ids
             bad = ~(np.abs(th[act]) <= self.max_angle[act, None])
             for j in np.flatnonzero(bad.any(axis=1)):
                 i = int(act[j])
                 u = int(np.flatnonzero(bad[j])[0])
-                self._stop(i, MEASURE, _angle_error(self.units[u], th[i, u], tk, self._max_angle[i]))
-            self.measurements = [s.measure(th[:, u] + npos[:, u], thdd[:, u] + nacc[:, u])
-                                 for u, s in enumerate(self.sensors)]
+                self._stop(
+                    i, MEASURE, _angle_error(self.units[u], th[i, u], tk, self._max_angle[i])
+                )
+            self.measurements = [
+                s.measure(th[:, u] + npos[:, u], thdd[:, u] + nacc[:, u])
+                for u, s in enumerate(self.sensors)
+            ]
             for u, y in enumerate(self.measurements):
                 self.meas[:, u] = y.position
         for u, groups in enumerate(self._ref_groups):
@@ -352,15 +399,17 @@ class Loop:
                 self._stop(i, MEASURE, _angle_error(self.units[u], row_t[u], tk, limit))
                 continue
             npos, nacc = self.noise.row(i, k)
-            self.measurements_of[i] = [s.measure(row_t[u] + npos[u], thdd[i, u] + nacc[u])
-                                       for u, s in enumerate(self.sensors[i])]
+            self.measurements_of[i] = [
+                s.measure(row_t[u] + npos[u], thdd[i, u] + nacc[u])
+                for u, s in enumerate(self.sensors[i])
+            ]
             self.ref[:, i, :] = np.array([r.derivatives(tk) for r in self.references[i]]).T
         return obs
 
     def restart(self, ids, settings):
         """Simulations ``ids`` start anew at their sample 0 (``independent``): sensors reset,
         noise reseeded from ``settings`` (one per id), failures forgotten, command zero."""
-        for i, s in zip(ids, settings):
+        for i, s in zip(ids, settings, strict=False):
             i = int(i)
             self.settings[i] = s
             for sensor in self.sensors[i]:
@@ -377,7 +426,7 @@ class Loop:
         for lane in self.lanes:
             u = lane.unit
             c = lane.instances
-            if c is not None:   # one simulation's own controller, on floats
+            if c is not None:  # one simulation's own controller, on floats
                 i = int(lane.ids[0])
                 if not self.running[i]:
                     continue
@@ -390,9 +439,14 @@ class Loop:
                     f = c.update(tk, y, ref)
                 except Exception as exc:  # noqa: BLE001  a user's controller: stops its simulation
                     spent[u] += perf() - t0
-                    self._stop(i, DECIDE, ControllerError(
-                        f"controller {type(c).__name__} (unit '{self.units[u]}') raised "
-                        f"{type(exc).__name__}: {exc} at t = {tk:.4f} s"))
+                    self._stop(
+                        i,
+                        DECIDE,
+                        ControllerError(
+                            f"controller {type(c).__name__} (unit '{self.units[u]}') raised "
+                            f"{type(exc).__name__}: {exc} at t = {tk:.4f} s"
+                        ),
+                    )
                     continue
                 spent[u] += perf() - t0
                 if not isinstance(f, float):
@@ -404,19 +458,23 @@ class Loop:
                     self._stop(i, DECIDE, _force_error(c, self.units[u], f, tk, self._max_force[i]))
                     continue
                 cmd[i, u] = f
-            else:   # one stacked controller over its simulations, on arrays
+            else:  # one stacked controller over its simulations, on arrays
                 ids = lane.ids
                 y = self.measurements[u]
                 y = Measurement(*(a[ids] for a in y))
                 t0 = perf()
                 try:
                     f = lane.controller.update(tk, y, tuple(self.ref[:, ids, u]))
-                    if not (type(f) is np.ndarray and f.shape == ids.shape and f.dtype == np.float64):
+                    if not (
+                        type(f) is np.ndarray and f.shape == ids.shape and f.dtype == np.float64
+                    ):
                         f = np.broadcast_to(np.asarray(f, dtype=float), ids.shape)
                 except Exception as exc:  # noqa: BLE001  the stack's simulations share its update
                     spent[u] += perf() - t0
-                    err = ControllerError(f"controller {type(lane.controller).__name__} (unit '{self.units[u]}') "
-                                          f"raised {type(exc).__name__}: {exc} at t = {tk:.4f} s")
+                    err = ControllerError(
+                        f"controller {type(lane.controller).__name__} (unit '{self.units[u]}') "
+                        f"raised {type(exc).__name__}: {exc} at t = {tk:.4f} s"
+                    )
                     for i in ids[self.running[ids]]:
                         self._stop(int(i), DECIDE, err)
                     continue
@@ -426,8 +484,13 @@ class Loop:
                 if bad.any():
                     for j in np.flatnonzero(bad & self.running[ids]):
                         i = int(ids[j])
-                        self._stop(i, DECIDE, _force_error(lane.controller, self.units[u], float(f[j]), tk,
-                                                           self._max_force[i]))
+                        self._stop(
+                            i,
+                            DECIDE,
+                            _force_error(
+                                lane.controller, self.units[u], float(f[j]), tk, self._max_force[i]
+                            ),
+                        )
 
     def hold(self, ids):
         """Hold ``command`` over the sample period on simulations ``ids`` (the live ones of
@@ -456,7 +519,9 @@ class Loop:
                 self.failures[int(i)] = (HOLD, err)
                 self.running[i] = False
                 if not isinstance(err, ChamberCollapseError):
-                    applied[j] = self.command[i]   # reset or MuJoCo error: no meaningful applied force
+                    applied[j] = self.command[
+                        i
+                    ]  # reset or MuJoCo error: no meaningful applied force
                     if limited is not None:
                         limited[j] = False
         bad = ~(np.abs(applied) <= self.max_force[ids, None])
@@ -467,9 +532,14 @@ class Loop:
                 if int(i) in self.failures:
                     continue
                 u = int(np.flatnonzero(bad[j])[0])
-                self._stop(i, APPLIED, DivergenceError(
-                    f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at t = {tk:.4f} s "
-                    f"exceeds {self._max_force[i]:.3g} N (check the actuator's gear)"))
+                self._stop(
+                    i,
+                    APPLIED,
+                    DivergenceError(
+                        f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at t = {tk:.4f} s "
+                        f"exceeds {self._max_force[i]:.3g} N (check the actuator's gear)"
+                    ),
+                )
         return applied, limited
 
     def _hold_one(self, plant):
@@ -483,15 +553,20 @@ class Loop:
             self.failures[0] = (HOLD, err)
             self.running[0] = False
             if not isinstance(err, ChamberCollapseError):
-                applied = self.command.copy()   # reset: no meaningful applied force
+                applied = self.command.copy()  # reset: no meaningful applied force
                 limited = None if limited is None else np.zeros_like(limited)
         limit = self._max_force[0]
         for u, f in enumerate(applied[0].tolist()):
             if not abs(f) <= limit:
                 if 0 not in self.failures:
-                    self._stop(0, APPLIED, DivergenceError(
-                        f"unit '{self.units[u]}': applied motor force {f:.4g} N at t = {self.k * self.L:.4f} s "
-                        f"exceeds {limit:.3g} N (check the actuator's gear)"))
+                    self._stop(
+                        0,
+                        APPLIED,
+                        DivergenceError(
+                            f"unit '{self.units[u]}': applied motor force {f:.4g} N at t = {self.k * self.L:.4f} s "
+                            f"exceeds {limit:.3g} N (check the actuator's gear)"
+                        ),
+                    )
                 break
         return applied, limited
 
@@ -518,16 +593,22 @@ def _groups(keys):
 
 
 def _angle_error(unit, theta, tk, limit):
-    return DivergenceError(f"unit '{unit}': hinge angle {theta:.3g} rad at t = {tk:.4f} s "
-                           f"exceeds {limit} rad (diverged)")
+    return DivergenceError(
+        f"unit '{unit}': hinge angle {theta:.3g} rad at t = {tk:.4f} s "
+        f"exceeds {limit} rad (diverged)"
+    )
 
 
 def _force_error(controller, unit, f, tk, limit):
     if not math.isfinite(f):
-        return ControllerError(f"controller {type(controller).__name__} (unit '{unit}') returned {f} "
-                               f"at t = {tk:.4f} s, not a finite force")
-    return DivergenceError(f"unit '{unit}': command {f:.4g} N at t = {tk:.4f} s "
-                           f"exceeds {limit:.3g} N (controller diverged)")
+        return ControllerError(
+            f"controller {type(controller).__name__} (unit '{unit}') returned {f} "
+            f"at t = {tk:.4f} s, not a finite force"
+        )
+    return DivergenceError(
+        f"unit '{unit}': command {f:.4g} N at t = {tk:.4f} s "
+        f"exceeds {limit:.3g} N (controller diverged)"
+    )
 
 
 def _as_force(value, controller, unit, tk):
@@ -537,6 +618,8 @@ def _as_force(value, controller, unit, tk):
     if isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "fiu":
         return float(value)
     shape = f" of shape {value.shape}" if isinstance(value, np.ndarray) else ""
-    return ControllerError(f"controller {type(controller).__name__} (unit '{unit}') returned "
-                           f"{type(value).__name__}{shape} {value!r:.60} at t = {tk:.4f} s: "
-                           "update must return one force [N] (a float)")
+    return ControllerError(
+        f"controller {type(controller).__name__} (unit '{unit}') returned "
+        f"{type(value).__name__}{shape} {value!r:.60} at t = {tk:.4f} s: "
+        "update must return one force [N] (a float)"
+    )

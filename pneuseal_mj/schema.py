@@ -45,7 +45,7 @@ class Parameter:
     slot: int
     range: str
     default: float
-    optional: bool = False   # may be absent from a model file (then ``default``)
+    optional: bool = False  # may be absent from a model file (then ``default``)
 
     def in_range(self, value):
         if self.range == POSITIVE_RANGE:
@@ -71,7 +71,15 @@ PARAMETERS = (
     _P("vane_inner_radius_m", "r_in", "m", "gas", 10, POSITIVE_RANGE, 0.01),
     _P("ambient_pressure_pa", "P_atm", "Pa", "gas", 11, NONNEGATIVE_RANGE, 101325.0),
     # friction -(c_v v + c_c sgn v) on each joint (Section 4)
-    _P("hinge_viscous_nms_per_rad", "c_v,hinge", "N m s/rad", "friction", 0, NONNEGATIVE_RANGE, 0.02),
+    _P(
+        "hinge_viscous_nms_per_rad",
+        "c_v,hinge",
+        "N m s/rad",
+        "friction",
+        0,
+        NONNEGATIVE_RANGE,
+        0.02,
+    ),
     _P("hinge_coulomb_nm", "c_c,hinge", "N m", "friction", 1, NONNEGATIVE_RANGE, 0.02),
     _P("piston_viscous_ns_per_m", "c_v,piston", "N s/m", "friction", 2, NONNEGATIVE_RANGE, 2.0),
     _P("piston_coulomb_n", "c_c,piston", "N", "friction", 3, NONNEGATIVE_RANGE, 2.0),
@@ -80,8 +88,18 @@ PARAMETERS = (
     _P("hinge_disturbance_omega_rad_s", "omega_hinge", "rad/s", "disturbance", 1, ANY_RANGE, 60.0),
     _P("hinge_disturbance_phase_rad", "phi_hinge", "rad", "disturbance", 2, ANY_RANGE, 0.0),
     _P("piston_disturbance_n", "a_piston", "N", "disturbance", 3, ANY_RANGE, 1.0),
-    _P("piston_disturbance_omega_rad_s", "omega_piston", "rad/s", "disturbance", 4, ANY_RANGE, 60.0),
-    _P("piston_disturbance_phase_rad", "phi_piston", "rad", "disturbance", 5, ANY_RANGE, math.pi / 2),
+    _P(
+        "piston_disturbance_omega_rad_s", "omega_piston", "rad/s", "disturbance", 4, ANY_RANGE, 60.0
+    ),
+    _P(
+        "piston_disturbance_phase_rad",
+        "phi_piston",
+        "rad",
+        "disturbance",
+        5,
+        ANY_RANGE,
+        math.pi / 2,
+    ),
     # n of P V^n = const; 1 = isothermal (the paper), 1.4 = adiabatic air. Optional, so models
     # written before it existed keep their 12 gas values.
     _P("polytropic_exponent", "n", "1", "gas", 12, POSITIVE_RANGE, 1.0, optional=True),
@@ -105,7 +123,9 @@ def _groups():
             raise AssertionError(f"schema: the slots of group {group!r} are not 0..{len(rows) - 1}")
         flags = [p.optional for p in rows]
         if flags != sorted(flags):
-            raise AssertionError(f"schema: a required value of group {group!r} follows an optional one")
+            raise AssertionError(
+                f"schema: a required value of group {group!r} follows an optional one"
+            )
     return {group: tuple(rows) for group, rows in out.items()}
 
 
@@ -114,7 +134,11 @@ GROUP_ROWS = _groups()
 GROUPS = {g: tuple(p.name for p in rows if not p.optional) for g, rows in GROUP_ROWS.items()}
 # {group: optional field names in slot order}, after the required ones
 OPTIONAL = {g: tuple(p.name for p in rows if p.optional) for g, rows in GROUP_ROWS.items()}
-GAS_FIELDS, FRICTION_FIELDS, DISTURBANCE_FIELDS = GROUPS["gas"], GROUPS["friction"], GROUPS["disturbance"]
+GAS_FIELDS, FRICTION_FIELDS, DISTURBANCE_FIELDS = (
+    GROUPS["gas"],
+    GROUPS["friction"],
+    GROUPS["disturbance"],
+)
 POLYTROPIC_FIELD = "polytropic_exponent"
 
 # fields a value must keep > 0 or >= 0 (UnitParams.validate; perturb.py's draws)
@@ -134,8 +158,10 @@ def range_message(name, value):
 
 def table():
     """The table as Markdown lines (``python -m pneuseal_mj.schema`` prints it)."""
-    lines = ["| field | symbol | unit | MJCF numeric, slot | range | default |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| field | symbol | unit | MJCF numeric, slot | range | default |",
+        "|---|---|---|---|---|---|",
+    ]
     for p in PARAMETERS:
         where = f"pneuseal:UNIT:{p.group} [{p.slot}]" + (" (optional)" if p.optional else "")
         lines.append(f"| {p.name} | {p.symbol} | {p.unit} | {where} | {p.range} | {p.default!r} |")

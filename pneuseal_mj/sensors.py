@@ -45,14 +45,18 @@ class DifferentiatingSensor:
         if not dt > 0:
             raise ParameterError(f"sensor period must be > 0, got {dt}")
         if velocity_estimate not in VELOCITY_ESTIMATES:
-            raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}")
+            raise ParameterError(
+                f"velocity estimate must be one of {VELOCITY_ESTIMATES}, got {velocity_estimate!r}"
+            )
         if startup not in SENSOR_STARTUPS:
-            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {startup!r}")
+            raise ParameterError(
+                f"sensor start-up must be one of {SENSOR_STARTUPS}, got {startup!r}"
+            )
         self.dt = dt
         self.velocity_estimate = velocity_estimate
         self.startup = startup
         self._lead = 0.5 * dt if velocity_estimate == "lag-compensated" else 0.0
-        self._keep_startup = 0.0 if startup == "zero" else 1.0   # numeric, so it can be stacked
+        self._keep_startup = 0.0 if startup == "zero" else 1.0  # numeric, so it can be stacked
         self.reset()
 
     @staticmethod
@@ -90,8 +94,9 @@ class DifferentiatingSensor:
         inv = 1.0 / dt
         As = np.array([[0, 0, 0], [0, 0, 0], [0, -inv, 0]], float)
         Bs = np.array([[1, 0], [0, 1], [0, inv]], float)
-        Cs = np.array([[0, 0, 0], [-inv, 0, 0], [0, 0, 0], [0, -inv, 0], [0, -inv * inv, -inv]], float)
+        Cs = np.array(
+            [[0, 0, 0], [-inv, 0, 0], [0, 0, 0], [0, -inv, 0], [0, -inv * inv, -inv]], float
+        )
         Ds = np.array([[1, 0], [inv, 0], [0, 1], [0, inv], [0, inv * inv]], float)
         Ds[1, 1] = self._lead
         return As, Bs, Cs, Ds
-

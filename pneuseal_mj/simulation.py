@@ -13,11 +13,17 @@ from typing import Literal
 import numpy as np
 
 from .errors import ParameterError
+
 # The result and its record live in their own modules; their names stay importable from here.
 from .recorder import MEMORY_HEADROOM_BYTES, MEMORY_MARGIN, Recorder, check_memory  # noqa: F401
 from .results import DERIVED, SERIES, SimulationResult  # noqa: F401
 from .sampling import Loop, SinglePlant, check_periods  # noqa: F401
-from .sensors import ACCELERATION_NOISE_RAD_S2, POSITION_NOISE_RAD, SENSOR_STARTUPS, VELOCITY_ESTIMATES
+from .sensors import (
+    ACCELERATION_NOISE_RAD_S2,
+    POSITION_NOISE_RAD,
+    SENSOR_STARTUPS,
+    VELOCITY_ESTIMATES,
+)
 
 
 @dataclass
@@ -52,39 +58,55 @@ class Settings:
     noise: bool = False
     position_noise_rad: float = POSITION_NOISE_RAD
     acceleration_noise_rad_s2: float = ACCELERATION_NOISE_RAD_S2
-    velocity_estimate: str = "backward"   # or "lag-compensated" (sensors.VELOCITY_ESTIMATES)
-    sensor_startup: str = "difference"    # or "zero" (sensors.SENSOR_STARTUPS)
+    velocity_estimate: str = "backward"  # or "lag-compensated" (sensors.VELOCITY_ESTIMATES)
+    sensor_startup: str = "difference"  # or "zero" (sensors.SENSOR_STARTUPS)
     seed: int = 0
     # the run's bookkeeping
     settle_time_s: float = 2.0
     max_abs_angle_rad: float = 50.0
     max_abs_force_n: float = 1e6
     chunk_samples: int = 250
-    record_every: int = 1   # keep every Nth sample in the result; metrics still use every sample
+    record_every: int = 1  # keep every Nth sample in the result; metrics still use every sample
 
     def validate(self):
         finite = lambda v: isinstance(v, (int, float)) and math.isfinite(v)  # noqa: E731
         if not (finite(self.control_period_s) and self.control_period_s > 0):
-            raise ParameterError(f"control period must be a finite number > 0, got {self.control_period_s}")
+            raise ParameterError(
+                f"control period must be a finite number > 0, got {self.control_period_s}"
+            )
         if not (finite(self.duration_s) and self.duration_s >= self.control_period_s):
-            raise ParameterError(f"duration must be at least one control period "
-                                 f"({self.control_period_s} s), got {self.duration_s}")
+            raise ParameterError(
+                f"duration must be at least one control period "
+                f"({self.control_period_s} s), got {self.duration_s}"
+            )
         for name in ("position_noise_rad", "acceleration_noise_rad_s2", "settle_time_s"):
             if not (finite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ParameterError(f"{name} must be a finite number >= 0, got {getattr(self, name)}")
+                raise ParameterError(
+                    f"{name} must be a finite number >= 0, got {getattr(self, name)}"
+                )
         for name in ("max_abs_angle_rad", "max_abs_force_n"):
             if not getattr(self, name) > 0:  # inf allowed: no bound
                 raise ParameterError(f"{name} must be > 0, got {getattr(self, name)}")
         # by type, not equality: 1 == True and 0.0 == False, which are not friction modes
-        if not (isinstance(self.friction, bool) or isinstance(self.friction, str) and self.friction == "viscous"):
-            raise ParameterError(f"friction must be True, False or 'viscous', got {self.friction!r}")
+        if not (
+            isinstance(self.friction, bool)
+            or isinstance(self.friction, str)
+            and self.friction == "viscous"
+        ):
+            raise ParameterError(
+                f"friction must be True, False or 'viscous', got {self.friction!r}"
+            )
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise ParameterError(f"seed must be an integer >= 0, got {self.seed!r}")
         if self.velocity_estimate not in VELOCITY_ESTIMATES:
-            raise ParameterError(f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
-                                 f"got {self.velocity_estimate!r}")
+            raise ParameterError(
+                f"velocity estimate must be one of {VELOCITY_ESTIMATES}, "
+                f"got {self.velocity_estimate!r}"
+            )
         if self.sensor_startup not in SENSOR_STARTUPS:
-            raise ParameterError(f"sensor start-up must be one of {SENSOR_STARTUPS}, got {self.sensor_startup!r}")
+            raise ParameterError(
+                f"sensor start-up must be one of {SENSOR_STARTUPS}, got {self.sensor_startup!r}"
+            )
         for name in ("chunk_samples", "record_every"):
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -92,8 +114,18 @@ class Settings:
         return self
 
 
-def simulate(plant, controllers, references, unit_params, settings=None, logger=None,
-             progress=None, metadata=None, initial_command=None, on_sample=None):
+def simulate(
+    plant,
+    controllers,
+    references,
+    unit_params,
+    settings=None,
+    logger=None,
+    progress=None,
+    metadata=None,
+    initial_command=None,
+    on_sample=None,
+):
     """Run the closed loop and return a ``SimulationResult``.
 
     ``controllers`` and ``references`` have one entry per unit of ``plant`` (decentralised:
@@ -122,17 +154,27 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
     if len(controllers) != n_units or len(references) != n_units or len(unit_params) != n_units:
         raise ParameterError(
             f"need one controller, reference and parameter set per unit ({n_units}), got "
-            f"{len(controllers)}, {len(references)}, {len(unit_params)}")
+            f"{len(controllers)}, {len(references)}, {len(unit_params)}"
+        )
     single = SinglePlant(plant)
-    loop = Loop(single, [list(controllers)], [list(references)], [settings],
-                None if initial_command is None else [np.asarray(initial_command, dtype=float)])
+    loop = Loop(
+        single,
+        [list(controllers)],
+        [list(references)],
+        [settings],
+        None if initial_command is None else [np.asarray(initial_command, dtype=float)],
+    )
     n = int(round(settings.duration_s / settings.control_period_s))
-    rec = Recorder(plant, controllers, references, unit_params, settings, n, logger, progress, metadata)
+    rec = Recorder(
+        plant, controllers, references, unit_params, settings, n, logger, progress, metadata
+    )
     chunk = settings.chunk_samples
     plant.set_command(loop.command[0])
     b = rec.buf
     theta_s, thd_s, thdd_s = b["theta"], b["theta_dot"], b["theta_ddot"]
-    ref_s, meas_s, x_s, xd_s, f_s, cmd_s = (b[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force", "command"))
+    ref_s, meas_s, x_s, xd_s, f_s, cmd_s = (
+        b[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force", "command")
+    )
     lim_s, sig_s, xpos_s, xquat_s = rec.limited, rec.signals, rec.xpos, rec.xquat
     with_signals = [(u, controllers[u], sig) for u, sig in enumerate(sig_s) if sig]
     units = range(n_units)
@@ -156,8 +198,8 @@ def simulate(plant, controllers, references, unit_params, settings=None, logger=
             for i in units:
                 ref_s[j, i] = refs[i][0][0]
                 meas_s[j, i] = ys[i].position
-            for i, c, sig in with_signals:
-                for name, value in zip(c.signals, c.signal_values()):
+            for _i, c, sig in with_signals:
+                for name, value in zip(c.signals, c.signal_values(), strict=False):
                     sig[name][j] = value
             theta_s[j] = obs.theta[0]
             thd_s[j] = obs.theta_dot[0]

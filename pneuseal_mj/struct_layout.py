@@ -24,21 +24,40 @@ from .errors import CallbackSlotError
 
 # The fields the callback reads: name -> the C type it is compiled to read them as.
 MODEL_FIELDS = {
-    "nuserdata": "mjtSize", "nnumeric": "mjtSize", "signature": "uint64_t",
-    "numeric_adr": "int *", "numeric_size": "int *", "numeric_data": "mjtNum *",
-    "name_numericadr": "int *", "names": "char *",
+    "nuserdata": "mjtSize",
+    "nnumeric": "mjtSize",
+    "signature": "uint64_t",
+    "numeric_adr": "int *",
+    "numeric_size": "int *",
+    "numeric_data": "mjtNum *",
+    "name_numericadr": "int *",
+    "names": "char *",
 }
-DATA_FIELDS = {"time": "mjtNum", "qpos": "mjtNum *", "qvel": "mjtNum *", "qfrc_passive": "mjtNum *",
-               "userdata": "mjtNum *"}
+DATA_FIELDS = {
+    "time": "mjtNum",
+    "qpos": "mjtNum *",
+    "qvel": "mjtNum *",
+    "qfrc_passive": "mjtNum *",
+    "userdata": "mjtNum *",
+}
 
 # C scalar types of mjmodel.h/mjdata.h (mjtype.h: mjtNum double unless mjUSESINGLE, which the
 # bindings' float64 arrays rule out; mjtSize int64_t; mjtBool _Bool).
 _SCALARS = {
-    "mjtNum": ctypes.c_double, "mjtSize": ctypes.c_int64, "mjtByte": ctypes.c_ubyte,
-    "mjtBool": ctypes.c_bool, "int": ctypes.c_int, "unsigned int": ctypes.c_uint,
-    "float": ctypes.c_float, "double": ctypes.c_double, "char": ctypes.c_char,
-    "unsigned char": ctypes.c_ubyte, "uint64_t": ctypes.c_uint64, "int64_t": ctypes.c_int64,
-    "uintptr_t": ctypes.c_size_t, "size_t": ctypes.c_size_t,
+    "mjtNum": ctypes.c_double,
+    "mjtSize": ctypes.c_int64,
+    "mjtByte": ctypes.c_ubyte,
+    "mjtBool": ctypes.c_bool,
+    "int": ctypes.c_int,
+    "unsigned int": ctypes.c_uint,
+    "float": ctypes.c_float,
+    "double": ctypes.c_double,
+    "char": ctypes.c_char,
+    "unsigned char": ctypes.c_ubyte,
+    "uint64_t": ctypes.c_uint64,
+    "int64_t": ctypes.c_int64,
+    "uintptr_t": ctypes.c_size_t,
+    "size_t": ctypes.c_size_t,
 }
 
 
@@ -66,7 +85,7 @@ def _ctype(t):
 def _aggregate(name, fields, union=False):
     members, anonymous = [], []
     for i, f in enumerate(fields):
-        if isinstance(f, ast_nodes.AnonymousUnionDecl):   # an unnamed union member
+        if isinstance(f, ast_nodes.AnonymousUnionDecl):  # an unnamed union member
             members.append((f"_union{i}", _aggregate("union", f.fields, union=True)))
             anonymous.append(f"_union{i}")
         else:
@@ -84,7 +103,9 @@ def _field_type(struct, field):
     for f in structs.STRUCTS[struct].fields:
         if getattr(f, "name", None) == field:
             return str(f.type)
-    raise CallbackSlotError(f"mujoco.introspect: {struct} has no field {field!r}; unsupported mujoco build")
+    raise CallbackSlotError(
+        f"mujoco.introspect: {struct} has no field {field!r}; unsupported mujoco build"
+    )
 
 
 def struct_size(struct):
@@ -101,8 +122,10 @@ def described_offsets():
         for field, ctype in fields.items():
             declared = _field_type(struct, field)
             if declared.replace(" ", "") != ctype.replace(" ", ""):
-                raise CallbackSlotError(f"{struct}.{field} is {declared!r}, the callback reads {ctype!r}; "
-                                        "unsupported mujoco build")
+                raise CallbackSlotError(
+                    f"{struct}.{field} is {declared!r}, the callback reads {ctype!r}; "
+                    "unsupported mujoco build"
+                )
             out[f"{struct}.{field}"] = getattr(cls, field).offset
     return out
 
@@ -119,10 +142,13 @@ def offsets():
     sizes = {s: struct_size(s) for s in ("mjModel", "mjData")}
     for key, o in off.items():
         if not 0 <= o <= sizes[key.split(".")[0]] - 8:
-            raise CallbackSlotError(f"{key} at byte {o} is outside the struct; unsupported mujoco build")
+            raise CallbackSlotError(
+                f"{key} at byte {o} is outside the struct; unsupported mujoco build"
+            )
     m = mujoco.MjModel.from_xml_string(
         "<mujoco><size nuserdata='7'/><custom><numeric name='a' data='1 2'/><numeric name='b' data='3'/>"
-        "</custom><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
+        "</custom><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+    )
     d = mujoco.MjData(m)
     d.time = 8765.4321
     found = {
@@ -132,18 +158,30 @@ def offsets():
         "mjData.time": (_word(d._address, off["mjData.time"], ctypes.c_double), d.time),
     }
     for field in ("numeric_adr", "numeric_size", "numeric_data", "name_numericadr"):
-        found[f"mjModel.{field}"] = (_word(m._address, off[f"mjModel.{field}"]), getattr(m, field).ctypes.data)
+        found[f"mjModel.{field}"] = (
+            _word(m._address, off[f"mjModel.{field}"]),
+            getattr(m, field).ctypes.data,
+        )
     for field in ("qpos", "qvel", "qfrc_passive", "userdata"):
-        found[f"mjData.{field}"] = (_word(d._address, off[f"mjData.{field}"]), getattr(d, field).ctypes.data)
+        found[f"mjData.{field}"] = (
+            _word(d._address, off[f"mjData.{field}"]),
+            getattr(d, field).ctypes.data,
+        )
     wrong = {k: v for k, v in found.items() if v[0] != v[1]}
     if wrong:
-        raise CallbackSlotError(f"mujoco.introspect's struct layout disagrees with this mujoco build at {sorted(wrong)}")
+        raise CallbackSlotError(
+            f"mujoco.introspect's struct layout disagrees with this mujoco build at {sorted(wrong)}"
+        )
     # The bindings copy `names` out, so its address is unknown: check that the pointer lies among
     # the model's arrays (readable memory) before reading the bytes it points at.
-    names = bytes(m.names)[:m.nnames]
+    names = bytes(m.names)[: m.nnames]
     ptr = _word(m._address, off["mjModel.names"])
-    lo, hi = (min(getattr(m, f).ctypes.data for f in ("name_numericadr", "numeric_data")),
-              max(np.asarray(getattr(m, f)).ctypes.data for f in ("names_map", "numeric_data")))
+    lo, hi = (
+        min(getattr(m, f).ctypes.data for f in ("name_numericadr", "numeric_data")),
+        max(np.asarray(getattr(m, f)).ctypes.data for f in ("names_map", "numeric_data")),
+    )
     if not (lo <= ptr <= hi and ctypes.string_at(ptr, len(names)) == names):
-        raise CallbackSlotError("mujoco.introspect's mjModel.names offset disagrees with this mujoco build")
+        raise CallbackSlotError(
+            "mujoco.introspect's mjModel.names offset disagrees with this mujoco build"
+        )
     return off

@@ -28,7 +28,15 @@ from . import batch, registry, runner, sweep_figures, sweep_recording
 from .errors import PneusealError, SweepSpecError
 from .model import PneumaticModel
 from .results import save_npz
-from .sweep_plan import chunks, plan, row, run_of, simulate_command, simulate_options, simulate_parser
+from .sweep_plan import (
+    chunks,
+    plan,
+    row,
+    run_of,
+    simulate_command,
+    simulate_options,
+    simulate_parser,
+)
 
 try:
     import fcntl
@@ -38,6 +46,7 @@ except ImportError:  # not POSIX: no lock against a second sweep in the same DIR
 RAY_EXTRA = 'pip install "pneuseal-mj[ray]"'
 
 # --- backends ---------------------------------------------------------------------------
+
 
 def model_payload(path):
     """What a worker needs to build a model: its path and, for files, the MJCF text.
@@ -66,14 +75,21 @@ def local_backend(p, chunk_list, threads, keep_series):
     """Yields (chunk, outcomes) in order, each chunk a batch on this machine's threads."""
     for chunk in chunk_list:
         pmodel = p.models[chunk[0].point["model"]]
-        yield chunk, batch.run_batch(pmodel, [r.job() for r in chunk], nthread=threads, keep_series=keep_series)
+        yield (
+            chunk,
+            batch.run_batch(
+                pmodel, [r.job() for r in chunk], nthread=threads, keep_series=keep_series
+            ),
+        )
 
 
 def import_ray():
     try:
         import ray
     except ImportError:
-        raise PneusealError(f"--backend ray needs Ray, which is not installed: {RAY_EXTRA}") from None
+        raise PneusealError(
+            f"--backend ray needs Ray, which is not installed: {RAY_EXTRA}"
+        ) from None
     return ray
 
 
@@ -94,8 +110,10 @@ def check_reachable(address, timeout_s=REACH_TIMEOUT_S):
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
     except OSError as exc:
         reason = exc.strerror or type(exc).__name__
-        raise PneusealError(f"--backend ray: cannot reach the Ray cluster at {address}: {reason} "
-                            f"(no TCP connection within {timeout_s:g} s)") from None
+        raise PneusealError(
+            f"--backend ray: cannot reach the Ray cluster at {address}: {reason} "
+            f"(no TCP connection within {timeout_s:g} s)"
+        ) from None
 
 
 class RayBackend:
@@ -125,8 +143,9 @@ class RayBackend:
         # elsewhere up to RAY_TASK_RETRIES times (a chunk is independent of where it runs, so
         # the rerun gives the same rows). An exception raised by the chunk itself is not
         # retried: the simulation is deterministic and would raise again.
-        self.task = self.ray.remote(num_cpus=self.threads, max_retries=RAY_TASK_RETRIES,
-                                    retry_exceptions=False)(_chunk_task)
+        self.task = self.ray.remote(
+            num_cpus=self.threads, max_retries=RAY_TASK_RETRIES, retry_exceptions=False
+        )(_chunk_task)
 
     def run(self, p, chunk_list, keep_series):
         ray = self.ray
@@ -142,7 +161,9 @@ class RayBackend:
                     if chunk is None:
                         break
                     path = chunk[0].point["model"]
-                    ref = self.task.remote(model_refs[path], [r.job() for r in chunk], self.threads, keep_series)
+                    ref = self.task.remote(
+                        model_refs[path], [r.job() for r in chunk], self.threads, keep_series
+                    )
                     pending[ref] = chunk
                 if not pending:
                     return
@@ -154,9 +175,11 @@ class RayBackend:
                     except ray.exceptions.RayError as exc:
                         text = str(exc).strip()
                         first = text.splitlines()[0] if text else type(exc).__name__
-                        raise PneusealError(f"--backend ray: the task of runs {chunk[0].run}-{chunk[-1].run} "
-                                            f"failed ({type(exc).__name__}: {first}); the finished rows are "
-                                            f"kept, --resume runs the rest") from None
+                        raise PneusealError(
+                            f"--backend ray: the task of runs {chunk[0].run}-{chunk[-1].run} "
+                            f"failed ({type(exc).__name__}: {first}); the finished rows are "
+                            f"kept, --resume runs the rest"
+                        ) from None
                     yield chunk, outcomes
         finally:
             for ref in pending:
@@ -170,8 +193,16 @@ class RayBackend:
 
 # What a sweep writes in DIR (--overwrite removes these and nothing else)
 RESULT_FILES = ("runs.csv", "sweep.json")
-WRITTEN_PATTERNS = ("runs.csv", "runs.csv.tmp", "sweep.json", "sweep.json.tmp", "series/run_*.npz",
-                    "metrics_vs_*.png", "rms_error_distribution.png", "failed_share.png")
+WRITTEN_PATTERNS = (
+    "runs.csv",
+    "runs.csv.tmp",
+    "sweep.json",
+    "sweep.json.tmp",
+    "series/run_*.npz",
+    "metrics_vs_*.png",
+    "rms_error_distribution.png",
+    "failed_share.png",
+)
 
 
 def check_outdir(out):
@@ -204,17 +235,19 @@ class DirectoryLock:
         except OSError:
             os.close(self.fd)
             self.fd = None
-            raise SweepSpecError(f"--out {out}: another sweep is running there; wait for it or "
-                                 f"stop it first") from None
+            raise SweepSpecError(
+                f"--out {out}: another sweep is running there; wait for it or stop it first"
+            ) from None
 
     def release(self):
         if self.fd is not None:
-            os.close(self.fd)   # closing the descriptor releases the lock
+            os.close(self.fd)  # closing the descriptor releases the lock
             self.fd = None
 
 
 def package_version():
     from importlib.metadata import PackageNotFoundError, version
+
     try:
         return version("pneuseal-mj")
     except PackageNotFoundError:
@@ -224,9 +257,12 @@ def package_version():
 def describe(p, backend, chunk_size):
     """The resolved spec for sweep.json, with ``plan_hash``: the hash of what decides the rows."""
     defaults = vars(simulate_parser().parse_args([]))
-    if defaults.get("controller") is None:   # no --controller: what the models recommend per unit
-        recommended = list(dict.fromkeys(runner.recommended_controller(u) for m in p.models.values()
-                                         for u in m.units))
+    if defaults.get("controller") is None:  # no --controller: what the models recommend per unit
+        recommended = list(
+            dict.fromkeys(
+                runner.recommended_controller(u) for m in p.models.values() for u in m.units
+            )
+        )
         defaults["controller"] = recommended[0] if len(recommended) == 1 else recommended
     # the metrics window each grid point ran with: one number, or one per grid point if it is an axis
     settle_times = [pt["kwargs"]["settings"].settle_time_s for pt in p.points]
@@ -242,9 +278,12 @@ def describe(p, backend, chunk_size):
             # which code each controller is: its spec, kind, and for a file or module its path
             # and sha256 (an edited controller file changes the plan hash: no resume across it)
             "controllers": {spec: registry.resolve(spec).record() for spec in _controllers_of(p)},
-            "perturb": {"samples": p.samples, "seed": p.seed,
-                        "parameters": [vars(q) for q in p.perturb],
-                        "nominal_per_grid_point": [pt["nominal"] for pt in p.points]},
+            "perturb": {
+                "samples": p.samples,
+                "seed": p.seed,
+                "parameters": [vars(q) for q in p.perturb],
+                "nominal_per_grid_point": [pt["nominal"] for pt in p.points],
+            },
             "models": [m or str(PneumaticModel.load().source) for m in p.models],
             "unit_names": p.unit_names,
             "settle_time_s": settle_times[0] if len(set(settle_times)) == 1 else settle_times,
@@ -266,8 +305,13 @@ def plan_hash(p, info):
     draws and the models' MJCF text. Not the backend or chunk size (a run's row does not
     depend on them), nor the spec file's path or layout."""
     h = hashlib.sha256()
-    h.update(json.dumps([info["resolved"], info["columns"], info["runs"], [pt["tokens"] for pt in p.points]],
-                        sort_keys=True, default=str).encode())
+    h.update(
+        json.dumps(
+            [info["resolved"], info["columns"], info["runs"], [pt["tokens"] for pt in p.points]],
+            sort_keys=True,
+            default=str,
+        ).encode()
+    )
     for name in sorted(p.draws):
         h.update(name.encode())
         h.update(p.draws[name].tobytes())
@@ -311,13 +355,14 @@ def _sort_rows(path):
         reader = csv.reader(fh)
         header = next(reader)
         rows = list(reader)
-    if any(int(a[0]) > int(b[0]) for a, b in zip(rows, rows[1:])):
+    if any(int(a[0]) > int(b[0]) for a, b in zip(rows, rows[1:], strict=False)):
         rows.sort(key=lambda r: int(r[0]))
 
         def write(fh):
             w = csv.writer(fh)
             w.writerow(header)
             w.writerows(rows)
+
         _replace_atomically(path, write)
     return len(rows)
 
@@ -334,8 +379,10 @@ def previous_sweep(out):
             raise ValueError("not a JSON object")
     except (OSError, ValueError) as exc:
         reason = getattr(exc, "strerror", None) or exc
-        raise SweepSpecError(f"--out {out}: holds a runs.csv but no readable sweep.json ({reason}); "
-                             f"use --overwrite to replace it") from None
+        raise SweepSpecError(
+            f"--out {out}: holds a runs.csv but no readable sweep.json ({reason}); "
+            f"use --overwrite to replace it"
+        ) from None
     return info
 
 
@@ -356,15 +403,21 @@ def check_previous(out, info, resume, overwrite):
     if previous is None or overwrite:
         return None
     if not resume:
-        raise SweepSpecError(f"--out {out}: already holds a sweep's results (runs.csv, sweep.json); "
-                             f"--resume continues it (same spec), --overwrite replaces them")
+        raise SweepSpecError(
+            f"--out {out}: already holds a sweep's results (runs.csv, sweep.json); "
+            f"--resume continues it (same spec), --overwrite replaces them"
+        )
     theirs = previous.get("pneuseal_mj_version")
     if theirs != info["pneuseal_mj_version"]:
-        raise SweepSpecError(f"--resume: {out} was written by pneuseal-mj {theirs}, this is "
-                             f"{info['pneuseal_mj_version']}; rows of two versions may differ, use --overwrite")
+        raise SweepSpecError(
+            f"--resume: {out} was written by pneuseal-mj {theirs}, this is "
+            f"{info['pneuseal_mj_version']}; rows of two versions may differ, use --overwrite"
+        )
     if previous.get("plan_hash") != info["plan_hash"]:
-        raise SweepSpecError(f"--resume: {out} holds another sweep (its plan hash differs from this "
-                             f"spec's: other settings, axes, draws or model); use --overwrite to replace it")
+        raise SweepSpecError(
+            f"--resume: {out} holds another sweep (its plan hash differs from this "
+            f"spec's: other settings, axes, draws or model); use --overwrite to replace it"
+        )
     return previous
 
 
@@ -389,27 +442,35 @@ class ExistingRows:
         # line without one (or half a line of zeros after a power cut).
         end = data.rfind(b"\n") + 1
         if end < len(data):
-            self.dropped.append(("torn last line", data[end:end + 40]))
+            self.dropped.append(("torn last line", data[end : end + 40]))
             self.rewrite = True
         try:
             lines = list(csv.reader(io.StringIO(data[:end].decode(), newline="")))
         except (UnicodeDecodeError, csv.Error) as exc:
-            raise SweepSpecError(f"--resume: {csv_path} is damaged ({exc}); use --overwrite") from None
+            raise SweepSpecError(
+                f"--resume: {csv_path} is damaged ({exc}); use --overwrite"
+            ) from None
         columns = p.columns()
         if not lines or lines[0] != columns:
             if lines:
-                raise SweepSpecError(f"--resume: {csv_path} has other columns than this sweep; use --overwrite")
+                raise SweepSpecError(
+                    f"--resume: {csv_path} has other columns than this sweep; use --overwrite"
+                )
             self.rewrite = True
             return
         self.header_ok = True
         self.rows = {}
-        fixed = len(columns) - len(p.unit_names) * 4   # run, status, axes, options, draws
+        fixed = len(columns) - len(p.unit_names) * 4  # run, status, axes, options, draws
         for line in lines[1:]:
             try:
                 run = int(line[0])
-                intact = (len(line) == len(columns) and 0 <= run < p.n_runs and run not in self.rows
-                          and line[1] != "")
-                if intact:   # the row's own cells are this plan's (the draws, to the last bit)
+                intact = (
+                    len(line) == len(columns)
+                    and 0 <= run < p.n_runs
+                    and run not in self.rows
+                    and line[1] != ""
+                )
+                if intact:  # the row's own cells are this plan's (the draws, to the last bit)
                     expected = row(p, run_of(p, run), batch.BatchOutcome(""))
                     intact = expected[2:fixed] == line[2:fixed]
             except (ValueError, IndexError):
@@ -424,19 +485,34 @@ class ExistingRows:
 
     def write_back(self, csv_path, columns):
         """runs.csv as the intact rows only (atomically), when anything was dropped."""
+
         def write(fh):
             w = csv.writer(fh)
             w.writerow(columns)
             w.writerows(self.rows[r] for r in sorted(self.done))
+
         if not self.header_ok:
             self.rows = {}
             self.done = set()
         _replace_atomically(csv_path, write)
 
 
-def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, threads=None,
-              keep_series=False, figures=True, rrd=None, rrd_runs=None, log=None, resume=False,
-              overwrite=False, video=None):
+def run_sweep(
+    spec_path,
+    out,
+    backend="local",
+    address=None,
+    chunk_size=64,
+    threads=None,
+    keep_series=False,
+    figures=True,
+    rrd=None,
+    rrd_runs=None,
+    log=None,
+    resume=False,
+    overwrite=False,
+    video=None,
+):
     """Run a sweep and write DIR/runs.csv, DIR/sweep.json and the figures. Returns the number
     of rows in runs.csv.
 
@@ -458,14 +534,16 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
     if address and backend != "ray":
         raise SweepSpecError("--address applies to --backend ray only")
     if resume and overwrite:
-        raise SweepSpecError("--resume and --overwrite: give one (continue DIR's sweep, or replace it)")
+        raise SweepSpecError(
+            "--resume and --overwrite: give one (continue DIR's sweep, or replace it)"
+        )
     sweep_recording.check_options(rrd, rrd_runs, out)
     if video is not None:
         check_video_dir(video, rrd)
     if backend == "ray":
         import_ray()
         if address:
-            check_reachable(address)   # before --out is made: an unreachable head leaves nothing
+            check_reachable(address)  # before --out is made: an unreachable head leaves nothing
     p = plan(spec_path)
     info = describe(p, backend, chunk_size)
     out = Path(out)
@@ -476,24 +554,31 @@ def run_sweep(spec_path, out, backend="local", address=None, chunk_size=64, thre
         out = check_outdir(out)
         lock = lock or DirectoryLock(out)
         if rrd is not None:
-            sweep_recording.check_options(rrd, rrd_runs, out)   # now that --out exists
+            sweep_recording.check_options(rrd, rrd_runs, out)  # now that --out exists
         existing = ExistingRows(p, out / "runs.csv") if previous is not None else None
         ray_backend = RayBackend(address, threads) if backend == "ray" else None
-        if overwrite:   # only once the backend is up: a Ray that fails to start loses nothing
+        if overwrite:  # only once the backend is up: a Ray that fails to start loses nothing
             remove_results(out)
 
         def execute(chunk_list, keep):
-            return (ray_backend.run(p, chunk_list, keep) if ray_backend
-                    else local_backend(p, chunk_list, threads, keep))
+            return (
+                ray_backend.run(p, chunk_list, keep)
+                if ray_backend
+                else local_backend(p, chunk_list, threads, keep)
+            )
 
         written = _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing)
         if figures:
             for path in sweep_figures.write_figures(out, p):
                 print(f"  wrote {path}", file=log)
         if rrd is not None:
-            chosen = sweep_recording.write(p, out / "runs.csv", rrd,
-                                           rrd_runs or sweep_recording.DEFAULT_RUNS, execute, log=log)
-            info["rrd"] = {"path": str(rrd), "runs": [{"run": run, "chosen": why} for run, why in chosen]}
+            chosen = sweep_recording.write(
+                p, out / "runs.csv", rrd, rrd_runs or sweep_recording.DEFAULT_RUNS, execute, log=log
+            )
+            info["rrd"] = {
+                "path": str(rrd),
+                "runs": [{"run": run, "chosen": why} for run, why in chosen],
+            }
             _write_json(out / "sweep.json", info)
             print(f"  wrote {rrd}", file=log)
             if video is not None:
@@ -526,8 +611,12 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
         info["resumed"] = True
     todo = [r for r in range(p.n_runs) if r not in done]
     if existing is not None:
-        print(f"sweep: resuming {out}: {len(done)} of {p.n_runs} runs already in runs.csv, "
-              f"{len(todo)} to run", file=log, flush=True)
+        print(
+            f"sweep: resuming {out}: {len(done)} of {p.n_runs} runs already in runs.csv, "
+            f"{len(todo)} to run",
+            file=log,
+            flush=True,
+        )
     written = len(done)
     info.update(status="running", runs_written=written, runs_failed=failed)
     _write_json(out / "sweep.json", info)
@@ -543,8 +632,10 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
                 writer.writerow(columns)
                 fh.flush()
                 os.fsync(fh.fileno())
-            for i, (chunk, outcomes) in enumerate(execute(chunks(p, chunk_size, todo), keep_series), 1):
-                for r, o in zip(chunk, outcomes):
+            for i, (chunk, outcomes) in enumerate(
+                execute(chunks(p, chunk_size, todo), keep_series), 1
+            ):
+                for r, o in zip(chunk, outcomes, strict=False):
                     writer.writerow(row(p, r, o))
                     failed += o.status != "completed"
                     if keep_series and o.result is not None:
@@ -556,17 +647,21 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
                 _write_json(out / "sweep.json", info)
                 elapsed = time.perf_counter() - t0
                 left = elapsed / (written - len(done)) * (p.n_runs - written)
-                print(f"sweep: chunk {i}/{n_chunks} done (runs {chunk[0].run}-{chunk[-1].run}): "
-                      f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, ~{left:.0f} s left",
-                      file=log, flush=True)
+                print(
+                    f"sweep: chunk {i}/{n_chunks} done (runs {chunk[0].run}-{chunk[-1].run}): "
+                    f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, ~{left:.0f} s left",
+                    file=log,
+                    flush=True,
+                )
         status = "completed"
     except Exception as exc:
         info["error"] = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise
     finally:  # on every exit path: rows in run order, and sweep.json saying how far it got
         n = _sort_rows(csv_path)
-        info.update(status=status, runs_written=n, runs_failed=failed,
-                    wall_time_s=time.perf_counter() - t0)
+        info.update(
+            status=status, runs_written=n, runs_failed=failed, wall_time_s=time.perf_counter() - t0
+        )
         if status == "completed":
             info.pop("error", None)
         _write_json(out / "sweep.json", info)
@@ -597,7 +692,9 @@ def check_video_dir(video, rrd):
     from .video import check_video_path, ffmpeg_writer
 
     if rrd is None:
-        raise SweepSpecError("--video DIR films the runs the --rrd recording shows in full: give --rrd too")
+        raise SweepSpecError(
+            "--video DIR films the runs the --rrd recording shows in full: give --rrd too"
+        )
     if not Path(video).is_dir():
         raise SweepSpecError(f"--video {video}: not a directory (make it first)")
     check_video_path(Path(video) / "run_000000.mp4")
@@ -617,7 +714,7 @@ def run_video(out, run, video_dir):
     film = Video(str(path), pmodel, run_args["settings"])
     try:
         result = runner.run(model=pmodel, **run_args, initial=args.initial, on_sample=film.sampler)
-    except SimulationError as exc:   # a failed row is filmed up to its stop
+    except SimulationError as exc:  # a failed row is filmed up to its stop
         result = exc.result
     return path, film.write(result)
 
@@ -627,13 +724,27 @@ def cmd_sweep(args):
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminate) if in_main else None
     try:
-        run_sweep(args.spec, args.out, backend=args.backend, address=args.address,
-                  chunk_size=args.chunk_size, threads=args.threads, keep_series=args.keep_series,
-                  figures=not args.no_figures, rrd=args.rrd, rrd_runs=args.rrd_runs,
-                  resume=args.resume, overwrite=args.overwrite, video=args.video)
+        run_sweep(
+            args.spec,
+            args.out,
+            backend=args.backend,
+            address=args.address,
+            chunk_size=args.chunk_size,
+            threads=args.threads,
+            keep_series=args.keep_series,
+            figures=not args.no_figures,
+            rrd=args.rrd,
+            rrd_runs=args.rrd_runs,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            video=args.video,
+        )
     except KeyboardInterrupt:
-        print(f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'} "
-              f"(--resume continues)", file=sys.stderr)
+        print(
+            f"pneuseal: sweep interrupted; the finished runs are in {Path(args.out) / 'runs.csv'} "
+            f"(--resume continues)",
+            file=sys.stderr,
+        )
         return 130
     finally:
         if in_main:
@@ -645,6 +756,7 @@ def cmd_sweep(args):
 
 def cmd_sweep_command(args):
     import shlex
+
     print(shlex.join(simulate_command(args.dir, args.run)))
     return 0
 
@@ -652,30 +764,73 @@ def cmd_sweep_command(args):
 def add_arguments(sub):
     sw = sub.add_parser("sweep", help="many simulations from a TOML sweep file (docs/SWEEP.md)")
     sw.add_argument("spec", metavar="SPEC.toml", help="the sweep file (docs/SWEEP.md)")
-    sw.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
-    sw.add_argument("--resume", action="store_true",
-                    help="continue the interrupted sweep in DIR (same spec): run only its missing rows")
-    sw.add_argument("--overwrite", action="store_true",
-                    help="replace the sweep results DIR holds (without it, or --resume, they are kept)")
-    sw.add_argument("--backend", choices=("local", "ray"), default="local",
-                    help="local: batches on this machine's threads (default); ray: chunks as Ray tasks")
-    sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local instance)")
-    sw.add_argument("--chunk-size", type=int, default=64, metavar="N", help="simulations per batch / Ray task (default 64)")
-    sw.add_argument("--threads", type=int, default=None, metavar="N",
-                    help="threads per batch (local default: all cores; ray default: 1 per task)")
-    sw.add_argument("--keep-series", action="store_true",
-                    help="also save every run's time series as DIR/series/run_NNNNNN.npz (simulate's npz)")
+    sw.add_argument(
+        "--out", required=True, metavar="DIR", help="output directory (created if missing)"
+    )
+    sw.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted sweep in DIR (same spec): run only its missing rows",
+    )
+    sw.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the sweep results DIR holds (without it, or --resume, they are kept)",
+    )
+    sw.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: batches on this machine's threads (default); ray: chunks as Ray tasks",
+    )
+    sw.add_argument(
+        "--address", default=None, help="Ray cluster address (default: start a local instance)"
+    )
+    sw.add_argument(
+        "--chunk-size",
+        type=int,
+        default=64,
+        metavar="N",
+        help="simulations per batch / Ray task (default 64)",
+    )
+    sw.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="threads per batch (local default: all cores; ray default: 1 per task)",
+    )
+    sw.add_argument(
+        "--keep-series",
+        action="store_true",
+        help="also save every run's time series as DIR/series/run_NNNNNN.npz (simulate's npz)",
+    )
     sw.add_argument("--no-figures", action="store_true", help="skip the summary figures")
-    sw.add_argument("--rrd", default=None, metavar="FILE.rrd",
-                    help="also a Rerun recording: the metrics of every run and the time series of a few "
-                         "chosen ones (best, worst, median by RMS error, failed), rerun after the sweep")
-    sw.add_argument("--rrd-runs", type=int, default=None, metavar="N",
-                    help="how many runs the recording shows in full (default 5)")
-    sw.add_argument("--video", default=None, metavar="DIR",
-                    help="also an MP4 of each run the --rrd recording shows in full, DIR/run_NNNNNN.mp4 "
-                         "(the video extra)")
+    sw.add_argument(
+        "--rrd",
+        default=None,
+        metavar="FILE.rrd",
+        help="also a Rerun recording: the metrics of every run and the time series of a few "
+        "chosen ones (best, worst, median by RMS error, failed), rerun after the sweep",
+    )
+    sw.add_argument(
+        "--rrd-runs",
+        type=int,
+        default=None,
+        metavar="N",
+        help="how many runs the recording shows in full (default 5)",
+    )
+    sw.add_argument(
+        "--video",
+        default=None,
+        metavar="DIR",
+        help="also an MP4 of each run the --rrd recording shows in full, DIR/run_NNNNNN.mp4 "
+        "(the video extra)",
+    )
     sw.set_defaults(func=cmd_sweep)
-    sc = sub.add_parser("sweep-command", help="print the pneuseal simulate command of one sweep row")
+    sc = sub.add_parser(
+        "sweep-command", help="print the pneuseal simulate command of one sweep row"
+    )
     sc.add_argument("dir", metavar="DIR")
     sc.add_argument("run", type=int, metavar="RUN")
     sc.set_defaults(func=cmd_sweep_command)
@@ -686,6 +841,10 @@ def _controllers_of(p):
     specs = []
     for pt in p.points:
         c = pt["kwargs"]["controller"]
-        names = [c] if isinstance(c, str) else [runner.recommended_controller(u) for u in p.models[pt["model"]].units]
+        names = (
+            [c]
+            if isinstance(c, str)
+            else [runner.recommended_controller(u) for u in p.models[pt["model"]].units]
+        )
         specs += names
     return list(dict.fromkeys(specs))

@@ -17,8 +17,12 @@ import numpy as np
 from .sweep_plan import METRICS, cell, read_rows
 
 MAX_LINES = 6
-LABELS = {"rms_error_rad": "RMS error [rad]", "max_abs_error_rad": "max |error| [rad]",
-          "rms_force_n": "RMS |F_m| [N]", "max_abs_force_n": "max |F_m| [N]"}
+LABELS = {
+    "rms_error_rad": "RMS error [rad]",
+    "max_abs_error_rad": "max |error| [rad]",
+    "rms_force_n": "RMS |F_m| [N]",
+    "max_abs_force_n": "max |F_m| [N]",
+}
 
 
 def _number(text):
@@ -45,6 +49,7 @@ def _scale(ax, data):
 
 def write_figures(outdir, plan):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -60,12 +65,17 @@ def write_figures(outdir, plan):
         groups = combos if len(combos) <= MAX_LINES else [None]
         x, ticks = _axis_positions(values)
         fig, subs = plt.subplots(2, 2, figsize=(10, 7), squeeze=False)
-        for ax, metric in zip(subs.flat, METRICS):
+        for ax, metric in zip(subs.flat, METRICS, strict=False):
             pooled = []
             for unit in plan.unit_names:
                 col = f"{unit}.{metric}"
                 for combo in groups:
-                    sel = [r for r in ok if combo is None or all(r[k] == c for (k, _), c in zip(others, combo))]
+                    sel = [
+                        r
+                        for r in ok
+                        if combo is None
+                        or all(r[k] == c for (k, _), c in zip(others, combo, strict=False))
+                    ]
                     med, lo, hi = [], [], []
                     for v in values:
                         d = np.array([_number(r[col]) for r in sel if r[axis] == v])
@@ -73,9 +83,13 @@ def write_figures(outdir, plan):
                         pooled.extend(d)
                         q = np.percentile(d, [50, 10, 90]) if d.size else [np.nan] * 3
                         med.append(q[0]), lo.append(q[1]), hi.append(q[2])
-                    name = unit if combo is None or not others else f"{unit}, " + _label(
-                        dict(zip((k for k, _ in others), combo)))
-                    line, = ax.plot(x, med, "o-", label=name)
+                    name = (
+                        unit
+                        if combo is None or not others
+                        else f"{unit}, "
+                        + _label(dict(zip((k for k, _ in others), combo, strict=False)))
+                    )
+                    (line,) = ax.plot(x, med, "o-", label=name)
                     ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
             _scale(ax, np.array(pooled))
             ax.set_xlabel(axis)
@@ -84,8 +98,10 @@ def write_figures(outdir, plan):
                 ax.set_xticks(x, ticks)
             ax.grid(True, alpha=0.3)
         subs[0, 0].legend(fontsize=7)
-        fig.suptitle(f"median and 10-90 % over {plan.samples} perturbed sample(s) per point "
-                     f"({len(ok)} of {len(rows)} runs completed)")
+        fig.suptitle(
+            f"median and 10-90 % over {plan.samples} perturbed sample(s) per point "
+            f"({len(ok)} of {len(rows)} runs completed)"
+        )
         fig.tight_layout()
         path = outdir / f"metrics_vs_{axis}.png"
         fig.savefig(path, dpi=110)
@@ -94,8 +110,10 @@ def write_figures(outdir, plan):
 
     points = list(itertools.product(*(v for _, v in axes))) if axes else [()]
     keys = [k for k, _ in axes]
-    fig, subs = plt.subplots(1, len(plan.unit_names), figsize=(6 * len(plan.unit_names), 4), squeeze=False)
-    for ax, unit in zip(subs.flat, plan.unit_names):
+    fig, subs = plt.subplots(
+        1, len(plan.unit_names), figsize=(6 * len(plan.unit_names), 4), squeeze=False
+    )
+    for ax, unit in zip(subs.flat, plan.unit_names, strict=False):
         col = f"{unit}.rms_error_rad"
         allv = np.array([_number(r[col]) for r in ok])
         allv = allv[np.isfinite(allv) & (allv > 0)]
@@ -103,11 +121,15 @@ def write_figures(outdir, plan):
             ax.text(0.5, 0.5, "no completed run", ha="center", transform=ax.transAxes)
             continue
         bins = np.geomspace(allv.min(), allv.max(), 30) if allv.max() > allv.min() else 10
-        for point in (points if len(points) <= MAX_LINES else [None]):
-            sel = [r for r in ok if point is None or all(r[k] == v for k, v in zip(keys, point))]
+        for point in points if len(points) <= MAX_LINES else [None]:
+            sel = [
+                r
+                for r in ok
+                if point is None or all(r[k] == v for k, v in zip(keys, point, strict=False))
+            ]
             d = np.array([_number(r[col]) for r in sel])
             d = d[np.isfinite(d) & (d > 0)]
-            label = "all runs" if point is None else _label(dict(zip(keys, point)))
+            label = "all runs" if point is None else _label(dict(zip(keys, point, strict=False)))
             ax.hist(d, bins=bins, histtype="step", linewidth=1.5, label=f"{label} ({d.size})")
         if np.ndim(bins):
             ax.set_xscale("log")
@@ -124,11 +146,17 @@ def write_figures(outdir, plan):
     fig, ax = plt.subplots(figsize=(max(5, 0.6 * len(points) + 2), 4))
     shares, labels = [], []
     for point in points:
-        sel = [r for r in rows if all(r[k] == v for k, v in zip(keys, point))]
+        sel = [r for r in rows if all(r[k] == v for k, v in zip(keys, point, strict=False))]
         shares.append(sum(r["status"] != "completed" for r in sel) / len(sel) if sel else np.nan)
-        labels.append(_label(dict(zip(keys, point))))
+        labels.append(_label(dict(zip(keys, point, strict=False))))
     ax.bar(range(len(points)), shares, color="tab:red")
-    ax.set_xticks(range(len(points)), labels, rotation=60 if len(points) > 3 else 0, ha="right" if len(points) > 3 else "center", fontsize=7)
+    ax.set_xticks(
+        range(len(points)),
+        labels,
+        rotation=60 if len(points) > 3 else 0,
+        ha="right" if len(points) > 3 else "center",
+        fontsize=7,
+    )
     ax.set_ylim(0, 1)
     ax.set_ylabel("share of failed runs")
     ax.set_title(f"runs that diverged or collapsed, per grid point ({plan.samples} each)")

@@ -34,10 +34,15 @@ from typing import NamedTuple
 from controllers.tunables import tunables
 
 from . import batch, perturb, registry, runner
-from .loop_build import DEFAULT_CONTROLLER
 from .errors import ParameterError, PneusealError, SweepSpecError
+from .loop_build import DEFAULT_CONTROLLER
 from .model import PneumaticModel
-from .run_options import add_simulate_arguments, controller_option_table, run_arguments, simulate_option_table
+from .run_options import (
+    add_simulate_arguments,
+    controller_option_table,
+    run_arguments,
+    simulate_option_table,
+)
 
 try:
     import tomllib
@@ -83,8 +88,13 @@ class Tunable(NamedTuple):
     def tokens(self, value):
         """``--controller-option KEY=VALUE`` for ``value``, checked by the tunable's kind."""
         self.kind.check(self.dest, value)
-        text = ("true" if value else "false") if isinstance(value, bool) else \
-            repr(value) if isinstance(value, float) else str(value)
+        text = (
+            ("true" if value else "false")
+            if isinstance(value, bool)
+            else repr(value)
+            if isinstance(value, float)
+            else str(value)
+        )
         return ["--controller-option", f"{self.dest}={text}"]
 
 
@@ -115,17 +125,19 @@ class Plan:
 
     spec_path: str
     spec: dict
-    base: dict                    # setting -> value
-    base_params: dict             # UNIT.FIELD -> value
-    axes: list                    # [(key, [values])]
-    perturb: list                 # [Perturbation]
+    base: dict  # setting -> value
+    base_params: dict  # UNIT.FIELD -> value
+    axes: list  # [(key, [values])]
+    perturb: list  # [Perturbation]
     samples: int
     seed: int
-    models: dict                  # resolved model path (str or None) -> PneumaticModel
+    models: dict  # resolved model path (str or None) -> PneumaticModel
     unit_names: list
-    points: list = field(default_factory=list)   # per grid point: dict of runner.run kwargs + tokens
-    controller_options: dict = field(default_factory=dict)  # [options.NAME]: NAME -> {setting: value}
-    draws: dict = field(default_factory=dict)    # parameter -> (samples,) standard draws
+    points: list = field(default_factory=list)  # per grid point: dict of runner.run kwargs + tokens
+    controller_options: dict = field(
+        default_factory=dict
+    )  # [options.NAME]: NAME -> {setting: value}
+    draws: dict = field(default_factory=dict)  # parameter -> (samples,) standard draws
 
     @property
     def n_runs(self):
@@ -133,9 +145,16 @@ class Plan:
 
     def columns(self):
         per_unit = [f"{u}.{m}" for u in self.unit_names for m in METRICS]
-        per_controller = [option_column(n, k) for n, opts in self.controller_options.items() for k in opts]
-        return (["run", "status"] + [k for k, _ in self.axes] + per_controller
-                + [p.name for p in self.perturb] + per_unit)
+        per_controller = [
+            option_column(n, k) for n, opts in self.controller_options.items() for k in opts
+        ]
+        return (
+            ["run", "status"]
+            + [k for k, _ in self.axes]
+            + per_controller
+            + [p.name for p in self.perturb]
+            + per_unit
+        )
 
 
 def option_column(controller, key):
@@ -152,7 +171,9 @@ def load_spec(path):
     try:
         text = path.read_bytes().decode()
     except (OSError, UnicodeDecodeError) as exc:
-        raise SweepSpecError(f"{path}: cannot read the sweep file ({getattr(exc, 'strerror', None) or exc})") from None
+        raise SweepSpecError(
+            f"{path}: cannot read the sweep file ({getattr(exc, 'strerror', None) or exc})"
+        ) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -179,8 +200,10 @@ def plan(spec_path, spec=None):
     spec = load_spec(spec_path) if spec is None else spec
     for key in spec:
         if key not in SECTIONS:
-            raise SweepSpecError(f"unknown section [{key}]; a sweep file has [base], [grid], [perturb] "
-                                 f"and [options.CONTROLLER]")
+            raise SweepSpecError(
+                f"unknown section [{key}]; a sweep file has [base], [grid], [perturb] "
+                f"and [options.CONTROLLER]"
+            )
         if not isinstance(spec[key], dict):
             raise SweepSpecError(f"{key}: must be a table [{key}]")
     parser = simulate_parser()
@@ -212,18 +235,26 @@ def plan(spec_path, spec=None):
     def check_key(section, key):
         if _is_param(key):
             if key not in names:
-                raise SweepSpecError(f"{section}.{key}: unknown model parameter; parameters are UNIT.FIELD "
-                                     f"with UNIT in {unit_names} and FIELD a UnitParams field or one of "
-                                     f"{list(batch.DYNAMICS)}")
+                raise SweepSpecError(
+                    f"{section}.{key}: unknown model parameter; parameters are UNIT.FIELD "
+                    f"with UNIT in {unit_names} and FIELD a UnitParams field or one of "
+                    f"{list(batch.DYNAMICS)}"
+                )
         elif key not in options:
-            raise SweepSpecError(f"{section}.{key}: unknown setting; settings are the long `pneuseal simulate` "
-                                 f"options with _ for - ({', '.join(sorted(options))}) and model "
-                                 f"parameters UNIT.FIELD")
+            raise SweepSpecError(
+                f"{section}.{key}: unknown setting; settings are the long `pneuseal simulate` "
+                f"options with _ for - ({', '.join(sorted(options))}) and model "
+                f"parameters UNIT.FIELD"
+            )
 
     def check_value(section, key, value):
         where = f"{section}.{key}"
         if _is_param(key):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+            ):
                 raise SweepSpecError(f"{where}: expected a finite number, got {value!r}")
             return float(value)
         if key == "model":
@@ -250,18 +281,37 @@ def plan(spec_path, spec=None):
             raise SweepSpecError(f"grid.{key}: empty list (an axis needs at least one value)")
         axes.append((key, [check_value("grid", key, v) for v in values]))
 
-    per_controller = _controller_options(options_section, base_all, grid, options, check_value, spec_dir)
+    per_controller = _controller_options(
+        options_section, base_all, grid, options, check_value, spec_dir
+    )
     samples, seed, perturbations = _perturbations(perturb_section, dict(axes), check_key)
     n_runs = math.prod(len(v) for _, v in axes) * samples
-    if n_runs > MAX_RUNS:   # before the draws (8 B per run and parameter) and the grid are built
+    if n_runs > MAX_RUNS:  # before the draws (8 B per run and parameter) and the grid are built
         sizes = " x ".join([*(str(len(v)) for _, v in axes), f"{samples} samples"])
-        raise SweepSpecError(f"{n_runs} runs ({sizes}): more than the {MAX_RUNS} a sweep file may have; "
-                             f"split it into several sweeps")
-    p = Plan(str(spec_path), spec, base, base_params, axes, perturbations, samples, seed, models, unit_names,
-             controller_options=per_controller)
+        raise SweepSpecError(
+            f"{n_runs} runs ({sizes}): more than the {MAX_RUNS} a sweep file may have; "
+            f"split it into several sweeps"
+        )
+    p = Plan(
+        str(spec_path),
+        spec,
+        base,
+        base_params,
+        axes,
+        perturbations,
+        samples,
+        seed,
+        models,
+        unit_names,
+        controller_options=per_controller,
+    )
     p.draws = {q.name: perturb.standard_draws(seed, q, samples) for q in perturbations}
     for values in itertools.product(*(v for _, v in axes)) if axes else [()]:
-        p.points.append(_grid_point(p, dict(zip((k for k, _ in axes), values)), parser, options, spec_dir))
+        p.points.append(
+            _grid_point(
+                p, dict(zip((k for k, _ in axes), values, strict=False)), parser, options, spec_dir
+            )
+        )
     _check_overrides(p)
     return p
 
@@ -280,7 +330,9 @@ def _controller_specs(base_all, grid, spec_dir, options):
         fixed = []
         for v in items:
             if not isinstance(v, str):
-                raise SweepSpecError(f"{section}.controller: expected a controller spec string, got {v!r}")
+                raise SweepSpecError(
+                    f"{section}.controller: expected a controller spec string, got {v!r}"
+                )
             spec = registry.spec_base_dir(v, spec_dir)
             try:
                 registry.resolve(spec)
@@ -305,28 +357,40 @@ def _controller_options(section, base_all, grid, options, check_value, spec_dir=
     for name, values in section.items():
         where = f"options.{name}"
         if not isinstance(values, dict):
-            raise SweepSpecError(f"{where}: expected a table [options.CONTROLLER] of that controller's "
-                                 f"options, e.g. [options.eso] tau_o = 0.0025")
+            raise SweepSpecError(
+                f"{where}: expected a table [options.CONTROLLER] of that controller's "
+                f"options, e.g. [options.eso] tau_o = 0.0025"
+            )
         spec = registry.spec_base_dir(name, spec_dir)
         try:
             accepted = runner.controller_parameters(spec)
         except PneusealError as exc:
             raise SweepSpecError(f"[{where}]: {exc}") from None
         if spec not in used:
-            raise SweepSpecError(f"[{where}]: controller {name!r} does not run in this sweep "
-                                 f"(its controllers: {', '.join(used)})")
-        own = sorted({o.dest for o in table.values() if o.keyword in accepted}
-                     | {k for k in accepted if isinstance(options.get(k), Tunable)})
+            raise SweepSpecError(
+                f"[{where}]: controller {name!r} does not run in this sweep "
+                f"(its controllers: {', '.join(used)})"
+            )
+        own = sorted(
+            {o.dest for o in table.values() if o.keyword in accepted}
+            | {k for k in accepted if isinstance(options.get(k), Tunable)}
+        )
         for key, value in values.items():
             if key not in own:
-                raise SweepSpecError(f"{where}.{key}: not an option of controller {name}; its options are "
-                                     f"{', '.join(own)}")
+                raise SweepSpecError(
+                    f"{where}.{key}: not an option of controller {name}; its options are "
+                    f"{', '.join(own)}"
+                )
             for section_name, section_values in (("base", base_all), ("grid", grid)):
                 if key in section_values:
-                    raise SweepSpecError(f"{where}.{key}: also set in [{section_name}]; give it in one place")
+                    raise SweepSpecError(
+                        f"{where}.{key}: also set in [{section_name}]; give it in one place"
+                    )
             if isinstance(value, list):
-                raise SweepSpecError(f"{where}.{key}: expected one value, got a list (an axis inside an "
-                                     f"options table is not supported)")
+                raise SweepSpecError(
+                    f"{where}.{key}: expected one value, got a list (an axis inside an "
+                    f"options table is not supported)"
+                )
             check_value(where, key, value)
         out[spec] = dict(values)
     return out
@@ -340,7 +404,9 @@ def _perturbations(section, axes, check_key):
     for q in out:
         check_key("perturb", q.name)
         if q.name in axes:
-            raise SweepSpecError(f"perturb.{q.name}: also a [grid] axis; a parameter is either swept or perturbed")
+            raise SweepSpecError(
+                f"perturb.{q.name}: also a [grid] axis; a parameter is either swept or perturbed"
+            )
     return samples, seed, list(out)
 
 
@@ -356,16 +422,25 @@ def _grid_point(p, values, parser, options, spec_dir):
     tokens = ["--model", model_path] if model_path else []
     for key, value in settings.items():
         tokens += setting_tokens(options[key], value, key)
-    where = "grid point " + (", ".join(f"{k}={v!r}" for k, v in values.items()) if values else "[base]")
+    where = "grid point " + (
+        ", ".join(f"{k}={v!r}" for k, v in values.items()) if values else "[base]"
+    )
     try:
         args = parser.parse_args(tokens)
         kwargs = run_arguments(args, pmodel)
         if args.initial != "rest":
-            raise PneusealError("initial: the batch engine starts every simulation at rest; "
-                                "--initial equilibrium is for single runs")
+            raise PneusealError(
+                "initial: the batch engine starts every simulation at rest; "
+                "--initial equilibrium is for single runs"
+            )
         kwargs["settings"].validate()
-        runner.build_loop(pmodel, kwargs["controller"], kwargs["controller_options"], kwargs["references"],
-                          kwargs["settings"])
+        runner.build_loop(
+            pmodel,
+            kwargs["controller"],
+            kwargs["controller_options"],
+            kwargs["references"],
+            kwargs["settings"],
+        )
     except PneusealError as exc:
         raise SweepSpecError(f"{where}: {exc}") from None
     try:
@@ -373,8 +448,16 @@ def _grid_point(p, values, parser, options, spec_dir):
     except ParameterError as exc:
         raise SweepSpecError(str(exc)) from None
     kwargs.pop("overrides")
-    return dict(model=model_path, values=values, tokens=tokens, params=params, nominal=nominal,
-                kwargs=kwargs, where=where, options={option_column(controller, k): v for k, v in own.items()})
+    return dict(
+        model=model_path,
+        values=values,
+        tokens=tokens,
+        params=params,
+        nominal=nominal,
+        kwargs=kwargs,
+        where=where,
+        options={option_column(controller, k): v for k, v in own.items()},
+    )
 
 
 def drawn(p, point, sample):
@@ -389,8 +472,10 @@ def _check_overrides(p):
     """Every run's model parameters are physical, before anything runs."""
     for point in p.points:
         pmodel = p.models[point["model"]]
-        body = any(n.split(".", 1)[1] in batch.DYNAMICS
-                   for n in list(point["params"]) + [q.name for q in p.perturb])
+        body = any(
+            n.split(".", 1)[1] in batch.DYNAMICS
+            for n in list(point["params"]) + [q.name for q in p.perturb]
+        )
         for s in range(p.samples):
             overrides = {**point["params"], **drawn(p, point, s)}
             try:
@@ -424,7 +509,9 @@ class Run:
         return {**self.point["params"], **self.drawn}
 
     def job(self):
-        return batch.BatchJob(**self.point["kwargs"], overrides=self.overrides, label=f"run {self.run}")
+        return batch.BatchJob(
+            **self.point["kwargs"], overrides=self.overrides, label=f"run {self.run}"
+        )
 
 
 def run_of(p, r):
@@ -460,10 +547,9 @@ def row(p, r, outcome):
     values.update(r.drawn)
     if outcome.status == "completed":
         pmodel = p.models[r.point["model"]]
-        for unit, m in zip(pmodel.unit_names, outcome.metrics):
+        for unit, m in zip(pmodel.unit_names, outcome.metrics, strict=False):
             values.update({f"{unit}.{k}": m[k] for k in METRICS})
     return [cell(values.get(c)) for c in p.columns()]
-
 
 
 def simulate_command(outdir, run):
@@ -485,13 +571,16 @@ def simulate_command(outdir, run):
     if found is None:
         raise PneusealError(f"run {run} has no row in {outdir / 'runs.csv'} (interrupted sweep?)")
     point = p.points[run // p.samples]
-    params = {**{k: cell(v) for k, v in point["params"].items()}, **{q.name: found[q.name] for q in p.perturb}}
-    return (["pneuseal", "simulate", *point["tokens"]]
-            + [t for name, v in params.items() for t in ("--param", f"{name}={v}")])
+    params = {
+        **{k: cell(v) for k, v in point["params"].items()},
+        **{q.name: found[q.name] for q in p.perturb},
+    }
+    return ["pneuseal", "simulate", *point["tokens"]] + [
+        t for name, v in params.items() for t in ("--param", f"{name}={v}")
+    ]
 
 
 def read_rows(csv_path):
     """The rows of a runs.csv as dicts of cells (text)."""
     with open(csv_path, newline="") as fh:
         return list(csv.DictReader(fh))
-

@@ -67,12 +67,21 @@ def choose(rows, n, unit_names):
     farthest from those shown ("rank p %": p % of the way from the best to the worst), then
     completed runs without metrics ("no metrics"). A run picked twice gets both reasons and
     is recorded once."""
-    ranked = sorted((s, int(r["run"])) for r in rows if r["status"] == "completed"
-                    for s in [score(r, unit_names)] if s is not None)
+    ranked = sorted(
+        (s, int(r["run"]))
+        for r in rows
+        if r["status"] == "completed"
+        for s in [score(r, unit_names)]
+        if s is not None
+    )
     ranked = [run for _, run in ranked]
     candidates = []
     if ranked:
-        candidates += [(ranked[0], "best"), (ranked[-1], "worst"), (ranked[(len(ranked) - 1) // 2], "median")]
+        candidates += [
+            (ranked[0], "best"),
+            (ranked[-1], "worst"),
+            (ranked[(len(ranked) - 1) // 2], "median"),
+        ]
     candidates += [(int(r["run"]), "failed") for r in rows if r["status"] != "completed"]
     picks = {}
     for run, why in candidates:
@@ -110,8 +119,15 @@ def table(rows, chosen):
     columns = list(rows[0]) if rows else []
     metrics = [c for c in columns if c.endswith(sweep_plan.METRICS)]
     inputs = [c for c in columns if c not in metrics and c not in ("run", "status")]
-    return [{"run": r["run"], "chosen": why.get(int(r["run"]), ""),
-             **{c: _number(r[c]) for c in metrics + inputs}, "status": r["status"]} for r in rows]
+    return [
+        {
+            "run": r["run"],
+            "chosen": why.get(int(r["run"]), ""),
+            **{c: _number(r[c]) for c in metrics + inputs},
+            "status": r["status"],
+        }
+        for r in rows
+    ]
 
 
 def _number(text):
@@ -141,45 +157,68 @@ def rerun(p, chosen_runs, execute):
     by_model = {}
     for r in chosen_runs:
         by_model.setdefault(r.point["model"], []).append(r)
-    return {r.run: o for chunk, outcomes in execute(list(by_model.values()), True)
-            for r, o in zip(chunk, outcomes)}
+    return {
+        r.run: o
+        for chunk, outcomes in execute(list(by_model.values()), True)
+        for r, o in zip(chunk, outcomes, strict=False)
+    }
 
 
 def check_reproduced(p, r, outcome, row):
     """Raise ``PneusealError`` unless the rerun ``outcome`` of run ``r`` is its runs.csv ``row``."""
     if outcome.status != row["status"]:
-        raise PneusealError(f"run {r.run} rerun for the recording ended '{outcome.status}', "
-                            f"its runs.csv row says '{row['status']}'; no recording written")
-    again = dict(zip(p.columns(), sweep_plan.row(p, r, outcome)))
+        raise PneusealError(
+            f"run {r.run} rerun for the recording ended '{outcome.status}', "
+            f"its runs.csv row says '{row['status']}'; no recording written"
+        )
+    again = dict(zip(p.columns(), sweep_plan.row(p, r, outcome), strict=False))
     for col in p.columns():
         if not col.endswith(sweep_plan.METRICS) or again[col] == row[col]:
             continue
         a, b = (float(x) if x else math.nan for x in (again[col], row[col]))
-        ok = (abs(a - b) <= ERROR_TOLERANCE_RAD if col.endswith("_rad")
-              else abs(a - b) <= FORCE_RELATIVE_TOLERANCE * abs(b))
+        ok = (
+            abs(a - b) <= ERROR_TOLERANCE_RAD
+            if col.endswith("_rad")
+            else abs(a - b) <= FORCE_RELATIVE_TOLERANCE * abs(b)
+        )
         if not ok:
-            raise PneusealError(f"run {r.run} rerun for the recording gives {col} = {again[col]}, "
-                                f"its runs.csv row {row[col] or 'nothing'}; no recording written")
+            raise PneusealError(
+                f"run {r.run} rerun for the recording gives {col} = {again[col]}, "
+                f"its runs.csv row {row[col] or 'nothing'}; no recording written"
+            )
 
 
 def write(p, csv_path, path, n_runs, execute, title=None, log=None):
     """Choose, rerun, check and record; returns [(run, reasons)] of the recorded runs."""
     from .rerun_compare import write_comparison
+
     rows = sweep_plan.read_rows(csv_path)
     chosen = choose(rows, n_runs, p.unit_names)
     by_run = {int(r["run"]): r for r in rows}
     runs = [sweep_plan.run_of(p, run) for run, _ in chosen]
     if log is not None:
-        print(f"sweep: rerunning {len(runs)} chosen runs with their series for {path}", file=log, flush=True)
+        print(
+            f"sweep: rerunning {len(runs)} chosen runs with their series for {path}",
+            file=log,
+            flush=True,
+        )
     t0 = time.perf_counter()
     outcomes = rerun(p, runs, execute)
     for r in runs:
         check_reproduced(p, r, outcomes[r.run], by_run[r.run])
     t1 = time.perf_counter()
-    write_comparison(path, [(label(run, why), outcomes[run].result) for run, why in chosen],
-                     metrics=table(rows, chosen), metrics_axis=bar_axis(p),
-                     title=title or f"sweep {p.spec_path}: {len(rows)} runs, {len(chosen)} recorded")
+    write_comparison(
+        path,
+        [(label(run, why), outcomes[run].result) for run, why in chosen],
+        metrics=table(rows, chosen),
+        metrics_axis=bar_axis(p),
+        title=title or f"sweep {p.spec_path}: {len(rows)} runs, {len(chosen)} recorded",
+    )
     if log is not None:
-        print(f"sweep: {len(runs)} runs rerun and checked against runs.csv in {t1 - t0:.1f} s, "
-              f"recording written in {time.perf_counter() - t1:.1f} s", file=log, flush=True)
+        print(
+            f"sweep: {len(runs)} runs rerun and checked against runs.csv in {t1 - t0:.1f} s, "
+            f"recording written in {time.perf_counter() - t1:.1f} s",
+            file=log,
+            flush=True,
+        )
     return chosen

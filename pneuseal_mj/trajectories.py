@@ -34,16 +34,24 @@ class Cosine:
 
     def __init__(self, amplitude_rad=0.5, omega_rad_s=math.pi, offset_rad=0.0):
         self.amplitude_rad, self.omega_rad_s, self.offset_rad = _finite(
-            amplitude_rad=amplitude_rad, omega_rad_s=omega_rad_s, offset_rad=offset_rad)
+            amplitude_rad=amplitude_rad, omega_rad_s=omega_rad_s, offset_rad=offset_rad
+        )
         a, w = abs(self.amplitude_rad), abs(self.omega_rad_s)
-        _bounded(f"cosine amplitude {amplitude_rad} rad, omega {omega_rad_s} rad/s",
-                 lambda: [abs(self.offset_rad) + 2 * a] + [a * w**d for d in range(1, 5)])
+        _bounded(
+            f"cosine amplitude {amplitude_rad} rad, omega {omega_rad_s} rad/s",
+            lambda: [abs(self.offset_rad) + 2 * a] + [a * w**d for d in range(1, 5)],
+        )
 
     def derivatives(self, t):
         a, w = self.amplitude_rad, self.omega_rad_s
         c, s = math.cos(w * t), math.sin(w * t)
-        return (self.offset_rad + a * (1.0 - c), a * w * s, a * w * w * c,
-                -a * w**3 * s, -a * w**4 * c)
+        return (
+            self.offset_rad + a * (1.0 - c),
+            a * w * s,
+            a * w * w * c,
+            -a * w**3 * s,
+            -a * w**4 * c,
+        )
 
     def settings(self):
         return {"kind": "cosine", **vars(self)}
@@ -74,14 +82,19 @@ class MinimumSnap:
 
     def __init__(self, start_rad=0.0, end_rad=1.0, duration_s=2.0, t0_s=0.0):
         self.start_rad, self.end_rad, self.duration_s, self.t0_s = _finite(
-            start_rad=start_rad, end_rad=end_rad, duration_s=duration_s, t0_s=t0_s)
+            start_rad=start_rad, end_rad=end_rad, duration_s=duration_s, t0_s=t0_s
+        )
         if not self.duration_s > 0:
             raise ParameterError(f"duration_s must be > 0, got {duration_s}")
         # |d^d/dt^d of the polynomial| <= (sum of |coefficients| = 1471) 9!/(9-d)! |h| / T^d
         h, T = abs(self.end_rad - self.start_rad), self.duration_s
-        _bounded(f"minimum-snap from {start_rad} to {end_rad} rad over {duration_s} s",
-                 lambda: [abs(self.start_rad) + h, self.t0_s + T]
-                 + [1471 * math.perm(9, d) * h / T**d for d in range(1, 5)])
+        _bounded(
+            f"minimum-snap from {start_rad} to {end_rad} rad over {duration_s} s",
+            lambda: (
+                [abs(self.start_rad) + h, self.t0_s + T]
+                + [1471 * math.perm(9, d) * h / T**d for d in range(1, 5)]
+            ),
+        )
 
     def derivatives(self, t):
         T = self.duration_s
@@ -96,8 +109,10 @@ class MinimumSnap:
                 fall = math.perm(n, d)
                 out[d] += c * fall * s ** (n - d)
         inside = 0.0 < (t - self.t0_s) < T
-        return tuple([self.start_rad + h * out[0]]
-                     + [h * out[d] / T**d if inside else 0.0 for d in range(1, 5)])
+        return tuple(
+            [self.start_rad + h * out[0]]
+            + [h * out[d] / T**d if inside else 0.0 for d in range(1, 5)]
+        )
 
     def settings(self):
         return {"kind": "minimum-snap", **vars(self)}
@@ -106,19 +121,28 @@ class MinimumSnap:
 def from_spec(spec):
     """Build a trajectory from a short text spec, e.g. ``cosine:0.5:3.14159`` or ``constant:0.2``."""
     kind, *args = spec.split(":")
-    kinds = {"cosine": Cosine, "constant": Constant, "minimum-snap": MinimumSnap, "minsnap": MinimumSnap}
+    kinds = {
+        "cosine": Cosine,
+        "constant": Constant,
+        "minimum-snap": MinimumSnap,
+        "minsnap": MinimumSnap,
+    }
     if kind not in kinds:
         raise ParameterError(f"unknown trajectory kind {kind!r} (cosine, constant, minimum-snap)")
     names = list(inspect.signature(kinds[kind]).parameters)
     if len(args) > len(names):
-        raise ParameterError(f"bad trajectory spec {spec!r}: {kind} takes at most {len(names)} "
-                             f"values ({':'.join(names)})")
+        raise ParameterError(
+            f"bad trajectory spec {spec!r}: {kind} takes at most {len(names)} "
+            f"values ({':'.join(names)})"
+        )
     values = []
-    for name, a in zip(names, args):
+    for name, a in zip(names, args, strict=False):
         try:
             values.append(float(a))
         except ValueError:
-            raise ParameterError(f"bad trajectory spec {spec!r}: {name} {a!r} is not a number") from None
+            raise ParameterError(
+                f"bad trajectory spec {spec!r}: {name} {a!r} is not a number"
+            ) from None
     try:
         return kinds[kind](*values)
     except ParameterError as exc:

@@ -21,15 +21,15 @@ from .errors import ParameterError
 from .files import check_writable
 from .render import FrameRenderer, RenderError, draw_text
 
-DEFAULT_SIZE = (640, 480)   # [pixels]
-DEFAULT_FPS = 30.0          # [1/s]
+DEFAULT_SIZE = (640, 480)  # [pixels]
+DEFAULT_FPS = 30.0  # [1/s]
 EXTRA_HINT = "install the video extra: pip install 'pneuseal-mj[video]' (imageio-ffmpeg)"
 
 
 def ffmpeg_writer():
     """imageio-ffmpeg's ``write_frames``; RenderError naming the extra when it is missing."""
     try:
-        import imageio_ffmpeg  # noqa: PLC0415  optional: the video extra
+        import imageio_ffmpeg  # optional: the video extra
     except ImportError:
         raise RenderError(f"writing a video needs imageio-ffmpeg: {EXTRA_HINT}") from None
     return imageio_ffmpeg.write_frames
@@ -50,11 +50,15 @@ class FrameSampler:
     """
 
     def __init__(self, fps, control_period_s, n_samples):
-        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and 0 < fps <= 1 / control_period_s):
-            raise ParameterError(f"video frame rate must be > 0 and at most the sample rate "
-                                 f"{1 / control_period_s:g} /s, got {fps!r}")
+        if not (
+            isinstance(fps, (int, float)) and math.isfinite(fps) and 0 < fps <= 1 / control_period_s
+        ):
+            raise ParameterError(
+                f"video frame rate must be > 0 and at most the sample rate "
+                f"{1 / control_period_s:g} /s, got {fps!r}"
+            )
         self.fps = float(fps)
-        per_frame = 1.0 / (self.fps * control_period_s)   # samples per frame
+        per_frame = 1.0 / (self.fps * control_period_s)  # samples per frame
         count = math.floor(n_samples / per_frame + 1e-9) + 1
         # frame i: after sample k_i, the first with (k_i + 1) >= i * per_frame (1e-9: i * per_frame
         # may land a rounding error above a whole number)
@@ -92,23 +96,35 @@ class Video:
     """The ``--video`` of one run: checks everything before the run (path, ffmpeg, OpenGL,
     camera), samples during it (``sampler``, the ``on_sample`` hook), writes after it."""
 
-    def __init__(self, path, pmodel, settings, size=DEFAULT_SIZE, fps=DEFAULT_FPS, camera=None, overlay=True):
+    def __init__(
+        self, path, pmodel, settings, size=DEFAULT_SIZE, fps=DEFAULT_FPS, camera=None, overlay=True
+    ):
         check_video_path(path)
         self.path, self.pmodel, self.size, self.overlay = Path(path), pmodel, tuple(size), overlay
         self._write_frames = ffmpeg_writer()
         n = int(round(settings.duration_s / settings.control_period_s))
         self.sampler = FrameSampler(fps, settings.control_period_s, n)
-        self.renderer = FrameRenderer(pmodel, *self.size, camera=camera)   # fails now, not after the run
+        self.renderer = FrameRenderer(
+            pmodel, *self.size, camera=camera
+        )  # fails now, not after the run
 
     def write(self, result=None):
         """Draw and encode the frames sampled so far; returns the number of frames written."""
         s = self.sampler
         tmp = self.path.with_name(f".{self.path.stem}.partial.mp4")
-        writer = self._write_frames(str(tmp), self.size, fps=s.fps, codec="libx264", pix_fmt_in="rgb24",
-                                    pix_fmt_out="yuv420p", macro_block_size=2, ffmpeg_log_level="error")
+        writer = self._write_frames(
+            str(tmp),
+            self.size,
+            fps=s.fps,
+            codec="libx264",
+            pix_fmt_in="rgb24",
+            pix_fmt_out="yuv420p",
+            macro_block_size=2,
+            ffmpeg_log_level="error",
+        )
         try:
             writer.send(None)
-            for t, q in zip(s.times, s.qpos):
+            for t, q in zip(s.times, s.qpos, strict=False):
                 image = self.renderer.frame(q)
                 if self.overlay:
                     image = draw_text(image, overlay_lines(result, self.pmodel, t, q))
@@ -122,4 +138,3 @@ class Video:
         finally:
             self.renderer.close()
         return len(s)
-

@@ -19,8 +19,8 @@ from pathlib import Path
 
 from .errors import PneusealError
 
-WINDOW = (1600, 1000)          # logical pixels; the PNG has twice as many per side
-TIMEOUT_S = 300.0              # software rendering of one screenshot: ~10-20 s
+WINDOW = (1600, 1000)  # logical pixels; the PNG has twice as many per side
+TIMEOUT_S = 300.0  # software rendering of one screenshot: ~10-20 s
 LAVAPIPE_DIR = "/usr/share/vulkan/icd.d"
 INSTALL_HINT = "install the Debian packages xvfb and mesa-vulkan-drivers (as root: bash scripts/setup.sh --viewer)"
 
@@ -64,13 +64,29 @@ class VirtualDisplay:
         w, h = self.size
         # -displayfd: Xvfb picks a free display number and writes it to the pipe once ready.
         self.proc = subprocess.Popen(
-            [xvfb, "-displayfd", str(write), "-screen", "0", f"{w}x{h}x{self.depth}", "-nolisten", "tcp"],
-            pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            [
+                xvfb,
+                "-displayfd",
+                str(write),
+                "-screen",
+                "0",
+                f"{w}x{h}x{self.depth}",
+                "-nolisten",
+                "tcp",
+            ],
+            pass_fds=(write,),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
         os.close(write)
         with os.fdopen(read) as pipe:
             number = pipe.readline().strip()
         if not number.isdigit():
-            err = self.proc.stderr.read().decode(errors="replace").strip().splitlines() if self.proc.poll() is not None else []
+            err = (
+                self.proc.stderr.read().decode(errors="replace").strip().splitlines()
+                if self.proc.poll() is not None
+                else []
+            )
             self.__exit__(None, None, None)
             raise ViewerError(f"Xvfb did not start: {err[-1] if err else 'no display number'}")
         self.display = f":{number}"
@@ -98,16 +114,42 @@ def screenshot(rrd, png, display, window=WINDOW, timeout_s=TIMEOUT_S):
     if png.exists():
         png.unlink()
     # Only lavapipe: the viewer would otherwise also probe the hardware drivers' manifests.
-    env = {**os.environ, "DISPLAY": str(display), "WGPU_BACKEND": "vulkan", "VK_ICD_FILENAMES": lavapipe()}
+    env = {
+        **os.environ,
+        "DISPLAY": str(display),
+        "WGPU_BACKEND": "vulkan",
+        "VK_ICD_FILENAMES": lavapipe(),
+    }
     env.pop("WAYLAND_DISPLAY", None)
-    cmd = [viewer_executable(), str(rrd), "--screenshot-to", str(png), "--window-size", f"{window[0]}x{window[1]}"]
+    cmd = [
+        viewer_executable(),
+        str(rrd),
+        "--screenshot-to",
+        str(png),
+        "--window-size",
+        f"{window[0]}x{window[1]}",
+    ]
     try:
-        done = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              timeout=timeout_s, check=False)
+        done = subprocess.run(
+            cmd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            timeout=timeout_s,
+            check=False,
+        )
     except subprocess.TimeoutExpired:
-        raise ViewerError(f"the viewer did not save a screenshot of {rrd} within {timeout_s:g} s") from None
+        raise ViewerError(
+            f"the viewer did not save a screenshot of {rrd} within {timeout_s:g} s"
+        ) from None
     if done.returncode != 0 or not png.is_file():
-        lines = [ln for ln in done.stdout.decode(errors="replace").splitlines() if "ERROR" in ln or "panic" in ln]
-        raise ViewerError(f"the viewer exited with status {done.returncode} without a screenshot of {rrd}"
-                          + (f": {lines[-1].strip()}" if lines else ""))
+        lines = [
+            ln
+            for ln in done.stdout.decode(errors="replace").splitlines()
+            if "ERROR" in ln or "panic" in ln
+        ]
+        raise ViewerError(
+            f"the viewer exited with status {done.returncode} without a screenshot of {rrd}"
+            + (f": {lines[-1].strip()}" if lines else "")
+        )
     return png

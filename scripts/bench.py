@@ -48,7 +48,9 @@ def closed_loop_seconds(pm, settings):
     return time.perf_counter() - t0
 
 
-USER_CONTROLLER = str(Path(__file__).resolve().parents[1] / "examples" / "sliding_mode.py") + ":SlidingModeTDE"
+USER_CONTROLLER = (
+    str(Path(__file__).resolve().parents[1] / "examples" / "sliding_mode.py") + ":SlidingModeTDE"
+)
 
 
 def batch_seconds(pm, settings, nsim, nthread, controller="tde"):
@@ -65,6 +67,7 @@ def raw_batch_seconds(pm, nsim, nthread, nsamples, block):
     from mujoco import batch as mjbatch
 
     from pneuseal_mj.callback import PneumaticForces
+
     b = mjbatch.Batch(pm.model, nsim, nthread=nthread)
     forces = PneumaticForces(pm)
     b.bind("userdata")[:, forces.region] = forces.prepared_block()
@@ -99,23 +102,29 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
     user = []
     for _ in range(repeats):
         for n in threads:
-            loop[n].append(ratio(lambda: batch_seconds(pm, settings, nsim, n)))
-            raw[n].append(ratio(lambda: raw_batch_seconds(pm, nsim, n, nsteps // block, block)))
+            loop[n].append(ratio(lambda n=n: batch_seconds(pm, settings, nsim, n)))
+            raw[n].append(ratio(lambda n=n: raw_batch_seconds(pm, nsim, n, nsteps // block, block)))
         user.append(ratio(lambda: batch_seconds(pm, settings, nsim, cores, USER_CONTROLLER)))
     med = lambda pairs: sorted(pairs)[len(pairs) // 2]  # noqa: E731
     print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores, median of {repeats}")
     for n in threads:
         r, per = med(loop[n])
-        print(f"batch_scaling nthread {n} us_per_sim_step {per * 1e6:.3f} ratio {r:.3f} "
-              f"raw_step_ratio {med(raw[n])[0]:.3f}")
-    print(f"batch_raw_step_ratio {med(raw[cores])[0]:.3f}  (Batch.step alone with the callback, all cores)")
+        print(
+            f"batch_scaling nthread {n} us_per_sim_step {per * 1e6:.3f} ratio {r:.3f} "
+            f"raw_step_ratio {med(raw[n])[0]:.3f}"
+        )
+    print(
+        f"batch_raw_step_ratio {med(raw[cores])[0]:.3f}  (Batch.step alone with the callback, all cores)"
+    )
     print(f"batch_ratio {med(loop[cores])[0]:.3f}")
     # the loop's own cost over the raw physics: the ratio of the two ratios of each repeat
     # (each bracketed by its own bare runs), median over the repeats
-    over = sorted(lp[0] / rw[0] for lp, rw in zip(loop[cores], raw[cores]))
+    over = sorted(lp[0] / rw[0] for lp, rw in zip(loop[cores], raw[cores], strict=False))
     print(f"batch_loop_overhead {over[len(over) // 2]:.3f}  (batch_ratio / batch_raw_step_ratio)")
-    print(f"batch_ratio_user_controller {med(user)[0]:.3f}  (examples/sliding_mode.py, plain Python: "
-          "one instance per simulation)")
+    print(
+        f"batch_ratio_user_controller {med(user)[0]:.3f}  (examples/sliding_mode.py, plain Python: "
+        "one instance per simulation)"
+    )
 
 
 def measure_startup(runs=5):
@@ -124,9 +133,12 @@ def measure_startup(runs=5):
     warm-up of each (which also fills the compiled callback's cache if it is empty). Also the
     same ratio of CPU time (user + system of the child), which a loaded machine distorts less."""
     import resource
+
     pneuseal = Path(sys.executable).with_name("pneuseal")
-    commands = {"simulate": [str(pneuseal), "simulate", "--duration", "0.01", "--quiet"],
-                "import": [sys.executable, "-c", "import mujoco, numpy"]}
+    commands = {
+        "simulate": [str(pneuseal), "simulate", "--duration", "0.01", "--quiet"],
+        "import": [sys.executable, "-c", "import mujoco, numpy"],
+    }
     walls, cpus = {name: [] for name in commands}, {name: [] for name in commands}
 
     def cpu():
@@ -140,9 +152,13 @@ def measure_startup(runs=5):
             if i:
                 walls[name].append(time.perf_counter() - t0)
                 cpus[name].append(cpu() - c0)
-    med = {name: (statistics.median(walls[name]), statistics.median(cpus[name])) for name in commands}
-    print(f"startup_simulate_s {med['simulate'][0]:.3f} (cpu {med['simulate'][1]:.3f}) "
-          f"startup_import_mujoco_numpy_s {med['import'][0]:.3f} (cpu {med['import'][1]:.3f}), median of {runs}")
+    med = {
+        name: (statistics.median(walls[name]), statistics.median(cpus[name])) for name in commands
+    }
+    print(
+        f"startup_simulate_s {med['simulate'][0]:.3f} (cpu {med['simulate'][1]:.3f}) "
+        f"startup_import_mujoco_numpy_s {med['import'][0]:.3f} (cpu {med['import'][1]:.3f}), median of {runs}"
+    )
     print(f"startup_cpu_ratio {med['simulate'][1] / med['import'][1]:.3f}")
     print(f"startup_ratio {med['simulate'][0] / med['import'][0]:.3f}")
 
@@ -151,11 +167,17 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--core-only", action="store_true", help="skip the Rerun, N-unit and environment benchmarks")
+    ap.add_argument(
+        "--core-only", action="store_true", help="skip the Rerun, N-unit and environment benchmarks"
+    )
     ap.add_argument("--batch-sims", type=int, default=256)
-    ap.add_argument("--batch-duration", type=float, default=1.0, help="simulated seconds per batch run")
+    ap.add_argument(
+        "--batch-duration", type=float, default=1.0, help="simulated seconds per batch run"
+    )
     ap.add_argument("--no-batch", action="store_true", help="skip the batched-engine benchmark")
-    ap.add_argument("--startup-only", action="store_true", help="only the start-up time (startup_ratio)")
+    ap.add_argument(
+        "--startup-only", action="store_true", help="only the start-up time (startup_ratio)"
+    )
     args = ap.parse_args(argv)
     measure_startup()
     if args.startup_only:
@@ -183,6 +205,7 @@ def main(argv=None):
         import bench_rerun
         import bench_sweep
         import bench_units
+
         print()
         bench_rerun.measure_rerun_overhead()
         print()

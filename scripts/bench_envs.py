@@ -67,7 +67,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=4.0, help="simulated seconds per measurement")
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--num-envs", type=int, default=256, help="environments of the vector environment")
+    ap.add_argument(
+        "--num-envs", type=int, default=256, help="environments of the vector environment"
+    )
     ap.add_argument("--vector-steps", type=int, default=200, help="vector steps per measurement")
     args = ap.parse_args(argv)
     pm = PneumaticModel.load()
@@ -78,8 +80,12 @@ def main(argv=None):
     # Small random forces around the TDE's holding force: the plant stays in its range.
     actions = np.random.default_rng(0).uniform(-20.0, 20.0, (n, 1))
     # no episode ends inside the measurement: every step is a physics step
-    vec = envs.PneumaticSEAVectorEnv(args.num_envs, model=pm, duration_s=args.vector_steps * 1e-3 + 1.0)
-    vec_actions = np.random.default_rng(0).uniform(-20.0, 20.0, (args.vector_steps, args.num_envs, 1))
+    vec = envs.PneumaticSEAVectorEnv(
+        args.num_envs, model=pm, duration_s=args.vector_steps * 1e-3 + 1.0
+    )
+    vec_actions = np.random.default_rng(0).uniform(
+        -20.0, 20.0, (args.vector_steps, args.num_envs, 1)
+    )
     sim, tde, bare, vector = [], [], [], []
     for _ in range(args.repeats):
         sim.append(simulate_seconds_per_sample(pm, args.duration))

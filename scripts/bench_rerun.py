@@ -38,9 +38,13 @@ def measure_rerun_overhead(repeats=7, verbose=True):
         size = os.path.getsize(rrd)
     ratio = min(logged) / min(plain)
     if verbose:
-        print(f"run without rerun: best {min(plain):.3f} s, median {statistics.median(plain):.3f} s")
-        print(f"run with --rrd:    best {min(logged):.3f} s, median {statistics.median(logged):.3f} s "
-              f"(recording {size / 1e6:.1f} MB)")
+        print(
+            f"run without rerun: best {min(plain):.3f} s, median {statistics.median(plain):.3f} s"
+        )
+        print(
+            f"run with --rrd:    best {min(logged):.3f} s, median {statistics.median(logged):.3f} s "
+            f"(recording {size / 1e6:.1f} MB)"
+        )
         print(f"median ratio {statistics.median(logged) / statistics.median(plain):.3f}")
         print(f"rerun_overhead_ratio {ratio:.3f}")
     return ratio

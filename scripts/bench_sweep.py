@@ -62,16 +62,24 @@ def main(argv=None):
         spec = Path(d) / "spec.toml"
         spec.write_text(SPEC.format(duration=args.duration, samples=args.sims))
         t0 = time.perf_counter()
-        sweep.run_sweep(spec, Path(d) / "out", chunk_size=args.chunk_size, figures=False, log=_Quiet())
+        sweep.run_sweep(
+            spec, Path(d) / "out", chunk_size=args.chunk_size, figures=False, log=_Quiet()
+        )
         wall = time.perf_counter() - t0
     serial = (before + serial_seconds(args.serial - args.serial // 2)) / 2
     # simulations of TARGET_DURATION_S per wall second, from simulated seconds per wall second
     rate = args.sims * args.duration / wall / TARGET_DURATION_S
-    print(f"sweep measured: {args.sims} simulations x {args.duration:g} s in {wall:.2f} s "
-          f"({args.sims / wall:.2f} sims/s); serial runner.run: {serial:.3f} s per simulation")
-    print(f"sweep_sims_per_s {rate:.3f}  (extrapolated to {TARGET_DURATION_S:g} s simulations: a "
-          f"{TARGET_SIMS}-simulation sweep would take ~{TARGET_SIMS / rate:.0f} s)")
-    print(f"sweep_over_serial {serial * args.sims / wall:.2f}  (sweep throughput / serial runner.run throughput)")
+    print(
+        f"sweep measured: {args.sims} simulations x {args.duration:g} s in {wall:.2f} s "
+        f"({args.sims / wall:.2f} sims/s); serial runner.run: {serial:.3f} s per simulation"
+    )
+    print(
+        f"sweep_sims_per_s {rate:.3f}  (extrapolated to {TARGET_DURATION_S:g} s simulations: a "
+        f"{TARGET_SIMS}-simulation sweep would take ~{TARGET_SIMS / rate:.0f} s)"
+    )
+    print(
+        f"sweep_over_serial {serial * args.sims / wall:.2f}  (sweep throughput / serial runner.run throughput)"
+    )
 
 
 if __name__ == "__main__":

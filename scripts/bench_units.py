@@ -24,9 +24,15 @@ from pneuseal_mj.simulation import Settings
 
 def chain(n):
     link = {"length_m": 0.3, "mass_kg": 1.0, "com_m": 0.15, "inertia_kgm2": 0.01}
-    return PneumaticModel(build.planar_chain({
-        "name": f"chain{n}",
-        "link": [dict(link, name=f"link{i}", joint=f"j{i}") for i in range(n)]}).compile(), f"chain{n}")
+    return PneumaticModel(
+        build.planar_chain(
+            {
+                "name": f"chain{n}",
+                "link": [dict(link, name=f"link{i}", joint=f"j{i}") for i in range(n)],
+            }
+        ).compile(),
+        f"chain{n}",
+    )
 
 
 def best(fn, repeat):
@@ -43,15 +49,17 @@ def main(argv=None):
     p.add_argument("--seconds", type=float, default=2.0, help="simulated time per measurement [s]")
     p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args(argv)
-    compiled_callback()   # compile once, outside the timings
-    print(f"{'units':>5} {'nv':>3} {'bare mj_step':>14} {'+ gas callback':>16} {'ratio':>6} "
-          f"{'closed loop':>13} {'ratio':>6}   [s of CPU per simulated s]")
+    compiled_callback()  # compile once, outside the timings
+    print(
+        f"{'units':>5} {'nv':>3} {'bare mj_step':>14} {'+ gas callback':>16} {'ratio':>6} "
+        f"{'closed loop':>13} {'ratio':>6}   [s of CPU per simulated s]"
+    )
     for n in (1, 2, 4, 8):
         pm = chain(n)
         m = pm.model
         steps = int(round(args.seconds / m.opt.timestep))
 
-        def stepped(with_gas):
+        def stepped(with_gas, pm=pm, m=m, n=n, steps=steps):
             d = pm.make_data()
             pm.set_state(d, theta=[0.1] * n)
             if with_gas:
@@ -64,10 +72,22 @@ def main(argv=None):
 
         bare = best(lambda: stepped(False), args.repeat) / args.seconds
         gas = best(lambda: stepped(True), args.repeat) / args.seconds
-        loop = best(lambda: runner.run(pm, controller="open-loop", controller_options={"amplitude_n": 1.0},
-                                       settings=Settings(duration_s=args.seconds),
-                                       initial_theta=[0.1] * n), args.repeat) / args.seconds
-        print(f"{n:>5} {m.nv:>3} {bare:>14.4f} {gas:>16.4f} {gas / bare:>6.2f} {loop:>13.4f} {loop / bare:>6.2f}")
+        loop = (
+            best(
+                lambda pm=pm, n=n: runner.run(
+                    pm,
+                    controller="open-loop",
+                    controller_options={"amplitude_n": 1.0},
+                    settings=Settings(duration_s=args.seconds),
+                    initial_theta=[0.1] * n,
+                ),
+                args.repeat,
+            )
+            / args.seconds
+        )
+        print(
+            f"{n:>5} {m.nv:>3} {bare:>14.4f} {gas:>16.4f} {gas / bare:>6.2f} {loop:>13.4f} {loop / bare:>6.2f}"
+        )
     return 0
 
 

@@ -29,24 +29,28 @@ def main():
     args = ap.parse_args()
     pmodel = PneumaticModel.load(None)
     settings = Settings(duration_s=args.duration)
-    runner.run(model=pmodel, settings=Settings(duration_s=0.01))   # compile the callback first
+    runner.run(model=pmodel, settings=Settings(duration_s=0.01))  # compile the callback first
     plain, sampled, video, result = [], [], None, None
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.repeats):
             t0 = time.perf_counter()
             runner.run(model=pmodel, settings=settings)
             plain.append(time.perf_counter() - t0)
-            video = Video(Path(tmp) / "bench.mp4", pmodel, settings, parse_size(args.size), DEFAULT_FPS)
+            video = Video(
+                Path(tmp) / "bench.mp4", pmodel, settings, parse_size(args.size), DEFAULT_FPS
+            )
             t0 = time.perf_counter()
             result = runner.run(model=pmodel, settings=settings, on_sample=video.sampler)
             sampled.append(time.perf_counter() - t0)
-            if i < args.repeats - 1:   # the last one draws the video below
+            if i < args.repeats - 1:  # the last one draws the video below
                 video.renderer.close()
         t0 = time.perf_counter()
         frames = video.write(result)
         drawing = time.perf_counter() - t0
-    print(f"simulation {min(plain):.3f} s, with the frame sampler {min(sampled):.3f} s "
-          f"({args.duration:g} s simulated, best of {args.repeats})")
+    print(
+        f"simulation {min(plain):.3f} s, with the frame sampler {min(sampled):.3f} s "
+        f"({args.duration:g} s simulated, best of {args.repeats})"
+    )
     print(f"video_sampling_ratio {min(sampled) / min(plain):.3f}")
     print(f"video_seconds_per_frame {drawing / frames:.3f} ({frames} frames at {args.size})")
     print(f"video_to_simulation_ratio {drawing / min(plain):.2f}")

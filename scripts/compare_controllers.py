@@ -28,7 +28,9 @@ def short(spec):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
-    ap.add_argument("--unit", default=None, help="the unit whose metrics to compare (default: the first)")
+    ap.add_argument(
+        "--unit", default=None, help="the unit whose metrics to compare (default: the first)"
+    )
     args = ap.parse_args(argv)
     with open(args.out / "runs.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -41,24 +43,37 @@ def main(argv=None):
     if len(by) < 2:
         print(f"{args.out}: the sweep has one controller; nothing to compare", file=sys.stderr)
         return 2
-    print(f"| controller | runs | completed | RMS error median [rad] | 90th pct | max | RMS force median [N] |")
+    print(
+        "| controller | runs | completed | RMS error median [rad] | 90th pct | max | RMS force median [N] |"
+    )
     print("|---|---|---|---|---|---|---|")
     for spec, plants in by.items():
         ok = [r for r in plants.values() if r["status"] == "completed"]
         e = np.array([float(r[f"{unit}.rms_error_rad"]) for r in ok])
         f = np.array([float(r[f"{unit}.rms_force_n"]) for r in ok])
-        stats = (f"{np.median(e):.3e} | {np.percentile(e, 90):.3e} | {e.max():.3e} | {np.median(f):.1f}"
-                 if ok else "- | - | - | -")
+        stats = (
+            f"{np.median(e):.3e} | {np.percentile(e, 90):.3e} | {e.max():.3e} | {np.median(f):.1f}"
+            if ok
+            else "- | - | - | -"
+        )
         print(f"| {short(spec)} | {len(plants)} | {len(ok)} | {stats} |")
     first, *others = by
     print()
     for other in others:
-        both = [s for s in by[first] if s in by[other]
-                and by[first][s]["status"] == by[other][s]["status"] == "completed"]
-        better = sum(float(by[other][s][f"{unit}.rms_error_rad"]) < float(by[first][s][f"{unit}.rms_error_rad"])
-                     for s in both)
-        print(f"{short(other)} tracks better than {short(first)} on {better} of the {len(both)} plants "
-              "where both complete")
+        both = [
+            s
+            for s in by[first]
+            if s in by[other] and by[first][s]["status"] == by[other][s]["status"] == "completed"
+        ]
+        better = sum(
+            float(by[other][s][f"{unit}.rms_error_rad"])
+            < float(by[first][s][f"{unit}.rms_error_rad"])
+            for s in both
+        )
+        print(
+            f"{short(other)} tracks better than {short(first)} on {better} of the {len(both)} plants "
+            "where both complete"
+        )
     return 0
 
 

@@ -37,9 +37,12 @@ def strip_menagerie(path, joint="elbow_joint"):
     root = ET.parse(path).getroot()
     for parent in list(root.iter()):
         for child in list(parent):
-            if (child.tag == "mesh" or (child.tag == "geom" and "mesh" in child.attrib)
-                    or child.tag == "keyframe"
-                    or (parent.tag == "actuator" and child.get("joint") in joints)):
+            if (
+                child.tag == "mesh"
+                or (child.tag == "geom" and "mesh" in child.attrib)
+                or child.tag == "keyframe"
+                or (parent.tag == "actuator" and child.get("joint") in joints)
+            ):
                 parent.remove(child)
     compiler = root.find("compiler")
     if compiler is not None:
@@ -58,12 +61,17 @@ def strip_myoelbow(assets_dir):
     world = ET.SubElement(out, "worldbody")
 
     def copy(src, parent):
-        b = ET.SubElement(parent, "body", {k: v for k, v in src.attrib.items() if k != "childclass"})
+        b = ET.SubElement(
+            parent, "body", {k: v for k, v in src.attrib.items() if k != "childclass"}
+        )
         for child in src:
             if child.tag == "inertial":
                 ET.SubElement(b, "inertial", child.attrib)
             elif child.tag == "joint":
-                attrs = {**{k: v for k, v in jdef.attrib.items() if k != "stiffness"}, **child.attrib}
+                attrs = {
+                    **{k: v for k, v in jdef.attrib.items() if k != "stiffness"},
+                    **child.attrib,
+                }
                 ET.SubElement(b, "joint", attrs)
             elif child.tag == "body":
                 copy(child, b)
@@ -78,14 +86,21 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("which", choices=("menagerie", "ur5e", "myoelbow"))
     p.add_argument("source", help="ur5e.xml, or the myo_sim elbow/assets folder")
-    p.add_argument("--joint", action="append", default=None,
-                   help="ur5e (or any Menagerie arm): joint whose servo is removed; repeatable "
-                        "(default elbow_joint)")
+    p.add_argument(
+        "--joint",
+        action="append",
+        default=None,
+        help="ur5e (or any Menagerie arm): joint whose servo is removed; repeatable "
+        "(default elbow_joint)",
+    )
     p.add_argument("-o", "--out", required=True)
     args = p.parse_args(argv)
     try:
-        text = (strip_menagerie(args.source, args.joint or ["elbow_joint"]) if args.which in ("menagerie", "ur5e")
-                else strip_myoelbow(args.source))
+        text = (
+            strip_menagerie(args.source, args.joint or ["elbow_joint"])
+            if args.which in ("menagerie", "ur5e")
+            else strip_myoelbow(args.source)
+        )
     except (OSError, ET.ParseError, AttributeError) as exc:
         print(f"external_models: cannot read {args.source}: {exc}", file=sys.stderr)
         return 2

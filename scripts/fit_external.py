@@ -21,11 +21,19 @@ from pneuseal_mj.studies import fit_external
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ur5e", help="stripped UR5e (scripts/external_models.py ur5e ...)")
-    p.add_argument("--myoelbow", help="stripped myo_sim elbow (scripts/external_models.py myoelbow ...)")
-    p.add_argument("--panda", help="stripped Franka Panda (scripts/external_models.py menagerie ... "
-                                   "--joint joint2 --joint joint4 --joint joint6)")
-    p.add_argument("--joints-only", action="store_true",
-                   help="only the fits of several joints at once and of the controller (joint_study)")
+    p.add_argument(
+        "--myoelbow", help="stripped myo_sim elbow (scripts/external_models.py myoelbow ...)"
+    )
+    p.add_argument(
+        "--panda",
+        help="stripped Franka Panda (scripts/external_models.py menagerie ... "
+        "--joint joint2 --joint joint4 --joint joint6)",
+    )
+    p.add_argument(
+        "--joints-only",
+        action="store_true",
+        help="only the fits of several joints at once and of the controller (joint_study)",
+    )
     p.add_argument("--outdir", default="docs/figures")
     args = p.parse_args(argv)
     if not args.joints_only:

@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workdir", default=str(ROOT / "out" / "robustness"), help="sweep output folders")
+    ap.add_argument(
+        "--workdir", default=str(ROOT / "out" / "robustness"), help="sweep output folders"
+    )
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
     ap.add_argument("--no-run", action="store_true", help="use existing runs.csv in --workdir")
     args = ap.parse_args(argv)

@@ -26,10 +26,17 @@ from pneuseal_mj.model import PneumaticModel
 from pneuseal_mj.results import save_npz
 from pneuseal_mj.simulation import Settings
 
-CASES = [("tde", {}), ("tde", {"beta_bar": 300.0}), ("tde-learning", {}),
-         ("tde-learning", {"learning_gains": "normalized", "gamma": 0.05}), ("tde-lpf", {}),
-         ("tde-lpf", {"gamma": 0.02}), ("eso", {"tau_o": 0.0025}),
-         ("eso", {"tau_o": 0.0025, "discretization": "euler"}), ("open-loop", {})]
+CASES = [
+    ("tde", {}),
+    ("tde", {"beta_bar": 300.0}),
+    ("tde-learning", {}),
+    ("tde-learning", {"learning_gains": "normalized", "gamma": 0.05}),
+    ("tde-lpf", {}),
+    ("tde-lpf", {"gamma": 0.02}),
+    ("eso", {"tau_o": 0.0025}),
+    ("eso", {"tau_o": 0.0025, "discretization": "euler"}),
+    ("open-loop", {}),
+]
 TIMING = {"wall_time_s", "controller_us_per_sample"}
 # the bundled model's path names the checkout; two checkouts must hash alike
 CHECKOUT = str(Path(pneuseal_mj.__file__).resolve().parents[1])
@@ -70,7 +77,12 @@ def main():
     plant = linearize.linearize(theta=0.3)
     for name, opts in CASES[:-1]:
         c = runner.make_controller(name, s.control_period_s, opts)
-        print("rho", name, opts, repr(linearize.closed_loop(plant, c, s.control_period_s).spectral_radius))
+        print(
+            "rho",
+            name,
+            opts,
+            repr(linearize.closed_loop(plant, c, s.control_period_s).spectral_radius),
+        )
     return 0
 
 

@@ -66,12 +66,24 @@ class ScheduledTDELearning(ctl.TDELearning):
         learning_gains: gains k1..k5 (a reading or five numbers)
     """
 
-    def __init__(self, dt: POSITIVE, beta_bar: POSITIVE = 250.0, tau_c: POSITIVE = 1.0 / 20.0,
-                 gamma: NONNEGATIVE = 0.1, tau_l: POSITIVE = 1.0 / 20.0,
-                 learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS):
+    def __init__(
+        self,
+        dt: POSITIVE,
+        beta_bar: POSITIVE = 250.0,
+        tau_c: POSITIVE = 1.0 / 20.0,
+        gamma: NONNEGATIVE = 0.1,
+        tau_l: POSITIVE = 1.0 / 20.0,
+        learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS,
+    ):
         self.peak = beta_bar
-        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, gamma=gamma, tau_l=tau_l,
-                         learning_gains=learning_gains)
+        super().__init__(
+            dt=dt,
+            beta_bar=beta_bar,
+            tau_c=tau_c,
+            gamma=gamma,
+            tau_l=tau_l,
+            learning_gains=learning_gains,
+        )
 
     def update(self, t, y, ref):
         self.beta_bar = self.peak * float(np.interp(y.position, GRID, SHAPE))
@@ -89,7 +101,8 @@ def schedule(rows):
     def along(a, b):
         order = np.argsort(a)
         return np.interp(grid, a[order], b[order])
-    prof = 0.5 * (along(th[:half + 1], be[:half + 1]) + along(th[half:], be[half:]))
+
+    prof = 0.5 * (along(th[: half + 1], be[: half + 1]) + along(th[half:], be[half:]))
     return grid, prof / prof.max()
 
 
@@ -98,7 +111,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("model")
     p.add_argument("csv")
-    p.add_argument("--reference", default=None, help="default: the fit's (the model's pneuseal:U:fit range)")
+    p.add_argument(
+        "--reference", default=None, help="default: the fit's (the model's pneuseal:U:fit range)"
+    )
     args = p.parse_args(argv)
     rows = list(csv.DictReader(open(args.csv)))
     GRID, SHAPE = schedule(rows)
@@ -139,16 +154,28 @@ def main(argv=None):
 
         def make(bb, cls=cls, opts=opts):
             return cls(dt, beta_bar=bb, **opts)
+
         const = next((b for b in np.geomspace(100, 1e5, 241) if margins(make, b, False)), None)
         peak = next((b for b in np.geomspace(100, 1e5, 241) if margins(make, b, True)), None)
-        for name, bb, label in ((base, const, f"{const:.4g}"), (base + "-scheduled", peak, f"{peak:.4g} x g")):
+        for name, bb, label in (
+            (base, const, f"{const:.4g}"),
+            (base + "-scheduled", peak, f"{peak:.4g} x g"),
+        ):
             try:
-                res = runner.run(pm, controller=name, controller_options={"beta_bar": bb, **opts},
-                                 references=[ref], settings=st, initial="equilibrium")
+                res = runner.run(
+                    pm,
+                    controller=name,
+                    controller_options={"beta_bar": bb, **opts},
+                    references=[ref],
+                    settings=st,
+                    initial="equilibrium",
+                )
                 rms = f"{res.metrics()[0]['rms_error_rad']:.3g}"
-            except Exception as exc:   # noqa: BLE001  a stopped run is a result here
+            except Exception as exc:  # noqa: BLE001  a stopped run is a result here
                 rms = f"stopped: {exc}"
-            print(f"| {name} | {label} | {margins(make, bb, name.endswith('scheduled')):.3g} | {rms} |")
+            print(
+                f"| {name} | {label} | {margins(make, bb, name.endswith('scheduled')):.3g} | {rms} |"
+            )
     return 0
 
 

@@ -29,8 +29,21 @@ ENTITY = "/units/sea/state/hinge_angle_rad"
 
 def run(duration, every, outdir):
     npz, rrd = outdir / f"soak_every{every}.npz", outdir / f"soak_every{every}.rrd"
-    cmd = [sys.executable, "-m", "pneuseal_mj", "simulate", "--duration", str(duration), "--quiet",
-           "--out", str(npz), "--rrd", str(rrd), "--record-every", str(every)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pneuseal_mj",
+        "simulate",
+        "--duration",
+        str(duration),
+        "--quiet",
+        "--out",
+        str(npz),
+        "--rrd",
+        str(rrd),
+        "--record-every",
+        str(every),
+    ]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -39,29 +52,50 @@ def run(duration, every, outdir):
     out, err = proc.stdout.read().decode(), proc.stderr.read().decode()
     if proc.returncode != 0:
         sys.exit(f"soak run failed ({proc.returncode}): {err.strip()}")
-    return {"every": every, "wall_s": wall, "peak_rss_mib": usage.ru_maxrss / 1024, "summary": out.strip(),
-            **check(npz, rrd)}
+    return {
+        "every": every,
+        "wall_s": wall,
+        "peak_rss_mib": usage.ru_maxrss / 1024,
+        "summary": out.strip(),
+        **check(npz, rrd),
+    }
 
 
 def check(npz, rrd):
     """Read the recording back (only the hinge angle and the status) and compare with the npz."""
     z = load_npz(npz)
     t0 = time.perf_counter()
-    chunks = rr.chunk.RrdReader(str(rrd)).stream().filter(content=[ENTITY, "/run/status"]).to_chunks()
+    chunks = (
+        rr.chunk.RrdReader(str(rrd)).stream().filter(content=[ENTITY, "/run/status"]).to_chunks()
+    )
     batches = [c.to_record_batch() for c in chunks if c.entity_path == ENTITY and not c.is_static]
-    status = [c.to_record_batch().column("TextDocument:text").to_pylist()[0]
-              for c in chunks if c.entity_path == "/run/status"]
+    status = [
+        c.to_record_batch().column("TextDocument:text").to_pylist()[0]
+        for c in chunks
+        if c.entity_path == "/run/status"
+    ]
     table = pa.Table.from_batches(batches).sort_by("sim")
     t_ns = table.column("sim").cast(pa.int64()).to_numpy()
     theta = np.array([v[0] for v in table.column("Scalars:scalars").to_pylist()])
     read_s = time.perf_counter() - t0
     expected_ns = np.rint(z["t"] * 1e9).astype(np.int64)
-    ok = (len(t_ns) == len(z["t"]) and np.array_equal(t_ns, expected_ns)
-          and np.allclose(theta, z["theta"], rtol=np.finfo(np.float32).eps, atol=1e-7)
-          and bool(status) and str(status[0][0] if isinstance(status[0], list) else status[0]).startswith(z["status"]))
-    return {"npz_mib": npz.stat().st_size / 2**20, "rrd_mib": rrd.stat().st_size / 2**20,
-            "rows": len(z["t"]), "recording_rows": len(t_ns), "readback_s": read_s, "readback_ok": bool(ok),
-            "status": z["status"], "metrics": z["metrics"][0]}
+    ok = (
+        len(t_ns) == len(z["t"])
+        and np.array_equal(t_ns, expected_ns)
+        and np.allclose(theta, z["theta"], rtol=np.finfo(np.float32).eps, atol=1e-7)
+        and bool(status)
+        and str(status[0][0] if isinstance(status[0], list) else status[0]).startswith(z["status"])
+    )
+    return {
+        "npz_mib": npz.stat().st_size / 2**20,
+        "rrd_mib": rrd.stat().st_size / 2**20,
+        "rows": len(z["t"]),
+        "recording_rows": len(t_ns),
+        "readback_s": read_s,
+        "readback_ok": bool(ok),
+        "status": z["status"],
+        "metrics": z["metrics"][0],
+    }
 
 
 def main(argv=None):
@@ -76,16 +110,21 @@ def main(argv=None):
     rows = []
     for every in args.every:
         if args.check_only:
-            r = {"every": every, **check(outdir / f"soak_every{every}.npz", outdir / f"soak_every{every}.rrd")}
+            r = {
+                "every": every,
+                **check(outdir / f"soak_every{every}.npz", outdir / f"soak_every{every}.rrd"),
+            }
         else:
             r = run(args.duration, every, outdir)
         rows.append(r)
         print(json.dumps({k: v for k, v in r.items() if k != "summary"}, default=float))
     if len(rows) > 1 and not args.check_only:
         a, b = rows[0], rows[-1]
-        print(f"every {b['every']} over every {a['every']}: wall {b['wall_s'] / a['wall_s']:.2f}, "
-              f"peak RSS {b['peak_rss_mib'] / a['peak_rss_mib']:.2f}, rrd size {b['rrd_mib'] / a['rrd_mib']:.3f}, "
-              f"npz size {b['npz_mib'] / a['npz_mib']:.3f}")
+        print(
+            f"every {b['every']} over every {a['every']}: wall {b['wall_s'] / a['wall_s']:.2f}, "
+            f"peak RSS {b['peak_rss_mib'] / a['peak_rss_mib']:.2f}, rrd size {b['rrd_mib'] / a['rrd_mib']:.3f}, "
+            f"npz size {b['npz_mib'] / a['npz_mib']:.3f}"
+        )
     return 0 if all(r["readback_ok"] for r in rows) else 1
 
 

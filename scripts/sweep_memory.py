@@ -39,6 +39,7 @@ def _status_kb(key):
 def _workers_kb():
     """The summed RSS of this process's Ray worker processes (titled ray::...) [kB]."""
     import psutil
+
     total = 0
     for proc in psutil.Process().children(recursive=True):
         try:
@@ -74,31 +75,53 @@ def _rows_ok(csv_path, n):
     with open(csv_path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     metrics = [c for c in rows[0] if c.endswith("_rad") or c.endswith("_n")] if rows else []
-    return (len(rows) == n and [int(r["run"]) for r in rows] == list(range(n))
-            and all(r["status"] == "completed" and all(r[c] and float(r[c]) >= 0 for c in metrics) for r in rows))
+    return (
+        len(rows) == n
+        and [int(r["run"]) for r in rows] == list(range(n))
+        and all(
+            r["status"] == "completed" and all(r[c] and float(r[c]) >= 0 for c in metrics)
+            for r in rows
+        )
+    )
 
 
 def child_sweep(samples, duration, chunk_size, backend="local", settle_time=None):
     from pneuseal_mj.sweep import run_sweep
+
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
         text = SPEC.format(duration=duration, samples=samples)
-        if settle_time is not None:   # runs shorter than the default 2 s settle time need it for metrics
+        if (
+            settle_time is not None
+        ):  # runs shorter than the default 2 s settle time need it for metrics
             text = text.replace("[base]\n", f"[base]\nsettle_time = {settle_time}\n")
         spec.write_text(text)
         rec = _Recorder(workers=backend == "ray")
         t0 = time.perf_counter()
-        run_sweep(spec, Path(d) / "out", backend=backend, chunk_size=chunk_size, figures=True, log=rec)
+        run_sweep(
+            spec, Path(d) / "out", backend=backend, chunk_size=chunk_size, figures=True, log=rec
+        )
         wall = time.perf_counter() - t0
         ok = _rows_ok(Path(d) / "out" / "runs.csv", samples)
-    print(json.dumps({"runs": samples, "rss_kb": rec.rss_kb, "workers_kb": rec.workers_kb,
-                      "peak_kb": _status_kb("VmHWM"), "wall_s": wall, "rows_ok": ok}))
+    print(
+        json.dumps(
+            {
+                "runs": samples,
+                "rss_kb": rec.rss_kb,
+                "workers_kb": rec.workers_kb,
+                "peak_kb": _status_kb("VmHWM"),
+                "wall_s": wall,
+                "rows_ok": ok,
+            }
+        )
+    )
 
 
 def child_end_steps(rows):
     """Plan a sweep of ``rows`` samples and sort + plot a synthetic runs.csv of that size."""
     from pneuseal_mj import sweep, sweep_plan
     from pneuseal_mj.sweep_figures import write_figures
+
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
         spec.write_text(SPEC.format(duration=10.0, samples=rows))
@@ -111,8 +134,14 @@ def child_end_steps(rows):
             w = csv.writer(fh)
             w.writerow(p.columns())
             for r in order:
-                w.writerow([r.run, "completed", *(repr(v) for v in r.drawn.values()),
-                            *(repr(rng.uniform(1e-4, 1e-3)) for _ in range(4))])
+                w.writerow(
+                    [
+                        r.run,
+                        "completed",
+                        *(repr(v) for v in r.drawn.values()),
+                        *(repr(rng.uniform(1e-4, 1e-3)) for _ in range(4)),
+                    ]
+                )
         del order
         sweep._sort_rows(Path(d) / "runs.csv")
         write_figures(d, p)
@@ -125,12 +154,16 @@ def _slope(values):
         return float("nan")
     k = range(len(values))
     mk, mr = sum(k) / len(values), sum(values) / len(values)
-    return sum((a - mk) * (b - mr) for a, b in zip(k, values)) / sum((a - mk) ** 2 for a in k)
+    return sum((a - mk) * (b - mr) for a, b in zip(k, values, strict=False)) / sum(
+        (a - mk) ** 2 for a in k
+    )
 
 
 def _child(args):
     # the child's stderr (its progress lines) passes through
-    out = subprocess.run([sys.executable, __file__, *args], stdout=subprocess.PIPE, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, __file__, *args], stdout=subprocess.PIPE, text=True, check=True
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -139,29 +172,57 @@ def main(argv=None):
     ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64, 128])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--chunk-size", type=int, default=16)
-    ap.add_argument("--settle-time", type=float, default=None, help="[s]; below --duration for metrics")
+    ap.add_argument(
+        "--settle-time", type=float, default=None, help="[s]; below --duration for metrics"
+    )
     ap.add_argument("--backend", choices=("local", "ray"), default="local")
-    ap.add_argument("--rows", type=int, default=10_000, help="end steps on this many rows (0: skip)")
+    ap.add_argument(
+        "--rows", type=int, default=10_000, help="end steps on this many rows (0: skip)"
+    )
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         kind, *rest = args.child
         if kind == "sweep":
-            child_sweep(int(rest[0]), float(rest[1]), int(rest[2]), rest[3],
-                        None if rest[4] == "-" else float(rest[4]))
+            child_sweep(
+                int(rest[0]),
+                float(rest[1]),
+                int(rest[2]),
+                rest[3],
+                None if rest[4] == "-" else float(rest[4]),
+            )
         else:
             child_end_steps(int(rest[0]))
         return
-    print(f"sweeps of {args.duration:g} s simulations, chunk size {args.chunk_size}, backend {args.backend}")
-    print("runs chunks rows_ok peak_rss_mb rss_first_chunk_mb rss_last_chunk_mb growth_per_chunk_kb wall_s"
-          + (" workers_rss_first_mb workers_rss_last_mb workers_max_mb workers_growth_per_chunk_kb"
-             if args.backend == "ray" else ""))
+    print(
+        f"sweeps of {args.duration:g} s simulations, chunk size {args.chunk_size}, backend {args.backend}"
+    )
+    print(
+        "runs chunks rows_ok peak_rss_mb rss_first_chunk_mb rss_last_chunk_mb growth_per_chunk_kb wall_s"
+        + (
+            " workers_rss_first_mb workers_rss_last_mb workers_max_mb workers_growth_per_chunk_kb"
+            if args.backend == "ray"
+            else ""
+        )
+    )
     settle = "-" if args.settle_time is None else str(args.settle_time)
     for n in args.sizes:
-        r = _child(["--child", "sweep", str(n), str(args.duration), str(args.chunk_size), args.backend, settle])
+        r = _child(
+            [
+                "--child",
+                "sweep",
+                str(n),
+                str(args.duration),
+                str(args.chunk_size),
+                args.backend,
+                settle,
+            ]
+        )
         rss = r["rss_kb"]
-        line = (f"{n} {len(rss)} {r['rows_ok']} {r['peak_kb'] / 1024:.1f} {rss[0] / 1024:.1f} "
-                f"{rss[-1] / 1024:.1f} {_slope(rss[1:]):.1f} {r['wall_s']:.1f}")
+        line = (
+            f"{n} {len(rss)} {r['rows_ok']} {r['peak_kb'] / 1024:.1f} {rss[0] / 1024:.1f} "
+            f"{rss[-1] / 1024:.1f} {_slope(rss[1:]):.1f} {r['wall_s']:.1f}"
+        )
         w = r["workers_kb"]
         if w:
             line += f" {w[0] / 1024:.1f} {w[-1] / 1024:.1f} {max(w) / 1024:.1f} {_slope(w[1:]):.1f}"
@@ -169,8 +230,10 @@ def main(argv=None):
     if not args.rows:
         return
     e = _child(["--child", "end", str(args.rows)])
-    print(f"end_steps_rows {e['rows']} peak_rss_mb {e['peak_kb'] / 1024:.1f} "
-          f"(plan, shuffled runs.csv, sort, figures; {e['before_kb'] / 1024:.1f} MB before)")
+    print(
+        f"end_steps_rows {e['rows']} peak_rss_mb {e['peak_kb'] / 1024:.1f} "
+        f"(plan, shuffled runs.csv, sort, figures; {e['before_kb'] / 1024:.1f} MB before)"
+    )
 
 
 if __name__ == "__main__":

@@ -51,8 +51,12 @@ def fig4_rrd(tmp_path_factory):
 # machine varies 10x; a hang is caught by test_fuzz.time_limit instead.
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-_common = dict(deadline=None, database=None, print_blob=True,
-               suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+_common = dict(
+    deadline=None,
+    database=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 settings.register_profile("ci", max_examples=200, derandomize=True, **_common)
 settings.register_profile("explore", max_examples=1000, derandomize=False, **_common)
 settings.load_profile("ci")

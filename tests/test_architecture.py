@@ -19,21 +19,57 @@ PACKAGES = ("pneuseal_mj", "controllers")
 LAYERS = {
     "support": {"pneuseal_mj", "errors", "files", "memory", "gl_backend"},
     "physics": {"gas", "friction", "disturbance", "schema", "metrics", "trajectories"},
-    "model and callback": {"params", "mjcf", "model", "overrides", "struct_layout", "callback_kernel",
-                           "callback_cache", "callback", "build", "equilibrium"},
+    "model and callback": {
+        "params",
+        "mjcf",
+        "model",
+        "overrides",
+        "struct_layout",
+        "callback_kernel",
+        "callback_cache",
+        "callback",
+        "build",
+        "equilibrium",
+    },
     "plants": {"observation", "reference_plant", "plants"},
-    "loop": {"sensors", "registry", "recorder", "results", "sampling", "simulation", "loop_build", "runner",
-             "batch"},
-    "applications": {"__main__", "cli", "run_options", "sweep_plan", "sweep", "sweep_figures", "sweep_recording",
-                     "perturb", "envs",
-                     "fit", "linearize", "rerun_log", "rerun_scene", "rerun_compare", "viewer", "studies",
-                     "render", "video", "live"},
+    "loop": {
+        "sensors",
+        "registry",
+        "recorder",
+        "results",
+        "sampling",
+        "simulation",
+        "loop_build",
+        "runner",
+        "batch",
+    },
+    "applications": {
+        "__main__",
+        "cli",
+        "run_options",
+        "sweep_plan",
+        "sweep",
+        "sweep_figures",
+        "sweep_recording",
+        "perturb",
+        "envs",
+        "fit",
+        "linearize",
+        "rerun_log",
+        "rerun_scene",
+        "rerun_compare",
+        "viewer",
+        "studies",
+        "render",
+        "video",
+        "live",
+    },
 }
 # The controllers are beside the physics: pure Python/numpy, they import nothing of pneuseal_mj.
 CONTROLLERS_LAYER = "physics"
 
 
-KNOWN_PRIVATE_USES = set()   # none left: a module uses another's public names only
+KNOWN_PRIVATE_USES = set()  # none left: a module uses another's public names only
 
 
 def modules():
@@ -60,13 +96,13 @@ def imported(module, path, known):
                 parts = module.split(".")
                 if not is_package:
                     parts.pop()
-                parts = parts[:len(parts) - node.level + 1]
+                parts = parts[: len(parts) - node.level + 1]
                 base = ".".join(parts + ([base] if base else []))
             names = [base] + [f"{base}.{a.name}" for a in node.names]
         else:
             continue
         for name in names:
-            while name and name not in known:   # a name inside a module -> that module
+            while name and name not in known:  # a name inside a module -> that module
                 name = name.rpartition(".")[0]
             if name and name != module:
                 out.add(name)
@@ -89,7 +125,7 @@ def private_uses(module, path, known):
                 parts = module.split(".")
                 if not is_package:
                     parts.pop()
-                parts = parts[:len(parts) - node.level + 1]
+                parts = parts[: len(parts) - node.level + 1]
                 base = ".".join(parts + ([base] if base else []))
             for a in node.names:
                 if f"{base}.{a.name}" in known:
@@ -97,9 +133,14 @@ def private_uses(module, path, known):
                 elif base in known and a.name.startswith("_") and not a.name.startswith("__"):
                     out.add((module, f"{base}.{a.name}"))
     for node in ast.walk(tree):
-        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound
-                and node.attr.startswith("_") and not node.attr.startswith("__")
-                and bound[node.value.id] != module):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in bound
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+            and bound[node.value.id] != module
+        ):
             out.add((module, f"{bound[node.value.id]}.{node.attr}"))
     return out
 
@@ -116,7 +157,9 @@ def layer(module):
     for name, members in LAYERS.items():
         if short in members:
             return name
-    raise AssertionError(f"{module} has no layer: add it to LAYERS here and to docs/ARCHITECTURE.md")
+    raise AssertionError(
+        f"{module} has no layer: add it to LAYERS here and to docs/ARCHITECTURE.md"
+    )
 
 
 RANK = {name: i for i, name in enumerate(LAYERS)}
@@ -165,7 +208,7 @@ def cycles(graph):
 def test_the_parser_sees_imports_inside_functions():
     # cli imports rerun_log only inside a function: the contract must still see it
     assert "pneuseal_mj.rerun_log" in GRAPH["pneuseal_mj.cli"]
-    assert "controllers.linsys" in GRAPH["controllers.eso"]        # relative, from a sibling
+    assert "controllers.linsys" in GRAPH["controllers.eso"]  # relative, from a sibling
     assert "pneuseal_mj.studies.paper" in GRAPH["pneuseal_mj.studies.fig4"]
     assert len(MODULES) > 40
 
@@ -181,14 +224,23 @@ def test_every_module_has_a_layer():
 
 
 def test_imports_point_down_the_layers():
-    upward = [f"{a} ({layer(a)}) imports {b} ({layer(b)})" for a, targets in GRAPH.items() for b in targets
-              if RANK[layer(b)] > RANK[layer(a)]]
+    upward = [
+        f"{a} ({layer(a)}) imports {b} ({layer(b)})"
+        for a, targets in GRAPH.items()
+        for b in targets
+        if RANK[layer(b)] > RANK[layer(a)]
+    ]
     assert not upward, "imports against the layers:\n" + "\n".join(sorted(upward))
 
 
 def test_controllers_import_nothing_of_the_simulation():
-    outside = [f"{a} imports {b}" for a, targets in GRAPH.items() if a.split(".")[0] == "controllers"
-               for b in targets if b.split(".")[0] != "controllers"]
+    outside = [
+        f"{a} imports {b}"
+        for a, targets in GRAPH.items()
+        if a.split(".")[0] == "controllers"
+        for b in targets
+        if b.split(".")[0] != "controllers"
+    ]
     assert not outside, outside
 
 
@@ -200,7 +252,9 @@ def test_no_import_cycles():
 def test_no_module_uses_another_modules_private_names():
     found = set().union(*(private_uses(m, p, MODULES) for m, p in MODULES.items()))
     new = sorted(found - KNOWN_PRIVATE_USES)
-    assert not new, "private names used across modules: " + ", ".join(f"{a} uses {b}" for a, b in new)
+    assert not new, "private names used across modules: " + ", ".join(
+        f"{a} uses {b}" for a, b in new
+    )
     gone = sorted(KNOWN_PRIVATE_USES - found)
     assert not gone, f"no longer used, drop from KNOWN_PRIVATE_USES: {gone}"
 
@@ -209,5 +263,7 @@ def test_the_private_name_check_sees_both_forms(tmp_path):
     src = tmp_path / "m.py"
     src.write_text("from . import fit\nfrom .runner import _hidden\nfit._with_unit(1)\n")
     known = {"pneuseal_mj", "pneuseal_mj.fit", "pneuseal_mj.runner", "pneuseal_mj.m"}
-    assert private_uses("pneuseal_mj.m", src, known) == {("pneuseal_mj.m", "pneuseal_mj.fit._with_unit"),
-                                                         ("pneuseal_mj.m", "pneuseal_mj.runner._hidden")}
+    assert private_uses("pneuseal_mj.m", src, known) == {
+        ("pneuseal_mj.m", "pneuseal_mj.fit._with_unit"),
+        ("pneuseal_mj.m", "pneuseal_mj.runner._hidden"),
+    }

@@ -41,12 +41,20 @@ print(json.dumps({"stats": callback_cache.STATS, "numba": "numba" in sys.modules
 
 
 def probe(env, cwd, pythonpath=None, wrap=()):
-    env = {k: v for k, v in os.environ.items() if k not in ("PNEUSEAL_CACHE_DIR", "XDG_CACHE_HOME")} | env
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("PNEUSEAL_CACHE_DIR", "XDG_CACHE_HOME")
+    } | env
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
     # cwd: not the checkout, whose pneuseal_mj would come first on sys.path ("" for -c)
-    out = subprocess.run([*wrap, sys.executable, "-c", PROBE], env=env, cwd=cwd, capture_output=True, text=True,
-                         timeout=600)
+    out = subprocess.run(
+        [*wrap, sys.executable, "-c", PROBE],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -57,7 +65,7 @@ def test_a_second_process_loads_the_callback_without_compiling(tmp_path):
     first, second = probe(env, tmp_path), probe(env, tmp_path)
     assert first["stats"] == {"loaded": 0, "compiled": 1, "rejected": 0} and first["numba"]
     assert second["stats"] == {"loaded": 1, "compiled": 0, "rejected": 0}
-    assert not second["numba"]   # loading needs no numba at all
+    assert not second["numba"]  # loading needs no numba at all
     assert second["forces"] == first["forces"]
     assert len(first["files"]) == 1 and first["files"] == second["files"]
 
@@ -68,16 +76,23 @@ def test_every_constant_compiled_in_is_in_the_key():
     assert callback_cache.key(dict(c)) == base
     for name, value in c.items():
         changed = dict(c, **{name: value + (1,) if isinstance(value, tuple) else value + 1})
-        assert callback_cache.file_name(callback_cache.key(changed)) != callback_cache.file_name(base), name
+        assert callback_cache.file_name(callback_cache.key(changed)) != callback_cache.file_name(
+            base
+        ), name
 
 
 def test_the_key_covers_versions_sources_and_the_cpu(monkeypatch):
     c = callback.kernel_constants()
     parts = json.loads(callback_cache.key(c))
     assert parts["mujoco"] == mujoco.__version__ and set(parts["versions"]) == {"numba", "llvmlite"}
-    assert set(parts["sources"]) == {"callback_kernel.py", "gas.py", "friction.py", "disturbance.py"}
+    assert set(parts["sources"]) == {
+        "callback_kernel.py",
+        "gas.py",
+        "friction.py",
+        "disturbance.py",
+    }
     assert parts["cpu"][0] and parts["cpu"][1] and "+" in parts["cpu"][2]
-    monkeypatch.setenv("NUMBA_CPU_NAME", "generic")   # numba would compile for another CPU
+    monkeypatch.setenv("NUMBA_CPU_NAME", "generic")  # numba would compile for another CPU
     assert callback_cache.key(c) != json.dumps(parts, sort_keys=True)
 
 
@@ -104,7 +119,9 @@ def test_a_changed_offset_or_slot_is_compiled_afresh_and_read_there(tmp_path, mo
     assert stats["compiled"] - before["compiled"] == 1 and stats["loaded"] - before["loaded"] == 1
     assert np.array_equal(right, again)
     # qpos read at qvel's offset: a fresh compilation, whose forces are those at qpos = qvel
-    moved = direct_forces(callback_cache.compiled(dict(c, **{"mjData.qpos": c["mjData.qvel"]})), pm, qpos, qvel)
+    moved = direct_forces(
+        callback_cache.compiled(dict(c, **{"mjData.qpos": c["mjData.qvel"]})), pm, qpos, qvel
+    )
     assert stats["compiled"] - before["compiled"] == 2
     assert np.array_equal(moved, direct_forces(callback_cache.compiled(c), pm, qvel, qvel))
     # the front area read from the back area's slot: another compilation, other forces
@@ -126,18 +143,24 @@ def test_a_damaged_cache_file_is_recompiled_not_run(tmp_path, monkeypatch):
     good = path.read_bytes()
     code_start = good.index(b"\x7fELF")
     damages = {
-        "one flipped byte of machine code": good[:code_start + 200] + bytes([good[code_start + 200] ^ 1])
-        + good[code_start + 201:],
-        "truncated": good[:len(good) // 2],
+        "one flipped byte of machine code": good[: code_start + 200]
+        + bytes([good[code_start + 200] ^ 1])
+        + good[code_start + 201 :],
+        "truncated": good[: len(good) // 2],
         "overwritten with something else": b"\0" * len(good),
         "another key's file under this name": good.replace(b"mujoco", b"mujocO", 1),
     }
     for what, blob in damages.items():
         path.write_bytes(blob)
         before = dict(stats)
-        assert np.array_equal(direct_forces(callback_cache.compiled(c), pm, qpos, qvel), right), what
-        assert (stats["rejected"] - before["rejected"], stats["compiled"] - before["compiled"]) == (1, 1), what
-        assert path.read_bytes() != blob, what   # replaced by the fresh compilation
+        assert np.array_equal(direct_forces(callback_cache.compiled(c), pm, qpos, qvel), right), (
+            what
+        )
+        assert (stats["rejected"] - before["rejected"], stats["compiled"] - before["compiled"]) == (
+            1,
+            1,
+        ), what
+        assert path.read_bytes() != blob, what  # replaced by the fresh compilation
         after = dict(stats)
         callback_cache.compiled(c)
         assert stats["loaded"] - after["loaded"] == 1, what
@@ -150,17 +173,28 @@ def _read_only_runner(folder):
         for p in [folder, *folder.rglob("*")]:
             p.chmod(p.stat().st_mode & ~0o222)
         return ()
-    assert shutil.which("unshare"), "the read-only installation test needs unshare(1) when run as root"
+    assert shutil.which("unshare"), (
+        "the read-only installation test needs unshare(1) when run as root"
+    )
     f = str(folder)
-    return ("unshare", "-m", "sh", "-c", f'mount --bind "{f}" "{f}" && mount -o remount,bind,ro "{f}" && exec "$@"',
-            "sh")
+    return (
+        "unshare",
+        "-m",
+        "sh",
+        "-c",
+        f'mount --bind "{f}" "{f}" && mount -o remount,bind,ro "{f}" && exec "$@"',
+        "sh",
+    )
 
 
 @pytest.mark.slow
 def test_a_read_only_installation_caches_in_the_user_cache_directory(tmp_path):
     install = tmp_path / "site"
-    shutil.copytree(Path(pneuseal_mj.__file__).parent, install / "pneuseal_mj",
-                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(
+        Path(pneuseal_mj.__file__).parent,
+        install / "pneuseal_mj",
+        ignore=shutil.ignore_patterns("__pycache__"),
+    )
     user = tmp_path / "user-cache"
     wrap = _read_only_runner(install)
     env = {"XDG_CACHE_HOME": str(user)}
@@ -170,7 +204,11 @@ def test_a_read_only_installation_caches_in_the_user_cache_directory(tmp_path):
     finally:
         for p in [install, *install.rglob("*")]:
             p.chmod(p.stat().st_mode | 0o200)
-    assert first["stats"]["compiled"] == 1 and second["stats"] == {"loaded": 1, "compiled": 0, "rejected": 0}
+    assert first["stats"]["compiled"] == 1 and second["stats"] == {
+        "loaded": 1,
+        "compiled": 0,
+        "rejected": 0,
+    }
     assert [Path(f).parent for f in first["files"]] == [user / "pneuseal-mj"]
     assert not (install / "pneuseal_mj" / "__pycache__").exists()
     assert second["forces"] == first["forces"]

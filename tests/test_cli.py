@@ -24,7 +24,9 @@ def run_cli(capsys, *argv):
 
 def test_simulate_writes_the_npz_contract(tmp_path, capsys):
     out = tmp_path / "run.npz"
-    code, stdout, err = run_cli(capsys, "simulate", "--duration", "2.5", "--out", str(out), "--quiet")
+    code, stdout, err = run_cli(
+        capsys, "simulate", "--duration", "2.5", "--out", str(out), "--quiet"
+    )
     assert code == 0, err
     assert "RMS error" in stdout and "real-time factor" in stdout
     z = load_npz(out)
@@ -43,16 +45,34 @@ def test_simulate_writes_the_npz_contract(tmp_path, capsys):
 
 
 def test_module_entry_point_runs():
-    r = subprocess.run([sys.executable, "-m", "pneuseal_mj", "simulate", "--help"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "pneuseal_mj", "simulate", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0 and "--controller" in r.stdout and "--no-friction" in r.stdout
 
 
 def test_options_reach_the_controller(tmp_path, capsys):
     out = tmp_path / "ol.npz"
-    code, _, err = run_cli(capsys, "simulate", "--controller", "open-loop", "--force-amplitude", "5",
-                           "--force-frequency", "2", "--duration", "0.5", "--no-friction",
-                           "--no-disturbance", "--out", str(out), "--quiet")
+    code, _, err = run_cli(
+        capsys,
+        "simulate",
+        "--controller",
+        "open-loop",
+        "--force-amplitude",
+        "5",
+        "--force-frequency",
+        "2",
+        "--duration",
+        "0.5",
+        "--no-friction",
+        "--no-disturbance",
+        "--out",
+        str(out),
+        "--quiet",
+    )
     assert code == 0, err
     z = load_npz(out)
     assert z["force"] == pytest.approx(5 * np.sin(2 * np.pi * 2 * z["t"]))
@@ -64,8 +84,17 @@ def test_settle_time_sets_the_metrics_window(tmp_path, capsys):
     code, stdout, _ = run_cli(capsys, "simulate", "--duration", "0.5", "--quiet")
     assert code == 0 and "no samples after the 2 s settle time" in stdout
     out = tmp_path / "run.npz"
-    code, stdout, err = run_cli(capsys, "simulate", "--duration", "0.5", "--settle-time", "0.3",
-                                "--out", str(out), "--quiet")
+    code, stdout, err = run_cli(
+        capsys,
+        "simulate",
+        "--duration",
+        "0.5",
+        "--settle-time",
+        "0.3",
+        "--out",
+        str(out),
+        "--quiet",
+    )
     assert code == 0, err
     assert "after 0.3 s: RMS error" in stdout
     z = load_npz(out)
@@ -75,7 +104,9 @@ def test_settle_time_sets_the_metrics_window(tmp_path, capsys):
     e = (z["theta_ref"] - z["theta"])[z["t"] >= 0.3]
     assert m["rms_error_rad"] == pytest.approx(np.sqrt(np.mean(e**2)), rel=1e-12)
     # the window changes no sample: the run itself is the default one
-    code, _, err = run_cli(capsys, "simulate", "--duration", "0.5", "--out", str(tmp_path / "d.npz"), "--quiet")
+    code, _, err = run_cli(
+        capsys, "simulate", "--duration", "0.5", "--out", str(tmp_path / "d.npz"), "--quiet"
+    )
     assert code == 0, err
     assert np.array_equal(load_npz(tmp_path / "d.npz")["theta"], z["theta"])
 
@@ -86,8 +117,9 @@ def test_the_cli_reference_lists_every_simulate_option():
     from pathlib import Path
 
     from pneuseal_mj.cli import add_simulate_arguments
+
     text = (Path(__file__).resolve().parents[1] / "docs" / "CLI.md").read_text()
-    block = text[text.index("pneuseal simulate [options]"):text.index("pneuseal reproduce")]
+    block = text[text.index("pneuseal simulate [options]") : text.index("pneuseal reproduce")]
     parser = argparse.ArgumentParser(add_help=False)
     add_simulate_arguments(parser)
     flags = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
@@ -101,23 +133,38 @@ def bad_model(tmp_path, edit):
     return str(p)
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["simulate", "--controller", "pid"], "unknown controller 'pid'"),
-    (["simulate", "--duration", "-1"], "must be a finite number > 0"),
-    (["simulate", "--beta-bar", "inf"], "must be a finite number > 0"),
-    (["simulate", "--seed", "-1"], "must be >= 0"),
-    (["simulate", "--settle-time", "-0.1"], "--settle-time: '-0.1' must be a finite number >= 0"),
-    (["simulate", "--settle-time", "inf"], "--settle-time: 'inf' must be a finite number >= 0"),
-    (["simulate", "--duration", "0.00001"], "at least one control period"),
-    (["simulate", "--controller", "open-loop", "--force-amplitude", "inf"], "--force-amplitude: 'inf' must be a finite number"),
-    (["simulate", "--controller", "open-loop", "--force-amplitude", "nan"], "--force-amplitude: 'nan' must be a finite number"),
-    (["simulate", "--controller", "tde-learning", "--gamma", "nan"], "--gamma: 'nan' must be a finite number"),
-    (["simulate", "--reference", "cosine:nan"], "must be finite"),
-    (["simulate", "--model", "/no/such/model.xml"], "not found"),
-    (["simulate", "--out", "/no/such/dir/run.npz"], "does not exist"),
-    (["simulate", "--controller", "open-loop", "--beta-bar", "100"], "does not apply"),
-    (["simulate", "--reference", "spiral:3"], "unknown trajectory"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["simulate", "--controller", "pid"], "unknown controller 'pid'"),
+        (["simulate", "--duration", "-1"], "must be a finite number > 0"),
+        (["simulate", "--beta-bar", "inf"], "must be a finite number > 0"),
+        (["simulate", "--seed", "-1"], "must be >= 0"),
+        (
+            ["simulate", "--settle-time", "-0.1"],
+            "--settle-time: '-0.1' must be a finite number >= 0",
+        ),
+        (["simulate", "--settle-time", "inf"], "--settle-time: 'inf' must be a finite number >= 0"),
+        (["simulate", "--duration", "0.00001"], "at least one control period"),
+        (
+            ["simulate", "--controller", "open-loop", "--force-amplitude", "inf"],
+            "--force-amplitude: 'inf' must be a finite number",
+        ),
+        (
+            ["simulate", "--controller", "open-loop", "--force-amplitude", "nan"],
+            "--force-amplitude: 'nan' must be a finite number",
+        ),
+        (
+            ["simulate", "--controller", "tde-learning", "--gamma", "nan"],
+            "--gamma: 'nan' must be a finite number",
+        ),
+        (["simulate", "--reference", "cosine:nan"], "must be finite"),
+        (["simulate", "--model", "/no/such/model.xml"], "not found"),
+        (["simulate", "--out", "/no/such/dir/run.npz"], "does not exist"),
+        (["simulate", "--controller", "open-loop", "--beta-bar", "100"], "does not apply"),
+        (["simulate", "--reference", "spiral:3"], "unknown trajectory"),
+    ],
+)
 def test_bad_input_is_one_line(capsys, argv, needle):
     code, _, err = run_cli(capsys, *argv)
     assert code == 2
@@ -125,13 +172,23 @@ def test_bad_input_is_one_line(capsys, argv, needle):
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err
 
 
-@pytest.mark.parametrize("edit,needle", [
-    (lambda s: s[: len(s) // 3], "malformed MJCF"),
-    (lambda s: s.replace('data="0.0011 0.0009 0.0003 0.0003', 'data="0.0011 0.0009 0 0.0003'), "volume_front_m3"),
-    (lambda s: s.replace("3.6123e-4 3.6123e-4", "-1 3.6123e-4"), "air_mass_front_kg"),
-])
+@pytest.mark.parametrize(
+    "edit,needle",
+    [
+        (lambda s: s[: len(s) // 3], "malformed MJCF"),
+        (
+            lambda s: s.replace(
+                'data="0.0011 0.0009 0.0003 0.0003', 'data="0.0011 0.0009 0 0.0003'
+            ),
+            "volume_front_m3",
+        ),
+        (lambda s: s.replace("3.6123e-4 3.6123e-4", "-1 3.6123e-4"), "air_mass_front_kg"),
+    ],
+)
 def test_bad_model_files(tmp_path, capsys, edit, needle):
-    code, _, err = run_cli(capsys, "simulate", "--model", bad_model(tmp_path, edit), "--duration", "0.1")
+    code, _, err = run_cli(
+        capsys, "simulate", "--model", bad_model(tmp_path, edit), "--duration", "0.1"
+    )
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and needle in err
 
@@ -146,7 +203,9 @@ def test_unwritable_output_fails_before_running(capsys, path):
 
 def test_diverging_run_exits_1_and_keeps_its_samples(tmp_path, capsys):
     out = tmp_path / "div.npz"
-    code, stdout, err = run_cli(capsys, "simulate", "--beta-bar", "40", "--out", str(out), "--quiet")
+    code, stdout, err = run_cli(
+        capsys, "simulate", "--beta-bar", "40", "--out", str(out), "--quiet"
+    )
     assert code == 1
     assert len(err.strip().splitlines()) == 1 and "simulation stopped" in err and "saved" in err
     z = load_npz(out)
@@ -163,6 +222,7 @@ def test_reproduce_bad_outdir_is_one_line(capsys, outdir):
 
 def test_build_to_unwritable_path_is_one_line(capsys):
     from pneuseal_mj import build
+
     code = build.main([str(model_path("arm2/arm2.toml")), "-o", "/proc/x.xml"])
     err = capsys.readouterr().err
     assert code == 2 and "not writable" in err and len(err.strip().splitlines()) == 1

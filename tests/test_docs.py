@@ -18,7 +18,9 @@ def relative_links(path):
         yield target.split("#")[0]
 
 
-@pytest.mark.parametrize("page", ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").rglob("*.md"))])
+@pytest.mark.parametrize(
+    "page", ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").rglob("*.md"))]
+)
 def test_relative_links_resolve(page):
     path = ROOT / page
     missing = [t for t in relative_links(path) if t and not (path.parent / t).exists()]
@@ -44,13 +46,21 @@ def test_every_module_has_an_api_page():
             if parts[-1] == "__init__":
                 parts.pop()
             modules.add(".".join(parts))
-    assert not modules - documented, f"no API page lists {sorted(modules - documented)} (docs/api/*.md)"
-    assert not documented - modules, f"API pages list modules that do not exist: {sorted(documented - modules)}"
+    assert not modules - documented, (
+        f"no API page lists {sorted(modules - documented)} (docs/api/*.md)"
+    )
+    assert not documented - modules, (
+        f"API pages list modules that do not exist: {sorted(documented - modules)}"
+    )
 
 
 def mkdocs(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", *args],
-                          cwd=cwd, capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+    )
 
 
 @pytest.mark.slow
@@ -60,7 +70,7 @@ def test_the_docs_build_without_warnings(tmp_path):
     done = mkdocs("--site-dir", str(tmp_path / "site"), cwd=ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
     api = (tmp_path / "site" / "api" / "controllers.html").read_text()
-    assert "hold_ramp" in api and "Exact discretisation of x" in api   # generated from the docstring
+    assert "hold_ramp" in api and "Exact discretisation of x" in api  # generated from the docstring
 
 
 @pytest.mark.slow

@@ -18,16 +18,28 @@ def energies(pm, d):
     pe = d.energy[0]
     for u in pm.units:
         p = u.params
-        pe += gas.potential_energy(d.qpos[u.slide_qpos], d.qpos[u.hinge_qpos], *p.geometry(),
-                                   p.ambient_pressure_pa, p.polytropic_exponent)
+        pe += gas.potential_energy(
+            d.qpos[u.slide_qpos],
+            d.qpos[u.hinge_qpos],
+            *p.geometry(),
+            p.ambient_pressure_pa,
+            p.polytropic_exponent,
+        )
     return 0.5 * d.qvel @ M @ d.qvel, pe
 
 
-def fastest_mode_rad_s(p, x, theta, B=1.5, I=0.04, mgh=2.0):
+def fastest_mode_rad_s(p, x, theta, B=1.5, inertia=0.04, mgh=2.0):
     g, n = p.geometry(), p.polytropic_exponent
-    K = np.array([[gas.stiffness_x(x, theta, *g, n), -gas.stiffness_cross(x, theta, *g, n)],
-                  [-gas.stiffness_cross(x, theta, *g, n), gas.stiffness_theta(x, theta, *g, n) + mgh * np.cos(theta)]])
-    Minv = np.diag([1 / B, 1 / I])
+    K = np.array(
+        [
+            [gas.stiffness_x(x, theta, *g, n), -gas.stiffness_cross(x, theta, *g, n)],
+            [
+                -gas.stiffness_cross(x, theta, *g, n),
+                gas.stiffness_theta(x, theta, *g, n) + mgh * np.cos(theta),
+            ],
+        ]
+    )
+    Minv = np.diag([1 / B, 1 / inertia])
     return float(np.sqrt(np.max(np.abs(np.linalg.eigvals(Minv @ K)))))
 
 
@@ -62,7 +74,7 @@ def drift_and_bound(pm, duration_s, force_scale=1.0):
     exchanged = max(kes)  # energy that actually sloshes between kinetic and potential
     assert exchanged > 0.1  # the test moves: 0.6 rad of swing against gravity
     p = pm.units[0].params
-    w = max(fastest_mode_rad_s(p, x, t) for x, t in zip(xs, ths))
+    w = max(fastest_mode_rad_s(p, x, t) for x, t in zip(xs, ths, strict=False))
     N = n_blocks * steps
     # RK4 on an oscillator loses a relative (w h)^6 / 72 of its energy per step; over N steps
     # that bounds the truncation drift. Round-off: each energy evaluation carries a few eps of
@@ -81,7 +93,8 @@ def test_energy_is_conserved_over_10_s(sea):
 def adiabatic_sea():
     """The bundled model with n = 1.4 stored as the 13th gas value."""
     from pneuseal_mj.model import PneumaticModel, model_path
-    xml = model_path().read_text().replace("0.03 0.02 0.01 101325\"", "0.03 0.02 0.01 101325 1.4\"")
+
+    xml = model_path().read_text().replace('0.03 0.02 0.01 101325"', '0.03 0.02 0.01 101325 1.4"')
     pm = PneumaticModel.from_xml_string(xml, source="adiabatic")
     assert pm.units[0].params.polytropic_exponent == 1.4
     return pm
@@ -97,6 +110,7 @@ def test_polytropic_energy_check_detects_the_isothermal_law():
     # the callback's n (1.4) against an energy that assumes another n: a model error shows
     pm = adiabatic_sea()
     from dataclasses import replace
+
     pm.units[0] = replace(pm.units[0], params=replace(pm.units[0].params, polytropic_exponent=1.3))
     drift, bound = drift_and_bound(pm, 2.0)
     assert drift > 100 * bound, (drift, bound)

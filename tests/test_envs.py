@@ -52,8 +52,11 @@ def test_one_id_per_bundled_model_is_registered():
 # check_env's recommendations that do not apply: the action is a force in newtons (rescale it
 # with gymnasium.wrappers.RescaleAction if your agent wants [-1, 1]), and differentiated sensor
 # signals have no finite bound. Any other warning of the checker fails the test.
-EXPECTED_CHECKER_ADVICE = ("symmetric and normalized space", "minimum value is -infinity",
-                           "maximum value is infinity")
+EXPECTED_CHECKER_ADVICE = (
+    "symmetric and normalized space",
+    "minimum value is -infinity",
+    "maximum value is infinity",
+)
 
 
 def checked(env):
@@ -62,8 +65,11 @@ def checked(env):
         # render modes: tests/test_video.py (rgb_array) and tests/test_live_view.py ("human"
         # needs a display: under Xvfb)
         check_env(env.unwrapped, skip_render_check=True)
-    unexpected = [str(w.message) for w in caught
-                  if not any(a in str(w.message) for a in EXPECTED_CHECKER_ADVICE)]
+    unexpected = [
+        str(w.message)
+        for w in caught
+        if not any(a in str(w.message) for a in EXPECTED_CHECKER_ADVICE)
+    ]
     assert not unexpected
 
 
@@ -74,20 +80,40 @@ def test_check_env_passes_for_every_registered_id(env_id):
     env.close()
 
 
-@pytest.mark.parametrize("extra", [{"extra_observations": True},
-                                   {"perturb": {"sea.air_mass_front_kg": {"relative": 0.1}}}])
+@pytest.mark.parametrize(
+    "extra",
+    [{"extra_observations": True}, {"perturb": {"sea.air_mass_front_kg": {"relative": 0.1}}}],
+)
 def test_check_env_passes_with_the_options(extra):
     checked(gym.make(SEA_ID, duration_s=0.05, noise=True, **extra))
 
 
-@pytest.mark.parametrize("model,noise,sensor", [
-    (None, True, {}), ("arm2/arm2.xml", True, {}), (None, False, {}),
-    (None, True, {"velocity_estimate": "lag-compensated", "sensor_startup": "zero"})])
+@pytest.mark.parametrize(
+    "model,noise,sensor",
+    [
+        (None, True, {}),
+        ("arm2/arm2.xml", True, {}),
+        (None, False, {}),
+        (None, True, {"velocity_estimate": "lag-compensated", "sensor_startup": "zero"}),
+    ],
+)
 def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, noise, sensor):
     path = model_path(model) if model else model_path()
     # 0.6 s: every sample is compared, and the 300 from the 0.3 s settle time for the metrics
-    argv = ["simulate", "--duration", "0.6", "--settle-time", "0.3", "--seed", "7", "--model", str(path),
-            "--out", str(tmp_path / "r.npz"), "--quiet"] + (["--noise"] if noise else [])
+    argv = [
+        "simulate",
+        "--duration",
+        "0.6",
+        "--settle-time",
+        "0.3",
+        "--seed",
+        "7",
+        "--model",
+        str(path),
+        "--out",
+        str(tmp_path / "r.npz"),
+        "--quiet",
+    ] + (["--noise"] if noise else [])
     argv += [f"--{k.replace('_', '-')}={v}" for k, v in sensor.items()]
     assert main(argv) == 0, capsys.readouterr().err
     z = load_npz(tmp_path / "r.npz")
@@ -100,7 +126,7 @@ def test_tde_through_the_env_equals_pneuseal_simulate(tmp_path, capsys, model, n
     # the same arithmetic in the same order: equal, not merely close
     assert np.abs(theta - ref_theta).max() <= 1e-12
     assert np.abs(force - z["force"].reshape(theta.shape)).max() <= 1e-9
-    p = np.array(rollout.pressures)   # (n, 2, units)
+    p = np.array(rollout.pressures)  # (n, 2, units)
     for j, key in enumerate(("p1", "p2")):
         assert p[:, j] == pytest.approx(z[key].reshape(theta.shape), rel=1e-12)
     keep = t >= 0.3
@@ -124,10 +150,10 @@ def test_reward_is_minus_weighted_squared_error_and_force():
 def test_observation_layout_is_the_sensor_and_the_reference():
     env = envs.PneumaticSEAEnv(duration_s=0.01, noise=False, reference="cosine:0.3:2.0")
     obs, info = env.reset(seed=0)
-    obs, *_ , info = env.step([50.0])
+    obs, *_, info = env.step([50.0])
     obs, *_, info = env.step([50.0])
     L = 1e-3
-    assert obs[0] == info["theta_rad"][0]                        # measured = true without noise
+    assert obs[0] == info["theta_rad"][0]  # measured = true without noise
     assert obs[2] == info["theta_ddot_rad_s2"][0]
     assert obs[5:10] == pytest.approx(env.references[0].derivatives(2 * L), rel=1e-15)
     assert len(envs.OBSERVATION_FIELDS) == envs.OBS_PER_UNIT
@@ -216,7 +242,8 @@ def test_other_models_between_steps_do_not_break_the_episode(sea):
     env.reset(seed=0)
     ref.reset(seed=0)
     other = mujoco.MjModel.from_xml_string(  # a model without pneumatic units, say another env's
-        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>")
+        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+    )
     other_data = mujoco.MjData(other)
     for k in range(20):
         if k % 5 == 0:
@@ -231,7 +258,10 @@ def test_other_models_between_steps_do_not_break_the_episode(sea):
 
 
 def test_envs_made_from_one_model_object_run_side_by_side(sea):
-    a, b = envs.PneumaticSEAEnv(model=sea, duration_s=0.01), envs.PneumaticSEAEnv(model=sea, duration_s=0.01)
+    a, b = (
+        envs.PneumaticSEAEnv(model=sea, duration_s=0.01),
+        envs.PneumaticSEAEnv(model=sea, duration_s=0.01),
+    )
     vec = envs.PneumaticSEAVectorEnv(2, model=sea, duration_s=0.01)
     a.reset(seed=0), b.reset(seed=0), vec.reset(seed=0)
     got = a.step([10.0]), b.step([10.0]), vec.step(np.full((2, 1), 10.0))
@@ -240,8 +270,10 @@ def test_envs_made_from_one_model_object_run_side_by_side(sea):
 
 
 def test_perturbation_draws_table1_values_at_reset():
-    spec = {"sea.air_mass_front_kg": {"relative": 0.2, "distribution": "uniform"},
-            "sea.piston_disturbance_n": {"relative": 0.5, "distribution": "normal"}}
+    spec = {
+        "sea.air_mass_front_kg": {"relative": 0.2, "distribution": "uniform"},
+        "sea.piston_disturbance_n": {"relative": 0.5, "distribution": "normal"},
+    }
     env = envs.PneumaticSEAEnv(duration_s=0.01, perturb=spec, friction=True)
     _, info = env.reset(seed=4)
     drawn = info["parameters"]
@@ -249,31 +281,48 @@ def test_perturbation_draws_table1_values_at_reset():
     assert abs(drawn["sea.air_mass_front_kg"] / 3.6123e-4 - 1) <= 0.2
     # the same draw as perturb.draw with the env's documented stream
     rng = np.random.default_rng(np.random.SeedSequence(4).spawn(3)[2])
-    assert drawn == perturb.draw(perturb.parse_spec(spec), {"sea.air_mass_front_kg": 3.6123e-4,
-                                                            "sea.piston_disturbance_n": 1.0}, rng)
+    assert drawn == perturb.draw(
+        perturb.parse_spec(spec),
+        {"sea.air_mass_front_kg": 3.6123e-4, "sea.piston_disturbance_n": 1.0},
+        rng,
+    )
     # the plant uses it: P1 at rest is the drawn m1 R T / V10
-    assert info["pressure_front_pa"][0] == pytest.approx(drawn["sea.air_mass_front_kg"] * 287 * 293 / 3e-4)
+    assert info["pressure_front_pa"][0] == pytest.approx(
+        drawn["sea.air_mass_front_kg"] * 287 * 293 / 3e-4
+    )
     assert env.reset(seed=4)[1]["parameters"] == drawn
     assert env.reset(seed=5)[1]["parameters"] != drawn
-    assert env.pmodel.units[0].params.air_mass_front_kg == 3.6123e-4  # the nominal model is untouched
+    assert (
+        env.pmodel.units[0].params.air_mass_front_kg == 3.6123e-4
+    )  # the nominal model is untouched
 
 
 def test_perturbing_the_dynamics_changes_the_mass_matrix():
     from pneuseal_mj.batch import unit_dynamics
 
-    env = envs.PneumaticSEAEnv(duration_s=0.01, perturb={"sea.piston_mass_kg": {"relative": 0.3},
-                                                        "sea.link_inertia_kgm2": {"relative": 0.3}})
+    env = envs.PneumaticSEAEnv(
+        duration_s=0.01,
+        perturb={
+            "sea.piston_mass_kg": {"relative": 0.3},
+            "sea.link_inertia_kgm2": {"relative": 0.3},
+        },
+    )
     nominal = unit_dynamics(env.pmodel.model, env.pmodel.units[0])
     _, info = env.reset(seed=2)
     drawn = info["parameters"]
-    assert abs(drawn["sea.piston_mass_kg"] / nominal[0] - 1) <= 0.3 and drawn["sea.piston_mass_kg"] != nominal[0]
+    assert (
+        abs(drawn["sea.piston_mass_kg"] / nominal[0] - 1) <= 0.3
+        and drawn["sea.piston_mass_kg"] != nominal[0]
+    )
     got = unit_dynamics(env._plant.model, env._plant.pmodel.units[0])
     assert got[0] == pytest.approx(drawn["sea.piston_mass_kg"], rel=1e-12)
     assert got[1] == pytest.approx(drawn["sea.link_inertia_kgm2"], rel=1e-12)
 
 
 def test_extra_observations_are_the_true_pressures_and_piston_state():
-    env = envs.PneumaticSEAEnv(model=model_path("arm2/arm2.xml"), duration_s=0.01, extra_observations=True)
+    env = envs.PneumaticSEAEnv(
+        model=model_path("arm2/arm2.xml"), duration_s=0.01, extra_observations=True
+    )
     obs, info = env.reset(seed=0)
     obs, *_, info = env.step([30.0, -30.0])
     assert env.observation_space.contains(obs)
@@ -283,32 +332,38 @@ def test_extra_observations_are_the_true_pressures_and_piston_state():
     assert np.array_equal(obs["piston"][1::2], info["x_dot_m_s"])
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"control_period_s": 0.0}, "control period"),
-    ({"control_period_s": 1.5e-4}, "whole number"),
-    ({"duration_s": -1.0}, "duration"),
-    ({"max_force_n": 0.0}, "max_force_n"),
-    ({"max_force_n": float("nan")}, "max_force_n"),
-    ({"error_weight": -1.0}, "error_weight"),
-    ({"force_weight": "x"}, "force_weight"),
-    ({"termination_penalty": float("inf")}, "termination_penalty"),
-    ({"noise": "yes"}, "noise"),
-    ({"friction": "sticky"}, "friction"),
-    ({"velocity_estimate": "forward"}, "velocity estimate"),
-    ({"reference": "sine:1"}, "trajectory"),
-    ({"reference": ["constant:0", "constant:1"]}, "reference"),
-    ({"initial_theta": [0.1, 0.2]}, "initial_theta"),
-    ({"initial_x": "left"}, "initial_x"),
-    ({"max_abs_angle_rad": 0.0}, "max_abs_angle_rad"),
-    ({"perturb": {"sea.nope": {"relative": 0.1}}}, "nope"),
-    ({"perturb": {"knee.air_mass_front_kg": {"relative": 0.1}}}, "knee"),
-    ({"perturb": {"air_mass_front_kg": {"relative": 0.1}}}, "UNIT.FIELD"),
-    ({"perturb": {"sea.air_mass_front_kg": {"relative": -0.1}}}, "relative"),
-    ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "distribution": "cauchy"}}}, "distribution"),
-    ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "sigma": 1}}}, "sigma"),
-    ({"perturb": {"samples": 10}}, "UNIT.FIELD"),
-    ({"render_mode": "depth"}, "render_mode"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"control_period_s": 0.0}, "control period"),
+        ({"control_period_s": 1.5e-4}, "whole number"),
+        ({"duration_s": -1.0}, "duration"),
+        ({"max_force_n": 0.0}, "max_force_n"),
+        ({"max_force_n": float("nan")}, "max_force_n"),
+        ({"error_weight": -1.0}, "error_weight"),
+        ({"force_weight": "x"}, "force_weight"),
+        ({"termination_penalty": float("inf")}, "termination_penalty"),
+        ({"noise": "yes"}, "noise"),
+        ({"friction": "sticky"}, "friction"),
+        ({"velocity_estimate": "forward"}, "velocity estimate"),
+        ({"reference": "sine:1"}, "trajectory"),
+        ({"reference": ["constant:0", "constant:1"]}, "reference"),
+        ({"initial_theta": [0.1, 0.2]}, "initial_theta"),
+        ({"initial_x": "left"}, "initial_x"),
+        ({"max_abs_angle_rad": 0.0}, "max_abs_angle_rad"),
+        ({"perturb": {"sea.nope": {"relative": 0.1}}}, "nope"),
+        ({"perturb": {"knee.air_mass_front_kg": {"relative": 0.1}}}, "knee"),
+        ({"perturb": {"air_mass_front_kg": {"relative": 0.1}}}, "UNIT.FIELD"),
+        ({"perturb": {"sea.air_mass_front_kg": {"relative": -0.1}}}, "relative"),
+        (
+            {"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "distribution": "cauchy"}}},
+            "distribution",
+        ),
+        ({"perturb": {"sea.air_mass_front_kg": {"relative": 0.1, "sigma": 1}}}, "sigma"),
+        ({"perturb": {"samples": 10}}, "UNIT.FIELD"),
+        ({"render_mode": "depth"}, "render_mode"),
+    ],
+)
 def test_bad_constructor_arguments_are_one_line_errors(kwargs, match):
     with pytest.raises(ParameterError, match=match) as exc:
         envs.PneumaticSEAEnv(**kwargs)
@@ -328,14 +383,17 @@ def test_bad_model_is_a_model_error(tmp_path):
         envs.PneumaticSEAEnv(model=tmp_path / "missing.xml")
 
 
-@pytest.mark.parametrize("spec", [
-    {"sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}},
-    {"sea.piston_coulomb_n": {"relative": 0.5, "distribution": "normal"}},
-    {"sea.volume_front_m3": {"relative": 1.0}},
-    {"sea.vane_outer_radius_m": {"relative": 0.6}},
-    {"sea.hinge_disturbance_phase_rad": {"relative": 0.1}},   # nominal 0
-    {"sea.air_mass_front_kg": {"relative": 0.0}},
-])
+@pytest.mark.parametrize(
+    "spec",
+    [
+        {"sea.volume_front_m3": {"relative": 50.0, "distribution": "normal"}},
+        {"sea.piston_coulomb_n": {"relative": 0.5, "distribution": "normal"}},
+        {"sea.volume_front_m3": {"relative": 1.0}},
+        {"sea.vane_outer_radius_m": {"relative": 0.6}},
+        {"sea.hinge_disturbance_phase_rad": {"relative": 0.1}},  # nominal 0
+        {"sea.air_mass_front_kg": {"relative": 0.0}},
+    ],
+)
 def test_a_spec_that_could_draw_an_unphysical_plant_is_refused_before_any_reset(spec):
     # the sweep's checks (perturb.parse_spec, nominal_values): refused at construction, not at
     # the unlucky reset
@@ -352,15 +410,18 @@ def test_the_docs_examples_run_and_print_what_they_say(capsys):
     assert len(runnable) == 5
     namespace = {}
     for block in runnable:
-        exec(compile(block, str(DOC), "exec"), namespace)
-    for value in namespace.values():   # the examples that do not end their episodes
+        exec(compile(block, str(DOC), "exec"), namespace)  # noqa: S102  the documented examples
+    for value in namespace.values():  # the examples that do not end their episodes
         if isinstance(value, (gym.Env, gym.vector.VectorEnv)):
             value.close()
     out = capsys.readouterr().out
     # the printed output is the comment line right after each print
-    expected = [line[2:].split("...")[0].rstrip(", ") for b in runnable
-                for before, line in zip(b.splitlines(), b.splitlines()[1:])
-                if before.startswith("print(") and line.startswith("# ")]
+    expected = [
+        line[2:].split("...")[0].rstrip(", ")
+        for b in runnable
+        for before, line in zip(b.splitlines(), b.splitlines()[1:], strict=False)
+        if before.startswith("print(") and line.startswith("# ")
+    ]
     assert len(expected) == 5 and all(e in out for e in expected), (expected, out)
     # ... and the TDE number is the one `pneuseal simulate` prints for the same settings
     assert main(["simulate", "--duration", "4", "--noise", "--seed", "0"]) == 0
@@ -373,7 +434,7 @@ def test_gymnasium_sync_vectorisation_autoresets_in_the_next_step():
     single = envs.PneumaticSEAEnv(duration_s=0.005, noise=True)
     obs, info = vec.reset(seed=10)
     assert np.array_equal(obs[1], single.reset(seed=11)[0])  # int seed s: env i gets s + i
-    for k in range(5):
+    for _ in range(5):
         obs, reward, terminated, truncated, info = vec.step(np.full((3, 1), 25.0))
         assert np.array_equal(obs[1], single.step([25.0])[0])
     assert truncated.all() and not terminated.any() and (info["status"] == "completed").all()
@@ -384,6 +445,7 @@ def test_gymnasium_sync_vectorisation_autoresets_in_the_next_step():
 
 # --- the vector environment ------------------------------------------------------------------
 
+
 def assert_same(got, want, what):
     """Equal structure; numbers equal to 1e-10 (absolute), everything else exactly."""
     if isinstance(want, dict):
@@ -393,13 +455,17 @@ def assert_same(got, want, what):
         return
     if isinstance(want, tuple):
         assert isinstance(got, tuple) and len(got) == len(want), what
-        for i, (g, w) in enumerate(zip(got, want)):
+        for i, (g, w) in enumerate(zip(got, want, strict=False)):
             assert_same(g, w, f"{what}[{i}]")
         return
     got, want = np.asarray(got), np.asarray(want)
     assert got.shape == want.shape, (what, got.shape, want.shape)
     if want.dtype.kind == "f":
-        assert got.dtype.kind == "f" and np.abs(got - want).max(initial=0.0) <= 1e-10, (what, got, want)
+        assert got.dtype.kind == "f" and np.abs(got - want).max(initial=0.0) <= 1e-10, (
+            what,
+            got,
+            want,
+        )
     else:
         assert got.tolist() == want.tolist(), (what, got, want)
 
@@ -417,26 +483,37 @@ def compare_vector_with_single_envs(kwargs, actions_of, n_envs, n_steps, seed):
     for k in range(n_steps):
         a = actions_of(k)
         got, want = vec.step(a), ref.step(a)
-        for name, g, w in zip(("obs", "reward", "terminated", "truncated", "info"), got, want):
+        for name, g, w in zip(
+            ("obs", "reward", "terminated", "truncated", "info"), got, want, strict=True
+        ):
             assert_same(g, w, f"step {k} {name}")
         ended += got[2] | got[3]
-        statuses.update(s.split(" ")[0] for s, t in zip(got[4]["status"], got[2]) if t)
+        statuses.update(
+            s.split(" ")[0] for s, t in zip(got[4]["status"], got[2], strict=False) if t
+        )
     vec.close()
     ref.close()
     return ended, statuses
 
 
 def test_vector_env_equals_single_envs_through_resets_collapses_and_divergences():
-    kwargs = dict(duration_s=0.06, noise=True, max_abs_angle_rad=0.05,
-                  perturb={"sea.air_mass_front_kg": {"relative": 0.1},
-                           "sea.piston_disturbance_n": {"relative": 0.3, "distribution": "normal"}})
+    kwargs = dict(
+        duration_s=0.06,
+        noise=True,
+        max_abs_angle_rad=0.05,
+        perturb={
+            "sea.air_mass_front_kg": {"relative": 0.1},
+            "sea.piston_disturbance_n": {"relative": 0.3, "distribution": "normal"},
+        },
+    )
     rng = np.random.default_rng(1)
 
     def actions(k):
         a = rng.uniform(-30.0, 30.0, (4, 1))
-        a[2] = 5000.0        # crushes chamber 1 within 13 steps
-        a[3] = 600.0         # drives the angle past 0.05 rad in about 41 steps
+        a[2] = 5000.0  # crushes chamber 1 within 13 steps
+        a[3] = 600.0  # drives the angle past 0.05 rad in about 41 steps
         return a
+
     ended, statuses = compare_vector_with_single_envs(kwargs, actions, 4, 200, seed=5)
     # every path was taken: truncations (envs 0, 1), collapses (2), divergences (3), resets
     assert ended[0] == ended[1] == 3 and ended[2] >= 10 and ended[3] >= 4
@@ -444,13 +521,16 @@ def test_vector_env_equals_single_envs_through_resets_collapses_and_divergences(
 
 
 def test_vector_env_equals_single_envs_on_the_arm():
-    kwargs = dict(model=model_path("arm2/arm2.xml"), duration_s=0.03, noise=True, extra_observations=True)
+    kwargs = dict(
+        model=model_path("arm2/arm2.xml"), duration_s=0.03, noise=True, extra_observations=True
+    )
     rng = np.random.default_rng(2)
 
     def actions(k):
         a = rng.uniform(-50.0, 50.0, (3, 2))
         a[1] = (-5000.0, 5000.0)
         return a
+
     ended, statuses = compare_vector_with_single_envs(kwargs, actions, 3, 70, seed=[3, 9, 4])
     assert ended[0] == 2 and ended[1] >= 4 and statuses == {"chamber"}
 
@@ -463,7 +543,9 @@ def test_vector_env_is_made_by_make_vec_and_resets_by_mask():
         obs, *_ = vec.step(np.full((3, 1), 40.0))
     mask = np.array([False, True, False])
     obs2, info2 = vec.reset(options={"reset_mask": mask})
-    assert (info2["time_s"] == [0.004, 0.0, 0.004]).all() and info2["_time_s"].tolist() == mask.tolist()
+    assert (info2["time_s"] == [0.004, 0.0, 0.004]).all() and info2[
+        "_time_s"
+    ].tolist() == mask.tolist()
     assert np.array_equal(obs2[0], obs[0]) and not np.array_equal(obs2[1], obs[1])
     vec.close()
     assert mujoco.get_mjcb_passive() is None
@@ -490,7 +572,7 @@ def test_vector_env_refuses_bad_input():
         vec.step(np.zeros(3))
     with pytest.raises(ParameterError, match="seeds for 2"):
         vec.reset(seed=[1, 2, 3])
-    obs, reward, *_ , info = vec.step(np.array([[1e6], [10.0]]))   # clipped, as in the single env
+    obs, reward, *_, info = vec.step(np.array([[1e6], [10.0]]))  # clipped, as in the single env
     assert info["action_clipped"].tolist() == [True, False] and info["force_n"][0, 0] == 5000.0
     vec.close()
 
@@ -505,6 +587,10 @@ def test_bench_envs_prints_its_keys(capsys):
     spec.loader.exec_module(bench)
     bench.main(["--duration", "0.05", "--repeats", "1", "--num-envs", "3", "--vector-steps", "5"])
     out = capsys.readouterr().out
-    for key in ("env_steps_per_s", "env_step_to_simulate_sample_ratio", "vector_env_steps_per_s",
-                "vector_to_single_speedup"):
+    for key in (
+        "env_steps_per_s",
+        "env_step_to_simulate_sample_ratio",
+        "vector_env_steps_per_s",
+        "vector_to_single_speedup",
+    ):
         assert re.search(rf"^{key} [0-9.]+", out, re.M), (key, out)

@@ -26,15 +26,21 @@ def test_observer_estimates_converge_at_the_pole_rate():
     # A is nilpotent (A^5 = 0), so the series of exp(A L) and of its integral end after five
     # terms: exact, and sharing no code with the observer's own discretisation (linsys)
     Ad = sum(np.linalg.matrix_power(A * L, k) / math.factorial(k) for k in range(5))
-    Bd = sum(np.linalg.matrix_power(A, k) * L ** (k + 1) / math.factorial(k + 1) for k in range(5)) @ Bu
+    Bd = (
+        sum(np.linalg.matrix_power(A, k) * L ** (k + 1) / math.factorial(k + 1) for k in range(5))
+        @ Bu
+    )
     x = np.array([0.1, 0.5, -2.0, 10.0, c_lumped])
     F = np.diag(np.ones(4), 1)
     F[:, 0] -= np.array(eso.observer_gains)
     # every pole of F at -1/tau_o: N = F + I/tau_o is nilpotent and exp(F t) = e^{-t/tau_o}
     # sum_{j<5} (N t)^j / j!, a closed form (not linsys.expm, which the observer uses)
     N = F + np.eye(5) / tau_o
-    exp_F = lambda t: math.exp(-t / tau_o) * sum(  # noqa: E731
-        np.linalg.matrix_power(N * t, j) / math.factorial(j) for j in range(5))
+
+    def exp_F(t):
+        terms = (np.linalg.matrix_power(N * t, j) / math.factorial(j) for j in range(5))
+        return math.exp(-t / tau_o) * sum(terms)
+
     ref = (0.0,) * 5
     errors, predicted = [], []
     e0 = None
@@ -43,7 +49,7 @@ def test_observer_estimates_converge_at_the_pole_rate():
         u = eso.update(k * L, Measurement(x[0], 0.0, 0.0, 0.0, 0.0), ref)
         e = eso._z - x
         if e0 is None:
-            e0 = e.copy()     # zh(0) = (y0, 0, 0, 0, 0): known initial error
+            e0 = e.copy()  # zh(0) = (y0, 0, 0, 0, 0): known initial error
         errors.append(e.copy())
         predicted.append(exp_F(k * L) @ e0)
         x = Ad @ x + Bd * u

@@ -12,7 +12,7 @@ from pneuseal_mj.linearize import closed_loop, linearize
 from pneuseal_mj.model import PneumaticModel, model_path
 from pneuseal_mj.simulation import Settings
 
-DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+DT = Settings().control_period_s  # the loop's sample period: controllers are given it
 
 # Fewer operating points and a shorter check than the CLI's defaults keep the tests fast; the
 # conditions are the same. TDE is the only candidate here (the TDE-specific assertions below);
@@ -81,9 +81,14 @@ def test_fit_then_simulate_runs_with_the_predicted_stability(sea_fit, tmp_path):
     out, md, cv = fit.write(sea_fit, tmp_path / "fitted.xml")
     assert "spectral_radius" in cv.read_text().splitlines()[0] and "| static |" in md.read_text()
     pm = PneumaticModel.load(out)
-    assert pm.units[0].controller_defaults == {"beta_bar": sea_fit.beta_bar, "tau_c": sea_fit.tau_c_s}
+    assert pm.units[0].controller_defaults == {
+        "beta_bar": sea_fit.beta_bar,
+        "tau_c": sea_fit.tau_c_s,
+    }
     settings = Settings(duration_s=2.0, settle_time_s=1.0)
-    res = runner.run(pm, references=["cosine:0.5:3.14159"], settings=settings, initial="equilibrium")
+    res = runner.run(
+        pm, references=["cosine:0.5:3.14159"], settings=settings, initial="equilibrium"
+    )
     assert res.status == "completed"
     assert res.metrics()[0]["rms_error_rad"] < 2e-3
     # The other side of the prediction: below beta_max / 2 the TDE recursion has no margin left
@@ -93,8 +98,13 @@ def test_fit_then_simulate_runs_with_the_predicted_stability(sea_fit, tmp_path):
     plant = linearize(pm, [1.0])
     assert closed_loop(plant, ctl.TDE(DT, beta_bar=low), 1e-3).spectral_radius > 1
     with pytest.raises(Exception) as exc:
-        runner.run(pm, controller_options={"beta_bar": low}, references=["cosine:0.5:3.14159"],
-                   settings=settings, initial="equilibrium")
+        runner.run(
+            pm,
+            controller_options={"beta_bar": low},
+            references=["cosine:0.5:3.14159"],
+            settings=settings,
+            initial="equilibrium",
+        )
     assert "diverged" in str(exc.value) or "collapsed" in str(exc.value)
 
 
@@ -110,6 +120,7 @@ def test_fit_on_a_servo_held_arm(arm):
 
 def test_equilibrium_holds_the_other_joints_where_their_servos_do(arm):
     import mujoco
+
     spec = fit.load_spec(arm)
     fit.prepare(spec, "elbow", "elbow")
     _, pm = fit.with_unit(spec, "elbow", "elbow", 2.0)
@@ -129,7 +140,9 @@ def test_equilibrium_holds_the_other_joints_where_their_servos_do(arm):
 
 def test_unmeetable_range_is_refused_naming_the_condition(tmp_path, capsys):
     heavy = tmp_path / "heavy.xml"
-    heavy.write_text(ARM.format(damping=500.0, rail_damping=20.0))     # 500 N m s/rad: ~800 N m at 1.9 rad/s
+    heavy.write_text(
+        ARM.format(damping=500.0, rail_damping=20.0)
+    )  # 500 N m s/rad: ~800 N m at 1.9 rad/s
     out = tmp_path / "o.xml"
     rc = cli.main(["fit", str(heavy), "--joint", "elbow", "--name", "e", "-o", str(out)])
     err = capsys.readouterr().err
@@ -138,7 +151,7 @@ def test_unmeetable_range_is_refused_naming_the_condition(tmp_path, capsys):
 
 
 def test_static_load_beyond_any_size_is_a_size_refusal(tmp_path):
-    heavy = tmp_path / "heavy.xml"    # a 300 kg forearm: ~440 N m of gravity at 1.2 rad
+    heavy = tmp_path / "heavy.xml"  # a 300 kg forearm: ~440 N m of gravity at 1.2 rad
     heavy.write_text(ARM.format(damping=0.1, rail_damping=20.0).replace('mass="1.5"', 'mass="300"'))
     with pytest.raises(FitError) as exc:
         fit.fit(heavy, "elbow", "elbow", options=fit.FitOptions(**FAST))
@@ -146,28 +159,42 @@ def test_static_load_beyond_any_size_is_a_size_refusal(tmp_path):
 
 
 def test_gain_that_cannot_be_met_is_refused(arm):
-    opts = fit.FitOptions(**{**FAST, "min_decay_rate_1_s": 200.0,
-                             "tau_c_candidates_s": (1 / 15,)})
+    opts = fit.FitOptions(**{**FAST, "min_decay_rate_1_s": 200.0, "tau_c_candidates_s": (1 / 15,)})
     with pytest.raises(FitError) as exc:
         fit.fit(arm, "elbow", "elbow", options=opts)
-    assert exc.value.condition == "gain" and "slowest mode" in str(exc.value) and "short by" in str(exc.value)
+    assert (
+        exc.value.condition == "gain"
+        and "slowest mode" in str(exc.value)
+        and "short by" in str(exc.value)
+    )
 
 
 def test_a_joint_nothing_damps_is_named(tmp_path):
     path = tmp_path / "undamped.xml"
-    path.write_text(ARM.format(damping=0.1, rail_damping=0.0))   # the rail servo rings forever
+    path.write_text(ARM.format(damping=0.1, rail_damping=0.0))  # the rail servo rings forever
     with pytest.raises(FitError) as exc:
-        fit.fit(path, "elbow", "elbow", options=fit.FitOptions(**{**FAST, "tau_c_candidates_s": (1 / 15,)}))
+        fit.fit(
+            path,
+            "elbow",
+            "elbow",
+            options=fit.FitOptions(**{**FAST, "tau_c_candidates_s": (1 / 15,)}),
+        )
     assert exc.value.condition == "gain" and "mostly joint 'rail'" in str(exc.value)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--joint", "rail"], "is a slide joint, not a hinge"),
-    (["--joint", "nope"], "no joint named 'nope'"),
-    (["--joint", "elbow", "--range", "-0.5", "1"], "outside joint 'elbow''s limits 0 to 1.2 rad"),
-    (["--joint", "shoulder"], "has no limits: give the range"),
-    (["--joint", "elbow", "--reference", "cosine:1:3.14159"], "outside the range"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--joint", "rail"], "is a slide joint, not a hinge"),
+        (["--joint", "nope"], "no joint named 'nope'"),
+        (
+            ["--joint", "elbow", "--range", "-0.5", "1"],
+            "outside joint 'elbow''s limits 0 to 1.2 rad",
+        ),
+        (["--joint", "shoulder"], "has no limits: give the range"),
+        (["--joint", "elbow", "--reference", "cosine:1:3.14159"], "outside the range"),
+    ],
+)
 def test_bad_joint_or_range_is_one_line(arm, tmp_path, capsys, args, needle):
     out = tmp_path / "o.xml"
     rc = cli.main(["fit", str(arm), "--name", "u", "-o", str(out), *args])
@@ -175,11 +202,17 @@ def test_bad_joint_or_range_is_one_line(arm, tmp_path, capsys, args, needle):
     assert rc == 2 and err.count("\n") == 1 and needle in err and not out.exists()
 
 
-@pytest.mark.parametrize("text, needle", [
-    (None, "Error opening file"),
-    ("<mujoco><worldbody><body>", "the model does not load: XML parse error"),
-    ("<mujoco><worldbody><geom type='sphere' size='-1'/></worldbody></mujoco>", "does not load"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        (None, "Error opening file"),
+        ("<mujoco><worldbody><body>", "the model does not load: XML parse error"),
+        (
+            "<mujoco><worldbody><geom type='sphere' size='-1'/></worldbody></mujoco>",
+            "does not load",
+        ),
+    ],
+)
 def test_model_that_does_not_load_is_one_line(tmp_path, capsys, text, needle):
     path = tmp_path / "m.xml"
     if text is not None:
@@ -203,19 +236,34 @@ def test_start_at_equilibrium_has_no_initial_transient(sea, controller):
     # the residual 1e-10 rad/s^2 grows at most by the disturbance-free dynamics over 20 ms
     assert np.abs(res.theta_ddot[:, 0]).max() < 1e-6
     rest = runner.run(sea, controller, opts, ["constant:0.5"], settings, initial_theta=[0.5])
-    assert np.abs(rest.theta_ddot[:5, 0]).max() > 1.0   # the same start "at rest" falls
+    assert np.abs(rest.theta_ddot[:5, 0]).max() > 1.0  # the same start "at rest" falls
 
 
 def test_initial_option_on_the_cli(capsys):
-    rc = cli.main(["simulate", "--duration", "0.05", "--reference", "constant:0.4", "--no-friction",
-                   "--no-disturbance", "--initial", "equilibrium", "--quiet"])
+    rc = cli.main(
+        [
+            "simulate",
+            "--duration",
+            "0.05",
+            "--reference",
+            "constant:0.4",
+            "--no-friction",
+            "--no-disturbance",
+            "--initial",
+            "equilibrium",
+            "--quiet",
+        ]
+    )
     assert rc == 0 and "status: completed" in capsys.readouterr().out
 
 
 def test_initial_equilibrium_rejects_explicit_initial_state(sea):
     from pneuseal_mj.errors import ParameterError
+
     with pytest.raises(ParameterError, match="do not give initial_theta"):
-        runner.run(sea, settings=Settings(duration_s=0.01), initial="equilibrium", initial_theta=[0.1])
+        runner.run(
+            sea, settings=Settings(duration_s=0.01), initial="equilibrium", initial_theta=[0.1]
+        )
     with pytest.raises(ParameterError, match="unknown initial state"):
         runner.run(sea, settings=Settings(duration_s=0.01), initial="standing")
 
@@ -224,8 +272,11 @@ def test_sequential_fits_keep_the_first_units_range_stable(tmp_path):
     """Fitting the elbow of arm2 after its shoulder checks the shoulder's recorded range too:
     without that, the elbow's settings left the shoulder's loop unstable at 1 rad (radius 1.16)."""
     from pneuseal_mj.model import models_dir
+
     opts = fit.FitOptions(**{**FAST, "check_duration_s": 1.0})
-    first = fit.fit(models_dir() / "arm2" / "arm2.xml", "shoulder", "shoulder", (0.0, 1.0), options=opts)
+    first = fit.fit(
+        models_dir() / "arm2" / "arm2.xml", "shoulder", "shoulder", (0.0, 1.0), options=opts
+    )
     path, _, _ = fit.write(first, tmp_path / "s.xml")
     second = fit.fit(path, "elbow", "elbow", (0.0, 1.0), options=opts)
     assert any(p.kind == "static, shoulder at 1 rad" for p in second.points)
@@ -237,12 +288,12 @@ def test_sequential_fits_keep_the_first_units_range_stable(tmp_path):
 
 def test_a_cosine_is_sampled_over_its_whole_period_even_with_a_short_check():
     times = fit._sample_times(fit.Cosine(0.5, math.pi), fit.FitOptions(check_duration_s=1.0))
-    assert times.max() > 1.9   # the way back (t in 1..2 s) loads the joint the other way
+    assert times.max() > 1.9  # the way back (t in 1..2 s) loads the joint the other way
 
 
 def test_report_names_the_joint_damping_when_it_sets_the_size(tmp_path):
     damped = tmp_path / "damped.xml"
-    damped.write_text(ARM.format(damping=20.0, rail_damping=20.0))   # 20 N m s/rad x 1.9 rad/s
+    damped.write_text(ARM.format(damping=20.0, rail_damping=20.0))  # 20 N m s/rad x 1.9 rad/s
     r = fit.fit(damped, "elbow", "elbow", options=fit.FitOptions(**FAST))
     assert "set by the velocity (damping, friction) torque" in r.size_diagnosis
     assert "damping is 20 N m s/rad" in r.size_diagnosis and r.size_diagnosis in r.to_markdown()

@@ -49,15 +49,20 @@ def planar_two_link_torques(q, qd, qdd, l1, c1, m1, i1, c2, m2, i2):
     m22 = i2 + m2 * c2**2
     m12 = m22 + m2 * l1 * c2 * math.cos(q[1])
     m11 = i1 + m1 * c1**2 + i2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * math.cos(q[1]))
-    return np.array([m11 * qdd[0] + m12 * qdd[1] - h * (2 * qd[0] * qd[1] + qd[1] ** 2),
-                     m12 * qdd[0] + m22 * qdd[1] + h * qd[0] ** 2])
+    return np.array(
+        [
+            m11 * qdd[0] + m12 * qdd[1] - h * (2 * qd[0] * qd[1] + qd[1] ** 2),
+            m12 * qdd[0] + m22 * qdd[1] + h * qd[0] ** 2,
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
 def arm2_fit():
     """arm2, shoulder and elbow fitted together over 0..1 rad (both candidates)."""
-    return fit.fit_joints(ARM2, ["shoulder", "elbow"], None, [(0.0, 1.0), (0.0, 1.0)],
-                          options=fit.FitOptions(**FAST))
+    return fit.fit_joints(
+        ARM2, ["shoulder", "elbow"], None, [(0.0, 1.0), (0.0, 1.0)], options=fit.FitOptions(**FAST)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -67,21 +72,28 @@ def sea_fit():
 
 # --- the stored recommendation ---------------------------------------------------------------
 
+
 def test_controller_text_round_trips_the_controller_name():
     text = mjcf.controller_text({"controller": "tde-learning", "beta_bar": 400.0, "tau_c": 0.05})
     assert text == "controller=tde-learning beta_bar=400.0 tau_c=0.05"
-    assert mjcf.parse_controller_text(text, "t") == {"controller": "tde-learning", "beta_bar": 400.0,
-                                                     "tau_c": 0.05}
+    assert mjcf.parse_controller_text(text, "t") == {
+        "controller": "tde-learning",
+        "beta_bar": 400.0,
+        "tau_c": 0.05,
+    }
     assert mjcf.parse_controller_text("beta_bar=400", "t") == {"beta_bar": 400.0}
-    spec_text = "controller=my_ctl.py:Mine beta_bar=3"   # a PATH.py:CLASS spec is kept as text
+    spec_text = "controller=my_ctl.py:Mine beta_bar=3"  # a PATH.py:CLASS spec is kept as text
     assert mjcf.parse_controller_text(spec_text, "t")["controller"] == "my_ctl.py:Mine"
 
 
-@pytest.mark.parametrize("text, needle", [
-    ("controller= beta_bar=1", "names no controller"),
-    ("controller=tde controller=eso", "given twice"),
-    ("beta_bar=abc", "expected key=number"),
-])
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("controller= beta_bar=1", "names no controller"),
+        ("controller=tde controller=eso", "given twice"),
+        ("beta_bar=abc", "expected key=number"),
+    ],
+)
 def test_bad_controller_text_is_a_model_error(text, needle):
     with pytest.raises(ModelError, match=needle):
         mjcf.parse_controller_text(text, "pneuseal:u:controller")
@@ -90,7 +102,9 @@ def test_bad_controller_text_is_a_model_error(text, needle):
 def test_a_controller_name_with_whitespace_is_refused_before_writing():
     spec = mujoco.MjSpec.from_string(TWO_LINK.format(**LINKS))
     with pytest.raises(ModelError, match="without whitespace"):
-        build.add_pneumatic_unit(spec, "shoulder", "s", controller_defaults={"controller": "my ctl"})
+        build.add_pneumatic_unit(
+            spec, "shoulder", "s", controller_defaults={"controller": "my ctl"}
+        )
     assert not list(spec.texts)
 
 
@@ -111,10 +125,13 @@ def test_a_run_without_controller_uses_the_recommended_one_and_an_explicit_one_o
     assert c["type"] == "TDELearning" and c["beta_bar"] == 300.0 and c["gamma"] == 0.05
     res = runner.run(pm, controller="tde", references=["constant:0"], settings=st)
     assert res.settings["controllers"][0]["type"] == "TDE"
-    assert res.settings["controllers"][0]["beta_bar"] == 300.0   # the settings TDE takes still apply
+    assert res.settings["controllers"][0]["beta_bar"] == 300.0  # the settings TDE takes still apply
     plain = _one_unit_model({"beta_bar": 300.0})
     assert plain.units[0].controller_name is None
-    assert runner.run(plain, references=["constant:0"], settings=st).settings["controllers"][0]["type"] == "TDE"
+    assert (
+        runner.run(plain, references=["constant:0"], settings=st).settings["controllers"][0]["type"]
+        == "TDE"
+    )
 
 
 def test_bundled_models_keep_tde(sea):
@@ -125,6 +142,7 @@ def test_bundled_models_keep_tde(sea):
 
 
 # --- coupled demand --------------------------------------------------------------------------
+
 
 def test_coupled_demand_is_the_two_link_inverse_dynamics_with_both_joints_moving(tmp_path):
     spec = mujoco.MjSpec.from_string(TWO_LINK.format(**LINKS))
@@ -149,13 +167,19 @@ def test_unit_names_derive_from_the_joints():
     assert fit.unit_name_for("a:b c") == "a_b_c"
 
 
-@pytest.mark.parametrize("kwargs, needle", [
-    (dict(joints=["shoulder", "elbow_joint"], names=["a"]), "--name: 1 given for 2 joints"),
-    (dict(joints=["shoulder", "elbow_joint"], ranges=[(0, 1)]), "--range: 1 given for 2 joints"),
-    (dict(joints=["shoulder", "shoulder"]), "listed twice"),
-    (dict(joints=["shoulder", "elbow_joint"], names=["a", "a"]), "share a name"),
-    (dict(joints=["shoulder"], controllers=["nope"]), "unknown controller 'nope'"),
-])
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        (dict(joints=["shoulder", "elbow_joint"], names=["a"]), "--name: 1 given for 2 joints"),
+        (
+            dict(joints=["shoulder", "elbow_joint"], ranges=[(0, 1)]),
+            "--range: 1 given for 2 joints",
+        ),
+        (dict(joints=["shoulder", "shoulder"]), "listed twice"),
+        (dict(joints=["shoulder", "elbow_joint"], names=["a", "a"]), "share a name"),
+        (dict(joints=["shoulder"], controllers=["nope"]), "unknown controller 'nope'"),
+    ],
+)
 def test_bad_joint_lists_are_input_errors(tmp_path, kwargs, needle):
     path = tmp_path / "two.xml"
     path.write_text(TWO_LINK.format(**LINKS))
@@ -164,6 +188,7 @@ def test_bad_joint_lists_are_input_errors(tmp_path, kwargs, needle):
 
 
 # --- arm2 fitted jointly ---------------------------------------------------------------------
+
 
 def _loop(pm, angles):
     """The saved model's coupled loop at the static equilibrium, each unit under the controller
@@ -176,7 +201,9 @@ def test_arm2_joint_fit_is_stable_where_the_hand_chosen_settings_are_not(arm2_fi
     out, md, cv = fit.write(arm2_fit, tmp_path / "arm2_fit.xml")
     pm = PneumaticModel.load(out)
     assert [u.controller_name for u in pm.units] == [arm2_fit.controller] * 2
-    assert [u.controller_defaults for u in pm.units] == [j.controller_settings for j in arm2_fit.joints]
+    assert [u.controller_defaults for u in pm.units] == [
+        j.controller_settings for j in arm2_fit.joints
+    ]
     # the hand-chosen settings (tests/test_multijoint.py: 400 / 800) are unstable with the
     # shoulder at 1 rad; the fitted ones are stable there with the gain margin on both inputs
     hand = PneumaticModel.load(ARM2)
@@ -187,7 +214,7 @@ def test_arm2_joint_fit_is_stable_where_the_hand_chosen_settings_are_not(arm2_fi
     for angles in ([1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.0, 0.0]):
         plant, cs = _loop(pm, angles)
         assert closed_loop(plant, cs, DT).spectral_radius < 1
-        for cols in ([0, 1], [0], [1]):   # each alone too: implied by both at once (fit._scalings)
+        for cols in ([0, 1], [0], [1]):  # each alone too: implied by both at once (fit._scalings)
             B = plant.B.copy()
             B[:, cols] *= gm
             assert closed_loop(replace(plant, B=B), cs, DT).spectral_radius < 1
@@ -198,14 +225,18 @@ def test_arm2_joint_fit_is_stable_where_the_hand_chosen_settings_are_not(arm2_fi
 def test_the_stored_recommendation_reruns_the_check_exactly(arm2_fit, tmp_path):
     out, _, _ = fit.write(arm2_fit, tmp_path / "arm2_fit.xml")
     pm = PneumaticModel.load(out)
-    refs = [fit.Cosine(0.5, math.pi, 0.0)] * 2   # the default: 0.5 (1 - cos pi t) over 0..1 rad
+    refs = [fit.Cosine(0.5, math.pi, 0.0)] * 2  # the default: 0.5 (1 - cos pi t) over 0..1 rad
     st = Settings(duration_s=arm2_fit.options.check_duration_s, settle_time_s=1.0)
-    res = runner.run(pm, references=refs, settings=st, initial="equilibrium")   # no controller given
-    assert res.settings["controllers"][0]["type"] == type(
-        runner.make_controller(arm2_fit.controller, DT, {})).__name__
+    res = runner.run(pm, references=refs, settings=st, initial="equilibrium")  # no controller given
+    assert (
+        res.settings["controllers"][0]["type"]
+        == type(runner.make_controller(arm2_fit.controller, DT, {})).__name__
+    )
     for k, j in enumerate(arm2_fit.joints):
         # same model (to_xml keeps every number), same references, same start: same run
-        assert res.metrics()[k]["rms_error_rad"] == pytest.approx(j.check["rms_error_rad"], rel=1e-9)
+        assert res.metrics()[k]["rms_error_rad"] == pytest.approx(
+            j.check["rms_error_rad"], rel=1e-9
+        )
 
 
 def test_candidates_are_all_reported_and_the_best_tracking_one_is_chosen(arm2_fit):
@@ -215,7 +246,7 @@ def test_candidates_are_all_reported_and_the_best_tracking_one_is_chosen(arm2_fi
     assert arm2_fit.controller == min(done, key=lambda c: c.score_rad).name
     for c in done:
         assert c.score_rad == pytest.approx(math.sqrt(np.mean(np.square(c.rms_error_rad))))
-        assert c.min_gain_margin_left >= 1.0   # every candidate within the same margins
+        assert c.min_gain_margin_left >= 1.0  # every candidate within the same margins
     md = arm2_fit.to_markdown()
     for c in arm2_fit.candidates:
         assert f"| {c.name} |" in md or f"| **{c.name}** |" in md
@@ -228,14 +259,15 @@ def test_coupling_section_is_the_linearised_cross_gain(arm2_fit):
     spec = fit.load_spec(ARM2)
     fit.prepare(spec, "shoulder", "shoulder")
     fit.prepare(spec, "elbow", "elbow")
-    _, pm = fit.with_units(spec, ["shoulder", "elbow"], ["shoulder", "elbow"],
-                           [j.size_factor for j in arm2_fit.joints])
+    _, pm = fit.with_units(
+        spec, ["shoulder", "elbow"], ["shoulder", "elbow"], [j.size_factor for j in arm2_fit.joints]
+    )
     B = linearize(pm, [1.0, 0.0]).input_matrix()
     cross = max(abs(B[0, 1] / B[0, 0]), abs(B[1, 0] / B[1, 1]))
     # both are finite differences of the same model at the same equilibrium: 1e-6 steps give
     # ~1e-8 relative truncation error (linearize's docstring)
     assert row["cross_gain"] == pytest.approx(cross, rel=1e-6)
-    assert cross > 0.5   # strongly coupled: not a rounding residue
+    assert cross > 0.5  # strongly coupled: not a rounding residue
     bb = np.array([j.beta_bar for j in arm2_fit.joints])
     rec = np.abs(np.linalg.eigvals(np.eye(2) - B / bb[:, None])).max()
     assert row["recursion_radius"] == pytest.approx(rec, rel=1e-6)
@@ -245,13 +277,16 @@ def test_coupling_section_is_the_linearised_cross_gain(arm2_fit):
 
 # --- the choice on one joint ------------------------------------------------------------------
 
+
 def test_single_joint_fit_tries_learning_and_stores_the_better_tracking_one(sea_fit, tmp_path):
     arm = sea_fit.arm
     by = {c.name: c for c in arm.candidates}
     assert set(by) == {"tde", "tde-learning"}
     assert all(by[n].status == "completed" for n in by)
     best = min(by.values(), key=lambda c: c.score_rad)
-    assert sea_fit.controller == best.name and sea_fit.check["rms_error_rad"] == best.rms_error_rad[0]
+    assert (
+        sea_fit.controller == best.name and sea_fit.check["rms_error_rad"] == best.rms_error_rad[0]
+    )
     out, md, _ = fit.write(sea_fit, tmp_path / "sea.xml")
     assert f"controller={best.name}" in out.read_text()
     assert "## Candidates" in md.read_text()
@@ -261,9 +296,26 @@ def test_cli_fits_two_joints_and_simulate_runs_the_recommendation(tmp_path, caps
     path = tmp_path / "two.xml"
     path.write_text(TWO_LINK.format(**LINKS))
     out = tmp_path / "fitted.xml"
-    rc = cli.main(["fit", str(path), "--joint", "shoulder", "--joint", "elbow_joint",
-                   "--range", "0", "0.5", "--range", "0", "0.8", "--check-duration", "1",
-                   "-o", str(out)])
+    rc = cli.main(
+        [
+            "fit",
+            str(path),
+            "--joint",
+            "shoulder",
+            "--joint",
+            "elbow_joint",
+            "--range",
+            "0",
+            "0.5",
+            "--range",
+            "0",
+            "0.8",
+            "--check-duration",
+            "1",
+            "-o",
+            str(out),
+        ]
+    )
     text = capsys.readouterr().out
     assert rc == 0 and "unit shoulder on shoulder" in text and "unit elbow on elbow_joint" in text
     pm = PneumaticModel.load(out)
@@ -274,12 +326,48 @@ def test_cli_fits_two_joints_and_simulate_runs_the_recommendation(tmp_path, caps
     expected = type(runner.make_controller(chosen, DT, {})).__name__
     for extra, types in (([], [expected] * 2), (["--controller", "open-loop"], ["OpenLoop"] * 2)):
         npz = tmp_path / f"run{len(extra)}.npz"
-        assert cli.main(["simulate", "--model", str(out), "--reference", "constant:0", "--reference", "constant:0",
-                         "--duration", "0.2", "--initial", "equilibrium", "--quiet", "--out", str(npz), *extra]) == 0
+        assert (
+            cli.main(
+                [
+                    "simulate",
+                    "--model",
+                    str(out),
+                    "--reference",
+                    "constant:0",
+                    "--reference",
+                    "constant:0",
+                    "--duration",
+                    "0.2",
+                    "--initial",
+                    "equilibrium",
+                    "--quiet",
+                    "--out",
+                    str(npz),
+                    *extra,
+                ]
+            )
+            == 0
+        )
         assert [c["type"] for c in load_npz(npz)["settings"]["controllers"]] == types
     capsys.readouterr()
-    assert cli.main(["fit", str(path), "--joint", "shoulder", "--joint", "elbow_joint",
-                     "--range", "0", "0.5", "-o", str(tmp_path / "x.xml")]) == 2
+    assert (
+        cli.main(
+            [
+                "fit",
+                str(path),
+                "--joint",
+                "shoulder",
+                "--joint",
+                "elbow_joint",
+                "--range",
+                "0",
+                "0.5",
+                "-o",
+                str(tmp_path / "x.xml"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--range: 1 given for 2 joints" in err
 
@@ -312,8 +400,17 @@ def hold_registered():
 
 
 def test_a_candidate_without_a_linear_model_is_reported_and_never_recommended(hold_registered):
-    r = fit.fit(model_path(), "link_hinge", "sea", (0.0, 1.0), controllers=[hold_registered],
-                options=fit.FitOptions(**{**FAST, "controllers": ("tde",)}))
+    r = fit.fit(
+        model_path(),
+        "link_hinge",
+        "sea",
+        (0.0, 1.0),
+        controllers=[hold_registered],
+        options=fit.FitOptions(**{**FAST, "controllers": ("tde",)}),
+    )
     by = {c.name: c for c in r.arm.candidates}
-    assert by[hold_registered].status.startswith("no linear analysis") and by[hold_registered].settings is None
+    assert (
+        by[hold_registered].status.startswith("no linear analysis")
+        and by[hold_registered].settings is None
+    )
     assert r.controller == "tde" and by["tde"].status == "completed"

@@ -35,8 +35,14 @@ from hypothesis import strategies as st
 
 from controllers.tunables import Choice, Count, Real, tunables
 from pneuseal_mj import cli, runner
-from pneuseal_mj.errors import (ChamberCollapseError, DivergenceError, ModelError, ParameterError,
-                                PneusealError, SimulationError)
+from pneuseal_mj.errors import (
+    ChamberCollapseError,
+    DivergenceError,
+    ModelError,
+    ParameterError,
+    PneusealError,
+    SimulationError,
+)
 from pneuseal_mj.model import PneumaticModel, bundled_models, model_path
 from pneuseal_mj.params import DISTURBANCE_FIELDS, FRICTION_FIELDS, GAS_FIELDS, UnitParams
 from pneuseal_mj.results import load_npz
@@ -95,7 +101,9 @@ def must_simulate(fn, what):
             event(f"stopped: {type(exc).__name__}")
             return "stopped"
         except PneusealError as exc:
-            raise AssertionError(f"valid input refused ({type(exc).__name__}: {exc}): {what}") from exc
+            raise AssertionError(
+                f"valid input refused ({type(exc).__name__}: {exc}): {what}"
+            ) from exc
     assert r.status == "completed", r.status
     assert_finite_result(r)
     event("ran")
@@ -122,8 +130,12 @@ def must_refuse(fn, names, what):
 def check_share(tally, name):
     n = sum(tally.values())
     share = tally["ran"] / n
-    print(f"{name}: {tally['ran']}/{n} examples completed ({share:.0%}), {tally['stopped']} stopped")
-    assert share >= MIN_COMPLETED_SHARE, f"{name}: only {share:.0%} of {n} valid examples completed ({dict(tally)})"
+    print(
+        f"{name}: {tally['ran']}/{n} examples completed ({share:.0%}), {tally['stopped']} stopped"
+    )
+    assert share >= MIN_COMPLETED_SHARE, (
+        f"{name}: only {share:.0%} of {n} valid examples completed ({dict(tally)})"
+    )
 
 
 def log_uniform(default, low=1 / 3, high=3.0):
@@ -145,7 +157,7 @@ def valid_value(name):
     than any plausible unit, narrower than the overflow the gas law refuses at rest)."""
     d = float(BY_NAME[name].default)
     if name == "polytropic_exponent":
-        return st.floats(1.0, 1.67)   # isothermal .. monatomic adiabatic
+        return st.floats(1.0, 1.67)  # isothermal .. monatomic adiabatic
     if name.endswith("_phase_rad"):
         return st.floats(-2 * math.pi, 2 * math.pi)
     if name.endswith("_omega_rad_s"):
@@ -154,7 +166,7 @@ def valid_value(name):
         return log_uniform(d)
     if BY_NAME[name].range == NONNEGATIVE_RANGE:
         return st.one_of(st.just(0.0), st.floats(0.0, 3 * d))
-    return st.floats(-3 * d, 3 * d)   # disturbance amplitudes: any sign
+    return st.floats(-3 * d, 3 * d)  # disturbance amplitudes: any sign
 
 
 @st.composite
@@ -182,7 +194,7 @@ def invalid_value(name):
 def invalid_unit_values(draw):
     """(values, offending field): valid values with one field out of its range."""
     values = draw(valid_unit_values())
-    if draw(st.integers(0, 9)) == 0:   # the one cross-field range: r_in < r_out
+    if draw(st.integers(0, 9)) == 0:  # the one cross-field range: r_in < r_out
         values["vane_inner_radius_m"] = values["vane_outer_radius_m"] * draw(st.floats(1.0, 3.0))
         return values, "vane_inner_radius_m"
     f = draw(st.sampled_from(FIELDS))
@@ -192,9 +204,15 @@ def invalid_unit_values(draw):
 
 def model_text(values):
     text = model_path().read_text()
-    for group, names in (("gas", GAS_ALL), ("friction", FRICTION_FIELDS), ("disturbance", DISTURBANCE_FIELDS)):
+    for group, names in (
+        ("gas", GAS_ALL),
+        ("friction", FRICTION_FIELDS),
+        ("disturbance", DISTURBANCE_FIELDS),
+    ):
         data = " ".join(repr(values[n]) for n in names)
-        text, count = re.subn(rf'(<numeric name="pneuseal:sea:{group}"\s+data=")[^"]*"', rf'\g<1>{data}"', text)
+        text, count = re.subn(
+            rf'(<numeric name="pneuseal:sea:{group}"\s+data=")[^"]*"', rf'\g<1>{data}"', text
+        )
         assert count == 1, group
     return text
 
@@ -204,7 +222,10 @@ def valid_units_property(tmp_path, tally):
     def prop(values):
         path = tmp_path / "m.xml"
         path.write_text(model_text(values))
-        tally[must_simulate(lambda: runner.run(PneumaticModel.load(path), settings=SHORT), values)] += 1
+        tally[
+            must_simulate(lambda: runner.run(PneumaticModel.load(path), settings=SHORT), values)
+        ] += 1
+
     return prop
 
 
@@ -214,8 +235,14 @@ def invalid_units_property(tmp_path, tally):
         values, field = case
         path = tmp_path / "m.xml"
         path.write_text(model_text(values))
-        tally[must_refuse(lambda: runner.run(PneumaticModel.load(path), settings=SHORT), [field],
-                          f"{field} = {values[field]}")] += 1
+        tally[
+            must_refuse(
+                lambda: runner.run(PneumaticModel.load(path), settings=SHORT),
+                [field],
+                f"{field} = {values[field]}",
+            )
+        ] += 1
+
     return prop
 
 
@@ -232,6 +259,7 @@ def test_invalid_unit_parameters_are_refused_by_name(tmp_path):
 
 
 # --- controller settings ------------------------------------------------------------------------
+
 
 def valid_option(t):
     """Values of tunable ``t`` its kind accepts, around its default."""
@@ -256,8 +284,14 @@ def invalid_option(t):
     if isinstance(kind, Count):
         return st.sampled_from([kind.minimum - 1, kind.minimum - 5, 1.5, "3"])
     if isinstance(kind, Real):
-        below = [kind.minimum, kind.minimum - 1.0] if kind.strict else [kind.minimum - 1e-9, kind.minimum - 1.0]
-        return st.sampled_from([math.nan, math.inf, -math.inf] + (below if math.isfinite(kind.minimum) else []))
+        below = (
+            [kind.minimum, kind.minimum - 1.0]
+            if kind.strict
+            else [kind.minimum - 1e-9, kind.minimum - 1.0]
+        )
+        return st.sampled_from(
+            [math.nan, math.inf, -math.inf] + (below if math.isfinite(kind.minimum) else [])
+        )
     return st.sampled_from(["bogus", (1.0, 2.0), (1.0, 2.0, 3.0, 4.0, math.nan), 3.0])
 
 
@@ -282,13 +316,21 @@ def invalid_controller(draw):
 
 
 def valid_controllers_property(sea, tally):
-    @given(choice=valid_controller(), noise=st.booleans(),
-           estimate=st.sampled_from(["backward", "lag-compensated"]))
+    @given(
+        choice=valid_controller(),
+        noise=st.booleans(),
+        estimate=st.sampled_from(["backward", "lag-compensated"]),
+    )
     def prop(choice, noise, estimate):
         name, options = choice
         s = Settings(duration_s=0.02, noise=noise, velocity_estimate=estimate)
-        tally[must_simulate(lambda: runner.run(sea, controller=name, controller_options=options, settings=s),
-                            choice)] += 1
+        tally[
+            must_simulate(
+                lambda: runner.run(sea, controller=name, controller_options=options, settings=s),
+                choice,
+            )
+        ] += 1
+
     return prop
 
 
@@ -304,36 +346,49 @@ def test_invalid_controller_settings_are_refused_by_name(sea):
     @given(case=invalid_controller())
     def prop(case):
         name, options, key = case
-        must_refuse(lambda: runner.run(sea, controller=name, controller_options=options, settings=SHORT),
-                    [key], f"{name} {options}")
+        must_refuse(
+            lambda: runner.run(sea, controller=name, controller_options=options, settings=SHORT),
+            [key],
+            f"{name} {options}",
+        )
+
     prop()
 
 
 # --- run settings (Settings) --------------------------------------------------------------------
 
-PERIODS_S = [5e-4, 1e-3, 2e-3]   # whole numbers of the bundled model's 1e-4 s physics step
+PERIODS_S = [5e-4, 1e-3, 2e-3]  # whole numbers of the bundled model's 1e-4 s physics step
 
 
 @st.composite
 def valid_settings(draw):
     period = draw(st.sampled_from(PERIODS_S))
     return Settings(
-        duration_s=draw(st.floats(max(0.01, period), 0.04)), control_period_s=period,
-        friction=draw(st.sampled_from([True, False, "viscous"])), disturbance=draw(st.booleans()),
+        duration_s=draw(st.floats(max(0.01, period), 0.04)),
+        control_period_s=period,
+        friction=draw(st.sampled_from([True, False, "viscous"])),
+        disturbance=draw(st.booleans()),
         noise=draw(st.booleans()),
         position_noise_rad=draw(st.floats(0.0, 3 * Settings.position_noise_rad)),
         acceleration_noise_rad_s2=draw(st.floats(0.0, 3 * Settings.acceleration_noise_rad_s2)),
         velocity_estimate=draw(st.sampled_from(["backward", "lag-compensated"])),
         sensor_startup=draw(st.sampled_from(["difference", "zero"])),
-        seed=draw(st.integers(0, 2**63)), settle_time_s=draw(st.floats(0.0, 20.0)),
+        seed=draw(st.integers(0, 2**63)),
+        settle_time_s=draw(st.floats(0.0, 20.0)),
         max_abs_angle_rad=draw(st.one_of(st.just(math.inf), st.floats(5.0, 1e3))),
         max_abs_force_n=draw(st.one_of(st.just(math.inf), st.floats(1e4, 1e9))),
-        chunk_samples=draw(st.integers(1, 500)), record_every=draw(st.integers(1, 50)))
+        chunk_samples=draw(st.integers(1, 500)),
+        record_every=draw(st.integers(1, 50)),
+    )
 
 
 # what Settings.validate calls each field in its messages
-SETTING_NAMES = {"control_period_s": ["control period"], "duration_s": ["duration"],
-                 "velocity_estimate": ["velocity estimate"], "sensor_startup": ["sensor start-up"]}
+SETTING_NAMES = {
+    "control_period_s": ["control period"],
+    "duration_s": ["duration"],
+    "velocity_estimate": ["velocity estimate"],
+    "sensor_startup": ["sensor start-up"],
+}
 BAD_SETTINGS = {
     "control_period_s": [math.nan, math.inf, 0.0, -1e-3, 1.5e-4, "0.001"],
     "duration_s": [math.nan, math.inf, -1.0, 0.0, 1e-4],
@@ -363,6 +418,7 @@ def valid_settings_property(sea, tally):
     @given(s=valid_settings(), controller=st.sampled_from(sorted(runner.CONTROLLERS)))
     def prop(s, controller):
         tally[must_simulate(lambda: runner.run(sea, controller=controller, settings=s), s)] += 1
+
     return prop
 
 
@@ -378,18 +434,30 @@ def test_invalid_run_settings_are_refused_by_name(sea):
     @given(case=invalid_settings())
     def prop(case):
         s, field = case
-        must_refuse(lambda: runner.run(sea, settings=s), SETTING_NAMES.get(field, [field]),
-                    f"{field} = {getattr(s, field)!r}")
+        must_refuse(
+            lambda: runner.run(sea, settings=s),
+            SETTING_NAMES.get(field, [field]),
+            f"{field} = {getattr(s, field)!r}",
+        )
+
     prop()
 
 
 # --- reference specs ----------------------------------------------------------------------------
 
-SPEC_ARGS = {   # kind: [(argument, valid values)] in the order of the spec
-    "cosine": [("amplitude", st.floats(-1.0, 1.0)), ("omega", st.floats(0.0, 10.0)), ("offset", st.floats(-1.0, 1.0))],
+SPEC_ARGS = {  # kind: [(argument, valid values)] in the order of the spec
+    "cosine": [
+        ("amplitude", st.floats(-1.0, 1.0)),
+        ("omega", st.floats(0.0, 10.0)),
+        ("offset", st.floats(-1.0, 1.0)),
+    ],
     "constant": [("value", st.floats(-1.0, 1.0))],
-    "minimum-snap": [("start", st.floats(-1.0, 1.0)), ("end", st.floats(-1.0, 1.0)),
-                     ("duration", st.floats(0.2, 5.0)), ("t0", st.floats(0.0, 1.0))],
+    "minimum-snap": [
+        ("start", st.floats(-1.0, 1.0)),
+        ("end", st.floats(-1.0, 1.0)),
+        ("duration", st.floats(0.2, 5.0)),
+        ("t0", st.floats(0.0, 1.0)),
+    ],
 }
 SPEC_ARGS["minsnap"] = SPEC_ARGS["minimum-snap"]
 
@@ -412,16 +480,20 @@ def invalid_spec(draw):
         return ":".join([bad] + args), [repr(bad)]
     if how == "count":
         return ":".join([kind] + args + ["0"]), [kind]
-    if how == "overflow":   # each value finite, a derivative not: a w^4 > 1.8e308
+    if how == "overflow":  # each value finite, a derivative not: a w^4 > 1.8e308
         if kind == "cosine":
             return "cosine:1e300:1000", ["cosine"]
         if kind == "constant":
             return "constant:1e309", ["value"]
-        return f"{kind}:0:1e306", ["minimum-snap"]   # 1471 (9!/5!) h / T^4 > 1.8e308
+        return f"{kind}:0:1e306", ["minimum-snap"]  # 1471 (9!/5!) h / T^4 > 1.8e308
     i = draw(st.integers(0, len(args) - 1))
     name = SPEC_ARGS[kind][i][0]
-    token = draw(st.sampled_from(["nan", "inf", "-inf", "x", "", "1e309", "0,5", "--1"]
-                                 + (["0", "-1"] if name == "duration" else [])))
+    token = draw(
+        st.sampled_from(
+            ["nan", "inf", "-inf", "x", "", "1e309", "0,5", "--1"]
+            + (["0", "-1"] if name == "duration" else [])
+        )
+    )
     args[i] = token
     return ":".join([kind] + args), [name]
 
@@ -429,11 +501,12 @@ def invalid_spec(draw):
 @slow
 def test_valid_reference_specs_simulate(sea):
     from pneuseal_mj.trajectories import from_spec
+
     tally = Counter()
 
     @given(spec=valid_spec())
     def prop(spec):
-        ref = from_spec(spec)   # a refusal here is an error: the spec is valid
+        ref = from_spec(spec)  # a refusal here is an error: the spec is valid
         for t in (0.0, 0.013, 1.0, 1e3, 1e9):
             assert all(math.isfinite(v) for v in ref.derivatives(t)), (spec, t)
         tally[must_simulate(lambda: runner.run(sea, references=ref, settings=SHORT), spec)] += 1
@@ -456,6 +529,7 @@ def test_invalid_reference_specs_are_refused_by_name():
 
 # --- command lines ------------------------------------------------------------------------------
 
+
 def option_text(v):
     return repr(v) if isinstance(v, float) else str(v)
 
@@ -477,8 +551,9 @@ def valid_argv(draw):
     if draw(st.booleans()):
         args += ["--record-every", str(draw(st.integers(1, 40)))]
     args += ["--model", draw(st.sampled_from(["bundled", "bundled", "arm2"]))]
-    args += ["--out", "tmp"] + draw(st.lists(st.sampled_from(["--no-friction", "--no-disturbance", "--quiet"]),
-                                             unique=True))
+    args += ["--out", "tmp"] + draw(
+        st.lists(st.sampled_from(["--no-friction", "--no-disturbance", "--quiet"]), unique=True)
+    )
     return args
 
 
@@ -488,17 +563,27 @@ def invalid_argv(draw):
     args = draw(valid_argv())
     name = args[2]
     table = cli.controller_option_table()
-    own = [table[k].flag for k in tunables(runner.CONTROLLERS[name])
-           if isinstance(table[k].kind, Real)]
-    bad = {"--duration": ["0", "-1", "nan", "inf", "x", ""], "--seed": ["-1", "x", "1.5"],
-           "--record-every": ["0", "-2", "x", "1.5"], "--velocity-estimate": ["forward"],
-           "--controller": ["pid", ""], "--model": ["/no/such.xml"], "--out": ["/no/dir/x.npz"],
-           "--reference": ["spiral:1", "cosine:nan", "constant:x"]}
+    own = [
+        table[k].flag for k in tunables(runner.CONTROLLERS[name]) if isinstance(table[k].kind, Real)
+    ]
+    bad = {
+        "--duration": ["0", "-1", "nan", "inf", "x", ""],
+        "--seed": ["-1", "x", "1.5"],
+        "--record-every": ["0", "-2", "x", "1.5"],
+        "--velocity-estimate": ["forward"],
+        "--controller": ["pid", ""],
+        "--model": ["/no/such.xml"],
+        "--out": ["/no/dir/x.npz"],
+        "--reference": ["spiral:1", "cosine:nan", "constant:x"],
+    }
     bad.update({flag: ["nan", "inf", "-inf", "x", "-1"] for flag in own})
     flag = draw(st.sampled_from(sorted(bad)))
     value = draw(st.sampled_from(bad[flag]))
-    names = {"--model": ["/no/such.xml"], "--out": ["/no/dir"],
-             "--reference": [value, repr(value.split(":")[0])]}.get(flag, [flag])
+    names = {
+        "--model": ["/no/such.xml"],
+        "--out": ["/no/dir"],
+        "--reference": [value, repr(value.split(":")[0])],
+    }.get(flag, [flag])
     if flag in args:
         args[args.index(flag) + 1] = value
     else:
@@ -507,12 +592,20 @@ def invalid_argv(draw):
 
 
 def run_cli(args, d, capsys):
-    args = [str(d / "x.npz") if a == "tmp" else str(model_path()) if a == "bundled"
-            else str(model_path("arm2/arm2.xml")) if a == "arm2" else a for a in args]
+    args = [
+        str(d / "x.npz")
+        if a == "tmp"
+        else str(model_path())
+        if a == "bundled"
+        else str(model_path("arm2/arm2.xml"))
+        if a == "arm2"
+        else a
+        for a in args
+    ]
     with time_limit():
         try:
             code = cli.main(args)
-        except SystemExit as exc:   # argparse
+        except SystemExit as exc:  # argparse
             code = exc.code
     out, err = capsys.readouterr()
     assert "Traceback" not in err
@@ -527,12 +620,14 @@ def test_valid_command_lines_simulate(tmp_path, capsys):
     @given(args=valid_argv())
     def prop(args):
         code, out, errors = run_cli(args, tmp_path, capsys)
-        assert code in (0, 1), (args, code, errors)   # 2 (a refusal) fails: the command is valid
+        assert code in (0, 1), (args, code, errors)  # 2 (a refusal) fails: the command is valid
         if code == 1:
-            assert len(errors) == 1 and errors[0].startswith("pneuseal: simulation stopped:"), errors
+            assert len(errors) == 1 and errors[0].startswith("pneuseal: simulation stopped:"), (
+                errors
+            )
         else:
             assert "status: completed" in out, out
-        z = load_npz(tmp_path / "x.npz")   # saved on a stop too: results computed so far are kept
+        z = load_npz(tmp_path / "x.npz")  # saved on a stop too: results computed so far are kept
         for k, v in z.items():
             if isinstance(v, np.ndarray) and v.dtype.kind == "f":
                 assert np.isfinite(v).all(), k
@@ -570,11 +665,15 @@ def mutate(text, rng, how):
     if how == "remove":
         del e.attrib[rng.choice(sorted(e.attrib))]
     elif how == "corrupt":
-        numeric = [(el, k) for el in with_attrs for k, v in el.attrib.items() if re.search(r"\d", v)]
+        numeric = [
+            (el, k) for el in with_attrs for k, v in el.attrib.items() if re.search(r"\d", v)
+        ]
         el, k = rng.choice(numeric)
         tokens = el.attrib[k].split()
         i = rng.randrange(len(tokens))
-        tokens[i] = rng.choice(["nan", "inf", "-1", "0", "1e300", "-1e300", "1e-300", "abc", "", "1 2"])
+        tokens[i] = rng.choice(
+            ["nan", "inf", "-1", "0", "1e300", "-1e300", "1e-300", "abc", "", "1 2"]
+        )
         el.attrib[k] = " ".join(tokens)
     else:  # duplicate an element next to itself
         parent = {c: p for p in elements for c in p}
@@ -585,8 +684,11 @@ def mutate(text, rng, how):
 
 @slow
 def test_mutated_bundled_models_end_in_a_named_error_or_a_finite_run(tmp_path):
-    @given(which=st.sampled_from(range(len(BUNDLED))), seed=st.integers(0, 2**32 - 1),
-           hows=st.lists(st.sampled_from(["remove", "corrupt", "duplicate"]), min_size=1, max_size=3))
+    @given(
+        which=st.sampled_from(range(len(BUNDLED))),
+        seed=st.integers(0, 2**32 - 1),
+        hows=st.lists(st.sampled_from(["remove", "corrupt", "duplicate"]), min_size=1, max_size=3),
+    )
     def prop(which, seed, hows):
         src = BUNDLED[which]
         text = src.read_text()
@@ -613,12 +715,15 @@ def test_mutated_bundled_models_end_in_a_named_error_or_a_finite_run(tmp_path):
                 assert_finite_result(r)
                 event("ran")
         for w in caught:
-            assert "Check model" in str(w.message), f"unexpected warning: {w.category.__name__}: {w.message}"
+            assert "Check model" in str(w.message), (
+                f"unexpected warning: {w.category.__name__}: {w.message}"
+            )
 
     prop()
 
 
 # --- the properties fail when a check refuses what is valid -------------------------------------
+
 
 def refuse_all_but_defaults_units(self, where="unit"):
     if self != UnitParams(slide_joint=self.slide_joint, hinge_joint=self.hinge_joint):
@@ -638,8 +743,10 @@ def test_a_validate_refusing_valid_values_fails_the_properties(monkeypatch, tmp_
     defaults: the valid-input properties must fail (on main before these properties, all passed)."""
     monkeypatch.setattr(UnitParams, "validate", refuse_all_but_defaults_units)
     monkeypatch.setattr(Settings, "validate", refuse_all_but_defaults_settings)
-    prop = {"units": lambda: valid_units_property(tmp_path, Counter()),
-            "controllers": lambda: valid_controllers_property(sea, Counter()),
-            "settings": lambda: valid_settings_property(sea, Counter())}[which]()
+    prop = {
+        "units": lambda: valid_units_property(tmp_path, Counter()),
+        "controllers": lambda: valid_controllers_property(sea, Counter()),
+        "settings": lambda: valid_settings_property(sea, Counter()),
+    }[which]()
     with pytest.raises(AssertionError, match="valid input refused"):
         settings(report_multiple_bugs=False, max_examples=50)(prop)()

@@ -65,16 +65,22 @@ def test_lumped_ratio_and_swept_volume(table1):
 
 def test_cylinder_stiffness_eq5_matches_exact_derivative():
     # Fig. 1: 0.001 m^3 of air, A = 0.0025 m^2, l = 0.4 m, m = 0.0012 kg, 293 K
-    m, R, T, A, l = 0.0012, 287.0, 293.0, 0.0025, 0.4
-    force = lambda x: m * R * T / (A * (l + x)) * A  # noqa: E731  P A
+    m, R, T, A, length = 0.0012, 287.0, 293.0, 0.0025, 0.4
+
+    def force(x):  # P A
+        return m * R * T / (A * (length + x)) * A
+
     for x in (-0.3, -0.1, 0.0, 0.2):
-        k = gas.cylinder_stiffness(x, m, R, T, l)
+        k = gas.cylinder_stiffness(x, m, R, T, length)
         assert k == pytest.approx(-central_diff(force, x, 1e-6), rel=1e-6)
-    assert gas.cylinder_stiffness(-0.3, m, R, T, l) > gas.cylinder_stiffness(0.0, m, R, T, l)
+    assert gas.cylinder_stiffness(-0.3, m, R, T, length) > gas.cylinder_stiffness(
+        0.0, m, R, T, length
+    )
 
 
 def test_friction_opposes_motion_and_vanishes_at_rest():
     from pneuseal_mj.friction import viscous_coulomb
+
     assert viscous_coulomb(0.0, 2.0, 2.0) == 0.0
     assert viscous_coulomb(0.5, 2.0, 2.0) == pytest.approx(-3.0)
     assert viscous_coulomb(-0.5, 2.0, 2.0) == pytest.approx(3.0)
@@ -102,4 +108,6 @@ def test_polytropic_pressure_law_and_isothermal_bits(table1):
     assert gas.pressures(x, th, *g) == (m1RT / V1, m2RT / V2)
     assert gas.stiffness_x(x, th, *g, 1.0) == m1RT * A1**2 / V1**2 + m2RT * A2**2 / V2**2
     # adiabatic air is stiffer at the same state: n P / V against P / V
-    assert gas.stiffness_x(0.0, 0.0, *g, 1.4) == pytest.approx(1.4 * gas.stiffness_x(0.0, 0.0, *g), rel=1e-14)
+    assert gas.stiffness_x(0.0, 0.0, *g, 1.4) == pytest.approx(
+        1.4 * gas.stiffness_x(0.0, 0.0, *g), rel=1e-14
+    )

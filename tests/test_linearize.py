@@ -5,14 +5,13 @@ import pytest
 
 import controllers as ctl
 from controllers.base import Measurement
-from pneuseal_mj import gas
+from pneuseal_mj import gas, runner
 from pneuseal_mj import linearize as lz
-from pneuseal_mj import runner
 from pneuseal_mj.errors import SimulationError
 from pneuseal_mj.simulation import Settings
 from pneuseal_mj.trajectories import Constant
 
-DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+DT = Settings().control_period_s  # the loop's sample period: controllers are given it
 
 I_LINK, B_PISTON, MGH = 0.04, 1.5, 2.0
 
@@ -48,7 +47,7 @@ def test_beta_at_origin_is_the_papers(plant0, table1):
     beta = plant0.beta()[0]
     analytic = gas.stiffness_cross(0.0, 0.0, *table1.geometry()) / (I_LINK * B_PISTON)
     assert beta == pytest.approx(analytic, rel=1e-6)
-    assert beta == pytest.approx(152.0, abs=0.5)   # "the real value of b is around 152"
+    assert beta == pytest.approx(152.0, abs=0.5)  # "the real value of b is around 152"
 
 
 def _lti_outputs(Ac, Bc, Cc, Dc, x0, ms):
@@ -59,12 +58,19 @@ def _lti_outputs(Ac, Bc, Cc, Dc, x0, ms):
     return np.array(out)
 
 
-@pytest.mark.parametrize("make", [lambda: ctl.TDE(DT), lambda: ctl.TDELearning(DT, gamma=0.05),
-                                  lambda: ctl.TDELowPass(DT, gamma=0.02), lambda: ctl.TDELowPass(DT),
-                                  lambda: ctl.ESO(DT, tau_o=1 / 100),
-                                  lambda: ctl.ESO(DT, tau_o=1 / 100, discretization="zoh"),
-                                  lambda: ctl.ESO(DT, tau_o=1 / 100, discretization="euler"),
-                                  lambda: ctl.TDELearning(DT, gamma=0.05, learning_gains="normalized")])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: ctl.TDE(DT),
+        lambda: ctl.TDELearning(DT, gamma=0.05),
+        lambda: ctl.TDELowPass(DT, gamma=0.02),
+        lambda: ctl.TDELowPass(DT),
+        lambda: ctl.ESO(DT, tau_o=1 / 100),
+        lambda: ctl.ESO(DT, tau_o=1 / 100, discretization="zoh"),
+        lambda: ctl.ESO(DT, tau_o=1 / 100, discretization="euler"),
+        lambda: ctl.TDELearning(DT, gamma=0.05, learning_gains="normalized"),
+    ],
+)
 def test_controller_state_space_matches_update(make):
     """Each controller's own state_space() against its update(), sample by sample."""
     rng = np.random.default_rng(1)
@@ -108,9 +114,15 @@ def _growth_rate(plant, opts):
     """Envelope growth rate [1/s] of |theta| between 1.5 s and 4.5 s from a 1e-5 rad offset."""
     s = Settings(duration_s=5.0, friction=False, disturbance=False)
     try:
-        r = runner.run(controller="eso" if "tau_o" in opts else "tde", controller_options=opts,
-                       references=Constant(0.0), settings=s, initial_theta=[1e-5], plant=plant)
-    except SimulationError as exc:   # pragma: no cover - would itself be a failure below
+        r = runner.run(
+            controller="eso" if "tau_o" in opts else "tde",
+            controller_options=opts,
+            references=Constant(0.0),
+            settings=s,
+            initial_theta=[1e-5],
+            plant=plant,
+        )
+    except SimulationError as exc:  # pragma: no cover - would itself be a failure below
         r = exc.result
     th, t = np.abs(r.theta[:, 0]), r.t
     peak = lambda a: th[(t >= a) & (t < a + 0.5)].max()  # noqa: E731
@@ -120,7 +132,7 @@ def _growth_rate(plant, opts):
 @pytest.mark.parametrize("plant", ["numpy", "mujoco"])
 @pytest.mark.slow
 def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
-    P = lz.linearize(viscous=False)   # friction off in the run below
+    P = lz.linearize(viscous=False)  # friction off in the run below
     rate = lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / 30), 1e-3).continuous_rates[0].real
     measured = _growth_rate(plant, {"tau_o": 1 / 30})
     # Envelope peaks over half-second windows of a 38 rad/s oscillation: |theta| peaks every
@@ -134,12 +146,13 @@ def test_linear_growth_rate_predicts_nonlinear_divergence(plant):
 @pytest.mark.parametrize("kind", ["backward", "lag-compensated"])
 def test_sensor_state_space_matches_the_sensor(kind):
     from pneuseal_mj.sensors import DifferentiatingSensor
+
     L = 1e-3
     sensor = DifferentiatingSensor(L, kind)
     As, Bs, Cs, Ds = sensor.state_space()
     rng = np.random.default_rng(0)
     u = rng.normal(size=(40, 2)) * (1e-2, 5.0)
-    sensor.measure(*u[0])                 # the first sample primes the history with itself,
+    sensor.measure(*u[0])  # the first sample primes the history with itself,
     x = np.array([u[0, 0], u[0, 1], 0.0])  # so: previous position, acceleration, zero jerk
     for k in range(1, len(u)):
         m = Cs @ x + Ds @ u[k]
@@ -149,18 +162,29 @@ def test_sensor_state_space_matches_the_sensor(kind):
 
 
 # --- ESO discretisations: the linear map checked against nonlinear runs ----------------
-@pytest.mark.parametrize("scheme,inv_tau_o,stable", [
-    ("foh", 400, True), ("foh", 1000, False),     # linear rho at theta = 0: 0.9939, 1.054
-    ("zoh", 100, True), ("zoh", 400, False),      # 0.9977, 1.095
-    ("euler", 100, True), ("euler", 400, False),  # 0.9977, 1.098
-])
+@pytest.mark.parametrize(
+    "scheme,inv_tau_o,stable",
+    [
+        ("foh", 400, True),
+        ("foh", 1000, False),  # linear rho at theta = 0: 0.9939, 1.054
+        ("zoh", 100, True),
+        ("zoh", 400, False),  # 0.9977, 1.095
+        ("euler", 100, True),
+        ("euler", 400, False),  # 0.9977, 1.098
+    ],
+)
 def test_eso_discretisation_stability_map_matches_nonlinear_runs(plant0, scheme, inv_tau_o, stable):
     c = ctl.ESO(DT, tau_o=1 / inv_tau_o, discretization=scheme)
     assert lz.closed_loop(plant0, c, 1e-3).stable == stable
     s = Settings(duration_s=3.0, friction=False, disturbance=False)
     try:
-        r = runner.run(controller="eso", controller_options={"tau_o": 1 / inv_tau_o, "discretization": scheme},
-                       references=Constant(0.0), settings=s, initial_theta=[1e-5])
+        r = runner.run(
+            controller="eso",
+            controller_options={"tau_o": 1 / inv_tau_o, "discretization": scheme},
+            references=Constant(0.0),
+            settings=s,
+            initial_theta=[1e-5],
+        )
     except SimulationError as exc:
         r = exc.result
     th = np.abs(r.theta[:, 0])
@@ -178,12 +202,15 @@ def test_zoh_and_euler_leave_no_stable_tau_o_beyond_half_a_radian():
     P = lz.linearize(theta=0.7)
     for inv in (50, 100, 122, 154, 200, 400):
         for scheme in ("zoh", "euler"):
-            assert not lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / inv, discretization=scheme), 1e-3).stable
+            assert not lz.closed_loop(
+                P, ctl.ESO(DT, tau_o=1 / inv, discretization=scheme), 1e-3
+            ).stable
     assert lz.closed_loop(P, ctl.ESO(DT, tau_o=1 / 400), 1e-3).stable
 
 
 def test_euler_observer_converges_to_the_zoh_one():
     from controllers.linsys import observer_matrices
+
     F = np.diag(np.ones(4), 1)
     g = np.array(ctl.repeated_pole_gains(1 / 100, 5))
     F[:, 0] -= g
@@ -191,8 +218,13 @@ def test_euler_observer_converges_to_the_zoh_one():
     b[3] = 150.0
     zoh = observer_matrices(F, b, g, 1e-3, "zoh")
     # forward Euler's error is O(h): 10x the substeps, about 10x closer
-    errs = [max(np.abs(e - z).max() / np.abs(z).max() for e, z in
-                zip(observer_matrices(F, b, g, 1e-3, "euler", n)[:3], zoh[:3])) for n in (100, 1000)]
+    errs = [
+        max(
+            np.abs(e - z).max() / np.abs(z).max()
+            for e, z in zip(observer_matrices(F, b, g, 1e-3, "euler", n)[:3], zoh[:3], strict=False)
+        )
+        for n in (100, 1000)
+    ]
     assert errs[1] < errs[0] / 8 and errs[1] < 1e-2
     assert np.all(zoh[3] == 0.0)
 
@@ -201,6 +233,10 @@ def test_learning_gain_readings_against_gamma(plant0):
     """all-monic (100x the normalized gains) is unstable from gamma = 0.01 on; the other two
     readings are stable over the paper's gammas (linear_learning_gains in the docs)."""
     for g in (0.01, 0.05, 0.1, 0.2):
-        assert not lz.closed_loop(plant0, ctl.TDELearning(DT, gamma=g, learning_gains="all-monic"), 1e-3).stable
+        assert not lz.closed_loop(
+            plant0, ctl.TDELearning(DT, gamma=g, learning_gains="all-monic"), 1e-3
+        ).stable
         for reading in ("unit-lead", "normalized"):
-            assert lz.closed_loop(plant0, ctl.TDELearning(DT, gamma=g, learning_gains=reading), 1e-3).stable
+            assert lz.closed_loop(
+                plant0, ctl.TDELearning(DT, gamma=g, learning_gains=reading), 1e-3
+            ).stable

@@ -44,15 +44,17 @@ def assert_close(name, got, want):
     assert err <= TOL, f"{name}: {err:.2e} of its largest entry off the hand-written result"
 
 
-@pytest.mark.parametrize("case", REFERENCE["observer"], ids=lambda c: f"{c['scheme']}-1/{1 / c['tau_o_s']:.0f}")
+@pytest.mark.parametrize(
+    "case", REFERENCE["observer"], ids=lambda c: f"{c['scheme']}-1/{1 / c['tau_o_s']:.0f}"
+)
 def test_observer_matrices_equal_the_hand_written_ones(case):
     F, b, g = observer_system(case["tau_o_s"], case["b0"])
     got = observer_matrices(F, b, g, case["dt_s"], case["scheme"], case["euler_substeps"])
-    for name, value in zip(NAMES, got):
+    for name, value in zip(NAMES, got, strict=False):
         assert_close(f"{case['scheme']} {name}", value, case[name])
     if case["scheme"] == "euler":
         # I + h F and h B are the same floating-point operations as before: bit for bit
-        assert all(np.array_equal(v, case[n]) for n, v in zip(NAMES, got))
+        assert all(np.array_equal(v, case[n]) for n, v in zip(NAMES, got, strict=False))
 
 
 def test_plant_zoh_equals_the_hand_written_one():
@@ -67,7 +69,9 @@ def test_hold_ramp_phi_matches_the_nilpotent_closed_form():
     tau, t = 1 / 30, 0.01
     F, b, g = observer_system(tau, 150.0)
     N = F + np.eye(5) / tau
-    closed = math.exp(-t / tau) * sum(np.linalg.matrix_power(N * t, j) / math.factorial(j) for j in range(5))
+    closed = math.exp(-t / tau) * sum(
+        np.linalg.matrix_power(N * t, j) / math.factorial(j) for j in range(5)
+    )
     Phi, _, _, _ = hold_ramp(F, b, g, t)
     np.testing.assert_allclose(Phi, closed, rtol=1e-10, atol=1e-12 * np.abs(closed).max())
 
@@ -94,6 +98,8 @@ def test_non_finite_matrices_are_refused():
 @pytest.mark.slow
 def test_controllers_import_without_scipy():
     # the TDE run needs none of this: scipy loads when an ESO or a linearisation asks for it
-    code = ("import sys, controllers, controllers.linsys; assert 'scipy' not in sys.modules; "
-            "controllers.ESO(1e-3); assert 'scipy.linalg' in sys.modules")
+    code = (
+        "import sys, controllers, controllers.linsys; assert 'scipy' not in sys.modules; "
+        "controllers.ESO(1e-3); assert 'scipy.linalg' in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

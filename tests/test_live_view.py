@@ -18,11 +18,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_video import orange
 
 from pneuseal_mj import cli, live, runner
 from pneuseal_mj.simulation import Settings
-
-from test_video import orange
 
 ROOT = Path(__file__).resolve().parent.parent
 PNEUSEAL = str(Path(sys.executable).with_name("pneuseal"))
@@ -71,12 +70,14 @@ def reference():
 def test_untouched_run_is_simulates_run_sample_for_sample(reference):
     window = FakeWindow()
     result, _ = run(0.5, window)
-    assert np.array_equal(result.theta, reference.theta) and np.array_equal(result.force, reference.force)
-    assert len(window.shown) >= 2   # the window was updated during the run
+    assert np.array_equal(result.theta, reference.theta) and np.array_equal(
+        result.force, reference.force
+    )
+    assert len(window.shown) >= 2  # the window was updated during the run
 
 
 def test_a_drag_force_reaches_the_plant(reference):
-    result, _ = run(0.5, FakeWindow(force=(5.0, 0.0, 0.0)))   # 5 N along x on the link
+    result, _ = run(0.5, FakeWindow(force=(5.0, 0.0, 0.0)))  # 5 N along x on the link
     # the negative control of the test above: the hook does pass the viewer's force on. The
     # controller rejects most of it (about 3e-4 rad is left); an untouched run is equal bit for
     # bit, so 1e-5 rad is far above what rounding could give and well below the effect.
@@ -120,6 +121,7 @@ def test_pause_blocks_the_run_until_resumed():
         if len(w.shown) == 2:
             hook.key(live.KEY_PAUSE)
             threading.Timer(0.5, hook.key, (live.KEY_PAUSE,)).start()
+
     window.on_show = pause_once
     result = runner.run(settings=Settings(duration_s=0.3), on_sample=hook)
     assert result.status == "completed"
@@ -128,14 +130,16 @@ def test_pause_blocks_the_run_until_resumed():
     # gives about 15 updates; 5 leaves room for a loaded machine, and a run that does not block
     # shows a moving arm on every update
     same, longest = 1, 1
-    for (a, _), (b, _) in zip(window.shown, window.shown[1:]):
+    for (a, _), (b, _) in zip(window.shown, window.shown[1:], strict=False):
         same = same + 1 if np.array_equal(a, b) else 1
         longest = max(longest, same)
     assert longest >= 5
     assert any(t and "paused" in t[1] for _, t in window.shown)
 
 
-def test_view_command_restarts_on_backspace_and_saves_on_close(monkeypatch, tmp_path, capsys, reference):
+def test_view_command_restarts_on_backspace_and_saves_on_close(
+    monkeypatch, tmp_path, capsys, reference
+):
     windows = []
 
     class Scripted(FakeWindow):
@@ -147,9 +151,9 @@ def test_view_command_restarts_on_backspace_and_saves_on_close(monkeypatch, tmp_
         def show(self, qpos, texts=None, min_interval_s=0.0):
             super().show(qpos, texts)
             if len(self.shown) == 2:
-                self.key_callback(live.KEY_RESTART)          # the first run starts over ...
+                self.key_callback(live.KEY_RESTART)  # the first run starts over ...
             elif len(self.shown) == 6:
-                self.close()                                 # ... the second is closed
+                self.close()  # ... the second is closed
 
     runs = []
 
@@ -167,7 +171,7 @@ def test_view_command_restarts_on_backspace_and_saves_on_close(monkeypatch, tmp_
     n = len(r["t"])
     assert 0 < n < 500
     assert len(runs) == 2 and runs[0].restart and not runs[1].restart
-    assert np.array_equal(r["theta"], reference.theta[:n, 0])   # the second run began at t = 0
+    assert np.array_equal(r["theta"], reference.theta[:n, 0])  # the second run began at t = 0
     assert f"saved {out}" in capsys.readouterr().out
     assert len(windows) == 1 and not windows[0].running
 
@@ -184,16 +188,35 @@ def test_view_without_a_display_exits_2_with_one_line(monkeypatch, tmp_path, cap
 @pytest.fixture(scope="module")
 def display():
     from pneuseal_mj.viewer import VirtualDisplay
+
     with VirtualDisplay(size=(800, 600)) as d:
         yield str(d)
 
 
 def grab(display, png):
     import imageio_ffmpeg
-    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", "x11grab",
-                    "-video_size", "800x600", "-i", display, "-frames:v", "1", str(png)],
-                   check=True, timeout=60)
+
+    subprocess.run(
+        [
+            imageio_ffmpeg.get_ffmpeg_exe(),
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "x11grab",
+            "-video_size",
+            "800x600",
+            "-i",
+            display,
+            "-frames:v",
+            "1",
+            str(png),
+        ],
+        check=True,
+        timeout=60,
+    )
     from PIL import Image
+
     return np.asarray(Image.open(png).convert("RGB"))
 
 
@@ -202,15 +225,20 @@ def test_view_under_xvfb_shows_the_model_and_runs_simulates_loop(display, tmp_pa
     out, ref = tmp_path / "view.npz", tmp_path / "simulate.npz"
     env = {**os.environ, "DISPLAY": display}
     env.pop("MUJOCO_GL", None)
-    proc = subprocess.Popen([PNEUSEAL, "view", "--duration", "1", "--speed", "0.2", "--out", str(out)],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [PNEUSEAL, "view", "--duration", "1", "--speed", "0.2", "--out", str(out)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     shot, seen = None, 0
     try:
         deadline = time.monotonic() + 240
         while proc.poll() is None and time.monotonic() < deadline:
             frame = grab(display, tmp_path / "shot.png")
             seen = int(orange(frame).sum())
-            if seen >= 50:   # link and cuff fill thousands of the 800 x 600 pixels (15k measured)
+            if seen >= 50:  # link and cuff fill thousands of the 800 x 600 pixels (15k measured)
                 shot = frame
                 break
             time.sleep(1.0)
@@ -220,9 +248,11 @@ def test_view_under_xvfb_shows_the_model_and_runs_simulates_loop(display, tmp_pa
             proc.kill()
     assert proc.returncode == 0, stderr
     assert shot is not None, f"no screenshot showed the model (last had {seen} orange pixels)"
-    subprocess.run([PNEUSEAL, "simulate", "--duration", "1", "--quiet", "--out", str(ref)], check=True)
+    subprocess.run(
+        [PNEUSEAL, "simulate", "--duration", "1", "--quiet", "--out", str(ref)], check=True
+    )
     a, b = np.load(out), np.load(ref)
-    assert np.array_equal(a["theta"], b["theta"])   # the viewer changes no physics
+    assert np.array_equal(a["theta"], b["theta"])  # the viewer changes no physics
 
 
 # In a process of its own: GLFW keeps its X connection until the process exits, and an X
@@ -254,13 +284,15 @@ window.close()
 def test_real_viewer_writes_a_drag_into_the_perturbation(display):
     env = {**os.environ, "DISPLAY": display}
     env.pop("MUJOCO_GL", None)
-    done = subprocess.run([sys.executable, "-c", DRAG], env=env, capture_output=True, text=True, timeout=240)
+    done = subprocess.run(
+        [sys.executable, "-c", DRAG], env=env, capture_output=True, text=True, timeout=240
+    )
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout.strip().splitlines()[-1])
     link, before, after = out["link"], np.array(out["before"]), np.array(out["after"])
-    assert not before.any()                                   # nothing dragged: no force
-    assert after[link, 0] > 0                                 # dragged along +x: pulled along +x
-    assert not np.delete(after, link, axis=0).any()           # on that body only
+    assert not before.any()  # nothing dragged: no force
+    assert after[link, 0] > 0  # dragged along +x: pulled along +x
+    assert not np.delete(after, link, axis=0).any()  # on that body only
 
 
 HUMAN = """
@@ -291,9 +323,14 @@ env.close()
 def test_human_render_mode_shows_the_episode_in_the_viewer(display, tmp_path):
     env = {**os.environ, "DISPLAY": display}
     env.pop("MUJOCO_GL", None)
-    done = subprocess.run([sys.executable, "-c", HUMAN, str(tmp_path / "human.png"), display], env=env,
-                          capture_output=True, text=True, timeout=240)
+    done = subprocess.run(
+        [sys.executable, "-c", HUMAN, str(tmp_path / "human.png"), display],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["status"] == "completed"
-    assert out["orange"] >= 50, out   # the same bound as the view's screenshot
+    assert out["orange"] >= 50, out  # the same bound as the view's screenshot

@@ -51,8 +51,11 @@ def test_every_model_loads_and_steps_without_warnings(path):
     load_and_step(path)
 
 
-@pytest.mark.parametrize("folder", sorted(p for p in models_dir().iterdir() if p.is_dir() and p.name != "__pycache__"),
-                         ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "folder",
+    sorted(p for p in models_dir().iterdir() if p.is_dir() and p.name != "__pycache__"),
+    ids=lambda p: p.name,
+)
 def test_every_model_folder_has_model_scene_and_readme_and_its_scene_steps(folder):
     assert folder / f"{folder.name}.xml" in bundled_models()
     assert (folder / "README.md").is_file()
@@ -61,7 +64,10 @@ def test_every_model_folder_has_model_scene_and_readme_and_its_scene_steps(folde
     d_model = load_and_step(folder / f"{folder.name}.xml")
     d_scene = load_and_step(scene)
     # the scene adds only what is seen (floor, light, camera): the same physics, step for step
-    pm, ps = PneumaticModel.load(folder / f"{folder.name}.xml").model, PneumaticModel.load(scene).model
+    pm, ps = (
+        PneumaticModel.load(folder / f"{folder.name}.xml").model,
+        PneumaticModel.load(scene).model,
+    )
     assert ps.nlight >= 1 and ps.ncam >= 1 and pm.nlight == 0 and pm.ncam == 0
     assert ps.nbody == pm.nbody and np.array_equal(ps.body_mass, pm.body_mass)
     assert np.array_equal(d_scene.qpos, d_model.qpos) and np.array_equal(d_scene.qvel, d_model.qvel)
@@ -81,26 +87,47 @@ def load_and_step(path):
         mujoco.mj_step(m, d, 5000)
         forces.check(d)
     assert np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
-    warnings = {mujoco.mjtWarning(i).name: d.warning[i].number
-                for i in range(int(mujoco.mjtWarning.mjNWARNING))}
+    warnings = {
+        mujoco.mjtWarning(i).name: d.warning[i].number
+        for i in range(int(mujoco.mjtWarning.mjNWARNING))
+    }
     assert not any(warnings.values()), warnings
     # the gas coupling acted: the hinge moved under the piston's push
     assert np.abs(d.qpos[[u.hinge_qpos for u in pm.units]]).max() > 1e-4
     return d
 
 
-@pytest.mark.parametrize("edit,message", [
-    (lambda s: s.replace('data="0.0011 0.0009', 'data="-0.0011 0.0009'), "area_front_m2"),
-    (lambda s: s.replace('0.03 0.02 0.01 101325"', '0.03 0.02 0.01"'), "11 values, expected 12"),
-    (lambda s: s.replace('data="slide=piston_slide hinge=link_hinge"', 'data="slide=nope hinge=link_hinge"'),
-     "no joint named 'nope'"),
-    (lambda s: s.replace('data="slide=piston_slide hinge=link_hinge"', 'data="hinge=link_hinge"'),
-     "slide=<joint>"),
-    (lambda s: s.replace('<numeric name="pneuseal:sea:friction" data="0.02 0.02 2 2"/>', ''),
-     "pneuseal:sea:friction"),
-    (lambda s: s.replace("3.6123e-4 3.6123e-4", "0 3.6123e-4"), "air_mass_front_kg"),
-    (lambda s: s.replace("<actuator>", "<actuator><motor joint='piston_slide'/>"), "exactly one actuator"),
-])
+@pytest.mark.parametrize(
+    "edit,message",
+    [
+        (lambda s: s.replace('data="0.0011 0.0009', 'data="-0.0011 0.0009'), "area_front_m2"),
+        (
+            lambda s: s.replace('0.03 0.02 0.01 101325"', '0.03 0.02 0.01"'),
+            "11 values, expected 12",
+        ),
+        (
+            lambda s: s.replace(
+                'data="slide=piston_slide hinge=link_hinge"', 'data="slide=nope hinge=link_hinge"'
+            ),
+            "no joint named 'nope'",
+        ),
+        (
+            lambda s: s.replace(
+                'data="slide=piston_slide hinge=link_hinge"', 'data="hinge=link_hinge"'
+            ),
+            "slide=<joint>",
+        ),
+        (
+            lambda s: s.replace('<numeric name="pneuseal:sea:friction" data="0.02 0.02 2 2"/>', ""),
+            "pneuseal:sea:friction",
+        ),
+        (lambda s: s.replace("3.6123e-4 3.6123e-4", "0 3.6123e-4"), "air_mass_front_kg"),
+        (
+            lambda s: s.replace("<actuator>", "<actuator><motor joint='piston_slide'/>"),
+            "exactly one actuator",
+        ),
+    ],
+)
 def test_bad_parameters_are_named(tmp_path, edit, message):
     bad = tmp_path / "bad.xml"
     bad.write_text(edit(SEA_XML))
@@ -116,7 +143,9 @@ def test_malformed_and_missing_files(tmp_path):
     with pytest.raises(ModelError, match="not found"):
         PneumaticModel.load(tmp_path / "missing.xml")
     no_units = tmp_path / "plain.xml"
-    no_units.write_text("<mujoco><worldbody><body><joint type='hinge'/><geom size='.1'/></body></worldbody></mujoco>")
+    no_units.write_text(
+        "<mujoco><worldbody><body><joint type='hinge'/><geom size='.1'/></body></worldbody></mujoco>"
+    )
     with pytest.raises(ModelError, match="no pneumatic unit"):
         PneumaticModel.load(no_units)
 
@@ -124,6 +153,7 @@ def test_malformed_and_missing_files(tmp_path):
 def test_linearised_beta_at_origin_is_about_152(sea):
     from pneuseal_mj import gas
     from pneuseal_mj.linearize import linearize
+
     plant = linearize(sea, theta=0.0, viscous=False)  # sgn(v) has no derivative at v = 0
     A, b = plant.A, plant.B[:, 0]
     c = plant.output_matrices()[0][0]
@@ -135,7 +165,9 @@ def test_linearised_beta_at_origin_is_about_152(sea):
     # and it is not the lumped k_theta / (r I B) of eq. (20), which assumes A2 = A1
     p = sea.units[0].params
     g = p.geometry()
-    lumped = gas.stiffness_theta(0, 0, *g) / (gas.transmission_ratio(p.area_front_m2, g[-1]) * 0.04 * 1.5)
+    lumped = gas.stiffness_theta(0, 0, *g) / (
+        gas.transmission_ratio(p.area_front_m2, g[-1]) * 0.04 * 1.5
+    )
     assert lumped == pytest.approx(167.0, rel=0.01)
 
 
@@ -143,14 +175,19 @@ def test_every_model_file_is_packaged():
     # An installed (non-editable) package only ships what package-data names; a model folder
     # file outside those globs would be found in a checkout and missing after `pip install .`.
     import fnmatch
-    import tomllib
     from pathlib import Path
+
+    import tomllib
+
     root = Path(__file__).resolve().parents[1]
     cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
     assert cfg["package-dir"]["pneuseal_mj.models"] == "models"
     globs = cfg["package-data"]["pneuseal_mj.models"]
-    files = [p.relative_to(root / "models").as_posix() for p in (root / "models").rglob("*")
-             if p.is_file() and "__pycache__" not in p.parts and p.name != "__init__.py"]
+    files = [
+        p.relative_to(root / "models").as_posix()
+        for p in (root / "models").rglob("*")
+        if p.is_file() and "__pycache__" not in p.parts and p.name != "__init__.py"
+    ]
     assert files
     missing = [f for f in files if not any(fnmatch.fnmatch(f, g) for g in globs)]
     assert not missing, f"add globs to [tool.setuptools.package-data]: {missing}"
@@ -174,14 +211,22 @@ def test_a_checkout_that_is_not_installed_finds_its_models(tmp_path):
     import sys
     import sysconfig
     from pathlib import Path
+
     root = Path(__file__).resolve().parents[1]
-    code = ("import sys; sys.path[:0] = sys.argv[1:]\n"
-            "import importlib.util\n"
-            "assert importlib.util.find_spec('pneuseal_mj.models') is None\n"
-            "from pneuseal_mj.model import PneumaticModel, bundled_models, models_dir\n"
-            "print(models_dir()); print(len(bundled_models())); print(PneumaticModel.load().unit_names)\n")
-    out = subprocess.run([sys.executable, "-I", "-S", "-c", code, str(root), sysconfig.get_paths()["purelib"]],
-                         cwd=tmp_path, capture_output=True, text=True, check=True).stdout.split("\n")
+    code = (
+        "import sys; sys.path[:0] = sys.argv[1:]\n"
+        "import importlib.util\n"
+        "assert importlib.util.find_spec('pneuseal_mj.models') is None\n"
+        "from pneuseal_mj.model import PneumaticModel, bundled_models, models_dir\n"
+        "print(models_dir()); print(len(bundled_models())); print(PneumaticModel.load().unit_names)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-I", "-S", "-c", code, str(root), sysconfig.get_paths()["purelib"]],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split("\n")
     assert Path(out[0]) == root / "models"
     assert int(out[1]) == len(bundled_models())
     assert out[2] == "['sea']"

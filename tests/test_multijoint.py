@@ -50,9 +50,11 @@ def test_mass_matrix_couples_the_joints_as_a_planar_two_link_arm(arm, links, elb
     M11 = I1 + m1 * c1**2 + I2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * math.cos(elbow))
     np.testing.assert_allclose(
         [M[s.hinge_dof, s.hinge_dof], M[s.hinge_dof, e.hinge_dof], M[e.hinge_dof, e.hinge_dof]],
-        [M11, M12, M22], rtol=1e-12)
-    assert abs(M12) > 0.1 * math.sqrt(M11 * M22)       # strongly coupled, not a rounding residue
-    for u in arm.units:                                 # pistons: mass B, no inertial coupling
+        [M11, M12, M22],
+        rtol=1e-12,
+    )
+    assert abs(M12) > 0.1 * math.sqrt(M11 * M22)  # strongly coupled, not a rounding residue
+    for u in arm.units:  # pistons: mass B, no inertial coupling
         row = M[u.slide_dof].copy()
         assert row[u.slide_dof] == 1.5
         row[u.slide_dof] = 0.0
@@ -61,7 +63,7 @@ def test_mass_matrix_couples_the_joints_as_a_planar_two_link_arm(arm, links, elb
 
 def test_gravity_couples_the_joints(arm, links):
     m, d = arm.model, arm.make_data()
-    arm.set_state(d, theta=[0.0, 0.8])   # only the elbow is bent
+    arm.set_state(d, theta=[0.0, 0.8])  # only the elbow is bent
     mujoco.mj_forward(m, d)
     s = arm.unit("shoulder")
     fo = links[1]
@@ -93,8 +95,12 @@ def test_each_unit_acts_only_on_its_own_slide_and_hinge(arm):
             f1, t1, _, _ = gas.coupling(x + 1e-3, th, *g, u.params.ambient_pressure_pa)
             # Same formula, compiled vs numpy: differences of O(100 N) values agree to round-off.
             scale = max(abs(f0), abs(t0), 1.0)
-            assert after[u.slide_dof] - before[u.slide_dof] == pytest.approx(f1 - f0, abs=64 * EPS * scale)
-            assert after[u.hinge_dof] - before[u.hinge_dof] == pytest.approx(t1 - t0, abs=64 * EPS * scale)
+            assert after[u.slide_dof] - before[u.slide_dof] == pytest.approx(
+                f1 - f0, abs=64 * EPS * scale
+            )
+            assert after[u.hinge_dof] - before[u.hinge_dof] == pytest.approx(
+                t1 - t0, abs=64 * EPS * scale
+            )
             assert abs(t1 - t0) > 1e-3 and abs(f1 - f0) > 1e-1
         forces.check(d)
 
@@ -106,7 +112,7 @@ def energy_drift(arm, h, seconds=1.0):
     m.opt.timestep = h
     d = arm.make_data()
     arm.set_state(d, x=[0.01, -0.005], theta=[0.3, -0.4])
-    for u, w in zip(arm.units, (1.0, -2.0)):
+    for u, w in zip(arm.units, (1.0, -2.0), strict=False):
         d.qvel[u.hinge_dof] = w
     M = np.zeros((m.nv, m.nv))
 
@@ -114,8 +120,15 @@ def energy_drift(arm, h, seconds=1.0):
         mujoco.mj_forward(m, d)
         mujoco.mj_fullM(m, d, M)
         terms = [0.5 * d.qvel @ M @ d.qvel, -np.sum(m.body_mass[:, None] * m.opt.gravity * d.xipos)]
-        terms += [gas.potential_energy(d.qpos[u.slide_qpos], d.qpos[u.hinge_qpos], *u.params.geometry(),
-                                       u.params.ambient_pressure_pa) for u in arm.units]
+        terms += [
+            gas.potential_energy(
+                d.qpos[u.slide_qpos],
+                d.qpos[u.hinge_qpos],
+                *u.params.geometry(),
+                u.params.ambient_pressure_pa,
+            )
+            for u in arm.units
+        ]
         return sum(terms), sum(abs(t) for t in terms)
 
     try:
@@ -138,7 +151,7 @@ def energy_drift(arm, h, seconds=1.0):
 def test_coupled_arm_conserves_energy(arm):
     d1, scale, swing = energy_drift(arm, 1e-4)
     d2, _, _ = energy_drift(arm, 2e-4)
-    assert swing > 0.3                          # the arm really moves (elbow swings > 0.3 rad)
+    assert swing > 0.3  # the arm really moves (elbow swings > 0.3 rad)
     # A wrong sign or a force on the wrong dof would change E by O(1) J; an RK4 error of the
     # right physics shrinks at least as h^4 (Richardson from the 2h run), plus the round-off of
     # summing energy terms of size `scale` (~4e3 J: gas potentials) a few times: 16 eps scale.
@@ -159,7 +172,9 @@ def input_matrix(arm):
 
 def tde_mode(beta, beta_bar):
     """Largest |eigenvalue| of the decentralised TDE command recursion F(k) = (I - Bbar^-1 beta) F(k-1) + ..."""
-    return np.abs(np.linalg.eigvals(np.eye(len(beta)) - np.diag(1.0 / np.asarray(beta_bar)) @ beta)).max()
+    return np.abs(
+        np.linalg.eigvals(np.eye(len(beta)) - np.diag(1.0 / np.asarray(beta_bar)) @ beta)
+    ).max()
 
 
 def test_decentralised_tde_tracks_with_per_joint_gains_and_fails_with_the_paper_gain(arm):
@@ -169,10 +184,13 @@ def test_decentralised_tde_tracks_with_per_joint_gains_and_fails_with_the_paper_
     with pytest.raises((DivergenceError, ChamberCollapseError)) as exc:
         runner.run(arm, controller_options={"beta_bar": 250.0}, settings=Settings(duration_s=0.5))
     assert exc.value.result.n_samples < 300
-    r = runner.run(arm, controller_options=[{"beta_bar": 400.0}, {"beta_bar": 800.0}],
-                   settings=Settings(duration_s=2.5))
+    r = runner.run(
+        arm,
+        controller_options=[{"beta_bar": 400.0}, {"beta_bar": 800.0}],
+        settings=Settings(duration_s=2.5),
+    )
     assert r.status == "completed"
-    assert np.ptp(r.theta, axis=0).min() > 0.9          # both joints move (default Cosine swing 1 rad)
+    assert np.ptp(r.theta, axis=0).min() > 0.9  # both joints move (default Cosine swing 1 rad)
     # After the start-up transient (about 3 tau_c = 0.2 s, allow 1 s) each joint tracks within
     # 1 % of its 1 rad swing.
     assert max(m["max_abs_error_rad"] for m in r.metrics(settle_time_s=1.0)) < 0.01
@@ -181,10 +199,26 @@ def test_decentralised_tde_tracks_with_per_joint_gains_and_fails_with_the_paper_
 
 def test_cli_per_joint_references_and_options(tmp_path, capsys):
     out = tmp_path / "arm.npz"
-    rc = cli.main(["simulate", "--model", str(ARM_XML), "--duration", "0.3", "--quiet",
-                   "--reference", "cosine:0.2", "--reference", "constant:0.1",
-                   "--joint-option", "shoulder:beta_bar=400", "--joint-option", "1:beta-bar=800",
-                   "--out", str(out)])
+    rc = cli.main(
+        [
+            "simulate",
+            "--model",
+            str(ARM_XML),
+            "--duration",
+            "0.3",
+            "--quiet",
+            "--reference",
+            "cosine:0.2",
+            "--reference",
+            "constant:0.1",
+            "--joint-option",
+            "shoulder:beta_bar=400",
+            "--joint-option",
+            "1:beta-bar=800",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     r = load_npz(out)
     assert [c["beta_bar"] for c in r["settings"]["controllers"]] == [400.0, 800.0]
@@ -192,12 +226,15 @@ def test_cli_per_joint_references_and_options(tmp_path, capsys):
     assert r["theta_ref"][-1, 1] == 0.1
 
 
-@pytest.mark.parametrize("item, match", [
-    ("wrist:beta_bar=1", "no unit 'wrist'"),
-    ("5:beta_bar=1", "no unit '5'"),
-    ("elbow-beta_bar=1", "expected UNIT:KEY=VALUE"),
-    ("elbow:beta_bar=big", "'big' is not a number"),
-])
+@pytest.mark.parametrize(
+    "item, match",
+    [
+        ("wrist:beta_bar=1", "no unit 'wrist'"),
+        ("5:beta_bar=1", "no unit '5'"),
+        ("elbow-beta_bar=1", "expected UNIT:KEY=VALUE"),
+        ("elbow:beta_bar=big", "'big' is not a number"),
+    ],
+)
 def test_joint_option_errors(item, match):
     args = argparse.Namespace(joint_option=[item])
     with pytest.raises(PneusealError, match=match):
@@ -207,7 +244,10 @@ def test_joint_option_errors(item, match):
 def test_joint_options_override_the_all_unit_options():
     names = ["shoulder", "elbow"]
     args = argparse.Namespace(joint_option=["elbow:tau-c=0.05"])
-    assert run_options.joint_options(args, {"tau_c": 0.1}, names) == [{"tau_c": 0.1}, {"tau_c": 0.05}]
+    assert run_options.joint_options(args, {"tau_c": 0.1}, names) == [
+        {"tau_c": 0.1},
+        {"tau_c": 0.05},
+    ]
     args.joint_option = None
     assert run_options.joint_options(args, {"tau_c": 0.1}, names) == {"tau_c": 0.1}
 
@@ -216,6 +256,7 @@ def test_model_recommended_controller_settings_apply_unless_overridden():
     from pneuseal_mj import runner
     from pneuseal_mj.model import PneumaticModel, model_path
     from pneuseal_mj.simulation import Settings
+
     arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
     assert [u.controller_defaults for u in arm.units] == [{"beta_bar": 400.0}, {"beta_bar": 800.0}]
     s = Settings(duration_s=0.3)
@@ -228,13 +269,18 @@ def test_model_recommended_controller_settings_apply_unless_overridden():
     assert r.status == "completed"
 
 
-@pytest.mark.parametrize("data,error", [("beta_bar=fast", "key=number"), ("beta_bra=400", "unknown controller setting")])
+@pytest.mark.parametrize(
+    "data,error", [("beta_bar=fast", "key=number"), ("beta_bra=400", "unknown controller setting")]
+)
 def test_bad_controller_recommendation_is_named(data, error):
-    import mujoco
     from pneuseal_mj import runner
     from pneuseal_mj.errors import ModelError, ParameterError
     from pneuseal_mj.model import PneumaticModel, model_path
-    xml = model_path().read_text().replace(
-        "<custom>", f'<custom><text name="pneuseal:sea:controller" data="{data}"/>')
+
+    xml = (
+        model_path()
+        .read_text()
+        .replace("<custom>", f'<custom><text name="pneuseal:sea:controller" data="{data}"/>')
+    )
     with pytest.raises((ModelError, ParameterError), match=error):
         runner.run(PneumaticModel.from_xml_string(xml), settings=None)

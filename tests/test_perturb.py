@@ -27,11 +27,14 @@ def test_the_robustness_sweeps_draws_are_those_of_before_the_merge_of_the_two_pa
     assert sweep_plan.drawn(p, p.points[0], 199)["sea.piston_coulomb_n"] == 1.860121717541754
 
 
-@pytest.mark.parametrize("entry,match", [
-    ({"relative": 0.5, "distribution": "normal"}, "normal distribution"),
-    ({"relative": 1.5}, "relative = 1.5"),
-    ({"relative": 0}, "relative"),
-])
+@pytest.mark.parametrize(
+    "entry,match",
+    [
+        ({"relative": 0.5, "distribution": "normal"}, "normal distribution"),
+        ({"relative": 1.5}, "relative = 1.5"),
+        ({"relative": 0}, "relative"),
+    ],
+)
 def test_sweep_and_env_refuse_the_same_spec_with_the_same_message(tmp_path, entry, match):
     name = "sea.piston_coulomb_n"
     with pytest.raises(ParameterError, match=match) as from_env:
@@ -45,7 +48,9 @@ def test_sweep_and_env_refuse_the_same_spec_with_the_same_message(tmp_path, entr
 
 
 def test_standard_draws_are_one_stream_per_name():
-    a, b = perturb.parse_spec({"sea.area_front_m2": {"relative": 0.1}, "sea.area_back_m2": {"relative": 0.1}})
+    a, b = perturb.parse_spec(
+        {"sea.area_front_m2": {"relative": 0.1}, "sea.area_back_m2": {"relative": 0.1}}
+    )
     assert not np.array_equal(perturb.standard_draws(3, a, 5), perturb.standard_draws(3, b, 5))
     # the first samples do not depend on how many are drawn
     assert np.array_equal(perturb.standard_draws(3, a, 5), perturb.standard_draws(3, a, 9)[:5])

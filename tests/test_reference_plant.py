@@ -16,18 +16,18 @@ from pneuseal_mj.reference_plant import ReferencePlant
 from pneuseal_mj.simulation import Settings, simulate
 from pneuseal_mj.trajectories import Cosine
 
-DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+DT = Settings().control_period_s  # the loop's sample period: controllers are given it
 
 # Table 1 as written in models/pneumatic_sea/pneumatic_sea.xml, copied here by hand
 A1, A2, V0, M_AIR, R, T, PATM = 0.0011, 0.0009, 0.0003, 3.6123e-4, 287.0, 293.0, 101325.0
-C = 3 * 0.03 * (0.02**2 - 0.01**2) / 2          # three vane chambers, delta (r_out^2 - r_in^2) / 2
-STATES = [(0.0, 0.0), (0.01, 0.2), (-0.02, 0.5), (0.03, -0.4)]   # (x [m], theta [rad])
+C = 3 * 0.03 * (0.02**2 - 0.01**2) / 2  # three vane chambers, delta (r_out^2 - r_in^2) / 2
+STATES = [(0.0, 0.0), (0.01, 0.2), (-0.02, 0.5), (0.03, -0.4)]  # (x [m], theta [rad])
 
 
 def boyle(x, theta, n=1.0):
     """Pressures, piston force and hinge torque from P V^n = const with the initial air masses."""
     V1, V2 = V0 - A1 * x + C * theta, V0 + A2 * x - C * theta
-    P0 = M_AIR * R * T / V0                      # both circuits start at V0 with the same mass
+    P0 = M_AIR * R * T / V0  # both circuits start at V0 with the same mass
     P1, P2 = P0 * (V0 / V1) ** n, P0 * (V0 / V2) ** n
     # circuit 1 pushes the piston's front face back, circuit 2 its back face forward, the
     # atmosphere the rod's cross-section A1 - A2 forward; the vanes see P1 - P2 over C per rad
@@ -65,7 +65,9 @@ def test_both_paths_match_boyles_law(x, theta, n, sea, adiabatic):
     P1, P2, F, tau = boyle(x, theta, n)
     pm = sea if n == 1.0 else adiabatic
     assert pm.units[0].params.polytropic_exponent == n
-    ref = ReferencePlant(str(model_path()) if n == 1.0 else adiabatic_text(), friction=False, disturbance=False)
+    ref = ReferencePlant(
+        str(model_path()) if n == 1.0 else adiabatic_text(), friction=False, disturbance=False
+    )
     rP1, rP2 = ref.pressures(np.array([x]), np.array([theta]))
     rF, rtau = ref.gas_forces(np.array([x]), np.array([theta]))
     p = pm.units[0].params
@@ -95,15 +97,17 @@ def test_polytropic_pressure_by_hand_from_pv_n_constant(adiabatic):
     compressed by 10 % (x = 0.1 V0 / A1 at theta = 0) from P0 = 101253.97 Pa at rest."""
     x = 0.1 * V0 / A1
     V1 = 0.9 * V0
-    P0 = 101253.97   # m R T / V0, test_hand_values_at_rest
+    P0 = 101253.97  # m R T / V0, test_hand_values_at_rest
     # adiabatic: (1 / 0.9)^1.4 = exp(1.4 * 0.1053605) = 1.158933, P1 = 117347.2 Pa
     # (Boyle: 101253.97 / 0.9 = 112504.4 Pa)
     expect = 117347.2
     assert P0 * V0**1.4 == pytest.approx(expect * V1**1.4, rel=1e-5)
     ref = ReferencePlant(adiabatic_text())
     p = adiabatic.units[0].params
-    got = [ref.pressures(np.array([x]), np.array([0.0]))[0][0],
-           gas.pressures(x, 0.0, *p.geometry(), p.polytropic_exponent)[0]]
+    got = [
+        ref.pressures(np.array([x]), np.array([0.0]))[0][0],
+        gas.pressures(x, 0.0, *p.geometry(), p.polytropic_exponent)[0],
+    ]
     d = adiabatic.make_data()
     with PneumaticForces(adiabatic, friction=False, disturbance=False) as forces:
         forces.prepare(d)
@@ -116,7 +120,7 @@ def test_polytropic_pressure_by_hand_from_pv_n_constant(adiabatic):
     P2 = 90697.7
     assert d.qfrc_passive[0] == pytest.approx(-expect * A1 + P2 * A2 + PATM * (A1 - A2), rel=1e-5)
     for P1 in got:
-        assert P1 == pytest.approx(expect, rel=1e-6)   # 7 digits written above
+        assert P1 == pytest.approx(expect, rel=1e-6)  # 7 digits written above
     assert gas.pressures(x, 0.0, *p.geometry())[0] == pytest.approx(112504.4, rel=1e-5)
 
 
@@ -140,8 +144,14 @@ def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
 def test_open_loop_matches_at_n_1p4_for_3_s(uncertain, adiabatic):
     """The adiabatic plant: MuJoCo with the callback against the reference plant's own code."""
     from pneuseal_mj.plants import MuJoCoPlant
+
     s = Settings(duration_s=3.0, friction=uncertain, disturbance=uncertain)
-    run = lambda plant: simulate(plant, [controllers.OpenLoop(DT)], [Cosine()], [adiabatic.units[0].params], s)  # noqa: E731
+
+    def run(plant):
+        return simulate(
+            plant, [controllers.OpenLoop(DT)], [Cosine()], [adiabatic.units[0].params], s
+        )
+
     a = run(MuJoCoPlant(adiabatic, uncertain, uncertain))
     b = run(ReferencePlant(adiabatic_text(), friction=uncertain, disturbance=uncertain))
     iso = runner.run(controller="open-loop", settings=s)
@@ -161,22 +171,35 @@ def test_numpy_plant_detects_a_different_model():
     # only) is visible within 3 s
     s = Settings(duration_s=3.0)
     a = runner.run(controller="open-loop", settings=s, plant="mujoco")
-    text = open(model_path()).read().replace("3.6123e-4 3.6123e-4", f"{3.6123e-4 * 1.01!r} 3.6123e-4")
-    b = simulate(ReferencePlant(text), [controllers.OpenLoop(DT)], [Cosine()],
-                 [PneumaticModel.load().units[0].params], s)
+    text = (
+        open(model_path()).read().replace("3.6123e-4 3.6123e-4", f"{3.6123e-4 * 1.01!r} 3.6123e-4")
+    )
+    b = simulate(
+        ReferencePlant(text),
+        [controllers.OpenLoop(DT)],
+        [Cosine()],
+        [PneumaticModel.load().units[0].params],
+        s,
+    )
     assert np.abs(a.theta - b.theta).max() > 1e-4
 
 
 def test_numpy_plant_reads_its_inertias_from_the_mjcf_and_refuses_coupled_ones():
     p = NumpyPlant.from_model(PneumaticModel.load())
-    assert p.p["B"] == pytest.approx([1.5], abs=1e-12) and p.p["I"] == pytest.approx([0.04], abs=1e-12)
+    assert p.p["B"] == pytest.approx([1.5], abs=1e-12) and p.p["I"] == pytest.approx(
+        [0.04], abs=1e-12
+    )
     # torque -mgh sin(theta), mgh = 2.0387 kg * 9.81 m/s^2 * 0.1 m = 2 N m
-    assert p.p["g_sin"] == pytest.approx([-2.0], abs=1e-12) and p.p["g_cos"] == pytest.approx([0.0], abs=1e-15)
+    assert p.p["g_sin"] == pytest.approx([-2.0], abs=1e-12) and p.p["g_cos"] == pytest.approx(
+        [0.0], abs=1e-15
+    )
     assert p.physics_dt == 1e-4 and p.unit_names == ["sea"]
     with pytest.raises(ParameterError, match="couples its joints"):
-        runner.run(str(model_path("arm2/arm2.xml")), plant="numpy", settings=Settings(duration_s=0.01))
+        runner.run(
+            str(model_path("arm2/arm2.xml")), plant="numpy", settings=Settings(duration_s=0.01)
+        )
     with pytest.raises(ParameterError, match="values, expected 12 or 13"):
-        ReferencePlant(open(model_path()).read().replace(" 101325\"", "\""))
+        ReferencePlant(open(model_path()).read().replace(' 101325"', '"'))
 
 
 def test_reference_plant_gravity_torque_of_a_tilted_arm():
@@ -196,14 +219,23 @@ def test_open_loop_matches_with_every_parameter_distinct():
     """Table 1 repeats values (V10 = V20, m1 = m2, equal friction pairs, equal frequencies), so a
     swap of two such slots is invisible on the bundled model; here every value differs."""
     from pneuseal_mj.plants import MuJoCoPlant
-    text = (open(model_path()).read()
-            .replace("0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325",
-                     "0.0011 0.0009 0.00031 0.00029 3.7e-4 3.5e-4 288 292 0.031 0.021 0.009 101000")
-            .replace('data="0.02 0.02 2 2"', 'data="0.021 0.018 2.2 1.7"')
-            .replace('data="0.61 60 0 1 60 1.5707963267948966"', 'data="0.61 61 0.3 1.1 57 1.4"'))
+
+    text = (
+        open(model_path())
+        .read()
+        .replace(
+            "0.0011 0.0009 0.0003 0.0003 3.6123e-4 3.6123e-4 287 293 0.03 0.02 0.01 101325",
+            "0.0011 0.0009 0.00031 0.00029 3.7e-4 3.5e-4 288 292 0.031 0.021 0.009 101000",
+        )
+        .replace('data="0.02 0.02 2 2"', 'data="0.021 0.018 2.2 1.7"')
+        .replace('data="0.61 60 0 1 60 1.5707963267948966"', 'data="0.61 61 0.3 1.1 57 1.4"')
+    )
     pm = PneumaticModel.from_xml_string(text)
     s = Settings(duration_s=2.0)
-    run = lambda plant: simulate(plant, [controllers.OpenLoop(DT)], [Cosine()], [pm.units[0].params], s)  # noqa: E731
+
+    def run(plant):
+        return simulate(plant, [controllers.OpenLoop(DT)], [Cosine()], [pm.units[0].params], s)
+
     a, b = run(MuJoCoPlant(pm)), run(ReferencePlant(text))
     assert np.abs(a.theta).max() > 0.3
     # as in the 3 s comparison above: the same RK4 on the same equations, round-off only

@@ -18,7 +18,7 @@ from pneuseal_mj.simulation import Settings
 DURATION_S = 1.0
 SETTLE_S = 0.6
 SETTLED_VIEW = f"Tracking error, t >= {SETTLE_S:g} s [rad]"
-STUDY_SETTLE_S = 2.0   # the studies' metrics window (their Settings' default)
+STUDY_SETTLE_S = 2.0  # the studies' metrics window (their Settings' default)
 
 
 def blueprint_views(rec):
@@ -37,34 +37,53 @@ def blueprint_views(rec):
                 "class": comp["ViewBlueprint:class_identifier"][0],
                 "origin": comp["ViewBlueprint:space_origin"][0],
                 "contents": parts.get(path + "/ViewContents", {}).get("ViewContents:query", []),
-                "time_ranges": parts.get(path + "/VisibleTimeRanges", {}).get("VisibleTimeRanges:ranges"),
-                "y_range": (parts.get(path + "/ScalarAxis", {}).get("ScalarAxis:range") or [None])[0]}
+                "time_ranges": parts.get(path + "/VisibleTimeRanges", {}).get(
+                    "VisibleTimeRanges:ranges"
+                ),
+                "y_range": (parts.get(path + "/ScalarAxis", {}).get("ScalarAxis:range") or [None])[
+                    0
+                ],
+            }
     return views, parts
 
 
 def _run(controller, options, settings=None):
     try:
-        return runner.run(controller=controller, controller_options=options,
-                          settings=settings or Settings(duration_s=DURATION_S, settle_time_s=SETTLE_S))
+        return runner.run(
+            controller=controller,
+            controller_options=options,
+            settings=settings or Settings(duration_s=DURATION_S, settle_time_s=SETTLE_S),
+        )
     except SimulationError as exc:
         return exc.result
 
 
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory):
-    runs = [("TDE", _run("tde", {})),
-            ("ESO paper tau_o 1/30", _run("eso", {"tau_o": 1 / 30})),   # collapses at ~0.53 s
-            ("TDE + learning, gamma 0.1", _run("tde-learning", {"gamma": 0.1}))]
+    runs = [
+        ("TDE", _run("tde", {})),
+        ("ESO paper tau_o 1/30", _run("eso", {"tau_o": 1 / 30})),  # collapses at ~0.53 s
+        ("TDE + learning, gamma 0.1", _run("tde-learning", {"gamma": 0.1})),
+    ]
     assert runs[1][1].status != "completed" and 0 < runs[1][1].t[-1] < SETTLE_S
-    metrics = [{"run": label, "status": r.status, **{k: v for k, v in r.metrics(0.0)[0].items() if k != "unit"}}
-               for label, r in runs]
+    metrics = [
+        {
+            "run": label,
+            "status": r.status,
+            **{k: v for k, v in r.metrics(0.0)[0].items() if k != "unit"},
+        }
+        for label, r in runs
+    ]
     path = tmp_path_factory.mktemp("cmp") / "cmp.rrd"
     write_comparison(path, runs, metrics=metrics, title="test comparison")
     return Recording(path), runs, metrics
 
 
-SAFE = {"TDE": "TDE", "ESO paper tau_o 1/30": "ESO_paper_tau_o_1_30",
-        "TDE + learning, gamma 0.1": "TDE_learning_gamma_0_1"}
+SAFE = {
+    "TDE": "TDE",
+    "ESO paper tau_o 1/30": "ESO_paper_tau_o_1_30",
+    "TDE + learning, gamma 0.1": "TDE_learning_gamma_0_1",
+}
 
 
 def test_every_run_is_a_subtree_with_all_its_samples(compared):
@@ -75,11 +94,14 @@ def test_every_run_is_a_subtree_with_all_its_samples(compared):
             assert len(rec.times_ns(f"{unit}/{leaf}")) == r.n_samples, (label, leaf)
             _assert_f32_close(rec.scalars(f"{unit}/{leaf}"), r.series[key][:, 0])
         _assert_f32_close(rec.scalars(f"{unit}/controller/tracking_error_rad"), r.error[:, 0])
-        np.testing.assert_array_equal(rec.times_ns(f"{unit}/state/hinge_angle_rad"),
-                                      np.rint(r.t * 1e9).astype(np.int64))
+        np.testing.assert_array_equal(
+            rec.times_ns(f"{unit}/state/hinge_angle_rad"), np.rint(r.t * 1e9).astype(np.int64)
+        )
         for name, values in r.signals[0].items():
             _assert_f32_close(rec.scalars(f"{unit}/controller/internal/{name}"), values)
-        assert rec.static[f"/runs/{SAFE[label]}/run/status"]["TextDocument:text"][0].startswith(r.status)
+        assert rec.static[f"/runs/{SAFE[label]}/run/status"]["TextDocument:text"][0].startswith(
+            r.status
+        )
     # the runs differ, so a swapped subtree would be caught
     assert not np.allclose(runs[0][1].force[:100], runs[2][1].force[:100])
 
@@ -88,9 +110,13 @@ def test_legend_names_are_the_run_labels_one_colour_per_run(compared):
     rec, runs, _ = compared
     for j, (label, _) in enumerate(runs):
         unit = f"/runs/{SAFE[label]}/units/sea"
-        for leaf, name in (("state/hinge_angle_rad", label), ("controller/tracking_error_rad", label),
-                           ("command/motor_force_n", label), ("pneumatics/p1_front_pa", label + " p1"),
-                           ("pneumatics/p2_back_pa", label + " p2")):
+        for leaf, name in (
+            ("state/hinge_angle_rad", label),
+            ("controller/tracking_error_rad", label),
+            ("command/motor_force_n", label),
+            ("pneumatics/p1_front_pa", label + " p1"),
+            ("pneumatics/p2_back_pa", label + " p2"),
+        ):
             style = rec.static[f"{unit}/{leaf}"]
             assert style["SeriesLines:names"] == [name]
             rgba = style["SeriesLines:colors"][0]
@@ -100,7 +126,9 @@ def test_legend_names_are_the_run_labels_one_colour_per_run(compared):
     # one shared reference, drawn once, in its own colour
     ref = rec.static["/runs/TDE/units/sea/reference/desired_angle_rad"]
     assert ref["SeriesLines:names"] == ["desired θ_d"]
-    assert ((ref["SeriesLines:colors"][0] >> 8) & 0xFFFFFF) == (REFERENCE_COLOR[0] << 16 | REFERENCE_COLOR[1] << 8 | REFERENCE_COLOR[2])
+    assert ((ref["SeriesLines:colors"][0] >> 8) & 0xFFFFFF) == (
+        REFERENCE_COLOR[0] << 16 | REFERENCE_COLOR[1] << 8 | REFERENCE_COLOR[2]
+    )
 
 
 def test_blueprint_overlays_the_runs_and_has_a_3d_tab_per_run(compared):
@@ -108,11 +136,13 @@ def test_blueprint_overlays_the_runs_and_has_a_3d_tab_per_run(compared):
     assert len(rec.blueprints) == 1
     views, _ = blueprint_views(rec)
     paths = [f"/runs/{SAFE[label]}/units/sea" for label, _ in runs]
-    expect = {"Hinge angle θ and reference θ_d [rad]": ["state/hinge_angle_rad"],
-              "Tracking error θ_d - θ [rad]": ["controller/tracking_error_rad"],
-              SETTLED_VIEW: ["controller/tracking_error_rad"],
-              "Motor force F_m [N]": ["command/motor_force_n"],
-              "Chamber pressures p1, p2 [Pa]": ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"]}
+    expect = {
+        "Hinge angle θ and reference θ_d [rad]": ["state/hinge_angle_rad"],
+        "Tracking error θ_d - θ [rad]": ["controller/tracking_error_rad"],
+        SETTLED_VIEW: ["controller/tracking_error_rad"],
+        "Motor force F_m [N]": ["command/motor_force_n"],
+        "Chamber pressures p1, p2 [Pa]": ["pneumatics/p1_front_pa", "pneumatics/p2_back_pa"],
+    }
     for name, leaves in expect.items():
         v = views[name]
         assert v["class"] == "TimeSeries"
@@ -120,8 +150,13 @@ def test_blueprint_overlays_the_runs_and_has_a_3d_tab_per_run(compared):
     angle = views["Hinge angle θ and reference θ_d [rad]"]["contents"]
     assert [c for c in angle if "reference" in c] == [f"{paths[0]}/reference/desired_angle_rad"]
     for label, _ in runs:
-        assert views[f"3D: {label}"] == {"class": "3D", "origin": f"/runs/{SAFE[label]}/world",
-                                         "contents": ["$origin/**"], "time_ranges": None, "y_range": None}
+        assert views[f"3D: {label}"] == {
+            "class": "3D",
+            "origin": f"/runs/{SAFE[label]}/world",
+            "contents": ["$origin/**"],
+            "time_ranges": None,
+            "y_range": None,
+        }
     assert views["Metrics"]["origin"] == "/metrics/table"
     assert views["rms_error_rad"]["class"] == "BarChart"
 
@@ -130,18 +165,24 @@ def test_settled_error_view_and_y_ranges_from_the_completed_runs(compared):
     rec, runs, _ = compared
     views, _ = blueprint_views(rec)
     settled = views[SETTLED_VIEW]
-    assert settled["time_ranges"] == [{"timeline": "sim", "range": {"start": int(SETTLE_S * 1e9), "end": None}}]
+    assert settled["time_ranges"] == [
+        {"timeline": "sim", "range": {"start": int(SETTLE_S * 1e9), "end": None}}
+    ]
     done = [r for _, r in runs if r.status == "completed"]
     # The collapsing run's last samples would set the scale; the fixed ranges cover the
     # completed runs plus a 5 % margin of their span on each side, and nothing more.
-    for name, values in (("Motor force F_m [N]", [r.force for r in done]),
-                         (SETTLED_VIEW, [r.error[r.t >= SETTLE_S] for r in done])):
+    for name, values in (
+        ("Motor force F_m [N]", [r.force for r in done]),
+        (SETTLED_VIEW, [r.error[r.t >= SETTLE_S] for r in done]),
+    ):
         lo, hi = min(v.min() for v in values), max(v.max() for v in values)
         pad = 0.05 * (hi - lo)
         assert views[name]["y_range"] == pytest.approx([lo - pad, hi + pad], rel=1e-12), name
     stopped = runs[1][1]
-    assert np.abs(stopped.force).max() > views["Motor force F_m [N]"]["y_range"][1] or \
-        np.abs(stopped.p1).max() > views["Chamber pressures p1, p2 [Pa]"]["y_range"][1]
+    assert (
+        np.abs(stopped.force).max() > views["Motor force F_m [N]"]["y_range"][1]
+        or np.abs(stopped.p1).max() > views["Chamber pressures p1, p2 [Pa]"]["y_range"][1]
+    )
 
 
 def test_no_fixed_ranges_when_every_run_completed(tmp_path):
@@ -175,7 +216,9 @@ def test_scene_per_run_from_the_recorded_angles(compared):
     for label, r in runs:
         q = rec.column(f"/runs/{SAFE[label]}/world/link", "Transform3D:quaternion")
         half = r.theta[:, 0] / 2
-        expected = np.stack([np.zeros_like(half), np.sin(half), np.zeros_like(half), np.cos(half)], axis=1)
+        expected = np.stack(
+            [np.zeros_like(half), np.sin(half), np.zeros_like(half), np.cos(half)], axis=1
+        )
         np.testing.assert_allclose(q, expected, atol=4 * np.finfo(np.float32).eps)
         assert len(rec.times_ns(f"/runs/{SAFE[label]}/world/piston/piston_head")) == r.n_samples
 
@@ -186,7 +229,7 @@ def test_body_poses_from_joint_positions_equal_the_recorded_poses(tmp_path, sea)
     xpos, xquat = body_poses(sea, r)
     np.testing.assert_allclose(xpos, r.xpos, rtol=0, atol=1e-15)
     np.testing.assert_allclose(xquat, r.xquat, rtol=0, atol=1e-15)
-    assert np.ptp(r.theta) > 0.3   # the link turned: not a comparison of rest poses
+    assert np.ptp(r.theta) > 0.3  # the link turned: not a comparison of rest poses
 
 
 def test_metrics_against_a_grid_axis(tmp_path):
@@ -222,14 +265,20 @@ def test_reproduce_fig4_writes_one_recording_with_every_run(fig4_rrd):
     views, _ = blueprint_views(rec)
     for row in rows:
         label = row["run"]
-        sub = [p for p in rec.temporal if p.endswith("/units/sea/controller/tracking_error_rad")
-               and rec.static[p]["SeriesLines:names"] == [label]]
+        sub = [
+            p
+            for p in rec.temporal
+            if p.endswith("/units/sea/controller/tracking_error_rad")
+            and rec.static[p]["SeriesLines:names"] == [label]
+        ]
         assert len(sub) == 1, label
         t = rec.times_ns(sub[0]) * 1e-9
         e = rec.scalars(sub[0])
         # the recorded error reproduces the metrics table's RMS error (float32 storage)
         window = t >= STUDY_SETTLE_S if row["window"] == "t >= 2 s" else np.ones_like(t, bool)
-        assert float(np.sqrt(np.mean(e[window] ** 2))) == pytest.approx(float(row["rms_error_rad"]), rel=1e-5)
+        assert float(np.sqrt(np.mean(e[window] ** 2))) == pytest.approx(
+            float(row["rms_error_rad"]), rel=1e-5
+        )
         if row["status"] == "completed":
             assert len(t) == 10000
         assert f"3D: {label}" in views
@@ -248,19 +297,25 @@ def test_reproduce_bad_rrd_is_one_line_before_any_simulation(tmp_path, monkeypat
     calls = _no_simulation(monkeypatch)
     afile = tmp_path / "afile"
     afile.write_text("x")
-    rrd = {"existing-file": afile, "below-a-file": afile / "rrd", "proc": "/proc/pneuseal-rrd",
-           "study-file-is-a-dir": tmp_path / "rrd"}[case]
+    rrd = {
+        "existing-file": afile,
+        "below-a-file": afile / "rrd",
+        "proc": "/proc/pneuseal-rrd",
+        "study-file-is-a-dir": tmp_path / "rrd",
+    }[case]
     if case == "study-file-is-a-dir":
         (tmp_path / "rrd" / "fig4.rrd").mkdir(parents=True)
     rc = cli.main(["reproduce", "fig4", "--outdir", str(tmp_path / "out"), "--rrd", str(rrd)])
     err = capsys.readouterr()
     assert rc == 2 and not calls and err.out == ""
-    assert err.err.count("\n") == 1 and err.err.startswith("pneuseal: error: ") and str(rrd) in err.err
+    assert (
+        err.err.count("\n") == 1 and err.err.startswith("pneuseal: error: ") and str(rrd) in err.err
+    )
 
 
 def test_reproduce_unknown_study_is_one_line(tmp_path, monkeypatch, capsys):
     calls = _no_simulation(monkeypatch)
-    with pytest.raises(SystemExit) as info:   # argparse's choices, through the one-line parser
+    with pytest.raises(SystemExit) as info:  # argparse's choices, through the one-line parser
         cli.main(["reproduce", "fig9", "--outdir", str(tmp_path), "--rrd", str(tmp_path)])
     err = capsys.readouterr().err
     assert info.value.code == 2 and not calls and err.count("\n") == 1 and "fig9" in err
@@ -270,7 +325,12 @@ def test_reproduce_unknown_study_is_one_line(tmp_path, monkeypatch, capsys):
 
 
 def test_studies_without_runs_write_no_recording(tmp_path, capsys):
-    assert cli.main(["reproduce", "fig1b", "--outdir", str(tmp_path / "o"), "--rrd", str(tmp_path / "r")]) == 0
+    assert (
+        cli.main(
+            ["reproduce", "fig1b", "--outdir", str(tmp_path / "o"), "--rrd", str(tmp_path / "r")]
+        )
+        == 0
+    )
     assert list((tmp_path / "r").iterdir()) == []
     assert ".rrd" not in capsys.readouterr().out
 
@@ -279,7 +339,9 @@ def test_model_is_loaded_once_per_file(compared, monkeypatch, tmp_path):
     # every run of a study shares the model: one load for the whole comparison
     loads = []
     original = PneumaticModel.load.__func__
-    monkeypatch.setattr(PneumaticModel, "load", classmethod(lambda cls, p=None: loads.append(p) or original(cls, p)))
+    monkeypatch.setattr(
+        PneumaticModel, "load", classmethod(lambda cls, p=None: loads.append(p) or original(cls, p))
+    )
     _, runs, _ = compared
     write_comparison(tmp_path / "once.rrd", runs)
     assert len(loads) == 1
@@ -287,22 +349,40 @@ def test_model_is_loaded_once_per_file(compared, monkeypatch, tmp_path):
 
 def test_reference_drawn_once_only_when_every_run_tracks_the_same(tmp_path):
     a = _run("tde", {}, Settings(duration_s=0.2))
-    b = _run("tde", {}, Settings(duration_s=0.2, control_period_s=5e-4))   # other samples, same function
+    b = _run(
+        "tde", {}, Settings(duration_s=0.2, control_period_s=5e-4)
+    )  # other samples, same function
     c = runner.run(references="constant:0.2", settings=Settings(duration_s=0.2))
 
     def refs(runs, name):
         views, _ = blueprint_views(Recording(write_comparison(tmp_path / name, runs)))
-        return [p for p in views["Hinge angle θ and reference θ_d [rad]"]["contents"] if "reference" in p]
+        return [
+            p
+            for p in views["Hinge angle θ and reference θ_d [rad]"]["contents"]
+            if "reference" in p
+        ]
 
-    assert refs([("a", a), ("b", b)], "same.rrd") == ["/runs/a/units/sea/reference/desired_angle_rad"]
-    assert refs([("a", a), ("c", c)], "other.rrd") == [f"/runs/{x}/units/sea/reference/desired_angle_rad" for x in "ac"]
+    assert refs([("a", a), ("b", b)], "same.rrd") == [
+        "/runs/a/units/sea/reference/desired_angle_rad"
+    ]
+    assert refs([("a", a), ("c", c)], "other.rrd") == [
+        f"/runs/{x}/units/sea/reference/desired_angle_rad" for x in "ac"
+    ]
 
 
 def test_two_joint_runs_name_their_units(tmp_path):
     from pneuseal_mj.model import model_path
+
     arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
-    runs = [(f"beta_bar {bb:g}", runner.run(model=arm, controller_options={"beta_bar": bb},
-                                             settings=Settings(duration_s=0.1))) for bb in (400.0, 500.0)]
+    runs = [
+        (
+            f"beta_bar {bb:g}",
+            runner.run(
+                model=arm, controller_options={"beta_bar": bb}, settings=Settings(duration_s=0.1)
+            ),
+        )
+        for bb in (400.0, 500.0)
+    ]
     rec = Recording(write_comparison(tmp_path / "arm.rrd", runs, model=arm))
     for label, r in runs:
         for i, unit in enumerate(r.unit_names):
@@ -310,6 +390,9 @@ def test_two_joint_runs_name_their_units(tmp_path):
             assert rec.static[path]["SeriesLines:names"] == [f"{label}: {unit}"]
             _assert_f32_close(rec.scalars(path), r.theta[:, i])
     # the scene moves, its poses computed from the recorded joint angles of both units
-    poses = [p for p, t in rec.temporal.items() if p.startswith("/runs/beta_bar_400/world/")
-             and "Transform3D:translation" in t.column_names]
+    poses = [
+        p
+        for p, t in rec.temporal.items()
+        if p.startswith("/runs/beta_bar_400/world/") and "Transform3D:translation" in t.column_names
+    ]
     assert len(poses) >= 2 and all(rec.temporal[p].num_rows == runs[0][1].n_samples for p in poses)

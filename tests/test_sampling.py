@@ -15,7 +15,7 @@ from pneuseal_mj.sensors import DifferentiatingSensor
 from pneuseal_mj.simulation import Settings, simulate
 from pneuseal_mj.trajectories import Constant, Cosine, MinimumSnap, from_spec
 
-DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+DT = Settings().control_period_s  # the loop's sample period: controllers are given it
 
 
 class Recorder(Controller):
@@ -40,8 +40,13 @@ class Recorder(Controller):
 
 def test_zero_order_hold_and_causality(table1):
     rec = Recorder()
-    r = simulate(NumpyPlant(str(model_path()), friction=False, disturbance=False), [rec], [Constant()],
-                 [table1], Settings(duration_s=0.02))
+    r = simulate(
+        NumpyPlant(str(model_path()), friction=False, disturbance=False),
+        [rec],
+        [Constant()],
+        [table1],
+        Settings(duration_s=0.02),
+    )
     assert r.n_samples == 20 and r.t[1] == pytest.approx(1e-3)
     # command computed at t_k is row k; it acts only from t_k on: the piston accelerates after
     # sample 5 and samples 0..5 are unaffected (the plant is at rest with a 0.014 N residual)
@@ -98,7 +103,8 @@ def test_pole_placement_gains():
     # any pole polynomial, highest power first: (1 + s/15)^4 expanded, not monic
     tau = 1 / 15
     assert poly_gains([tau**4, 4 * tau**3, 6 * tau**2, 4 * tau, 1]) == pytest.approx(
-        repeated_pole_gains(tau, 4), rel=1e-12)
+        repeated_pole_gains(tau, 4), rel=1e-12
+    )
     assert poly_gains([1, 3, 2]) == (3, 2)  # poles at -1, -2
     with pytest.raises(ValueError):
         repeated_pole_gains(1e-90, 5)  # gains overflow: a named error, not inf
@@ -111,8 +117,13 @@ def test_diverging_controller_stops_with_partial_results(table1):
     # beta_bar far below beta / 2 makes the TDE loop's discrete gain |1 - beta/beta_bar| > 1
     c = controllers.TDE(DT, beta_bar=40.0)
     with pytest.raises(DivergenceError) as info:
-        simulate(NumpyPlant(str(model_path())), [c], [Cosine()], [table1],
-                 Settings(duration_s=2.0, max_abs_force_n=1e5))
+        simulate(
+            NumpyPlant(str(model_path())),
+            [c],
+            [Cosine()],
+            [table1],
+            Settings(duration_s=2.0, max_abs_force_n=1e5),
+        )
     r = info.value.result
     assert 2 < r.n_samples < 2000
     assert np.isfinite(r.force).all() and np.abs(r.force).max() <= 1e5
@@ -163,15 +174,19 @@ def test_lag_compensated_velocity_is_second_order():
 def test_controllers_package_imports_without_mujoco():
     import subprocess
     import sys
-    code = ("import sys, controllers, controllers.eso, controllers.tde_learning, controllers.tde_lpf; "
-            "bad = [m for m in sys.modules if m.split('.')[0] in ('mujoco', 'pneuseal_mj', 'numba', 'rerun')]; "
-            "print(bad); sys.exit(1 if bad else 0)")
+
+    code = (
+        "import sys, controllers, controllers.eso, controllers.tde_learning, controllers.tde_lpf; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('mujoco', 'pneuseal_mj', 'numba', 'rerun')]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_mujoco_autoreset_is_a_divergence(sea):
     from pneuseal_mj.plants import MuJoCoPlant
+
     plant = MuJoCoPlant(sea)
     with plant:
         plant.advance(10)
@@ -210,15 +225,23 @@ class EndRecorder:
 def test_a_raising_controller_stops_the_run_and_reaches_the_logger_with_its_reason(sea, table1):
     from pneuseal_mj.errors import ControllerError
     from pneuseal_mj.plants import MuJoCoPlant
+
     log = EndRecorder()
     with pytest.raises(ControllerError) as info:
-        simulate(MuJoCoPlant(sea), [FailingAt()], [Constant()], [table1], Settings(duration_s=1.0),
-                 logger=log)
+        simulate(
+            MuJoCoPlant(sea),
+            [FailingAt()],
+            [Constant()],
+            [table1],
+            Settings(duration_s=1.0),
+            logger=log,
+        )
     r = log.final
     assert r is info.value.result
     # the class, the exception's type and message and the sample time, in one line
-    assert r.n_samples == 300 and r.status == ("controller FailingAt (unit 'sea') raised RuntimeError: "
-                                               "controller bug at t = 0.3000 s")
+    assert r.n_samples == 300 and r.status == (
+        "controller FailingAt (unit 'sea') raised RuntimeError: controller bug at t = 0.3000 s"
+    )
     assert np.all(r.p1 > 5e4)  # derived series filled for the rows after the last chunk too
 
 
@@ -231,7 +254,9 @@ def test_controller_settings_are_constructor_arguments():
 def test_noise_prefix_does_not_depend_on_the_duration():
     a = runner.run(settings=Settings(duration_s=0.5, noise=True, seed=7))
     b = runner.run(settings=Settings(duration_s=1.0, noise=True, seed=7))
-    assert np.array_equal(a.force, b.force[:500]) and np.array_equal(a.theta_meas, b.theta_meas[:500])
+    assert np.array_equal(a.force, b.force[:500]) and np.array_equal(
+        a.theta_meas, b.theta_meas[:500]
+    )
 
 
 def test_sensor_startup_conventions():
@@ -239,8 +264,8 @@ def test_sensor_startup_conventions():
     acc = [0.0, 2.0, 5.0, 9.0]
     pos = [0.0, 1e-6, 4e-6, 9e-6]
     d, z = DifferentiatingSensor(L), DifferentiatingSensor(L, startup="zero")
-    md = [d.measure(p, a) for p, a in zip(pos, acc)]
-    mz = [z.measure(p, a) for p, a in zip(pos, acc)]
+    md = [d.measure(p, a) for p, a in zip(pos, acc, strict=False)]
+    mz = [z.measure(p, a) for p, a in zip(pos, acc, strict=False)]
     # difference: snap(1) = (a1 - a0) / L^2 from the zero jerk assumed before sample 0
     assert md[1].snap == pytest.approx((acc[1] - acc[0]) / L**2)
     # zero: nothing derived at sample 0, no snap at sample 1, identical from sample 2 on
@@ -249,7 +274,7 @@ def test_sensor_startup_conventions():
     assert mz[1].velocity == md[1].velocity
     assert mz[2:] == md[2:]
     lag = DifferentiatingSensor(L, "lag-compensated", startup="zero").measure(0.0, 3.0)
-    assert lag.velocity == 0.0   # even the (L/2) a lead waits for a position difference
+    assert lag.velocity == 0.0  # even the (L/2) a lead waits for a position difference
     with pytest.raises(ParameterError):
         DifferentiatingSensor(L, startup="none")
     with pytest.raises(ParameterError):

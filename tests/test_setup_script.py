@@ -30,7 +30,9 @@ def checkout(tmp_path):
 
 
 def setup(checkout, *args):
-    out = subprocess.run(["bash", str(checkout / "scripts" / "setup.sh"), *args], capture_output=True, text=True)
+    out = subprocess.run(
+        ["bash", str(checkout / "scripts" / "setup.sh"), *args], capture_output=True, text=True
+    )
     assert out.returncode == 0, out.stderr
     log = checkout / "calls.log"
     calls = log.read_text().splitlines() if log.exists() else []
@@ -40,31 +42,39 @@ def setup(checkout, *args):
 
 def test_setup_installs_once_then_only_after_a_change(checkout):
     first = setup(checkout)
-    assert len(first) == 1 and first[0].startswith("-m pip install") and "-c constraints.txt" in first[0]
+    assert (
+        len(first) == 1
+        and first[0].startswith("-m pip install")
+        and "-c constraints.txt" in first[0]
+    )
     assert (checkout / ".venv" / ".setup-stamp").is_file()
-    assert setup(checkout) == []                       # nothing changed: no pip at all
-    assert len(setup(checkout, "--force")) == 1        # --force reinstalls
+    assert setup(checkout) == []  # nothing changed: no pip at all
+    assert len(setup(checkout, "--force")) == 1  # --force reinstalls
     assert setup(checkout) == []
     with open(checkout / "constraints.txt", "a") as f:
         f.write("# another pin\n")
-    assert len(setup(checkout)) == 1                   # constraints changed
+    assert len(setup(checkout)) == 1  # constraints changed
     assert setup(checkout) == []
     (checkout / "pyproject.toml").write_text((checkout / "pyproject.toml").read_text() + "\n")
-    assert len(setup(checkout)) == 1                   # pyproject changed
+    assert len(setup(checkout)) == 1  # pyproject changed
     (checkout / ".venv" / "pyvenv.cfg").write_text("version = 3.12.1\n")
-    assert len(setup(checkout)) == 1                   # another Python in the venv
+    assert len(setup(checkout)) == 1  # another Python in the venv
     assert setup(checkout) == []
 
 
 def test_a_failed_install_leaves_no_stamp(checkout):
     python = checkout / ".venv" / "bin" / "python"
     python.write_text("#!/bin/sh\nexit 1\n")
-    out = subprocess.run(["bash", str(checkout / "scripts" / "setup.sh")], capture_output=True, text=True)
+    out = subprocess.run(
+        ["bash", str(checkout / "scripts" / "setup.sh")], capture_output=True, text=True
+    )
     assert out.returncode != 0
-    assert not (checkout / ".venv" / ".setup-stamp").exists()   # the next run tries again
+    assert not (checkout / ".venv" / ".setup-stamp").exists()  # the next run tries again
 
 
 def test_an_unknown_option_is_one_line_and_exit_2(checkout):
-    out = subprocess.run(["bash", str(checkout / "scripts" / "setup.sh"), "--fast"], capture_output=True, text=True)
+    out = subprocess.run(
+        ["bash", str(checkout / "scripts" / "setup.sh"), "--fast"], capture_output=True, text=True
+    )
     assert out.returncode == 2
     assert out.stderr.count("\n") == 1 and "--fast" in out.stderr

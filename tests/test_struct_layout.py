@@ -31,7 +31,9 @@ SENTINEL_XML = """<mujoco><size nuserdata="{nud}"/>
   <actuator><general joint="j" dyntype="filter" dynprm="0.1"/></actuator></mujoco>"""
 
 
-@pytest.mark.parametrize("nud, nnumeric, sentinel", [(12345, 37, 8765.4321), (23456, 43, 1234.5678)])
+@pytest.mark.parametrize(
+    "nud, nnumeric, sentinel", [(12345, 37, 8765.4321), (23456, 43, 1234.5678)]
+)
 def test_introspect_offsets_are_where_the_sentinel_scan_finds_the_fields(nud, nnumeric, sentinel):
     numerics = "".join(f"<numeric name='e{i}' data='{i} 0'/>" for i in range(nnumeric))
     m = mujoco.MjModel.from_xml_string(SENTINEL_XML.format(nud=nud, numerics=numerics))
@@ -53,7 +55,7 @@ def test_introspect_offsets_are_where_the_sentinel_scan_finds_the_fields(nud, nn
         assert hits(wd, getattr(d, field).ctypes.data) == {off[f"mjData.{field}"]}, field
     assert off["mjData.qpos"] in hits(wd, d.qpos.ctypes.data)
     # names: the bindings copy it out; the pointer at the offset points at the same bytes
-    assert ctypes.string_at(int(wm[off["mjModel.names"]]), m.nnames) == bytes(m.names)[:m.nnames]
+    assert ctypes.string_at(int(wm[off["mjModel.names"]]), m.nnames) == bytes(m.names)[: m.nnames]
 
 
 def test_the_offsets_hold_for_the_bundled_models():
@@ -63,7 +65,10 @@ def test_the_offsets_hold_for_the_bundled_models():
         w = words(m._address, "mjModel")
         assert w[off["mjModel.nnumeric"] // 8] == m.nnumeric
         assert w[off["mjModel.numeric_data"] // 8] == m.numeric_data.ctypes.data
-        assert ctypes.string_at(int(w[off["mjModel.names"] // 8]), m.nnames) == bytes(m.names)[:m.nnames]
+        assert (
+            ctypes.string_at(int(w[off["mjModel.names"] // 8]), m.nnames)
+            == bytes(m.names)[: m.nnames]
+        )
 
 
 def test_a_description_that_disagrees_with_memory_is_refused(monkeypatch):
@@ -83,8 +88,14 @@ def test_a_description_that_disagrees_with_memory_is_refused(monkeypatch):
 def test_a_model_with_activations_gets_its_forces():
     """A filter actuator makes act_dot non-empty: the userdata pointer is not its neighbour's
     (a scan for the first word holding userdata's address finds act_dot when na = 0)."""
-    xml = model_path().read_text().replace(
-        "</actuator>", '<general name="extra" joint="link_hinge" dyntype="filter" dynprm="0.05" gainprm="0"/></actuator>')
+    xml = (
+        model_path()
+        .read_text()
+        .replace(
+            "</actuator>",
+            '<general name="extra" joint="link_hinge" dyntype="filter" dynprm="0.05" gainprm="0"/></actuator>',
+        )
+    )
     pm = PneumaticModel.from_xml_string(xml)
     assert pm.model.na == 1
     p = pm.units[0].params

@@ -12,7 +12,7 @@ from pneuseal_mj.studies import robustness
 
 try:
     import tomllib
-except ModuleNotFoundError:   # Python < 3.11
+except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,19 +21,26 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_every_package_folder_is_installed():
     # pyproject lists the packages by name: a new subpackage missing there imports from the
     # checkout and is absent from a wheel
-    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("pneuseal_mj", "controllers")
-             for p in (ROOT / top).rglob("__init__.py")}
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for top in ("pneuseal_mj", "controllers")
+        for p in (ROOT / top).rglob("__init__.py")
+    }
     assert "pneuseal_mj.studies" in found
     assert found <= listed
 
 
 # (area_front, air_mass_front, volume_front) relative to Table 1, and each controller's status
-PLANTS = [((1.0, 1.0, 1.0), "completed", "completed"),
-          ((1.1, 0.9, 1.0), "completed", "chamber 1 collapsed"),
-          ((1.2, 0.8, 0.9), "diverged", "chamber 1 collapsed"),
-          ((0.9, 1.1, 1.1), "completed", "completed"),
-          ((0.95, 1.05, 1.0), "completed", "completed")]
+PLANTS = [
+    ((1.0, 1.0, 1.0), "completed", "completed"),
+    ((1.1, 0.9, 1.0), "completed", "chamber 1 collapsed"),
+    ((1.2, 0.8, 0.9), "diverged", "chamber 1 collapsed"),
+    ((0.9, 1.1, 1.1), "completed", "completed"),
+    ((0.95, 1.05, 1.0), "completed", "completed"),
+]
 FIELDS = ("area_front_m2", "air_mass_front_kg", "volume_front_m3")
 
 
@@ -43,12 +50,30 @@ def _sweeps(workdir, eso_plants=PLANTS):
         (workdir / c).mkdir(parents=True)
         with open(workdir / c / "runs.csv", "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["run", "status", *(f"sea.{k}" for k in FIELDS), "sea.rms_error_rad", "sea.rms_force_n"])
+            w.writerow(
+                [
+                    "run",
+                    "status",
+                    *(f"sea.{k}" for k in FIELDS),
+                    "sea.rms_error_rad",
+                    "sea.rms_force_n",
+                ]
+            )
             for i, (scale, tde, eso) in enumerate(plants):
                 status = tde if c == "tde" else eso
                 ok = status == "completed"
-                w.writerow([i, status, *(repr(getattr(table1, k) * s) for k, s in zip(FIELDS, scale)),
-                            (1e-3 if c == "tde" else 9e-3) * (1 + i / 10) if ok else "", 400.0 if ok else ""])
+                w.writerow(
+                    [
+                        i,
+                        status,
+                        *(
+                            repr(getattr(table1, k) * s)
+                            for k, s in zip(FIELDS, scale, strict=False)
+                        ),
+                        (1e-3 if c == "tde" else 9e-3) * (1 + i / 10) if ok else "",
+                        400.0 if ok else "",
+                    ]
+                )
 
 
 def test_robustness_compares_the_same_plants_under_both_controllers(tmp_path):
@@ -66,9 +91,16 @@ def test_robustness_compares_the_same_plants_under_both_controllers(tmp_path):
     assert "(Table 1 plant: 0.513;" in lines[8]
     # plant 2 alone fails under TDE: its volume 0.9 V10 against 1, 1, 1.1, 1 of the stable ones,
     # d = (0.9 - 1.025) / std(0.9, 1, 1, 1.1, 1) = -0.125 / 0.0632
-    assert any(line.startswith("- tde: 1 failed (0 chamber collapses, 1 divergences); strongest: volume_front_m3 "
-                               "-10 % (d = -1.98)") for line in lines)
-    assert any(line.startswith("- eso: 2 failed (2 chamber collapses, 0 divergences)") for line in lines)
+    assert any(
+        line.startswith(
+            "- tde: 1 failed (0 chamber collapses, 1 divergences); strongest: volume_front_m3 "
+            "-10 % (d = -1.98)"
+        )
+        for line in lines
+    )
+    assert any(
+        line.startswith("- eso: 2 failed (2 chamber collapses, 0 divergences)") for line in lines
+    )
 
 
 def test_robustness_refuses_sweeps_of_different_plants(tmp_path):
@@ -86,7 +118,11 @@ def test_the_studies_paper_settings_are_the_controllers_defaults_and_the_default
     from pneuseal_mj.studies import paper
 
     assert paper.PERIOD_S == Settings().control_period_s
-    for name, settings in (("tde", paper.TDE), ("tde-learning", paper.TDE_LEARNING),
-                           ("tde-lpf", paper.TDE_LPF), ("eso", paper.ESO)):
+    for name, settings in (
+        ("tde", paper.TDE),
+        ("tde-learning", paper.TDE_LEARNING),
+        ("tde-lpf", paper.TDE_LPF),
+        ("eso", paper.ESO),
+    ):
         for option, value in settings.items():
             assert runner.default(name, option) == value, (name, option)

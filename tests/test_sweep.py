@@ -80,14 +80,25 @@ def test_runs_csv_columns_rows_and_draws(local_sweep):
     spec, out = local_sweep
     rows = read_rows(out / "runs.csv")
     # full precision: the cells are the drawn values exactly
-    for r, row in zip(sweep_plan.runs(sweep_plan.plan(spec)), rows):
+    for r, row in zip(sweep_plan.runs(sweep_plan.plan(spec)), rows, strict=False):
         assert {k: float(row[k]) for k in r.drawn} == r.drawn
-    assert list(rows[0]) == ["run", "status", "beta_bar", "tau_c", "sea.air_mass_front_kg",
-                             "sea.piston_disturbance_n", *METRIC_COLUMNS]
+    assert list(rows[0]) == [
+        "run",
+        "status",
+        "beta_bar",
+        "tau_c",
+        "sea.air_mass_front_kg",
+        "sea.piston_disturbance_n",
+        *METRIC_COLUMNS,
+    ]
     assert [int(r["run"]) for r in rows] == list(range(8))
     # grid points in product order, `samples` runs each
     assert [(r["beta_bar"], r["tau_c"]) for r in rows[::2]] == [
-        ("250.0", "0.05"), ("250.0", "0.0667"), ("400.0", "0.05"), ("400.0", "0.0667")]
+        ("250.0", "0.05"),
+        ("250.0", "0.0667"),
+        ("400.0", "0.05"),
+        ("400.0", "0.0667"),
+    ]
     for r in rows:
         assert r["status"] == "completed"
         assert all(np.isfinite(float(r[c])) and float(r[c]) > 0 for c in METRIC_COLUMNS)
@@ -101,9 +112,19 @@ def test_runs_csv_columns_rows_and_draws(local_sweep):
     assert info["status"] == "completed" and info["runs_written"] == 8
     assert info["pneuseal_mj_version"] == sweep.package_version() != "unknown"
     assert info["spec"]["grid"]["beta_bar"] == [250.0, 400.0]
-    assert info["resolved"]["base"]["duration"] == 0.6 and info["resolved"]["base"]["controller"] == "tde"
-    assert info["resolved"]["base"]["settle_time"] == 0.3 and info["resolved"]["settle_time_s"] == 0.3
-    for name in ("metrics_vs_beta_bar", "metrics_vs_tau_c", "rms_error_distribution", "failed_share"):
+    assert (
+        info["resolved"]["base"]["duration"] == 0.6
+        and info["resolved"]["base"]["controller"] == "tde"
+    )
+    assert (
+        info["resolved"]["base"]["settle_time"] == 0.3 and info["resolved"]["settle_time_s"] == 0.3
+    )
+    for name in (
+        "metrics_vs_beta_bar",
+        "metrics_vs_tau_c",
+        "rms_error_distribution",
+        "failed_share",
+    ):
         assert (out / f"{name}.png").stat().st_size > 10_000, name
 
 
@@ -118,7 +139,9 @@ def test_a_row_reruns_exactly_as_one_simulate(local_sweep, tmp_path, capsys):
     code, stdout, err = run_cli(capsys, *argv[1:], "--out", npz, "--quiet")
     assert code == 0, err
     z = load_npz(npz)
-    assert z["settings"]["overrides"]["sea.air_mass_front_kg"] == float(row["sea.air_mass_front_kg"])
+    assert z["settings"]["overrides"]["sea.air_mass_front_kg"] == float(
+        row["sea.air_mass_front_kg"]
+    )
     m = z["metrics"][0]
     assert z["settings"]["settle_time_s"] == 0.3 and m["samples_after_settle"] == 300
     assert_rerun_matches(m, row)
@@ -159,28 +182,50 @@ def compare_sweep(tmp_path_factory):
 def test_options_tables_apply_only_at_their_controllers_grid_points(compare_sweep):
     spec, out = compare_sweep
     p = sweep_plan.plan(spec)
-    assert [pt["kwargs"]["controller_options"] for pt in p.points] == [{"beta_bar": 400.0}, {"tau_o": 0.0025}]
+    assert [pt["kwargs"]["controller_options"] for pt in p.points] == [
+        {"beta_bar": 400.0},
+        {"tau_o": 0.0025},
+    ]
     rows = read_rows(out / "runs.csv")
-    assert list(rows[0])[:6] == ["run", "status", "controller", "options.eso.tau_o", "options.tde.beta_bar",
-                                 "sea.air_mass_front_kg"]
+    assert list(rows[0])[:6] == [
+        "run",
+        "status",
+        "controller",
+        "options.eso.tau_o",
+        "options.tde.beta_bar",
+        "sea.air_mass_front_kg",
+    ]
     assert [(r["controller"], r["options.eso.tau_o"], r["options.tde.beta_bar"]) for r in rows] == [
-        ("tde", "", "400.0"), ("tde", "", "400.0"), ("eso", "0.0025", ""), ("eso", "0.0025", "")]
+        ("tde", "", "400.0"),
+        ("tde", "", "400.0"),
+        ("eso", "0.0025", ""),
+        ("eso", "0.0025", ""),
+    ]
     assert all(r["status"] == "completed" and float(r["sea.rms_error_rad"]) > 0 for r in rows)
     # the same plants for both controllers (common random numbers)
-    assert [r["sea.air_mass_front_kg"] for r in rows[:2]] == [r["sea.air_mass_front_kg"] for r in rows[2:]]
+    assert [r["sea.air_mass_front_kg"] for r in rows[:2]] == [
+        r["sea.air_mass_front_kg"] for r in rows[2:]
+    ]
     info = json.loads((out / "sweep.json").read_text())
-    assert info["resolved"]["controller_options"] == {"eso": {"tau_o": 0.0025}, "tde": {"beta_bar": 400.0}}
+    assert info["resolved"]["controller_options"] == {
+        "eso": {"tau_o": 0.0025},
+        "tde": {"beta_bar": 400.0},
+    }
     assert info["columns"] == list(rows[0])
 
 
-@pytest.mark.parametrize("run,option,absent", [(0, ["--beta-bar", "400.0"], "--tau-o"),
-                                               (3, ["--tau-o", "0.0025"], "--beta-bar")])
-def test_an_options_row_reruns_exactly_as_one_simulate(compare_sweep, tmp_path, capsys, run, option, absent):
+@pytest.mark.parametrize(
+    "run,option,absent",
+    [(0, ["--beta-bar", "400.0"], "--tau-o"), (3, ["--tau-o", "0.0025"], "--beta-bar")],
+)
+def test_an_options_row_reruns_exactly_as_one_simulate(
+    compare_sweep, tmp_path, capsys, run, option, absent
+):
     _, out = compare_sweep
     row = read_rows(out / "runs.csv")[run]
     argv = sweep_plan.simulate_command(out, run)
     i = argv.index(option[0])
-    assert argv[i:i + 2] == option and absent not in argv
+    assert argv[i : i + 2] == option and absent not in argv
     npz = tmp_path / "row.npz"
     code, _, err = run_cli(capsys, *argv[1:], "--out", npz, "--quiet")
     assert code == 0, err
@@ -197,12 +242,15 @@ def test_the_one_file_robustness_study_is_the_two_files_runs():
         assert both.points[i]["kwargs"] == alone.points[0]["kwargs"], name
         assert both.points[i]["nominal"] == alone.points[0]["nominal"], name
         assert list(both.draws) == list(alone.draws) and all(
-            np.array_equal(both.draws[k], alone.draws[k]) for k in alone.draws), name
+            np.array_equal(both.draws[k], alone.draws[k]) for k in alone.draws
+        ), name
     assert both.points[1]["kwargs"]["controller_options"] == {"tau_o": 0.0025}
 
 
 def test_an_options_table_of_the_default_controller(tmp_path):
-    p = sweep_plan.plan(write(tmp_path, "[options.tde]\nbeta_bar = 400.0\n"))   # no controller given: tde
+    p = sweep_plan.plan(
+        write(tmp_path, "[options.tde]\nbeta_bar = 400.0\n")
+    )  # no controller given: tde
     assert p.points[0]["tokens"] == ["--beta-bar", "400.0"]
     assert p.columns()[:3] == ["run", "status", "options.tde.beta_bar"]
 
@@ -214,7 +262,7 @@ def test_keep_series_writes_one_npz_per_run(local_sweep):
     assert [f.name for f in files] == [f"run_{i:06d}.npz" for i in range(8)]
     z = load_npz(files[3])
     assert z["theta"].shape == (600,) and z["status"] == "completed"
-    assert z["settings"]["settle_time_s"] == 0.3   # [base] settle_time reached the run
+    assert z["settings"]["settle_time_s"] == 0.3  # [base] settle_time reached the run
     e = (z["theta_ref"] - z["theta"])[z["t"] >= 0.3]
     assert np.sqrt(np.mean(e**2)) == pytest.approx(float(rows[3]["sea.rms_error_rad"]), rel=1e-12)
 
@@ -224,13 +272,23 @@ def test_keep_series_writes_one_npz_per_run(local_sweep):
 def test_ray_backend_gives_the_local_metrics(request, tmp_path, capsys, which, chunk, n_runs):
     # compare_sweep: the [options.*] tables travel to the workers in the BatchJobs
     spec, out = request.getfixturevalue(which)
-    code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "ray", "--backend", "ray",
-                           "--chunk-size", chunk, "--no-figures")
+    code, _, err = run_cli(
+        capsys,
+        "sweep",
+        spec,
+        "--out",
+        tmp_path / "ray",
+        "--backend",
+        "ray",
+        "--chunk-size",
+        chunk,
+        "--no-figures",
+    )
     assert code == 0, err
     assert err.count("sweep: chunk") == -(-n_runs // chunk)
     local, ray = read_rows(out / "runs.csv"), read_rows(tmp_path / "ray" / "runs.csv")
     assert len(ray) == len(local) == n_runs
-    for a, b in zip(local, ray):
+    for a, b in zip(local, ray, strict=False):
         assert [a[k] for k in list(a)[:6]] == [b[k] for k in list(b)[:6]]  # run, status, inputs
         for c in METRIC_COLUMNS:
             assert float(b[c]) == pytest.approx(float(a[c]), rel=1e-9, abs=1e-12), (a["run"], c)
@@ -238,14 +296,17 @@ def test_ray_backend_gives_the_local_metrics(request, tmp_path, capsys, which, c
 
 def test_failed_runs_keep_their_status_and_no_metrics(tmp_path, capsys):
     # the printed ESO (tau_o = 1/30) collapses a chamber at 0.53 s; 1/400 is stable
-    spec = write(tmp_path, """
+    spec = write(
+        tmp_path,
+        """
         [base]
         duration = 0.8
         settle_time = 0.3
         controller = "eso"
         [grid]
         tau_o = [0.0333, 0.0025]
-    """)
+    """,
+    )
     code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "out")
     assert code == 0, err
     rows = read_rows(tmp_path / "out" / "runs.csv")
@@ -256,11 +317,17 @@ def test_failed_runs_keep_their_status_and_no_metrics(tmp_path, capsys):
 
 
 def test_sweep_json_gives_each_grid_points_settle_time(tmp_path):
-    base = sweep_plan.plan(write(tmp_path, "[base]\nsettle_time = 0.25\n[grid]\nbeta_bar = [250.0, 300.0]\n"))
+    base = sweep_plan.plan(
+        write(tmp_path, "[base]\nsettle_time = 0.25\n[grid]\nbeta_bar = [250.0, 300.0]\n")
+    )
     assert sweep.describe(base, "local", 64)["resolved"]["settle_time_s"] == 0.25
-    default = sweep_plan.plan(write(tmp_path, "[grid]\nbeta_bar = [250.0, 300.0]\n", "default.toml"))
+    default = sweep_plan.plan(
+        write(tmp_path, "[grid]\nbeta_bar = [250.0, 300.0]\n", "default.toml")
+    )
     assert sweep.describe(default, "local", 64)["resolved"]["settle_time_s"] == 2.0
-    axis = sweep_plan.plan(write(tmp_path, "[grid]\nsettle_time = [0.5, 1]\nbeta_bar = [250.0, 300.0]\n", "axis.toml"))
+    axis = sweep_plan.plan(
+        write(tmp_path, "[grid]\nsettle_time = [0.5, 1]\nbeta_bar = [250.0, 300.0]\n", "axis.toml")
+    )
     assert [pt["kwargs"]["settings"].settle_time_s for pt in axis.points] == [0.5, 0.5, 1.0, 1.0]
     assert sweep.describe(axis, "local", 64)["resolved"]["settle_time_s"] == [0.5, 0.5, 1.0, 1.0]
     assert ["--settle-time", "1"] == axis.points[2]["tokens"][:2]
@@ -274,11 +341,15 @@ def test_draws_depend_only_on_spec_and_seed(tmp_path):
     other = sweep_plan.plan(write(tmp_path, SPEC.replace("seed = 7", "seed = 8"), "seed8.toml"))
     assert drawn(other) != drawn(a)
     # adding a parameter leaves the others' draws alone
-    more = sweep_plan.plan(write(tmp_path, SPEC + '"sea.temperature_k" = { relative = 0.01 }\n', "more.toml"))
-    for x, y in zip(drawn(a), drawn(more)):
+    more = sweep_plan.plan(
+        write(tmp_path, SPEC + '"sea.temperature_k" = { relative = 0.01 }\n', "more.toml")
+    )
+    for x, y in zip(drawn(a), drawn(more), strict=False):
         assert {k: y[k] for k in x} == x and 293 * 0.99 <= y["sea.temperature_k"] <= 293 * 1.01
     # nominal x (1 + relative u): uniform u in [-1, 1)
-    u = np.array([(r.drawn["sea.air_mass_front_kg"] / 3.6123e-4 - 1) / 0.1 for r in sweep_plan.runs(a)])
+    u = np.array(
+        [(r.drawn["sea.air_mass_front_kg"] / 3.6123e-4 - 1) / 0.1 for r in sweep_plan.runs(a)]
+    )
     assert np.all(np.abs(u) <= 1)
 
 
@@ -287,11 +358,17 @@ def test_chunks_split_at_size_and_model(tmp_path):
     assert [len(c) for c in sweep_plan.chunks(p, 3)] == [3, 3, 2] == list(sweep._chunk_sizes(p, 3))
     # a model axis: one model per chunk; relative paths are relative to the spec file
     (tmp_path / "copy.xml").write_text(model_path().read_text())
-    p = sweep_plan.plan(write(tmp_path, f"""
+    p = sweep_plan.plan(
+        write(
+            tmp_path,
+            f"""
         [grid]
         model = ["{model_path()}", "copy.xml"]
         beta_bar = [250.0, 400.0]
-    """, "models.toml"))
+    """,
+            "models.toml",
+        )
+    )
     chunks = list(sweep_plan.chunks(p, 3))
     assert [len(c) for c in chunks] == [2, 2] == list(sweep._chunk_sizes(p, 3))
     assert chunks[1][0].point["model"] == str(tmp_path / "copy.xml")
@@ -299,29 +376,45 @@ def test_chunks_split_at_size_and_model(tmp_path):
 
 def test_simulate_param_sets_the_model_value(tmp_path, capsys):
     npz = tmp_path / "p.npz"
-    code, _, err = run_cli(capsys, "simulate", "--duration", "0.01", "--quiet", "--out", npz,
-                           "--param", "sea.air_mass_front_kg=4e-4", "--param", "sea.temperature_k=300")
+    code, _, err = run_cli(
+        capsys,
+        "simulate",
+        "--duration",
+        "0.01",
+        "--quiet",
+        "--out",
+        npz,
+        "--param",
+        "sea.air_mass_front_kg=4e-4",
+        "--param",
+        "sea.temperature_k=300",
+    )
     assert code == 0, err
     # the first row is the initial state: p1 = m1 R T / V10 with the overridden values
     assert load_npz(npz)["p1"][0] == pytest.approx(4e-4 * 287 * 300 / 3e-4, rel=1e-12)
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["--param", "sea.nonsense=1"], "sea.nonsense"),
-    (["--param", "sea.volume_front_m3=-1"], "volume_front_m3"),
-    (["--param", "sea.piston_mass_kg"], "UNIT.FIELD=VALUE"),
-    (["--param", "elbow.piston_mass_kg=1"], "elbow.piston_mass_kg"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["--param", "sea.nonsense=1"], "sea.nonsense"),
+        (["--param", "sea.volume_front_m3=-1"], "volume_front_m3"),
+        (["--param", "sea.piston_mass_kg"], "UNIT.FIELD=VALUE"),
+        (["--param", "elbow.piston_mass_kg=1"], "elbow.piston_mass_kg"),
+    ],
+)
 def test_simulate_param_bad_input(capsys, argv, needle):
     code, _, err = run_cli(capsys, "simulate", "--duration", "0.01", "--quiet", *argv)
     assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
 
 
 def test_body_parameters_reach_the_model(sea):
-    p = batch.apply_overrides(sea, {"sea.piston_mass_kg": 2.0, "sea.link_inertia_kgm2": 0.05,
-                                    "sea.mgh_nm": 2.5})
+    p = batch.apply_overrides(
+        sea, {"sea.piston_mass_kg": 2.0, "sea.link_inertia_kgm2": 0.05, "sea.mgh_nm": 2.5}
+    )
     # the mass matrix and the gravity torque of the new model, read back independently
     import mujoco
+
     d = mujoco.MjData(p.model)
     mujoco.mj_forward(p.model, d)
     M = np.zeros((p.model.nv, p.model.nv))
@@ -340,8 +433,8 @@ BAD = [
     ("[base]\ndurration = 2.0\n", "base.durration"),
     ("[base]\nout = 'x.npz'\n", "base.out"),
     ("[grid]\nnot_an_option = [1, 2]\n", "grid.not_an_option"),
-    ("[grid]\n\"sea.bogus_field\" = [1.0]\n", "grid.sea.bogus_field"),
-    ("[grid]\n\"elbow.temperature_k\" = [300.0]\n", "grid.elbow.temperature_k"),
+    ('[grid]\n"sea.bogus_field" = [1.0]\n', "grid.sea.bogus_field"),
+    ('[grid]\n"elbow.temperature_k" = [300.0]\n', "grid.elbow.temperature_k"),
     ("[grid]\nbeta_bar = []\n", "grid.beta_bar"),
     ("[grid]\nbeta_bar = 250.0\n", "grid.beta_bar"),
     ("[grid]\nbeta_bar = [250.0, -1.0]\n", "grid.beta_bar"),
@@ -351,27 +444,52 @@ BAD = [
     ("[base]\nbeta_bar = 250.0\n[grid]\nbeta_bar = [300.0]\n", "grid.beta_bar"),
     ("[base]\ncontroller = 'open-loop'\n[grid]\nbeta_bar = [300.0]\n", "--beta-bar"),
     ("[base]\ncontroller = 'pid'\n", "base.controller"),
-    ("[grid]\n\"sea.volume_front_m3\" = [0.0003, -0.0001]\n", "sea.volume_front_m3=-0.0001"),
-    ("[perturb]\nsamples = 0\n\"sea.temperature_k\" = { relative = 0.1 }\n", "perturb.samples"),
-    ("[perturb]\nsamples = 2.5\n\"sea.temperature_k\" = { relative = 0.1 }\n", "perturb.samples"),
+    ('[grid]\n"sea.volume_front_m3" = [0.0003, -0.0001]\n', "sea.volume_front_m3=-0.0001"),
+    ('[perturb]\nsamples = 0\n"sea.temperature_k" = { relative = 0.1 }\n', "perturb.samples"),
+    ('[perturb]\nsamples = 2.5\n"sea.temperature_k" = { relative = 0.1 }\n', "perturb.samples"),
     ("[perturb]\nsamples = 3\n", "perturb"),
     ("[perturb]\nsamples = 3\nbeta_bar = { relative = 0.1 }\n", "perturb.beta_bar"),
-    ("[perturb]\nsamples = 3\n\"sea.volume_front_m3\" = { relative = 1.0 }\n", "perturb.sea.volume_front_m3"),
-    ("[perturb]\nsamples = 3\n\"sea.area_back_m2\" = { relative = 1.5 }\n", "perturb.sea.area_back_m2"),
-    ("[perturb]\nsamples = 3\n\"sea.air_mass_back_kg\" = { relative = 0.01, distribution = \"normal\" }\n",
-     "perturb.sea.air_mass_back_kg"),
-    ("[perturb]\nsamples = 3\n\"sea.piston_mass_kg\" = { relative = 0.1, distribution = \"normal\" }\n",
-     "perturb.sea.piston_mass_kg"),
-    ("[perturb]\nsamples = 3\n\"sea.piston_coulomb_n\" = { relative = 1.2 }\n", "perturb.sea.piston_coulomb_n"),
-    ("[perturb]\nsamples = 3\n\"sea.polytropic_exponent\" = { relative = 0.1, distribution = \"normal\" }\n",
-     "perturb.sea.polytropic_exponent"),
-    ("[perturb]\nsamples = 3\n\"sea.temperature_k\" = { relative = 0.1, shape = 2 }\n", "perturb.sea.temperature_k.shape"),
-    ("[perturb]\nsamples = 3\n\"sea.temperature_k\" = { relative = 0.1, distribution = \"cauchy\" }\n",
-     "perturb.sea.temperature_k.distribution"),
-    ("[perturb]\nsamples = 3\n\"sea.hinge_disturbance_phase_rad\" = { relative = 0.1 }\n",
-     "perturb.sea.hinge_disturbance_phase_rad"),
+    (
+        '[perturb]\nsamples = 3\n"sea.volume_front_m3" = { relative = 1.0 }\n',
+        "perturb.sea.volume_front_m3",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.area_back_m2" = { relative = 1.5 }\n',
+        "perturb.sea.area_back_m2",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.air_mass_back_kg" = { relative = 0.01, distribution = "normal" }\n',
+        "perturb.sea.air_mass_back_kg",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.piston_mass_kg" = { relative = 0.1, distribution = "normal" }\n',
+        "perturb.sea.piston_mass_kg",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.piston_coulomb_n" = { relative = 1.2 }\n',
+        "perturb.sea.piston_coulomb_n",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.polytropic_exponent" = { relative = 0.1, distribution = "normal" }\n',
+        "perturb.sea.polytropic_exponent",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.temperature_k" = { relative = 0.1, shape = 2 }\n',
+        "perturb.sea.temperature_k.shape",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.temperature_k" = { relative = 0.1, distribution = "cauchy" }\n',
+        "perturb.sea.temperature_k.distribution",
+    ),
+    (
+        '[perturb]\nsamples = 3\n"sea.hinge_disturbance_phase_rad" = { relative = 0.1 }\n',
+        "perturb.sea.hinge_disturbance_phase_rad",
+    ),
     # the radii's supports overlap: some sample would have inner >= outer
-    ("[perturb]\nsamples = 2\n\"sea.vane_outer_radius_m\" = { relative = 0.6 }\n", "perturb.sea.vane_outer_radius_m"),
+    (
+        '[perturb]\nsamples = 2\n"sea.vane_outer_radius_m" = { relative = 0.6 }\n',
+        "perturb.sea.vane_outer_radius_m",
+    ),
     ("[base]\nmodel = 'no_such_model.xml'\n", "base.model"),
     ("[base]\ninitial = 'equilibrium'\n", "initial"),
     ("not = [toml", "not a TOML file"),
@@ -380,21 +498,45 @@ BAD = [
     ("[options.pid]\ntau_o = 0.0025\n", "[options.pid]"),
     ("[grid]\ncontroller = ['tde', 'tde-lpf']\n[options.eso]\ntau_o = 0.0025\n", "[options.eso]"),
     ("[base]\ncontroller = 'eso'\n[options.tde]\nbeta_bar = 400.0\n", "[options.tde]"),
-    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\nbeta_bar = 400.0\n", "options.eso.beta_bar"),
-    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\nduration = 1.0\n", "options.eso.duration"),
-    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\n\"sea.temperature_k\" = 300.0\n",
-     "options.eso.sea.temperature_k"),
-    ("[base]\ncontroller = 'eso'\ntau_o = 0.0025\n[options.eso]\ntau_o = 0.003\n", "options.eso.tau_o"),
-    ("[base]\ncontroller = 'eso'\n[grid]\ntau_o = [0.0025]\n[options.eso]\ntau_o = 0.003\n", "options.eso.tau_o"),
-    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\ntau_o = -1.0\n", "options.eso.tau_o = -1.0"),
-    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\ntau_o = [0.0025, 0.003]\n", "options.eso.tau_o"),
-    ("[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\neso_discretization = 'bogus'\n",
-     "options.eso.eso_discretization"),
+    (
+        "[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\nbeta_bar = 400.0\n",
+        "options.eso.beta_bar",
+    ),
+    (
+        "[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\nduration = 1.0\n",
+        "options.eso.duration",
+    ),
+    (
+        "[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\n\"sea.temperature_k\" = 300.0\n",
+        "options.eso.sea.temperature_k",
+    ),
+    (
+        "[base]\ncontroller = 'eso'\ntau_o = 0.0025\n[options.eso]\ntau_o = 0.003\n",
+        "options.eso.tau_o",
+    ),
+    (
+        "[base]\ncontroller = 'eso'\n[grid]\ntau_o = [0.0025]\n[options.eso]\ntau_o = 0.003\n",
+        "options.eso.tau_o",
+    ),
+    (
+        "[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\ntau_o = -1.0\n",
+        "options.eso.tau_o = -1.0",
+    ),
+    (
+        "[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\ntau_o = [0.0025, 0.003]\n",
+        "options.eso.tau_o",
+    ),
+    (
+        "[grid]\ncontroller = ['tde', 'eso']\n[options.eso]\neso_discretization = 'bogus'\n",
+        "options.eso.eso_discretization",
+    ),
 ]
 
 
 @pytest.mark.parametrize("text,needle", BAD)
-def test_bad_spec_is_one_line_exit_2_before_any_simulation(tmp_path, capsys, monkeypatch, text, needle):
+def test_bad_spec_is_one_line_exit_2_before_any_simulation(
+    tmp_path, capsys, monkeypatch, text, needle
+):
     ran = []
     monkeypatch.setattr(batch, "run_batch", lambda *a, **k: ran.append(1))
     spec = write(tmp_path, text)
@@ -410,10 +552,12 @@ def test_unwritable_out_and_missing_file(tmp_path, capsys, monkeypatch):
     spec = write(tmp_path, SPEC)
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    for argv, needle in [((spec, "--out", blocker / "out"), "--out"),
-                         ((tmp_path / "missing.toml", "--out", tmp_path / "o"), "missing.toml"),
-                         ((spec, "--out", tmp_path / "o", "--chunk-size", "0"), "--chunk-size"),
-                         ((spec, "--out", tmp_path / "o", "--address", "1.2.3.4:6379"), "--address")]:
+    for argv, needle in [
+        ((spec, "--out", blocker / "out"), "--out"),
+        ((tmp_path / "missing.toml", "--out", tmp_path / "o"), "missing.toml"),
+        ((spec, "--out", tmp_path / "o", "--chunk-size", "0"), "--chunk-size"),
+        ((spec, "--out", tmp_path / "o", "--address", "1.2.3.4:6379"), "--address"),
+    ]:
         code, _, err = run_cli(capsys, "sweep", *argv)
         assert code == 2 and needle in err and len(err.strip().splitlines()) == 1, (argv, err)
 
@@ -421,23 +565,41 @@ def test_unwritable_out_and_missing_file(tmp_path, capsys, monkeypatch):
 def test_ray_missing_names_the_extra(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
     monkeypatch.setattr(batch, "run_batch", lambda *a, **k: pytest.fail("simulated"))
-    code, _, err = run_cli(capsys, "sweep", write(tmp_path, SPEC), "--out", tmp_path / "o", "--backend", "ray")
-    assert code == 2 and 'pip install "pneuseal-mj[ray]"' in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli(
+        capsys, "sweep", write(tmp_path, SPEC), "--out", tmp_path / "o", "--backend", "ray"
+    )
+    assert (
+        code == 2 and 'pip install "pneuseal-mj[ray]"' in err and len(err.strip().splitlines()) == 1
+    )
 
 
-def test_an_unreachable_ray_address_is_one_line_without_waiting_for_ray(tmp_path, capsys, monkeypatch):
+def test_an_unreachable_ray_address_is_one_line_without_waiting_for_ray(
+    tmp_path, capsys, monkeypatch
+):
     import socket
 
     import ray
+
     calls = []
-    monkeypatch.setattr(ray, "init", lambda *a, **k: calls.append(k) or pytest.fail("ray.init reached"))
+    monkeypatch.setattr(
+        ray, "init", lambda *a, **k: calls.append(k) or pytest.fail("ray.init reached")
+    )
     monkeypatch.setattr(batch, "run_batch", lambda *a, **k: pytest.fail("simulated"))
-    with socket.socket() as s:        # a port nothing listens on once this socket is closed
+    with socket.socket() as s:  # a port nothing listens on once this socket is closed
         s.bind(("127.0.0.1", 0))
         closed = s.getsockname()[1]
     for address in (f"127.0.0.1:{closed}", f"ray://127.0.0.1:{closed}"):
-        code, _, err = run_cli(capsys, "sweep", write(tmp_path, SPEC), "--out", tmp_path / "o",
-                               "--backend", "ray", "--address", address)
+        code, _, err = run_cli(
+            capsys,
+            "sweep",
+            write(tmp_path, SPEC),
+            "--out",
+            tmp_path / "o",
+            "--backend",
+            "ray",
+            "--address",
+            address,
+        )
         assert code == 2 and len(err.strip().splitlines()) == 1, err
         assert f"cannot reach the Ray cluster at {address}" in err and "refused" in err
     assert not calls and not (tmp_path / "o").exists()
@@ -446,7 +608,7 @@ def test_an_unreachable_ray_address_is_one_line_without_waiting_for_ray(tmp_path
         head.bind(("127.0.0.1", 0))
         head.listen()
         sweep.check_reachable(f"127.0.0.1:{head.getsockname()[1]}")
-    sweep.check_reachable("auto")     # not host:port: Ray's to resolve
+    sweep.check_reachable("auto")  # not host:port: Ray's to resolve
 
 
 @pytest.mark.slow
@@ -455,13 +617,18 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
     out = tmp_path / "out"
     # `python -m pneuseal_mj`, with Ctrl-C's handler installed even where SIGINT is inherited
     # ignored (a test run started as a background job of a non-interactive shell)
-    main = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-            "sys.argv[0] = 'pneuseal'; runpy.run_module('pneuseal_mj', run_name='__main__', alter_sys=True)")
-    proc = subprocess.Popen([sys.executable, "-c", main, "sweep", str(spec), "--out", str(out),
-                             "--chunk-size", "2"], stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                            # a shell without job control starts background jobs with SIGINT ignored
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    main = (
+        "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "sys.argv[0] = 'pneuseal'; runpy.run_module('pneuseal_mj', run_name='__main__', alter_sys=True)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", main, "sweep", str(spec), "--out", str(out), "--chunk-size", "2"],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        # a shell without job control starts background jobs with SIGINT ignored
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         lines = []
         while len(lines) < 2:  # two finished chunks
@@ -492,6 +659,7 @@ def test_spec_errors_are_named_exceptions(tmp_path):
 def test_a_remote_worker_builds_the_model_from_the_shipped_text(tmp_path):
     from pneuseal_mj import runner
     from pneuseal_mj.simulation import Settings
+
     path = tmp_path / "sea.xml"
     path.write_text(model_path().read_text())
     payload = sweep.model_payload(str(path))

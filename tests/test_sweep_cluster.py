@@ -17,13 +17,12 @@ import textwrap
 import threading
 import time
 
+import psutil  # a dependency of Ray
 import pytest
+import ray  # noqa: F401  the [ray] extra, installed by scripts/test.sh: missing is a failure, not a skip
 
-import ray  # noqa: E402,F401  the [ray] extra, installed by scripts/test.sh: missing is a failure, not a skip
-import psutil  # noqa: E402  (a dependency of Ray)
-
-from pneuseal_mj import sweep  # noqa: E402
-from pneuseal_mj.cli import main  # noqa: E402
+from pneuseal_mj import sweep
+from pneuseal_mj.cli import main
 
 pytestmark = pytest.mark.slow
 
@@ -47,12 +46,21 @@ def text(path):
 @pytest.fixture(scope="module")
 def cluster():
     from ray.cluster_utils import Cluster
+
     # A node is declared dead after 3 missed health checks 0.5 s apart (Ray's default: 5 x 3 s,
     # which would make the node-removal test wait 15 s for nothing).
-    c = Cluster(initialize_head=True, head_node_args={
-        "num_cpus": 0, "include_dashboard": False,
-        "_system_config": {"health_check_initial_delay_ms": 0, "health_check_period_ms": 500,
-                           "health_check_failure_threshold": 3}})
+    c = Cluster(
+        initialize_head=True,
+        head_node_args={
+            "num_cpus": 0,
+            "include_dashboard": False,
+            "_system_config": {
+                "health_check_initial_delay_ms": 0,
+                "health_check_period_ms": 500,
+                "health_check_failure_threshold": 3,
+            },
+        },
+    )
     try:
         nodes = [c.add_node(num_cpus=1) for _ in range(2)]
         c.wait_for_nodes()
@@ -99,14 +107,29 @@ def when_running(nodes, action, timeout_s=120):
                     action(node, procs[0])
                     return
             time.sleep(0.05)
+
     thread = threading.Thread(target=watch, daemon=True)
     thread.start()
     return done, thread
 
 
 def ray_sweep(spec, out, address, *extra):
-    return main(["sweep", str(spec), "--out", str(out), "--backend", "ray", "--address", address,
-                 "--chunk-size", "1", "--no-figures", *extra])
+    return main(
+        [
+            "sweep",
+            str(spec),
+            "--out",
+            str(out),
+            "--backend",
+            "ray",
+            "--address",
+            address,
+            "--chunk-size",
+            "1",
+            "--no-figures",
+            *extra,
+        ]
+    )
 
 
 def test_a_worker_killed_mid_task_is_rerun(cluster, local, tmp_path):
@@ -116,7 +139,10 @@ def test_a_worker_killed_mid_task_is_rerun(cluster, local, tmp_path):
     assert ray_sweep(spec, tmp_path / "out", c.address) == 0
     thread.join(timeout=5)
     assert killed, "no chunk task was seen running"
-    assert not psutil.pid_exists(killed[0]) or psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
+    assert (
+        not psutil.pid_exists(killed[0])
+        or psutil.Process(killed[0]).status() == psutil.STATUS_ZOMBIE
+    )
     assert text(tmp_path / "out" / "runs.csv") == expected
 
 
@@ -124,12 +150,30 @@ def test_the_driver_killed_then_resume_on_the_same_cluster(cluster, local, tmp_p
     c, _ = cluster
     spec, expected = local
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "pneuseal_mj", "sweep", str(spec), "--out", str(out),
-                             "--backend", "ray", "--address", c.address, "--chunk-size", "1", "--no-figures"],
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pneuseal_mj",
+            "sweep",
+            str(spec),
+            "--out",
+            str(out),
+            "--backend",
+            "ray",
+            "--address",
+            c.address,
+            "--chunk-size",
+            "1",
+            "--no-figures",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         line = ""
-        while not line.startswith("sweep: chunk"):   # one chunk's rows are on disk
+        while not line.startswith("sweep: chunk"):  # one chunk's rows are on disk
             line = proc.stderr.readline()
             assert line, "the sweep ended before its first chunk"
         proc.send_signal(signal.SIGKILL)
@@ -138,7 +182,7 @@ def test_the_driver_killed_then_resume_on_the_same_cluster(cluster, local, tmp_p
         proc.kill()
         proc.stderr.close()
     info = json.loads((out / "sweep.json").read_text())
-    assert info["status"] == "running" and 1 <= info["runs_written"] < 6   # no finally ran
+    assert info["status"] == "running" and 1 <= info["runs_written"] < 6  # no finally ran
     assert ray_sweep(spec, out, c.address, "--resume") == 0
     assert text(out / "runs.csv") == expected
     assert json.loads((out / "sweep.json").read_text())["status"] == "completed"
@@ -147,7 +191,9 @@ def test_the_driver_killed_then_resume_on_the_same_cluster(cluster, local, tmp_p
 def test_a_worker_node_removed_mid_sweep(cluster, local, tmp_path):
     c, nodes = cluster
     spec, expected = local
-    removed, thread = when_running(nodes[1:], lambda node, proc: c.remove_node(node, allow_graceful=False))
+    removed, thread = when_running(
+        nodes[1:], lambda node, proc: c.remove_node(node, allow_graceful=False)
+    )
     assert ray_sweep(spec, tmp_path / "out", c.address) == 0
     thread.join(timeout=30)
     assert removed, "no chunk task was seen running on the second node"

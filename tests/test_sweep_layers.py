@@ -31,7 +31,9 @@ def imported(module):
         elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("pneuseal_mj."):
             out.add(node.module.split(".")[1])
         elif isinstance(node, ast.Import):
-            out.update(a.name.split(".")[1] for a in node.names if a.name.startswith("pneuseal_mj."))
+            out.update(
+                a.name.split(".")[1] for a in node.names if a.name.startswith("pneuseal_mj.")
+            )
     return out
 
 

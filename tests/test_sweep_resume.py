@@ -57,7 +57,11 @@ def text(path):
 
 def snapshot(d):
     """Every file under d: (bytes, mtime_ns), to show nothing was touched."""
-    return {p.relative_to(d): (p.read_bytes(), p.stat().st_mtime_ns) for p in sorted(d.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(d): (p.read_bytes(), p.stat().st_mtime_ns)
+        for p in sorted(d.rglob("*"))
+        if p.is_file()
+    }
 
 
 class Counting:
@@ -73,6 +77,7 @@ class Counting:
                 raise KeyboardInterrupt
             self.calls.append([int(j.label.split()[1]) for j in jobs])
             return real(pmodel, jobs, **kw)
+
         monkeypatch.setattr(batch, "run_batch", run_batch)
 
     @property
@@ -85,7 +90,20 @@ def reference(tmp_path_factory):
     """The spec, run uninterrupted in one chunk: (spec path, its runs.csv text)."""
     d = tmp_path_factory.mktemp("ref")
     spec = write(d, SPEC)
-    assert main(["sweep", str(spec), "--out", str(d / "out"), "--chunk-size", str(N_RUNS), "--no-figures"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(spec),
+                "--out",
+                str(d / "out"),
+                "--chunk-size",
+                str(N_RUNS),
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     return spec, text(d / "out" / "runs.csv")
 
 
@@ -106,9 +124,11 @@ def test_ctrl_c_then_resume_runs_only_the_missing_rows(reference, tmp_path, monk
     info = json.loads((out / "sweep.json").read_text())
     assert info["status"] == "interrupted" and info["runs_written"] == 4
     counting = Counting(monkeypatch)
-    code, _, err = run_cli(capsys, "sweep", spec, "--out", out, "--resume", "--chunk-size", 3, "--no-figures")
+    code, _, err = run_cli(
+        capsys, "sweep", spec, "--out", out, "--resume", "--chunk-size", 3, "--no-figures"
+    )
     assert code == 0, err
-    assert counting.runs == [4, 5, 6, 7]          # the finished rows are not run again
+    assert counting.runs == [4, 5, 6, 7]  # the finished rows are not run again
     assert "4 of 8 runs already in runs.csv, 4 to run" in err
     assert text(out / "runs.csv") == expected
     info = json.loads((out / "sweep.json").read_text())
@@ -124,12 +144,13 @@ def test_sigterm_stops_the_sweep_as_ctrl_c_does(reference, tmp_path, monkeypatch
     def run_batch(pmodel, jobs, **kw):
         calls.append(len(jobs))
         if len(calls) == 2:
-            os.kill(os.getpid(), signal.SIGTERM)   # `kill PID` while the second chunk runs
+            os.kill(os.getpid(), signal.SIGTERM)  # `kill PID` while the second chunk runs
         return real(pmodel, jobs, **kw)
+
     monkeypatch.setattr(batch, "run_batch", run_batch)
     code, _, err = run_cli(capsys, "sweep", spec, "--out", out, "--chunk-size", 2, "--no-figures")
     assert code == 130 and "--resume continues" in err
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL     # restored
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored
     info = json.loads((out / "sweep.json").read_text())
     assert info["status"] == "interrupted" and 2 <= info["runs_written"] <= 4
     monkeypatch.undo()
@@ -157,11 +178,11 @@ def test_a_torn_last_line_is_detected_and_that_run_redone(reference, tmp_path, m
 
 def test_a_damaged_or_foreign_row_is_redone(reference, tmp_path, monkeypatch, capsys):
     spec, expected = reference
-    out, _ = interrupted(tmp_path, spec, monkeypatch, capsys, chunks_done=3)   # runs 0-5
+    out, _ = interrupted(tmp_path, spec, monkeypatch, capsys, chunks_done=3)  # runs 0-5
     lines = expected.splitlines(keepends=True)
     row2 = lines[3].split(",")
-    row2[2] = "999.0"      # the beta_bar cell: not this plan's row 2
-    row4 = lines[5].split(",")[:3]   # a row cut short but terminated
+    row2[2] = "999.0"  # the beta_bar cell: not this plan's row 2
+    row4 = lines[5].split(",")[:3]  # a row cut short but terminated
     damaged = "".join(lines[:3]) + ",".join(row2) + lines[4] + ",".join(row4) + "\r\n" + lines[6]
     (out / "runs.csv").write_text(damaged, newline="")
     counting = Counting(monkeypatch)
@@ -184,17 +205,34 @@ def test_resuming_a_completed_sweep_runs_nothing(reference, tmp_path, monkeypatc
 
 def test_resume_into_an_empty_dir_runs_the_whole_sweep(reference, tmp_path, capsys):
     spec, expected = reference
-    code, _, err = run_cli(capsys, "sweep", spec, "--out", tmp_path / "new", "--resume", "--no-figures")
+    code, _, err = run_cli(
+        capsys, "sweep", spec, "--out", tmp_path / "new", "--resume", "--no-figures"
+    )
     assert code == 0, err
     assert text(tmp_path / "new" / "runs.csv") == expected
 
 
-@pytest.mark.parametrize("change, needle", [
-    (lambda spec: spec.write_text(spec.read_text().replace("seed = 3", "seed = 4")), "plan hash differs"),
-    (lambda spec: spec.write_text(spec.read_text().replace("duration = 0.4", "duration = 0.5")), "plan hash differs"),
-    (lambda spec: spec.write_text(spec.read_text() + "\"sea.piston_disturbance_n\" = { relative = 0.1 }\n"),
-     "plan hash differs"),
-])
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        (
+            lambda spec: spec.write_text(spec.read_text().replace("seed = 3", "seed = 4")),
+            "plan hash differs",
+        ),
+        (
+            lambda spec: spec.write_text(
+                spec.read_text().replace("duration = 0.4", "duration = 0.5")
+            ),
+            "plan hash differs",
+        ),
+        (
+            lambda spec: spec.write_text(
+                spec.read_text() + '"sea.piston_disturbance_n" = { relative = 0.1 }\n'
+            ),
+            "plan hash differs",
+        ),
+    ],
+)
 def test_resume_refuses_another_spec(reference, tmp_path, monkeypatch, capsys, change, needle):
     spec, _ = reference
     spec = write(tmp_path, spec.read_text(), "mine.toml")
@@ -203,7 +241,9 @@ def test_resume_refuses_another_spec(reference, tmp_path, monkeypatch, capsys, c
     change(spec)
     counting = Counting(monkeypatch)
     code, _, err = run_cli(capsys, "sweep", spec, "--out", out, "--resume")
-    assert code == 2 and needle in err and "--overwrite" in err and len(err.strip().splitlines()) == 1
+    assert (
+        code == 2 and needle in err and "--overwrite" in err and len(err.strip().splitlines()) == 1
+    )
     assert counting.calls == [] and snapshot(out) == before
 
 
@@ -214,7 +254,9 @@ def test_resume_refuses_another_version(reference, tmp_path, monkeypatch, capsys
     (out / "sweep.json").write_text(json.dumps({**info, "pneuseal_mj_version": "0.0.1"}))
     before = snapshot(out)
     code, _, err = run_cli(capsys, "sweep", spec, "--out", out, "--resume")
-    assert code == 2 and "written by pneuseal-mj 0.0.1" in err and len(err.strip().splitlines()) == 1
+    assert (
+        code == 2 and "written by pneuseal-mj 0.0.1" in err and len(err.strip().splitlines()) == 1
+    )
     assert snapshot(out) == before
 
 
@@ -227,10 +269,12 @@ def test_an_existing_sweep_is_never_overwritten(reference, tmp_path, monkeypatch
     before = snapshot(out)
     other = write(tmp_path, "[base]\nduration = 0.2\n", "other.toml")
     counting = Counting(monkeypatch)
-    for s in (other, spec):       # another spec, and even the same spec without --resume
+    for s in (other, spec):  # another spec, and even the same spec without --resume
         code, _, err = run_cli(capsys, "sweep", s, "--out", out)
         assert code == 2 and len(err.strip().splitlines()) == 1, err
-        assert "already holds a sweep's results" in err and "--resume" in err and "--overwrite" in err
+        assert (
+            "already holds a sweep's results" in err and "--resume" in err and "--overwrite" in err
+        )
     assert counting.calls == [] and snapshot(out) == before
     # runs.csv alone (no sweep.json) is results too
     (out / "sweep.json").unlink()
@@ -245,13 +289,19 @@ def test_overwrite_replaces_the_results_and_nothing_else(reference, tmp_path, ca
     assert run_cli(capsys, "sweep", spec, "--out", out, "--keep-series")[0] == 0
     assert len(list((out / "series").glob("run_*.npz"))) == N_RUNS
     (out / "notes.txt").write_text("mine")
-    other = write(tmp_path, "[base]\nduration = 0.2\n[grid]\ntau_c = [0.05, 0.0667]\n", "other.toml")
+    other = write(
+        tmp_path, "[base]\nduration = 0.2\n[grid]\ntau_c = [0.05, 0.0667]\n", "other.toml"
+    )
     code, _, err = run_cli(capsys, "sweep", other, "--out", out, "--overwrite")
     assert code == 0, err
     rows = (out / "runs.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[0].startswith("run,status,tau_c,")
-    assert not (out / "series").exists() or not list((out / "series").glob("*.npz"))   # the old series
-    assert not (out / "metrics_vs_beta_bar.png").exists() and (out / "metrics_vs_tau_c.png").exists()
+    assert not (out / "series").exists() or not list(
+        (out / "series").glob("*.npz")
+    )  # the old series
+    assert (
+        not (out / "metrics_vs_beta_bar.png").exists() and (out / "metrics_vs_tau_c.png").exists()
+    )
     assert (out / "notes.txt").read_text() == "mine"
     code, _, err = run_cli(capsys, "sweep", other, "--out", out, "--overwrite", "--resume")
     assert code == 2 and "give one" in err
@@ -261,14 +311,14 @@ def test_a_second_sweep_into_a_running_dir_is_refused(reference, tmp_path, capsy
     spec, _ = reference
     out = tmp_path / "out"
     out.mkdir()
-    lock = sweep.DirectoryLock(out)     # as a sweep running there holds it
+    lock = sweep.DirectoryLock(out)  # as a sweep running there holds it
     try:
         code, _, err = run_cli(capsys, "sweep", spec, "--out", out, "--resume")
         assert code == 2 and "another sweep is running" in err
         assert list(out.iterdir()) == []
     finally:
         lock.release()
-    assert run_cli(capsys, "sweep", spec, "--out", out, "--no-figures")[0] == 0   # released
+    assert run_cli(capsys, "sweep", spec, "--out", out, "--no-figures")[0] == 0  # released
 
 
 def test_rows_are_on_disk_before_sweep_json_counts_them(reference, tmp_path, monkeypatch, capsys):
@@ -277,18 +327,23 @@ def test_rows_are_on_disk_before_sweep_json_counts_them(reference, tmp_path, mon
     out = tmp_path / "out"
     synced, seen = [], []
     real_fsync, real_write = os.fsync, sweep._write_json
-    monkeypatch.setattr(os, "fsync", lambda fd: synced.append(os.readlink(f"/proc/self/fd/{fd}")) or real_fsync(fd))
+    monkeypatch.setattr(
+        os, "fsync", lambda fd: synced.append(os.readlink(f"/proc/self/fd/{fd}")) or real_fsync(fd)
+    )
 
     def write_json(path, data):
         if data.get("status") == "running" and (out / "runs.csv").exists():
             on_disk = len((out / "runs.csv").read_text().splitlines()) - 1
             seen.append((data["runs_written"], on_disk))
         real_write(path, data)
+
     monkeypatch.setattr(sweep, "_write_json", write_json)
     assert run_cli(capsys, "sweep", spec, "--out", out, "--chunk-size", 3, "--no-figures")[0] == 0
     assert [n for n, _ in seen] == [3, 6, 8] and all(n <= k for n, k in seen)
-    assert sum(s.endswith("runs.csv") for s in synced) == 1 + 3        # the header and each chunk
-    assert sum(s.endswith("sweep.json.tmp") for s in synced) >= 5      # every sweep.json before its rename
+    assert sum(s.endswith("runs.csv") for s in synced) == 1 + 3  # the header and each chunk
+    assert (
+        sum(s.endswith("sweep.json.tmp") for s in synced) >= 5
+    )  # every sweep.json before its rename
     assert not (out / "sweep.json.tmp").exists()
 
 
@@ -297,9 +352,23 @@ def test_sigkill_then_resume_gives_the_uninterrupted_rows(reference, tmp_path, c
     """A real kill -9 (no finally runs: sweep.json stays "running"), then --resume."""
     spec, expected = reference
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "pneuseal_mj", "sweep", str(spec), "--out", str(out),
-                             "--chunk-size", "1", "--no-figures"], stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pneuseal_mj",
+            "sweep",
+            str(spec),
+            "--out",
+            str(out),
+            "--chunk-size",
+            "1",
+            "--no-figures",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         done = 0
         while done < 2:

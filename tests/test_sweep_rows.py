@@ -19,4 +19,4 @@ def test_runs_csv_is_sorted_by_numeric_run_id(tmp_path):
         rows = list(csv.reader(fh))
     assert rows[0] == ["run", "status"]
     assert [r[0] for r in rows[1:]] == [str(i) for i in range(12)]
-    assert all(r[1] == f"s{r[0]}" for r in rows[1:])   # each row keeps its own values
+    assert all(r[1] == f"s{r[0]}" for r in rows[1:])  # each row keeps its own values

@@ -7,7 +7,7 @@ import controllers
 from pneuseal_mj import runner
 from pneuseal_mj.simulation import Settings
 
-DT = Settings().control_period_s   # the loop's sample period: controllers are given it
+DT = Settings().control_period_s  # the loop's sample period: controllers are given it
 
 
 @pytest.mark.slow
@@ -29,7 +29,9 @@ def test_tde_error_scales_with_the_sampling_period():
     # ignores L fails it just as the longer run does
     errs = []
     for L in (1e-3, 5e-4):
-        s = Settings(duration_s=2.0, settle_time_s=1.0, control_period_s=L, friction=False, disturbance=False)
+        s = Settings(
+            duration_s=2.0, settle_time_s=1.0, control_period_s=L, friction=False, disturbance=False
+        )
         errs.append(runner.run(settings=s).metrics()[0]["rms_error_rad"])
     assert errs[0] / errs[1] == pytest.approx(2.0, rel=0.01)
 

@@ -27,7 +27,9 @@ L = Settings().control_period_s
 
 def _help(parser):
     """{option string: help text} of the simulate parser (the text argparse prints, unwrapped)."""
-    return {a.option_strings[0]: a.help.replace("%%", "%") for a in parser._actions if a.option_strings}
+    return {
+        a.option_strings[0]: a.help.replace("%%", "%") for a in parser._actions if a.option_strings
+    }
 
 
 def _simulate_parser():
@@ -37,6 +39,7 @@ def _simulate_parser():
 
 
 # --- the period ----------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", sorted(runner.CONTROLLERS))
 def test_a_controller_built_without_its_period_is_refused_by_name(name):
@@ -72,6 +75,7 @@ def test_simulate_and_closed_loop_refuse_a_controller_built_for_another_period(t
 
 # --- defaults, kinds and help from the signatures ------------------------------------------
 
+
 def _signature_defaults():
     """{keyword: {controller name: default}} straight from inspect, without controllers.tunables."""
     out = {}
@@ -100,7 +104,7 @@ def test_the_two_helps_the_issue_found_wrong_now_say_the_truth():
     helps = _help(_simulate_parser())
     assert "default 1/15; tde-learning 1/20" in helps["--tau-c"]
     assert "default 250; tde-lpf 150" in helps["--beta-bar"]
-    assert "default unit-lead" in helps["--learning-gains"]   # was "normalized (default)"
+    assert "default unit-lead" in helps["--learning-gains"]  # was "normalized (default)"
     assert "default 0.1; tde-lpf 0" in helps["--gamma"]
 
 
@@ -125,11 +129,13 @@ def test_every_tunable_has_a_kind_and_a_description():
 def test_register_refuses_a_tunable_without_a_kind():
     from pneuseal_mj.registry import ControllerSpecError
 
-    class Untyped(ctl.TDE):   # neither an annotation nor a default says what beta_bar is
+    class Untyped(ctl.TDE):  # neither an annotation nor a default says what beta_bar is
         def __init__(self, dt: POSITIVE, beta_bar=None):
             super().__init__(dt, beta_bar)
 
-    with pytest.raises(ControllerSpecError, match=r"give beta_bar a default and/or a plain annotation"):
+    with pytest.raises(
+        ControllerSpecError, match=r"give beta_bar a default and/or a plain annotation"
+    ):
         runner.register("untyped", Untyped)
     assert "untyped" not in runner.CONTROLLERS
 
@@ -139,7 +145,9 @@ def test_a_plain_default_or_annotation_is_a_kind():
     from controllers.tunables import FINITE, Flag, Integer, Text
 
     class Plain:
-        def __init__(self, dt, kp: float = 300.0, kd=20.0, n: int = 3, clamp: bool = True, name: str = "pd"):
+        def __init__(
+            self, dt, kp: float = 300.0, kd=20.0, n: int = 3, clamp: bool = True, name: str = "pd"
+        ):
             pass
 
         def reset(self):
@@ -167,8 +175,26 @@ def test_one_keyword_with_two_kinds_cannot_become_one_option(monkeypatch):
         _simulate_parser()
 
 
-TEXTS = ["0", "-1", "1", "0.5", "250", "nan", "inf", "-inf", "1e300", "x", "", "3", "foh", "euler",
-         "normalized", "1,2,3,4,5", "1,2,3,4", "1,2,nan,4,5"]
+TEXTS = [
+    "0",
+    "-1",
+    "1",
+    "0.5",
+    "250",
+    "nan",
+    "inf",
+    "-inf",
+    "1e300",
+    "x",
+    "",
+    "3",
+    "foh",
+    "euler",
+    "normalized",
+    "1,2,3,4,5",
+    "1,2,3,4",
+    "1,2,nan,4,5",
+]
 
 
 @pytest.mark.parametrize("keyword", sorted(_signature_defaults()))
@@ -205,20 +231,35 @@ def _raw(text):
 
 def test_joint_options_parse_each_value_as_its_option_does():
     names = ["sea"]
-    args = argparse.Namespace(joint_option=["sea:eso-discretization=zoh", "sea:learning_gains=normalized",
-                                            "sea:euler-substeps=3", "sea:beta-bar=400"])
+    args = argparse.Namespace(
+        joint_option=[
+            "sea:eso-discretization=zoh",
+            "sea:learning_gains=normalized",
+            "sea:euler-substeps=3",
+            "sea:beta-bar=400",
+        ]
+    )
     assert run_options.joint_options(args, {}, names) == [
-        {"discretization": "zoh", "learning_gains": "normalized", "euler_substeps": 3, "beta_bar": 400.0}]
-    for item, reason in [("sea:beta_bar=-5", "'-5' must be a finite number > 0"),
-                         ("sea:gamma=-0.1", "'-0.1' must be a finite number >= 0"),
-                         ("sea:eso-discretization=rk4", "'rk4' must be one of foh, zoh, euler"),
-                         ("sea:wobble=x", "'x' is not a number")]:
+        {
+            "discretization": "zoh",
+            "learning_gains": "normalized",
+            "euler_substeps": 3,
+            "beta_bar": 400.0,
+        }
+    ]
+    for item, reason in [
+        ("sea:beta_bar=-5", "'-5' must be a finite number > 0"),
+        ("sea:gamma=-0.1", "'-0.1' must be a finite number >= 0"),
+        ("sea:eso-discretization=rk4", "'rk4' must be one of foh, zoh, euler"),
+        ("sea:wobble=x", "'x' is not a number"),
+    ]:
         with pytest.raises(PneusealError, match=reason):
             run_options.joint_options(argparse.Namespace(joint_option=[item]), {}, names)
 
 
 def test_defaults_read_from_the_signature_elsewhere():
     from pneuseal_mj import fit
+
     tde = inspect.signature(ctl.TDE).parameters
     assert fit.FitOptions().tau_c_candidates_s[0] == tde["tau_c"].default
     assert fit.FitOptions().control_period_s == Settings().control_period_s
@@ -226,9 +267,22 @@ def test_defaults_read_from_the_signature_elsewhere():
     assert f"tau_o = {format_value(eso['tau_o'].default)} s" in cli.ESO_HINT
 
 
-@pytest.mark.parametrize("value, text", [(1.0 / 15.0, "1/15"), (1.0 / 20.0, "1/20"), (1 / 30, "1/30"),
-                                         (0.1, "0.1"), (0.0, "0"), (250.0, "250"), (1500.0, "1500"),
-                                         (0.0025, "1/400"), (0.3, "0.3"), ("foh", "foh"), (10, "10")])
+@pytest.mark.parametrize(
+    "value, text",
+    [
+        (1.0 / 15.0, "1/15"),
+        (1.0 / 20.0, "1/20"),
+        (1 / 30, "1/30"),
+        (0.1, "0.1"),
+        (0.0, "0"),
+        (250.0, "250"),
+        (1500.0, "1500"),
+        (0.0025, "1/400"),
+        (0.3, "0.3"),
+        ("foh", "foh"),
+        (10, "10"),
+    ],
+)
 def test_format_value(value, text):
     assert format_value(value) == text
     if isinstance(value, float):
@@ -238,14 +292,19 @@ def test_format_value(value, text):
 
 def test_settings_saved_with_results_are_the_tunables():
     assert ctl.TDE(L, beta_bar=300.0).settings() == {"beta_bar": 300.0, "tau_c": 1 / 15}
-    assert set(ctl.TDELowPass(L).settings()) == set(tunables(ctl.TDELowPass)) | {"learning_gains_reading"}
-    assert ctl.ESO(L).settings()["dt"] == L   # the ESO has always saved its period; kept
+    assert set(ctl.TDELowPass(L).settings()) == set(tunables(ctl.TDELowPass)) | {
+        "learning_gains_reading"
+    }
+    assert ctl.ESO(L).settings()["dt"] == L  # the ESO has always saved its period; kept
     assert math.isclose(ctl.TDELowPass(L).equivalent_beta_bar, 250.0)
 
 
 def test_the_cli_reference_lists_every_generated_controller_option():
     from pathlib import Path
+
     text = (Path(__file__).resolve().parents[1] / "docs" / "CLI.md").read_text()
-    block = text[text.index("pneuseal simulate [options]"):text.index("pneuseal reproduce")]
-    missing = [o.flag for o in run_options.controller_option_table().values() if o.flag not in block]
+    block = text[text.index("pneuseal simulate [options]") : text.index("pneuseal reproduce")]
+    missing = [
+        o.flag for o in run_options.controller_option_table().values() if o.flag not in block
+    ]
     assert not missing, f"docs/CLI.md's command-line block lacks {missing}"

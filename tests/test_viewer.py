@@ -29,20 +29,20 @@ pytestmark = pytest.mark.slow  # each starts Xvfb and the Rerun viewer
 # The viewport between the top panel and the collapsed time panel, in logical pixels of the
 # 1600 x 1000 window (measured on rerun 0.41; the PNG has twice as many pixels per side).
 VIEWPORT_TOP, VIEWPORT_BOTTOM = 36, 970
-INSET, TITLE = 10, 30          # keep off the view borders and the view's title bar [logical px]
-COLOR_TOL = 30                 # max channel difference to count a pixel as a series colour
-MIN_COLOR_PX = 80              # a legend dot alone is ~180 px at the PNG's scale
-MIN_CHROMA = 0.005             # fraction of strongly coloured pixels in a 3D or line view
-MIN_TEXT = 0.005               # fraction of bright (text) pixels in a text view
-MIN_SETTLED_SPAN = 0.5         # the settled error fills at least half the plot's height
+INSET, TITLE = 10, 30  # keep off the view borders and the view's title bar [logical px]
+COLOR_TOL = 30  # max channel difference to count a pixel as a series colour
+MIN_COLOR_PX = 80  # a legend dot alone is ~180 px at the PNG's scale
+MIN_CHROMA = 0.005  # fraction of strongly coloured pixels in a 3D or line view
+MIN_TEXT = 0.005  # fraction of bright (text) pixels in a text view
+MIN_SETTLED_SPAN = 0.5  # the settled error fills at least half the plot's height
 SETTLE_S = 2.0
 
 # Regions (x0, x1, y0, y1) as fractions of the viewport: both blueprints put the 3D view top
 # left (2/3 of the height) above tabs, and on the right four rows: angle | error, settled
 # error | force | pressures (rerun_log.layout_blueprint and main_plots).
-SCENE, TABS = (0, .5, 0, 2 / 3), (0, .5, 2 / 3, 1)
-ANGLE, ERROR, SETTLED = (.5, 1, 0, .25), (.5, .75, .25, .5), (.75, 1, .25, .5)
-FORCE, PRESSURE = (.5, 1, .5, .75), (.5, 1, .75, 1)
+SCENE, TABS = (0, 0.5, 0, 2 / 3), (0, 0.5, 2 / 3, 1)
+ANGLE, ERROR, SETTLED = (0.5, 1, 0, 0.25), (0.5, 0.75, 0.25, 0.5), (0.75, 1, 0.25, 0.5)
+FORCE, PRESSURE = (0.5, 1, 0.5, 0.75), (0.5, 1, 0.75, 1)
 
 
 def crop(img, region):
@@ -51,7 +51,7 @@ def crop(img, region):
     h = VIEWPORT_BOTTOM - VIEWPORT_TOP
     X0, X1 = x0 * WINDOW[0] + INSET, x1 * WINDOW[0] - INSET
     Y0, Y1 = VIEWPORT_TOP + y0 * h + TITLE, VIEWPORT_TOP + y1 * h - INSET
-    return img[int(Y0 * scale):int(Y1 * scale), int(X0 * scale):int(X1 * scale)]
+    return img[int(Y0 * scale) : int(Y1 * scale), int(X0 * scale) : int(X1 * scale)]
 
 
 def color_mask(c, rgb):
@@ -76,8 +76,10 @@ def check(png, expectations):
                 alternatives = [alternatives] if isinstance(alternatives[0], int) else alternatives
                 n = max(int(color_mask(c, rgb).sum()) for rgb in alternatives)
                 if n < MIN_COLOR_PX:
-                    failures.append(f"{name}: {n} px of colour {' or '.join(map(str, alternatives))} "
-                                    f"(< {MIN_COLOR_PX})")
+                    failures.append(
+                        f"{name}: {n} px of colour {' or '.join(map(str, alternatives))} "
+                        f"(< {MIN_COLOR_PX})"
+                    )
         elif kind == "chroma":
             f = float(((c.max(axis=-1) - c.min(axis=-1)) > 60).mean())
             if f < MIN_CHROMA:
@@ -87,10 +89,12 @@ def check(png, expectations):
             if f < MIN_TEXT:
                 failures.append(f"{name}: text fraction {f:.4f} (< {MIN_TEXT})")
         elif kind == "span":
-            rows = np.flatnonzero(color_mask(c[:, c.shape[1] // 2:], arg).any(axis=1))
+            rows = np.flatnonzero(color_mask(c[:, c.shape[1] // 2 :], arg).any(axis=1))
             span = (rows[-1] - rows[0]) / len(c) if rows.size else 0.0
             if span < MIN_SETTLED_SPAN:
-                failures.append(f"{name}: colour {arg} spans {span:.2f} of the height (< {MIN_SETTLED_SPAN})")
+                failures.append(
+                    f"{name}: colour {arg} spans {span:.2f} of the height (< {MIN_SETTLED_SPAN})"
+                )
     return failures
 
 
@@ -108,9 +112,9 @@ def check(png, expectations):
 # series that stops early on a longer timeline (the truncated settled error: 0).
 SEGMENTS = 40
 ROW_TOL = 0.05
-MIN_FIT = 0.35      # fraction of slices matched
-MIN_WIDTH = 0.85    # the series spans this fraction of the view's width
-MIN_SPAN = 0.15     # the fitted curve spans this fraction of the view's height
+MIN_FIT = 0.35  # fraction of slices matched
+MIN_WIDTH = 0.85  # the series spans this fraction of the view's width
+MIN_SPAN = 0.15  # the fitted curve spans this fraction of the view's height
 
 
 def crop_plot(img, region):
@@ -118,8 +122,10 @@ def crop_plot(img, region):
     scale = img.shape[1] / WINDOW[0]
     x0, x1, y0, y1 = region
     h = VIEWPORT_BOTTOM - VIEWPORT_TOP
-    return img[int((VIEWPORT_TOP + y0 * h + TITLE) * scale):int((VIEWPORT_TOP + y1 * h - INSET) * scale),
-               int((x0 * WINDOW[0] + INSET) * scale):int((x1 * WINDOW[0] - 2) * scale)]
+    return img[
+        int((VIEWPORT_TOP + y0 * h + TITLE) * scale) : int((VIEWPORT_TOP + y1 * h - INSET) * scale),
+        int((x0 * WINDOW[0] + INSET) * scale) : int((x1 * WINDOW[0] - 2) * scale),
+    ]
 
 
 def curve(mask, t, v):
@@ -167,7 +173,9 @@ def curve_failures(png, t, series, views):
         keep = t >= t_min
         width, fit, span = curve(color_mask(crop_plot(img, region), rgb), t[keep], v[keep])
         if width < MIN_WIDTH or fit < MIN_FIT or span < MIN_SPAN:
-            failures.append(f"{name}: time extent {width:.2f}, matched slices {fit:.2f}, span {span:.2f}")
+            failures.append(
+                f"{name}: time extent {width:.2f}, matched slices {fit:.2f}, span {span:.2f}"
+            )
     return failures
 
 
@@ -182,7 +190,7 @@ DEFAULT = [
     ("force", FORCE, "colors", [SERIES_COLORS["command/motor_force_n"]]),
     ("pressures", PRESSURE, "colors", [SERIES_COLORS["pneumatics/p1_front_pa"], BLUE]),
 ]
-DATA_VIEWS = [   # the default recording's data views, for ``curve_failures``
+DATA_VIEWS = [  # the default recording's data views, for ``curve_failures``
     ("angle", ANGLE, SERIES_COLORS["state/hinge_angle_rad"], "theta", 0.0),
     ("error", ERROR, RED, "error", 0.0),
     ("settled error", SETTLED, RED, "error", SETTLE_S),
@@ -198,8 +206,11 @@ def comparison(rrd):
     shows at least one of its colours."""
     rec = Recording(rrd)
     labels = rec.static["/__properties/comparison"]["labels"]
-    unit_of = {comp["SeriesLines:names"][0]: path[:-len("state/hinge_angle_rad")]
-               for path, comp in rec.static.items() if path.endswith("/state/hinge_angle_rad")}
+    unit_of = {
+        comp["SeriesLines:names"][0]: path[: -len("state/hinge_angle_rad")]
+        for path, comp in rec.static.items()
+        if path.endswith("/state/hinge_angle_rad")
+    }
 
     def groups(leaf, t_min_s=0.0):
         curves = []
@@ -209,7 +220,7 @@ def comparison(rrd):
             if keep.any():
                 curves.append((PALETTE[j % len(PALETTE)], rec.scalars(path)[keep]))
         span = max(np.ptp(v) for _, v in curves)
-        out = []   # [(values, [colours])]
+        out = []  # [(values, [colours])]
         for color, v in curves:
             for values, colors in out:
                 # coincide: within 1e-3 of the plot's span (under half a pixel of its height)
@@ -221,13 +232,15 @@ def comparison(rrd):
                 out.append((v, [color]))
         return [colors for _, colors in out]
 
-    return [("3D scene (first run's tab)", SCENE, "chroma", None),
-            ("metrics table tab", TABS, "text", None),
-            ("angle", ANGLE, "colors", groups("state/hinge_angle_rad")),
-            ("error", ERROR, "colors", groups(ERROR_ENTITY)),
-            ("settled error", SETTLED, "colors", groups(ERROR_ENTITY, SETTLE_S)),
-            ("force", FORCE, "colors", groups("command/motor_force_n")),
-            ("pressures", PRESSURE, "colors", groups("pneumatics/p1_front_pa"))]
+    return [
+        ("3D scene (first run's tab)", SCENE, "chroma", None),
+        ("metrics table tab", TABS, "text", None),
+        ("angle", ANGLE, "colors", groups("state/hinge_angle_rad")),
+        ("error", ERROR, "colors", groups(ERROR_ENTITY)),
+        ("settled error", SETTLED, "colors", groups(ERROR_ENTITY, SETTLE_S)),
+        ("force", FORCE, "colors", groups("command/motor_force_n")),
+        ("pressures", PRESSURE, "colors", groups("pneumatics/p1_front_pa")),
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -281,7 +294,7 @@ class NegativeControl(RerunLogger):
 def test_negative_controls_fail_every_data_view(tmp_path, display, how):
     # Each control fails every data view; the measured margins are above SEGMENTS.
     rrd = tmp_path / f"{how}.rrd"
-    result = runner.run(logger=NegativeControl(how, rrd=rrd))   # the default run, 10 s
+    result = runner.run(logger=NegativeControl(how, rrd=rrd))  # the default run, 10 s
     png = screenshot(rrd, tmp_path / f"{how}.png", display)
     failures = curve_failures(png, result.t, result.series, DATA_VIEWS)
     assert [f.split(":")[0] for f in failures] == [name for name, *_ in DATA_VIEWS], failures
@@ -290,7 +303,7 @@ def test_negative_controls_fail_every_data_view(tmp_path, display, how):
 def test_study_recording_in_the_viewer(tmp_path, display, fig4_rrd):
     png = screenshot(fig4_rrd["rrd"], tmp_path / "fig4.png", display)
     expectations = comparison(fig4_rrd["rrd"])
-    assert len(expectations[2][3]) >= 3   # TDE, the paper's ESO and the stable ESO are distinct
+    assert len(expectations[2][3]) >= 3  # TDE, the paper's ESO and the stable ESO are distinct
     assert check(png, expectations) == [], png
 
 
@@ -307,4 +320,6 @@ def test_an_empty_recording_fails_the_check(tmp_path, display):
     runner.run(settings=Settings(duration_s=0.1), logger=BlueprintOnly(rrd=rrd))
     png = screenshot(rrd, tmp_path / "empty.png", display)
     failures = check(png, DEFAULT)
-    assert len(failures) == sum(len(arg) if kind == "colors" else 1 for _, _, kind, arg in DEFAULT), failures
+    assert len(failures) == sum(
+        len(arg) if kind == "colors" else 1 for _, _, kind, arg in DEFAULT
+    ), failures

@@ -35,7 +35,7 @@ from ..files import check_writable
 from ..video import ffmpeg_writer
 from .runs import DURATION_S, check_outdir, prepare_outdir, rrd_path, simulate_runs, video_path
 
-STUDIES = ("fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "polytropic")   # what `all` runs
+STUDIES = ("fig1b", "fig4", "fig5", "fig6", "lpf", "linear", "polytropic")  # what `all` runs
 # also run by name: the two-joint arm is not the paper's single joint, and it has its own report
 # (docs/MULTIJOINT.md)
 NAMED_ONLY = ("multijoint",)
@@ -51,18 +51,26 @@ def study_runs(study):
     return _study(study).runs()
 
 
-def run_study(study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr, rrd_dir=None, video_dir=None):
+def run_study(
+    study, outdir, workers=2, duration_s=DURATION_S, log=sys.stderr, rrd_dir=None, video_dir=None
+):
     """Run one study into ``outdir``; returns the path of every file it wrote. With
     ``rrd_dir``, a study that simulates also writes ``<rrd_dir>/<study>.rrd`` comparing its runs;
     with ``video_dir``, an MP4 of every run, ``<video_dir>/<study>/<label>.mp4``."""
     prepare_outdir(outdir)
     module = _study(study)
     runs = module.runs()
-    videos = [video_path(video_dir, study, i, r.label + (" + noise" if r.noise else "")) for i, r in enumerate(runs)]
+    videos = [
+        video_path(video_dir, study, i, r.label + (" + noise" if r.noise else ""))
+        for i, r in enumerate(runs)
+    ]
     if video_dir is not None and runs:
         prepare_outdir(os.path.join(video_dir, study), "video directory")
-    results = simulate_runs(runs, duration_s, workers, log, rrd=rrd_path(rrd_dir, study),
-                            videos=videos) if runs else []
+    results = (
+        simulate_runs(runs, duration_s, workers, log, rrd=rrd_path(rrd_dir, study), videos=videos)
+        if runs
+        else []
+    )
     paths = module.write(results, outdir, duration_s)
     return paths + [v for v in videos if v is not None]
 
@@ -71,7 +79,9 @@ def main_reproduce(which, outdir, workers=2, log=sys.stderr, rrd_dir=None, video
     """Run ``which`` (a name in STUDIES or NAMED_ONLY, or "all"); ``rrd_dir``: one Rerun recording
     per study that simulates, ``<rrd_dir>/<study>.rrd``; ``video_dir``: an MP4 of every run."""
     if which != "all" and which not in STUDIES + NAMED_ONLY:
-        raise ParameterError(f"unknown study {which!r}; choose from {', '.join(STUDIES + NAMED_ONLY)}, all")
+        raise ParameterError(
+            f"unknown study {which!r}; choose from {', '.join(STUDIES + NAMED_ONLY)}, all"
+        )
     studies = STUDIES if which == "all" else (which,)
     # before any progress line: a bad directory is one line of error, and none is made
     if rrd_dir is not None:
@@ -84,14 +94,16 @@ def main_reproduce(which, outdir, workers=2, log=sys.stderr, rrd_dir=None, video
                 check_writable(rrd_path(rrd_dir, s))
     if video_dir is not None:
         prepare_outdir(video_dir, "video directory")
-        ffmpeg_writer()   # the video extra, checked before any run
+        ffmpeg_writer()  # the video extra, checked before any run
     t0 = time.perf_counter()
     paths = []
     for s in studies:
         if log is not None:
             log.write(f"reproduce {s} ...\n")
             log.flush()
-        paths += run_study(s, outdir, workers=workers, log=log, rrd_dir=rrd_dir, video_dir=video_dir)
+        paths += run_study(
+            s, outdir, workers=workers, log=log, rrd_dir=rrd_dir, video_dir=video_dir
+        )
         if rrd_dir is not None and study_runs(s):
             paths.append(rrd_path(rrd_dir, s))
     if log is not None:

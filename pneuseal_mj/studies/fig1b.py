@@ -34,6 +34,8 @@ def write(results, outdir, duration_s):
     path = os.path.join(outdir, "fig1b.png")
     fig.savefig(path, dpi=72)
     plt.close(fig)
-    rows = [{"x_m": xi, "stiffness_n_per_m": float(gas.cylinder_stiffness(xi, *FIG1_AIR))}
-            for xi in (-0.3, -0.2, -0.1, 0.0, 0.2, 0.4)]
+    rows = [
+        {"x_m": xi, "stiffness_n_per_m": float(gas.cylinder_stiffness(xi, *FIG1_AIR))}
+        for xi in (-0.3, -0.2, -0.1, 0.0, 0.2, 0.4)
+    ]
     return [path] + write_tables(rows, os.path.join(outdir, "fig1b_points"))

@@ -21,7 +21,7 @@ def write(results, outdir, duration_s):
 
 def _figure(results, path):
     plt = pyplot()
-    cols = [results[0], results[2]]   # TDE and the stable ESO, as the paper's two columns
+    cols = [results[0], results[2]]  # TDE and the stable ESO, as the paper's two columns
     fig, ax = plt.subplots(3, 2, figsize=(9, 7), sharex=True)
     for j, r in enumerate(cols):
         c = "tab:red" if j == 0 else "black"

@@ -31,7 +31,7 @@ from .runs import DURATION_S
 ARM_TOML = "arm2/arm2.toml"
 ARM_XML = "arm2/arm2.xml"
 CONTROLLERS = {"tde": {}, "tde-learning": {"gamma": 0.1}}
-PAPER_RATIO = 152.0 / 250.0   # beta / beta_bar of the paper's single joint
+PAPER_RATIO = 152.0 / 250.0  # beta / beta_bar of the paper's single joint
 
 
 def runs():
@@ -55,9 +55,12 @@ def lumped(links):
     """One rigid link equivalent to a straight serial group of links: (mass, com, inertia about com)."""
     mass = sum(lk["mass_kg"] for lk in links)
     starts = np.cumsum([0.0] + [lk["length_m"] for lk in links[:-1]])
-    coms = [s + lk["com_m"] for s, lk in zip(starts, links)]
-    com = sum(lk["mass_kg"] * c for lk, c in zip(links, coms)) / mass
-    inertia = sum(lk["inertia_kgm2"] + lk["mass_kg"] * (c - com) ** 2 for lk, c in zip(links, coms))
+    coms = [s + lk["com_m"] for s, lk in zip(starts, links, strict=False)]
+    com = sum(lk["mass_kg"] * c for lk, c in zip(links, coms, strict=False)) / mass
+    inertia = sum(
+        lk["inertia_kgm2"] + lk["mass_kg"] * (c - com) ** 2
+        for lk, c in zip(links, coms, strict=False)
+    )
     return mass, com, inertia
 
 
@@ -66,11 +69,24 @@ def single_joint_models():
     table, _ = build.read_parameters(model_path(ARM_TOML))
     links = table["link"]
     mass, com, inertia = lumped(links)
-    shoulder = dict(table, name="arm2_shoulder_alone", link=[dict(
-        links[0], length_m=sum(lk["length_m"] for lk in links), mass_kg=mass, com_m=com, inertia_kgm2=inertia)])
+    shoulder = dict(
+        table,
+        name="arm2_shoulder_alone",
+        link=[
+            dict(
+                links[0],
+                length_m=sum(lk["length_m"] for lk in links),
+                mass_kg=mass,
+                com_m=com,
+                inertia_kgm2=inertia,
+            )
+        ],
+    )
     elbow = dict(table, name="arm2_elbow_alone", link=[links[1]])
-    return {"shoulder": PneumaticModel(build.planar_chain(shoulder).compile(), "shoulder alone"),
-            "elbow": PneumaticModel(build.planar_chain(elbow).compile(), "elbow alone")}
+    return {
+        "shoulder": PneumaticModel(build.planar_chain(shoulder).compile(), "shoulder alone"),
+        "elbow": PneumaticModel(build.planar_chain(elbow).compile(), "elbow alone"),
+    }
 
 
 def options(name, joints, beta_bar):
@@ -79,8 +95,13 @@ def options(name, joints, beta_bar):
 
 def run(model, name, opts, refs, duration):
     try:
-        return runner.run(model, controller=name, controller_options=opts, references=refs,
-                          settings=Settings(duration_s=duration))
+        return runner.run(
+            model,
+            controller=name,
+            controller_options=opts,
+            references=refs,
+            settings=Settings(duration_s=duration),
+        )
     except SimulationError as exc:
         return exc.result
 
@@ -88,10 +109,17 @@ def run(model, name, opts, refs, duration):
 def linear_analysis(arm, beta_bar):
     """Input matrix at theta = 0 and closed-loop spectral radii for beta_bar choices."""
     plant = linearize.linearize(arm)
-    beta = plant.input_matrix()               # d theta_i''''/dF_j [rad/s^4/N]
+    beta = plant.input_matrix()  # d theta_i''''/dF_j [rad/s^4/N]
     rows = []
-    for bb in ((250.0, 250.0), (500.0, 500.0), (beta_bar["shoulder"], beta_bar["elbow"]), (300.0, 600.0)):
-        cs = [runner.make_controller("tde", Settings().control_period_s, {"beta_bar": b}) for b in bb]
+    for bb in (
+        (250.0, 250.0),
+        (500.0, 500.0),
+        (beta_bar["shoulder"], beta_bar["elbow"]),
+        (300.0, 600.0),
+    ):
+        cs = [
+            runner.make_controller("tde", Settings().control_period_s, {"beta_bar": b}) for b in bb
+        ]
         loop = linearize.closed_loop(plant, cs, Settings().control_period_s)
         tde_modes = np.linalg.eigvals(np.eye(2) - np.diag(1 / np.array(bb)) @ beta)
         rows.append((bb, loop.spectral_radius, np.abs(tde_modes).max()))
@@ -107,6 +135,7 @@ def frozen_tde_radius(arm, result, beta_bar, every=10):
     import mujoco
 
     from .. import gas
+
     m, d = arm.model, arm.make_data()
     M = np.zeros((m.nv, m.nv))
     hd = [u.hinge_dof for u in arm.units]
@@ -116,10 +145,18 @@ def frozen_tde_radius(arm, result, beta_bar, every=10):
         arm.set_state(d, x=result.x[k], theta=result.theta[k])
         mujoco.mj_forward(m, d)
         mujoco.mj_fullM(m, d, M)
-        kc = np.array([gas.stiffness_cross(result.x[k, i], result.theta[k, i], *u.params.geometry())
-                       for i, u in enumerate(arm.units)])
+        kc = np.array(
+            [
+                gas.stiffness_cross(result.x[k, i], result.theta[k, i], *u.params.geometry())
+                for i, u in enumerate(arm.units)
+            ]
+        )
         beta = np.linalg.inv(M[np.ix_(hd, hd)]) * (kc / B)
-        rho.append(np.abs(np.linalg.eigvals(np.eye(len(hd)) - np.diag(1 / np.asarray(beta_bar)) @ beta)).max())
+        rho.append(
+            np.abs(
+                np.linalg.eigvals(np.eye(len(hd)) - np.diag(1 / np.asarray(beta_bar)) @ beta)
+            ).max()
+        )
     rho = np.array(rho)
     return float(rho.max()), float((rho > 1).mean())
 
@@ -155,23 +192,35 @@ def study(duration_s=DURATION_S):
             table.append((name, "arm2, other joint holds 0", j, r.metrics()[i], r.status))
             series[(name, j, "other-still")] = r
 
-    lines = ["| controller | case | joint | RMS error [rad] | max abs error [rad] | RMS F_m [N] | max abs F_m [N] | status |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| controller | case | joint | RMS error [rad] | max abs error [rad] | RMS F_m [N] | max abs F_m [N] | status |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, case, j, m, status in table:
-        lines.append(f"| {name} | {case} | {j} | {m['rms_error_rad']:.2e} | {m['max_abs_error_rad']:.2e} | "
-                     f"{m['rms_force_n']:.0f} | {m['max_abs_force_n']:.0f} | {status} |")
+        lines.append(
+            f"| {name} | {case} | {j} | {m['rms_error_rad']:.2e} | {m['max_abs_error_rad']:.2e} | "
+            f"{m['rms_force_n']:.0f} | {m['max_abs_force_n']:.0f} | {status} |"
+        )
     lines.append("")
     for name in CONTROLLERS:
         both = series[(name, "both")].metrics()
         for i, j in enumerate(joints):
             solo = series[(name, j, "alone")].metrics()[0]["rms_error_rad"]
             best = series[(name, j, "alone-paper-ratio")].metrics()[0]["rms_error_rad"]
-            lines.append(f"{name}: {j} RMS error coupled / alone (same beta_bar) = {both[i]['rms_error_rad'] / solo:.2f}, "
-                         f"coupled / alone (paper ratio) = {both[i]['rms_error_rad'] / best:.2f}")
+            lines.append(
+                f"{name}: {j} RMS error coupled / alone (same beta_bar) = {both[i]['rms_error_rad'] / solo:.2f}, "
+                f"coupled / alone (paper ratio) = {both[i]['rms_error_rad'] / best:.2f}"
+            )
     beta, rows = linear_analysis(arm, beta_bar)
-    lines.append("\ninput matrix d theta_i''''/dF_j at theta = 0 [rad/s^4/N] (rows: " + ", ".join(joints) + ")")
+    lines.append(
+        "\ninput matrix d theta_i''''/dF_j at theta = 0 [rad/s^4/N] (rows: "
+        + ", ".join(joints)
+        + ")"
+    )
     lines.append(np.array2string(beta, precision=1))
-    lines.append("| beta_bar (shoulder, elbow) | closed-loop spectral radius | max abs eig(I - diag(1/beta_bar) beta) |")
+    lines.append(
+        "| beta_bar (shoulder, elbow) | closed-loop spectral radius | max abs eig(I - diag(1/beta_bar) beta) |"
+    )
     lines.append("|---|---|---|")
     for bb, rho, tde in rows:
         lines.append(f"| {bb[0]:.0f}, {bb[1]:.0f} | {rho:.4f} | {tde:.3f} |")
@@ -179,8 +228,10 @@ def study(duration_s=DURATION_S):
     for bb in ((beta_bar["shoulder"], beta_bar["elbow"]), (300.0, 600.0)):
         r = run(arm, "tde", [{"beta_bar": b} for b in bb], [cos, cos], duration_s)
         rho, frac = frozen_tde_radius(arm, r, bb)
-        lines.append(f"  beta_bar {bb}: max radius {rho:.3f}, fraction of samples > 1: {frac:.2f}, "
-                     f"{r.n_samples} samples, status: {r.status}")
+        lines.append(
+            f"  beta_bar {bb}: max radius {rho:.3f}, fraction of samples > 1: {frac:.2f}, "
+            f"{r.n_samples} samples, status: {r.status}"
+        )
     return lines, series, joints
 
 

@@ -8,8 +8,10 @@ COLORS = ("tab:red", "black", "tab:blue", "tab:green", "tab:purple", "tab:orange
 
 def pyplot():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -18,7 +20,7 @@ def panels(results, path, title, force_ylim_from=None):
     fig, ax = plt.subplots(3, 1, figsize=(7.5, 7), sharex=True)
     ref = results[0]
     ax[0].plot(ref["t"], ref["theta_ref"], color="magenta", lw=2.5, label="desired")
-    for c, r in zip(COLORS, results):
+    for c, r in zip(COLORS, results, strict=False):
         lab = r["label"] + ("" if r["status"] == "completed" else " (stopped)")
         ax[0].plot(r["t"], r["theta"], color=c, lw=1, label=lab)
         ax[1].plot(r["t"], 1e3 * (r["theta_ref"] - r["theta"]), color=c, lw=0.8, label=lab)

@@ -41,6 +41,7 @@ def static_front_volume(row, params, theta=THETA_TOP, mgh_nm=2.0):
 
     from .. import gas
     from ..params import UnitParams
+
     p = replace(UnitParams(), **{k.split(".", 1)[1]: float(row[k]) for k in params})
     A1, A2, V10, V20, m1RT, m2RT, C = p.geometry()
     lo, hi = (C * theta - V20) / A2, (V10 + C * theta) / A1
@@ -53,13 +54,19 @@ def static_front_volume(row, params, theta=THETA_TOP, mgh_nm=2.0):
 
 def figure(rows, s, path):
     from ..params import UnitParams
+
     plt = pyplot()
     fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(17, 4.8))
     allv = np.concatenate([s[c]["rms_error"] for c in CONTROLLERS])
     bins = np.geomspace(allv.min() * 0.9, allv.max() * 1.1, 40)
     for c in CONTROLLERS:
-        ax1.hist(s[c]["rms_error"], bins=bins, histtype="step", linewidth=1.8,
-                 label=f"{NAMES[c]}: {s[c]['stable']}/{s[c]['n']} stable")
+        ax1.hist(
+            s[c]["rms_error"],
+            bins=bins,
+            histtype="step",
+            linewidth=1.8,
+            label=f"{NAMES[c]}: {s[c]['stable']}/{s[c]['n']} stable",
+        )
     ax1.set_xscale("log")
     ax1.set_xlabel("RMS tracking error after 2 s [rad] (stable runs)")
     ax1.set_ylabel("perturbed plants")
@@ -75,8 +82,11 @@ def figure(rows, s, path):
     ax2.set_xlabel("TDE RMS error [rad]")
     ax2.set_ylabel("ESO RMS error [rad]")
     ax2.set_title(f"the same plant under both ({len(both)} stable under both)")
-    dev = lambda k: np.array([100 * (float(r[k]) / getattr(UnitParams(), k.split(".", 1)[1]) - 1)  # noqa: E731
-                              for r in rows["tde"]])
+
+    def dev(k):  # [%] from the nominal parameter
+        nominal = getattr(UnitParams(), k.split(".", 1)[1])
+        return np.array([100 * (float(r[k]) / nominal - 1) for r in rows["tde"]])
+
     x, y = dev("sea.area_front_m2"), dev("sea.air_mass_front_kg")
     fails = {c: np.array([r["status"] != "completed" for r in rows[c]]) for c in CONTROLLERS}
     ok = ~(fails["tde"] | fails["eso"])
@@ -93,41 +103,69 @@ def figure(rows, s, path):
 
 
 def paired_errors(rows):
-    return np.array([(float(a["sea.rms_error_rad"]), float(b["sea.rms_error_rad"]))
-                     for a, b in zip(rows["tde"], rows["eso"]) if a["status"] == b["status"] == "completed"])
+    return np.array(
+        [
+            (float(a["sea.rms_error_rad"]), float(b["sea.rms_error_rad"]))
+            for a, b in zip(rows["tde"], rows["eso"], strict=False)
+            if a["status"] == b["status"] == "completed"
+        ]
+    )
 
 
 def report(rows, s, v1, params):
     from ..params import UnitParams
-    lines = ["| controller | stable runs | RMS error median [rad] | 10-90 % [rad] | max [rad] | RMS force median [N] |",
-             "|---|---|---|---|---|---|"]
+
+    lines = [
+        "| controller | stable runs | RMS error median [rad] | 10-90 % [rad] | max [rad] | RMS force median [N] |",
+        "|---|---|---|---|---|---|",
+    ]
     for c in CONTROLLERS:
         e, f = s[c]["rms_error"], s[c]["rms_force"]
         q = np.percentile(e, [50, 10, 90])
-        lines.append(f"| {NAMES[c]} | {s[c]['stable']}/{s[c]['n']} ({100 * s[c]['stable'] / s[c]['n']:.1f} %) "
-                     f"| {q[0]:.3e} | {q[1]:.3e} - {q[2]:.3e} | {e.max():.3e} | {np.median(f):.0f} |")
-    status = [(a["status"] == "completed", b["status"] == "completed") for a, b in zip(rows["tde"], rows["eso"])]
+        lines.append(
+            f"| {NAMES[c]} | {s[c]['stable']}/{s[c]['n']} ({100 * s[c]['stable'] / s[c]['n']:.1f} %) "
+            f"| {q[0]:.3e} | {q[1]:.3e} - {q[2]:.3e} | {e.max():.3e} | {np.median(f):.0f} |"
+        )
+    status = [
+        (a["status"] == "completed", b["status"] == "completed")
+        for a, b in zip(rows["tde"], rows["eso"], strict=False)
+    ]
     both = paired_errors(rows)
-    lines += ["", f"Plants stable under TDE only: {status.count((True, False))}; under ESO only: "
-              f"{status.count((False, True))}; under both: {len(both)}; under neither: {status.count((False, False))}."]
+    lines += [
+        "",
+        f"Plants stable under TDE only: {status.count((True, False))}; under ESO only: "
+        f"{status.count((False, True))}; under both: {len(both)}; under neither: {status.count((False, False))}.",
+    ]
     if len(both):
         ratio = both[:, 1] / both[:, 0]
-        lines.append(f"On the plants stable under both, the ESO's RMS error over TDE's: median {np.median(ratio):.1f}x "
-                     f"(range {ratio.min():.1f}-{ratio.max():.1f}x).")
-    lines += ["", f"Failures against the front chamber's static volume at the top of the reference, V1/V10 at "
-              f"rest at theta = 1 rad (Table 1 plant: {static_front_volume({}, []):.3f}; over the 200 plants "
-              f"{v1.min():.3f}-{v1.max():.3f}):", ""]
+        lines.append(
+            f"On the plants stable under both, the ESO's RMS error over TDE's: median {np.median(ratio):.1f}x "
+            f"(range {ratio.min():.1f}-{ratio.max():.1f}x)."
+        )
+    lines += [
+        "",
+        f"Failures against the front chamber's static volume at the top of the reference, V1/V10 at "
+        f"rest at theta = 1 rad (Table 1 plant: {static_front_volume({}, []):.3f}; over the 200 plants "
+        f"{v1.min():.3f}-{v1.max():.3f}):",
+        "",
+    ]
     for c in CONTROLLERS:
         failed = np.array([r["status"] != "completed" for r in rows[c]])
         if not failed.any():
             lines.append(f"- {c}: no failed run")
             continue
         top = v1[failed].max()
-        lines.append(f"- {c}: failed plants have V1/V10 {v1[failed].min():.3f}-{top:.3f}, stable ones "
-                     f"{v1[~failed].min():.3f}-{v1[~failed].max():.3f}; {int((v1 <= top).sum())} plants at or below "
-                     f"{top:.3f}, of which {int(((v1 <= top) & failed).sum())} failed")
-    lines += ["", "Drawn parameters of failed against stable runs: mean deviation of the failed runs from Table 1 "
-              "and the standardised difference of the means d (|d| > 0.5: the parameter separates them):", ""]
+        lines.append(
+            f"- {c}: failed plants have V1/V10 {v1[failed].min():.3f}-{top:.3f}, stable ones "
+            f"{v1[~failed].min():.3f}-{v1[~failed].max():.3f}; {int((v1 <= top).sum())} plants at or below "
+            f"{top:.3f}, of which {int(((v1 <= top) & failed).sum())} failed"
+        )
+    lines += [
+        "",
+        "Drawn parameters of failed against stable runs: mean deviation of the failed runs from Table 1 "
+        "and the standardised difference of the means d (|d| > 0.5: the parameter separates them):",
+        "",
+    ]
     for c in CONTROLLERS:
         failed = [r for r in rows[c] if r["status"] != "completed"]
         ok = [r for r in rows[c] if r["status"] == "completed"]
@@ -138,16 +176,24 @@ def report(rows, s, v1, params):
             a, b = (np.array([float(r[k]) for r in rs]) for rs in (failed, ok))
             d = (a.mean() - b.mean()) / np.concatenate([a, b]).std()
             nominal = getattr(UnitParams(), k.split(".", 1)[1])
-            parts.append((abs(d), f"{k.split('.', 1)[1]} {100 * (a.mean() / nominal - 1):+.0f} % (d = {d:+.2f})"))
+            parts.append(
+                (
+                    abs(d),
+                    f"{k.split('.', 1)[1]} {100 * (a.mean() / nominal - 1):+.0f} % (d = {d:+.2f})",
+                )
+            )
         collapsed = sum("collapsed" in r["status"] for r in failed)
-        lines.append(f"- {c}: {len(failed)} failed ({collapsed} chamber collapses, {len(failed) - collapsed} "
-                     f"divergences); strongest: " + "; ".join(t for _, t in sorted(parts, reverse=True)[:4]))
+        lines.append(
+            f"- {c}: {len(failed)} failed ({collapsed} chamber collapses, {len(failed) - collapsed} "
+            f"divergences); strongest: " + "; ".join(t for _, t in sorted(parts, reverse=True)[:4])
+        )
     return lines
 
 
 def run_sweeps(spec_dir, workdir):
     """Run ``robustness_<controller>.toml`` of ``spec_dir`` into ``workdir/<controller>``."""
     from ..sweep import run_sweep
+
     for c in CONTROLLERS:
         run_sweep(Path(spec_dir) / f"robustness_{c}.toml", Path(workdir) / c)
 
@@ -156,13 +202,18 @@ def analyse(workdir, figures):
     """Compare the sweeps' ``workdir/<controller>/runs.csv``; writes ``figures/sweep_robustness``
     .png and .md and returns the report's lines."""
     from ..sweep_plan import METRICS
+
     work = Path(workdir)
     rows = {c: read(work / c / "runs.csv") for c in CONTROLLERS}
     s = {c: summarise(rows[c]) for c in CONTROLLERS}
-    params = [k for k in rows["tde"][0] if k.startswith("sea.") and k.split(".", 1)[1] not in METRICS]
-    for a, b in zip(rows["tde"], rows["eso"]):
+    params = [
+        k for k in rows["tde"][0] if k.startswith("sea.") and k.split(".", 1)[1] not in METRICS
+    ]
+    for a, b in zip(rows["tde"], rows["eso"], strict=False):
         if any(a[k] != b[k] for k in params):
-            raise ParameterError(f"the two sweeps in {workdir} did not draw the same plants (run {a['run']})")
+            raise ParameterError(
+                f"the two sweeps in {workdir} did not draw the same plants (run {a['run']})"
+            )
     v1 = np.array([static_front_volume(r, params) for r in rows["tde"]])
     Path(figures).mkdir(parents=True, exist_ok=True)
     figure(rows, s, Path(figures) / "sweep_robustness.png")

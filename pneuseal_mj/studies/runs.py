@@ -28,11 +28,13 @@ class Run:
     controller: str
     options: dict = field(default_factory=dict)
     noise: bool = False
-    settings: dict = field(default_factory=dict)   # Settings overrides besides duration and noise
-    group: str = ""                                 # which table/figure of the study it belongs to
-    overrides: dict = field(default_factory=dict)   # model parameters (overrides.apply_overrides names)
+    settings: dict = field(default_factory=dict)  # Settings overrides besides duration and noise
+    group: str = ""  # which table/figure of the study it belongs to
+    overrides: dict = field(
+        default_factory=dict
+    )  # model parameters (overrides.apply_overrides names)
     reference: str = TRAJECTORY
-    initial: str = "rest"                           # or "equilibrium" (runner.run)
+    initial: str = "rest"  # or "equilibrium" (runner.run)
 
 
 def video_path(video_dir, study, index, label):
@@ -51,26 +53,46 @@ def _execute(run, duration_s, keep_result=False, video=None):
     from .. import runner
     from ..model import PneumaticModel
     from ..simulation import Settings
+
     settings = Settings(duration_s=duration_s, noise=run.noise, **run.settings)
     pmodel = PneumaticModel.load(None)
     if video is not None:
         from ..video import Video
+
         video = Video(video, pmodel, settings)
     try:
-        r = runner.run(model=pmodel, controller=run.controller, controller_options=run.options,
-                       references=run.reference, settings=settings, overrides=run.overrides or None,
-                       initial=run.initial, on_sample=video.sampler if video is not None else None)
+        r = runner.run(
+            model=pmodel,
+            controller=run.controller,
+            controller_options=run.options,
+            references=run.reference,
+            settings=settings,
+            overrides=run.overrides or None,
+            initial=run.initial,
+            on_sample=video.sampler if video is not None else None,
+        )
     except SimulationError as exc:
         r = exc.result
     if video is not None:
         video.write(r)
     # a run stopped before the settle time has no samples after it: report its whole span
     m = r.metrics()[0] if r.status == "completed" else r.metrics(settle_time_s=0.0)[0]
-    return {"label": run.label, "controller": run.controller, "options": run.options,
-            "noise": run.noise, "settings": run.settings, "group": run.group, "overrides": run.overrides,
-            "status": r.status,
-            "t": r.t, "theta": r.theta[:, 0], "theta_ref": r.theta_ref[:, 0], "force": r.force[:, 0], "metrics": m,
-            **({"result": r} if keep_result else {})}
+    return {
+        "label": run.label,
+        "controller": run.controller,
+        "options": run.options,
+        "noise": run.noise,
+        "settings": run.settings,
+        "group": run.group,
+        "overrides": run.overrides,
+        "status": r.status,
+        "t": r.t,
+        "theta": r.theta[:, 0],
+        "theta_ref": r.theta_ref[:, 0],
+        "force": r.force[:, 0],
+        "metrics": m,
+        **({"result": r} if keep_result else {}),
+    }
 
 
 def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=None, videos=None):
@@ -87,8 +109,13 @@ def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=No
     else:
         # forkserver, not fork: a mujoco.batch.Batch alive in this process (a test's, an
         # environment's) would be freed in a forked child, which hangs it.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
-            futs = {pool.submit(_execute, r, duration_s, keep, v): i for i, (r, v) in enumerate(zip(runs, videos))}
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("forkserver")
+        ) as pool:
+            futs = {
+                pool.submit(_execute, r, duration_s, keep, v): i
+                for i, (r, v) in enumerate(zip(runs, videos, strict=False))
+            }
             for n, f in enumerate(as_completed(futs), 1):
                 out[futs[f]] = f.result()
                 _log(log, n, len(runs), out[futs[f]], t0)
@@ -104,15 +131,19 @@ def run_label(res):
 def record_runs(path, results):
     """The Rerun comparison of a study's results (which then drop their full results)."""
     from ..rerun_compare import write_comparison
-    write_comparison(path, [(run_label(r), r.pop("result")) for r in results], metrics=metrics_rows(results),
-                     title=f"pneuseal reproduce: {os.path.splitext(os.path.basename(path))[0]}")
+
+    write_comparison(
+        path,
+        [(run_label(r), r.pop("result")) for r in results],
+        metrics=metrics_rows(results),
+        title=f"pneuseal reproduce: {os.path.splitext(os.path.basename(path))[0]}",
+    )
 
 
 def _log(log, i, n, res, t0):
     if log is not None:
         st = "ok" if res["status"] == "completed" else "STOPPED: " + res["status"]
-        log.write(f"  [{i}/{n}] {run_label(res)}: {st} "
-                  f"({time.perf_counter() - t0:.1f} s)\n")
+        log.write(f"  [{i}/{n}] {run_label(res)}: {st} ({time.perf_counter() - t0:.1f} s)\n")
         log.flush()
 
 

@@ -4,19 +4,35 @@ import csv
 import math
 import os
 
-COLUMNS = ("run", "noise", "status", "window", "rms_error_rad", "max_abs_error_rad", "rms_force_n",
-           "max_abs_force_n", "controller_us_per_sample", "samples_after_settle")
+COLUMNS = (
+    "run",
+    "noise",
+    "status",
+    "window",
+    "rms_error_rad",
+    "max_abs_error_rad",
+    "rms_force_n",
+    "max_abs_force_n",
+    "controller_us_per_sample",
+    "samples_after_settle",
+)
 
 
 def metrics_rows(results):
     rows = []
     for r in results:
         m = r["metrics"]
-        rows.append({"run": r["label"], "noise": "yes" if r["noise"] else "no",
-                     "status": "completed" if r["status"] == "completed" else
-                     f"stopped at t = {r['t'][-1] if len(r['t']) else 0:.3f} s",
-                     "window": "t >= 2 s" if r["status"] == "completed" else "whole run",
-                     **{k: m[k] for k in COLUMNS[4:]}})
+        rows.append(
+            {
+                "run": r["label"],
+                "noise": "yes" if r["noise"] else "no",
+                "status": "completed"
+                if r["status"] == "completed"
+                else f"stopped at t = {r['t'][-1] if len(r['t']) else 0:.3f} s",
+                "window": "t >= 2 s" if r["status"] == "completed" else "whole run",
+                **{k: m[k] for k in COLUMNS[4:]},
+            }
+        )
     return rows
 
 
@@ -37,7 +53,9 @@ def write_tables(rows, stem, columns=None):
 
 def write_metrics(results, outdir, name):
     """The metrics table of ``results``: ``outdir/<name>_metrics`` .csv and .md."""
-    return write_tables(metrics_rows(results), os.path.join(outdir, f"{name}_metrics"), list(COLUMNS))
+    return write_tables(
+        metrics_rows(results), os.path.join(outdir, f"{name}_metrics"), list(COLUMNS)
+    )
 
 
 def fmt(v):
