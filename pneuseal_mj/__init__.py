@@ -37,8 +37,8 @@ _API = {
     "run": ("runner", "run"),
     "BatchJob": ("batch", "BatchJob"),
     "run_batch": ("batch", "run_batch"),
-    "plan_sweep": ("sweep_plan", "plan"),
-    "run_sweep": ("sweep", "run_sweep"),
+    "plan_sweep": ("sweep.spec", "plan"),
+    "run_sweep": ("sweep.execute", "run_sweep"),
     "PneumaticSEAEnv": ("envs", "PneumaticSEAEnv"),
     "PneumaticSEAVectorEnv": ("envs", "PneumaticSEAVectorEnv"),
 }

@@ -11,9 +11,8 @@ import os
 import sys
 from pathlib import Path
 
-from controllers.tunables import format_value, tunables
-
 from . import runner
+from .controllers.tunables import format_value, tunables
 from .errors import PneusealError, SimulationError, SimulationInterrupted
 from .files import check_writable
 from .model import PneumaticModel
@@ -153,7 +152,7 @@ def rerun_logger(args, pmodel=None):
     """
     if not getattr(args, "rrd", None) and not getattr(args, "rerun", None):
         return None
-    from .rerun_log import RerunLogger, parse_rerun_option
+    from .rerun.log import RerunLogger, parse_rerun_option
 
     return RerunLogger(rrd=args.rrd, model=pmodel, **parse_rerun_option(args.rerun))
 
@@ -542,7 +541,7 @@ def build_parser(simulate_only=False):
         "(640x480, 30 frames/s; drawn offscreen after each run)",
     )
     rep.set_defaults(func=cmd_reproduce)
-    from . import sweep  # sweep builds on this module
+    from .sweep import execute as sweep  # sweep builds on this module
 
     sweep.add_arguments(sub)
     return parser

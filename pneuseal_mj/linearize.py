@@ -21,10 +21,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from controllers import linsys
-
 from . import equilibrium
 from .callback import PneumaticForces
+from .controllers import linsys
 from .errors import ParameterError
 from .model import PneumaticModel
 from .sensors import DifferentiatingSensor

@@ -5,8 +5,7 @@ a model recommends for a unit (``<text name="pneuseal:U:controller">``) become c
 objects; ``runner.run``, ``batch.run_batch``, ``envs.ControllerPolicy`` and the sweeps call it.
 """
 
-from controllers.tunables import tunables
-
+from .controllers.tunables import tunables
 from .errors import ParameterError
 from .registry import CONTROLLERS, make_controller, resolve
 from .simulation import Settings

@@ -32,9 +32,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import NamedTuple
 
-import controllers as builtin
-from controllers.tunables import tunables
-
+from . import controllers as builtin
+from .controllers.tunables import tunables
 from .errors import ParameterError
 
 ENTRY_POINT_GROUP = "pneuseal.controllers"

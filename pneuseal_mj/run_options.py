@@ -10,9 +10,8 @@ imports neither.
 import argparse
 from typing import NamedTuple
 
-from controllers.tunables import NONNEGATIVE, POSITIVE, Count, Real, format_value, tunables
-
 from . import runner
+from .controllers.tunables import NONNEGATIVE, POSITIVE, Count, Real, format_value, tunables
 from .errors import PneusealError
 from .sensors import SENSOR_STARTUPS, VELOCITY_ESTIMATES
 from .simulation import Settings

@@ -36,8 +36,7 @@ import time as _time
 
 import numpy as np
 
-from controllers.base import Measurement
-
+from .controllers.base import Measurement
 from .errors import (
     ChamberCollapseError,
     ControllerError,

@@ -8,8 +8,7 @@ paper writes "sigma = 0.005^2" and "0.01^2", taken literally here: 2.5e-5 rad an
 
 import numpy as np
 
-from controllers.base import Measurement, stack
-
+from .controllers.base import Measurement, stack
 from .errors import ParameterError
 
 POSITION_NOISE_RAD = 0.005**2

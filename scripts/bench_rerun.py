@@ -15,7 +15,7 @@ import tempfile
 import time
 
 from pneuseal_mj import runner
-from pneuseal_mj.rerun_log import RerunLogger
+from pneuseal_mj.rerun.log import RerunLogger
 from pneuseal_mj.simulation import Settings
 
 

@@ -16,9 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from pneuseal_mj import runner, sweep
+from pneuseal_mj import runner
 from pneuseal_mj.callback import compiled_callback
 from pneuseal_mj.simulation import Settings
+from pneuseal_mj.sweep import execute as sweep
 
 # the default scenario, two perturbed parameters (scripts/sweep_memory.py uses it too)
 SPEC = """

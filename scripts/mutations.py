@@ -223,28 +223,28 @@ MUTATIONS = [
     # --- sweep row order and the Rerun recording ---------------------------------------------
     (
         "sweep-row-order-as-text",
-        "pneuseal_mj/sweep.py",
+        "pneuseal_mj/sweep/execute.py",
         "rows.sort(key=lambda r: int(r[0]))",
         "rows.sort(key=lambda r: r[0])",
         ["tests/test_sweep_rows.py", "tests/test_sweep.py", "-m", "not slow"],
     ),
     (
         "rerun-p1-path-gets-p2",
-        "pneuseal_mj/rerun_log.py",
+        "pneuseal_mj/rerun/log.py",
         '    ("p1", "pneumatics/p1_front_pa",',
         '    ("p2", "pneumatics/p1_front_pa",',
         ["tests/test_rerun.py", "-m", "not slow"],
     ),
     (
         "rerun-error-sign",
-        "pneuseal_mj/rerun_log.py",
+        "pneuseal_mj/rerun/log.py",
         'scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))',
         'scalars(scalars=result.series["theta"][sl, i] - result.series["theta_ref"][sl, i]))',
         ["tests/test_rerun.py", "-m", "not slow"],
     ),
     (
         "rerun-piston-colour-sign",
-        "pneuseal_mj/rerun_scene.py",
+        "pneuseal_mj/rerun/scene.py",
         "s = np.clip((np.asarray(p1_pa) - np.asarray(p2_pa)) / ambient_pa",
         "s = np.clip((np.asarray(p2_pa) - np.asarray(p1_pa)) / ambient_pa",
         ["tests/test_rerun.py", "-m", "not slow"],

@@ -24,10 +24,10 @@ from dataclasses import replace
 
 import numpy as np
 
-import controllers as ctl
-from controllers.tde_learning import DEFAULT_LEARNING_GAINS, LEARNING_GAINS
-from controllers.tunables import NONNEGATIVE, POSITIVE
+from pneuseal_mj import controllers as ctl
 from pneuseal_mj import equilibrium, runner
+from pneuseal_mj.controllers.tde_learning import DEFAULT_LEARNING_GAINS, LEARNING_GAINS
+from pneuseal_mj.controllers.tunables import NONNEGATIVE, POSITIVE
 from pneuseal_mj.linearize import closed_loop, linearize_at
 from pneuseal_mj.model import PneumaticModel
 from pneuseal_mj.simulation import Settings

@@ -18,7 +18,7 @@ from pathlib import Path
 from PIL import Image
 
 from pneuseal_mj import cli
-from pneuseal_mj.viewer import VirtualDisplay, screenshot
+from pneuseal_mj.rerun.viewer import VirtualDisplay, screenshot
 
 ROOT = Path(__file__).resolve().parent.parent
 

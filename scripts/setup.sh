@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Create .venv (once) and install pneuseal-mj with its test extra and every optional extra
 # (ray; envs: gymnasium; docs: mkdocs; video: imageio-ffmpeg, moviepy) into it, so the test suite exercises them all. Idempotent,
-# and quick when nothing changed: .venv/.setup-stamp holds the hash of pyproject.toml,
+# and quick when nothing changed: .venv/.setup-stamp holds the hash of pyproject.toml, setup.py,
 # constraints.txt, the extras and the venv's Python version of the last install, and a matching
 # stamp skips pip. --force: reinstall anyway (e.g. after changing .venv by hand).
 # --viewer: also make sure the system packages that render the Rerun viewer headless in the
@@ -40,7 +40,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 EXTRAS="test,ray,envs,docs,video"
-stamp=$( { cat pyproject.toml constraints.txt; echo "extras=$EXTRAS"; grep '^version' .venv/pyvenv.cfg; } | sha256sum | cut -d' ' -f1)
+stamp=$( { cat pyproject.toml setup.py constraints.txt; echo "extras=$EXTRAS"; grep '^version' .venv/pyvenv.cfg; } | sha256sum | cut -d' ' -f1)
 if [ "$force" = 0 ] && [ -x .venv/bin/pneuseal ] && [ "$(cat .venv/.setup-stamp 2>/dev/null)" = "$stamp" ]; then
   exit 0
 fi

@@ -86,7 +86,7 @@ def _rows_ok(csv_path, n):
 
 
 def child_sweep(samples, duration, chunk_size, backend="local", settle_time=None):
-    from pneuseal_mj.sweep import run_sweep
+    from pneuseal_mj.sweep.execute import run_sweep
 
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"
@@ -119,8 +119,9 @@ def child_sweep(samples, duration, chunk_size, backend="local", settle_time=None
 
 def child_end_steps(rows):
     """Plan a sweep of ``rows`` samples and sort + plot a synthetic runs.csv of that size."""
-    from pneuseal_mj import sweep, sweep_plan
-    from pneuseal_mj.sweep_figures import write_figures
+    from pneuseal_mj.sweep import execute as sweep
+    from pneuseal_mj.sweep import spec as sweep_plan
+    from pneuseal_mj.sweep.figures import write_figures
 
     with tempfile.TemporaryDirectory() as d:
         spec = Path(d) / "spec.toml"

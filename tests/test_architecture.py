@@ -13,7 +13,9 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("pneuseal_mj", "controllers")
+# folder -> the package it installs as (setup.py)
+PACKAGES = {"pneuseal_mj": "pneuseal_mj", "controllers": "pneuseal_mj.controllers"}
+CONTROLLERS = "pneuseal_mj.controllers"
 
 # lowest first; a module may import modules of its own layer or of a lower one
 LAYERS = {
@@ -47,24 +49,21 @@ LAYERS = {
         "__main__",
         "cli",
         "run_options",
-        "sweep_plan",
         "sweep",
-        "sweep_figures",
-        "sweep_recording",
         "perturb",
         "envs",
         "fit",
         "linearize",
-        "rerun_log",
-        "rerun_scene",
-        "rerun_compare",
-        "viewer",
+        "rerun",
         "studies",
         "render",
         "video",
         "live",
     },
 }
+# A subpackage is one application: its modules share its layer (their order inside it is
+# checked by test_sweep_layers.py for the sweep).
+SUBPACKAGES = {"studies", "sweep", "rerun", "envs"}
 # The controllers are beside the physics: pure Python/numpy, they import nothing of pneuseal_mj.
 CONTROLLERS_LAYER = "physics"
 
@@ -74,12 +73,12 @@ KNOWN_PRIVATE_USES = set()  # none left: a module uses another's public names on
 
 def modules():
     found = {}
-    for package in PACKAGES:
-        for path in sorted((ROOT / package).rglob("*.py")):
-            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    for folder, package in PACKAGES.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
             if parts[-1] == "__init__":
                 parts.pop()
-            found[".".join(parts)] = path
+            found[".".join([package, *parts])] = path
     return found
 
 
@@ -150,10 +149,10 @@ GRAPH = {m: imported(m, p, MODULES) for m, p in MODULES.items()}
 
 
 def layer(module):
-    if module.split(".")[0] == "controllers":
+    if module == CONTROLLERS or module.startswith(CONTROLLERS + "."):
         return CONTROLLERS_LAYER
     short = module.removeprefix("pneuseal_mj.") if module != "pneuseal_mj" else module
-    short = short.split(".")[0] if short.startswith("studies") else short
+    short = short.split(".")[0] if short.split(".")[0] in SUBPACKAGES else short
     for name, members in LAYERS.items():
         if short in members:
             return name
@@ -206,9 +205,11 @@ def cycles(graph):
 
 
 def test_the_parser_sees_imports_inside_functions():
-    # cli imports rerun_log only inside a function: the contract must still see it
-    assert "pneuseal_mj.rerun_log" in GRAPH["pneuseal_mj.cli"]
-    assert "controllers.linsys" in GRAPH["controllers.eso"]  # relative, from a sibling
+    # cli imports rerun.log only inside a function: the contract must still see it
+    assert "pneuseal_mj.rerun.log" in GRAPH["pneuseal_mj.cli"]
+    assert "pneuseal_mj.controllers.linsys" in GRAPH["pneuseal_mj.controllers.eso"]  # a sibling
+    assert "pneuseal_mj.sweep.spec" in GRAPH["pneuseal_mj.sweep.figures"]
+    assert "pneuseal_mj.batch" in GRAPH["pneuseal_mj.sweep.execute"]  # two levels up
     assert "pneuseal_mj.studies.paper" in GRAPH["pneuseal_mj.studies.fig4"]
     assert len(MODULES) > 40
 
@@ -237,9 +238,9 @@ def test_controllers_import_nothing_of_the_simulation():
     outside = [
         f"{a} imports {b}"
         for a, targets in GRAPH.items()
-        if a.split(".")[0] == "controllers"
+        if a.startswith(CONTROLLERS)
         for b in targets
-        if b.split(".")[0] != "controllers"
+        if not b.startswith(CONTROLLERS)
     ]
     assert not outside, outside
 

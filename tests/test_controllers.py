@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-import controllers as ctl
-from controllers.base import Measurement
-from controllers.tde_lpf import equivalent_beta_bar
 from pneuseal_mj import cli, runner
+from pneuseal_mj import controllers as ctl
+from pneuseal_mj.controllers.base import Measurement
+from pneuseal_mj.controllers.tde_lpf import equivalent_beta_bar
 from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
 

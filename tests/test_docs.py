@@ -38,14 +38,16 @@ def test_every_module_has_an_api_page():
     for page in (ROOT / "docs" / "api").glob("*.md"):
         documented |= set(re.findall(r"^::: (\S+)$", page.read_text(), re.M))
     modules = set()
-    for package in ("pneuseal_mj", "controllers"):
-        for path in (ROOT / package).rglob("*.py"):
-            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    # the reference is read from the folders (mkdocstrings' paths: [.]): controllers/ is
+    # documented as controllers.*, though it installs as pneuseal_mj.controllers
+    for folder, package in (("pneuseal_mj", "pneuseal_mj"), ("controllers", "controllers")):
+        for path in (ROOT / folder).rglob("*.py"):
+            parts = list(path.relative_to(ROOT / folder).with_suffix("").parts)
             if parts[-1] == "__main__":
                 continue
             if parts[-1] == "__init__":
                 parts.pop()
-            modules.add(".".join(parts))
+            modules.add(".".join([package, *parts]))
     assert not modules - documented, (
         f"no API page lists {sorted(modules - documented)} (docs/api/*.md)"
     )

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-import controllers as ctl
-from controllers.base import Measurement
+from pneuseal_mj import controllers as ctl
+from pneuseal_mj.controllers.base import Measurement
 
 
 def test_observer_estimates_converge_at_the_pole_rate():

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-import controllers as ctl
 from pneuseal_mj import cli, equilibrium, fit, runner
+from pneuseal_mj import controllers as ctl
 from pneuseal_mj.errors import FitError
 from pneuseal_mj.linearize import closed_loop, linearize
 from pneuseal_mj.model import PneumaticModel, model_path

@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-import controllers as ctl
-from controllers.tunables import POSITIVE
 from pneuseal_mj import build, cli, equilibrium, fit, mjcf, runner
+from pneuseal_mj import controllers as ctl
+from pneuseal_mj.controllers.tunables import POSITIVE
 from pneuseal_mj.errors import ModelError, ParameterError
 from pneuseal_mj.linearize import closed_loop, linearize
 from pneuseal_mj.model import PneumaticModel, model_path, models_dir

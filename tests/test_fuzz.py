@@ -33,8 +33,8 @@ import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from controllers.tunables import Choice, Count, Real, tunables
 from pneuseal_mj import cli, runner
+from pneuseal_mj.controllers.tunables import Choice, Count, Real, tunables
 from pneuseal_mj.errors import (
     ChamberCollapseError,
     DivergenceError,

@@ -20,9 +20,10 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from hypothesis.control import currently_in_test_context
 
-from pneuseal_mj import cli, fit, studies, sweep_plan
+from pneuseal_mj import cli, fit, studies
 from pneuseal_mj.errors import PneusealError
 from pneuseal_mj.model import model_path
+from pneuseal_mj.sweep import spec as sweep_plan
 
 SCALE = int(os.environ.get("PNEUSEAL_FUZZ_SCALE", "1"))
 MAX = sweep_plan.MAX_RUNS

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-import controllers as ctl
-from controllers.base import Measurement
+from pneuseal_mj import controllers as ctl
 from pneuseal_mj import gas, runner
 from pneuseal_mj import linearize as lz
+from pneuseal_mj.controllers.base import Measurement
 from pneuseal_mj.errors import SimulationError
 from pneuseal_mj.simulation import Settings
 from pneuseal_mj.trajectories import Constant
@@ -209,7 +209,7 @@ def test_zoh_and_euler_leave_no_stable_tau_o_beyond_half_a_radian():
 
 
 def test_euler_observer_converges_to_the_zoh_one():
-    from controllers.linsys import observer_matrices
+    from pneuseal_mj.controllers.linsys import observer_matrices
 
     F = np.diag(np.ones(4), 1)
     g = np.array(ctl.repeated_pole_gains(1 / 100, 5))

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers.base import repeated_pole_gains
-from controllers.linsys import discretise, hold_ramp, observer_matrices
+from pneuseal_mj.controllers.base import repeated_pole_gains
+from pneuseal_mj.controllers.linsys import discretise, hold_ramp, observer_matrices
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "linsys_reference.json").read_text())
 NAMES = ("Phi", "Gamma_u", "Gamma_y0", "Gamma_y1")

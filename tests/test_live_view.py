@@ -187,7 +187,7 @@ def test_view_without_a_display_exits_2_with_one_line(monkeypatch, tmp_path, cap
 # --- the real viewer, under Xvfb ------------------------------------------------------------
 @pytest.fixture(scope="module")
 def display():
-    from pneuseal_mj.viewer import VirtualDisplay
+    from pneuseal_mj.rerun.viewer import VirtualDisplay
 
     with VirtualDisplay(size=(800, 600)) as d:
         yield str(d)

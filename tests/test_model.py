@@ -178,10 +178,11 @@ def test_every_model_file_is_packaged():
     from pathlib import Path
 
     import tomllib
+    from test_studies import setup_py
 
     root = Path(__file__).resolve().parents[1]
     cfg = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
-    assert cfg["package-dir"]["pneuseal_mj.models"] == "models"
+    assert setup_py().packages()[1]["pneuseal_mj.models"] == "models"
     globs = cfg["package-data"]["pneuseal_mj.models"]
     files = [
         p.relative_to(root / "models").as_posix()

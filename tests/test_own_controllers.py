@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuseal_mj import batch, registry, runner, sweep
+from pneuseal_mj import batch, registry, runner
 from pneuseal_mj.cli import main
 from pneuseal_mj.errors import ControllerError
 from pneuseal_mj.registry import ControllerSpecError
 from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
+from pneuseal_mj.sweep import execute as sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 

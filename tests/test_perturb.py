@@ -6,8 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuseal_mj import envs, perturb, sweep_plan
+from pneuseal_mj import envs, perturb
 from pneuseal_mj.errors import ParameterError, SweepSpecError
+from pneuseal_mj.sweep import spec as sweep_plan
 
 ROBUSTNESS = Path(__file__).resolve().parents[1] / "docs" / "sweeps" / "robustness_tde.toml"
 

@@ -6,8 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-import controllers
-from pneuseal_mj import gas, runner
+from pneuseal_mj import controllers, gas, runner
 from pneuseal_mj.callback import PneumaticForces
 from pneuseal_mj.errors import ParameterError
 from pneuseal_mj.model import PneumaticModel, model_path

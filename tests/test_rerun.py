@@ -15,8 +15,8 @@ from pneuseal_mj import cli, runner
 from pneuseal_mj.errors import SimulationError
 from pneuseal_mj.model import PneumaticModel, bundled_models, model_path
 from pneuseal_mj.params import UnitParams
-from pneuseal_mj.rerun_log import RerunLogger
-from pneuseal_mj.rerun_scene import pressure_colors
+from pneuseal_mj.rerun.log import RerunLogger
+from pneuseal_mj.rerun.scene import pressure_colors
 from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
 

@@ -1,4 +1,4 @@
-"""Comparison recordings (rerun_compare) and `pneuseal reproduce --rrd`, read back with rerun's reader."""
+"""Comparison recordings (rerun.compare) and `pneuseal reproduce --rrd`, read back with rerun's reader."""
 
 from collections import defaultdict
 
@@ -9,8 +9,8 @@ from test_rerun import Recording, _assert_f32_close
 from pneuseal_mj import cli, runner, studies
 from pneuseal_mj.errors import ParameterError, SimulationError
 from pneuseal_mj.model import PneumaticModel
-from pneuseal_mj.rerun_compare import PALETTE, REFERENCE_COLOR, body_poses, write_comparison
-from pneuseal_mj.rerun_log import SERIES_ENTITIES, RerunLogger
+from pneuseal_mj.rerun.compare import PALETTE, REFERENCE_COLOR, body_poses, write_comparison
+from pneuseal_mj.rerun.log import SERIES_ENTITIES, RerunLogger
 from pneuseal_mj.simulation import Settings
 
 # The comparison's settled-error view starts at the first run's settle time: 0.6 s, after the

@@ -5,9 +5,8 @@ import math
 import numpy as np
 import pytest
 
-import controllers
-from controllers.base import Controller, poly_gains, repeated_pole_gains
-from pneuseal_mj import runner
+from pneuseal_mj import controllers, runner
+from pneuseal_mj.controllers.base import Controller, poly_gains, repeated_pole_gains
 from pneuseal_mj.errors import DivergenceError, ParameterError
 from pneuseal_mj.model import model_path
 from pneuseal_mj.plants import NumpyPlant
@@ -171,17 +170,39 @@ def test_lag_compensated_velocity_is_second_order():
         DifferentiatingSensor(L, "central")
 
 
-def test_controllers_package_imports_without_mujoco():
+def test_controllers_package_imports_without_mujoco(tmp_path):
     import subprocess
     import sys
 
+    # pneuseal_mj's __init__ runs first (it is the parent package): it may load its own support
+    # modules, nothing of the simulation
     code = (
-        "import sys, controllers, controllers.eso, controllers.tde_learning, controllers.tde_lpf; "
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('mujoco', 'pneuseal_mj', 'numba', 'rerun')]; "
-        "print(bad); sys.exit(1 if bad else 0)"
+        "import sys\n"
+        "import pneuseal_mj.controllers.eso, pneuseal_mj.controllers.tde_learning\n"
+        "import pneuseal_mj.controllers.tde_lpf\n"
+        "ok = {'pneuseal_mj', 'pneuseal_mj.gl_backend', 'pneuseal_mj.errors'}\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('mujoco', 'numba', 'rerun')\n"
+        "       or m.startswith('pneuseal_mj') and m not in ok\n"
+        "       and not m.startswith('pneuseal_mj.controllers')]\n"
+        "print(bad); sys.exit(1 if bad else 0)\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_the_controllers_install_inside_the_namespace_only(tmp_path):
+    # run away from the checkout, whose top folder would otherwise be importable as controllers
+    import subprocess
+    import sys
+
+    code = "import pneuseal_mj.controllers as c; print(c.TDE.__module__); import controllers"
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
+    assert r.stdout.split() == ["pneuseal_mj.controllers.tde"]
+    assert "No module named 'controllers'" in r.stderr
 
 
 def test_mujoco_autoreset_is_a_divergence(sea):

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture
 def checkout(tmp_path):
-    for name in ("pyproject.toml", "constraints.txt"):
+    for name in ("pyproject.toml", "setup.py", "constraints.txt"):
         shutil.copy(ROOT / name, tmp_path / name)
     (tmp_path / "scripts").mkdir()
     shutil.copy(ROOT / "scripts" / "setup.sh", tmp_path / "scripts" / "setup.sh")
@@ -57,6 +57,8 @@ def test_setup_installs_once_then_only_after_a_change(checkout):
     assert setup(checkout) == []
     (checkout / "pyproject.toml").write_text((checkout / "pyproject.toml").read_text() + "\n")
     assert len(setup(checkout)) == 1  # pyproject changed
+    (checkout / "setup.py").write_text((checkout / "setup.py").read_text() + "\n")
+    assert len(setup(checkout)) == 1  # the package discovery changed
     (checkout / ".venv" / "pyvenv.cfg").write_text("version = 3.12.1\n")
     assert len(setup(checkout)) == 1  # another Python in the venv
     assert setup(checkout) == []

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-import controllers as ctl
-from controllers.base import Measurement
+from pneuseal_mj import controllers as ctl
+from pneuseal_mj.controllers.base import Measurement
 from pneuseal_mj.errors import ParameterError
 from pneuseal_mj.sensors import DifferentiatingSensor
 from pneuseal_mj.simulation import Settings

@@ -30,7 +30,7 @@ NOT_NEEDED = {
     "pneuseal_mj.fit",
     "pneuseal_mj.sweep",
     "pneuseal_mj.studies",
-    "pneuseal_mj.rerun_log",
+    "pneuseal_mj.rerun.log",
     "pneuseal_mj.callback_kernel",
 }
 

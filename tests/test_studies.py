@@ -2,6 +2,7 @@
 sweeps (pneuseal_mj.studies.robustness) on hand-made sweep tables."""
 
 import csv
+import importlib.util
 from pathlib import Path
 
 import pytest
@@ -10,27 +11,32 @@ from pneuseal_mj.errors import ParameterError
 from pneuseal_mj.params import UnitParams
 from pneuseal_mj.studies import robustness
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python < 3.11
-    import tomli as tomllib
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_every_package_folder_is_installed():
-    # pyproject lists the packages by name: a new subpackage missing there imports from the
-    # checkout and is absent from a wheel
-    listed = set(
-        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
-    )
+    # setup.py finds the packages; a folder with an __init__.py that it missed would import from
+    # the checkout and be absent from a wheel
+    listed, dirs = setup_py().packages()
     found = {
-        ".".join(p.parent.relative_to(ROOT).parts)
-        for top in ("pneuseal_mj", "controllers")
-        for p in (ROOT / top).rglob("__init__.py")
+        ".".join([package, *p.parent.relative_to(ROOT / folder).parts])
+        for folder, package in (("pneuseal_mj", "pneuseal_mj"), *dirs_items(dirs))
+        for p in (ROOT / folder).rglob("__init__.py")
     }
-    assert "pneuseal_mj.studies" in found
-    assert found <= listed
+    assert {"pneuseal_mj.studies", "pneuseal_mj.sweep", "pneuseal_mj.controllers"} <= found
+    assert found <= set(listed)
+    assert "controllers" not in listed  # installed inside the namespace only
+
+
+def setup_py():
+    spec = importlib.util.spec_from_file_location("pneuseal_setup", ROOT / "setup.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # not __main__: defines packages(), builds nothing
+    return module
+
+
+def dirs_items(dirs):
+    return [(folder, package) for package, folder in dirs.items()]
 
 
 # (area_front, air_mass_front, volume_front) relative to Table 1, and each controller's status

@@ -12,11 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuseal_mj import batch, sweep, sweep_plan
+from pneuseal_mj import batch
 from pneuseal_mj.cli import main
 from pneuseal_mj.errors import SweepSpecError
 from pneuseal_mj.model import model_path
 from pneuseal_mj.results import load_npz
+from pneuseal_mj.sweep import execute as sweep
+from pneuseal_mj.sweep import spec as sweep_plan
 
 # 0.6 s with the metrics from 0.3 s: 300 samples in every completed run's metrics, and a
 # rerun without the settle time (the default 2 s) would have none.

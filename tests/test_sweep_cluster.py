@@ -21,8 +21,8 @@ import psutil  # a dependency of Ray
 import pytest
 import ray  # noqa: F401  the [ray] extra, installed by scripts/test.sh: missing is a failure, not a skip
 
-from pneuseal_mj import sweep
 from pneuseal_mj.cli import main
+from pneuseal_mj.sweep import execute as sweep
 
 pytestmark = pytest.mark.slow
 

@@ -8,12 +8,14 @@ from test_rerun import F32_EPS, Recording
 from test_rerun_compare import _bar_values, blueprint_views
 from test_sweep import run_cli, write
 
-from pneuseal_mj import batch, sweep, sweep_plan
-from pneuseal_mj import sweep_recording as sr
+from pneuseal_mj import batch
 from pneuseal_mj.batch import BatchOutcome
 from pneuseal_mj.cli import main
 from pneuseal_mj.errors import PneusealError
 from pneuseal_mj.simulation import Settings
+from pneuseal_mj.sweep import execute as sweep
+from pneuseal_mj.sweep import recording as sr
+from pneuseal_mj.sweep import spec as sweep_plan
 
 SETTLE_S = 0.4
 DURATION_S = 0.8  # past the settle time, so completed runs have metrics

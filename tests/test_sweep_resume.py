@@ -18,8 +18,9 @@ import time
 
 import pytest
 
-from pneuseal_mj import batch, sweep
+from pneuseal_mj import batch
 from pneuseal_mj.cli import main
+from pneuseal_mj.sweep import execute as sweep
 
 SPEC = """
 [base]

@@ -2,7 +2,7 @@
 
 import csv
 
-from pneuseal_mj import sweep
+from pneuseal_mj.sweep import execute as sweep
 
 
 def test_runs_csv_is_sorted_by_numeric_run_id(tmp_path):

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-import controllers
-from pneuseal_mj import runner
+from pneuseal_mj import controllers, runner
 from pneuseal_mj.simulation import Settings
 
 DT = Settings().control_period_s  # the loop's sample period: controllers are given it

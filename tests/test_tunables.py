@@ -13,9 +13,9 @@ import math
 
 import pytest
 
-import controllers as ctl
-from controllers.tunables import POSITIVE, Choice, format_value, tunables
 from pneuseal_mj import cli, linearize, run_options, runner
+from pneuseal_mj import controllers as ctl
+from pneuseal_mj.controllers.tunables import POSITIVE, Choice, format_value, tunables
 from pneuseal_mj.errors import ParameterError, PneusealError
 from pneuseal_mj.model import PneumaticModel
 from pneuseal_mj.plants import MuJoCoPlant
@@ -142,7 +142,7 @@ def test_register_refuses_a_tunable_without_a_kind():
 
 def test_a_plain_default_or_annotation_is_a_kind():
     """A user writes ``kp: float = 300.0`` or ``kp=300.0``: both become a checked, parsed kind."""
-    from controllers.tunables import FINITE, Flag, Integer, Text
+    from pneuseal_mj.controllers.tunables import FINITE, Flag, Integer, Text
 
     class Plain:
         def __init__(

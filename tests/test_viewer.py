@@ -18,11 +18,11 @@ from PIL import Image
 from test_rerun import Recording
 
 from pneuseal_mj import cli, runner
-from pneuseal_mj.rerun_compare import PALETTE
-from pneuseal_mj.rerun_log import ERROR_ENTITY, SERIES_COLORS, RerunLogger
+from pneuseal_mj.rerun.compare import PALETTE
+from pneuseal_mj.rerun.log import ERROR_ENTITY, SERIES_COLORS, RerunLogger
+from pneuseal_mj.rerun.viewer import WINDOW, VirtualDisplay, screenshot
 from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
-from pneuseal_mj.viewer import WINDOW, VirtualDisplay, screenshot
 
 pytestmark = pytest.mark.slow  # each starts Xvfb and the Rerun viewer
 

@@ -25,8 +25,7 @@ def runs():
 
 
 def write(results, outdir, duration_s):
-    import controllers as ctl
-
+    from .. import controllers as ctl
     from .. import linearize as lz
 
     dt = paper.PERIOD_S
@@ -87,8 +86,7 @@ def write(results, outdir, duration_s):
 def learning_gains_study(plants, dt, outdir):
     """Spectral radius of TDE + learning (tau_c = tau_l = 1/20) per gains reading against gamma,
     worst over the operating angles of ``THETA_GRID``."""
-    import controllers as ctl
-
+    from .. import controllers as ctl
     from .. import linearize as lz
 
     rows = []
@@ -108,10 +106,9 @@ def learning_gains_study(plants, dt, outdir):
 def eso_stability_map(dt=paper.PERIOD_S):
     """{scheme: spectral radius, shape (len(paper.MAP_THETA), len(paper.MAP_INV_TAU_O))} of the ESO loop
     (b0 150, tau_c 1/15) linearised at each operating angle."""
-    import controllers as ctl
-    from controllers.linsys import OBSERVER_DISCRETISATIONS
-
+    from .. import controllers as ctl
     from .. import linearize as lz
+    from ..controllers.linsys import OBSERVER_DISCRETISATIONS
 
     plants = [lz.linearize(theta=th) for th in paper.MAP_THETA]
     return {

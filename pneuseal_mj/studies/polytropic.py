@@ -77,8 +77,7 @@ def polytropic_linear(dt=paper.PERIOD_S):
     """Per exponent, at the static operating points ``paper.MAP_THETA``: beta, the spectral radius of
     the Fig. 4 TDE and of the stable ESO (tau_o 1/400, foh), the largest stable tau_o, and the
     ESO's spectral radius over the map's ``paper.MAP_INV_TAU_O`` ("rho_map")."""
-    import controllers as ctl
-
+    from .. import controllers as ctl
     from .. import linearize as lz
 
     out = {}

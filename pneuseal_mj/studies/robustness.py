@@ -192,7 +192,7 @@ def report(rows, s, v1, params):
 
 def run_sweeps(spec_dir, workdir):
     """Run ``robustness_<controller>.toml`` of ``spec_dir`` into ``workdir/<controller>``."""
-    from ..sweep import run_sweep
+    from ..sweep.execute import run_sweep
 
     for c in CONTROLLERS:
         run_sweep(Path(spec_dir) / f"robustness_{c}.toml", Path(workdir) / c)
@@ -201,7 +201,7 @@ def run_sweeps(spec_dir, workdir):
 def analyse(workdir, figures):
     """Compare the sweeps' ``workdir/<controller>/runs.csv``; writes ``figures/sweep_robustness``
     .png and .md and returns the report's lines."""
-    from ..sweep_plan import METRICS
+    from ..sweep.spec import METRICS
 
     work = Path(workdir)
     rows = {c: read(work / c / "runs.csv") for c in CONTROLLERS}

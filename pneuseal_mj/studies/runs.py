@@ -97,7 +97,7 @@ def _execute(run, duration_s, keep_result=False, video=None):
 
 def simulate_runs(runs, duration_s=DURATION_S, workers=2, log=sys.stderr, rrd=None, videos=None):
     """Results in the order of ``runs``. ``rrd``: also write a Rerun recording comparing the
-    runs there (``rerun_compare``). ``videos``: one MP4 path per run (or None)."""
+    runs there (``rerun.compare``). ``videos``: one MP4 path per run (or None)."""
     out = [None] * len(runs)
     keep = rrd is not None
     videos = videos or [None] * len(runs)
@@ -130,7 +130,7 @@ def run_label(res):
 
 def record_runs(path, results):
     """The Rerun comparison of a study's results (which then drop their full results)."""
-    from ..rerun_compare import write_comparison
+    from ..rerun.compare import write_comparison
 
     write_comparison(
         path,

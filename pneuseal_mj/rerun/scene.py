@@ -9,8 +9,8 @@ The geoms of the body carrying a unit's slide joint (its piston) are coloured by
 pressure difference p1 - p2: red when the front chamber pushes harder, blue when the back one
 does, grey when balanced (full colour at |p1 - p2| = ambient pressure). Poses come from the run
 (``SimulationResult.xpos``/``xquat``) or, for a run that did not record them, from its piston
-positions and hinge angles (``body_poses``). Used by ``rerun_log`` (one run) and
-``rerun_compare`` (several runs, one scene each).
+positions and hinge angles (``body_poses``). Used by ``rerun.log`` (one run) and
+``rerun.compare`` (several runs, one scene each).
 """
 
 import re
@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 import rerun as rr
 
-from .errors import ParameterError
+from ..errors import ParameterError
 
 _G = mujoco.mjtGeom
 _SOLID = rr.components.FillMode.Solid

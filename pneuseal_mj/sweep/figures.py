@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sweep_plan import METRICS, cell, read_rows
+from .spec import METRICS, cell, read_rows
 
 MAX_LINES = 6
 LABELS = {

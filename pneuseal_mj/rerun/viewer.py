@@ -17,7 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .errors import PneusealError
+from ..errors import PneusealError
 
 WINDOW = (1600, 1000)  # logical pixels; the PNG has twice as many per side
 TIMEOUT_S = 300.0  # software rendering of one screenshot: ~10-20 s

@@ -1,4 +1,4 @@
-"""``pneuseal sweep SPEC.toml --out DIR``: run a sweep file (``sweep_plan``) and keep its results.
+"""``pneuseal sweep SPEC.toml --out DIR``: run a sweep file (``sweep.spec``) and keep its results.
 
 Runs go in chunks to ``batch.run_batch``: on this machine's threads (``backend="local"``) or
 as Ray tasks (``backend="ray"``), each task building its model and batch in its own process.
@@ -24,19 +24,13 @@ import threading
 import time
 from pathlib import Path
 
-from . import batch, registry, runner, sweep_figures, sweep_recording
-from .errors import PneusealError, SweepSpecError
-from .model import PneumaticModel
-from .results import save_npz
-from .sweep_plan import (
-    chunks,
-    plan,
-    row,
-    run_of,
-    simulate_command,
-    simulate_options,
-    simulate_parser,
-)
+from .. import batch, registry, runner
+from ..errors import PneusealError, SweepSpecError
+from ..model import PneumaticModel
+from ..results import save_npz
+from . import figures as sweep_figures
+from . import recording as sweep_recording
+from .spec import chunks, plan, row, run_of, simulate_command, simulate_options, simulate_parser
 
 try:
     import fcntl
@@ -519,7 +513,7 @@ def run_sweep(
     ``resume``: continue the sweep DIR holds (same plan hash and package version), running
     only its missing or torn rows; ``overwrite``: replace what DIR holds. Without either, a
     DIR holding a sweep's results is refused. ``rrd``: also a Rerun recording of the metrics
-    and of ``rrd_runs`` chosen runs (``sweep_recording``), written once every run has finished.
+    and of ``rrd_runs`` chosen runs (``sweep.recording``), written once every run has finished.
     ``video``: a directory (needs ``rrd``) for an MP4 of each of those chosen runs,
     ``VIDEO/run_NNNNNN.mp4``, each rerun alone as ``sweep-command`` prints it (docs/VIDEO.md).
     Raises ``SweepSpecError`` (bad file or options, DIR refused) or ``PneusealError`` before
@@ -689,7 +683,7 @@ def _terminate(signum, frame):
 def check_video_dir(video, rrd):
     """``--video DIR``: with ``--rrd`` (its chosen runs are the ones filmed), DIR writable, the
     video extra and OpenGL there; one ``PneusealError`` line otherwise, before anything runs."""
-    from .video import check_video_path, ffmpeg_writer
+    from ..video import check_video_path, ffmpeg_writer
 
     if rrd is None:
         raise SweepSpecError(
@@ -703,9 +697,9 @@ def check_video_dir(video, rrd):
 
 def run_video(out, run, video_dir):
     """Rerun sweep row ``run`` alone (its ``sweep-command``) and write its MP4; (path, frames)."""
-    from .errors import SimulationError
-    from .run_options import run_arguments
-    from .video import Video
+    from ..errors import SimulationError
+    from ..run_options import run_arguments
+    from ..video import Video
 
     args = simulate_parser().parse_args(simulate_command(out, run)[2:])
     pmodel = PneumaticModel.load(args.model)

@@ -1,6 +1,6 @@
 """``pneuseal sweep ... --rrd FILE``: one Rerun recording of a finished sweep.
 
-The recording (``rerun_compare.write_comparison``) holds
+The recording (``rerun.compare.write_comparison``) holds
 
 - the swept metrics as a table-like view: the whole of runs.csv as a text table (with a
   ``chosen`` column) and one bar chart per numeric column, one bar per run, against the run
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import sweep_plan
-from .errors import PneusealError, SweepSpecError
-from .files import check_writable
+from ..errors import PneusealError, SweepSpecError
+from ..files import check_writable
+from . import spec as sweep_plan
 
 DEFAULT_RUNS = 5
 # How far a rerun may be from its row: the batch contract (a batched run equals the single run
@@ -149,7 +149,7 @@ def bar_axis(p):
 
 
 def rerun(p, chosen_runs, execute):
-    """Simulate ``chosen_runs`` (``sweep_plan.Run``) again with their series: {run: BatchOutcome}.
+    """Simulate ``chosen_runs`` (``sweep.spec.Run``) again with their series: {run: BatchOutcome}.
 
     ``execute(chunk_list, keep_series)`` is the sweep's backend, yielding (chunk, outcomes);
     the runs are grouped into one chunk per model, as the sweep's chunks are.
@@ -190,7 +190,7 @@ def check_reproduced(p, r, outcome, row):
 
 def write(p, csv_path, path, n_runs, execute, title=None, log=None):
     """Choose, rerun, check and record; returns [(run, reasons)] of the recorded runs."""
-    from .rerun_compare import write_comparison
+    from ..rerun.compare import write_comparison
 
     rows = sweep_plan.read_rows(csv_path)
     chosen = choose(rows, n_runs, p.unit_names)

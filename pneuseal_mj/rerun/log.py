@@ -1,5 +1,5 @@
 """Streaming a simulation to Rerun: time series per unit, the MuJoCo scene in 3D
-(``rerun_scene``), a blueprint.
+(``rerun.scene``), a blueprint.
 
 ``RerunLogger`` implements the ``simulate()`` logger protocol. The samples finished since the
 last send go out every ``flush_interval_s`` of wall time as one ``send_columns`` call per
@@ -8,8 +8,8 @@ a microsecond per sample instead of tens per ``log`` call.
 
 Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0):
 
-    world/<body>                      body pose per sample (rerun_scene)
-    world/<body>/<geom>               static shape in the body frame (rerun_scene)
+    world/<body>                      body pose per sample (rerun.scene)
+    world/<body>/<geom>               static shape in the body frame (rerun.scene)
     units/<unit>/state/               hinge_angle_rad, piston_position_m
     units/<unit>/reference/           desired_angle_rad
     units/<unit>/command/             motor_force_n (applied), commanded_force_n
@@ -17,13 +17,13 @@ Entity tree (everything on the "sim" timeline, a duration in seconds since t = 0
     units/<unit>/controller/          tracking_error_rad (theta_d - theta), internal/<signal>
     run/settings, run/status          static text (the run's settings as JSON, how it ended)
 
-The pistons are coloured by the chamber pressure difference (``rerun_scene``).
+The pistons are coloured by the chamber pressure difference (``rerun.scene``).
 
 The default blueprint: the 3D scene above tabs of extra plots on the left; on the right the
 angle and reference, the tracking error over the whole run beside the same error over
 t >= settle time (its y axis then fits the settled error, not the start-up transient), the
 force and the pressures. ``RunLayout`` (where a run's entities go, under a prefix) and
-``main_plots`` / ``layout_blueprint`` are shared with ``rerun_compare``, which puts several
+``main_plots`` / ``layout_blueprint`` are shared with ``rerun.compare``, which puts several
 runs in one recording.
 """
 
@@ -40,11 +40,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .errors import ParameterError
-from .files import check_writable
-from .model import PneumaticModel
-from .rerun_scene import Scene, path_part, unique_parts
-from .results import jsonable
+from ..errors import ParameterError
+from ..files import check_writable
+from ..model import PneumaticModel
+from ..results import jsonable
+from .scene import Scene, path_part, unique_parts
 
 TIMELINE = "sim"
 DEFAULT_PORT = 9876
@@ -337,7 +337,7 @@ def time_index(t_s):
 class RunLayout:
     """Where one run goes in a recording, under ``prefix`` ("" for a single run,
     ``runs/<label>/`` in a comparison): its units' series (``unit_paths``, ``signal_paths``)
-    and its MuJoCo scene (``scene``, ``rerun_scene.Scene``). ``log_static`` writes the settings
+    and its MuJoCo scene (``scene``, ``rerun.scene.Scene``). ``log_static`` writes the settings
     text, the series styles and the shapes; ``send`` the samples of a slice of the result."""
 
     def __init__(self, pmodel, result, prefix=""):

@@ -7,7 +7,7 @@ metrics (one dict per row, e.g. one per run of a sweep, not necessarily the runs
 
 Entity tree (time series on the "sim" timeline, as in a single-run recording):
 
-    runs/<label>/units/<unit>/...    the run's series, laid out as by ``rerun_log.RerunLogger``
+    runs/<label>/units/<unit>/...    the run's series, laid out as by ``rerun.log.RerunLogger``
     runs/<label>/world/...           the run's MuJoCo scene; poses from the recorded joint
                                      positions when the run did not record them
     runs/<label>/run/settings, status
@@ -31,9 +31,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .errors import ParameterError
-from .files import check_writable
-from .rerun_log import (
+from ..errors import ParameterError
+from ..files import check_writable
+from ..simulation import SimulationResult
+from .log import (
     ANGLE_VIEW,
     ERROR_VIEW,
     FORCE_VIEW,
@@ -44,8 +45,7 @@ from .rerun_log import (
     load_pmodel,
     main_plots,
 )
-from .rerun_scene import body_poses, path_part, unique_parts
-from .simulation import SimulationResult
+from .scene import body_poses, path_part, unique_parts
 
 # One colour per run (matplotlib's tab10), repeated past ten runs.
 PALETTE = (

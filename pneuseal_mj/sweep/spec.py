@@ -31,13 +31,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
 
-from controllers.tunables import tunables
-
-from . import batch, perturb, registry, runner
-from .errors import ParameterError, PneusealError, SweepSpecError
-from .loop_build import DEFAULT_CONTROLLER
-from .model import PneumaticModel
-from .run_options import (
+from .. import batch, perturb, registry, runner
+from ..controllers.tunables import tunables
+from ..errors import ParameterError, PneusealError, SweepSpecError
+from ..loop_build import DEFAULT_CONTROLLER
+from ..model import PneumaticModel
+from ..run_options import (
     add_simulate_arguments,
     controller_option_table,
     run_arguments,
