@@ -8,7 +8,8 @@ the measured link angle y [rad] is
 
 and the control cancels zh5 and places the error poles at (1 + tau_c s)^4:
 
-    u = (z_d'''' - zh5 + k1 (z_d''' - zh4) + k2 (z_d'' - zh3) + k3 (z_d' - zh2) + k4 (z_d - zh1)) / b0.
+    u = (z_d'''' - zh5 + k1 (z_d''' - zh4) + k2 (z_d'' - zh3)
+         + k3 (z_d' - zh2) + k4 (z_d - zh1)) / b0.
 
 Discretisation at the sampling period L (``discretization``; ref. [42] designs in continuous
 time, the paper does not say how its ESO was sampled, and the choice decides its stability):
@@ -77,9 +78,10 @@ class ESO(Controller):
         self.reset()
 
     def observer_matrices(self):
-        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer (see ``linsys.observer_matrices``).
+        """(Phi, Gamma_u, Gamma_y0, Gamma_y1) of the discretised observer.
 
-        Stacked over simulations (``stack``): shapes (nsim, 5, 5) and (nsim, 5).
+        See ``linsys.observer_matrices``. Stacked over simulations (``stack``): shapes
+        (nsim, 5, 5) and (nsim, 5).
         """
         M = self._M
         return M[..., :5].copy(), M[..., 5].copy(), M[..., 6].copy(), M[..., 7].copy()

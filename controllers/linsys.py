@@ -38,7 +38,9 @@ def _finite(M):
 
 
 def discretise(F, B, dt, method="zoh"):
-    """(Phi, Gamma) of x' = F x + B u with u held over one period dt [s]: x(k) = Phi x(k-1) + Gamma u(k-1).
+    """(Phi, Gamma) of x' = F x + B u with u held over one period dt [s].
+
+    x(k) = Phi x(k-1) + Gamma u(k-1).
 
     ``method`` "zoh" integrates exactly (``hold_ramp`` without ramped inputs: the same
     exponential as ``cont2discrete``'s "zoh", balanced first); "euler" is one forward-Euler

@@ -54,7 +54,7 @@ class TDE(Controller):
         )
 
     def increment(self, y, ref):
-        """beta_bar times the command change, v - z1'''' [rad/s^4] (w of eq. 32 without learning)."""
+        """beta_bar times the command change, v - z1'''' [rad/s^4] (eq. 32's w, no learning)."""
         self._v = self.outer_loop(y, ref)
         self._H_hat = y.snap - self.beta_bar * self.previous_command
         return self._v - y.snap
@@ -68,7 +68,10 @@ class TDE(Controller):
         return (self._H_hat, self._v)
 
     def feedback_row(self):
-        """v - snap as a row over m = (position, velocity, acceleration, jerk, snap), zero reference."""
+        """v - snap as a row over m = (position, velocity, acceleration, jerk, snap).
+
+        For a zero reference.
+        """
         c1, c2, c3, c4 = self.gains
         return -np.array([c4, c3, c2, c1, 1.0])
 

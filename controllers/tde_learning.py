@@ -88,7 +88,7 @@ LEARNING_GAINS = LearningGainsKind()
 
 
 def learning_gains(tau_l, reading=DEFAULT_LEARNING_GAINS):
-    """(k1..k5) of xi: a reading of ``LEARNING_GAIN_READINGS`` or five numbers (module docstring)."""
+    """(k1..k5) of xi: a reading of ``LEARNING_GAIN_READINGS`` or five numbers (see the module)."""
     reading = LEARNING_GAINS.check("learning_gains", reading)
     if not isinstance(reading, str):
         return reading

@@ -202,7 +202,10 @@ _ARG = re.compile(r"^(\s+)(\w+): (.*)$")
 
 
 def descriptions(cls):
-    """{argument: text} from the ``Args:`` sections of ``cls``'s docstring and its bases' (own first)."""
+    """{argument: text} from the ``Args:`` sections of the docstrings of ``cls`` and its bases.
+
+    The class's own text comes first.
+    """
     out = {}
     for klass in cls.__mro__:
         for name, text in _args_section(inspect.cleandoc(klass.__doc__ or "")).items():

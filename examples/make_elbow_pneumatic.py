@@ -38,7 +38,8 @@ def main(argv=None):
     result = runner.run(pmodel, settings=Settings(duration_s=4.0))
     for m in result.metrics():
         print(
-            f"{m['unit']}: RMS error {m['rms_error_rad']:.2e} rad, max |F_m| {m['max_abs_force_n']:.0f} N"
+            f"{m['unit']}: RMS error {m['rms_error_rad']:.2e} rad, "
+            f"max |F_m| {m['max_abs_force_n']:.0f} N"
         )
     return result
 

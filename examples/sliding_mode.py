@@ -1,4 +1,4 @@
-"""A controller of one's own: time-delay control with a sliding-mode switching action.
+r"""A controller of one's own: time-delay control with a sliding-mode switching action.
 
 Not in the paper: the switching term of Jin, Chang, Lee et al., "Robust compliant motion control
 of robot with nonlinear friction using time-delay estimation" (IEEE Trans. Ind. Electron. 56(1),
@@ -20,7 +20,8 @@ rejected. It is written the way a user writes a first controller -- plain floats
 simulation (docs/CONTROLLERS.md says what that costs).
 
     pneuseal simulate --controller examples/sliding_mode.py:SlidingModeTDE
-    pneuseal simulate --controller examples/sliding_mode.py:SlidingModeTDE --controller-option gain=3000
+    pneuseal simulate --controller examples/sliding_mode.py:SlidingModeTDE \
+        --controller-option gain=3000
 """
 
 import math

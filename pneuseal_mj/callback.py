@@ -125,7 +125,7 @@ def userdata_block(m):
 
 
 def signature_halves(m):
-    """``m.signature`` as two exact float64 values (high and low 32 bits), as the header holds it."""
+    """``m.signature`` as two exact float64 values (its high and low 32 bits), as in the header."""
     sig = int(m.signature)
     return float(sig >> 32), float(sig & 0xFFFFFFFF)
 
@@ -258,7 +258,8 @@ class PneumaticForces:
         m = pmodel.model
         if m.nuserdata < userdata_size(len(self.layout)):
             raise CallbackSlotError(
-                f"{pmodel.source}: the model needs nuserdata >= {userdata_size(len(self.layout))} for the "
+                f"{pmodel.source}: the model needs "
+                f"nuserdata >= {userdata_size(len(self.layout))} for the "
                 f"pneumatic block of {len(self.layout)} unit(s), has {m.nuserdata}"
             )
         self.block = userdata_block(m)

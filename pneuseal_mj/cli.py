@@ -133,7 +133,8 @@ def print_summary(result, out=None):
             )
             continue
         print(
-            f"  unit {m['unit']}: after {m['settle_time_s']:g} s: RMS error {m['rms_error_rad']:.3e} rad, "
+            f"  unit {m['unit']}: after {m['settle_time_s']:g} s: "
+            f"RMS error {m['rms_error_rad']:.3e} rad, "
             f"max |error| {m['max_abs_error_rad']:.3e} rad, RMS |F_m| {m['rms_force_n']:.1f} N, "
             f"max |F_m| {m['max_abs_force_n']:.1f} N{limited}",
             file=out,
@@ -361,7 +362,10 @@ def add_fit_arguments(p):
         "--volume-floor",
         type=positive,
         default=d.volume_floor,
-        help=f"smallest chamber volume allowed, fraction of its trapped volume (default {d.volume_floor:g})",
+        help=(
+            "smallest chamber volume allowed, fraction of its trapped volume "
+            f"(default {d.volume_floor:g})"
+        ),
     )
     p.add_argument(
         "--torque-margin",
@@ -373,13 +377,18 @@ def add_fit_arguments(p):
         "--gain-margin",
         type=positive,
         default=d.gain_margin,
-        help=f"loop stable with the unit's input gain x this at every point (default {d.gain_margin:g})",
+        help=(
+            "loop stable with the unit's input gain x this at every point "
+            f"(default {d.gain_margin:g})"
+        ),
     )
     p.add_argument(
         "--min-decay-rate",
         type=float,
         default=d.min_decay_rate_1_s,
-        help=f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})",
+        help=(
+            f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})"
+        ),
     )
 
 
@@ -404,14 +413,16 @@ def cmd_fit(args):
     for path in fit.write(result, args.out, prefix):
         print(f"  wrote {path}")
     print(
-        f"controller {result.controller} (best check of {', '.join(c.name for c in result.candidates)})"
+        f"controller {result.controller} "
+        f"(best check of {', '.join(c.name for c in result.candidates)})"
     )
     for r in result.joints:
         c = r.check
         print(
             f"unit {r.unit} on {r.joint}: size {r.size_factor:g}x Table 1, "
             f"beta_bar {r.beta_bar:g}, tau_c {r.tau_c_s:.4g} s, start {r.start} "
-            f"(piston {r.piston_rest_m:.4g} m, motor {r.start_force_n:.4g} N); check: {c['status']}, "
+            f"(piston {r.piston_rest_m:.4g} m, motor {r.start_force_n:.4g} N); "
+            f"check: {c['status']}, "
             f"RMS error {c.get('rms_error_rad', float('nan')):.3g} rad"
         )
     return 0
@@ -447,7 +458,8 @@ def controller_listing(specs=None):
             "module": r.source.get("module"),
         }[r.source["kind"]]
         lines.append(
-            f"{name}  ({origin}; {'vectorized' if is_vectorized(r.cls) else 'one instance per simulation'})"
+            f"{name}  ({origin}; "
+            f"{'vectorized' if is_vectorized(r.cls) else 'one instance per simulation'})"
         )
         if doc:
             lines.append(f"    {doc[0]}")
@@ -549,7 +561,7 @@ def build_parser(simulate_only=False):
 
 
 def _one_line(message):
-    """The message on one line: a control character in it (a newline in a sweep file's key) escaped."""
+    """The message on one line: each control character in it (a newline in a key) escaped."""
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message))
 
 

@@ -376,7 +376,7 @@ class PneumaticSEAEnv(_ClosedWhenCollected, gym.Env):
         self._plant = MuJoCoPlant(
             episode.pmodel, s.friction, s.disturbance, self.initial_theta, self.initial_x
         )
-        # the sample's rules are simulate's (sampling.Loop); the agent decides instead of a controller
+        # the sample's rules are simulate's (sampling.Loop); the agent decides, not a controller
         self._loop = Loop(SinglePlant(self._plant), None, [self.references], [episode.settings])
         # The plant holds its slot in the MuJoCo callback while the episode runs (entering and
         # leaving it at every step would cost a third of the step).

@@ -23,9 +23,10 @@ their damping, armature, gravity and the inertial coupling are MuJoCo's), the fi
    references where the pistons also carry the dynamic load (``linearize.linearize_at``):
    beta = d theta''''/dF grows with chamber compression, so the points that matter are on the
    trajectory, not at rest. beta_bar (per joint) is the smallest for which every point stays
-   stable with the units' input gains multiplied by ``gain_margin`` (all together) and the slowest mode decays at ``min_decay_rate_1_s`` or faster: first one scale on
-   every joint's largest beta, then each joint lowered on its own; two significant digits,
-   rounded up. tau_c is the candidate's default, else ``tau_c_candidates_s`` in turn.
+   stable with the units' input gains multiplied by ``gain_margin`` (all together) and the
+   slowest mode decays at ``min_decay_rate_1_s`` or faster: first one scale on every joint's
+   largest beta, then each joint lowered on its own; two significant digits, rounded up. tau_c
+   is the candidate's default, else ``tau_c_candidates_s`` in turn.
 4. **Check.** A nonlinear run per candidate, all fitted joints together on their references
    from the equilibrium. The candidate whose run tracks best (smallest RMS over the joints of
    their RMS errors) is recommended and stored in the model (``pneuseal:U:controller`` holds
@@ -212,12 +213,15 @@ class FitResult:
         lines = [
             f"{heading} Fit of unit `{self.unit}` on joint `{self.joint}` ({self.model_source})",
             "",
-            f"Range {self.range_rad[0]:g} to {self.range_rad[1]:g} rad; reference {self.reference}.",
+            f"Range {self.range_rad[0]:g} to {self.range_rad[1]:g} rad; "
+            f"reference {self.reference}.",
             "",
             "| recommendation | value |",
             "|---|---|",
-            f"| size factor (Table 1 = 1) | **{self.size_factor:g}** (needed {self.size_needed:.3g}: {self.size_where}) |",
-            f"| controller | **{self.controller}** ({mjcf_text(self.controller, self.controller_settings)}) |",
+            f"| size factor (Table 1 = 1) | **{self.size_factor:g}** "
+            f"(needed {self.size_needed:.3g}: {self.size_where}) |",
+            f"| controller | **{self.controller}** "
+            f"({mjcf_text(self.controller, self.controller_settings)}) |",
             f"| beta_bar | **{self.beta_bar:g}** |",
             f"| tau_c | {tau_c} |",
             f"| start | **{self.start}**: piston at {self.piston_rest_m:.4g} m, motor force "
@@ -712,7 +716,8 @@ class ArmFit:
             "Each candidate's beta_bar (and tau_c) are the smallest meeting the same margins (gain "
             f"margin {o.gain_margin:g} on the units' input gains, all at once; slowest "
             f"mode >= {o.min_decay_rate_1_s:g} 1/s) at every operating point; its check is "
-            f"{o.check_duration_s:g} s with friction and disturbances on, RMS after the settle time.",
+            f"{o.check_duration_s:g} s with friction and disturbances on, "
+            "RMS after the settle time.",
             "",
             "| controller | beta_bar | tau_c [s] | check | "
             + " | ".join(f"RMS error {j.unit} [rad]" for j in self.joints)
@@ -727,7 +732,8 @@ class ArmFit:
             lines.append(
                 f"| {mark}{c.name}{mark} | {bb} | {tc} | {c.status} | "
                 + " | ".join(_fmt(e) for e in errs)
-                + f" | {_fmt(c.score_rad)} | {_fmt(c.min_gain_margin_left)} | {_fmt(c.max_spectral_radius)} |"
+                + f" | {_fmt(c.score_rad)} | {_fmt(c.min_gain_margin_left)} | "
+                f"{_fmt(c.max_spectral_radius)} |"
             )
         lines.append("")
         if len(self.joints) > 1:
@@ -736,8 +742,8 @@ class ArmFit:
                 "",
                 "What the decentralised loops ignore, from the linearised input matrix beta_ij = "
                 "d theta_i''''/dF_j at each operating point, under the recommended beta_bar: the "
-                "largest cross-gain |beta_ij / beta_ii|, and the spectral radius of the TDE command "
-                "recursion I - diag(1/beta_bar) beta against the decentralised prediction "
+                "largest cross-gain |beta_ij / beta_ii|, and the spectral radius of the TDE "
+                "command recursion I - diag(1/beta_bar) beta against the decentralised prediction "
                 "max |1 - beta_ii/beta_bar_i| (each loop alone).",
                 "",
             ]
@@ -746,16 +752,20 @@ class ArmFit:
             rec = max(cp, key=lambda r: r["recursion_radius"])
             lines += [
                 f"Largest cross-gain {worst['cross_gain']:.3g} ({worst['kind']}, angles "
-                f"{_angles(worst['angles'])} rad). Largest recursion radius {rec['recursion_radius']:.3g} "
-                f"where the decentralised prediction is {rec['decentralised_radius']:.3g} ({rec['kind']}, "
+                f"{_angles(worst['angles'])} rad). "
+                f"Largest recursion radius {rec['recursion_radius']:.3g} "
+                f"where the decentralised prediction is {rec['decentralised_radius']:.3g} "
+                f"({rec['kind']}, "
                 f"angles {_angles(rec['angles'])} rad).",
                 "",
-                "| kind | t [s] | angles [rad] | cross-gain | recursion radius | decentralised prediction |",
+                "| kind | t [s] | angles [rad] | cross-gain | recursion radius "
+                "| decentralised prediction |",
                 "|---|---|---|---|---|---|",
             ]
             for r in cp:
                 lines.append(
-                    f"| {r['kind']} | {_fmt(r['t_s'])} | {_angles(r['angles'])} | {r['cross_gain']:.3g} | "
+                    f"| {r['kind']} | {_fmt(r['t_s'])} | {_angles(r['angles'])} | "
+                    f"{r['cross_gain']:.3g} | "
                     f"{r['recursion_radius']:.3g} | {r['decentralised_radius']:.3g} |"
                 )
             lines.append("")
@@ -1193,7 +1203,8 @@ def _gain_failure(bests, points, plants, opts, pm, indices):
     tc_text = f"tau_c = 1/{1 / tc:.3g} s, " if math.isfinite(tc) else ""
     return (
         head + f"; best: {tc_text}beta_bar = {' / '.join(f'{b:.3g}' for b in bb)}: slowest mode "
-        f"{rate:.3g} 1/s at theta = {_angles(p.angles) if len(p.angles) > 1 else f'{p.angles[0]:.3g}'} "
+        f"{rate:.3g} 1/s at theta = "
+        f"{_angles(p.angles) if len(p.angles) > 1 else f'{p.angles[0]:.3g}'} "
         f"rad ({p.kind}), short by {opts.min_decay_rate_1_s - rate:.2g} 1/s" + joint
     )
 

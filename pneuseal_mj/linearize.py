@@ -56,7 +56,7 @@ class LinearPlant:
         return np.diag(self.input_matrix()).copy()
 
     def output_matrices(self):
-        """(C_pos, C_acc): hinge angles and hinge accelerations as linear maps of x, shape (n_units, nx)."""
+        """(C_pos, C_acc): hinge angles and accelerations as linear maps of x, (n_units, nx)."""
         nx = len(self.A)
         C_pos = np.zeros((len(self.hinge_rows), nx))
         C_pos[np.arange(len(self.hinge_rows)), self.hinge_rows] = 1.0

@@ -13,10 +13,10 @@ samples: it sleeps to keep simulated time at ``speed`` times wall time (never ah
 behind when the machine is too slow, which the shown real-time factor tells); at most
 ``SYNC_HZ`` times per wall-clock second it shows the plant's state and copies the perturbation
 force into the plant's ``xfrc_applied`` (held until the next update; zero unless the user
-drags, so an untouched run is sample for sample that of ``pneuseal simulate``); it blocks while paused (space); and
-it ends the run by raising ``ViewerClosed`` (window closed) or ``RestartRequested``
-(backspace), both ``SimulationError``s, so the run's samples so far come with them. The real-time
-factor is shown in the window's top-right corner.
+drags, so an untouched run is sample for sample that of ``pneuseal simulate``); it blocks
+while paused (space); and it ends the run by raising ``ViewerClosed`` (window closed) or
+``RestartRequested`` (backspace), both ``SimulationError``s, so the run's samples so far come
+with them. The real-time factor is shown in the window's top-right corner.
 """
 
 import os

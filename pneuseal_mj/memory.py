@@ -1,4 +1,4 @@
-"""How much memory a run may use: the kernel's estimate of what can be allocated without swapping."""
+"""How much memory a run may use: the kernel's estimate of what it can allocate without swapping."""
 
 from pathlib import Path
 

@@ -2,12 +2,18 @@
 
 A unit named ``U`` lives in the model's ``<custom>`` section, so a model file is complete:
 
-    <text    name="pneuseal:U"             data="slide=<slide joint> hinge=<hinge joint>"/>
-    <numeric name="pneuseal:U:gas"         data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [n]"/>
-    <numeric name="pneuseal:U:friction"    data="hinge_viscous hinge_coulomb piston_viscous piston_coulomb"/>
-    <numeric name="pneuseal:U:disturbance" data="hinge_amp hinge_omega hinge_phase piston_amp piston_omega piston_phase"/>
-    <text    name="pneuseal:U:controller"  data="[controller=tde-learning] beta_bar=400 tau_c=0.05"/>   (optional)
-    <text    name="pneuseal:U:fit"         data="start=... range_rad=lo,hi ..."/>  (optional, fit.py)
+    <text    name="pneuseal:U"
+             data="slide=<slide joint> hinge=<hinge joint>"/>
+    <numeric name="pneuseal:U:gas"
+             data="A1 A2 V10 V20 m1 m2 R T delta r_out r_in P_atm [n]"/>
+    <numeric name="pneuseal:U:friction"
+             data="hinge_viscous hinge_coulomb piston_viscous piston_coulomb"/>
+    <numeric name="pneuseal:U:disturbance"
+             data="hinge_amp hinge_omega hinge_phase piston_amp piston_omega piston_phase"/>
+    <text    name="pneuseal:U:controller"
+             data="[controller=tde-learning] beta_bar=400 tau_c=0.05"/>  (optional)
+    <text    name="pneuseal:U:fit"
+             data="start=... range_rad=lo,hi ..."/>  (optional, fit.py)
 
 Which value sits in which slot of which numeric, its SI unit and its valid range are the table
 in ``schema.py``. A group's optional values come last and may be left out: the 13th gas value

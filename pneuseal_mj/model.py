@@ -82,8 +82,8 @@ class PneumaticModel:
 
     The compiled callback keeps each simulation's switches, unit layout and collapse status in
     the last ``callback.userdata_size(n_units)`` entries of ``mjData.userdata``, so the model needs
-    ``nuserdata`` at least that large; loading through this class adds them when the file has fewer, and the
-    polytropic exponent's slot (n = 1) to every gas numeric without one.
+    ``nuserdata`` at least that large; loading through this class adds them when the file has
+    fewer, and the polytropic exponent's slot (n = 1) to every gas numeric without one.
     """
 
     def __init__(self, mjmodel, source="<in memory>"):
@@ -105,7 +105,8 @@ class PneumaticModel:
         if mjmodel.nuserdata < need:
             raise ModelError(
                 f'{self.source}: the model needs nuserdata >= {need} (<size nuserdata="{need}"/>) '
-                f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; load it with "
+                f"for the pneumatic callback's per-simulation state, has {mjmodel.nuserdata}; "
+                "load it with "
                 "PneumaticModel.load / from_xml_string or build it with build.add_pneumatic_unit"
             )
         # The model's own name (<mujoco model="...">) is the first entry of the names buffer.
@@ -157,7 +158,7 @@ class PneumaticModel:
             data.qvel[:] = qvel
 
     def index_arrays(self):
-        """Integer arrays (slide_qpos, slide_dof, hinge_qpos, hinge_dof, actuator), one entry per unit."""
+        """Integer arrays (slide_qpos, slide_dof, hinge_qpos, hinge_dof, actuator), one per unit."""
         cols = zip(
             *[
                 (u.slide_qpos, u.slide_dof, u.hinge_qpos, u.hinge_dof, u.actuator)

@@ -141,7 +141,7 @@ def parse_section(section):
 
 
 def model_value(pmodel, name):
-    """The value of parameter ``"UNIT.FIELD"`` in ``pmodel`` (a ``UnitParams`` field or dynamics)."""
+    """The value of parameter ``"UNIT.FIELD"`` in ``pmodel`` (a ``UnitParams`` field, dynamics)."""
     unit_name, field_name = name.split(".", 1)
     unit = pmodel.unit(unit_name)
     if field_name in DYNAMICS:

@@ -50,7 +50,7 @@ class ActuatorLimits:
         return np.where(self.joint_limited, np.clip(force_n, *self.joint_range), force_n)
 
     def clamped(self, command_n, actuator_force, applied_force_n):
-        """Per unit, whether a limit clamped ``command_n``: a clamped value equals its bound exactly."""
+        """Per unit, whether a limit clamped ``command_n`` (a clamped value equals its bound)."""
         (clo, chi), (flo, fhi), (jlo, jhi) = self.ctrl_range, self.force_range, self.joint_range
         return (
             (self.ctrl_limited & ((command_n < clo) | (command_n > chi)))

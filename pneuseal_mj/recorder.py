@@ -58,7 +58,8 @@ def check_memory(n_kept, n_units, n_signals, nbody):
             "(record_every, --record-every)"
         )
     raise MemoryBudgetError(
-        f"the run would hold {memory.format_bytes(held)} of results ({_count(n_kept)} samples of {row} B) "
+        f"the run would hold {memory.format_bytes(held)} of results "
+        f"({_count(n_kept)} samples of {row} B) "
         f"and needs {MEMORY_MARGIN:g}x that plus {memory.format_bytes(MEMORY_HEADROOM_BYTES)}, "
         f"but {memory.format_bytes(available)} of memory is available: {hint}"
     )

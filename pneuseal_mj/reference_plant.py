@@ -299,7 +299,8 @@ class ReferencePlant:
             r_perp = r - (r @ a) * a
             c["I"][i] = a @ J @ a + mh * (r_perp @ r_perp)
             # gravity torque about the axis with the COM arm rotated by theta (Rodrigues):
-            # a . (R(theta) r x m g) = cos(theta) a.(r_perp x m g) + sin(theta) a.((a x r_perp) x m g)
+            # a . (R(theta) r x m g)
+            #     = cos(theta) a.(r_perp x m g) + sin(theta) a.((a x r_perp) x m g)
             G = mh * doc.gravity
             c["g_cos"][i] = a @ np.cross(r_perp, G)
             c["g_sin"][i] = a @ np.cross(np.cross(a, r_perp), G)

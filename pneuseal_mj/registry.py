@@ -73,7 +73,7 @@ _cache = {}
 
 
 def resolve(spec, base_dir=None):
-    """The controller ``spec`` names (module docstring); ``base_dir`` anchors relative file paths."""
+    """The controller ``spec`` names (see the module); ``base_dir`` anchors relative file paths."""
     if not isinstance(spec, str) or not spec.strip():
         raise ControllerSpecError(
             f"controller must be a name, PATH.py:CLASS or MODULE:CLASS, got {spec!r}"

@@ -190,7 +190,10 @@ def add_simulate_arguments(p):
         "--sensor-startup",
         choices=SENSOR_STARTUPS,
         default=d.sensor_startup,
-        help=f"derivatives before their history exists: difference or zero (default {d.sensor_startup})",
+        help=(
+            "derivatives before their history exists: difference or zero "
+            f"(default {d.sensor_startup})"
+        ),
     )
     p.add_argument("--out", default=None, metavar="FILE.npz", help="save results (npz)")
     p.add_argument(

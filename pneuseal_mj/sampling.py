@@ -221,9 +221,10 @@ class Loop:
     state at t_k, arrays (nsim, n_units)), ``measurements`` (per unit: a ``Measurement`` of
     floats with one simulation, of (nsim,) arrays in a batch), ``ref_values`` (per unit and
     reference group, the five derivatives at t_k; group 0 with one simulation) and, in a batch
-    only, ``meas`` (the measured angle [rad], (nsim, n_units)) and ``ref`` (5, nsim, n_units). After ``decide(k)``: ``command`` [N] (nsim,
-    n_units). ``hold(ids)`` returns ``(applied, limited)``: the applied force [N] and the clamp
-    flags (None: the model has no limits), (len(ids), n_units) for the ``ids`` held. ``failures``: {sim: (phase, error)}.
+    only, ``meas`` (the measured angle [rad], (nsim, n_units)) and ``ref`` (5, nsim, n_units).
+    After ``decide(k)``: ``command`` [N] (nsim, n_units). ``hold(ids)`` returns
+    ``(applied, limited)``: the applied force [N] and the clamp flags (None: the model has no
+    limits), (len(ids), n_units) for the ``ids`` held. ``failures``: {sim: (phase, error)}.
     ``controller_seconds`` [s]: per unit, the time spent in the controllers' updates.
     """
 
@@ -536,7 +537,8 @@ class Loop:
                     i,
                     APPLIED,
                     DivergenceError(
-                        f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at t = {tk:.4f} s "
+                        f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N "
+                        f"at t = {tk:.4f} s "
                         f"exceeds {self._max_force[i]:.3g} N (check the actuator's gear)"
                     ),
                 )
@@ -563,7 +565,8 @@ class Loop:
                         0,
                         APPLIED,
                         DivergenceError(
-                            f"unit '{self.units[u]}': applied motor force {f:.4g} N at t = {self.k * self.L:.4f} s "
+                            f"unit '{self.units[u]}': applied motor force {f:.4g} N "
+                            f"at t = {self.k * self.L:.4f} s "
                             f"exceeds {limit:.3g} N (check the actuator's gear)"
                         ),
                     )

@@ -146,8 +146,9 @@ def offsets():
                 f"{key} at byte {o} is outside the struct; unsupported mujoco build"
             )
     m = mujoco.MjModel.from_xml_string(
-        "<mujoco><size nuserdata='7'/><custom><numeric name='a' data='1 2'/><numeric name='b' data='3'/>"
-        "</custom><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+        "<mujoco><size nuserdata='7'/><custom>"
+        "<numeric name='a' data='1 2'/><numeric name='b' data='3'/></custom>"
+        "<worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
     )
     d = mujoco.MjData(m)
     d.time = 8765.4321

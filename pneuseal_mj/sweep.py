@@ -264,7 +264,7 @@ def describe(p, backend, chunk_size):
             )
         )
         defaults["controller"] = recommended[0] if len(recommended) == 1 else recommended
-    # the metrics window each grid point ran with: one number, or one per grid point if it is an axis
+    # the metrics window each grid point ran with: one number, or one per point if it is an axis
     settle_times = [pt["kwargs"]["settings"].settle_time_s for pt in p.points]
     info = {
         "pneuseal_mj_version": package_version(),
@@ -649,7 +649,8 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
                 left = elapsed / (written - len(done)) * (p.n_runs - written)
                 print(
                     f"sweep: chunk {i}/{n_chunks} done (runs {chunk[0].run}-{chunk[-1].run}): "
-                    f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, ~{left:.0f} s left",
+                    f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, "
+                    f"~{left:.0f} s left",
                     file=log,
                     flush=True,
                 )

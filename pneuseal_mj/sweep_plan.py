@@ -158,7 +158,7 @@ class Plan:
 
 
 def option_column(controller, key):
-    """The runs.csv column of an ``[options.NAME]`` setting: its value where NAME runs, else empty."""
+    """The runs.csv column of an ``[options.NAME]`` setting: its value where NAME runs, or empty."""
     return f"options.{controller}.{key}"
 
 

@@ -12,7 +12,8 @@ The recording (``rerun_compare.write_comparison``) holds
 The sweep keeps no series, so the chosen runs are simulated again after it, through the same
 backend, with their series kept. Each simulation of a batch is independent of the others, so a
 rerun is the same simulation as its row: its status and metrics are checked against runs.csv
-before anything is recorded (in practice they are equal to the last bit; tests/test_sweep_recording.py).
+before anything is recorded (in practice they are equal to the last bit;
+tests/test_sweep_recording.py).
 """
 
 import math

@@ -119,7 +119,7 @@ class MinimumSnap:
 
 
 def from_spec(spec):
-    """Build a trajectory from a short text spec, e.g. ``cosine:0.5:3.14159`` or ``constant:0.2``."""
+    """A trajectory from a short text spec, e.g. ``cosine:0.5:3.14159`` or ``constant:0.2``."""
     kind, *args = spec.split(":")
     kinds = {
         "cosine": Cosine,

@@ -22,7 +22,10 @@ from .errors import PneusealError
 WINDOW = (1600, 1000)  # logical pixels; the PNG has twice as many per side
 TIMEOUT_S = 300.0  # software rendering of one screenshot: ~10-20 s
 LAVAPIPE_DIR = "/usr/share/vulkan/icd.d"
-INSTALL_HINT = "install the Debian packages xvfb and mesa-vulkan-drivers (as root: bash scripts/setup.sh --viewer)"
+INSTALL_HINT = (
+    "install the Debian packages xvfb and mesa-vulkan-drivers "
+    "(as root: bash scripts/setup.sh --viewer)"
+)
 
 
 class ViewerError(PneusealError):

@@ -114,7 +114,8 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
             f"raw_step_ratio {med(raw[n])[0]:.3f}"
         )
     print(
-        f"batch_raw_step_ratio {med(raw[cores])[0]:.3f}  (Batch.step alone with the callback, all cores)"
+        f"batch_raw_step_ratio {med(raw[cores])[0]:.3f}  "
+        "(Batch.step alone with the callback, all cores)"
     )
     print(f"batch_ratio {med(loop[cores])[0]:.3f}")
     # the loop's own cost over the raw physics: the ratio of the two ratios of each repeat
@@ -157,7 +158,8 @@ def measure_startup(runs=5):
     }
     print(
         f"startup_simulate_s {med['simulate'][0]:.3f} (cpu {med['simulate'][1]:.3f}) "
-        f"startup_import_mujoco_numpy_s {med['import'][0]:.3f} (cpu {med['import'][1]:.3f}), median of {runs}"
+        f"startup_import_mujoco_numpy_s {med['import'][0]:.3f} (cpu {med['import'][1]:.3f}), "
+        f"median of {runs}"
     )
     print(f"startup_cpu_ratio {med['simulate'][1] / med['import'][1]:.3f}")
     print(f"startup_ratio {med['simulate'][0] / med['import'][0]:.3f}")

@@ -27,7 +27,7 @@ def _timed_run(rrd=None):
 
 
 def measure_rerun_overhead(repeats=7, verbose=True):
-    """Best-of-``repeats`` wall time with ``--rrd`` over without; prints ``rerun_overhead_ratio``."""
+    """Best-of-``repeats`` wall time with ``--rrd`` over without, as ``rerun_overhead_ratio``."""
     with tempfile.TemporaryDirectory() as tmp:
         rrd = os.path.join(tmp, "bench.rrd")
         _timed_run(), _timed_run(rrd)  # warm-up
@@ -42,7 +42,8 @@ def measure_rerun_overhead(repeats=7, verbose=True):
             f"run without rerun: best {min(plain):.3f} s, median {statistics.median(plain):.3f} s"
         )
         print(
-            f"run with --rrd:    best {min(logged):.3f} s, median {statistics.median(logged):.3f} s "
+            f"run with --rrd:    best {min(logged):.3f} s, "
+            f"median {statistics.median(logged):.3f} s "
             f"(recording {size / 1e6:.1f} MB)"
         )
         print(f"median ratio {statistics.median(logged) / statistics.median(plain):.3f}")

@@ -78,7 +78,8 @@ def main(argv=None):
         f"{TARGET_SIMS}-simulation sweep would take ~{TARGET_SIMS / rate:.0f} s)"
     )
     print(
-        f"sweep_over_serial {serial * args.sims / wall:.2f}  (sweep throughput / serial runner.run throughput)"
+        f"sweep_over_serial {serial * args.sims / wall:.2f}  "
+        "(sweep throughput / serial runner.run throughput)"
     )
 
 

@@ -86,7 +86,8 @@ def main(argv=None):
             / args.seconds
         )
         print(
-            f"{n:>5} {m.nv:>3} {bare:>14.4f} {gas:>16.4f} {gas / bare:>6.2f} {loop:>13.4f} {loop / bare:>6.2f}"
+            f"{n:>5} {m.nv:>3} {bare:>14.4f} {gas:>16.4f} {gas / bare:>6.2f} "
+            f"{loop:>13.4f} {loop / bare:>6.2f}"
         )
     return 0
 

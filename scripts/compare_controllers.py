@@ -44,7 +44,8 @@ def main(argv=None):
         print(f"{args.out}: the sweep has one controller; nothing to compare", file=sys.stderr)
         return 2
     print(
-        "| controller | runs | completed | RMS error median [rad] | 90th pct | max | RMS force median [N] |"
+        "| controller | runs | completed | RMS error median [rad] | 90th pct | max "
+        "| RMS force median [N] |"
     )
     print("|---|---|---|---|---|---|---|")
     for spec, plants in by.items():
@@ -71,7 +72,8 @@ def main(argv=None):
             for s in both
         )
         print(
-            f"{short(other)} tracks better than {short(first)} on {better} of the {len(both)} plants "
+            f"{short(other)} tracks better than {short(first)} on {better} of the "
+            f"{len(both)} plants "
             "where both complete"
         )
     return 0

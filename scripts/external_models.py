@@ -1,11 +1,13 @@
-"""Strip external MJCF models a user would bring to what `pneuseal fit` needs, from your own copy.
+r"""Strip external MJCF models a user would bring to what `pneuseal fit` needs, from your own copy.
 
 The models are not vendored; get them from their sources (docs/MULTIJOINT.md, "Models nobody
 here wrote", gives the commits and licences), then:
 
-    python scripts/external_models.py ur5e  PATH/mujoco_menagerie/universal_robots_ur5e/ur5e.xml -o ur5e_arm.xml
+    python scripts/external_models.py ur5e \
+        PATH/mujoco_menagerie/universal_robots_ur5e/ur5e.xml -o ur5e_arm.xml
     python scripts/external_models.py myoelbow PATH/myo_sim/elbow/assets -o myoelbow_arm.xml
-    python scripts/external_models.py menagerie PATH/mujoco_menagerie/franka_emika_panda/panda_nohand.xml \
+    python scripts/external_models.py menagerie \
+        PATH/mujoco_menagerie/franka_emika_panda/panda_nohand.xml \
         --joint joint2 --joint joint4 --joint joint6 -o panda_arm.xml
 
 ``ur5e``: the six-joint arm of MuJoCo Menagerie (BSD-3-Clause). Meshes and mesh geoms are

@@ -12,8 +12,8 @@ applies to nothing would count as a survivor of nothing.
     .venv/bin/python scripts/mutations.py gas-volume-sign ...    # some, by name
 
 Exit status 0 when every mutation is killed, 1 when one survived (or its tests errored).
-Not part of CI (one pytest run per mutation, 23 min on a loaded 2-core machine); the list and the last result are
-in docs/TESTING.md.
+Not part of CI (one pytest run per mutation, 23 min on a loaded 2-core machine); the list and
+the last result are in docs/TESTING.md.
 """
 
 import argparse

@@ -1,5 +1,9 @@
 #!/usr/bin/env python
-"""Same as ``pneuseal reproduce``: python scripts/reproduce.py {fig1b,fig4,fig5,fig6,lpf,linear,polytropic,multijoint,all} --outdir DIR"""
+r"""Same as ``pneuseal reproduce``:
+
+    python scripts/reproduce.py \
+        {fig1b,fig4,fig5,fig6,lpf,linear,polytropic,multijoint,all} --outdir DIR
+"""
 
 import sys
 

@@ -174,7 +174,8 @@ def main(argv=None):
             except Exception as exc:  # noqa: BLE001  a stopped run is a result here
                 rms = f"stopped: {exc}"
             print(
-                f"| {name} | {label} | {margins(make, bb, name.endswith('scheduled')):.3g} | {rms} |"
+                f"| {name} | {label} | "
+                f"{margins(make, bb, name.endswith('scheduled')):.3g} | {rms} |"
             )
     return 0
 

@@ -122,7 +122,8 @@ def main(argv=None):
         a, b = rows[0], rows[-1]
         print(
             f"every {b['every']} over every {a['every']}: wall {b['wall_s'] / a['wall_s']:.2f}, "
-            f"peak RSS {b['peak_rss_mib'] / a['peak_rss_mib']:.2f}, rrd size {b['rrd_mib'] / a['rrd_mib']:.3f}, "
+            f"peak RSS {b['peak_rss_mib'] / a['peak_rss_mib']:.2f}, "
+            f"rrd size {b['rrd_mib'] / a['rrd_mib']:.3f}, "
             f"npz size {b['npz_mib'] / a['npz_mib']:.3f}"
         )
     return 0 if all(r["readback_ok"] for r in rows) else 1

@@ -195,10 +195,12 @@ def main(argv=None):
             child_end_steps(int(rest[0]))
         return
     print(
-        f"sweeps of {args.duration:g} s simulations, chunk size {args.chunk_size}, backend {args.backend}"
+        f"sweeps of {args.duration:g} s simulations, chunk size {args.chunk_size}, "
+        f"backend {args.backend}"
     )
     print(
-        "runs chunks rows_ok peak_rss_mb rss_first_chunk_mb rss_last_chunk_mb growth_per_chunk_kb wall_s"
+        "runs chunks rows_ok peak_rss_mb rss_first_chunk_mb rss_last_chunk_mb "
+        "growth_per_chunk_kb wall_s"
         + (
             " workers_rss_first_mb workers_rss_last_mb workers_max_mb workers_growth_per_chunk_kb"
             if args.backend == "ray"

@@ -32,7 +32,7 @@ def table1():
 
 @pytest.fixture(scope="session")
 def fig4_rrd(tmp_path_factory):
-    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the study recording and its metrics rows."""
+    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the recording and its metrics rows."""
     import csv
 
     from pneuseal_mj import cli

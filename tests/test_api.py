@@ -1,4 +1,4 @@
-"""The curated API in pneuseal_mj/__init__.py: cheap to import, every name its home module's object."""
+"""The curated API of pneuseal_mj/__init__.py: cheap to import, each name its module's object."""
 
 import importlib
 import subprocess
@@ -12,7 +12,8 @@ import pneuseal_mj
 def test_import_loads_neither_mujoco_nor_numpy():
     code = (
         "import sys, pneuseal_mj\n"
-        "print(sorted(m for m in ('mujoco', 'numpy', 'numba', 'rerun', 'gymnasium') if m in sys.modules))"
+        "print(sorted(m for m in ('mujoco', 'numpy', 'numba', 'rerun', 'gymnasium') "
+        "if m in sys.modules))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True

@@ -1,4 +1,4 @@
-"""The layer contract of docs/ARCHITECTURE.md, read from the source: imports point down, never round.
+"""The layer contract of docs/ARCHITECTURE.md, read from the source: imports point down, not round.
 
 Every import statement of every module is parsed with ``ast``, those inside functions included
 (a lazy import is still a dependency). A module may import its own layer or one below; the

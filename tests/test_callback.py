@@ -167,14 +167,16 @@ def test_stepping_an_unregistered_model_is_detected(sea, stray_kind):
     "custom",
     [
         "",  # no numerics at all
+        # none named pneuseal:...
         "<custom><numeric name='gain' data='1 2'/><numeric name='pneuseal' data='3'/>"
-        "<numeric name='pneuseal_x:gas' data='4'/><text name='pneuseal:u' data='x'/></custom>",  # none named pneuseal:...
+        "<numeric name='pneuseal_x:gas' data='4'/><text name='pneuseal:u' data='x'/></custom>",
     ],
 )
 def test_stepping_a_model_without_pneumatic_parameters_is_not_a_stray_call(sea, custom):
     # another environment's model stepped between two steps of a pneumatic run needs no forces
     other = mujoco.MjModel.from_xml_string(
-        f"<mujoco>{custom}<worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+        f"<mujoco>{custom}<worldbody><body><joint type='slide'/><geom size='.1'/></body>"
+        "</worldbody></mujoco>"
     )
     d, do = sea.make_data(), mujoco.MjData(other)
     with PneumaticForces(sea) as forces:

@@ -98,7 +98,8 @@ def test_lpf_equals_plain_form_on_the_same_measurements():
     # two algebraically equal recursions; rounding only (measured ~1e-14 relative)
     assert np.abs(f_lpf - f_plain).max() <= 1e-9 * np.abs(f_plain).max()
     # the condition matters: the unfiltered F(k) of eq. (33) is a different sequence,
-    # F(k) - F_f(k) = (1 - a) w / beta_bar = ((1 - a) / a) (F_f(k) - F_f(k-1)), a = lambda L / (1 + lambda L)
+    # F(k) - F_f(k) = (1 - a) w / beta_bar = ((1 - a) / a) (F_f(k) - F_f(k-1)),
+    # a = lambda L / (1 + lambda L)
     a = lam * L / (1 + lam * L)
     step = np.diff(np.concatenate(([0.0], f_plain)))
     np.testing.assert_allclose(
@@ -177,7 +178,7 @@ def test_learning_reduces_error_at_small_gamma(learning_runs):
 
 @pytest.mark.slow
 def test_paper_claim_larger_gamma_more_accurate(learning_runs):
-    """With the default (unit-lead) gains the accuracy half of Fig. 6 reproduces with the paper's sensor."""
+    """Default (unit-lead) gains: the accuracy half of Fig. 6 reproduces with the paper's sensor."""
     e = [learning_runs[g]["rms_error_rad"] for g in GAMMAS]
     # measured 3.81e-4, 2.23e-4, 2.12e-4, 1.89e-4 rad (x0.50 at 0.1); the smallest step
     # (0.01 -> 0.05) is 5 %, deterministic runs; 0.8 is the "clearly more accurate" bound above
@@ -199,7 +200,7 @@ def test_paper_claim_no_significant_increase_in_control_input(learning_runs):
 
 @pytest.mark.slow
 def test_normalized_gains_do_not_reproduce_the_accuracy_trend():
-    """Why normalized is not the default: with the paper's sensor the error rises again past 0.01."""
+    """Why normalized is not the default: with the paper's sensor, error rises again past 0.01."""
     e = [m["rms_error_rad"] for m in _sweep("normalized").values()]
     # measured 3.81e-4, 2.80e-4, 3.39e-4, 3.63e-4 rad: +21 % from 0.01 to 0.05
     assert e[2] > 1.1 * e[1] and e[3] > e[1]

@@ -1,4 +1,7 @@
-"""Energy conservation of the MuJoCo model with the gas callback (friction, disturbances, actuation off)."""
+"""Energy conservation of the MuJoCo model with the gas callback.
+
+Friction, disturbances and actuation are off.
+"""
 
 import mujoco
 import numpy as np

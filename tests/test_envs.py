@@ -242,7 +242,8 @@ def test_other_models_between_steps_do_not_break_the_episode(sea):
     env.reset(seed=0)
     ref.reset(seed=0)
     other = mujoco.MjModel.from_xml_string(  # a model without pneumatic units, say another env's
-        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody></mujoco>"
+        "<mujoco><worldbody><body><joint type='slide'/><geom size='.1'/></body></worldbody>"
+        "</mujoco>"
     )
     other_data = mujoco.MjData(other)
     for k in range(20):

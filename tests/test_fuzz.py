@@ -1,4 +1,4 @@
-"""Property-based fuzzing (hypothesis), with valid and invalid inputs drawn from separate strategies.
+"""Property-based fuzzing (hypothesis), valid and invalid inputs drawn from separate strategies.
 
 - A **valid** input (every value inside its documented range: ``schema.PARAMETERS``, the
   controllers' tunable kinds, ``Settings.validate``, the trajectory grammar, the CLI's options)

@@ -291,7 +291,8 @@ def test_the_run_limit_is_a_one_line_error(tmp_path, capsys):
 ARM = """<mujoco model="arm"><compiler angle="radian"/><worldbody><body name="upper" pos="0 0 1">
 <joint name="shoulder" type="hinge" axis="0 1 0" damping="5"/>
 <inertial pos="0 0 -0.15" mass="2.0" diaginertia="0.02 0.02 0.004"/>
-<body name="fore" pos="0 0 -0.3"><joint name="elbow" type="hinge" axis="0 1 0" range="0 1.2" damping="0.1"/>
+<body name="fore" pos="0 0 -0.3">\
+<joint name="elbow" type="hinge" axis="0 1 0" range="0 1.2" damping="0.1"/>
 <inertial pos="0 0 -0.15" mass="1.5" diaginertia="0.012 0.012 0.002"/></body></body>
 <body name="slider" pos="1 0 1"><joint name="rail" type="slide" axis="1 0 0"/>
 <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/></body></worldbody></mujoco>"""

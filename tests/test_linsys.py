@@ -65,7 +65,8 @@ def test_plant_zoh_equals_the_hand_written_one():
 
 
 def test_hold_ramp_phi_matches_the_nilpotent_closed_form():
-    # F = A - g C has the single eigenvalue -1/tau: exp(F t) = e^{-t/tau} sum_j (N t)^j / j!, N^5 = 0
+    # F = A - g C has the single eigenvalue -1/tau, so with N = F + I/tau (N^5 = 0):
+    # exp(F t) = e^{-t/tau} sum_j (N t)^j / j!
     tau, t = 1 / 30, 0.01
     F, b, g = observer_system(tau, 150.0)
     N = F + np.eye(5) / tau

@@ -310,7 +310,8 @@ while not done:   # "human": every step shows itself (at most 60 window updates 
     done = term or trunc
 assert env.render() is None
 png = sys.argv[1]
-subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", "x11grab", "-video_size",
+subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-loglevel", "error", "-y", "-f", \
+"x11grab", "-video_size",
                 "800x600", "-i", sys.argv[2], "-frames:v", "1", png], check=True, timeout=60)
 frame = np.asarray(Image.open(png).convert("RGB"))
 r, b = frame[..., 0].astype(int), frame[..., 2].astype(int)

@@ -144,7 +144,8 @@ def test_malformed_and_missing_files(tmp_path):
         PneumaticModel.load(tmp_path / "missing.xml")
     no_units = tmp_path / "plain.xml"
     no_units.write_text(
-        "<mujoco><worldbody><body><joint type='hinge'/><geom size='.1'/></body></worldbody></mujoco>"
+        "<mujoco><worldbody><body><joint type='hinge'/><geom size='.1'/></body></worldbody>"
+        "</mujoco>"
     )
     with pytest.raises(ModelError, match="no pneumatic unit"):
         PneumaticModel.load(no_units)
@@ -218,7 +219,8 @@ def test_a_checkout_that_is_not_installed_finds_its_models(tmp_path):
         "import importlib.util\n"
         "assert importlib.util.find_spec('pneuseal_mj.models') is None\n"
         "from pneuseal_mj.model import PneumaticModel, bundled_models, models_dir\n"
-        "print(models_dir()); print(len(bundled_models())); print(PneumaticModel.load().unit_names)\n"
+        "print(models_dir()); print(len(bundled_models())); "
+        "print(PneumaticModel.load().unit_names)\n"
     )
     out = subprocess.run(
         [sys.executable, "-I", "-S", "-c", code, str(root), sysconfig.get_paths()["purelib"]],

@@ -1,4 +1,4 @@
-"""The two-joint arm: coupled dynamics, per-unit forces, energy, decentralised TDE, per-joint CLI."""
+"""Two-joint arm: coupled dynamics, per-unit forces, energy, decentralised TDE, per-joint CLI."""
 
 import argparse
 import math
@@ -171,7 +171,10 @@ def input_matrix(arm):
 
 
 def tde_mode(beta, beta_bar):
-    """Largest |eigenvalue| of the decentralised TDE command recursion F(k) = (I - Bbar^-1 beta) F(k-1) + ..."""
+    """Largest |eigenvalue| of the decentralised TDE command recursion.
+
+    F(k) = (I - Bbar^-1 beta) F(k-1) + ...
+    """
     return np.abs(
         np.linalg.eigvals(np.eye(len(beta)) - np.diag(1.0 / np.asarray(beta_bar)) @ beta)
     ).max()

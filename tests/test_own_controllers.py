@@ -184,7 +184,8 @@ def test_a_plain_float_controller_in_a_batch_equals_its_single_runs(files):
     [
         (
             "Raises",
-            "controller Raises (unit 'sea') raised ZeroDivisionError: gain schedule ran out at t = 0.0500 s",
+            "controller Raises (unit 'sea') raised ZeroDivisionError: "
+            "gain schedule ran out at t = 0.0500 s",
         ),
         (
             "ReturnsNaN",

@@ -329,7 +329,8 @@ def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(
         == ["multijoint.md", "multijoint.png"]
     )
     report = (tmp_path / "out" / "multijoint.md").read_text()
-    # 2 controllers x (paper joint, 2 joints x 2 beta_bar alone, 2 joints coupled, 2 other joint still)
+    # 2 controllers x (paper joint, 2 joints x 2 beta_bar alone,
+    #                  2 joints coupled, 2 other joint still)
     assert (
         len(
             [

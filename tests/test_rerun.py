@@ -155,8 +155,9 @@ def test_static_geometry_for_every_body_with_geoms(single):
 
 
 def test_link_pose_follows_hinge_angle_in_xyzw(single):
-    # The link turns about +y by theta, so its xyzw quaternion is (0, sin(theta/2), 0, cos(theta/2)):
-    # a wxyz/xyzw mix-up would put cos in the first slot. Stored as float32: atol of a few eps.
+    # The link turns about +y by theta, so its xyzw quaternion is
+    # (0, sin(theta/2), 0, cos(theta/2)): a wxyz/xyzw mix-up would put cos in the first slot.
+    # Stored as float32: atol of a few eps.
     rec, npz = single
     q = rec.column("/world/link", "Transform3D:quaternion")
     half = npz["theta"] / 2

@@ -1,4 +1,4 @@
-"""Comparison recordings (rerun_compare) and `pneuseal reproduce --rrd`, read back with rerun's reader."""
+"""Comparison recordings (rerun_compare) and `pneuseal reproduce --rrd`, read back through rerun."""
 
 from collections import defaultdict
 

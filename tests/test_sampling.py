@@ -177,7 +177,8 @@ def test_controllers_package_imports_without_mujoco():
 
     code = (
         "import sys, controllers, controllers.eso, controllers.tde_learning, controllers.tde_lpf; "
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('mujoco', 'pneuseal_mj', 'numba', 'rerun')]; "
+        "bad = [m for m in sys.modules "
+        "if m.split('.')[0] in ('mujoco', 'pneuseal_mj', 'numba', 'rerun')]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -1,4 +1,4 @@
-"""The parameter table (schema.py) and the file format (mjcf.py): what each reader takes from them."""
+"""The parameter table (schema.py) and the file format (mjcf.py): what each reader takes of them."""
 
 import dataclasses
 import math

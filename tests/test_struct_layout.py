@@ -93,7 +93,8 @@ def test_a_model_with_activations_gets_its_forces():
         .read_text()
         .replace(
             "</actuator>",
-            '<general name="extra" joint="link_hinge" dyntype="filter" dynprm="0.05" gainprm="0"/></actuator>',
+            '<general name="extra" joint="link_hinge" dyntype="filter" dynprm="0.05" gainprm="0"/>'
+            "</actuator>",
         )
     )
     pm = PneumaticModel.from_xml_string(xml)

@@ -458,11 +458,13 @@ BAD = [
         "perturb.sea.area_back_m2",
     ),
     (
-        '[perturb]\nsamples = 3\n"sea.air_mass_back_kg" = { relative = 0.01, distribution = "normal" }\n',
+        "[perturb]\nsamples = 3\n"
+        '"sea.air_mass_back_kg" = { relative = 0.01, distribution = "normal" }\n',
         "perturb.sea.air_mass_back_kg",
     ),
     (
-        '[perturb]\nsamples = 3\n"sea.piston_mass_kg" = { relative = 0.1, distribution = "normal" }\n',
+        "[perturb]\nsamples = 3\n"
+        '"sea.piston_mass_kg" = { relative = 0.1, distribution = "normal" }\n',
         "perturb.sea.piston_mass_kg",
     ),
     (
@@ -470,7 +472,8 @@ BAD = [
         "perturb.sea.piston_coulomb_n",
     ),
     (
-        '[perturb]\nsamples = 3\n"sea.polytropic_exponent" = { relative = 0.1, distribution = "normal" }\n',
+        "[perturb]\nsamples = 3\n"
+        '"sea.polytropic_exponent" = { relative = 0.1, distribution = "normal" }\n',
         "perturb.sea.polytropic_exponent",
     ),
     (
@@ -478,7 +481,8 @@ BAD = [
         "perturb.sea.temperature_k.shape",
     ),
     (
-        '[perturb]\nsamples = 3\n"sea.temperature_k" = { relative = 0.1, distribution = "cauchy" }\n',
+        "[perturb]\nsamples = 3\n"
+        '"sea.temperature_k" = { relative = 0.1, distribution = "cauchy" }\n',
         "perturb.sea.temperature_k.distribution",
     ),
     (
@@ -619,7 +623,8 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
     # ignored (a test run started as a background job of a non-interactive shell)
     main = (
         "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-        "sys.argv[0] = 'pneuseal'; runpy.run_module('pneuseal_mj', run_name='__main__', alter_sys=True)"
+        "sys.argv[0] = 'pneuseal'; "
+        "runpy.run_module('pneuseal_mj', run_name='__main__', alter_sys=True)"
     )
     proc = subprocess.Popen(
         [sys.executable, "-c", main, "sweep", str(spec), "--out", str(out), "--chunk-size", "2"],

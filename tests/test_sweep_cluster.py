@@ -80,7 +80,7 @@ def local(tmp_path_factory):
 
 
 def chunk_tasks(node):
-    """The worker processes of ``node`` executing a sweep chunk (Ray titles them ray::_chunk_task)."""
+    """The worker processes of ``node`` running a sweep chunk (Ray titles them ray::_chunk_task)."""
     raylet = psutil.Process(node.all_processes["raylet"][0].process.pid)
     found = []
     for proc in raylet.children(recursive=True):

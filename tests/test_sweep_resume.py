@@ -322,7 +322,7 @@ def test_a_second_sweep_into_a_running_dir_is_refused(reference, tmp_path, capsy
 
 
 def test_rows_are_on_disk_before_sweep_json_counts_them(reference, tmp_path, monkeypatch, capsys):
-    """Each chunk's rows are flushed and fsynced before sweep.json is replaced with the new count."""
+    """Each chunk's rows are flushed and fsynced before sweep.json is replaced by the new count."""
     spec, _ = reference
     out = tmp_path / "out"
     synced, seen = [], []

@@ -199,7 +199,7 @@ TEXTS = [
 
 @pytest.mark.parametrize("keyword", sorted(_signature_defaults()))
 def test_the_cli_accepts_a_value_exactly_when_the_constructor_does(keyword):
-    """The option's type and the constructor's check are one function: same verdict on every text."""
+    """The option's type and the constructor's check are one function: one verdict on every text."""
     option = run_options.controller_option_table()[keyword]
     parser = _simulate_parser()
     name = next(iter(option.defaults))

@@ -72,7 +72,8 @@ def test_this_process_renders_with_egl():
     import os
 
     assert os.environ.get("DISPLAY") or os.environ.get("MUJOCO_GL") == "egl", (
-        "no display and MUJOCO_GL is not egl: install libegl1 libegl-mesa0 (bash scripts/setup.sh --viewer)"
+        "no display and MUJOCO_GL is not egl: install libegl1 libegl-mesa0 "
+        "(bash scripts/setup.sh --viewer)"
     )
 
 

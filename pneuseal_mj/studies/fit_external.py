@@ -37,7 +37,8 @@ def fit_case(label, model, joint, name, rng, outdir, reference=None, options=Non
     return (
         f"| {label} | {joint} | {r.range_rad[0]:g} to {r.range_rad[1]:g} | {r.size_factor:g} | "
         f"{r.beta_bar:g} | 1/{1 / r.tau_c_s:.3g} | {max(p.beta for p in r.points):.4g} | "
-        f"{c['status']} | {c.get('rms_error_rad', float('nan')):.3g} | {c.get('rms_force_n', float('nan')):.4g} |"
+        f"{c['status']} | {c.get('rms_error_rad', float('nan')):.3g} | "
+        f"{c.get('rms_force_n', float('nan')):.4g} |"
     ), r
 
 
@@ -47,7 +48,10 @@ def issue_scenario(path):
     spec = fit.load_spec(path)
     fit.prepare(spec, "elbow_joint", "elbow")
     _, pm = fit.with_unit(spec, "elbow_joint", "elbow", 9.0)
-    yield "\n| start | beta_bar | reference | outcome | at | beta/beta_bar along the run (max) | smallest chamber |"
+    yield (
+        "\n| start | beta_bar | reference | outcome | at "
+        "| beta/beta_bar along the run (max) | smallest chamber |"
+    )
     yield "|---|---|---|---|---|---|---|"
     for init in ("rest", "equilibrium"):
         for bb in (250.0, 1000.0):
@@ -91,7 +95,8 @@ def issue_scenario(path):
     yield (
         f"\nat t = {t:.3g} s (theta {th:.3g} rad, {thd:.3g} rad/s): demand {tau:.4g} N m = "
         + fit.breakdown(pm1, [0], 0, [th], [thd], [thdd], eq.qpos, 0.0)[0]
-        + f"; a 9x unit reaches {9 * fit.gas_torque(p1, x_lo, th):.4g} to {9 * fit.gas_torque(p1, x_hi, th):.4g} N m "
+        + f"; a 9x unit reaches {9 * fit.gas_torque(p1, x_lo, th):.4g} to "
+        f"{9 * fit.gas_torque(p1, x_hi, th):.4g} N m "
         f"with both chambers >= 40 %"
     )
     # from rest: the first state is not an equilibrium; beta there
@@ -108,7 +113,10 @@ def study(outdir, ur5e=None, myoelbow=None):
     """Every fit into ``outdir``; ``ur5e``, ``myoelbow``: the stripped models, or None to skip
     them. Yields the report's lines."""
     Path(outdir).mkdir(parents=True, exist_ok=True)
-    yield "| case | joint | range [rad] | size | beta_bar | tau_c [s] | max beta | check | RMS error [rad] | RMS F_m [N] |"
+    yield (
+        "| case | joint | range [rad] | size | beta_bar | tau_c [s] | max beta | check "
+        "| RMS error [rad] | RMS F_m [N] |"
+    )
     yield "|---|---|---|---|---|---|---|---|---|---|"
     yield fit_case("sea", model_path(), "link_hinge", "sea", (0.0, 1.0), outdir)[0]
     row, r = fit_case(
@@ -163,7 +171,8 @@ def joint_case(label, model, joints, ranges, outdir, references=None, options=No
     for j in r.joints:
         c = j.check
         rows.append(
-            f"| {label} | {j.joint} | {j.range_rad[0]:g} to {j.range_rad[1]:g} | {j.size_factor:g} | "
+            f"| {label} | {j.joint} | {j.range_rad[0]:g} to {j.range_rad[1]:g} | "
+            f"{j.size_factor:g} | "
             f"{j.controller} | {j.beta_bar:g} | 1/{1 / j.tau_c_s:.3g} | {c['status']} | "
             f"{c.get('rms_error_rad', float('nan')):.3g} |"
         )
@@ -179,7 +188,10 @@ def candidates_table(r):
         errs = " / ".join(f"{e:.3g}" for e in c.rms_error_rad) if c.rms_error_rad else "-"
         status = c.status if len(c.status) < 60 else c.status[:57] + "..."
         tc = f"1/{1 / c.tau_c_s:.3g}" if c.tau_c_s == c.tau_c_s else "-"
-        yield f"| {c.name}{' (chosen)' if c.name == r.controller else ''} | {bb} | {tc} | {status} | {errs} |"
+        yield (
+            f"| {c.name}{' (chosen)' if c.name == r.controller else ''} | {bb} | {tc} | "
+            f"{status} | {errs} |"
+        )
 
 
 def arm2_against_hand_chosen(r, duration_s=6.0):
@@ -192,7 +204,10 @@ def arm2_against_hand_chosen(r, duration_s=6.0):
         path.write_text(build.to_xml(r.spec))
         fitted = PneumaticModel.load(path)
     hand = PneumaticModel.load(model_path("arm2/arm2.xml"))
-    yield "| settings | controller | beta_bar | RMS error shoulder [rad] | RMS error elbow [rad] | spectral radius, shoulder at 1 rad |"
+    yield (
+        "| settings | controller | beta_bar | RMS error shoulder [rad] | RMS error elbow [rad] "
+        "| spectral radius, shoulder at 1 rad |"
+    )
     yield "|---|---|---|---|---|---|"
     for label, pm, ctl in (
         ("hand-chosen (9x / 2x)", hand, None),
@@ -234,7 +249,8 @@ def joint_study(outdir, ur5e=None, panda=None):
     Panda (servos of joint2, joint4, joint6 removed); None skips them."""
     Path(outdir).mkdir(parents=True, exist_ok=True)
     head = (
-        "| case | joint | range [rad] | size | controller | beta_bar | tau_c [s] | check | RMS error [rad] |\n"
+        "| case | joint | range [rad] | size | controller | beta_bar | tau_c [s] | check "
+        "| RMS error [rad] |\n"
         "|---|---|---|---|---|---|---|---|---|"
     )
     yield head
@@ -269,12 +285,16 @@ def joint_study(outdir, ur5e=None, panda=None):
                 worst = max(r.coupling, key=lambda c: c["recursion_radius"])
                 cross = max(c["cross_gain"] for c in r.coupling)
                 yield (
-                    f"\nCoupling, {label}: largest cross-gain |beta_ij/beta_ii| {cross:.3g}; TDE command "
-                    f"recursion radius up to {worst['recursion_radius']:.3g} where the decentralised "
-                    f"prediction is {worst['decentralised_radius']:.3g} ({worst['kind']}, angles "
+                    f"\nCoupling, {label}: largest cross-gain |beta_ij/beta_ii| {cross:.3g}; "
+                    f"TDE command recursion radius up to {worst['recursion_radius']:.3g} where the "
+                    f"decentralised prediction is {worst['decentralised_radius']:.3g} "
+                    f"({worst['kind']}, angles "
                     + ", ".join(f"{a:.3g}" for a in worst["angles"])
                     + " rad)"
                 )
     if arm2 is not None:
-        yield "\narm2, fitted jointly against the hand-chosen settings (6 s, both joints on the default cosine, from the equilibrium):\n"
+        yield (
+            "\narm2, fitted jointly against the hand-chosen settings (6 s, both joints on the "
+            "default cosine, from the equilibrium):\n"
+        )
         yield from arm2_against_hand_chosen(arm2)

@@ -106,8 +106,8 @@ def learning_gains_study(plants, dt, outdir):
 
 @functools.lru_cache(maxsize=1)
 def eso_stability_map(dt=paper.PERIOD_S):
-    """{scheme: spectral radius, shape (len(paper.MAP_THETA), len(paper.MAP_INV_TAU_O))} of the ESO loop
-    (b0 150, tau_c 1/15) linearised at each operating angle."""
+    """{scheme: spectral radius, shape (len(paper.MAP_THETA), len(paper.MAP_INV_TAU_O))} of the
+    ESO loop (b0 150, tau_c 1/15) linearised at each operating angle."""
     import controllers as ctl
     from controllers.linsys import OBSERVER_DISCRETISATIONS
 

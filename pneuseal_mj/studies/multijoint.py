@@ -52,7 +52,10 @@ def recommended_beta_bar(arm):
 
 
 def lumped(links):
-    """One rigid link equivalent to a straight serial group of links: (mass, com, inertia about com)."""
+    """One rigid link equivalent to a straight serial group of links.
+
+    Returns (mass, com, inertia about com).
+    """
     mass = sum(lk["mass_kg"] for lk in links)
     starts = np.cumsum([0.0] + [lk["length_m"] for lk in links[:-1]])
     coms = [s + lk["com_m"] for s, lk in zip(starts, links, strict=False)]
@@ -193,7 +196,8 @@ def study(duration_s=DURATION_S):
             series[(name, j, "other-still")] = r
 
     lines = [
-        "| controller | case | joint | RMS error [rad] | max abs error [rad] | RMS F_m [N] | max abs F_m [N] | status |",
+        "| controller | case | joint | RMS error [rad] | max abs error [rad] | RMS F_m [N] "
+        "| max abs F_m [N] | status |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, case, j, m, status in table:
@@ -208,7 +212,8 @@ def study(duration_s=DURATION_S):
             solo = series[(name, j, "alone")].metrics()[0]["rms_error_rad"]
             best = series[(name, j, "alone-paper-ratio")].metrics()[0]["rms_error_rad"]
             lines.append(
-                f"{name}: {j} RMS error coupled / alone (same beta_bar) = {both[i]['rms_error_rad'] / solo:.2f}, "
+                f"{name}: {j} RMS error coupled / alone (same beta_bar) = "
+                f"{both[i]['rms_error_rad'] / solo:.2f}, "
                 f"coupled / alone (paper ratio) = {both[i]['rms_error_rad'] / best:.2f}"
             )
     beta, rows = linear_analysis(arm, beta_bar)
@@ -219,7 +224,8 @@ def study(duration_s=DURATION_S):
     )
     lines.append(np.array2string(beta, precision=1))
     lines.append(
-        "| beta_bar (shoulder, elbow) | closed-loop spectral radius | max abs eig(I - diag(1/beta_bar) beta) |"
+        "| beta_bar (shoulder, elbow) | closed-loop spectral radius "
+        "| max abs eig(I - diag(1/beta_bar) beta) |"
     )
     lines.append("|---|---|---|")
     for bb, rho, tde in rows:

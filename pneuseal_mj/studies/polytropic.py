@@ -74,9 +74,9 @@ def runs():
 
 @functools.lru_cache(maxsize=1)
 def polytropic_linear(dt=paper.PERIOD_S):
-    """Per exponent, at the static operating points ``paper.MAP_THETA``: beta, the spectral radius of
-    the Fig. 4 TDE and of the stable ESO (tau_o 1/400, foh), the largest stable tau_o, and the
-    ESO's spectral radius over the map's ``paper.MAP_INV_TAU_O`` ("rho_map")."""
+    """Per exponent, at the static operating points ``paper.MAP_THETA``: beta, the spectral
+    radius of the Fig. 4 TDE and of the stable ESO (tau_o 1/400, foh), the largest stable tau_o,
+    and the ESO's spectral radius over the map's ``paper.MAP_INV_TAU_O`` ("rho_map")."""
     import controllers as ctl
 
     from .. import linearize as lz
@@ -151,7 +151,7 @@ def _force_parts(r, settle_time_s=2.0):
 
 
 def polytropic_claims(results):
-    """The paper's comparative claims, per exponent: Fig. 4 (TDE vs stable ESO) and Fig. 6's trend."""
+    """The paper's comparative claims per exponent: Fig. 4 (TDE vs stable ESO), Fig. 6's trend."""
     by = {r["group"]: [] for r in results}
     for r in results:
         by[r["group"]].append(r)

@@ -116,14 +116,16 @@ def report(rows, s, v1, params):
     from ..params import UnitParams
 
     lines = [
-        "| controller | stable runs | RMS error median [rad] | 10-90 % [rad] | max [rad] | RMS force median [N] |",
+        "| controller | stable runs | RMS error median [rad] | 10-90 % [rad] | max [rad] "
+        "| RMS force median [N] |",
         "|---|---|---|---|---|---|",
     ]
     for c in CONTROLLERS:
         e, f = s[c]["rms_error"], s[c]["rms_force"]
         q = np.percentile(e, [50, 10, 90])
         lines.append(
-            f"| {NAMES[c]} | {s[c]['stable']}/{s[c]['n']} ({100 * s[c]['stable'] / s[c]['n']:.1f} %) "
+            f"| {NAMES[c]} | {s[c]['stable']}/{s[c]['n']} "
+            f"({100 * s[c]['stable'] / s[c]['n']:.1f} %) "
             f"| {q[0]:.3e} | {q[1]:.3e} - {q[2]:.3e} | {e.max():.3e} | {np.median(f):.0f} |"
         )
     status = [
@@ -134,18 +136,21 @@ def report(rows, s, v1, params):
     lines += [
         "",
         f"Plants stable under TDE only: {status.count((True, False))}; under ESO only: "
-        f"{status.count((False, True))}; under both: {len(both)}; under neither: {status.count((False, False))}.",
+        f"{status.count((False, True))}; under both: {len(both)}; "
+        f"under neither: {status.count((False, False))}.",
     ]
     if len(both):
         ratio = both[:, 1] / both[:, 0]
         lines.append(
-            f"On the plants stable under both, the ESO's RMS error over TDE's: median {np.median(ratio):.1f}x "
+            "On the plants stable under both, the ESO's RMS error over TDE's: "
+            f"median {np.median(ratio):.1f}x "
             f"(range {ratio.min():.1f}-{ratio.max():.1f}x)."
         )
     lines += [
         "",
-        f"Failures against the front chamber's static volume at the top of the reference, V1/V10 at "
-        f"rest at theta = 1 rad (Table 1 plant: {static_front_volume({}, []):.3f}; over the 200 plants "
+        "Failures against the front chamber's static volume at the top of the reference, "
+        "V1/V10 at rest at theta = 1 rad "
+        f"(Table 1 plant: {static_front_volume({}, []):.3f}; over the 200 plants "
         f"{v1.min():.3f}-{v1.max():.3f}):",
         "",
     ]
@@ -157,13 +162,15 @@ def report(rows, s, v1, params):
         top = v1[failed].max()
         lines.append(
             f"- {c}: failed plants have V1/V10 {v1[failed].min():.3f}-{top:.3f}, stable ones "
-            f"{v1[~failed].min():.3f}-{v1[~failed].max():.3f}; {int((v1 <= top).sum())} plants at or below "
+            f"{v1[~failed].min():.3f}-{v1[~failed].max():.3f}; "
+            f"{int((v1 <= top).sum())} plants at or below "
             f"{top:.3f}, of which {int(((v1 <= top) & failed).sum())} failed"
         )
     lines += [
         "",
-        "Drawn parameters of failed against stable runs: mean deviation of the failed runs from Table 1 "
-        "and the standardised difference of the means d (|d| > 0.5: the parameter separates them):",
+        "Drawn parameters of failed against stable runs: mean deviation of the failed runs "
+        "from Table 1 and the standardised difference of the means d "
+        "(|d| > 0.5: the parameter separates them):",
         "",
     ]
     for c in CONTROLLERS:
@@ -184,8 +191,9 @@ def report(rows, s, v1, params):
             )
         collapsed = sum("collapsed" in r["status"] for r in failed)
         lines.append(
-            f"- {c}: {len(failed)} failed ({collapsed} chamber collapses, {len(failed) - collapsed} "
-            f"divergences); strongest: " + "; ".join(t for _, t in sorted(parts, reverse=True)[:4])
+            f"- {c}: {len(failed)} failed ({collapsed} chamber collapses, "
+            f"{len(failed) - collapsed} divergences); strongest: "
+            + "; ".join(t for _, t in sorted(parts, reverse=True)[:4])
         )
     return lines
 
