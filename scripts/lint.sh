@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Lint and format check ([tool.ruff] in pyproject.toml). Not yet part of scripts/test.sh: the
-# code is reformatted and the findings fixed in one mechanical pass first; then test.sh runs it.
+# Lint and format check ([tool.ruff] in pyproject.toml). scripts/test.sh (the README's test
+# command, so CI) runs it first and stops when it fails; both checks run, so one run shows all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 status=0
