@@ -16,6 +16,7 @@ from .controllers.tunables import format_value, tunables
 from .errors import PneusealError, SimulationError, SimulationInterrupted
 from .files import check_writable
 from .model import PneumaticModel
+from .progress import SampleBar
 from .results import save_npz
 
 # The simulate options live in run_options (sweeps read them too); their names stay importable here.
@@ -82,23 +83,6 @@ def make_video(args, pmodel, settings):
 
     size = args.video_size if isinstance(args.video_size, tuple) else _video_size(args.video_size)
     return Video(args.video, pmodel, settings, size, args.video_fps, args.camera)
-
-
-class Progress:
-    """One self-overwriting line on stderr, for runs longer than a couple of seconds."""
-
-    def __init__(self, enabled):
-        self.enabled = enabled and sys.stderr.isatty()
-        self._last = -1
-
-    def __call__(self, k, n):
-        pct = int(100 * k / max(n, 1))
-        if self.enabled and pct != self._last:
-            self._last = pct
-            sys.stderr.write(f"\r  simulating {pct:3d}% ({k}/{n} samples)")
-            if k >= n:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
 
 
 def print_summary(result, out=None):
@@ -209,12 +193,13 @@ def cmd_simulate(args):
     video = make_video(args, pmodel, run_args["settings"])  # path, ffmpeg, OpenGL, camera: now
     logger = rerun_logger(args, pmodel)  # checks --rrd before the run
     code, message = 0, None
+    shown = SampleBar(sys.stderr, enabled=not args.quiet)
     try:
         result = runner.run(
             model=pmodel,
             **run_args,
             initial=args.initial,
-            progress=Progress(not args.quiet),
+            progress=shown,
             logger=logger,
             on_sample=video.sampler if video else None,
         )
@@ -229,6 +214,8 @@ def cmd_simulate(args):
             and not any(o.startswith("tau_o") for o in args.controller_option or ())
         ):
             message += ESO_HINT
+    finally:
+        shown.close()  # a stopped run's bar ends its line before the message
     # Results first: a closed stdout or a second Ctrl-C while printing must not lose them.
     if result is not None and args.out:
         save_npz(result, args.out)

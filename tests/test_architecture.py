@@ -19,7 +19,7 @@ CONTROLLERS = "pneuseal_mj.controllers"
 
 # lowest first; a module may import modules of its own layer or of a lower one
 LAYERS = {
-    "support": {"pneuseal_mj", "errors", "files", "memory", "gl_backend"},
+    "support": {"pneuseal_mj", "errors", "files", "memory", "gl_backend", "progress"},
     "physics": {"gas", "friction", "disturbance", "schema", "metrics", "trajectories"},
     "model and callback": {
         "params",

@@ -118,6 +118,9 @@ class InterruptAt:
         if k >= self.k:
             raise KeyboardInterrupt
 
+    def close(self):  # the command line's progress bar ends its line
+        pass
+
 
 def test_ctrl_c_is_a_keyboard_interrupt_carrying_the_partial_result():
     with pytest.raises(SimulationInterrupted) as info:
@@ -150,7 +153,7 @@ def test_a_sweep_catching_simulation_error_still_stops_on_ctrl_c():
 
 
 def test_cli_ctrl_c_exits_130_with_the_partial_npz_and_recording(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(cli, "Progress", lambda enabled: InterruptAt(750))
+    monkeypatch.setattr(cli, "SampleBar", lambda stream, enabled: InterruptAt(750))
     out, rrd = tmp_path / "r.npz", tmp_path / "r.rrd"
     code, stdout, err = run_cli(
         capsys, "simulate", "--duration", "3", "--out", str(out), "--rrd", str(rrd)
@@ -207,10 +210,8 @@ def test_sigint_exits_130_with_the_partial_npz(tmp_path):
     assert proc.returncode == 130, err
     z = load_npz(out)
     assert z["status"] == "interrupted" and 0 < len(z["t"]) < 600_000
-    # the terminal writes \n as \r\n; the progress line is redrawn with \r and no newline
-    text = re.sub(
-        r"\r *simulating +\d+% \(\d+/\d+ samples\)", "", err.decode().replace("\r\n", "\n")
-    )
+    # the terminal writes \n as \r\n; the progress bar is redrawn with \r and no newline
+    text = re.sub(r"\rsimulating: [^\r\n]*", "", err.decode().replace("\r\n", "\n"))
     lines = [ln for ln in text.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("pneuseal: interrupted"), err
     assert f"{len(z['t'])} samples saved to {out}" in lines[0]

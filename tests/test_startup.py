@@ -27,6 +27,7 @@ NOT_NEEDED = {
     "pyarrow",
     "numba",
     "hypothesis",
+    "tqdm",
     "pneuseal_mj.fit",
     "pneuseal_mj.sweep",
     "pneuseal_mj.studies",

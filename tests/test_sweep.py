@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,21 @@ def write(tmp_path, text, name="spec.toml"):
     path = tmp_path / name
     path.write_text(textwrap.dedent(text))
     return path
+
+
+def wait_for_rows(out, n, proc, timeout_s=300):
+    """Until DIR/sweep.json counts ``n`` rows written (a sweep on a pipe prints no progress:
+    sweep.json, replaced whole after each chunk, is what an observer reads)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the sweep ended before {n} rows"
+        try:
+            if json.loads((out / "sweep.json").read_text())["runs_written"] >= n:
+                return
+        except (FileNotFoundError, json.JSONDecodeError, KeyError):
+            pass
+        time.sleep(0.05)
+    raise AssertionError(f"no {n} rows in {timeout_s} s")
 
 
 def read_rows(path):
@@ -287,7 +303,7 @@ def test_ray_backend_gives_the_local_metrics(request, tmp_path, capsys, which, c
         "--no-figures",
     )
     assert code == 0, err
-    assert err.count("sweep: chunk") == -(-n_runs // chunk)
+    assert json.loads((tmp_path / "ray" / "sweep.json").read_text())["runs_written"] == n_runs
     local, ray = read_rows(out / "runs.csv"), read_rows(tmp_path / "ray" / "runs.csv")
     assert len(ray) == len(local) == n_runs
     for a, b in zip(local, ray, strict=False):
@@ -357,7 +373,7 @@ def test_draws_depend_only_on_spec_and_seed(tmp_path):
 
 def test_chunks_split_at_size_and_model(tmp_path):
     p = sweep_plan.plan(write(tmp_path, SPEC))
-    assert [len(c) for c in sweep_plan.chunks(p, 3)] == [3, 3, 2] == list(sweep._chunk_sizes(p, 3))
+    assert [len(c) for c in sweep_plan.chunks(p, 3)] == [3, 3, 2]
     # a model axis: one model per chunk; relative paths are relative to the spec file
     (tmp_path / "copy.xml").write_text(model_path().read_text())
     p = sweep_plan.plan(
@@ -372,7 +388,7 @@ def test_chunks_split_at_size_and_model(tmp_path):
         )
     )
     chunks = list(sweep_plan.chunks(p, 3))
-    assert [len(c) for c in chunks] == [2, 2] == list(sweep._chunk_sizes(p, 3))
+    assert [len(c) for c in chunks] == [2, 2]
     assert chunks[1][0].point["model"] == str(tmp_path / "copy.xml")
 
 
@@ -637,12 +653,7 @@ def test_ctrl_c_keeps_the_finished_rows(tmp_path):
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
-        lines = []
-        while len(lines) < 2:  # two finished chunks
-            line = proc.stderr.readline()
-            assert line, "sweep ended before two chunks"
-            if line.startswith("sweep: chunk"):
-                lines.append(line)
+        wait_for_rows(out, 4, proc)  # two finished chunks
         proc.send_signal(signal.SIGINT)
         rest = proc.stderr.read()
         code = proc.wait(timeout=120)

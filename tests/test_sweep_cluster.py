@@ -20,6 +20,7 @@ import time
 import psutil  # a dependency of Ray
 import pytest
 import ray  # noqa: F401  the [ray] extra, installed by scripts/test.sh: missing is a failure, not a skip
+from test_sweep import wait_for_rows
 
 from pneuseal_mj.cli import main
 from pneuseal_mj.sweep import execute as sweep
@@ -172,10 +173,7 @@ def test_the_driver_killed_then_resume_on_the_same_cluster(cluster, local, tmp_p
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        line = ""
-        while not line.startswith("sweep: chunk"):  # one chunk's rows are on disk
-            line = proc.stderr.readline()
-            assert line, "the sweep ended before its first chunk"
+        wait_for_rows(out, 1, proc)  # one chunk's rows are on disk
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:

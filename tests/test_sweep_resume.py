@@ -17,6 +17,7 @@ import textwrap
 import time
 
 import pytest
+from test_sweep import wait_for_rows
 
 from pneuseal_mj import batch
 from pneuseal_mj.cli import main
@@ -371,11 +372,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_rows(reference, tmp_path, c
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
-        done = 0
-        while done < 2:
-            line = proc.stderr.readline()
-            assert line, "the sweep ended before two chunks"
-            done += line.startswith("sweep: chunk")
+        wait_for_rows(out, 2, proc)  # two finished chunks of one run
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=60)
     finally:

@@ -24,7 +24,7 @@ import threading
 import time
 from pathlib import Path
 
-from .. import batch, registry, runner
+from .. import batch, progress, registry, runner
 from ..errors import PneusealError, SweepSpecError
 from ..model import PneumaticModel
 from ..results import save_npz
@@ -616,9 +616,10 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
     _write_json(out / "sweep.json", info)
     if keep_series:
         (out / "series").mkdir(exist_ok=True)
-    n_chunks = sum(1 for _ in _chunk_sizes(p, chunk_size, todo))
     t0 = time.perf_counter()
     status = "interrupted"
+    # on a terminal a bar of runs (tqdm); on a pipe nothing until the summary
+    shown = progress.bar(p.n_runs, log, initial=written, unit="run", desc="sweep")
     try:
         with open(csv_path, "a", newline="") as fh:
             writer = csv.writer(fh)
@@ -626,9 +627,7 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
                 writer.writerow(columns)
                 fh.flush()
                 os.fsync(fh.fileno())
-            for i, (chunk, outcomes) in enumerate(
-                execute(chunks(p, chunk_size, todo), keep_series), 1
-            ):
+            for chunk, outcomes in execute(chunks(p, chunk_size, todo), keep_series):
                 for r, o in zip(chunk, outcomes, strict=False):
                     writer.writerow(row(p, r, o))
                     failed += o.status != "completed"
@@ -639,20 +638,14 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
                 written += len(chunk)
                 info.update(runs_written=written, runs_failed=failed)
                 _write_json(out / "sweep.json", info)
-                elapsed = time.perf_counter() - t0
-                left = elapsed / (written - len(done)) * (p.n_runs - written)
-                print(
-                    f"sweep: chunk {i}/{n_chunks} done (runs {chunk[0].run}-{chunk[-1].run}): "
-                    f"{written}/{p.n_runs} runs, {failed} failed, {elapsed:.1f} s elapsed, "
-                    f"~{left:.0f} s left",
-                    file=log,
-                    flush=True,
-                )
+                shown.set_postfix_str(f"{failed} failed")
+                shown.update(len(chunk))
         status = "completed"
     except Exception as exc:
         info["error"] = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise
     finally:  # on every exit path: rows in run order, and sweep.json saying how far it got
+        shown.close()
         n = _sort_rows(csv_path)
         info.update(
             status=status, runs_written=n, runs_failed=failed, wall_time_s=time.perf_counter() - t0
@@ -661,20 +654,6 @@ def _run_chunks(p, out, execute, chunk_size, keep_series, info, log, existing=No
             info.pop("error", None)
         _write_json(out / "sweep.json", info)
     return n
-
-
-def _chunk_sizes(p, size, run_ids=None):
-    """The sizes ``chunks`` will give, without building the runs."""
-    model, n = None, 0
-    for r in range(p.n_runs) if run_ids is None else run_ids:
-        point = p.points[r // p.samples]
-        if n and (n == size or point["model"] != model):
-            yield n
-            n = 0
-        model = point["model"]
-        n += 1
-    if n:
-        yield n
 
 
 def _terminate(signum, frame):
