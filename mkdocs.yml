@@ -22,6 +22,7 @@ nav:
   - Batches: BATCH.md
   - Environments: ENVS.md
   - Several joints: MULTIJOINT.md
+  - Scheduled beta_bar: FIT.md
   - Benchmarks: BENCHMARKS.md
   - API reference:
       - Support: api/support.md

@@ -42,7 +42,7 @@ import numpy as np
 
 from .base import repeated_pole_gains
 from .tde import TDE
-from .tunables import NONNEGATIVE, POSITIVE, Kind, check
+from .tunables import NONNEGATIVE, POSITIVE, SCHEDULE, Kind, check
 
 LEARNING_GAIN_READINGS = ("normalized", "all-monic", "unit-lead")
 DEFAULT_LEARNING_GAINS = "unit-lead"
@@ -125,6 +125,7 @@ class TDELearning(TDE):
         gamma: NONNEGATIVE = 0.1,
         tau_l: POSITIVE = 1.0 / 20.0,
         learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS,
+        beta_bar_schedule: SCHEDULE = None,
     ):
         self.gamma = check(self, "gamma", gamma)
         self.tau_l = check(self, "tau_l", tau_l)
@@ -132,7 +133,7 @@ class TDELearning(TDE):
             learning_gains if isinstance(learning_gains, str) else "explicit"
         )
         self.learning_gains = _gains(tau_l, learning_gains)
-        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c)
+        super().__init__(dt=dt, beta_bar=beta_bar, tau_c=tau_c, beta_bar_schedule=beta_bar_schedule)
 
     def reset(self):
         super().reset()
@@ -167,19 +168,26 @@ class TDELearning(TDE):
 
     command_filter = 1.0  # a of eq. (34): the share of the new command that reaches the motor
 
-    def state_space(self):
+    def state_space(self, theta0=None, command_step_n=0.0):
         """(Ac, Bc, Cc, Dc) with zero reference; state (F(k-1), eps_hat(k-1)).
 
-        With gamma = 0, eps_hat stays 0: its uncoupled (lambda = 1) state is dropped.
+        With gamma = 0, eps_hat stays 0: its uncoupled (lambda = 1) state is dropped. A
+        schedule is linearised as in ``TDE.state_space`` (``linear_gain``: its k_theta term
+        enters the command row on the measured position m[0]).
         """
         k1, k2, k3, k4, k5 = self.learning_gains
         xi = -np.array([k5, k4, k3, k2, k1])
         w = self.feedback_row()
-        a, g, bb = self.command_filter, self.gamma, self.beta_bar
+        a, g = self.command_filter, self.gamma
+        bb, k_theta = self.linear_gain(theta0, command_step_n)
         if g == 0.0:
             Ac = np.array([[1.0]])
             Bc = (a * w / bb)[None, :]
+            if k_theta:
+                Bc[0, 0] += k_theta
             return Ac, Bc, Ac.copy(), Bc.copy()
         Ac = np.array([[1.0, a / bb], [0.0, 1.0]])
         Bc = np.vstack((a * (w + g * xi) / bb, g * xi))
+        if k_theta:
+            Bc[0, 0] += k_theta
         return Ac, Bc, Ac[:1].copy(), Bc[:1].copy()

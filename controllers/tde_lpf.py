@@ -18,7 +18,7 @@ b_bar = 250, the paper's TDE gain.
 """
 
 from .tde_learning import DEFAULT_LEARNING_GAINS, LEARNING_GAINS, TDELearning
-from .tunables import NONNEGATIVE, POSITIVE, check
+from .tunables import NONNEGATIVE, POSITIVE, SCHEDULE, check
 
 
 def equivalent_beta_bar(beta_bar, cutoff_rad_s, dt):
@@ -47,6 +47,7 @@ class TDELowPass(TDELearning):
         gamma: NONNEGATIVE = 0.0,
         tau_l: POSITIVE = 1.0 / 20.0,
         learning_gains: LEARNING_GAINS = DEFAULT_LEARNING_GAINS,
+        beta_bar_schedule: SCHEDULE = None,
     ):
         self.lpf_cutoff_rad_s = check(self, "lpf_cutoff_rad_s", lpf_cutoff_rad_s)
         lam_l = self.lpf_cutoff_rad_s * dt
@@ -58,7 +59,9 @@ class TDELowPass(TDELearning):
             gamma=gamma,
             tau_l=tau_l,
             learning_gains=learning_gains,
+            beta_bar_schedule=beta_bar_schedule,
         )
+        # of the constant beta_bar; with a schedule, each sample's b_bar is eq. 35 of its value
         self.equivalent_beta_bar = equivalent_beta_bar(beta_bar, self.lpf_cutoff_rad_s, dt)
 
     def reset(self):
@@ -68,7 +71,9 @@ class TDELowPass(TDELearning):
     def update(self, t, y, ref):
         # previous_command holds F_f(k-1): the command applied to the plant, as TDE needs.
         filtered_prev = self.previous_command
-        unfiltered = filtered_prev + self.increment(y, ref) / self.beta_bar
+        if self._angles is not None:
+            self._gain = self.scheduled_beta_bar(y.position)
+        unfiltered = filtered_prev + self.increment(y, ref) / self._gain
         filtered = self.command_filter * unfiltered + (1.0 - self.command_filter) * filtered_prev
         self._unfiltered = unfiltered
         self.previous_command = filtered

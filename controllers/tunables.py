@@ -144,8 +144,73 @@ class Text(Kind):
         return str(text)
 
 
+class ScheduleKind(Kind):
+    """A table of (angle [rad], gain) points, or None (no table).
+
+    Text: ``ANGLE:GAIN,ANGLE:GAIN,...`` (no spaces, so it fits a model's controller text).
+    Stored as a tuple of (angle, gain) float pairs: at least two
+    points, angles finite and strictly increasing, gains finite and > 0.
+    """
+
+    metavar = "ANGLE:GAIN,..."
+
+    def check(self, name, value):
+        if value is None:
+            return None
+        if isinstance(value, str):
+            return self._pairs(name, value)
+        try:
+            pairs = tuple((float(a), float(g)) for a, g in value)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{name} must be (angle, gain) pairs or text ANGLE:GAIN,..., got {value!r}"
+            ) from None
+        return self._valid(name, pairs)
+
+    def parse(self, text):
+        return self.check("table", text)
+
+    def _pairs(self, name, text):
+        if not text.strip():
+            raise ValueError(f"{name} is empty: give ANGLE:GAIN points, e.g. 0:300,0.5:420")
+        pairs = []
+        for item in text.split(","):
+            a, sep, g = item.partition(":")
+            try:
+                if not sep:
+                    raise ValueError
+                pairs.append((float(a), float(g)))
+            except ValueError:
+                raise ValueError(
+                    f"{name} {text!r}: {item!r} is not ANGLE:GAIN (e.g. 0:300,0.5:420)"
+                ) from None
+        return self._valid(name, tuple(pairs))
+
+    @staticmethod
+    def _valid(name, pairs):
+        if len(pairs) < 2:
+            raise ValueError(f"{name} needs at least two ANGLE:GAIN points, got {len(pairs)}")
+        for a, g in pairs:
+            if not (math.isfinite(a) and math.isfinite(g)):
+                raise ValueError(f"{name}: point {a:g}:{g:g} is not finite")
+            if g <= 0:
+                raise ValueError(f"{name}: gain {g:g} at {a:g} rad must be > 0")
+        for (a0, _), (a1, _) in zip(pairs, pairs[1:], strict=False):
+            if not a1 > a0:
+                raise ValueError(
+                    f"{name}: angles must increase strictly, got {a0:g} then {a1:g} rad"
+                )
+        return pairs
+
+
+def schedule_text(pairs):
+    """Inverse of ``ScheduleKind.parse``: ``ANGLE:GAIN,...`` with every float exact (repr)."""
+    return ",".join(f"{float(a)!r}:{float(g)!r}" for a, g in pairs)
+
+
 POSITIVE = Real(0.0)
 NONNEGATIVE = Real(0.0, strict=False)
+SCHEDULE = ScheduleKind()
 FINITE = Real()
 # A user's plain annotation (or, with none, the default's type) stands for these kinds, so a
 # controller written as ``kp: float = 300.0`` is checked and parsed like the built-ins.

@@ -376,6 +376,12 @@ def add_fit_arguments(p):
             f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})"
         ),
     )
+    p.add_argument(
+        "--no-schedule",
+        dest="schedule",
+        action="store_false",
+        help="do not try beta_bar scheduled on the joint angle beside the constant gains",
+    )
 
 
 def cmd_fit(args):
@@ -392,6 +398,7 @@ def cmd_fit(args):
         gain_margin=args.gain_margin,
         min_decay_rate_1_s=args.min_decay_rate,
         check_duration_s=args.check_duration,
+        schedule=args.schedule,
     )
     result = fit.fit_joints(
         args.model, args.joint, args.name, args.range, args.reference, opts, args.controller
@@ -399,8 +406,8 @@ def cmd_fit(args):
     for path in fit.write(result, args.out, prefix):
         print(f"  wrote {path}")
     print(
-        f"controller {result.controller} "
-        f"(best check of {', '.join(c.name for c in result.candidates)})"
+        f"controller {result.controller_label} (best check of "
+        f"{', '.join(c.label for c in result.candidates)})"
     )
     for r in result.joints:
         c = r.check

@@ -27,10 +27,21 @@ their damping, armature, gravity and the inertial coupling are MuJoCo's), the fi
    slowest mode decays at ``min_decay_rate_1_s`` or faster: first one scale on every joint's
    largest beta, then each joint lowered on its own; two significant digits, rounded up. tau_c
    is the candidate's default, else ``tau_c_candidates_s`` in turn.
+   **Scheduled beta_bar** (``FitOptions.schedule``): each candidate that takes
+   ``beta_bar_schedule`` (the TDE family) is also tried with beta_bar scheduled on its joint's
+   measured angle, beta_bar(theta) = b g(theta): g is the model's own linearised beta along the
+   joint's reference over ``schedule_points`` angles, divided by its peak (``schedule_shape``),
+   and b the smallest peak meeting the same margins, searched as beta_bar is. Along the
+   references the linear loop includes the schedule's slope term, with the motor force's rate
+   there (``linearize.LinearPlant.u_rate``).
 4. **Check.** A nonlinear run per candidate, all fitted joints together on their references
    from the equilibrium. The candidate whose run tracks best (smallest RMS over the joints of
    their RMS errors) is recommended and stored in the model (``pneuseal:U:controller`` holds
-   ``controller=NAME beta_bar=... tau_c=...``). The fit fails if no candidate completes.
+   ``controller=NAME beta_bar=... tau_c=...``, and ``beta_bar_schedule=ANGLE:BETA_BAR,...``
+   for a schedule). A scheduled candidate competes only if it beats the same controller with a
+   constant beta_bar both in the linear margins (largest spectral radius along the references)
+   and in its check (``schedule_verdict``); the report gives both either way. The fit fails if
+   no candidate completes.
 
 Any condition that cannot be met raises ``FitError`` naming it and by how much.
 """
@@ -44,6 +55,7 @@ import mujoco
 import numpy as np
 
 from . import build, equilibrium, gas, runner
+from .controllers.tunables import schedule_text
 from .equilibrium import piston_for_torque
 from .errors import FitError, ModelError, ParameterError, SimulationError
 from .linearize import closed_loop, linearize_at
@@ -88,6 +100,10 @@ class FitOptions:
     check_duration_s: float = 4.0  # nonlinear check on the reference
     control_period_s: float = Settings().control_period_s
     controllers: tuple = CANDIDATES  # candidate controllers the nonlinear check chooses from
+    # also try each candidate that takes one with beta_bar scheduled on its joint's angle
+    # (``schedule_shape``), kept only where it beats the constant gain, linear and nonlinear
+    schedule: bool = True
+    schedule_points: int = 13  # points of the schedule's table over the reference's span
     gamma_factors: tuple = (
         1.0,
         1 / 3,
@@ -97,6 +113,10 @@ class FitOptions:
     def validate(self):
         if not self.controllers:
             raise ParameterError("the fit needs at least one candidate controller")
+        if not (isinstance(self.schedule_points, int) and self.schedule_points >= 2):
+            raise ParameterError(
+                f"schedule_points must be an integer >= 2, got {self.schedule_points}"
+            )
         if not 0 < self.volume_floor < 1:
             raise ParameterError(f"volume_floor must be in (0, 1), got {self.volume_floor}")
         for name in ("torque_margin",):
@@ -174,6 +194,10 @@ class FitResult:
             else {"beta_bar": self.beta_bar, "tau_c": self.tau_c_s}
         )
 
+    def beta_bar_at(self, theta):
+        """The recommended beta_bar at hinge angle ``theta`` [rad]: its schedule's value, if any."""
+        return beta_bar_at(self.controller_settings, theta)
+
     def rows(self):
         out = []
         for p in self.points:
@@ -190,7 +214,7 @@ class FitResult:
                     "p2_kpa": p.p2_pa / 1e3,
                     "motor_force_n": p.force_n,
                     "beta": p.beta,
-                    "beta_over_beta_bar": p.beta / self.beta_bar,
+                    "beta_over_beta_bar": p.beta / self.beta_bar_at(p.theta_rad),
                     "spectral_radius": p.spectral_radius,
                     "slowest_rate_1_s": p.slowest_rate_1_s,
                     "gain_margin_left": p.gain_margin / self.options.gain_margin,
@@ -236,7 +260,7 @@ class FitResult:
             "",
             f"Largest beta {worst.beta:.4g} ({worst.kind}, theta = {worst.theta_rad:.3g} rad, "
             f"V1/V10 = {worst.v1_ratio:.2f}, V2/V20 = {worst.v2_ratio:.2f}): beta/beta_bar = "
-            f"{worst.beta / self.beta_bar:.3g}. Smallest gain margin left: "
+            f"{worst.beta / self.beta_bar_at(worst.theta_rad):.3g}. Smallest gain margin left: "
             f"{lo_gm.gain_margin / o.gain_margin:.3g} x the required {o.gain_margin:g} "
             f"({lo_gm.kind}, theta = {lo_gm.theta_rad:.3g} rad).",
             "",
@@ -261,6 +285,16 @@ class FitResult:
         for r in rows:
             lines.append("| " + " | ".join(_fmt(r[k]) for k in keys) + " |")
         return "\n".join(lines) + "\n"
+
+
+def beta_bar_at(settings, theta):
+    """beta_bar of controller ``settings`` at hinge angle ``theta`` [rad]: the value of its
+    ``beta_bar_schedule`` there (linear, held beyond the ends), else its constant beta_bar."""
+    table = settings.get("beta_bar_schedule")
+    if table is None:
+        return settings.get("beta_bar", math.nan)
+    angles, values = zip(*table, strict=True)
+    return float(np.interp(theta, angles, values))
 
 
 def mjcf_text(name, settings):
@@ -484,15 +518,55 @@ def gas_torque(params, x, theta):
 # --- linear analysis ------------------------------------------------------------------------------
 
 
-def gain_settings(name, beta_bar, tau_c, gamma=None):
+def gain_settings(name, beta_bar, tau_c, gamma=None, shape=None):
     """The keyword settings of controller ``name`` the fit tunes: beta_bar, tau_c and the
-    learning factor gamma, those it takes."""
+    learning factor gamma, those it takes; with ``shape`` ((angles, g), g's peak 1) also
+    ``beta_bar_schedule``, beta_bar x g(theta) (beta_bar is then the table's peak)."""
     accepted = runner.controller_parameters(name)
     out = {}
     for key, value in (("beta_bar", beta_bar), ("tau_c", tau_c), ("gamma", gamma)):
         if key in accepted and value is not None and math.isfinite(value):
             out[key] = float(value)
+    if shape is not None and "beta_bar" in out:
+        # four significant digits: a readable model text; the margins are checked on these
+        out["beta_bar_schedule"] = tuple(
+            (float(f"{a:.6g}"), float(f"{out['beta_bar'] * g:.4g}"))
+            for a, g in zip(*shape, strict=True)
+        )
     return out
+
+
+def schedule_shape(points, n_points):
+    """(angles, g): a unit's linearised beta along its reference over ``n_points`` angles
+    spanning it, divided by its largest value; None when the reference does not move.
+
+    The reference is cut where its angle turns (a cosine: the way up, the way down); each run
+    is interpolated onto the angles it covers and the runs are averaged, so each direction of
+    motion (whose dynamic load differs) counts once. ``points``: the unit's ``OperatingPoint``s.
+    """
+    ref = sorted((p for p in points if p.kind == "reference"), key=lambda p: p.t_s)
+    th = np.array([p.theta_rad for p in ref])
+    be = np.array([p.beta for p in ref])
+    if len(th) < 2 or not th.max() - th.min() > 1e-9 or not np.all(np.isfinite(be)):
+        return None
+    grid = np.linspace(th.min(), th.max(), n_points)
+    turns = [
+        0,
+        *(i for i in range(1, len(th) - 1) if (th[i] - th[i - 1]) * (th[i + 1] - th[i]) < 0),
+        len(th) - 1,
+    ]
+    total, count = np.zeros(n_points), np.zeros(n_points)
+    for a, b in zip(turns, turns[1:], strict=False):
+        t, v = th[a : b + 1], be[a : b + 1]
+        order = np.argsort(t)
+        t, v = t[order], v[order]
+        inside = (grid >= t[0] - 1e-12) & (grid <= t[-1] + 1e-12)
+        total[inside] += np.interp(grid[inside], t, v)
+        count[inside] += 1
+    prof = total / np.maximum(count, 1)
+    if not prof.max() > 0 or np.any(count == 0) or np.any(prof <= 0):
+        return None
+    return grid, prof / prof.max()
 
 
 def _tunings(name, opts):
@@ -565,7 +639,7 @@ def _gain_margin(plant, cs, dt, indices, hi=16.0):
     return out
 
 
-def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts, gamma=None):
+def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts, gamma=None, shapes=None):
     """Smallest beta_bar per fitted unit meeting, at every operating point: the slowest
     closed-loop mode decays at ``min_decay_rate_1_s`` or faster, and the loop stays stable with
     the units' input gains times ``gain_margin`` (all at once).
@@ -578,16 +652,22 @@ def _choose_beta_bar(plants, pmodel, indices, name, tau_c, opts, gamma=None):
     quarter) while the conditions hold; each is rounded up to two significant digits. Returns
     (beta_bars or None, (worst slowest rate [1/s], beta_bars, point index)) where the second
     item is the best any margin-stable grid value achieved (for the error message).
+    ``shapes``: per unit, a ``schedule_shape`` (beta_bar is then each table's peak) or None.
     """
     dt = opts.control_period_s
     rho_max = math.exp(-opts.min_decay_rate_1_s * dt)
     best = (-math.inf, None, None)
     n = len(indices)
+    shapes = shapes or [None] * n
 
     def ok(bbs):
         nonlocal best
         cs = loop_controllers(
-            pmodel, indices, name, [gain_settings(name, b, tau_c, gamma) for b in bbs], dt
+            pmodel,
+            indices,
+            name,
+            [gain_settings(name, b, tau_c, gamma, sh) for b, sh in zip(bbs, shapes, strict=True)],
+            dt,
         )
         rates = []
         for p in plants:
@@ -677,6 +757,45 @@ class Candidate:
     checks: list = field(repr=False, default=None)  # per fitted unit, the check dict
     rho: list = field(repr=False, default=None)  # per operating point
     gm: list = field(repr=False, default=None)
+    scheduled: bool = False  # beta_bar scheduled on each joint's angle (``schedule_shape``)
+    max_rho_reference: float = math.nan  # largest spectral radius along the references
+    # largest |1 - beta / beta_bar(theta)| along the references: how far each TDE recursion
+    # (eq. 25, the estimate's contraction per sample) is from deadbeat there
+    max_tde_recursion_reference: float = math.nan
+    mean_rho_reference: float = math.nan  # its mean over the reference points
+    kept: bool = True  # a scheduled candidate: whether it beat the constant gain (``verdict``)
+    verdict: str = ""  # a scheduled candidate: why it is kept or not
+
+    @property
+    def label(self):
+        """How the report names it: the controller, and "scheduled" for a scheduled beta_bar."""
+        return f"{self.name}, scheduled beta_bar" if self.scheduled else self.name
+
+
+def schedule_verdict(scheduled, constant):
+    """(kept, why): a scheduled candidate earns its place over the same controller with a
+    constant beta_bar only if both measures show a gain: the linear one (largest spectral
+    radius along the references lower) and the nonlinear check (RMS over the joints lower)."""
+    if constant is None or constant.settings is None:
+        return scheduled.settings is not None, "the constant gain has none within the margins"
+    if scheduled.settings is None:
+        return False, "no scheduled gains within the margins"
+    lin = scheduled.max_rho_reference < constant.max_rho_reference
+    both = scheduled.status == "completed" and constant.status == "completed"
+    check = scheduled.status == "completed" and (
+        not both or scheduled.score_rad < constant.score_rad
+    )
+    why = (
+        f"spectral radius along the references {scheduled.max_rho_reference:.5g} against "
+        f"{constant.max_rho_reference:.5g} ({'lower' if lin else 'not lower'}); check "
+        + (
+            f"RMS {scheduled.score_rad:.3g} against {constant.score_rad:.3g} rad "
+            f"({'lower' if check else 'not lower'})"
+            if both
+            else f"{scheduled.status} against {constant.status}"
+        )
+    )
+    return lin and check, ("kept: " if lin and check else "not kept: ") + why
 
 
 @dataclass
@@ -691,6 +810,7 @@ class ArmFit:
     options: FitOptions
     notes: list
     spec: object = field(repr=False, default=None)
+    controller_label: str = None  # the recommended candidate's ``Candidate.label``
 
     def rows(self):
         out = []
@@ -708,8 +828,9 @@ class ArmFit:
         lines = [
             f"# Fit of {units} ({self.model_source})",
             "",
-            f"Recommended controller: **{self.controller}** (the candidate whose nonlinear check "
-            "tracks best, all fitted joints on their references together from the equilibrium).",
+            f"Recommended controller: **{self.controller_label or self.controller}** "
+            "(the candidate whose nonlinear check tracks best, all fitted joints on their "
+            "references together from the equilibrium).",
             "",
             "## Candidates",
             "",
@@ -719,23 +840,45 @@ class ArmFit:
             f"{o.check_duration_s:g} s with friction and disturbances on, "
             "RMS after the settle time.",
             "",
+            "A scheduled beta_bar (beta_bar x g(theta), g the linearised beta along the joint's "
+            "reference over its peak; beta_bar below is the table's peak) is kept only if its "
+            "largest spectral radius along the references and its check's RMS are both lower "
+            "than the same controller's with a constant beta_bar.",
+            "",
             "| controller | beta_bar | tau_c [s] | check | "
             + " | ".join(f"RMS error {j.unit} [rad]" for j in self.joints)
-            + " | RMS over joints [rad] | smallest gain margin left | largest spectral radius |",
-            "|---|---|---|---|" + "---|" * len(self.joints) + "---|---|---|",
+            + " | RMS over joints [rad] | smallest gain margin left | largest spectral radius "
+            "| spectral radius along the references, largest / mean "
+            "| max abs(1 - beta/beta_bar) along the references |",
+            "|---|---|---|---|" + "---|" * len(self.joints) + "---|---|---|---|---|",
         ]
         for c in self.candidates:
             bb = " / ".join(f"{b:g}" for b in c.beta_bars) if c.beta_bars is not None else "-"
             tc = f"{c.tau_c_s:.4g}" if math.isfinite(c.tau_c_s) else "-"
             errs = c.rms_error_rad or [None] * len(self.joints)
-            mark = "**" if c.name == self.controller else ""
+            mark = "**" if c.label == self.controller_label else ""
             lines.append(
-                f"| {mark}{c.name}{mark} | {bb} | {tc} | {c.status} | "
+                f"| {mark}{c.label}{mark} | {bb} | {tc} | {c.status} | "
                 + " | ".join(_fmt(e) for e in errs)
                 + f" | {_fmt(c.score_rad)} | {_fmt(c.min_gain_margin_left)} | "
-                f"{_fmt(c.max_spectral_radius)} |"
+                f"{_fmt(c.max_spectral_radius)} | {c.max_rho_reference:.5g} / "
+                f"{c.mean_rho_reference:.5g} | {_fmt(c.max_tde_recursion_reference)} |"
             )
         lines.append("")
+        for c in self.candidates:
+            if c.scheduled:
+                tables = [
+                    f"`--joint-option {j.unit}:beta_bar_schedule="
+                    f"{schedule_text(s['beta_bar_schedule'])}`"
+                    for j, s in zip(self.joints, c.settings or [], strict=False)
+                    if "beta_bar_schedule" in s
+                ]
+                lines.append(
+                    f"- {c.label}: {c.verdict}."
+                    + (f" Its tables: {', '.join(tables)}." if tables else "")
+                )
+        if any(c.scheduled for c in self.candidates):
+            lines.append("")
         if len(self.joints) > 1:
             lines += [
                 "## Coupling",
@@ -994,12 +1137,34 @@ def fit_joints(
         beta = plant.beta()
         for k, i in enumerate(idx):
             p.per[k].beta = float(beta[i])
+    # the motor forces' rates along the references [N/s]: a scheduled beta_bar's linear term
+    # (``controllers.tde.TDE.linear_gain``) depends on how fast the command moves there
+    ref_ix = [j for j, p in enumerate(points) if p.kind == "reference"]
+    if len(ref_ix) >= 2:
+        t_ref = np.array([points[j].t_s for j in ref_ix])
+        rates = np.zeros((len(ref_ix), len(pm.units)))
+        for k, i in enumerate(idx):
+            rates[:, i] = np.gradient([points[j].per[k].force_n for j in ref_ix], t_ref)
+        for r, j in enumerate(ref_ix):
+            plants[j] = replace(plants[j], u_rate=rates[r])
+    shapes = [schedule_shape([p.per[k] for p in points], opts.schedule_points) for k in range(n)]
+    variants = []
+    for c in candidates:
+        variants.append((c, False))
+        accepted = runner.controller_parameters(c)
+        if (
+            opts.schedule
+            and {"beta_bar", "beta_bar_schedule"} <= set(accepted)
+            and any(sh is not None for sh in shapes)
+        ):
+            variants.append((c, True))
 
     # 3. gains per candidate, within the same margins
     results = []
-    for c in candidates:
+    for c, scheduled in variants:
         accepted = runner.controller_parameters(c)
-        cand = Candidate(c, "no gains within the margins")
+        cand = Candidate(c, "no gains within the margins", scheduled=scheduled)
+        cand_shapes = shapes if scheduled else None
         if "beta_bar" not in accepted:
             bbs, tc, bests = None, math.nan, []
             cs = loop_controllers(pm, idx, c, [{}] * n, dt)
@@ -1016,12 +1181,15 @@ def fit_joints(
         else:
             bests, bbs = [], None
             for tc, g in _tunings(c, opts):
-                bbs, best = _choose_beta_bar(plants, pm, idx, c, tc, opts, g)
+                bbs, best = _choose_beta_bar(plants, pm, idx, c, tc, opts, g, cand_shapes)
                 if bbs is not None:
                     break
                 bests.append((tc if tc is not None else math.nan, best))
             if bbs is not None:
-                cand.settings = [gain_settings(c, b, tc, g) for b in bbs]
+                cand.settings = [
+                    gain_settings(c, b, tc, g, cand_shapes[k] if scheduled else None)
+                    for k, b in enumerate(bbs)
+                ]
                 cand.beta_bars = [float(b) for b in bbs]
                 cand.tau_c_s = tc if tc is not None else math.nan
             else:
@@ -1034,6 +1202,15 @@ def fit_joints(
             cand.gm = [_gain_margin(plant, cs, dt, idx) for plant in plants]
             cand.min_gain_margin_left = min(cand.gm) / opts.gain_margin
             cand.max_spectral_radius = max(cand.rho)
+            along = [cand.rho[j] for j in ref_ix]
+            if along:
+                cand.max_rho_reference = max(along)
+                cand.mean_rho_reference = float(np.mean(along))
+                cand.max_tde_recursion_reference = max(
+                    abs(1 - p.beta / beta_bar_at(s, p.theta_rad))
+                    for j in ref_ix
+                    for p, s in zip(points[j].per, cand.settings, strict=True)
+                )
         results.append(cand)
     if all(c.settings is None for c in results):
         if len(results) == 1:
@@ -1073,13 +1250,17 @@ def fit_joints(
             cand.rms_error_rad = [ch["rms_error_rad"] for ch in checks]
             cand.max_abs_error_rad = [ch["max_abs_error_rad"] for ch in checks]
             cand.score_rad = float(np.sqrt(np.mean(np.square(cand.rms_error_rad))))
-        finals[cand.name] = final_spec
-    done = [c for c in results if c.status == "completed"]
+        finals[cand.label] = final_spec
+    for cand in results:
+        if cand.scheduled:
+            constant = next((x for x in results if x.name == cand.name and not x.scheduled), None)
+            cand.kept, cand.verdict = schedule_verdict(cand, constant)
+    done = [c for c in results if c.status == "completed" and c.kept]
     if not done:
         raise FitError(
             "check",
             "the nonlinear run on the references from the equilibrium stopped: "
-            + "; ".join(f"{c.name}: {c.status}" for c in results),
+            + "; ".join(f"{c.label}: {c.status}" for c in results),
         )
     chosen = min(done, key=lambda c: c.score_rad)
     cs = loop_controllers(pm, idx, chosen.name, chosen.settings, dt)
@@ -1102,7 +1283,17 @@ def fit_joints(
         if n > 1
         else []
     )
-    arm = ArmFit(str(model_path), [], results, chosen.name, cp, opts, notes, finals[chosen.name])
+    arm = ArmFit(
+        str(model_path),
+        [],
+        results,
+        chosen.name,
+        cp,
+        opts,
+        notes,
+        finals[chosen.label],
+        chosen.label,
+    )
     for k, i in enumerate(idx):
         s = chosen.settings[k]
         arm.joints.append(
@@ -1305,10 +1496,12 @@ def run_check(pmodel, indices, refs, rest, opts, params):
                 min_volume_ratio=float(min((V1 / V10).min(), (V2 / V20).min())),
                 samples=res.n_samples,
             )
-            bb = pmodel.units[i].controller_defaults.get("beta_bar")
-            if rows and bb:
+            defaults = pmodel.units[i].controller_defaults
+            if rows and defaults.get("beta_bar"):
                 outs[k].update(
-                    max_beta_over_beta_bar=max(r[5][k] for r in rows) / bb,
+                    max_beta_over_beta_bar=max(
+                        r[5][k] / beta_bar_at(defaults, r[1][k]) for r in rows
+                    ),
                     max_spectral_radius=max(r[6] for r in rows),
                 )
     return outs, status

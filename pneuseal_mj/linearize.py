@@ -14,6 +14,10 @@ states gives one matrix whose eigenvalues decide stability: |lambda| < 1. For re
 also given as equivalent continuous rates s = ln(lambda) / L [1/s].
 
 References and disturbances do not move eigenvalues, so the loop is assembled with them at zero.
+One exception: a beta_bar scheduled on the measured angle (``beta_bar_schedule`` of the TDE
+family) makes the command law bilinear in the increment and 1/beta_bar(theta). Where the command
+moves (along a trajectory: ``LinearPlant.u_rate``) that adds a term on the measured angle
+(``controllers.tde.TDE.linear_gain`` derives it); at a static point it vanishes.
 """
 
 from dataclasses import dataclass
@@ -45,6 +49,9 @@ class LinearPlant:
     hinge_rows: np.ndarray
     acc_rows: np.ndarray
     unit_names: list
+    # nominal rate of each unit's command at the operating point [N/s]; None: 0 (a static point).
+    # Only a scheduled beta_bar reads it (the linear plant does not depend on it).
+    u_rate: np.ndarray = None
 
     def input_matrix(self):
         """d theta_i''''/dF_j [rad/s^4/N], (n_units, n_units): C_acc A B. Diagonal on one joint."""
@@ -181,10 +188,16 @@ def closed_loop(plant, controllers, dt, velocity_estimate="backward"):
     nx = len(Ad)
     As, Bs, Cs, Ds = DifferentiatingSensor(dt, velocity_estimate).state_space()
     blocks = []
-    for c in cs:
+    rates = np.zeros(n) if plant.u_rate is None else np.asarray(plant.u_rate, float)
+    for i, c in enumerate(cs):
         if not hasattr(c, "state_space"):
             raise ParameterError(f"no linear model for controller {type(c).__name__}")
-        blocks.append(c.state_space())
+        if getattr(c, "beta_bar_schedule", None) is not None:
+            # linearised at the unit's angle, with the command step of one sample there
+            theta0 = float(plant.x0[plant.hinge_rows[i]])
+            blocks.append(c.state_space(theta0, rates[i] * dt))
+        else:
+            blocks.append(c.state_space())
     nc = [len(b[0]) for b in blocks]
     N = nx + 3 * n + sum(nc)
     M = np.zeros((N, N))

@@ -30,7 +30,7 @@ def recommended_controller(unit):
 
 def with_model_defaults(unit, spec, options):
     """The unit's recommended settings (from the model) that ``spec``'s controller takes, under
-    ``options`` (which win)."""
+    ``options`` (which win; a beta_bar given replaces a recommended ``beta_bar_schedule``)."""
     known = set().union(*(_accepted(name) for name in CONTROLLERS))
     accepted = _accepted(spec)
     unknown = sorted(set(unit.controller_defaults) - known - accepted)
@@ -39,7 +39,10 @@ def with_model_defaults(unit, spec, options):
             f"unit '{unit.name}': the model recommends unknown controller "
             f"setting(s) {unknown}; known: {sorted(known | accepted)}"
         )
-    return {**{k: v for k, v in unit.controller_defaults.items() if k in accepted}, **options}
+    recommended = {k: v for k, v in unit.controller_defaults.items() if k in accepted}
+    if "beta_bar" in options and "beta_bar_schedule" not in options:
+        recommended.pop("beta_bar_schedule", None)  # a constant gain given replaces the table
+    return {**recommended, **options}
 
 
 def _accepted(spec):

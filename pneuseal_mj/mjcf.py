@@ -25,7 +25,9 @@ structure, fixed when the model is compiled).
 
 The optional controller text holds the model author's recommended controller settings for that
 joint (keyword=value, numbers), and optionally which controller (``controller=NAME``, e.g. the
-one ``pneuseal fit`` chose); command-line or Python options override them.
+one ``pneuseal fit`` chose) and a beta_bar scheduled on the hinge angle
+(``beta_bar_schedule=ANGLE:BETA_BAR,...``, the TDE family's table, e.g. ``0:380,0.5:420``);
+command-line or Python options override them.
 
 Units (SI): areas m^2, volumes m^3, air masses kg, R J/(kg K), T K, lengths m, pressure Pa;
 hinge friction N m s/rad and N m, piston friction N s/m and N; disturbance amplitudes N m
@@ -43,6 +45,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 
+from .controllers.tunables import SCHEDULE, schedule_text
 from .errors import ModelError
 from .params import UnitParams
 from .schema import BY_NAME, GROUP_ROWS, GROUPS, OPTIONAL, PARAMETERS
@@ -95,10 +98,14 @@ def parse_joint_text(text, where):
     return pairs["slide"], pairs["hinge"]
 
 
+TABLES = ("beta_bar_schedule",)  # settings stored as a table ANGLE:VALUE,... (not a number)
+
+
 def parse_controller_text(text, where):
     """Parse ``"[controller=NAME] key=value key=value"`` into a dict of recommended settings:
     numbers, plus under ``"controller"`` the recommended controller's spec (a registered name,
-    ``PATH.py:CLASS`` or ``MODULE:CLASS``; text without whitespace) when the text names one."""
+    ``PATH.py:CLASS`` or ``MODULE:CLASS``; text without whitespace) when the text names one,
+    and the ``TABLES`` as tuples of (angle [rad], value) pairs."""
     out = {}
     for tok in text.split():
         key, sep, value = tok.partition("=")
@@ -108,6 +115,12 @@ def parse_controller_text(text, where):
             if not value:
                 raise ModelError(f"{where}: controller= names no controller")
             out[key] = value
+            continue
+        if key in TABLES:
+            try:
+                out[key] = SCHEDULE.check(key, value)
+            except ValueError as exc:
+                raise ModelError(f"{where}: {exc}") from None
             continue
         try:
             if not sep or not key:
@@ -130,7 +143,20 @@ def controller_text(settings):
             f"controller {name!r}: a recommended controller is text without whitespace"
         )
     head = [f"controller={name}"] if name is not None else []
-    return " ".join(head + [f"{k}={float(v)!r}" for k, v in settings.items() if k != "controller"])
+    body = []
+    for k, v in settings.items():
+        if k == "controller":
+            continue
+        if k in TABLES:
+            try:
+                table = SCHEDULE.check(k, v)
+            except ValueError as exc:
+                raise ModelError(f"controller setting {exc}") from None
+            if table is not None:  # no table: the constant gain, nothing to write
+                body.append(f"{k}={schedule_text(table)}")
+            continue
+        body.append(f"{k}={float(v)!r}")
+    return " ".join(head + body)
 
 
 # --- the numerics --------------------------------------------------------------------------

@@ -12,8 +12,10 @@ operating points) and compares, for TDE and TDE with learning at the fit's tau_c
   operating point of the report, with beta_bar frozen at each point's angle.
 
 Then both run the nonlinear check (4 s on the reference from the equilibrium, RMS after 2 s).
-The scheduled controllers live in this script only (registered for the run): this measures
-the gain, it does not add the option to the fit.
+The scheduled controllers live in this script only (registered for the run), with beta_bar
+frozen at each point's angle in the linear analysis. This is the experiment that motivated the
+TDE family's ``beta_bar_schedule`` and the fit's scheduled candidates (docs/FIT.md), which use
+the slope term as well; it stays as a second, separate implementation to compare with.
 """
 
 import argparse

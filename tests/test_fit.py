@@ -17,7 +17,15 @@ DT = Settings().control_period_s  # the loop's sample period: controllers are gi
 # Fewer operating points and a shorter check than the CLI's defaults keep the tests fast; the
 # conditions are the same. TDE is the only candidate here (the TDE-specific assertions below);
 # the choice among candidates is tested in tests/test_fit_joints.py.
-FAST = dict(static_points=5, reference_points=16, check_duration_s=2.0, controllers=("tde",))
+# schedule=False: these assertions are about constant gains (the schedule's are in
+# tests/test_scheduled_gain.py)
+FAST = dict(
+    static_points=5,
+    reference_points=16,
+    check_duration_s=2.0,
+    controllers=("tde",),
+    schedule=False,
+)
 
 # A user's model: a forearm (1.5 kg, COM 0.15 m) on a shoulder held by a position servo, so the
 # elbow's static load and the shoulder's sag depend on each other through gravity and inertia.

@@ -20,7 +20,9 @@ from pneuseal_mj.simulation import Settings
 DT = Settings().control_period_s
 ARM2 = models_dir() / "arm2" / "arm2.xml"
 # the CLI's conditions with fewer points and a shorter check (as tests/test_fit.py)
-FAST = dict(static_points=5, reference_points=16, check_duration_s=2.0)
+# schedule=False: these assertions are about constant gains (the schedule's are in
+# tests/test_scheduled_gain.py)
+FAST = dict(static_points=5, reference_points=16, check_duration_s=2.0, schedule=False)
 
 # A planar two-link arm without gravity, damping or armature: its inverse dynamics is the
 # textbook formula, which the coupled demand must reproduce.

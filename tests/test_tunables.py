@@ -292,9 +292,12 @@ def test_format_value(value, text):
 
 def test_settings_saved_with_results_are_the_tunables():
     assert ctl.TDE(L, beta_bar=300.0).settings() == {"beta_bar": 300.0, "tau_c": 1 / 15}
-    assert set(ctl.TDELowPass(L).settings()) == set(tunables(ctl.TDELowPass)) | {
-        "learning_gains_reading"
-    }
+    # a constant beta_bar saves no beta_bar_schedule: its settings (and results) as before
+    assert set(ctl.TDELowPass(L).settings()) == set(tunables(ctl.TDELowPass)) - {
+        "beta_bar_schedule"
+    } | {"learning_gains_reading"}
+    table = ((0.0, 140.0), (1.0, 160.0))
+    assert ctl.TDELowPass(L, beta_bar_schedule=table).settings()["beta_bar_schedule"] == table
     assert ctl.ESO(L).settings()["dt"] == L  # the ESO has always saved its period; kept
     assert math.isclose(ctl.TDELowPass(L).equivalent_beta_bar, 250.0)
 
