@@ -776,10 +776,10 @@ def schedule_verdict(scheduled, constant):
     """(kept, why): a scheduled candidate earns its place over the same controller with a
     constant beta_bar only if both measures show a gain: the linear one (largest spectral
     radius along the references lower) and the nonlinear check (RMS over the joints lower)."""
-    if constant is None or constant.settings is None:
-        return scheduled.settings is not None, "the constant gain has none within the margins"
     if scheduled.settings is None:
         return False, "no scheduled gains within the margins"
+    if constant is None or constant.settings is None:
+        return True, "kept: the constant gain has none within the margins"
     lin = scheduled.max_rho_reference < constant.max_rho_reference
     both = scheduled.status == "completed" and constant.status == "completed"
     check = scheduled.status == "completed" and (

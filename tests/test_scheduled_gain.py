@@ -296,6 +296,10 @@ def test_the_verdict_needs_both_gains():
     only_rho = fit.Candidate("tde", score_rad=2e-3, max_rho_reference=0.98, **better)
     kept, why = fit.schedule_verdict(only_rho, const)
     assert not kept and why.startswith("not kept") and "not lower" in why
+    none = fit.Candidate("tde", "no gains within the margins", scheduled=True)
+    assert fit.schedule_verdict(none, const) == (False, "no scheduled gains within the margins")
+    no_const = fit.Candidate("tde", "no gains within the margins")
+    assert fit.schedule_verdict(both, no_const)[0]
 
 
 @pytest.fixture(scope="module")
