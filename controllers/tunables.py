@@ -170,6 +170,11 @@ class ScheduleKind(Kind):
     def parse(self, text):
         return self.check("table", text)
 
+    @staticmethod
+    def text(pairs):
+        """The table as ``ANGLE:GAIN,...`` (``schedule_text``)."""
+        return schedule_text(pairs)
+
     def _pairs(self, name, text):
         if not text.strip():
             raise ValueError(f"{name} is empty: give ANGLE:GAIN points, e.g. 0:300,0.5:420")

@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 
 import mujoco
 
-from .controllers.tunables import SCHEDULE, schedule_text
 from .errors import ModelError
 from .params import UnitParams
 from .schema import BY_NAME, GROUP_ROWS, GROUPS, OPTIONAL, PARAMETERS
@@ -101,6 +100,15 @@ def parse_joint_text(text, where):
 TABLES = ("beta_bar_schedule",)  # settings stored as a table ANGLE:VALUE,... (not a number)
 
 
+def _table_kind():
+    """The controllers' table kind (``controllers.tunables.SCHEDULE``), which checks and writes a
+    table. Imported here, not with the module: loading a model that holds no table (every
+    bundled one) then needs no controllers package, as in a checkout that is not installed."""
+    from .controllers.tunables import SCHEDULE
+
+    return SCHEDULE
+
+
 def parse_controller_text(text, where):
     """Parse ``"[controller=NAME] key=value key=value"`` into a dict of recommended settings:
     numbers, plus under ``"controller"`` the recommended controller's spec (a registered name,
@@ -118,7 +126,7 @@ def parse_controller_text(text, where):
             continue
         if key in TABLES:
             try:
-                out[key] = SCHEDULE.check(key, value)
+                out[key] = _table_kind().check(key, value)
             except ValueError as exc:
                 raise ModelError(f"{where}: {exc}") from None
             continue
@@ -149,11 +157,11 @@ def controller_text(settings):
             continue
         if k in TABLES:
             try:
-                table = SCHEDULE.check(k, v)
+                table = _table_kind().check(k, v)
             except ValueError as exc:
                 raise ModelError(f"controller setting {exc}") from None
             if table is not None:  # no table: the constant gain, nothing to write
-                body.append(f"{k}={schedule_text(table)}")
+                body.append(f"{k}={_table_kind().text(table)}")
             continue
         body.append(f"{k}={float(v)!r}")
     return " ".join(head + body)
