@@ -34,7 +34,7 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from pneuseal_mj import cli, runner
-from pneuseal_mj.controllers.tunables import Choice, Count, Real, tunables
+from pneuseal_mj.controllers.tunables import Choice, Count, Real, ScheduleKind, tunables
 from pneuseal_mj.errors import (
     ChamberCollapseError,
     DivergenceError,
@@ -272,6 +272,12 @@ def valid_option(t):
         if d == 0:
             return st.floats(0.0, 0.2) if kind.minimum == 0 else st.floats(-1.0, 1.0)
         return log_uniform(d) if d > 0 else log_uniform(-d).map(lambda v: -v)
+    if isinstance(kind, ScheduleKind):  # beta_bar_schedule: a table as text, gains near 250
+        # angles >= 0: on the command line a value starting with "-" needs OPTION=VALUE
+        points = st.lists(st.floats(0.0, 2.0), min_size=2, max_size=4, unique=True)
+        return st.tuples(points, st.lists(log_uniform(250.0), min_size=4, max_size=4)).map(
+            lambda ag: ",".join(f"{a!r}:{g!r}" for a, g in zip(sorted(ag[0]), ag[1], strict=False))
+        )
     # learning_gains: a reading name (``Kind.check`` accepts five numbers too; those are tried
     # by test_tde's explicit-gain tests, and random ones are mostly unstable)
     return st.sampled_from(["normalized", "all-monic", "unit-lead"])
@@ -292,6 +298,8 @@ def invalid_option(t):
         return st.sampled_from(
             [math.nan, math.inf, -math.inf] + (below if math.isfinite(kind.minimum) else [])
         )
+    if isinstance(kind, ScheduleKind):
+        return st.sampled_from(["1:300,0:300", "0:300,1:0", "0:nan,1:300", "0:300", "bogus", ""])
     return st.sampled_from(["bogus", (1.0, 2.0), (1.0, 2.0, 3.0, 4.0, math.nan), 3.0])
 
 
