@@ -19,6 +19,33 @@ def pytest_collection_finish(session):
     sys.dont_write_bytecode = _DONT_WRITE_BYTECODE
 
 
+# The longest files first. `pytest -n 2` hands whole files to the workers in collection order
+# (--dist loadfile), each worker taking the next file when it is done; when a long file comes
+# last, one worker runs it alone while the other idles. Longest first keeps both busy to the end.
+# Order measured with --durations (per-file totals); a file not listed keeps its place after them.
+LONGEST_FIRST = (
+    "test_controllers.py",
+    "test_fit_joints.py",
+    "test_viewer.py",
+    "test_reproduce.py",
+    "test_reference_plant.py",
+    "test_fit.py",
+    "test_linearize.py",
+    "test_callback_cache.py",
+    "test_fuzz.py",
+    "test_video.py",
+    "test_rerun_compare.py",
+    "test_sweep.py",
+    "test_sweep_cluster.py",
+    "test_sweep_resume.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
+
+
 @pytest.fixture(scope="session")
 def sea():
     """The bundled single-joint model."""
@@ -32,13 +59,27 @@ def table1():
 
 @pytest.fixture(scope="session")
 def fig4_rrd(tmp_path_factory):
-    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the recording and its metrics rows."""
+    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the recording and its metrics rows.
+
+    Made once per test session, not once per xdist worker: the files using it (the viewer's and
+    the comparison's) may run on different workers, which share the base temporary directory's
+    parent. The first worker to take the lock runs the study; the other waits, then reads the
+    same files (nothing writes to them afterwards)."""
     import csv
+    import fcntl
+    import os
 
     from pneuseal_mj import cli
 
-    d = tmp_path_factory.mktemp("fig4rrd")
-    assert cli.main(["reproduce", "fig4", "--outdir", str(d / "out"), "--rrd", str(d / "rrd")]) == 0
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    d = shared / "fig4rrd"
+    with open(shared / "fig4rrd.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not (d / "complete").exists():
+            argv = ["reproduce", "fig4", "--outdir", str(d / "out"), "--rrd", str(d / "rrd")]
+            assert cli.main(argv) == 0
+            (d / "complete").touch()
     with open(d / "out" / "fig4_metrics.csv") as f:
         rows = list(csv.DictReader(f))
     return {"rrd": d / "rrd" / "fig4.rrd", "rows": rows}

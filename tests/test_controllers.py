@@ -13,14 +13,22 @@ from pneuseal_mj.simulation import Settings
 DT = Settings().control_period_s  # the loop's sample period: controllers are given it
 
 CASES = {
-    # name, options, bound on the RMS error after 2 s [rad]: 1.5x the value measured on the
-    # default cosine with all uncertainties (6.41e-4, 2.60e-4 with the normalized gains and less
-    # with the default unit-lead ones, 6.41e-4, 5.90e-3 rad)
+    # name, options, bound on the RMS error from 1 s to 2 s [rad]: 1.5x the value measured on
+    # the default cosine with all uncertainties from 2 s to 3 s (6.41e-4, 2.60e-4 with the
+    # normalized gains and less with the default unit-lead ones, 6.41e-4, 5.90e-3 rad); from 1 s
+    # to 2 s the errors are no larger (measured 6.36e-4, 2.18e-4, 6.36e-4, 5.82e-3 rad)
     "tde": ({}, 9.6e-4),
     "tde-learning": ({"gamma": 0.01}, 3.9e-4),
     "tde-lpf": ({}, 9.6e-4),
     "eso": ({"tau_o": 1 / 400}, 8.9e-3),
 }
+
+
+# 2 s: one whole period of the default cosine (omega = pi rad/s), so the comparison and the
+# tracking cover the reference's whole range, 0 to 1 rad, and both signs of every velocity (each
+# branch of the Coulomb terms); the transient is over by 1 s (the errors from 1 s on match those
+# from 2 s on, above). The numpy reference costs about 5 s of CPU per simulated second.
+BOTH = Settings(duration_s=2.0, settle_time_s=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +40,7 @@ def both_plants():
                 controller=name,
                 controller_options=opts,
                 plant=plant,
-                settings=Settings(duration_s=3.0),
+                settings=BOTH,
             )
     return out
 
@@ -52,10 +60,11 @@ def test_tracks_on_both_plants(both_plants, name, plant):
 @pytest.mark.slow
 def test_plants_agree_to_round_off_under_every_controller(both_plants, name):
     a, b = both_plants[name, "numpy"], both_plants[name, "mujoco"]
-    # the same RK4 on the same equations, written twice: measured over 3 s, max |d theta|
-    # 3.3e-16 rad (TDE forms) and 1.3e-11 rad (ESO, whose fast observer amplifies round-off),
-    # max |d F| 1.1e-9 N and 2.3e-7 N, metrics within 1e-13 and 1e-10 relative; the bounds are
-    # 10 x the ESO's, and no Coulomb sign flip lands on another step (none measured)
+    # the same RK4 on the same equations, written twice: measured over 3 s (these 2 s runs are
+    # the first 2000 samples of those, bit for bit), max |d theta| 3.3e-16 rad (TDE forms) and
+    # 1.3e-11 rad (ESO, whose fast observer amplifies round-off), max |d F| 1.1e-9 N and
+    # 2.3e-7 N, metrics within 1e-13 and 1e-10 relative; the bounds are 10 x the ESO's, and no
+    # Coulomb sign flip lands on another step (none measured)
     np.testing.assert_allclose(a.theta, b.theta, rtol=0, atol=1e-10)
     np.testing.assert_allclose(a.force, b.force, rtol=0, atol=2e-6)
     np.testing.assert_allclose(

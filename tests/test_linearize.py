@@ -112,7 +112,9 @@ def test_learning_sign_convention(plant0):
 
 def _growth_rate(plant, opts):
     """Envelope growth rate [1/s] of |theta| between 1.5 s and 4.5 s from a 1e-5 rad offset."""
-    s = Settings(duration_s=5.0, friction=False, disturbance=False)
+    # 4.5 s: samples 0 .. 4499 ms, so the last window [4.0 s, 4.5 s) is whole, and these are the
+    # samples a longer run would have (the loop is causal); the numpy plant costs ~5 s CPU per s
+    s = Settings(duration_s=4.5, friction=False, disturbance=False)
     try:
         r = runner.run(
             controller="eso" if "tau_o" in opts else "tde",

@@ -123,13 +123,20 @@ def test_polytropic_pressure_by_hand_from_pv_n_constant(adiabatic):
     assert gas.pressures(x, 0.0, *p.geometry())[0] == pytest.approx(112504.4, rel=1e-5)
 
 
+# 2 s of the open-loop run: two periods of its 20 N, 1 Hz force, both signs of every velocity,
+# and the link past 0.5 rad (measured 0.64 rad with friction and disturbance, 0.97 rad without;
+# 0.52 and 0.81 rad by 1.5 s and 3 s). The numpy reference costs about 5 s of CPU per simulated
+# second, so the runs are no longer than what the assertions need.
+OPEN_LOOP_S = 2.0
+
+
 @pytest.mark.parametrize("uncertain", [True, False], ids=["friction+disturbance", "ideal"])
 @pytest.mark.slow
-def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
-    s = Settings(duration_s=3.0, friction=uncertain, disturbance=uncertain)
+def test_open_loop_matches_numpy_rk4_for_2_s(uncertain):
+    s = Settings(duration_s=OPEN_LOOP_S, friction=uncertain, disturbance=uncertain)
     a = runner.run(controller="open-loop", settings=s, plant="mujoco")
     b = runner.run(controller="open-loop", settings=s, plant="numpy")
-    assert a.n_samples == b.n_samples == 3000
+    assert a.n_samples == b.n_samples == 2000
     # the plant really moves: 20 N at 1 Hz swings the link by more than 0.5 rad
     assert np.abs(a.theta).max() > 0.5
     # the same classical RK4 on the same equations: differences are round-off, far below 1e-8
@@ -140,11 +147,11 @@ def test_open_loop_matches_numpy_rk4_for_3_s(uncertain):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("uncertain", [True, False], ids=["friction+disturbance", "ideal"])
-def test_open_loop_matches_at_n_1p4_for_3_s(uncertain, adiabatic):
+def test_open_loop_matches_at_n_1p4_for_2_s(uncertain, adiabatic):
     """The adiabatic plant: MuJoCo with the callback against the reference plant's own code."""
     from pneuseal_mj.plants import MuJoCoPlant
 
-    s = Settings(duration_s=3.0, friction=uncertain, disturbance=uncertain)
+    s = Settings(duration_s=OPEN_LOOP_S, friction=uncertain, disturbance=uncertain)
 
     def run(plant):
         return simulate(
@@ -154,7 +161,7 @@ def test_open_loop_matches_at_n_1p4_for_3_s(uncertain, adiabatic):
     a = run(MuJoCoPlant(adiabatic, uncertain, uncertain))
     b = run(ReferencePlant(adiabatic_text(), friction=uncertain, disturbance=uncertain))
     iso = runner.run(controller="open-loop", settings=s)
-    assert a.n_samples == b.n_samples == 3000
+    assert a.n_samples == b.n_samples == 2000
     assert np.abs(a.theta).max() > 0.5
     # the exponent matters on this run (so the comparison below tests it)
     assert np.abs(a.theta - iso.theta).max() > 1e-3
@@ -167,8 +174,9 @@ def test_open_loop_matches_at_n_1p4_for_3_s(uncertain, adiabatic):
 @pytest.mark.slow
 def test_numpy_plant_detects_a_different_model():
     # the cross-check is sensitive: 1 % more air in circuit 1 (in the reference's MJCF text
-    # only) is visible within 3 s
-    s = Settings(duration_s=3.0)
+    # only) is visible within 0.5 s (measured on two MuJoCo runs: max |d theta| 3.1e-3 rad by
+    # 0.5 s, 3.2e-3 rad by 3 s, 30 x the bound; round-off agreement is 1e-8 rad)
+    s = Settings(duration_s=0.5)
     a = runner.run(controller="open-loop", settings=s, plant="mujoco")
     text = (
         open(model_path()).read().replace("3.6123e-4 3.6123e-4", f"{3.6123e-4 * 1.01!r} 3.6123e-4")
@@ -237,5 +245,5 @@ def test_open_loop_matches_with_every_parameter_distinct():
 
     a, b = run(MuJoCoPlant(pm)), run(ReferencePlant(text))
     assert np.abs(a.theta).max() > 0.3
-    # as in the 3 s comparison above: the same RK4 on the same equations, round-off only
+    # as in the 2 s comparison above: the same RK4 on the same equations, round-off only
     assert np.abs(a.theta - b.theta).max() <= 1e-8 and np.abs(a.x - b.x).max() <= 1e-8

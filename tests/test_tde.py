@@ -37,7 +37,11 @@ def test_tde_error_scales_with_the_sampling_period():
 
 @pytest.mark.slow
 def test_tde_on_the_numpy_reference_matches_mujoco():
-    s = Settings(duration_s=1.5)
+    # 0.5 s: the start-up transient and a quarter period of the cosine; every modelled term (gas,
+    # friction, disturbance, gravity) acts from the first step, so a difference between the
+    # plants shows within it. A whole period under every controller, with tighter bounds
+    # (1e-10 rad, 2e-6 N), is tests/test_controllers.py's.
+    s = Settings(duration_s=0.5)
     a = runner.run(settings=s, plant="mujoco")
     b = runner.run(settings=s, plant="numpy")
     # closed loop amplifies round-off through 1/beta_bar and double differencing, but the two
