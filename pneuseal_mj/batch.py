@@ -323,6 +323,16 @@ class BatchOutcome:
 OVERLAP_MIN_SIMS = 16  # below this, half a batch is too little physics to hide the loop behind
 
 
+def overlaps(nsim, nthread):
+    """Whether ``run_batch`` pipelines by default: from ``OVERLAP_MIN_SIMS`` simulations on, and
+    only when the physics leaves a core to this thread (``nthread`` below the machine's cores).
+    With every core stepping, the loop's work cannot hide behind the physics, and the
+    pipeline's thread hand-offs cost time: on 2 cores with 2 threads, 256 simulations took
+    1.26 and 1.33 times the raw physics' wall time pipelined, 0.94 and 1.11 in one group
+    (two runs, loaded machine; docs/BENCHMARKS.md)."""
+    return nsim >= OVERLAP_MIN_SIMS and nthread < (os.cpu_count() or 1)
+
+
 def _store_rows(series, signals, loop, group_ids, active, sims, k, state, force, done):
     """Row k of each listed simulation's series and controller signals (keep_series)."""
     command, ref0, meas = loop.command, loop.ref[0], loop.meas
@@ -363,7 +373,7 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     raises out of run_batch; bad input (unknown controller, option or parameter, differing
     control periods) raises ``ParameterError``/``ModelError`` before any simulation. Ctrl-C
     raises KeyboardInterrupt after restoring the callback slot. ``overlap``: step one half of the
-    simulations while the other's controllers run (None: from ``OVERLAP_MIN_SIMS`` simulations on).
+    simulations while the other's controllers run (None: ``overlaps(nsim, nthread)``).
     """
     pmodel = model if isinstance(model, PneumaticModel) else PneumaticModel.load(model)
     jobs = list(jobs)
@@ -399,7 +409,8 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     # GIL) while this thread measures and decides for the other, so the loop's Python work hides
     # behind the physics. Each group is its own Loop over its rows of the one BatchPlant; every
     # simulation computes exactly what it would alone (tested against runner.run).
-    overlap = nsim >= OVERLAP_MIN_SIMS if overlap is None else bool(overlap) and nsim >= 2
+    overlap = overlaps(nsim, plant.batch.nthread) if overlap is None else bool(overlap)
+    overlap = overlap and nsim >= 2
     parts = np.array_split(np.arange(nsim), 2) if overlap else [np.arange(nsim)]
     groups = []
     for ids in parts:
@@ -493,8 +504,6 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     failures = {int(view.ids[j]): f for view, loop in groups for j, f in loop.failures.items()}
     stopped = {i: err for i, (_, err) in failures.items()}
     controller_s = sum(loop.controller_seconds for _, loop in groups)
-    stopped = {i: err for i, (_, err) in failures.items()}
-    controller_s = loop.controller_seconds
     wall = perf() - wall0
     outcomes = []
     for i, (job, s, (ctls, refs), (units, source, model_name)) in enumerate(

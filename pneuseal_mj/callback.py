@@ -270,6 +270,9 @@ class PneumaticForces:
         head[UD["signature_high"]], head[UD["signature_low"]] = signature_halves(m)
         head[UD["nunits"]] = len(self.layout)
         self._prepared = np.concatenate([self.layout.ravel(), head])
+        # the two header entries ``check`` reads every sample, as indexes into userdata
+        self._collapsed_at = self.block.start + UD["collapsed"]
+        self._prepared_at = self.block.start + UD["prepared"]
         self._entered = False
         self._stray_at_enter = 0
 
@@ -330,11 +333,21 @@ class PneumaticForces:
         wrote for its structure."""
         return int(_stray[0]) - self._stray_at_enter
 
-    def check(self, data):
+    def check(self, data, userdata=None):
         """After stepping ``data``: raise ``ChamberCollapseError`` if one of its chambers collapsed,
         ``CallbackSlotError`` if it was never prepared (it got no pneumatic forces), or if since
-        entering some call left a pneumatic model without its forces (``stray_calls``)."""
-        block = data.userdata[self.block]
+        entering some call left a pneumatic model without its forces (``stray_calls``).
+        ``userdata``: ``data.userdata``, if the caller holds it (reading it from ``data`` makes a
+        new array each time, a noticeable part of a sample)."""
+        ud = data.userdata if userdata is None else userdata
+        # the common case in three reads: nothing collapsed, prepared, no stray call
+        if (
+            ud[self._collapsed_at] == 0.0
+            and ud[self._prepared_at] == 1.0
+            and _stray[0] == self._stray_at_enter
+        ):
+            return
+        block = ud[self.block]
         err = collapse_error(self.pmodel, block)
         if err is not None:
             raise err

@@ -8,8 +8,8 @@ Both expose the same small interface, so every controller runs unchanged on eith
     with plant:                   acquire resources (the MuJoCo callback slot)
     plant.observe() -> Observation of the true state at plant.time (arrays, one entry per unit)
     plant.set_command(force_n)    motor forces [N], held until the next call; afterwards
-    plant.applied_force_n         the force each motor applies to its piston [N] (what the
-                                  model's limits and gear let through) and
+    plant.applied_force_n         the force each motor applies to its piston [N] (one per unit:
+                                  what the model's limits and gear let through) and
     plant.force_limited           whether the model's limits clamped it (bool per unit)
     plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
 """
@@ -122,9 +122,13 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
-        self._sq_rows, self._sd_rows, self._hq_rows, self._hd_rows = (
-            a[None] for a in (self._sq, self._sd, self._hq, self._hd)
-        )
+        # Per sample the loop reads five values per unit and writes one: through views made
+        # once (``data.qpos`` makes a new array object at every access) and plain int indexes
+        d = self.data
+        self._qpos, self._qvel, self._qacc, self._ctrl = d.qpos, d.qvel, d.qacc, d.ctrl
+        self._userdata = d.userdata
+        self._index = tuple(a.tolist() for a in (self._hq, self._hd, self._sq, self._sd))
+        self._act_list = self._act.tolist()
         self._limits = ActuatorLimits(self.model, self._act)
         self._direct = direct_actuators(self.model, self._act) and not self._limits.any
         self.applied_force_n = np.zeros(len(self._act))
@@ -144,29 +148,35 @@ class MuJoCoPlant:
         return self.data.time
 
     def observe(self):
-        return Observation(*(a[0] for a in self.observe_rows()))
+        return Observation(*(np.array(v) for v in self.observe_values()))
 
-    def observe_rows(self):
-        """``observe`` with a leading simulation axis of length 1 (``sampling.SinglePlant``)."""
+    def observe_values(self):
+        """``observe`` as five lists of floats (theta, theta_dot, theta_ddot, x, x_dot), one
+        value per unit: what the single-run loop works on (``sampling.SinglePlant``)."""
         # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
         # acceleration of the current state, which is what an accelerometer reads at t_k.
         d = self.data
         mujoco.mj_forward(self.model, d)
-        self.forces.check(d)
-        return Observation(
-            d.qpos[self._hq_rows],
-            d.qvel[self._hd_rows],
-            d.qacc[self._hd_rows],
-            d.qpos[self._sq_rows],
-            d.qvel[self._sd_rows],
+        self.forces.check(d, self._userdata)
+        q, v, a = self._qpos.tolist(), self._qvel.tolist(), self._qacc.tolist()
+        hq, hd, sq, sd = self._index
+        return (
+            [q[i] for i in hq],
+            [v[i] for i in hd],
+            [a[i] for i in hd],
+            [q[i] for i in sq],
+            [v[i] for i in sd],
         )
 
     def set_command(self, force_n):
-        d, u = self.data, np.asarray(force_n, dtype=float)
-        d.ctrl[self._act] = u
+        """Motor forces [N] (one per unit, array or sequence), held from now on."""
+        ctrl = self._ctrl
+        for a, f in zip(self._act_list, force_n, strict=True):
+            ctrl[a] = f
         if self._direct:  # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
-            self.applied_force_n = u.copy()
+            self.applied_force_n = list(force_n)
             return
+        d, u = self.data, np.asarray(force_n, dtype=float)
         # The actuation stage alone, on the state observe() computed, gives what mj_step will
         # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
         mujoco.mj_fwdActuation(self.model, d)
@@ -183,7 +193,8 @@ class MuJoCoPlant:
         # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0,
         # userdata zeroed: checked before the callback's status) and only warns; the clock not
         # arriving where it should is the cheap way to notice.
-        if not abs(d.time - t_end) <= 1e-9 * max(1.0, t_end):
+        t = d.time
+        if not abs(t - t_end) <= 1e-9 * (t_end if t_end > 1.0 else 1.0):
             bad = [
                 w.name[7:]
                 for w in (
@@ -197,7 +208,7 @@ class MuJoCoPlant:
                 f"MuJoCo reset the simulation ({', '.join(bad) or 'unknown cause'}) "
                 f"before t = {t_end:.4f} s: the state blew up"
             )
-        self.forces.check(d)
+        self.forces.check(d, self._userdata)
 
 
 # The independent reference (its own MJCF reading and equations), under its historical name.

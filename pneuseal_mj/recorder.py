@@ -12,6 +12,7 @@ a partial result, which the logger gets and the raised exception carries.
 import math
 import time as _time
 from dataclasses import asdict
+from itertools import chain
 
 import numpy as np
 
@@ -20,6 +21,22 @@ from .errors import DivergenceError, MemoryBudgetError, SimulationError, Simulat
 from .metrics import RunningMetrics
 from .registry import controller_record
 from .results import DERIVED, SERIES, SimulationResult
+
+# What one sample's row holds (``Recorder.rows``): per unit, one list each of the true state,
+# the reference and measured angle, the command and the applied force; then, per controller
+# with signals (in unit order), its ``signal_values()`` as floats.
+ROW = (
+    "theta",
+    "theta_dot",
+    "theta_ddot",
+    "x",
+    "x_dot",
+    "theta_ref",
+    "theta_meas",
+    "command",
+    "force",
+    "signals",
+)
 
 # A run's arrays must fit MEMORY_MARGIN times over, plus MEMORY_HEADROOM_BYTES for the
 # interpreter, MuJoCo and Rerun: a stopped run copies its arrays once (SimulationResult.truncated)
@@ -115,12 +132,17 @@ class Recorder:
         )
         chunk = settings.chunk_samples
         self.n, self.every, self.dt, self.unit_params = n, every, L, unit_params
+        self.n_units = n_units
         self.logger, self.progress = logger, progress
         self.buf = {k: np.zeros((chunk, n_units)) for k in SERIES if k not in DERIVED}
         self.limited = np.zeros((chunk, n_units), dtype=bool)
         self.signals = [{name: np.zeros(chunk) for name in s} for s in self.result.signals]
         self.xpos = np.zeros((chunk, nbody, 3)) if record_poses else None
         self.xquat = np.zeros((chunk, nbody, 4)) if record_poses else None
+        # the loop's samples since the last commit, one tuple each (``ROW``): appending a row
+        # of floats costs a fraction of writing each value into its numpy buffer
+        self.rows = []
+        self._series = [k for k in ROW if k != "signals"]
         self.start = 0  # simulated sample held in buffer row 0
         self.done = 0  # samples whose rows are complete (set by the loop)
         self.kept = 0  # rows of the result filled
@@ -132,10 +154,38 @@ class Recorder:
         callback compilation is not the run's time)."""
         self.wall0 = _time.perf_counter()
 
+    def _take_rows(self, m):
+        """Move the first m pending rows into the buffers (a row appended after a stop,
+        which the loop did not count as done, is dropped)."""
+        rows = self.rows[:m]
+        self.rows.clear()  # in place: the loop holds its append method
+        if not rows:
+            return
+        if len(rows) < m:
+            raise RuntimeError(f"the loop reported {m} samples done but recorded {len(rows)}")
+        cols = list(zip(*rows, strict=True))
+        b, nu = self.buf, self.n_units
+        # numpy converts one flat run of floats an order of magnitude faster than m short lists
+        for name, col in zip(self._series, cols, strict=False):
+            b[name][:m] = np.fromiter(chain.from_iterable(col), float, m * nu).reshape(m, nu)
+        values = cols[-1]  # per row: per controller with signals, its values (floats)
+        for c, sig in enumerate(s for s in self.signals if s):
+            flat = np.fromiter(chain.from_iterable(v[c] for v in values), float)
+            if flat.size == m * len(sig):
+                flat = flat.reshape(m, len(sig))
+                for j, a in enumerate(sig.values()):
+                    a[:m] = flat[:, j]
+                continue
+            # a controller returning fewer or more values than it names: in name order, 0.0
+            # for a missing one
+            for j, a in enumerate(sig.values()):
+                a[:m] = [v[c][j] if j < len(v[c]) else 0.0 for v in values]
+
     def commit(self, stop):
         """Store samples [start, stop); returns the range of result rows they filled."""
         m = stop - self.start
         r, b = self.result, self.buf
+        self._take_rows(m)
         if m <= 0:
             return self.kept, self.kept
         t = (self.start + np.arange(m)) * self.dt

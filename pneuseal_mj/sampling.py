@@ -151,51 +151,52 @@ class NoiseStreams:
 
 class SinglePlant(Failures):
     """One plant (``plants.MuJoCoPlant`` or the reference plant) with the batch plant's
-    interface: a leading simulation axis of length 1, ``live``/``fail``/``failed``."""
+    failure record (``live``/``fail``/``failed``, one simulation), read and commanded in
+    Python floats: a single run works on one value per unit, where numpy's per-call cost
+    would exceed the arithmetic."""
 
     def __init__(self, plant):
         self.plant = plant
         self.unit_names = plant.unit_names
         self.physics_dt = plant.physics_dt
         self._init_failures(1)
-        n = len(plant.unit_names)
-        self._command = np.zeros(n)
-        self._applied = np.zeros(n)
         self._reports = hasattr(plant, "applied_force_n")
-        self._limits = getattr(plant, "_limits", None)
+        limits = getattr(plant, "_limits", None)
+        self._limits = self._reports and limits is not None and limits.any  # clamps possible
+        self._values = getattr(plant, "observe_values", None)
 
     @property
     def data(self):
         return self.plant.data
 
-    def observe(self):
-        rows = getattr(self.plant, "observe_rows", None)
-        if rows is not None:
-            return rows()
-        o = self.plant.observe()
-        return Observation(
-            o.theta[None], o.theta_dot[None], o.theta_ddot[None], o.x[None], o.x_dot[None]
-        )
+    def observe_values(self):
+        """The true state at the plant's time: five lists (theta, theta_dot, theta_ddot, x,
+        x_dot) of one float per unit."""
+        if self._values is not None:
+            return self._values()
+        return tuple(np.asarray(a, dtype=float).tolist() for a in self.plant.observe())
 
-    def set_command(self, force_n):
-        self._command = force_n[0]
-        self.plant.set_command(force_n[0])
-
-    def advance(self, nsteps, ids=None):
-        if not self._alive[0]:
-            return
-        try:
-            self.plant.advance(nsteps)
-        except SimulationError as exc:
-            self.fail(0, exc)
-
-    def applied_force(self):
-        """Force the motors apply over the hold [N], (1, n_units): what the model's limits and
-        gear let through, or the command for a plant that does not report it."""
-        return (self.plant.applied_force_n if self._reports else self._command)[None]
+    def hold(self, force_n, nsteps):
+        """Hold ``force_n`` (one float per unit [N], a list) over ``nsteps`` integration steps
+        (none once the plant failed: ``failed()``); returns the force the motors applied [N],
+        one float per unit: what the model's limits and gear let through, or the command for a
+        plant that does not report it."""
+        plant = self.plant
+        plant.set_command(force_n)
+        if not self._failed:
+            try:
+                plant.advance(nsteps)
+            except SimulationError as exc:
+                self.fail(0, exc)
+        if not self._reports:
+            return list(force_n)
+        applied = plant.applied_force_n
+        return applied if type(applied) is list else applied.tolist()
 
     def force_limited(self, ids, command_n, applied_force_n):
-        if not self._reports or self._limits is None or not self._limits.any:
+        """Whether the model's limits clamped the command held, (1, n_units), or None when
+        they cannot (no limits, or a plant that does not report them)."""
+        if not self._limits:
             return None
         return self.plant.force_limited[None]
 
@@ -221,10 +222,17 @@ class Loop:
     floats with one simulation, of (nsim,) arrays in a batch), ``ref_values`` (per unit and
     reference group, the five derivatives at t_k; group 0 with one simulation) and, in a batch
     only, ``meas`` (the measured angle [rad], (nsim, n_units)) and ``ref`` (5, nsim, n_units).
-    After ``decide(k)``: ``command`` [N] (nsim, n_units). ``hold(ids)`` returns
-    ``(applied, limited)``: the applied force [N] and the clamp flags (None: the model has no
-    limits), (len(ids), n_units) for the ``ids`` held. ``failures``: {sim: (phase, error)}.
+    After ``decide(k)``: ``command`` [N] (nsim, n_units). ``hold(ids)`` returns ``(applied,
+    limited)``: the applied force [N] and the clamp flags (None: the model has no limits),
+    (len(ids), n_units) for the ``ids`` held. ``failures``: {sim: (phase, error)}.
     ``controller_seconds`` [s]: per unit, the time spent in the controllers' updates.
+
+    With one simulation (a ``SinglePlant``) every phase works on Python floats, one per unit:
+    a sample is a few dozen float operations, and numpy's per-call cost on arrays of one
+    element would be several times their cost. ``state`` then holds the true state at t_k as
+    five lists (theta, theta_dot, theta_ddot, x, x_dot; ``obs`` makes arrays of them on
+    demand) and ``hold`` returns the applied force as a list. The arithmetic is the same
+    IEEE-754 double arithmetic either way, so the numbers are identical.
     """
 
     def __init__(
@@ -252,7 +260,7 @@ class Loop:
         self.command = np.zeros((nsim, nu))
         self.ref = np.zeros((5, nsim, nu))
         self.meas = np.zeros((nsim, nu))
-        self.controller_seconds = np.zeros(nu)
+        self._controller_seconds = np.zeros(nu)
         self.obs = None
         # one sample past the duration: an environment observes t_N after its last step
         self.noise = NoiseStreams(
@@ -320,6 +328,15 @@ class Loop:
                             self.lanes.append(self._lane(u, np.array([i]), None, controllers[i][u]))
         self.controllers = controllers
         self._perf = _time.perf_counter
+        self.k_of = None  # per simulation, the sample held (``begin_each``; independent only)
+        if self.scalar:
+            # the single run's per-sample state, in floats (class docstring)
+            self.state = None
+            self._command0 = self.command[0]  # a view: environments write loop.command[0]
+            self._no_noise = [0.0] * nu
+            self._refs = [r[0][1] for r in self._ref_groups]  # one group per unit
+            self._one = [(lane.unit, lane.instances) for lane in self.lanes]
+            self._spent = [0.0] * nu
 
     def _lane(self, u, ids, stacked, instance):
         lane = _Lane()
@@ -327,7 +344,30 @@ class Loop:
         lane.group = int(self._ref_index[u][ids[0]])
         return lane
 
+    @property
+    def obs(self):
+        """The true state at t_k (``Observation`` of (nsim, n_units) arrays), after ``measure``."""
+        if self.scalar and self.state is not None:
+            return Observation(*(np.array([v]) for v in self.state))
+        return self._obs
+
+    @obs.setter
+    def obs(self, value):
+        self._obs = value
+
+    @property
+    def controller_seconds(self):
+        """Per unit, the time spent in the controllers' updates [s]."""
+        if self.scalar:
+            return np.array(self._spent)
+        return self._controller_seconds
+
     # --- the three phases --------------------------------------------------------------------
+    def begin_each(self, k_of):
+        """Start, for simulations with their own sample index (``independent``), the hold of
+        sample ``k_of[i]`` of each simulation i: the index its failure messages name."""
+        self.k_of = np.asarray(k_of, dtype=np.int64)
+
     def begin(self, k):
         """Start sample k: ``ids``, the simulations that run it (not stopped, not yet at their
         duration: a simulation that reached it stops running without a failure)."""
@@ -343,43 +383,56 @@ class Loop:
 
     def measure(self, k):
         """Observe t_k, check the angles, measure, evaluate the references (class docstring)."""
+        if self.scalar:
+            return self._measure_one(k)
         tk = k * self.L
         obs = self.obs = self.plant.observe()
         th, thdd = obs.theta, obs.theta_ddot
         npos, nacc = self.noise.rows(k)
-        if self.scalar:
-            row_t, row_a = th[0], thdd[0]
-            limit = self._max_angle[0]
-            for u in range(self.n_units):
-                if not abs(row_t[u]) <= limit:  # also catches NaN
-                    self._stop(0, MEASURE, _angle_error(self.units[u], row_t[u], tk, limit))
-                    return obs
-            self.measurements = [
-                s.measure(row_t[u] + npos[0, u], row_a[u] + nacc[0, u])
-                for u, s in enumerate(self.sensors)
-            ]
-        else:
-            act = self.ids
-            bad = ~(np.abs(th[act]) <= self.max_angle[act, None])
-            for j in np.flatnonzero(bad.any(axis=1)):
-                i = int(act[j])
-                u = int(np.flatnonzero(bad[j])[0])
-                self._stop(
-                    i, MEASURE, _angle_error(self.units[u], th[i, u], tk, self._max_angle[i])
-                )
-            self.measurements = [
-                s.measure(th[:, u] + npos[:, u], thdd[:, u] + nacc[:, u])
-                for u, s in enumerate(self.sensors)
-            ]
-            for u, y in enumerate(self.measurements):
-                self.meas[:, u] = y.position
+        act = self.ids
+        bad = ~(np.abs(th[act]) <= self.max_angle[act, None])
+        for j in np.flatnonzero(bad.any(axis=1)):
+            i = int(act[j])
+            u = int(np.flatnonzero(bad[j])[0])
+            self._stop(i, MEASURE, _angle_error(self.units[u], th[i, u], tk, self._max_angle[i]))
+        self.measurements = [
+            s.measure(th[:, u] + npos[:, u], thdd[:, u] + nacc[:, u])
+            for u, s in enumerate(self.sensors)
+        ]
+        for u, y in enumerate(self.measurements):
+            self.meas[:, u] = y.position
         for u, groups in enumerate(self._ref_groups):
             values = self.ref_values[u]
             for g, (ids, r) in enumerate(groups):
                 values[g] = v = r.derivatives(tk)
-                if not self.scalar:
-                    self.ref[:, ids, u] = np.asarray(v, dtype=float)[:, None]
+                self.ref[:, ids, u] = np.asarray(v, dtype=float)[:, None]
         return obs
+
+    def _measure_one(self, k):
+        """``measure`` of the one simulation of a ``SinglePlant``: the same rules on floats.
+        Sets ``state`` (five lists of one float per unit: theta, theta_dot, theta_ddot, x,
+        x_dot) and returns it."""
+        tk = k * self.L
+        state = self.state = self.plant.observe_values()
+        th, thdd = state[0], state[2]
+        limit = self._max_angle[0]
+        for u, t in enumerate(th):
+            if not abs(t) <= limit:  # also catches NaN
+                self._stop(0, MEASURE, _angle_error(self.units[u], t, tk, limit))
+                return state
+        if self.noise.noisy:
+            npos, nacc = self.noise.rows(k)
+            npos, nacc = npos[0].tolist(), nacc[0].tolist()
+        else:  # the noise row is zero: adding it keeps the arithmetic (-0.0 + 0.0 is 0.0)
+            npos = nacc = self._no_noise
+        self.measurements = [
+            s.measure(t + p, a + q)
+            for s, t, p, a, q in zip(self.sensors, th, npos, thdd, nacc, strict=True)
+        ]
+        rv = self.ref_values
+        for u, r in enumerate(self._refs):
+            rv[u][0] = r.derivatives(tk)
+        return state
 
     def measure_each(self, ids, k_of):
         """``measure`` for simulations with their own sample index (``independent``): each of
@@ -421,8 +474,10 @@ class Loop:
 
     def decide(self, k):
         """Every live simulation's controllers give the command held from t_k [N]."""
+        if self.scalar:
+            return self._decide_one(k)
         tk = k * self.L
-        perf, cmd, spent = self._perf, self.command, self.controller_seconds
+        perf, cmd, spent = self._perf, self.command, self._controller_seconds
         for lane in self.lanes:
             u = lane.unit
             c = lane.instances
@@ -430,9 +485,7 @@ class Loop:
                 i = int(lane.ids[0])
                 if not self.running[i]:
                     continue
-                y = self.measurements[u]
-                if not self.scalar:
-                    y = Measurement(*(float(a[i]) for a in y))
+                y = Measurement(*(float(a[i]) for a in self.measurements[u]))
                 ref = self.ref_values[u][lane.group]
                 t0 = perf()
                 try:
@@ -492,6 +545,39 @@ class Loop:
                             ),
                         )
 
+    def _decide_one(self, k):
+        """``decide`` of the one simulation of a ``SinglePlant``: the same rules on floats."""
+        if self.failures:  # stopped
+            return
+        tk = k * self.L
+        perf, cmd, spent, limit = self._perf, self._command0, self._spent, self._max_force[0]
+        ys, rv = self.measurements, self.ref_values
+        for u, c in self._one:
+            t0 = perf()
+            try:
+                f = c.update(tk, ys[u], rv[u][0])
+            except Exception as exc:  # noqa: BLE001  a user's controller: stops its simulation
+                spent[u] += perf() - t0
+                self._stop(
+                    0,
+                    DECIDE,
+                    ControllerError(
+                        f"controller {type(c).__name__} (unit '{self.units[u]}') raised "
+                        f"{type(exc).__name__}: {exc} at t = {tk:.4f} s"
+                    ),
+                )
+                return
+            spent[u] += perf() - t0
+            if not isinstance(f, float):
+                f = _as_force(f, c, self.units[u], tk)
+                if isinstance(f, ControllerError):
+                    self._stop(0, DECIDE, f)
+                    return
+            if not abs(f) <= limit:
+                self._stop(0, DECIDE, _force_error(c, self.units[u], f, tk, limit))
+                return
+            cmd[u] = f
+
     def hold(self, ids):
         """Hold ``command`` over the sample period on simulations ``ids`` (the live ones of
         this sample); ``applied``/``limited`` then describe those rows."""
@@ -526,47 +612,47 @@ class Loop:
                         limited[j] = False
         bad = ~(np.abs(applied) <= self.max_force[ids, None])
         if bad.any():
-            tk = self.k * self.L
             for j in np.flatnonzero(bad.any(axis=1)):
                 i = int(ids[j])
                 if int(i) in self.failures:
                     continue
                 u = int(np.flatnonzero(bad[j])[0])
+                tk = (self.k if self.k_of is None else int(self.k_of[i])) * self.L
                 self._stop(
                     i,
                     APPLIED,
                     DivergenceError(
-                        f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N "
-                        f"at t = {tk:.4f} s "
-                        f"exceeds {self._max_force[i]:.3g} N (check the actuator's gear)"
+                        f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at "
+                        f"t = {tk:.4f} s exceeds {self._max_force[i]:.3g} N "
+                        "(check the actuator's gear)"
                     ),
                 )
         return applied, limited
 
     def _hold_one(self, plant):
-        """``hold`` of the one simulation of a ``SinglePlant``: the same rules on floats."""
-        plant.set_command(self.command)
-        plant.advance(self.nsub)
-        applied = plant.applied_force()
-        limited = plant.force_limited(_FIRST, self.command, applied)
+        """``hold`` of the one simulation of a ``SinglePlant``: the same rules on floats.
+        Returns the applied force as one float per unit and the clamp flags (1, n_units)."""
+        command = self._command0.tolist()
+        applied = plant.hold(command, self.nsub)
+        limited = plant.force_limited(_FIRST, self.command, applied) if plant._limits else None
         if plant._failed and 0 not in self.failures:
             err = plant._failed[0]
             self.failures[0] = (HOLD, err)
             self.running[0] = False
             if not isinstance(err, ChamberCollapseError):
-                applied = self.command.copy()  # reset: no meaningful applied force
+                applied = command  # reset: no meaningful applied force
                 limited = None if limited is None else np.zeros_like(limited)
         limit = self._max_force[0]
-        for u, f in enumerate(applied[0].tolist()):
+        for u, f in enumerate(applied):
             if not abs(f) <= limit:
                 if 0 not in self.failures:
                     self._stop(
                         0,
                         APPLIED,
                         DivergenceError(
-                            f"unit '{self.units[u]}': applied motor force {f:.4g} N "
-                            f"at t = {self.k * self.L:.4f} s "
-                            f"exceeds {limit:.3g} N (check the actuator's gear)"
+                            f"unit '{self.units[u]}': applied motor force {f:.4g} N at "
+                            f"t = {self.k * self.L:.4f} s exceeds {limit:.3g} N "
+                            "(check the actuator's gear)"
                         ),
                     )
                 break

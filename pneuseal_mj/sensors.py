@@ -23,6 +23,9 @@ VELOCITY_ESTIMATES = ("backward", "lag-compensated")
 #   "zero": a derivative is 0 until the samples it needs exist: velocity, jerk and snap are 0
 #     at sample 0, snap is 0 at sample 1; from sample 2 on both conventions are identical.
 SENSOR_STARTUPS = ("difference", "zero")
+# Measurement(...) through its generated __new__ is a Python call per sample; the tuple's
+# constructor makes the same object directly
+_new = tuple.__new__
 
 
 class DifferentiatingSensor:
@@ -81,7 +84,7 @@ class DifferentiatingSensor:
             snap = snap * keep
             self._k = k + 1
         self._pos, self._acc, self._jerk = position, acceleration, jerk
-        return Measurement(position, velocity, acceleration, jerk, snap)
+        return _new(Measurement, (position, velocity, acceleration, jerk, snap))
 
     def state_space(self):
         """(As, Bs, Cs, Ds): x_s(k+1) = As x_s + Bs (pos, acc), m = Cs x_s + Ds (pos, acc).

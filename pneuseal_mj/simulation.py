@@ -169,59 +169,54 @@ def simulate(
         plant, controllers, references, unit_params, settings, n, logger, progress, metadata
     )
     chunk = settings.chunk_samples
-    plant.set_command(loop.command[0])
-    b = rec.buf
-    theta_s, thd_s, thdd_s = b["theta"], b["theta_dot"], b["theta_ddot"]
-    ref_s, meas_s, x_s, xd_s, f_s, cmd_s = (
-        b[k] for k in ("theta_ref", "theta_meas", "x", "x_dot", "force", "command")
-    )
-    lim_s, sig_s, xpos_s, xquat_s = rec.limited, rec.signals, rec.xpos, rec.xquat
-    with_signals = [(u, controllers[u], sig) for u, sig in enumerate(sig_s) if sig]
+    plant.set_command(loop.command[0].tolist())
+    lim_s, xpos_s, xquat_s = rec.limited, rec.xpos, rec.xquat
+    with_signals = [c for c, sig in zip(controllers, rec.signals, strict=True) if sig]
     units = range(n_units)
     failures = loop.failures
+    add_row = rec.rows.append
     base = 0  # sample held in row 0 of the recorder's buffers (rec.start)
 
     # The recorder keeps every computed sample on each way out (Recorder.__exit__).
     # Overflow and NaN in the controllers or the plant are caught by the loop's checks (and in
     # the recorder's flush), and reported as errors: numpy's warnings would only add noise.
     with rec, plant, np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        rec.start_clock()
-        for k in range(n):
-            j = k - base
-            ids = loop.begin(k)
-            obs = loop.measure(k)
-            if not failures:
+        try:
+            rec.start_clock()
+            for k in range(n):
+                ids = loop.begin(k)
+                state = loop.measure(k)
                 loop.decide(k)
-            if failures:
-                raise failures[0][1]
-            ys, refs = loop.measurements, loop.ref_values
-            for i in units:
-                ref_s[j, i] = refs[i][0][0]
-                meas_s[j, i] = ys[i].position
-            for _i, c, sig in with_signals:
-                for name, value in zip(c.signals, c.signal_values(), strict=False):
-                    sig[name][j] = value
-            theta_s[j] = obs.theta[0]
-            thd_s[j] = obs.theta_dot[0]
-            thdd_s[j] = obs.theta_ddot[0]
-            x_s[j] = obs.x[0]
-            xd_s[j] = obs.x_dot[0]
-            if xpos_s is not None:
-                xpos_s[j] = plant.data.xpos
-                xquat_s[j] = plant.data.xquat
-            cmd_s[j] = loop.command[0]
-            applied, limited = loop.hold(ids)
-            if failures and not loop.row_kept(0):
-                raise failures[0][1]
-            f_s[j] = applied[0]
-            if limited is not None:
-                lim_s[j] = limited[0]
-            rec.done = done = k + 1
-            if failures:
-                raise failures[0][1]
-            if on_sample is not None:
-                on_sample(k, plant)
-            if done - base >= chunk:
-                rec.flush(done)
-                base = done
+                if failures:
+                    raise failures[0][1]
+                ys, refs = loop.measurements, loop.ref_values
+                if xpos_s is not None:
+                    xpos_s[k - base] = plant.data.xpos
+                    xquat_s[k - base] = plant.data.xquat
+                command = loop.command[0].tolist()
+                applied, limited = loop.hold(ids)
+                if failures and not loop.row_kept(0):
+                    raise failures[0][1]
+                add_row(
+                    (
+                        *state,
+                        [refs[i][0][0] for i in units],
+                        [y.position for y in ys],
+                        command,
+                        applied,
+                        [[*map(float, c.signal_values())] for c in with_signals],
+                    )
+                )
+                if limited is not None:
+                    lim_s[k - base] = limited[0]
+                rec.done = done = k + 1
+                if failures:
+                    raise failures[0][1]
+                if on_sample is not None:
+                    on_sample(k, plant)
+                if done - base >= chunk:
+                    rec.flush(done)
+                    base = done
+        finally:
+            rec.result.controller_seconds = loop.controller_seconds
     return rec.finish()

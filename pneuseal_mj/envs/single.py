@@ -242,6 +242,7 @@ class PneumaticSEAEnv(ClosedWhenCollected, gym.Env):
         )
         clipped = bool(clipped)  # a 0-d array when clipped
         loop, episode = self._loop, self._episode
+        loop.begin(episode.k)  # the sample held: what a failure message's time names
         loop.command[0] = force
         loop.hold(_FIRST)
         if not loop.failures:

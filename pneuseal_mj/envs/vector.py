@@ -197,12 +197,13 @@ class PneumaticSEAVectorEnv(ClosedWhenCollected, VectorEnv):
             self._reset_envs(reset_ids, [None] * reset_ids.size)
         if step_ids.size:
             loop = self._loop
+            k_now = np.array([e.k for e in self._episodes], dtype=np.int64)
+            loop.begin_each(k_now)  # each environment's sample held, for its failure messages
             loop.command[:] = 0.0
             loop.command[step_ids] = force[step_ids]
             loop.hold(step_ids)
             held = [int(i) for i in step_ids if int(i) not in loop.failures]
-            k_next = np.array([e.k + 1 for e in self._episodes], dtype=np.int64)
-            true = loop.measure_each(held, k_next)
+            true = loop.measure_each(held, k_now + 1)
             ok = []
             for i in step_ids:
                 failure = loop.failures.get(int(i))
