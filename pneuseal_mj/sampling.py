@@ -492,14 +492,7 @@ class Loop:
                     f = c.update(tk, y, ref)
                 except Exception as exc:  # noqa: BLE001  a user's controller: stops its simulation
                     spent[u] += perf() - t0
-                    self._stop(
-                        i,
-                        DECIDE,
-                        ControllerError(
-                            f"controller {type(c).__name__} (unit '{self.units[u]}') raised "
-                            f"{type(exc).__name__}: {exc} at t = {tk:.4f} s"
-                        ),
-                    )
+                    self._stop(i, DECIDE, _raised_error(c, self.units[u], exc, tk))
                     continue
                 spent[u] += perf() - t0
                 if not isinstance(f, float):
@@ -524,10 +517,7 @@ class Loop:
                         f = np.broadcast_to(np.asarray(f, dtype=float), ids.shape)
                 except Exception as exc:  # noqa: BLE001  the stack's simulations share its update
                     spent[u] += perf() - t0
-                    err = ControllerError(
-                        f"controller {type(lane.controller).__name__} (unit '{self.units[u]}') "
-                        f"raised {type(exc).__name__}: {exc} at t = {tk:.4f} s"
-                    )
+                    err = _raised_error(lane.controller, self.units[u], exc, tk)
                     for i in ids[self.running[ids]]:
                         self._stop(int(i), DECIDE, err)
                     continue
@@ -558,14 +548,7 @@ class Loop:
                 f = c.update(tk, ys[u], rv[u][0])
             except Exception as exc:  # noqa: BLE001  a user's controller: stops its simulation
                 spent[u] += perf() - t0
-                self._stop(
-                    0,
-                    DECIDE,
-                    ControllerError(
-                        f"controller {type(c).__name__} (unit '{self.units[u]}') raised "
-                        f"{type(exc).__name__}: {exc} at t = {tk:.4f} s"
-                    ),
-                )
+                self._stop(0, DECIDE, _raised_error(c, self.units[u], exc, tk))
                 return
             spent[u] += perf() - t0
             if not isinstance(f, float):
@@ -605,9 +588,8 @@ class Loop:
                 self.failures[int(i)] = (HOLD, err)
                 self.running[i] = False
                 if not isinstance(err, ChamberCollapseError):
-                    applied[j] = self.command[
-                        i
-                    ]  # reset or MuJoCo error: no meaningful applied force
+                    # reset or MuJoCo error: no meaningful applied force
+                    applied[j] = self.command[i]
                     if limited is not None:
                         limited[j] = False
         bad = ~(np.abs(applied) <= self.max_force[ids, None])
@@ -618,15 +600,8 @@ class Loop:
                     continue
                 u = int(np.flatnonzero(bad[j])[0])
                 tk = (self.k if self.k_of is None else int(self.k_of[i])) * self.L
-                self._stop(
-                    i,
-                    APPLIED,
-                    DivergenceError(
-                        f"unit '{self.units[u]}': applied motor force {applied[j, u]:.4g} N at "
-                        f"t = {tk:.4f} s exceeds {self._max_force[i]:.3g} N "
-                        "(check the actuator's gear)"
-                    ),
-                )
+                err = _applied_error(self.units[u], applied[j, u], tk, self._max_force[i])
+                self._stop(i, APPLIED, err)
         return applied, limited
 
     def _hold_one(self, plant):
@@ -646,15 +621,8 @@ class Loop:
         for u, f in enumerate(applied):
             if not abs(f) <= limit:
                 if 0 not in self.failures:
-                    self._stop(
-                        0,
-                        APPLIED,
-                        DivergenceError(
-                            f"unit '{self.units[u]}': applied motor force {f:.4g} N at "
-                            f"t = {self.k * self.L:.4f} s exceeds {limit:.3g} N "
-                            "(check the actuator's gear)"
-                        ),
-                    )
+                    err = _applied_error(self.units[u], f, self.k * self.L, limit)
+                    self._stop(0, APPLIED, err)
                 break
         return applied, limited
 
@@ -684,6 +652,22 @@ def _angle_error(unit, theta, tk, limit):
     return DivergenceError(
         f"unit '{unit}': hinge angle {theta:.3g} rad at t = {tk:.4f} s "
         f"exceeds {limit} rad (diverged)"
+    )
+
+
+def _raised_error(controller, unit, exc, tk):
+    """The ControllerError of an ``update`` that raised ``exc`` at ``tk`` [s]."""
+    return ControllerError(
+        f"controller {type(controller).__name__} (unit '{unit}') raised "
+        f"{type(exc).__name__}: {exc} at t = {tk:.4f} s"
+    )
+
+
+def _applied_error(unit, f, tk, limit):
+    """The DivergenceError of a motor force ``f`` [N] applied beyond ``limit`` [N] at ``tk``."""
+    return DivergenceError(
+        f"unit '{unit}': applied motor force {f:.4g} N at t = {tk:.4f} s exceeds {limit:.3g} N "
+        "(check the actuator's gear)"
     )
 
 
