@@ -60,6 +60,24 @@ def wait_for_rows(out, n, proc, timeout_s=300):
     raise AssertionError(f"no {n} rows in {timeout_s} s")
 
 
+def kill_sweep_after_rows(spec, out, n, *options, wait_s=60):
+    """``pneuseal sweep SPEC --out OUT OPTIONS`` in its own process, killed with SIGKILL (so no
+    ``finally`` of it runs) once sweep.json counts ``n`` rows."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pneuseal_mj", "sweep", str(spec), "--out", str(out), *options],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        wait_for_rows(out, n, proc)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=wait_s)
+    finally:
+        proc.kill()
+        proc.stderr.close()
+
+
 def read_rows(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))

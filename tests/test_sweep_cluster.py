@@ -9,10 +9,7 @@ takes most of their time to start); the node removal comes last, as it leaves on
 """
 
 import json
-import os
 import signal
-import subprocess
-import sys
 import textwrap
 import threading
 import time
@@ -20,7 +17,7 @@ import time
 import psutil  # a dependency of Ray
 import pytest
 import ray  # noqa: F401  the [ray] extra, installed by scripts/test.sh: missing is a failure, not a skip
-from test_sweep import wait_for_rows
+from test_sweep import kill_sweep_after_rows
 
 from pneuseal_mj.cli import main
 from pneuseal_mj.sweep import execute as sweep
@@ -151,34 +148,20 @@ def test_the_driver_killed_then_resume_on_the_same_cluster(cluster, local, tmp_p
     c, _ = cluster
     spec, expected = local
     out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pneuseal_mj",
-            "sweep",
-            str(spec),
-            "--out",
-            str(out),
-            "--backend",
-            "ray",
-            "--address",
-            c.address,
-            "--chunk-size",
-            "1",
-            "--no-figures",
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    # one chunk's rows on disk, then the driver is killed
+    kill_sweep_after_rows(
+        spec,
+        out,
+        1,
+        "--backend",
+        "ray",
+        "--address",
+        c.address,
+        "--chunk-size",
+        "1",
+        "--no-figures",
+        wait_s=30,
     )
-    try:
-        wait_for_rows(out, 1, proc)  # one chunk's rows are on disk
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=30)
-    finally:
-        proc.kill()
-        proc.stderr.close()
     info = json.loads((out / "sweep.json").read_text())
     assert info["status"] == "running" and 1 <= info["runs_written"] < 6  # no finally ran
     assert ray_sweep(spec, out, c.address, "--resume") == 0

@@ -11,13 +11,11 @@ import json
 import os
 import shutil
 import signal
-import subprocess
-import sys
 import textwrap
 import time
 
 import pytest
-from test_sweep import wait_for_rows
+from test_sweep import kill_sweep_after_rows
 
 from pneuseal_mj import batch
 from pneuseal_mj.cli import main
@@ -354,30 +352,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_rows(reference, tmp_path, c
     """A real kill -9 (no finally runs: sweep.json stays "running"), then --resume."""
     spec, expected = reference
     out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pneuseal_mj",
-            "sweep",
-            str(spec),
-            "--out",
-            str(out),
-            "--chunk-size",
-            "1",
-            "--no-figures",
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    try:
-        wait_for_rows(out, 2, proc)  # two finished chunks of one run
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=60)
-    finally:
-        proc.kill()
-        proc.stderr.close()
+    kill_sweep_after_rows(spec, out, 2, "--chunk-size", "1", "--no-figures")  # two chunks
     info = json.loads((out / "sweep.json").read_text())
     assert info["status"] == "running" and 2 <= info["runs_written"] < N_RUNS
     time.sleep(0.1)
