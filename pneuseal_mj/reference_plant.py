@@ -1,4 +1,4 @@
-"""An independent reference plant: the paper's equations in plain numpy, read from the MJCF text.
+"""An independent reference plant: the paper's equations in plain Python, read from the MJCF text.
 
 It shares nothing with the path MuJoCo runs (``gas.py``, ``friction.py``, ``disturbance.py``,
 ``schema.py``, ``params.py``, ``mjcf.py`` and ``callback.py``): it reads the ``<custom>``
@@ -29,6 +29,7 @@ bodies, no joint damping/stiffness/armature/friction loss/limits and unclamped a
 anything else raises ``ParameterError`` (use the MuJoCo plant).
 """
 
+import math
 import os
 import xml.etree.ElementTree as ET
 
@@ -218,8 +219,70 @@ class _Mjcf:
         return _floats(a.get("gear", "1"), "gear")[0]
 
 
+# The per-unit constants in the order ``_unit_accelerations`` unpacks them.
+_CONSTANTS = (
+    "A1", "A2", "V10", "V20", "P10", "P20", "n", "C", "Patm",
+    "cv_h", "cc_h", "cv_p", "cc_p", "a_h", "w_h", "ph_h", "a_p", "w_p", "ph_p",
+    "B", "I", "g_cos", "g_sin", "f_slide", "gear",
+)  # fmt: skip
+
+
+def _per_unit(values, n):
+    values = np.broadcast_to(np.asarray(values, dtype=float), (n,))
+    return [float(v) for v in values]
+
+
+def _sign(v):
+    return 1.0 if v > 0 else -1.0 if v < 0 else 0.0
+
+
+def _unit_gas(c, x, th):
+    """(absolute pressures P1, P2 [Pa], volumes V1, V2 [m^3]) of one unit with
+    constants ``c`` at piston position x [m] and hinge angle th [rad]; ``None`` pressures when a
+    chamber has no volume left."""
+    A1, A2, V10, V20, P10, P20, n, C = c[:8]
+    V1 = V10 - A1 * x + C * th
+    V2 = V20 + A2 * x - C * th
+    if V1 <= 0 or V2 <= 0:
+        return None, None, V1, V2
+    return P10 * (V10 / V1) ** n, P20 * (V20 / V2) ** n, V1, V2
+
+
+def _unit_accelerations(c, t, x, th, xd, thd, force_n):
+    """(x_ddot [m/s^2], theta_ddot [rad/s^2], V1 [m^3], V2 [m^3]) of one unit with constants
+    ``c`` (``_CONSTANTS``) at time t [s], state (x, theta, x_dot, theta_dot) and motor command
+    ``force_n`` [N]. The volumes come back for the collapse check (``None`` accelerations when
+    a chamber has no volume left)."""
+    A1, A2, C = c[0], c[1], c[7]
+    (cv_h, cc_h, cv_p, cc_p, a_h, w_h, ph_h, a_p, w_p, ph_p,
+     mass, inertia, g_cos, g_sin, f_slide, gear) = c[9:]  # fmt: skip
+    P1, P2, V1, V2 = _unit_gas(c, x, th)
+    if P1 is None:
+        return None, None, V1, V2
+    g1, g2 = P1 - c[8], P2 - c[8]
+    f_piston = (
+        -g1 * A1
+        + g2 * A2
+        - cv_p * xd
+        - cc_p * _sign(xd)
+        + a_p * math.sin(w_p * t + ph_p)
+        + gear * force_n
+        + f_slide
+    )
+    t_hinge = (
+        (g1 - g2) * C
+        - cv_h * thd
+        - cc_h * _sign(thd)
+        + a_h * math.sin(w_h * t + ph_h)
+        + g_cos * math.cos(th)
+        + g_sin * math.sin(th)
+    )
+    return f_piston / mass, t_hinge / inertia, V1, V2
+
+
 class ReferencePlant:
-    """The pneumatic SEA units of an MJCF model (path or XML text), integrated by a numpy RK4.
+    """The pneumatic SEA units of an MJCF model (path or XML text), integrated by its own RK4
+    on Python floats.
 
     Same interface as ``plants.MuJoCoPlant``. Friction and disturbances are evaluated at every
     RK4 stage, as MuJoCo evaluates the passive callback.
@@ -235,36 +298,7 @@ class ReferencePlant:
         self.physics_dt = doc.timestep
         if not self.physics_dt > 0:
             raise ParameterError(f"physics timestep must be > 0, got {self.physics_dt}")
-        cols = {
-            k: np.zeros(n)
-            for k in (
-                "A1",
-                "A2",
-                "V10",
-                "V20",
-                "P10",
-                "P20",
-                "n",
-                "C",
-                "Patm",
-                "cv_h",
-                "cc_h",
-                "cv_p",
-                "cc_p",
-                "a_h",
-                "w_h",
-                "ph_h",
-                "a_p",
-                "w_p",
-                "ph_p",
-                "B",
-                "I",
-                "g_cos",
-                "g_sin",
-                "f_slide",
-                "gear",
-            )
-        }
+        cols = {k: np.zeros(n) for k in _CONSTANTS}
         for i, (name, slide, hinge, g, fr, di) in enumerate(units):
             A1, A2, V10, V20, m1, m2, R, T, delta, r_out, r_in, Patm = g[:12]
             n_poly = g[12] if len(g) == 13 else 1.0
@@ -306,13 +340,14 @@ class ReferencePlant:
             c["g_sin"][i] = a @ np.cross(np.cross(a, r_perp), G)
             c["gear"][i] = doc.gear(slide)
         self.p = cols
-        self.state = np.zeros((4, n))  # rows: x, theta, x_dot, theta_dot
-        if initial_x is not None:
-            self.state[0] = initial_x
-        if initial_theta is not None:
-            self.state[1] = initial_theta
+        # The integrator works per unit on Python floats: a step is a few dozen operations on
+        # one value per unit, where numpy's per-call cost would be many times the arithmetic.
+        self._units = [tuple(float(cols[k][i]) for k in _CONSTANTS) for i in range(n)]
+        self._x = [0.0] * n if initial_x is None else _per_unit(initial_x, n)
+        self._th = [0.0] * n if initial_theta is None else _per_unit(initial_theta, n)
+        self._xd, self._thd = [0.0] * n, [0.0] * n
         self.time = 0.0
-        self.command = np.zeros(n)
+        self.command = [0.0] * n
 
     @classmethod
     def from_model(cls, pmodel, **kwargs):
@@ -331,75 +366,80 @@ class ReferencePlant:
         return False
 
     # --- the paper's equations ------------------------------------------------------------
-    def volumes(self, x, theta):
-        p = self.p
-        return p["V10"] - p["A1"] * x + p["C"] * theta, p["V20"] + p["A2"] * x - p["C"] * theta
+    def _gas(self, x, theta):
+        return [
+            _unit_gas(c, float(xi), float(ti))
+            for c, xi, ti in zip(self._units, x, theta, strict=True)
+        ]
 
     def pressures(self, x, theta):
-        """Absolute chamber pressures (P1, P2) [Pa]."""
-        V1, V2 = self.volumes(x, theta)
-        p = self.p
-        return p["P10"] * (p["V10"] / V1) ** p["n"], p["P20"] * (p["V20"] / V2) ** p["n"]
+        """Absolute chamber pressures (P1, P2) [Pa], arrays of one value per unit, at piston
+        positions x [m] and hinge angles theta [rad] (one per unit)."""
+        g = self._gas(x, theta)
+        return np.array([v[0] for v in g]), np.array([v[1] for v in g])
 
     def gas_forces(self, x, theta):
-        """(piston force [N], hinge torque [N m]) of the air, by virtual work of gauge pressures."""
+        """(piston force [N], hinge torque [N m]) of the air per unit, by virtual work of the
+        gauge pressures (as ``_unit_accelerations`` applies them)."""
         P1, P2 = self.pressures(x, theta)
         p = self.p
         g1, g2 = P1 - p["Patm"], P2 - p["Patm"]
-        # dV1/dx = -A1, dV2/dx = +A2; dV1/dtheta = +C, dV2/dtheta = -C
         return -g1 * p["A1"] + g2 * p["A2"], (g1 - g2) * p["C"]
 
-    def accelerations(self, t, s):
-        """(x_ddot [m/s^2], theta_ddot [rad/s^2]) at time t and state s, with the held command."""
-        x, th, xd, thd = s
-        V1, V2 = self.volumes(x, th)
-        bad = (V1 <= 0) | (V2 <= 0)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            chamber, volume = (1, V1[i]) if V1[i] <= 0 else (2, V2[i])
-            raise ChamberCollapseError(self.unit_names[i], chamber, t, float(x[i]), float(volume))
-        p = self.p
-        F, tau = self.gas_forces(x, th)
-        f_piston = (
-            F
-            - p["cv_p"] * xd
-            - p["cc_p"] * np.sign(xd)
-            + p["a_p"] * np.sin(p["w_p"] * t + p["ph_p"])
-            + p["gear"] * self.command
-            + p["f_slide"]
-        )
-        t_hinge = (
-            tau
-            - p["cv_h"] * thd
-            - p["cc_h"] * np.sign(thd)
-            + p["a_h"] * np.sin(p["w_h"] * t + p["ph_h"])
-            + p["g_cos"] * np.cos(th)
-            + p["g_sin"] * np.sin(th)
-        )
-        return f_piston / p["B"], t_hinge / p["I"]
+    def _accelerations(self, t, x, th, xd, thd):
+        """Per unit (x_ddot, theta_ddot) at time t for the states given (lists, one float per
+        unit), with the held command; raises ChamberCollapseError on a chamber without volume."""
+        out = []
+        for i, (c, f) in enumerate(zip(self._units, self.command, strict=True)):
+            xdd, thdd, V1, V2 = _unit_accelerations(c, t, x[i], th[i], xd[i], thd[i], f)
+            if xdd is None:
+                chamber, volume = (1, V1) if V1 <= 0 else (2, V2)
+                raise ChamberCollapseError(self.unit_names[i], chamber, t, x[i], volume)
+            out.append((xdd, thdd))
+        return out
 
     # --- plant interface ------------------------------------------------------------------
+    def observe_values(self):
+        """The true state at ``time``: five lists (theta, theta_dot, theta_ddot, x, x_dot) of
+        one float per unit."""
+        acc = self._accelerations(self.time, self._x, self._th, self._xd, self._thd)
+        return list(self._th), list(self._thd), [a for _, a in acc], list(self._x), list(self._xd)
+
     def observe(self):
-        x, th, xd, thd = self.state
-        _, thdd = self.accelerations(self.time, self.state)
-        return Observation(th.copy(), thd.copy(), thdd, x.copy(), xd.copy())
+        return Observation(*(np.array(v, dtype=float) for v in self.observe_values()))
 
     def set_command(self, force_n):
-        self.command = np.array(force_n, dtype=float)
-
-    def _deriv(self, t, s):
-        xdd, thdd = self.accelerations(t, s)
-        return np.stack((s[2], s[3], xdd, thdd))
+        self.command = _per_unit(force_n, len(self._units))
 
     def advance(self, nsteps):
         h = self.physics_dt
+        h2, h6 = h / 2, h / 6
+        acc = self._accelerations
+        x, th, xd, thd = self._x, self._th, self._xd, self._thd
+        units = range(len(x))
         for _ in range(nsteps):
-            t, s = self.time, self.state
-            k1 = self._deriv(t, s)
-            k2 = self._deriv(t + h / 2, s + h / 2 * k1)
-            k3 = self._deriv(t + h / 2, s + h / 2 * k2)
-            k4 = self._deriv(t + h, s + h * k3)
-            self.state = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            t = self.time
+            a1 = acc(t, x, th, xd, thd)
+            x2 = [x[i] + h2 * xd[i] for i in units]
+            th2 = [th[i] + h2 * thd[i] for i in units]
+            xd2 = [xd[i] + h2 * a1[i][0] for i in units]
+            thd2 = [thd[i] + h2 * a1[i][1] for i in units]
+            a2 = acc(t + h2, x2, th2, xd2, thd2)
+            x3 = [x[i] + h2 * xd2[i] for i in units]
+            th3 = [th[i] + h2 * thd2[i] for i in units]
+            xd3 = [xd[i] + h2 * a2[i][0] for i in units]
+            thd3 = [thd[i] + h2 * a2[i][1] for i in units]
+            a3 = acc(t + h2, x3, th3, xd3, thd3)
+            x4 = [x[i] + h * xd3[i] for i in units]
+            th4 = [th[i] + h * thd3[i] for i in units]
+            xd4 = [xd[i] + h * a3[i][0] for i in units]
+            thd4 = [thd[i] + h * a3[i][1] for i in units]
+            a4 = acc(t + h, x4, th4, xd4, thd4)
+            x = [x[i] + h6 * (xd[i] + 2 * xd2[i] + 2 * xd3[i] + xd4[i]) for i in units]
+            th = [th[i] + h6 * (thd[i] + 2 * thd2[i] + 2 * thd3[i] + thd4[i]) for i in units]
+            xd = [xd[i] + h6 * (a1[i][0] + 2 * a2[i][0] + 2 * a3[i][0] + a4[i][0]) for i in units]
+            thd = [thd[i] + h6 * (a1[i][1] + 2 * a2[i][1] + 2 * a3[i][1] + a4[i][1]) for i in units]
+            self._x, self._th, self._xd, self._thd = x, th, xd, thd
             self.time = t + h
-        if not np.isfinite(self.state).all():
+        if not all(map(math.isfinite, (*x, *th, *xd, *thd))):
             raise DivergenceError(f"non-finite state at t = {self.time:.4f} s")

@@ -27,7 +27,7 @@ CASES = {
 # 2 s: one whole period of the default cosine (omega = pi rad/s), so the comparison and the
 # tracking cover the reference's whole range, 0 to 1 rad, and both signs of every velocity (each
 # branch of the Coulomb terms); the transient is over by 1 s (the errors from 1 s on match those
-# from 2 s on, above). The numpy reference costs about 5 s of CPU per simulated second.
+# from 2 s on, above).
 BOTH = Settings(duration_s=2.0, settle_time_s=1.0)
 
 

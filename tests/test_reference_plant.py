@@ -125,8 +125,7 @@ def test_polytropic_pressure_by_hand_from_pv_n_constant(adiabatic):
 
 # 2 s of the open-loop run: two periods of its 20 N, 1 Hz force, both signs of every velocity,
 # and the link past 0.5 rad (measured 0.64 rad with friction and disturbance, 0.97 rad without;
-# 0.52 and 0.81 rad by 1.5 s and 3 s). The numpy reference costs about 5 s of CPU per simulated
-# second, so the runs are no longer than what the assertions need.
+# 0.52 and 0.81 rad by 1.5 s and 3 s).
 OPEN_LOOP_S = 2.0
 
 
