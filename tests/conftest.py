@@ -59,14 +59,17 @@ def table1():
 
 @pytest.fixture(scope="session")
 def fig4_rrd(tmp_path_factory):
-    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the recording and its metrics rows.
+    """`pneuseal reproduce fig4 --rrd DIR` through the CLI: the recording, its metrics rows,
+    the study's output directory ("out") and the paths the CLI printed ("printed").
 
     Made once per test session, not once per xdist worker: the files using it (the viewer's and
     the comparison's) may run on different workers, which share the base temporary directory's
     parent. The first worker to take the lock runs the study; the other waits, then reads the
     same files (nothing writes to them afterwards)."""
+    import contextlib
     import csv
     import fcntl
+    import io
     import os
 
     from pneuseal_mj import cli
@@ -78,11 +81,19 @@ def fig4_rrd(tmp_path_factory):
         fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
         if not (d / "complete").exists():
             argv = ["reproduce", "fig4", "--outdir", str(d / "out"), "--rrd", str(d / "rrd")]
-            assert cli.main(argv) == 0
+            printed = io.StringIO()
+            with contextlib.redirect_stdout(printed):
+                assert cli.main(argv) == 0
+            d.joinpath("printed.txt").write_text(printed.getvalue())
             (d / "complete").touch()
     with open(d / "out" / "fig4_metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    return {"rrd": d / "rrd" / "fig4.rrd", "rows": rows}
+    return {
+        "rrd": d / "rrd" / "fig4.rrd",
+        "rows": rows,
+        "out": d / "out",
+        "printed": (d / "printed.txt").read_text().split(),
+    }
 
 
 # Property tests (tests/test_fuzz.py). The default profile "ci": 200 examples per property,

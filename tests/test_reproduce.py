@@ -24,22 +24,30 @@ def _rows(path):
 
 @pytest.fixture(scope="module")
 def studies(tmp_path_factory):
+    # fig4 is the session's `fig4_rrd` run (the same study, with a recording), not a second one
     d = tmp_path_factory.mktemp("rep")
-    return d, {s: run_study(s, str(d), workers=2, log=None) for s in ("fig4", "fig5", "lpf")}
+    return d, {s: run_study(s, str(d), workers=2, log=None) for s in ("fig5", "lpf")}
 
 
 @pytest.fixture(scope="module")
-def outdir(studies):
-    return studies[0]
+def outdir(studies, fig4_rrd):
+    """Where each study wrote: {study: directory}."""
+    return {"fig4": fig4_rrd["out"], "fig5": studies[0], "lpf": studies[0]}
 
 
-def test_every_written_file_is_listed(studies, tmp_path, capsys):
+def test_every_written_file_is_listed(studies, fig4_rrd, tmp_path, capsys):
     d, listed = studies
     paths = [p for ps in listed.values() for p in ps]
     assert len(paths) == len(set(paths))
     assert sorted(os.path.basename(p) for p in paths) == sorted(os.listdir(d))
+    # fig4 through the CLI: every file of its output directory printed once, then its recording
+    printed, out = fig4_rrd["printed"], fig4_rrd["out"]
+    assert len(printed) == len(set(printed))
+    assert sorted(printed) == sorted(
+        [str(out / f) for f in os.listdir(out)] + [str(fig4_rrd["rrd"])]
+    )
     assert {"fig4_startup.md", "fig4_startup.csv", "fig4_startup.png", "fig4_metrics.csv"} <= set(
-        os.listdir(d)
+        os.listdir(out)
     )
     # and the CLI prints them, one per line (fig1b and linear: the studies without simulations)
     for study in ("fig1b", "linear"):
@@ -55,11 +63,11 @@ def test_fig4_has_no_figure_for_schemes_without_a_whole_trajectory_tau_o(outdir)
     from pneuseal_mj.studies.linear import whole_trajectory_tau_o
 
     assert whole_trajectory_tau_o() == {"foh": 1 / 400, "zoh": None, "euler": None}
-    assert not [f for f in os.listdir(outdir) if f.startswith(("fig4_zoh", "fig4_euler"))]
+    assert not [f for f in os.listdir(outdir["fig4"]) if f.startswith(("fig4_zoh", "fig4_euler"))]
 
 
 def test_sensor_startup_changes_only_the_first_samples(outdir):
-    rows = list(csv.DictReader(open(outdir / "fig4_startup.csv")))
+    rows = list(csv.DictReader(open(outdir["fig4"] / "fig4_startup.csv")))
     tde_d, tde_z, eso_d, eso_z = rows
     # measured F(1) = -1.71 kN (difference) against -49 N (zero)
     assert (
@@ -85,7 +93,7 @@ def test_fig1b_cli(tmp_path, capsys):
 
 
 def test_fig4_tde_more_accurate_than_eso_at_similar_effort(outdir):
-    rows = _rows(outdir / "fig4_metrics.csv")
+    rows = _rows(outdir["fig4"] / "fig4_metrics.csv")
     tde, eso = rows["TDE (beta_bar 250, tau_c 1/15)"], rows["ESO (deviation: tau_o 1/400)"]
     assert rows["ESO (paper: tau_o 1/30)"]["status"].startswith("stopped")
     assert tde["status"] == eso["status"] == "completed"
@@ -94,11 +102,12 @@ def test_fig4_tde_more_accurate_than_eso_at_similar_effort(outdir):
     # accurate at similar effort" keeps its numbers: x8 at least, +16 % at most
     assert float(tde["rms_error_rad"]) < float(eso["rms_error_rad"]) / 8
     assert 0.115 < float(tde["rms_force_n"]) / float(eso["rms_force_n"]) - 1 < 0.16
-    assert (outdir / "fig4.png").stat().st_size < 150_000
+    assert (outdir["fig4"] / "fig4.png").stat().st_size < 150_000
 
 
 def test_fig5_tde_less_affected_by_noise(outdir):
-    clean, noisy = _rows(outdir / "fig4_metrics.csv"), _rows(outdir / "fig5_metrics.csv")
+    clean = _rows(outdir["fig4"] / "fig4_metrics.csv")
+    noisy = _rows(outdir["fig5"] / "fig5_metrics.csv")
     t, e = "TDE (beta_bar 250, tau_c 1/15)", "ESO (deviation: tau_o 1/400)"
     tde_ratio = float(noisy[t + "|noise"]["rms_force_n"]) / float(clean[t]["rms_force_n"])
     eso_ratio = float(noisy[e + "|noise"]["rms_force_n"]) / float(clean[e]["rms_force_n"])
@@ -108,7 +117,7 @@ def test_fig5_tde_less_affected_by_noise(outdir):
 
 
 def test_lpf_beta_bar_acts_as_low_pass(outdir):
-    rows = list(csv.DictReader(open(outdir / "lpf_noise.csv")))
+    rows = list(csv.DictReader(open(outdir["lpf"] / "lpf_noise.csv")))
     noise = [float(r["rms_noise_induced_force_n"]) for r in rows[:3]]  # beta_bar 250, 400, 600
     # measured 2.42, 1.16, 0.71 N: roughly proportional to 1 / beta_bar
     assert noise[0] > noise[1] > noise[2]
