@@ -22,6 +22,7 @@ from .results import save_npz
 # The simulate options live in run_options (sweeps read them too); their names stay importable here.
 from .run_options import (  # noqa: F401
     add_simulate_arguments,
+    at_least_two,
     controller_option_table,
     controller_options,
     joint_options,
@@ -377,6 +378,18 @@ def add_fit_arguments(p):
         ),
     )
     p.add_argument(
+        "--static-points",
+        type=at_least_two,
+        default=d.static_points,
+        help=f"equilibria across each range for the linear margins (default {d.static_points})",
+    )
+    p.add_argument(
+        "--reference-points",
+        type=at_least_two,
+        default=d.reference_points,
+        help=f"samples of the reference for the linear margins (default {d.reference_points})",
+    )
+    p.add_argument(
         "--no-schedule",
         dest="schedule",
         action="store_false",
@@ -398,6 +411,8 @@ def cmd_fit(args):
         gain_margin=args.gain_margin,
         min_decay_rate_1_s=args.min_decay_rate,
         check_duration_s=args.check_duration,
+        static_points=args.static_points,
+        reference_points=args.reference_points,
         schedule=args.schedule,
     )
     result = fit.fit_joints(

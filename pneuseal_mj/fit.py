@@ -113,10 +113,10 @@ class FitOptions:
     def validate(self):
         if not self.controllers:
             raise ParameterError("the fit needs at least one candidate controller")
-        if not (isinstance(self.schedule_points, int) and self.schedule_points >= 2):
-            raise ParameterError(
-                f"schedule_points must be an integer >= 2, got {self.schedule_points}"
-            )
+        for name in ("schedule_points", "static_points", "reference_points"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and v >= 2):
+                raise ParameterError(f"{name} must be an integer >= 2, got {v!r}")
         if not 0 < self.volume_floor < 1:
             raise ParameterError(f"volume_floor must be in (0, 1), got {self.volume_floor}")
         for name in ("torque_margin",):

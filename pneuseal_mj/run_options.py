@@ -44,6 +44,7 @@ _nonnegative = _argument_type(NONNEGATIVE.parse)
 _finite = _argument_type(Real().parse)
 _positive_int = _argument_type(Count(1).parse)
 _nonnegative_int = _argument_type(Count(0).parse)
+at_least_two = _argument_type(Count(2).parse)
 
 
 class ControllerOption(NamedTuple):

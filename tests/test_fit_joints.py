@@ -314,12 +314,23 @@ def test_cli_fits_two_joints_and_simulate_runs_the_recommendation(tmp_path, caps
             "0.8",
             "--check-duration",
             "1",
+            # the linear margins at FAST's points, without the scheduled candidates (each adds a
+            # fit of its own; test_scheduled_gain covers them): 2 s instead of 25-80 s
+            "--static-points",
+            str(FAST["static_points"]),
+            "--reference-points",
+            str(FAST["reference_points"]),
+            "--no-schedule",
             "-o",
             str(out),
         ]
     )
     text = capsys.readouterr().out
     assert rc == 0 and "unit shoulder on shoulder" in text and "unit elbow on elbow_joint" in text
+    assert "scheduled" not in text
+    # the options reached the fit: the report's static points are 0.5 / 4 apart, not 0.5 / 8
+    report = (tmp_path / "fitted.fit.md").read_text()
+    assert "| static | - | (0.125, 0) |" in report and "(0.0625, 0)" not in report
     pm = PneumaticModel.load(out)
     assert [u.name for u in pm.units] == ["shoulder", "elbow"]
     chosen = pm.units[0].controller_name
@@ -372,6 +383,14 @@ def test_cli_fits_two_joints_and_simulate_runs_the_recommendation(tmp_path, caps
     )
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--range: 1 given for 2 joints" in err
+    for option in ("--static-points", "--reference-points"):
+        argv = ["fit", str(path), "--joint", "shoulder", option, "1", "-o", str(tmp_path / "y.xml")]
+        with pytest.raises(SystemExit) as info:  # argparse rejects it before any fit
+            cli.main(argv)
+        err = capsys.readouterr().err
+        assert info.value.code == 2 and err.count("\n") == 1 and option in err, err
+        with pytest.raises(ParameterError, match=option[2:].replace("-", "_")):
+            fit.FitOptions(**{option[2:].replace("-", "_"): 1}).validate()
 
 
 class _Hold(ctl.Controller):
