@@ -69,8 +69,15 @@ class LinearPlant:
         return C_pos, self.A[self.acc_rows].copy()
 
     def discretise(self, dt):
-        """(Ad, Bd) of the zero-order-hold sampled plant over dt [s]."""
-        return linsys.discretise(self.A, self.B, dt)
+        """(Ad, Bd) of the zero-order-hold sampled plant over dt [s] (copies)."""
+        # A stability map closes many loops around one plant: the exponential is kept, under
+        # a key of the matrices' bytes, so a plant whose A or B was changed is discretised anew
+        key = (float(dt), self.A.tobytes(), self.B.tobytes())
+        kept = getattr(self, "_discrete", None)
+        if kept is None or kept[0] != key:
+            kept = self._discrete = (key, linsys.discretise(self.A, self.B, dt))
+        Ad, Bd = kept[1]
+        return Ad.copy(), Bd.copy()
 
 
 def _qacc(m, d, qpos, qvel, ctrl):

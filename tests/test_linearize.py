@@ -242,3 +242,18 @@ def test_learning_gain_readings_against_gamma(plant0):
             assert lz.closed_loop(
                 plant0, ctl.TDELearning(DT, gamma=g, learning_gains=reading), 1e-3
             ).stable
+
+
+def test_a_kept_discretisation_follows_the_plant_matrices():
+    from pneuseal_mj.controllers import linsys
+
+    P = lz.linearize(theta=0.3)
+    Ad, Bd = P.discretise(DT)
+    Ad[:] = 0.0  # a copy: the kept exponential is not the caller's to change
+    again, _ = P.discretise(DT)
+    assert np.array_equal(again, linsys.discretise(P.A, P.B, DT)[0]) and again.any()
+    P.A[0, 0] += 1.0  # changed in place: discretised anew
+    changed, _ = P.discretise(DT)
+    assert np.array_equal(changed, linsys.discretise(P.A, P.B, DT)[0])
+    assert not np.array_equal(changed, again)
+    assert not np.array_equal(P.discretise(DT / 2)[0], changed)  # and per period

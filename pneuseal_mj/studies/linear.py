@@ -111,20 +111,17 @@ def eso_stability_map(dt=paper.PERIOD_S):
     from ..controllers.linsys import OBSERVER_DISCRETISATIONS
 
     plants = [lz.linearize(theta=th) for th in paper.MAP_THETA]
-    return {
-        scheme: np.array(
-            [
-                [
-                    lz.closed_loop(
-                        P, ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / inv}, discretization=scheme), dt
-                    ).spectral_radius
-                    for inv in paper.MAP_INV_TAU_O
-                ]
-                for P in plants
-            ]
+    out = {}
+    for scheme in OBSERVER_DISCRETISATIONS:
+        # the observer does not depend on the angle: one ESO (one discretisation) per tau_o
+        esos = [
+            ctl.ESO(dt, **{**paper.ESO, "tau_o": 1 / inv}, discretization=scheme)
+            for inv in paper.MAP_INV_TAU_O
+        ]
+        out[scheme] = np.array(
+            [[lz.closed_loop(P, c, dt).spectral_radius for c in esos] for P in plants]
         )
-        for scheme in OBSERVER_DISCRETISATIONS
-    }
+    return out
 
 
 def whole_trajectory_tau_o():
