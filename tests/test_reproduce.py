@@ -330,7 +330,24 @@ def test_multijoint_study_is_in_the_cli_but_not_in_all(tmp_path, capsys):
     assert len(err) == 1 and "not a directory" in err[0]
 
 
-def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(tmp_path, capsys):
+def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(
+    tmp_path, capsys, monkeypatch
+):
+    from pneuseal_mj.studies import multijoint
+
+    # The study's runs are simulated once: the script is handed what the study computed (it is
+    # deterministic, so a second computation would only repeat it), and must print and draw the
+    # same from it.
+    computed, calls, study = [], [], multijoint.study
+
+    def computed_once(duration_s):
+        calls.append(duration_s)
+        if not computed:
+            computed.append((duration_s, study(duration_s)))
+        assert computed[0][0] == duration_s
+        return computed[0][1]
+
+    monkeypatch.setattr(multijoint, "study", computed_once)
     paths = run_study("multijoint", str(tmp_path / "out"), duration_s=MJ_DURATION_S, log=None)
     assert (
         sorted(os.path.basename(p) for p in paths)
@@ -356,5 +373,6 @@ def test_multijoint_study_lists_its_files_and_its_script_prints_the_same_report(
     )
     fig = tmp_path / "figure.png"
     assert script["main"](["--duration", str(MJ_DURATION_S), "--figure", str(fig)]) == 0
+    assert len(computed) == 1 and len(calls) == 2  # the study's writer, then the script
     assert capsys.readouterr().out == report + f"\nwrote {fig}\n"
     assert fig.read_bytes() == (tmp_path / "out" / "multijoint.png").read_bytes()
