@@ -52,9 +52,11 @@ class SampleBar:
 
     def __init__(self, stream, enabled=True):
         self._stream, self._enabled, self._bar, self._done = stream, enabled, None, 0
+        self._opening = False
 
     def __call__(self, k, n):
         if self._bar is None:
+            self._opening = True
             self._bar = bar(
                 n, self._stream, unit="sample", desc="simulating", enabled=self._enabled
             )
@@ -67,3 +69,9 @@ class SampleBar:
         """End the bar's line (where it stopped, for a run that stopped early); idempotent."""
         if self._bar is not None:
             self._bar.close()
+        elif self._opening and self._enabled and self._stream.isatty():
+            # Ctrl-C while tqdm was drawing the bar's first line: the bar never reached us to
+            # be closed, so end the line it may have drawn (at worst one blank line)
+            self._stream.write("\n")
+            self._stream.flush()
+        self._opening = False

@@ -63,3 +63,23 @@ def test_a_piped_sweep_writes_no_bar(tmp_path, capsys):
     assert main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--no-figures"]) == 0
     err = capsys.readouterr().err
     assert "it/s" not in err and "run/s" not in err and "|" not in err
+
+
+def test_a_bar_interrupted_while_it_is_drawn_still_ends_its_line(monkeypatch):
+    # Ctrl-C can land inside tqdm's constructor, after its first line is written: the bar
+    # object never reaches SampleBar, and the message that follows must not join that line.
+    import pytest
+
+    out = Terminal()
+
+    def drawn_then_interrupted(total, stream, **kwargs):
+        stream.write("\rsimulating:   0%|          | 0/600 [00:00<?, ?sample/s]")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(progress, "bar", drawn_then_interrupted)
+    shown = progress.SampleBar(out)
+    with pytest.raises(KeyboardInterrupt):
+        shown(0, 600)
+    shown.close()
+    shown.close()  # idempotent: one line end
+    assert out.getvalue().endswith("sample/s]\n") and out.getvalue().count("\n") == 1
