@@ -60,6 +60,21 @@ def discretise(F, B, dt, method="zoh"):
     return Phi, Gamma
 
 
+_BLAS = []  # threadpoolctl's controller of the BLAS libraries loaded, made on first use
+
+
+def _one_blas_thread():
+    """A context in which scipy's BLAS and LAPACK run on the calling thread alone. On these
+    small matrices (a few dozen rows at most) OpenBLAS's worker threads cost many times the
+    arithmetic: ``expm`` of a 10 x 10 matrix took 2.5-8 ms with two threads on a 2-core
+    machine and 0.1 ms on one. The previous limits are restored on leaving."""
+    if not _BLAS:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS.append(ThreadpoolController())  # after scipy.linalg: it sees scipy's OpenBLAS
+    return _BLAS[0].limit(limits=1, user_api="blas")
+
+
 def hold_ramp(F, B_hold, G_ramp, dt):
     """Exact discretisation of x' = F x + B_hold u + G_ramp y over one period dt [s].
 
@@ -84,9 +99,9 @@ def hold_ramp(F, B_hold, G_ramp, dt):
     # exp(D^-1 M D) = D^-1 exp(M) D; D holds powers of two, so undoing it is exact. With
     # extreme gains (1e300) scipy casts the unused permutation slots of huge scale factors to
     # int, warning "invalid value in cast"; permute=False never reads them.
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"), _one_blas_thread():
         Mb, (d, _) = matrix_balance(M * dt, permute=False, separate=True)
-    E = expm(Mb) * d[:, None] / d[None, :]
+        E = expm(Mb) * d[:, None] / d[None, :]
     Phi = E[:n, :n]
     Gu = E[:n, n : n + m]
     G0 = E[:n, n + m : n + m + p]

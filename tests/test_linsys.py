@@ -104,3 +104,24 @@ def test_controllers_import_without_scipy():
         "controllers.ESO(1e-3); assert 'scipy.linalg' in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_exponential_runs_on_one_blas_thread_and_the_limits_come_back(monkeypatch):
+    import scipy.linalg
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    seen, expm = [], scipy.linalg.expm
+
+    def watched(M):
+        seen.append(blas_threads())
+        return expm(M)
+
+    monkeypatch.setattr(scipy.linalg, "expm", watched)
+    with threadpool_limits(limits=2, user_api="blas"):  # what a 2-core machine starts with
+        before = blas_threads()
+        hold_ramp(-np.eye(3), np.ones(3), np.ones(3), 1e-3)
+        assert blas_threads() == before and 2 in before
+    assert seen and all(n == 1 for n in seen[0]), seen
