@@ -303,11 +303,25 @@ def test_keep_series_writes_one_npz_per_run(local_sweep):
     assert np.sqrt(np.mean(e**2)) == pytest.approx(float(rows[3]["sea.rms_error_rad"]), rel=1e-12)
 
 
+@pytest.fixture(scope="module")
+def ray_session():
+    """A Ray already running in this process, as in a notebook: the sweeps below use it and
+    leave it running (a sweep's own start of a local Ray: test_sweep_recording.py)."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("which,chunk,n_runs", [("local_sweep", 3, 8), ("compare_sweep", 2, 4)])
-def test_ray_backend_gives_the_local_metrics(request, tmp_path, capsys, which, chunk, n_runs):
+def test_ray_backend_gives_the_local_metrics(
+    request, tmp_path, capsys, monkeypatch, ray_session, which, chunk, n_runs
+):
     # compare_sweep: the [options.*] tables travel to the workers in the BatchJobs
     spec, out = request.getfixturevalue(which)
+    monkeypatch.setattr(ray_session, "init", lambda *a, **k: pytest.fail("a second ray.init"))
     code, _, err = run_cli(
         capsys,
         "sweep",
@@ -321,6 +335,7 @@ def test_ray_backend_gives_the_local_metrics(request, tmp_path, capsys, which, c
         "--no-figures",
     )
     assert code == 0, err
+    assert ray_session.is_initialized()  # the process's Ray, not the sweep's to shut down
     assert json.loads((tmp_path / "ray" / "sweep.json").read_text())["runs_written"] == n_runs
     local, ray = read_rows(out / "runs.csv"), read_rows(tmp_path / "ray" / "runs.csv")
     assert len(ray) == len(local) == n_runs

@@ -124,15 +124,22 @@ class RayBackend:
         self.address = address
         self.threads = threads or 1
         quiet = dict(log_to_driver=False, logging_level=logging.ERROR)
-        try:
-            if address:
-                self.ray.init(address=address, **quiet)
-            else:
-                self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
-        except Exception as exc:  # noqa: BLE001  Ray raises several kinds; one line for all
-            where = f"the Ray cluster at {address}" if address else "a local Ray instance"
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise PneusealError(f"--backend ray: cannot start or reach {where}: {first}") from None
+        # A process that already runs Ray (a notebook's session, a driver script's) keeps it:
+        # the sweep's tasks go there, and closing the sweep does not shut it down
+        self.owned = not (address is None and self.ray.is_initialized())
+        if self.owned:
+            try:
+                if address:
+                    self.ray.init(address=address, **quiet)
+                else:
+                    self.ray.init(num_cpus=os.cpu_count(), include_dashboard=False, **quiet)
+            except Exception as exc:  # noqa: BLE001  Ray raises several kinds; one line for all
+                where = f"the Ray cluster at {address}" if address else "a local Ray instance"
+                text = str(exc).strip()
+                first = text.splitlines()[0] if text else type(exc).__name__
+                raise PneusealError(
+                    f"--backend ray: cannot start or reach {where}: {first}"
+                ) from None
         # A worker process or node that dies takes its task with it: Ray reruns such a task
         # elsewhere up to RAY_TASK_RETRIES times (a chunk is independent of where it runs, so
         # the rerun gives the same rows). An exception raised by the chunk itself is not
@@ -180,7 +187,8 @@ class RayBackend:
                 ray.cancel(ref, force=True)
 
     def close(self):
-        self.ray.shutdown()
+        if self.owned:
+            self.ray.shutdown()
 
 
 # --- outputs ----------------------------------------------------------------------------
