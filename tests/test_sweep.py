@@ -309,9 +309,16 @@ def ray_session():
     leave it running (a sweep's own start of a local Ray: test_sweep_recording.py)."""
     import ray
 
+    # ray.init installs its own SIGTERM handler and shutdown leaves it: the sweep tests that
+    # follow in this process check that a sweep restores the handler it found
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray
-    ray.shutdown()
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+        for s, handler in handlers.items():
+            signal.signal(s, handler)
 
 
 @pytest.mark.slow
