@@ -189,7 +189,7 @@ class BatchPlant(Failures):
         )
         self._expected_time[ids] = self._time[ids]
         for i in ids:
-            self._failed.pop(int(i), None)
+            self.errors.pop(int(i), None)
         self._alive[ids] = True
         if forward and self.forces.active:
             self._forward(ids)
@@ -288,9 +288,7 @@ class BatchGroup:
         return self.plant.force_limited(self.ids[ids], command_n, applied_force_n)
 
     def failed(self):
-        return {
-            int(self._local[i]): e for i, e in self.plant._failed.items() if self._local[i] >= 0
-        }
+        return {int(self._local[i]): e for i, e in self.plant.errors.items() if self._local[i] >= 0}
 
     def fail(self, sim, error):
         self.plant.fail(self.ids[sim], error)

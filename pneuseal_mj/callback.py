@@ -90,6 +90,7 @@ FRICTION_MODES = {True: 0.0, False: 1.0, "viscous": 2.0}
 _lock = threading.Lock()
 _compiled = None  # the numba cfunc, compiled (or loaded from the cache) on first use
 _stray = None  # its stray-call counter, an int64 array of one element
+_stray_count = None  # the same counter as a memoryview (a Python int per read)
 _active = {}  # id(mjModel) -> PneumaticForces, to refuse the same model twice
 
 
@@ -202,11 +203,15 @@ def kernel_constants():
 def compiled_callback():
     """The compiled callback (``callback_cache.LoadedCallback``): loaded from the machine's cache,
     or compiled on first use (seconds) and stored."""
-    global _compiled, _stray
+    global _compiled, _stray, _stray_count
     with _lock:
         if _compiled is None:
             cb = callback_cache.compiled(kernel_constants())
-            _stray = np.ctypeslib.as_array((ctypes.c_int64 * 1).from_address(cb.counter_address))
+            counter = (ctypes.c_int64 * 1).from_address(cb.counter_address)
+            _stray = np.ctypeslib.as_array(counter)
+            # the same counter read as a Python int: ``check``'s per-sample read, in less than
+            # half the time of a numpy element read
+            _stray_count = memoryview(counter).cast("B").cast("q")
             _compiled = cb
         return _compiled
 
@@ -337,17 +342,17 @@ class PneumaticForces:
         """After stepping ``data``: raise ``ChamberCollapseError`` if one of its chambers collapsed,
         ``CallbackSlotError`` if it was never prepared (it got no pneumatic forces), or if since
         entering some call left a pneumatic model without its forces (``stray_calls``).
-        ``userdata``: ``data.userdata``, if the caller holds it (reading it from ``data`` makes a
-        new array each time, a noticeable part of a sample)."""
+        ``userdata``: ``data.userdata`` (or a memoryview of it), if the caller holds it (reading
+        it from ``data`` makes a new array each time, a noticeable part of a sample)."""
         ud = data.userdata if userdata is None else userdata
         # the common case in three reads: nothing collapsed, prepared, no stray call
         if (
             ud[self._collapsed_at] == 0.0
             and ud[self._prepared_at] == 1.0
-            and _stray[0] == self._stray_at_enter
+            and _stray_count[0] == self._stray_at_enter
         ):
             return
-        block = ud[self.block]
+        block = np.asarray(ud)[self.block]
         err = collapse_error(self.pmodel, block)
         if err is not None:
             raise err

@@ -17,3 +17,18 @@ class Observation(NamedTuple):
     theta_ddot: np.ndarray  # [rad/s^2]
     x: np.ndarray  # piston position [m]
     x_dot: np.ndarray  # [m/s]
+
+
+# The true state as one tuple of floats (``plants.MuJoCoPlant.observe_state``, what a single
+# run works on): these fields in this order, n_units values each.
+STATE = Observation._fields
+
+
+def state_lists(state, n_units):
+    """A state tuple as five lists (``STATE`` order) of ``n_units`` floats."""
+    return tuple(list(state[i * n_units : (i + 1) * n_units]) for i in range(len(STATE)))
+
+
+def state_tuple(values):
+    """Five per-unit sequences (``STATE`` order) as one state tuple."""
+    return tuple(v for seq in values for v in seq)

@@ -7,6 +7,7 @@ Both expose the same small interface, so every controller runs unchanged on eith
     plant.unit_names
     with plant:                   acquire resources (the MuJoCo callback slot)
     plant.observe() -> Observation of the true state at plant.time (arrays, one entry per unit)
+    plant.observe_values()        the same as five lists of floats (what a single run reads)
     plant.set_command(force_n)    motor forces [N], held until the next call; afterwards
     plant.applied_force_n         the force each motor applies to its piston [N] (one per unit:
                                   what the model's limits and gear let through) and
@@ -14,12 +15,14 @@ Both expose the same small interface, so every controller runs unchanged on eith
     plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
 """
 
+from operator import itemgetter
+
 import mujoco
 import numpy as np
 
 from .callback import PneumaticForces
 from .errors import DivergenceError
-from .observation import Observation
+from .observation import Observation, state_lists
 from .reference_plant import ReferencePlant
 
 
@@ -84,20 +87,22 @@ def direct_actuators(m, act):
 
 class Failures:
     """Which simulations of a plant stopped, and why: ``live()`` ids, ``failed()`` {id: error},
-    ``fail(id, error)`` (the first error of a simulation is kept)."""
+    ``fail(id, error)`` (the first error of a simulation is kept). ``errors`` is that record
+    itself, {id: error}, for a loop that looks at it every sample (``failed()`` copies it):
+    read it, do not write it."""
 
     def _init_failures(self, nsim):
-        self._failed = {}
+        self.errors = {}
         self._alive = np.ones(nsim, dtype=bool)
 
     def live(self):
         return np.flatnonzero(self._alive).astype(np.int32)
 
     def failed(self):
-        return dict(self._failed)
+        return dict(self.errors)
 
     def fail(self, sim, error):
-        self._failed.setdefault(int(sim), error)
+        self.errors.setdefault(int(sim), error)
         self._alive[sim] = False
 
 
@@ -122,15 +127,22 @@ class MuJoCoPlant:
         self.physics_dt = pmodel.timestep
         self.forces = PneumaticForces(pmodel, friction=friction, disturbance=disturbance)
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
-        # Per sample the loop reads five values per unit and writes one: through views made
-        # once (``data.qpos`` makes a new array object at every access) and plain int indexes
+        # Per sample the loop reads five values per unit and writes one. ``data.qpos`` makes a
+        # new array object at every access and a numpy element read or write costs about twice
+        # a memoryview's, so the arrays are wrapped once; ``observe_state`` picks the units'
+        # values out of qpos + qvel + qacc (as one list) with one itemgetter.
         d = self.data
-        self._qpos, self._qvel, self._qacc, self._ctrl = d.qpos, d.qvel, d.qacc, d.ctrl
-        self._userdata = d.userdata
-        self._index = tuple(a.tolist() for a in (self._hq, self._hd, self._sq, self._sd))
+        self._qpos, self._qvel, self._qacc = d.qpos, d.qvel, d.qacc
+        self._userdata = memoryview(d.userdata)
+        self._ctrl = memoryview(d.ctrl)
+        nq, nv = self.model.nq, self.model.nv
+        hq, hd, sq, sd = (a.tolist() for a in (self._hq, self._hd, self._sq, self._sd))
+        picks = hq + [nq + i for i in hd] + [nq + nv + i for i in hd] + sq + [nq + i for i in sd]
+        self._pick = itemgetter(*picks)  # five or more: always a tuple
         self._act_list = self._act.tolist()
-        self._limits = ActuatorLimits(self.model, self._act)
-        self._direct = direct_actuators(self.model, self._act) and not self._limits.any
+        self._ctrl_of = list(enumerate(self._act_list))  # (unit, actuator); a zip costs more
+        self.limits = ActuatorLimits(self.model, self._act)
+        self._direct = direct_actuators(self.model, self._act) and not self.limits.any
         self.applied_force_n = np.zeros(len(self._act))
         self.force_limited = np.zeros(len(self._act), dtype=bool)
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta, qpos=initial_qpos)
@@ -152,27 +164,29 @@ class MuJoCoPlant:
 
     def observe_values(self):
         """``observe`` as five lists of floats (theta, theta_dot, theta_ddot, x, x_dot), one
-        value per unit: what the single-run loop works on (``sampling.SinglePlant``)."""
+        value per unit."""
+        return state_lists(self.observe_state(), len(self._act_list))
+
+    def observe_state(self):
+        """The true state at the plant's time as one tuple of floats: theta, theta_dot,
+        theta_ddot, x, x_dot, one value per unit each, in that order (``observation.STATE``):
+        what the single-run loop works on (``sampling.SinglePlant``) and records."""
         # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
         # acceleration of the current state, which is what an accelerometer reads at t_k.
         d = self.data
         mujoco.mj_forward(self.model, d)
         self.forces.check(d, self._userdata)
-        q, v, a = self._qpos.tolist(), self._qvel.tolist(), self._qacc.tolist()
-        hq, hd, sq, sd = self._index
-        return (
-            [q[i] for i in hq],
-            [v[i] for i in hd],
-            [a[i] for i in hd],
-            [q[i] for i in sq],
-            [v[i] for i in sd],
-        )
+        return self._pick(self._qpos.tolist() + self._qvel.tolist() + self._qacc.tolist())
 
     def set_command(self, force_n):
         """Motor forces [N] (one per unit, array or sequence), held from now on."""
+        if len(force_n) != len(self._ctrl_of):
+            raise ValueError(
+                f"need one motor force per unit ({len(self._ctrl_of)}), got {len(force_n)}"
+            )
         ctrl = self._ctrl
-        for a, f in zip(self._act_list, force_n, strict=True):
-            ctrl[a] = f
+        for u, a in self._ctrl_of:
+            ctrl[a] = force_n[u]
         if self._direct:  # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
             self.applied_force_n = list(force_n)
             return
@@ -181,8 +195,8 @@ class MuJoCoPlant:
         # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
         mujoco.mj_fwdActuation(self.model, d)
         self.applied_force_n = d.qfrc_actuator[self._sd]  # fancy indexing: a copy
-        if self._limits.any:  # most models: skip the comparisons (a few us per sample)
-            self.force_limited = self._limits.clamped(
+        if self.limits.any:  # most models: skip the comparisons (a few us per sample)
+            self.force_limited = self.limits.clamped(
                 u, d.actuator_force[self._act], self.applied_force_n
             )
 

@@ -12,31 +12,29 @@ a partial result, which the logger gets and the raised exception carries.
 import math
 import time as _time
 from dataclasses import asdict
-from itertools import chain
 
 import numpy as np
 
 from . import gas, memory
 from .errors import DivergenceError, MemoryBudgetError, SimulationError, SimulationInterrupted
 from .metrics import RunningMetrics
+from .observation import STATE
 from .registry import controller_record
 from .results import DERIVED, SERIES, SimulationResult
 
-# What one sample's row holds (``Recorder.rows``): per unit, one list each of the true state,
-# the reference and measured angle, the command and the applied force; then, per controller
-# with signals (in unit order), its ``signal_values()`` as floats.
-ROW = (
-    "theta",
-    "theta_dot",
-    "theta_ddot",
-    "x",
-    "x_dot",
-    "theta_ref",
-    "theta_meas",
-    "command",
-    "force",
-    "signals",
-)
+# What one sample's row in ``Recorder.values`` holds, one float after another: the true state
+# (``observation.STATE``: theta, theta_dot, theta_ddot, x, x_dot, n_units values each, in that
+# order), then per unit its ``UNIT_ROW`` (the reference and the measured angle, the command
+# and the applied force). The signals of each controller that has any go into its own flat
+# list (``Recorder.signal_rows``), its ``signals``' number of floats per sample.
+UNIT_ROW = ("theta_ref", "theta_meas", "command", "force")
+
+
+def fit_signals(values, width):
+    """A controller's signal values for a row of ``width``: in name order, 0.0 for a missing
+    one, extra ones dropped (a controller returning fewer or more values than it names)."""
+    return (list(values) + [0.0] * width)[:width]
+
 
 # A run's arrays must fit MEMORY_MARGIN times over, plus MEMORY_HEADROOM_BYTES for the
 # interpreter, MuJoCo and Rerun: a stopped run copies its arrays once (SimulationResult.truncated)
@@ -139,10 +137,13 @@ class Recorder:
         self.signals = [{name: np.zeros(chunk) for name in s} for s in self.result.signals]
         self.xpos = np.zeros((chunk, nbody, 3)) if record_poses else None
         self.xquat = np.zeros((chunk, nbody, 4)) if record_poses else None
-        # the loop's samples since the last commit, one tuple each (``ROW``): appending a row
-        # of floats costs a fraction of writing each value into its numpy buffer
-        self.rows = []
-        self._series = [k for k in ROW if k != "signals"]
+        # The loop's samples since the last commit, as flat lists of floats (``UNIT_ROW``):
+        # extending a list costs a fraction of writing each value into its numpy buffer, and
+        # floats in one list leave the garbage collector nothing to scan (a list or tuple per
+        # sample kept for a chunk made it run every few samples)
+        self.values = []
+        self.signal_rows = [[] for _ in self.signals]
+        self._row = (len(STATE) + len(UNIT_ROW)) * n_units  # floats per sample in ``values``
         self.start = 0  # simulated sample held in buffer row 0
         self.done = 0  # samples whose rows are complete (set by the loop)
         self.kept = 0  # rows of the result filled
@@ -155,45 +156,49 @@ class Recorder:
         self.wall0 = _time.perf_counter()
 
     def _take_rows(self, m):
-        """Move the first m pending rows into the buffers (a row appended after a stop,
-        which the loop did not count as done, is dropped)."""
-        rows = self.rows[:m]
-        self.rows.clear()  # in place: the loop holds its append method
-        if not rows:
-            return
-        if len(rows) < m:
-            raise RuntimeError(f"the loop reported {m} samples done but recorded {len(rows)}")
-        cols = list(zip(*rows, strict=True))
-        b, nu = self.buf, self.n_units
-        # numpy converts one flat run of floats an order of magnitude faster than m short lists
-        for name, col in zip(self._series, cols, strict=False):
-            b[name][:m] = np.fromiter(chain.from_iterable(col), float, m * nu).reshape(m, nu)
-        values = cols[-1]  # per row: per controller with signals, its values (floats)
-        for c, sig in enumerate(s for s in self.signals if s):
-            flat = np.fromiter(chain.from_iterable(v[c] for v in values), float)
-            if flat.size == m * len(sig):
-                flat = flat.reshape(m, len(sig))
-                for j, a in enumerate(sig.values()):
-                    a[:m] = flat[:, j]
-                continue
-            # a controller returning fewer or more values than it names: in name order, 0.0
-            # for a missing one
-            for j, a in enumerate(sig.values()):
-                a[:m] = [v[c][j] if j < len(v[c]) else 0.0 for v in values]
+        """Move the first m pending rows into the buffers (a row the loop began after a stop,
+        which it did not count as done, is dropped). Returns whether every value moved is
+        finite."""
+        values, nu, b = self.values, self.n_units, self.buf
+        if len(values) < m * self._row:
+            raise RuntimeError(
+                f"the loop reported {m} samples done but recorded {len(values) // self._row}"
+            )
+        finite = True
+        if m > 0:
+            # numpy converts one flat run of floats an order of magnitude faster than m rows
+            rows = np.fromiter(values, float, m * self._row).reshape(m, self._row)
+            finite = bool(np.isfinite(rows).all())
+            state = rows[:, : len(STATE) * nu].reshape(m, len(STATE), nu)
+            for j, name in enumerate(STATE):
+                b[name][:m] = state[:, j]
+            per_unit = rows[:, len(STATE) * nu :].reshape(m, nu, len(UNIT_ROW))
+            for j, name in enumerate(UNIT_ROW):
+                b[name][:m] = per_unit[:, :, j]
+            for sig, flat in zip(self.signals, self.signal_rows, strict=True):
+                if sig:
+                    block = np.fromiter(flat, float, m * len(sig)).reshape(m, len(sig))
+                    finite = finite and bool(np.isfinite(block).all())
+                    for j, a in enumerate(sig.values()):
+                        a[:m] = block[:, j]
+        values.clear()  # in place: the loop holds its extend method
+        for flat in self.signal_rows:
+            flat.clear()
+        return finite
 
     def commit(self, stop):
         """Store samples [start, stop); returns the range of result rows they filled."""
         m = stop - self.start
         r, b = self.result, self.buf
-        self._take_rows(m)
+        finite = self._take_rows(m)
         if m <= 0:
             return self.kept, self.kept
         t = (self.start + np.arange(m)) * self.dt
         r.running.add_block(
             0, t, b["theta_ref"][:m] - b["theta"][:m], b["force"][:m], self.limited[:m]
         )
-        rows = np.arange((-self.start) % self.every, m, self.every)
-        dst = slice(self.kept, self.kept + len(rows))
+        rows = slice((-self.start) % self.every, m, self.every)
+        dst = slice(self.kept, self.kept + len(range(m)[rows]))
         for k, a in b.items():
             r.series[k][dst] = a[rows]
         for mine, theirs in zip(self.signals, r.signals, strict=False):
@@ -214,10 +219,15 @@ class Recorder:
             )
         end = dst.stop
         # Last line of defence (the loop checks the command, the angle and the applied force):
-        # no non-finite value is kept. Rows from the first bad one on are dropped.
-        arrays = [(k, a) for k, a in s.items()] + [
-            (k, a) for sig in r.signals for k, a in sig.items()
-        ]
+        # no non-finite value is kept. Rows from the first bad one on are dropped. Every value
+        # the loop recorded was checked at once (``_take_rows``); the series are searched one
+        # by one only when that or a derived series found one.
+        if finite and all(np.isfinite(s[k][dst]).all() for k in DERIVED):
+            arrays = []
+        else:
+            arrays = [(k, a) for k, a in s.items()] + [
+                (k, a) for sig in r.signals for k, a in sig.items()
+            ]
         for k, a in arrays if end > dst.start else ():  # a chunk may keep no row (every > chunk)
             bad = ~np.isfinite(a[dst].reshape(end - dst.start, -1)).all(axis=1)
             if bad.any():

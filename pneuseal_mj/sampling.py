@@ -44,7 +44,8 @@ from .errors import (
     ParameterError,
     SimulationError,
 )
-from .plants import Failures, Observation
+from .observation import Observation, state_lists, state_tuple
+from .plants import Failures
 from .registry import is_vectorized
 from .sensors import DifferentiatingSensor
 
@@ -151,9 +152,13 @@ class NoiseStreams:
 
 class SinglePlant(Failures):
     """One plant (``plants.MuJoCoPlant`` or the reference plant) with the batch plant's
-    failure record (``live``/``fail``/``failed``, one simulation), read and commanded in
-    Python floats: a single run works on one value per unit, where numpy's per-call cost
-    would exceed the arithmetic."""
+    failure record (``live``/``fail``/``failed``/``errors``, one simulation), read and
+    commanded in Python floats: a single run works on one value per unit, where numpy's
+    per-call cost would exceed the arithmetic.
+
+    ``observe_state()``: the true state as one tuple of floats (``observation.STATE`` order, one
+    value per unit each); ``clamps``: whether the model's limits can clamp a command (its
+    plant reports them and has some), so ``force_limited`` has something to say."""
 
     def __init__(self, plant):
         self.plant = plant
@@ -161,9 +166,16 @@ class SinglePlant(Failures):
         self.physics_dt = plant.physics_dt
         self._init_failures(1)
         self._reports = hasattr(plant, "applied_force_n")
-        limits = getattr(plant, "_limits", None)
-        self._limits = self._reports and limits is not None and limits.any  # clamps possible
-        self._values = getattr(plant, "observe_values", None)
+        limits = getattr(plant, "limits", None)
+        self.clamps = self._reports and limits is not None and limits.any
+        if hasattr(plant, "observe_state"):
+            self.observe_state = plant.observe_state  # no layer of its own per sample
+        elif hasattr(plant, "observe_values"):
+            self.observe_state = lambda: state_tuple(plant.observe_values())
+        else:
+            self.observe_state = lambda: state_tuple(
+                np.asarray(a, dtype=float).tolist() for a in plant.observe()
+            )
 
     @property
     def data(self):
@@ -172,18 +184,16 @@ class SinglePlant(Failures):
     def observe_values(self):
         """The true state at the plant's time: five lists (theta, theta_dot, theta_ddot, x,
         x_dot) of one float per unit."""
-        if self._values is not None:
-            return self._values()
-        return tuple(np.asarray(a, dtype=float).tolist() for a in self.plant.observe())
+        return state_lists(self.observe_state(), len(self.unit_names))
 
     def hold(self, force_n, nsteps):
         """Hold ``force_n`` (one float per unit [N], a list) over ``nsteps`` integration steps
-        (none once the plant failed: ``failed()``); returns the force the motors applied [N],
+        (none once the plant failed: ``errors``); returns the force the motors applied [N],
         one float per unit: what the model's limits and gear let through, or the command for a
         plant that does not report it."""
         plant = self.plant
         plant.set_command(force_n)
-        if not self._failed:
+        if not self.errors:
             try:
                 plant.advance(nsteps)
             except SimulationError as exc:
@@ -195,8 +205,8 @@ class SinglePlant(Failures):
 
     def force_limited(self, ids, command_n, applied_force_n):
         """Whether the model's limits clamped the command held, (1, n_units), or None when
-        they cannot (no limits, or a plant that does not report them)."""
-        if not self._limits:
+        they cannot (``clamps`` false)."""
+        if not self.clamps:
             return None
         return self.plant.force_limited[None]
 
@@ -229,9 +239,12 @@ class Loop:
 
     With one simulation (a ``SinglePlant``) every phase works on Python floats, one per unit:
     a sample is a few dozen float operations, and numpy's per-call cost on arrays of one
-    element would be several times their cost. ``state`` then holds the true state at t_k as
-    five lists (theta, theta_dot, theta_ddot, x, x_dot; ``obs`` makes arrays of them on
-    demand) and ``hold`` returns the applied force as a list. The arithmetic is the same
+    element would be several times their cost. The phases are then ``measure_one(k)``,
+    ``decide_one(k)`` and ``hold_one(command)`` (``measure``, ``decide`` and ``hold`` call
+    them): ``state`` holds the true state at t_k as one tuple of floats (``observation.STATE``
+    order; ``obs`` makes arrays of it on demand), ``decide_one`` writes the commands into the
+    list ``decided`` (``decide`` also copies them into ``command``), and ``hold_one`` holds
+    a list of floats and returns the applied force as a list. The arithmetic is the same
     IEEE-754 double arithmetic either way, so the numbers are identical.
     """
 
@@ -332,11 +345,19 @@ class Loop:
         if self.scalar:
             # the single run's per-sample state, in floats (class docstring)
             self.state = None
-            self._command0 = self.command[0]  # a view: environments write loop.command[0]
+            self.measurements = [None] * nu
+            self.decided = self.command[0].tolist()
+            self._observe = plant.observe_state
             self._no_noise = [0.0] * nu
-            self._refs = [r[0][1] for r in self._ref_groups]  # one group per unit
+            # per unit: its sensor, its reference (one group per unit) and where its
+            # acceleration is in ``state``
+            self._per_unit = [
+                (u, self.sensors[u], self._ref_groups[u][0][1], 2 * nu + u) for u in range(nu)
+            ]
             self._one = [(lane.unit, lane.instances) for lane in self.lanes]
             self._spent = [0.0] * nu
+            self._angle_limit, self._force_limit = self._max_angle[0], self._max_force[0]
+            self._unit_range = range(nu)
 
     def _lane(self, u, ids, stacked, instance):
         lane = _Lane()
@@ -348,7 +369,7 @@ class Loop:
     def obs(self):
         """The true state at t_k (``Observation`` of (nsim, n_units) arrays), after ``measure``."""
         if self.scalar and self.state is not None:
-            return Observation(*(np.array([v]) for v in self.state))
+            return Observation(*(np.array([v]) for v in state_lists(self.state, self.n_units)))
         return self._obs
 
     @obs.setter
@@ -384,7 +405,7 @@ class Loop:
     def measure(self, k):
         """Observe t_k, check the angles, measure, evaluate the references (class docstring)."""
         if self.scalar:
-            return self._measure_one(k)
+            return self.measure_one(k)
         tk = k * self.L
         obs = self.obs = self.plant.observe()
         th, thdd = obs.theta, obs.theta_ddot
@@ -408,30 +429,29 @@ class Loop:
                 self.ref[:, ids, u] = np.asarray(v, dtype=float)[:, None]
         return obs
 
-    def _measure_one(self, k):
+    def measure_one(self, k):
         """``measure`` of the one simulation of a ``SinglePlant``: the same rules on floats.
-        Sets ``state`` (five lists of one float per unit: theta, theta_dot, theta_ddot, x,
-        x_dot) and returns it."""
+        Sets ``state`` (the true state at t_k, one tuple of floats in ``observation.STATE`` order)
+        and returns it; also starts sample k (``begin``)."""
+        self.k = k
         tk = k * self.L
-        state = self.state = self.plant.observe_values()
-        th, thdd = state[0], state[2]
-        limit = self._max_angle[0]
-        for u, t in enumerate(th):
-            if not abs(t) <= limit:  # also catches NaN
-                self._stop(0, MEASURE, _angle_error(self.units[u], t, tk, limit))
-                return state
+        state = self.state = self._observe()
+        limit = self._angle_limit
         if self.noise.noisy:
             npos, nacc = self.noise.rows(k)
             npos, nacc = npos[0].tolist(), nacc[0].tolist()
         else:  # the noise row is zero: adding it keeps the arithmetic (-0.0 + 0.0 is 0.0)
             npos = nacc = self._no_noise
-        self.measurements = [
-            s.measure(t + p, a + q)
-            for s, t, p, a, q in zip(self.sensors, th, npos, thdd, nacc, strict=True)
-        ]
-        rv = self.ref_values
-        for u, r in enumerate(self._refs):
-            rv[u][0] = r.derivatives(tk)
+        ys, rv = self.measurements, self.ref_values
+        # one pass over the units; a unit beyond the bound stops the run before the units
+        # after it are read (what the earlier ones measured is then never used)
+        for u, sensor, ref, acc_at in self._per_unit:
+            t = state[u]
+            if not abs(t) <= limit:  # also catches NaN
+                self._stop(0, MEASURE, _angle_error(self.units[u], t, tk, limit))
+                return state
+            ys[u] = sensor.measure(t + npos[u], state[acc_at] + nacc[u])
+            rv[u][0] = ref.derivatives(tk)
         return state
 
     def measure_each(self, ids, k_of):
@@ -475,7 +495,9 @@ class Loop:
     def decide(self, k):
         """Every live simulation's controllers give the command held from t_k [N]."""
         if self.scalar:
-            return self._decide_one(k)
+            self.decide_one(k)
+            self.command[0] = self.decided
+            return
         tk = k * self.L
         perf, cmd, spent = self._perf, self.command, self._controller_seconds
         for lane in self.lanes:
@@ -535,12 +557,13 @@ class Loop:
                             ),
                         )
 
-    def _decide_one(self, k):
-        """``decide`` of the one simulation of a ``SinglePlant``: the same rules on floats."""
+    def decide_one(self, k):
+        """``decide`` of the one simulation of a ``SinglePlant``: the same rules on floats.
+        The commands [N] go into ``decided`` (one float per unit)."""
         if self.failures:  # stopped
             return
         tk = k * self.L
-        perf, cmd, spent, limit = self._perf, self._command0, self._spent, self._max_force[0]
+        perf, cmd, spent, limit = self._perf, self.decided, self._spent, self._force_limit
         ys, rv = self.measurements, self.ref_values
         for u, c in self._one:
             t0 = perf()
@@ -564,9 +587,9 @@ class Loop:
     def hold(self, ids):
         """Hold ``command`` over the sample period on simulations ``ids`` (the live ones of
         this sample); ``applied``/``limited`` then describe those rows."""
-        plant = self.plant
         if self.scalar:
-            return self._hold_one(plant)
+            return self.hold_one(self.command[0].tolist())
+        plant = self.plant
         self.hold_start(ids)
         plant.advance(self.nsub, ids.astype(np.int32))
         return self.hold_finish(ids)
@@ -604,24 +627,25 @@ class Loop:
                 self._stop(i, APPLIED, err)
         return applied, limited
 
-    def _hold_one(self, plant):
+    def hold_one(self, command):
         """``hold`` of the one simulation of a ``SinglePlant``: the same rules on floats.
-        Returns the applied force as one float per unit and the clamp flags (1, n_units)."""
-        command = self._command0.tolist()
+        Holds ``command`` (one float per unit [N], a list) over the sample period; returns the
+        applied force as one float per unit and the clamp flags (1, n_units) or None."""
+        plant = self.plant
         applied = plant.hold(command, self.nsub)
-        limited = plant.force_limited(_FIRST, self.command, applied) if plant._limits else None
-        if plant._failed and 0 not in self.failures:
-            err = plant._failed[0]
+        limited = plant.force_limited(_FIRST, command, applied) if plant.clamps else None
+        if plant.errors and 0 not in self.failures:
+            err = plant.errors[0]
             self.failures[0] = (HOLD, err)
             self.running[0] = False
             if not isinstance(err, ChamberCollapseError):
                 applied = command  # reset: no meaningful applied force
                 limited = None if limited is None else np.zeros_like(limited)
-        limit = self._max_force[0]
-        for u, f in enumerate(applied):
-            if not abs(f) <= limit:
+        limit = self._force_limit
+        for u in self._unit_range:  # an enumerate costs twice as much
+            if not abs(applied[u]) <= limit:
                 if 0 not in self.failures:
-                    err = _applied_error(self.units[u], f, self.k * self.L, limit)
+                    err = _applied_error(self.units[u], applied[u], self.k * self.L, limit)
                     self._stop(0, APPLIED, err)
                 break
         return applied, limited

@@ -55,6 +55,7 @@ class DifferentiatingSensor:
                 f"sensor start-up must be one of {SENSOR_STARTUPS}, got {startup!r}"
             )
         self.dt = dt
+        self._inv = 1.0 / dt  # the same division measure() made every sample
         self.velocity_estimate = velocity_estimate
         self.startup = startup
         self._lead = 0.5 * dt if velocity_estimate == "lag-compensated" else 0.0
@@ -73,7 +74,7 @@ class DifferentiatingSensor:
         k = self._k
         if k == 0:
             self._pos, self._acc = position, acceleration
-        inv = 1.0 / self.dt
+        inv = self._inv
         velocity = (position - self._pos) * inv + self._lead * acceleration
         jerk = (acceleration - self._acc) * inv
         snap = (jerk - self._jerk) * inv

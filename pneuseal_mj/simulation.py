@@ -15,7 +15,13 @@ import numpy as np
 from .errors import ParameterError
 
 # The result and its record live in their own modules; their names stay importable from here.
-from .recorder import MEMORY_HEADROOM_BYTES, MEMORY_MARGIN, Recorder, check_memory  # noqa: F401
+from .recorder import (  # noqa: F401
+    MEMORY_HEADROOM_BYTES,
+    MEMORY_MARGIN,
+    Recorder,
+    check_memory,
+    fit_signals,
+)
 from .results import DERIVED, SERIES, SimulationResult  # noqa: F401
 from .sampling import Loop, SinglePlant, check_periods  # noqa: F401
 from .sensors import (
@@ -169,12 +175,19 @@ def simulate(
         plant, controllers, references, unit_params, settings, n, logger, progress, metadata
     )
     chunk = settings.chunk_samples
-    plant.set_command(loop.command[0].tolist())
+    plant.set_command(loop.decided)
     lim_s, xpos_s, xquat_s = rec.limited, rec.xpos, rec.xquat
-    with_signals = [c for c, sig in zip(controllers, rec.signals, strict=True) if sig]
-    units = range(n_units)
     failures = loop.failures
-    add_row = rec.rows.append
+    # the sample's three phases on floats, and the recorder's flat rows (recorder.ROW)
+    measure, decide, hold = loop.measure_one, loop.decide_one, loop.hold_one
+    command, ys, refs = loop.decided, loop.measurements, loop.ref_values
+    units = range(n_units)
+    record = rec.values.extend
+    signals = [
+        (c, out.extend, len(sig))
+        for c, out, sig in zip(controllers, rec.signal_rows, rec.signals, strict=True)
+        if sig
+    ]
     base = 0  # sample held in row 0 of the recorder's buffers (rec.start)
 
     # The recorder keeps every computed sample on each way out (Recorder.__exit__).
@@ -184,29 +197,24 @@ def simulate(
         try:
             rec.start_clock()
             for k in range(n):
-                ids = loop.begin(k)
-                state = loop.measure(k)
-                loop.decide(k)
+                state = measure(k)
                 if failures:
                     raise failures[0][1]
-                ys, refs = loop.measurements, loop.ref_values
+                decide(k)
+                if failures:
+                    raise failures[0][1]
                 if xpos_s is not None:
                     xpos_s[k - base] = plant.data.xpos
                     xquat_s[k - base] = plant.data.xquat
-                command = loop.command[0].tolist()
-                applied, limited = loop.hold(ids)
+                applied, limited = hold(command)
                 if failures and not loop.row_kept(0):
                     raise failures[0][1]
-                add_row(
-                    (
-                        *state,
-                        [refs[i][0][0] for i in units],
-                        [y.position for y in ys],
-                        command,
-                        applied,
-                        [[*map(float, c.signal_values())] for c in with_signals],
-                    )
-                )
+                record(state)
+                for u in units:
+                    record((refs[u][0][0], ys[u][0], command[u], applied[u]))
+                for c, add, width in signals:
+                    values = [*map(float, c.signal_values())]
+                    add(values if len(values) == width else fit_signals(values, width))
                 if limited is not None:
                     lim_s[k - base] = limited[0]
                 rec.done = done = k + 1

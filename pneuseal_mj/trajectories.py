@@ -10,6 +10,8 @@ import math
 
 from .errors import ParameterError
 
+_cos, _sin = math.cos, math.sin  # a module global each: one lookup per sample instead of two
+
 
 def _finite(**values):
     for name, v in values.items():
@@ -32,6 +34,8 @@ def _bounded(what, bounds):
 class Cosine:
     """q(t) = offset + amplitude (1 - cos(omega t)) [rad]; starts at rest at q = offset."""
 
+    _SETTINGS = ("amplitude_rad", "omega_rad_s", "offset_rad")
+
     def __init__(self, amplitude_rad=0.5, omega_rad_s=math.pi, offset_rad=0.0):
         self.amplitude_rad, self.omega_rad_s, self.offset_rad = _finite(
             amplitude_rad=amplitude_rad, omega_rad_s=omega_rad_s, offset_rad=offset_rad
@@ -41,20 +45,28 @@ class Cosine:
             f"cosine amplitude {amplitude_rad} rad, omega {omega_rad_s} rad/s",
             lambda: [abs(self.offset_rad) + 2 * a] + [a * w**d for d in range(1, 5)],
         )
+        self._set_factors()
+
+    def _set_factors(self):
+        # The factors of derivatives() that do not depend on t, formed as its products always
+        # were (left to right, the t-dependent cos/sin last), so the values are bit for bit
+        # the same.
+        a, w = self.amplitude_rad, self.omega_rad_s
+        vars(self)["_factors"] = (a * w, a * w * w, -a * w**3, -a * w**4)
+
+    def __setattr__(self, name, value):
+        super().__setattr__(name, value)
+        if name in self._SETTINGS and "_factors" in vars(self):  # a setting changed later
+            self._set_factors()
 
     def derivatives(self, t):
         a, w = self.amplitude_rad, self.omega_rad_s
-        c, s = math.cos(w * t), math.sin(w * t)
-        return (
-            self.offset_rad + a * (1.0 - c),
-            a * w * s,
-            a * w * w * c,
-            -a * w**3 * s,
-            -a * w**4 * c,
-        )
+        aw, aww, aw3, aw4 = self._factors
+        c, s = _cos(w * t), _sin(w * t)
+        return (self.offset_rad + a * (1.0 - c), aw * s, aww * c, aw3 * s, aw4 * c)
 
     def settings(self):
-        return {"kind": "cosine", **vars(self)}
+        return {"kind": "cosine", **{k: getattr(self, k) for k in self._SETTINGS}}
 
 
 class Constant:
