@@ -13,6 +13,7 @@ Both expose the same small interface, so every controller runs unchanged on eith
                                   what the model's limits and gear let through) and
     plant.force_limited           whether the model's limits clamped it (bool per unit)
     plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
+    plant.hold(force_n, n)        optional: set_command then advance in one call
 """
 
 from operator import itemgetter
@@ -132,7 +133,7 @@ class MuJoCoPlant:
         # a memoryview's, so the arrays are wrapped once; ``observe_state`` picks the units'
         # values out of qpos + qvel + qacc (as one list) with one itemgetter.
         d = self.data
-        self._qpos, self._qvel, self._qacc = d.qpos, d.qvel, d.qacc
+        self._qpos, self._qvel, self._qacc = (memoryview(a) for a in (d.qpos, d.qvel, d.qacc))
         self._userdata = memoryview(d.userdata)
         self._ctrl = memoryview(d.ctrl)
         nq, nv = self.model.nq, self.model.nv
@@ -180,28 +181,39 @@ class MuJoCoPlant:
 
     def set_command(self, force_n):
         """Motor forces [N] (one per unit, array or sequence), held from now on."""
-        if len(force_n) != len(self._ctrl_of):
-            raise ValueError(
-                f"need one motor force per unit ({len(self._ctrl_of)}), got {len(force_n)}"
-            )
-        ctrl = self._ctrl
-        for u, a in self._ctrl_of:
-            ctrl[a] = force_n[u]
-        if self._direct:  # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
-            self.applied_force_n = list(force_n)
-            return
-        d, u = self.data, np.asarray(force_n, dtype=float)
-        # The actuation stage alone, on the state observe() computed, gives what mj_step will
-        # apply over the hold: ctrl clamped to ctrlrange, gain, forcerange, gear, actfrcrange.
-        mujoco.mj_fwdActuation(self.model, d)
-        self.applied_force_n = d.qfrc_actuator[self._sd]  # fancy indexing: a copy
-        if self.limits.any:  # most models: skip the comparisons (a few us per sample)
-            self.force_limited = self.limits.clamped(
-                u, d.actuator_force[self._act], self.applied_force_n
-            )
+        self.hold(force_n, 0)
 
     def advance(self, nsteps):
+        self.hold(None, nsteps)
+
+    def hold(self, force_n, nsteps):
+        """``set_command(force_n)`` (unless None), then ``advance(nsteps)`` (unless 0), in one
+        call: the single-run loop's per-sample hold (``sampling.Loop.hold_one``)."""
         d = self.data
+        if force_n is not None:
+            if len(force_n) != len(self._ctrl_of):
+                raise ValueError(
+                    f"need one motor force per unit ({len(self._ctrl_of)}), got {len(force_n)}"
+                )
+            ctrl = self._ctrl
+            for u, a in self._ctrl_of:
+                ctrl[a] = force_n[u]
+            if self._direct:  # force = 1 x ctrl x gear 1, exactly: no need to ask MuJoCo
+                self.applied_force_n = list(force_n)
+            else:
+                # The actuation stage alone, on the state observe() computed, gives what
+                # mj_step will apply over the hold: ctrl clamped to ctrlrange, gain,
+                # forcerange, gear, actfrcrange.
+                mujoco.mj_fwdActuation(self.model, d)
+                self.applied_force_n = d.qfrc_actuator[self._sd]  # fancy indexing: a copy
+                if self.limits.any:  # most models: skip the comparisons (a few us per sample)
+                    self.force_limited = self.limits.clamped(
+                        np.asarray(force_n, dtype=float),
+                        d.actuator_force[self._act],
+                        self.applied_force_n,
+                    )
+        if not nsteps:
+            return
         t_end = d.time + nsteps * self.physics_dt
         mujoco.mj_step(self.model, d, nsteps)
         # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0,

@@ -157,17 +157,22 @@ class SinglePlant(Failures):
     per-call cost would exceed the arithmetic.
 
     ``observe_state()``: the true state as one tuple of floats (``observation.STATE`` order, one
-    value per unit each); ``clamps``: whether the model's limits can clamp a command (its
-    plant reports them and has some), so ``force_limited`` has something to say."""
+    value per unit each); ``reports``: whether the plant reports the force its motors apply
+    (``applied_force_n``); ``clamps``: whether the model's limits can clamp a command (the
+    plant reports them and has some), so ``force_limited`` has something to say. The loop
+    holds a command with ``hold(force_n, nsteps)`` (the plant's ``set_command`` then its
+    ``advance``, unless nsteps is 0) and records a failure itself (``Loop.hold_one``)."""
 
     def __init__(self, plant):
         self.plant = plant
         self.unit_names = plant.unit_names
         self.physics_dt = plant.physics_dt
         self._init_failures(1)
-        self._reports = hasattr(plant, "applied_force_n")
+        self.reports = hasattr(plant, "applied_force_n")
         limits = getattr(plant, "limits", None)
-        self.clamps = self._reports and limits is not None and limits.any
+        self.clamps = self.reports and limits is not None and limits.any
+        # ``hold(force_n, nsteps)``: the plant's own if it has one (one call per sample)
+        self.hold = getattr(plant, "hold", None) or self._set_and_advance
         if hasattr(plant, "observe_state"):
             self.observe_state = plant.observe_state  # no layer of its own per sample
         elif hasattr(plant, "observe_values"):
@@ -181,27 +186,15 @@ class SinglePlant(Failures):
     def data(self):
         return self.plant.data
 
+    def _set_and_advance(self, force_n, nsteps):
+        self.plant.set_command(force_n)
+        if nsteps:
+            self.plant.advance(nsteps)
+
     def observe_values(self):
         """The true state at the plant's time: five lists (theta, theta_dot, theta_ddot, x,
         x_dot) of one float per unit."""
         return state_lists(self.observe_state(), len(self.unit_names))
-
-    def hold(self, force_n, nsteps):
-        """Hold ``force_n`` (one float per unit [N], a list) over ``nsteps`` integration steps
-        (none once the plant failed: ``errors``); returns the force the motors applied [N],
-        one float per unit: what the model's limits and gear let through, or the command for a
-        plant that does not report it."""
-        plant = self.plant
-        plant.set_command(force_n)
-        if not self.errors:
-            try:
-                plant.advance(nsteps)
-            except SimulationError as exc:
-                self.fail(0, exc)
-        if not self._reports:
-            return list(force_n)
-        applied = plant.applied_force_n
-        return applied if type(applied) is list else applied.tolist()
 
     def force_limited(self, ids, command_n, applied_force_n):
         """Whether the model's limits clamped the command held, (1, n_units), or None when
@@ -239,12 +232,12 @@ class Loop:
 
     With one simulation (a ``SinglePlant``) every phase works on Python floats, one per unit:
     a sample is a few dozen float operations, and numpy's per-call cost on arrays of one
-    element would be several times their cost. The phases are then ``measure_one(k)``,
-    ``decide_one(k)`` and ``hold_one(command)`` (``measure``, ``decide`` and ``hold`` call
-    them): ``state`` holds the true state at t_k as one tuple of floats (``observation.STATE``
-    order; ``obs`` makes arrays of it on demand), ``decide_one`` writes the commands into the
-    list ``decided`` (``decide`` also copies them into ``command``), and ``hold_one`` holds
-    a list of floats and returns the applied force as a list. The arithmetic is the same
+    element would be several times their cost. The phases are then ``measure_one(k)``
+    (which also decides: ``measure`` calls it) and ``hold_one(command)`` (``hold`` calls it):
+    ``state`` holds the true state at t_k as one tuple of floats (``observation.STATE`` order;
+    ``obs`` makes arrays of it on demand), the controllers' commands go into the list
+    ``decided`` (``decide`` copies them into ``command``), and ``hold_one`` holds a list of
+    floats and returns the applied force as a list. The arithmetic is the same
     IEEE-754 double arithmetic either way, so the numbers are identical.
     """
 
@@ -349,6 +342,7 @@ class Loop:
             self.decided = self.command[0].tolist()
             self._observe = plant.observe_state
             self._no_noise = [0.0] * nu
+            self._noisy = self.noise.noisy  # the list itself: a reseed changes it in place
             # per unit: its sensor, its reference (one group per unit) and where its
             # acceleration is in ``state``
             self._per_unit = [
@@ -430,14 +424,16 @@ class Loop:
         return obs
 
     def measure_one(self, k):
-        """``measure`` of the one simulation of a ``SinglePlant``: the same rules on floats.
-        Sets ``state`` (the true state at t_k, one tuple of floats in ``observation.STATE`` order)
-        and returns it; also starts sample k (``begin``)."""
+        """``measure`` and then ``decide`` of the one simulation of a ``SinglePlant``: the same
+        rules on floats, in one call. Sets ``state`` (the true state at t_k, one tuple of floats
+        in ``observation.STATE`` order) and returns it; the controllers' commands [N] go into
+        ``decided`` (one float per unit; none without controllers, where an agent decides).
+        Also starts sample k (``begin``)."""
         self.k = k
         tk = k * self.L
         state = self.state = self._observe()
         limit = self._angle_limit
-        if self.noise.noisy:
+        if self._noisy:
             npos, nacc = self.noise.rows(k)
             npos, nacc = npos[0].tolist(), nacc[0].tolist()
         else:  # the noise row is zero: adding it keeps the arithmetic (-0.0 + 0.0 is 0.0)
@@ -452,6 +448,26 @@ class Loop:
                 return state
             ys[u] = sensor.measure(t + npos[u], state[acc_at] + nacc[u])
             rv[u][0] = ref.derivatives(tk)
+        # decide
+        perf, cmd, spent, limit = self._perf, self.decided, self._spent, self._force_limit
+        for u, c in self._one:
+            t0 = perf()
+            try:
+                f = c.update(tk, ys[u], rv[u][0])
+            except Exception as exc:  # noqa: BLE001  a user's controller: stops its simulation
+                spent[u] += perf() - t0
+                self._stop(0, DECIDE, _raised_error(c, self.units[u], exc, tk))
+                return state
+            spent[u] += perf() - t0
+            if not isinstance(f, float):
+                f = _as_force(f, c, self.units[u], tk)
+                if isinstance(f, ControllerError):
+                    self._stop(0, DECIDE, f)
+                    return state
+            if not abs(f) <= limit:
+                self._stop(0, DECIDE, _force_error(c, self.units[u], f, tk, limit))
+                return state
+            cmd[u] = f
         return state
 
     def measure_each(self, ids, k_of):
@@ -494,8 +510,7 @@ class Loop:
 
     def decide(self, k):
         """Every live simulation's controllers give the command held from t_k [N]."""
-        if self.scalar:
-            self.decide_one(k)
+        if self.scalar:  # measure_one decided
             self.command[0] = self.decided
             return
         tk = k * self.L
@@ -557,33 +572,6 @@ class Loop:
                             ),
                         )
 
-    def decide_one(self, k):
-        """``decide`` of the one simulation of a ``SinglePlant``: the same rules on floats.
-        The commands [N] go into ``decided`` (one float per unit)."""
-        if self.failures:  # stopped
-            return
-        tk = k * self.L
-        perf, cmd, spent, limit = self._perf, self.decided, self._spent, self._force_limit
-        ys, rv = self.measurements, self.ref_values
-        for u, c in self._one:
-            t0 = perf()
-            try:
-                f = c.update(tk, ys[u], rv[u][0])
-            except Exception as exc:  # noqa: BLE001  a user's controller: stops its simulation
-                spent[u] += perf() - t0
-                self._stop(0, DECIDE, _raised_error(c, self.units[u], exc, tk))
-                return
-            spent[u] += perf() - t0
-            if not isinstance(f, float):
-                f = _as_force(f, c, self.units[u], tk)
-                if isinstance(f, ControllerError):
-                    self._stop(0, DECIDE, f)
-                    return
-            if not abs(f) <= limit:
-                self._stop(0, DECIDE, _force_error(c, self.units[u], f, tk, limit))
-                return
-            cmd[u] = f
-
     def hold(self, ids):
         """Hold ``command`` over the sample period on simulations ``ids`` (the live ones of
         this sample); ``applied``/``limited`` then describe those rows."""
@@ -632,7 +620,18 @@ class Loop:
         Holds ``command`` (one float per unit [N], a list) over the sample period; returns the
         applied force as one float per unit and the clamp flags (1, n_units) or None."""
         plant = self.plant
-        applied = plant.hold(command, self.nsub)
+        try:
+            plant.hold(command, 0 if plant.errors else self.nsub)  # a failed plant stays put
+        except SimulationError as exc:
+            plant.fail(0, exc)
+        # what the model's limits and gear let through, or the command for a plant that
+        # does not report it
+        if not plant.reports:
+            applied = list(command)
+        else:
+            applied = plant.plant.applied_force_n
+            if type(applied) is not list:
+                applied = applied.tolist()
         limited = plant.force_limited(_FIRST, command, applied) if plant.clamps else None
         if plant.errors and 0 not in self.failures:
             err = plant.errors[0]

@@ -179,7 +179,7 @@ def simulate(
     lim_s, xpos_s, xquat_s = rec.limited, rec.xpos, rec.xquat
     failures = loop.failures
     # the sample's three phases on floats, and the recorder's flat rows (recorder.ROW)
-    measure, decide, hold = loop.measure_one, loop.decide_one, loop.hold_one
+    measure, hold = loop.measure_one, loop.hold_one  # measure_one also decides
     command, ys, refs = loop.decided, loop.measurements, loop.ref_values
     units = range(n_units)
     record = rec.values.extend
@@ -200,9 +200,6 @@ def simulate(
                 state = measure(k)
                 if failures:
                     raise failures[0][1]
-                decide(k)
-                if failures:
-                    raise failures[0][1]
                 if xpos_s is not None:
                     xpos_s[k - base] = plant.data.xpos
                     xquat_s[k - base] = plant.data.xquat
@@ -213,8 +210,12 @@ def simulate(
                 for u in units:
                     record((refs[u][0][0], ys[u][0], command[u], applied[u]))
                 for c, add, width in signals:
-                    values = [*map(float, c.signal_values())]
-                    add(values if len(values) == width else fit_signals(values, width))
+                    values = c.signal_values()
+                    if type(values) is tuple and len(values) == width:  # the built-ins' form
+                        add(map(float, values))  # floats now: a mutable value is read once
+                    else:
+                        values = [*map(float, values)]
+                        add(values if len(values) == width else fit_signals(values, width))
                 if limited is not None:
                     lim_s[k - base] = limited[0]
                 rec.done = done = k + 1
