@@ -147,20 +147,19 @@ class TDE(Controller):
             s.pop("beta_bar_schedule", None)  # a constant gain's settings as before the option
         return s
 
-    def outer_loop(self, y, ref):
-        """v of eq. (26): desired snap plus error feedback [rad/s^4]."""
+    def increment(self, y, ref):
+        """beta_bar times the command change, v - z1'''' [rad/s^4] (eq. 32's w, no learning).
+
+        v is eq. (26): desired snap plus error feedback [rad/s^4] (``signal_values``).
+        """
         c1, c2, c3, c4 = self.gains
-        return (
+        self._v = (
             ref[4]
             + c1 * (ref[3] - y.jerk)
             + c2 * (ref[2] - y.acceleration)
             + c3 * (ref[1] - y.velocity)
             + c4 * (ref[0] - y.position)
         )
-
-    def increment(self, y, ref):
-        """beta_bar times the command change, v - z1'''' [rad/s^4] (eq. 32's w, no learning)."""
-        self._v = self.outer_loop(y, ref)
         self._H_hat = y.snap - self._gain * self.previous_command
         return self._v - y.snap
 
