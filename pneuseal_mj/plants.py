@@ -144,6 +144,18 @@ class MuJoCoPlant:
         self._ctrl_of = list(enumerate(self._act_list))  # (unit, actuator); a zip costs more
         self.limits = ActuatorLimits(self.model, self._act)
         self._direct = direct_actuators(self.model, self._act) and not self.limits.any
+        # mj_step is mj_checkPos, mj_checkVel, mj_forward, mj_checkAcc and the integrator
+        # (MuJoCo's documented decomposition). Right after observe_state's mj_forward the
+        # position and velocity stages of the state are computed, and the command enters
+        # only from the actuation stage on: the first step of a hold can recompute from there
+        # (mj_forwardSkip at mjSTAGE_VEL) and give the same numbers, without a second full
+        # forward pass per sample. For RK4 without the forward/inverse comparison.
+        m = self.model
+        self._reuse_forward = (
+            m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+            and not m.opt.enableflags & mujoco.mjtEnableBit.mjENBL_FWDINV
+        )
+        self._forwarded = False  # the stages of the current state are computed (observe_state)
         self.applied_force_n = np.zeros(len(self._act))
         self.force_limited = np.zeros(len(self._act), dtype=bool)
         pmodel.set_state(self.data, x=initial_x, theta=initial_theta, qpos=initial_qpos)
@@ -176,6 +188,7 @@ class MuJoCoPlant:
         # acceleration of the current state, which is what an accelerometer reads at t_k.
         d = self.data
         mujoco.mj_forward(self.model, d)
+        self._forwarded = True
         self.forces.check(d, self._userdata)
         return self._pick(self._qpos.tolist() + self._qvel.tolist() + self._qacc.tolist())
 
@@ -214,8 +227,22 @@ class MuJoCoPlant:
                     )
         if not nsteps:
             return
-        t_end = d.time + nsteps * self.physics_dt
-        mujoco.mj_step(self.model, d, nsteps)
+        m, t0, forwarded = self.model, d.time, self._forwarded
+        t_end = t0 + nsteps * self.physics_dt
+        self._forwarded = False
+        if forwarded and self._reuse_forward:  # the first step as mj_step does it
+            mujoco.mj_checkPos(m, d)
+            mujoco.mj_checkVel(m, d)
+            if d.time == t0:
+                mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)
+            else:  # a check reset the data: nothing of the earlier forward pass holds
+                mujoco.mj_forward(m, d)
+            mujoco.mj_checkAcc(m, d)
+            mujoco.mj_RungeKutta(m, d, 4)
+            if nsteps > 1:
+                mujoco.mj_step(m, d, nsteps - 1)
+        else:
+            mujoco.mj_step(m, d, nsteps)
         # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0,
         # userdata zeroed: checked before the callback's status) and only warns; the clock not
         # arriving where it should is the cheap way to notice.
