@@ -339,62 +339,60 @@ def add_fit_arguments(p):
     from .fit import FitOptions  # fit's defaults are FitOptions' own
 
     d = FitOptions()
-    p.add_argument(
-        "--check-duration",
-        type=positive,
-        default=d.check_duration_s,
-        help=f"nonlinear check on the reference [s] (default {d.check_duration_s:g})",
-    )
-    p.add_argument(
-        "--volume-floor",
-        type=positive,
-        default=d.volume_floor,
-        help=(
-            "smallest chamber volume allowed, fraction of its trapped volume "
-            f"(default {d.volume_floor:g})"
-        ),
-    )
-    p.add_argument(
-        "--torque-margin",
-        type=float,
-        default=d.torque_margin,
-        help=f"reachable torque >= (1 + margin) x demand (default {d.torque_margin:g})",
-    )
-    p.add_argument(
-        "--gain-margin",
-        type=positive,
-        default=d.gain_margin,
-        help=(
-            "loop stable with the unit's input gain x this at every point "
-            f"(default {d.gain_margin:g})"
-        ),
-    )
-    p.add_argument(
-        "--min-decay-rate",
-        type=float,
-        default=d.min_decay_rate_1_s,
-        help=(
-            f"slowest closed-loop mode at least this fast [1/s] (default {d.min_decay_rate_1_s:g})"
-        ),
-    )
-    p.add_argument(
-        "--static-points",
-        type=at_least_two,
-        default=d.static_points,
-        help=f"equilibria across each range for the linear margins (default {d.static_points})",
-    )
-    p.add_argument(
-        "--reference-points",
-        type=at_least_two,
-        default=d.reference_points,
-        help=f"samples of the reference for the linear margins (default {d.reference_points})",
-    )
+    for flag, field, kind, text in FIT_OPTIONS:
+        default = getattr(d, field)
+        p.add_argument(
+            flag,
+            dest=field,
+            metavar=flag[2:].upper().replace("-", "_"),  # the flag's, not the field's
+            type=kind,
+            default=default,
+            help=f"{text} (default {default:g})",
+        )
     p.add_argument(
         "--no-schedule",
         dest="schedule",
         action="store_false",
         help="do not try beta_bar scheduled on the joint angle beside the constant gains",
     )
+
+
+# pneuseal fit's options that set a FitOptions field: (flag, field, type, help without the
+# default, which is the field's own)
+FIT_OPTIONS = (
+    ("--check-duration", "check_duration_s", positive, "nonlinear check on the reference [s]"),
+    (
+        "--volume-floor",
+        "volume_floor",
+        positive,
+        "smallest chamber volume allowed, fraction of its trapped volume",
+    ),
+    ("--torque-margin", "torque_margin", float, "reachable torque >= (1 + margin) x demand"),
+    (
+        "--gain-margin",
+        "gain_margin",
+        positive,
+        "loop stable with the unit's input gain x this at every point",
+    ),
+    (
+        "--min-decay-rate",
+        "min_decay_rate_1_s",
+        float,
+        "slowest closed-loop mode at least this fast [1/s]",
+    ),
+    (
+        "--static-points",
+        "static_points",
+        at_least_two,
+        "equilibria across each range for the linear margins",
+    ),
+    (
+        "--reference-points",
+        "reference_points",
+        at_least_two,
+        "samples of the reference for the linear margins",
+    ),
+)
 
 
 def cmd_fit(args):
@@ -406,14 +404,7 @@ def cmd_fit(args):
     for path in (args.out, f"{prefix}.fit.md", f"{prefix}.fit.csv"):
         check_writable(path)
     opts = fit.FitOptions(
-        volume_floor=args.volume_floor,
-        torque_margin=args.torque_margin,
-        gain_margin=args.gain_margin,
-        min_decay_rate_1_s=args.min_decay_rate,
-        check_duration_s=args.check_duration,
-        static_points=args.static_points,
-        reference_points=args.reference_points,
-        schedule=args.schedule,
+        **{field: getattr(args, field) for _, field, _, _ in FIT_OPTIONS}, schedule=args.schedule
     )
     result = fit.fit_joints(
         args.model, args.joint, args.name, args.range, args.reference, opts, args.controller
