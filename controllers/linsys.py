@@ -25,6 +25,8 @@ scipy is imported by the functions, not by the module: ``import controllers`` (s
 ``pneuseal simulate``, whose TDE needs none of this) does not load it.
 """
 
+import functools
+
 import numpy as np
 
 OBSERVER_DISCRETISATIONS = ("foh", "zoh", "euler")
@@ -60,7 +62,13 @@ def discretise(F, B, dt, method="zoh"):
     return Phi, Gamma
 
 
-_BLAS = []  # threadpoolctl's controller of the BLAS libraries loaded, made on first use
+@functools.cache
+def _blas():
+    """threadpoolctl's controller of the BLAS libraries loaded, made on first use (after
+    scipy.linalg, so that it sees scipy's OpenBLAS)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def _one_blas_thread():
@@ -68,11 +76,7 @@ def _one_blas_thread():
     small matrices (a few dozen rows at most) OpenBLAS's worker threads cost many times the
     arithmetic: ``expm`` of a 10 x 10 matrix took 2.5-8 ms with two threads on a 2-core
     machine and 0.1 ms on one. The previous limits are restored on leaving."""
-    if not _BLAS:
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS.append(ThreadpoolController())  # after scipy.linalg: it sees scipy's OpenBLAS
-    return _BLAS[0].limit(limits=1, user_api="blas")
+    return _blas().limit(limits=1, user_api="blas")
 
 
 def hold_ramp(F, B_hold, G_ramp, dt):
