@@ -15,9 +15,10 @@ With ``keep_series=False`` nothing of size (n_samples x nsim) is held: the metri
 accumulated sample by sample (``SimulationResult.metrics``'s values) and noise is drawn per chunk.
 """
 
+import contextlib
 import os
 import time as _time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import mujoco
@@ -112,6 +113,7 @@ class BatchPlant(Failures):
         )
         self.forces = PneumaticForces(pmodel)
         self._block = userdata_block(base)
+        self._collapsed = self._block.start + UD["collapsed"]
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
         self._gear = base.actuator_gear[self._act, 0].copy()
         self.limits = ActuatorLimits(base, self._act)
@@ -199,13 +201,17 @@ class BatchPlant(Failures):
         ids = ids[self._alive[ids]]
         if not ids.size:
             return
-        self._expected_time[ids] += nsteps * self.physics_dt
+        # every simulation (the common case): whole arrays and slices, no per-id indexing, and
+        # no ids for the batch to validate
+        every = len(ids) == self.nsim
+        rows = slice(None) if every else ids
+        self._expected_time[rows] += nsteps * self.physics_dt
         try:
-            self.batch.step(ids, nstep=nsteps, stage=mujoco.mjtStage.mjSTAGE_ACC)
+            self.batch.step(None if every else ids, nstep=nsteps, stage=mujoco.mjtStage.mjSTAGE_ACC)
         except mjbatch.SimulationError as exc:
             for i in exc.ids:
                 self.fail(i, SimulationError(f"MuJoCo error: {self.batch.error(int(i))}"))
-        self._check(ids)
+        self._check(ids, rows)
 
     # internals --------------------------------------------------------------------------------
     def _forward(self, ids):
@@ -217,11 +223,14 @@ class BatchPlant(Failures):
                     self.fail(i, SimulationError(f"MuJoCo error: {self.batch.error(int(i))}"))
             self._check(ids)
 
-    def _check(self, ids):
-        t, want = self._time[ids], self._expected_time[ids]
+    def _check(self, ids, rows=None):
+        """Record the failures of simulations ``ids`` (``rows``: the same simulations as an
+        index, a slice for all of them) after a call: MuJoCo's reset, a chamber's collapse."""
+        rows = ids if rows is None else rows
+        t, want = self._time[rows], self._expected_time[rows]
         reset = ~(np.abs(t - want) <= 1e-9 * np.maximum(1.0, want))
         # the collapse flag alone, per sample; a flagged simulation's whole block below
-        flagged = reset | (self._userdata[ids, self._block.start + UD["collapsed"]] != 0.0)
+        flagged = reset | (self._userdata[rows, self._collapsed] != 0.0)
         if not flagged.any():
             return
         blocks = self._userdata[ids, self._block]
@@ -316,6 +325,20 @@ class BatchOutcome:
     metrics: list = None  # per unit: the keys and values of SimulationResult.metrics()
     n_samples: int = 0  # samples computed
     result: SimulationResult = None  # the (partial) result when keep_series=True
+
+
+_DONE = Future()
+_DONE.set_result(None)
+
+
+class _Here:
+    """``submit`` of an executor that runs the call on this thread: one group has no other to
+    overlap with, and a hand-off to a pool thread and back each sample would only cost time."""
+
+    @staticmethod
+    def submit(fn, *args):
+        fn(*args)
+        return _DONE
 
 
 OVERLAP_MIN_SIMS = 16  # below this, half a batch is too little physics to hide the loop behind
@@ -459,7 +482,9 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
     with (
         plant,
         np.errstate(all="ignore"),
-        ThreadPoolExecutor(1, thread_name_prefix="pneuseal-batch") as pool,
+        ThreadPoolExecutor(1, thread_name_prefix="pneuseal-batch")
+        if len(groups) > 1
+        else contextlib.nullcontext(_Here()) as pool,
     ):
         pending = None
         for k in range(n_max):

@@ -592,11 +592,14 @@ class Loop:
         plant = self.plant
         applied = plant.applied_force()[ids]
         limited = plant.force_limited(ids, self.command[ids], applied)
+        # the plant's new failures among ids (a few, and rarely: no per-id pass every sample)
         failed = plant.failed()
-        for j, i in enumerate(ids):
-            err = failed.get(int(i))
-            if err is not None and int(i) not in self.failures:
-                self.failures[int(i)] = (HOLD, err)
+        new = [i for i in failed if i not in self.failures]
+        if new:
+            row = {i: j for j, i in enumerate(ids.tolist())}
+            for i in sorted((i for i in new if i in row), key=row.get):
+                j, err = row[i], failed[i]
+                self.failures[i] = (HOLD, err)
                 self.running[i] = False
                 if not isinstance(err, ChamberCollapseError):
                     # reset or MuJoCo error: no meaningful applied force

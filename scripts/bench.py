@@ -79,12 +79,16 @@ def raw_batch_seconds(pm, nsim, nthread, nsamples, block):
         return time.perf_counter() - t0
 
 
-def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
-    """Print batch_ratio (all cores) and the scaling with nthread, each against bare mj_step.
+def measure_batch(pm, nsim=256, duration=1.0, repeats=3):
+    """Print batch_ratio (all cores) and the scaling with nthread, each against bare mj_step,
+    and batch_loop_overhead, the batched loop's wall time over the raw physics'.
 
     Each batch run is bracketed by two bare runs (their mean is its reference), so a load that
     changes during the benchmark affects both sides of each ratio alike; the median ratio over
-    the repeats is printed.
+    the repeats is printed. At all cores the loop runs alternate with raw runs (raw, loop, raw,
+    loop, ..., raw), and each loop run is divided by the mean of the two raw runs next to it:
+    the overhead then compares runs seconds apart, not through the single-threaded bare
+    reference, whose own noise would enter twice.
     """
     settings = Settings(duration_s=duration)
     block = int(round(settings.control_period_s / pm.timestep))
@@ -99,12 +103,22 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
         after = bare_seconds(pm, nsteps, block)
         return (t / (nsim * nsteps)) / ((before + after) / 2 / nsteps), t / (nsim * nsteps)
 
+    def run_loop(n):
+        loop[n].append(ratio(lambda: batch_seconds(pm, settings, nsim, n)))
+
+    def run_raw(n):
+        raw[n].append(ratio(lambda: raw_batch_seconds(pm, nsim, n, nsteps // block, block)))
+
     user = []
     for _ in range(repeats):
-        for n in threads:
-            loop[n].append(ratio(lambda n=n: batch_seconds(pm, settings, nsim, n)))
-            raw[n].append(ratio(lambda n=n: raw_batch_seconds(pm, nsim, n, nsteps // block, block)))
+        for n in threads[:-1]:
+            run_loop(n)
+            run_raw(n)
         user.append(ratio(lambda: batch_seconds(pm, settings, nsim, cores, USER_CONTROLLER)))
+    run_raw(cores)
+    for _ in range(repeats):
+        run_loop(cores)
+        run_raw(cores)
     med = lambda pairs: sorted(pairs)[len(pairs) // 2]  # noqa: E731
     print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores, median of {repeats}")
     for n in threads:
@@ -118,10 +132,14 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=2):
         "(Batch.step alone with the callback, all cores)"
     )
     print(f"batch_ratio {med(loop[cores])[0]:.3f}")
-    # the loop's own cost over the raw physics: the ratio of the two ratios of each repeat
-    # (each bracketed by its own bare runs), median over the repeats
-    over = sorted(lp[0] / rw[0] for lp, rw in zip(loop[cores], raw[cores], strict=False))
-    print(f"batch_loop_overhead {over[len(over) // 2]:.3f}  (batch_ratio / batch_raw_step_ratio)")
+    # the loop's own cost over the raw physics: each loop run over the mean of the raw runs
+    # on either side of it (seconds per simulation-step), median over the repeats
+    rw = [per for _, per in raw[cores]]
+    over = sorted(per / ((rw[r] + rw[r + 1]) / 2) for r, (_, per) in enumerate(loop[cores]))
+    print(
+        f"batch_loop_overhead {over[len(over) // 2]:.3f}  (batched loop over raw physics, "
+        f"all cores; each of {len(over)}: {' '.join(f'{o:.3f}' for o in over)})"
+    )
     print(
         f"batch_ratio_user_controller {med(user)[0]:.3f}  (examples/sliding_mode.py, plain Python: "
         "one instance per simulation)"
