@@ -86,6 +86,11 @@ def direct_actuators(m, act):
     )
 
 
+# mj_forwardSkip's stage as a plain int: the binding converts an mjtStage member each call, a
+# quarter of a microsecond per sample (measured: 0.75 us with the member, 0.54 with the int).
+_SKIP_TO_ACTUATION = int(mujoco.mjtStage.mjSTAGE_VEL)
+
+
 class Failures:
     """Which simulations of a plant stopped, and why: ``live()`` ids, ``failed()`` {id: error},
     ``fail(id, error)`` (the first error of a simulation is kept). ``errors`` is that record
@@ -234,7 +239,7 @@ class MuJoCoPlant:
             mujoco.mj_checkPos(m, d)
             mujoco.mj_checkVel(m, d)
             if d.time == t0:
-                mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)
+                mujoco.mj_forwardSkip(m, d, _SKIP_TO_ACTUATION, 0)
             else:  # a check reset the data: nothing of the earlier forward pass holds
                 mujoco.mj_forward(m, d)
             mujoco.mj_checkAcc(m, d)
