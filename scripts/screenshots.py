@@ -3,7 +3,7 @@
     .venv/bin/python scripts/screenshots.py [--outdir docs/screenshots] [--width 1280]
 
 Runs the default simulation (`pneuseal simulate --rrd`) and `pneuseal reproduce fig4 --rrd`,
-opens each recording in the real Rerun viewer under Xvfb (pneuseal_mj.viewer; needs xvfb and
+opens each recording in the real Rerun viewer, headless (pneuseal_mj.rerun.viewer; needs
 mesa-vulkan-drivers: `bash scripts/setup.sh --viewer`), and saves the screenshots downscaled
 to --width pixels with a 256-colour palette (octree: it keeps the few saturated series
 colours that a median cut merges into grey), so that they stay small in the repository.
@@ -18,7 +18,7 @@ from pathlib import Path
 from PIL import Image
 
 from pneuseal_mj import cli
-from pneuseal_mj.rerun.viewer import VirtualDisplay, screenshot
+from pneuseal_mj.rerun.viewer import Viewer
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -42,10 +42,10 @@ def main(argv=None):
             return 1
         if cli.main(["reproduce", "fig4", "--outdir", str(tmp / "fig4"), "--rrd", str(tmp)]) != 0:
             return 1
-        with VirtualDisplay() as display:
+        with Viewer() as viewer:
             for name in ("default", "fig4"):
                 t0 = time.perf_counter()
-                png = screenshot(tmp / f"{name}.rrd", tmp / f"{name}.png", display)
+                png = viewer.screenshot(tmp / f"{name}.rrd", tmp / f"{name}.png")
                 shrink(png, out / f"{name}.png", args.width)
                 print(f"{out / f'{name}.png'} ({time.perf_counter() - t0:.1f} s in the viewer)")
     return 0

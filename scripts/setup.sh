@@ -5,8 +5,8 @@
 # constraints.txt, the extras and the venv's Python version of the last install, and a matching
 # stamp skips pip. --force: reinstall anyway (e.g. after changing .venv by hand).
 # --viewer: also make sure the system packages that render the Rerun viewer headless in the
-# tests are there (Xvfb and Mesa's software Vulkan driver), and those MuJoCo renders with
-# (EGL offscreen: videos, rgb_array; GLX under Xvfb: pneuseal view); as root they are installed
+# tests are there (Mesa's software Vulkan driver), and those MuJoCo renders with (EGL
+# offscreen: videos, rgb_array; GLX under Xvfb: pneuseal view); as root they are installed
 # with apt-get, otherwise a missing one is a one-line error naming what to install.
 set -euo pipefail
 cd "$(dirname "$0")/.."

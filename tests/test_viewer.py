@@ -1,6 +1,7 @@
-"""The real Rerun viewer, headless (Xvfb + Mesa's software Vulkan), renders our recordings.
+"""The real Rerun viewer, headless (Mesa's software Vulkan), renders our recordings.
 
-Each test opens a recording in the viewer with ``--screenshot-to`` and checks the image per
+Each test opens a recording in one headless viewer (``rerun.viewer.Viewer``, one process per
+test module) and checks its screenshot per
 view region of the blueprint's known layout: the 3D scene is drawn, every plot shows the
 colours of its series (lines and legend entries), the text view shows text. An empty
 recording, or a blueprint that puts other things (or nothing) in these regions, fails.
@@ -8,8 +9,8 @@ Each data view of the default recording is also checked against the run's own sa
 (``curve``): the series' colour spans the plot's time axis and follows the expected curve.
 A recording truncated to its first samples, one of constant series and one with swapped
 entity paths must each fail every data view's curve check (negative controls).
-``scripts/setup.sh --viewer`` (run by scripts/test.sh) installs xvfb and mesa-vulkan-drivers.
-About 10-30 s per screenshot with software rendering.
+``scripts/setup.sh --viewer`` (run by scripts/test.sh) installs mesa-vulkan-drivers.
+About 1-2 s per screenshot with software rendering, plus the viewer's start.
 """
 
 import numpy as np
@@ -18,20 +19,23 @@ from PIL import Image
 from test_rerun import Recording
 
 from pneuseal_mj import cli, runner
+from pneuseal_mj.rerun import viewer as viewer_module
 from pneuseal_mj.rerun.compare import PALETTE
 from pneuseal_mj.rerun.log import ERROR_ENTITY, SERIES_COLORS, RerunLogger
-from pneuseal_mj.rerun.viewer import WINDOW, VirtualDisplay, screenshot
+from pneuseal_mj.rerun.viewer import WINDOW, Viewer, ViewerError
 from pneuseal_mj.results import load_npz
 from pneuseal_mj.simulation import Settings
 
-pytestmark = pytest.mark.slow  # each starts Xvfb and the Rerun viewer
+pytestmark = pytest.mark.slow  # the real Rerun viewer, on a software rasteriser
 
 # The viewport between the top panel and the collapsed time panel, in logical pixels of the
-# 1600 x 1000 window (measured on rerun 0.41; the PNG has twice as many pixels per side).
+# 1600 x 1000 window (measured on rerun 0.41; one PNG pixel per logical pixel).
 VIEWPORT_TOP, VIEWPORT_BOTTOM = 36, 970
 INSET, TITLE = 10, 30  # keep off the view borders and the view's title bar [logical px]
 COLOR_TOL = 30  # max channel difference to count a pixel as a series colour
-MIN_COLOR_PX = 80  # a legend dot alone is ~180 px at the PNG's scale
+# A legend dot alone is ~45 px (measured: 44-70 px of a fig4 colour that shows in the legend
+# only); the empty recording has 0 px of every colour.
+MIN_COLOR_PX = 20
 MIN_CHROMA = 0.005  # fraction of strongly coloured pixels in a 3D or line view
 MIN_TEXT = 0.005  # fraction of bright (text) pixels in a text view
 MIN_SETTLED_SPAN = 0.5  # the settled error fills at least half the plot's height
@@ -102,17 +106,20 @@ def check(png, expectations):
 # rows the series' colour covers must match the range of the expected values of that slice
 # under one affine value -> row map (fitted, 4 iterations without the outliers), within
 # ROW_TOL of the view's height. The viewer draws one averaged value per pixel column when
-# zoomed out, so the expected values are the samples averaged per pixel column first.
-# Measured (rerun 0.41, software rendering), the default recording: matched slices 0.45
-# (tracking error: its legend hides the flat part) to 0.90, time extent 0.90-0.99 of the view's
-# width, fitted span 0.30 (p2, drawn with the larger p1) to 0.90 of the height. The negative
-# controls: truncated to 3 samples, matched <= 0.10 or span <= 0.06 (the angle: 0.80 matched
-# of a curve spanning 0.004); constant, span <= 0.006; swapped, matched <= 0.275. So MIN_FIT
-# sits between 0.275 and 0.45, MIN_SPAN between 0.06 and 0.30; the extent alone catches a
-# series that stops early on a longer timeline (the truncated settled error: 0).
+# zoomed out, so the expected values are the samples averaged per pixel column first. The
+# matched fraction counts the slices where the colour shows: a legend hides part of a small
+# plot (half of the tracking error's), and a hidden slice says nothing either way.
+# Measured (rerun 0.41, headless, software rendering), the default recording: matched 0.78
+# (force) to 0.91 of the visible slices, time extent 0.90-0.99 of the view's width, fitted
+# span 0.22 (force) to 0.90 of the height. The negative controls: truncated to 3 samples,
+# matched <= 0.15 or span 0.000 (the angle: all 15 visible slices matched, of a curve spanning
+# 0.000); constant, span <= 0.002 or no colour at all; swapped, matched <= 0.45 (the error, the
+# command's shape with its spikes; 0.35 the angle). So MIN_FIT sits between 0.45 and 0.78,
+# MIN_SPAN between 0.002 and 0.22; the extent alone catches a series that stops early on a
+# longer timeline (the truncated settled error: 0).
 SEGMENTS = 40
 ROW_TOL = 0.05
-MIN_FIT = 0.35  # fraction of slices matched
+MIN_FIT = 0.6  # fraction of the visible slices matched
 MIN_WIDTH = 0.85  # the series spans this fraction of the view's width
 MIN_SPAN = 0.15  # the fitted curve spans this fraction of the view's height
 
@@ -129,8 +136,8 @@ def crop_plot(img, region):
 
 
 def curve(mask, t, v):
-    """(time extent, fraction of matched slices, fitted span) of the colour ``mask`` (rows,
-    columns) against the expected series ``v`` at times ``t``."""
+    """(time extent, fraction of the visible slices matched, fitted span) of the colour
+    ``mask`` (rows, columns) against the expected series ``v`` at times ``t``."""
     cols = np.flatnonzero(mask.any(axis=0))
     if cols.size < SEGMENTS:
         return cols.size / mask.shape[1], 0.0, 0.0
@@ -159,7 +166,7 @@ def curve(mask, t, v):
         coef = np.linalg.lstsq(A[inliers], y[inliers], rcond=None)[0]
     ok = (np.abs(A @ coef - y) <= tol).reshape(-1, 2).all(axis=1)
     span = abs(coef[0]) * (np.nanmax(vals) - np.nanmin(vals)) / mask.shape[0]
-    return (c1 - c0) / mask.shape[1], ok.sum() / SEGMENTS, span
+    return (c1 - c0) / mask.shape[1], ok.sum() / has.sum(), span
 
 
 def curve_failures(png, t, series, views):
@@ -244,17 +251,17 @@ def comparison(rrd):
 
 
 @pytest.fixture(scope="module")
-def display():
-    with VirtualDisplay() as d:
-        yield d
+def viewer():
+    with Viewer() as v:
+        yield v
 
 
-def test_default_recording_in_the_viewer(tmp_path, display):
+def test_default_recording_in_the_viewer(tmp_path, viewer):
     rrd, npz = tmp_path / "default.rrd", tmp_path / "default.npz"
     # the default run, 10 s
     assert cli.main(["simulate", "--rrd", str(rrd), "--out", str(npz), "--quiet"]) == 0
-    png = screenshot(rrd, tmp_path / "default.png", display)
-    assert Image.open(png).size == (2 * WINDOW[0], 2 * WINDOW[1])
+    png = viewer.screenshot(rrd, tmp_path / "default.png")
+    assert Image.open(png).size == WINDOW
     assert check(png, DEFAULT) == [], png
     z = load_npz(npz)
     assert curve_failures(png, z["t"], z, DATA_VIEWS) == [], png
@@ -291,23 +298,23 @@ class NegativeControl(RerunLogger):
 
 
 @pytest.mark.parametrize("how", ["truncated", "constant", "swapped"])
-def test_negative_controls_fail_every_data_view(tmp_path, display, how):
+def test_negative_controls_fail_every_data_view(tmp_path, viewer, how):
     # Each control fails every data view; the measured margins are above SEGMENTS.
     rrd = tmp_path / f"{how}.rrd"
     result = runner.run(logger=NegativeControl(how, rrd=rrd))  # the default run, 10 s
-    png = screenshot(rrd, tmp_path / f"{how}.png", display)
+    png = viewer.screenshot(rrd, tmp_path / f"{how}.png")
     failures = curve_failures(png, result.t, result.series, DATA_VIEWS)
     assert [f.split(":")[0] for f in failures] == [name for name, *_ in DATA_VIEWS], failures
 
 
-def test_study_recording_in_the_viewer(tmp_path, display, fig4_rrd):
-    png = screenshot(fig4_rrd["rrd"], tmp_path / "fig4.png", display)
+def test_study_recording_in_the_viewer(tmp_path, viewer, fig4_rrd):
+    png = viewer.screenshot(fig4_rrd["rrd"], tmp_path / "fig4.png")
     expectations = comparison(fig4_rrd["rrd"])
     assert len(expectations[2][3]) >= 3  # TDE, the paper's ESO and the stable ESO are distinct
     assert check(png, expectations) == [], png
 
 
-def test_an_empty_recording_fails_the_check(tmp_path, display):
+def test_an_empty_recording_fails_the_check(tmp_path, viewer):
     # The default blueprint without any data: every region of the layout must fail.
     class BlueprintOnly(RerunLogger):
         def _log_static(self, pmodel, result):
@@ -318,8 +325,23 @@ def test_an_empty_recording_fails_the_check(tmp_path, display):
 
     rrd = tmp_path / "empty.rrd"
     runner.run(settings=Settings(duration_s=0.1), logger=BlueprintOnly(rrd=rrd))
-    png = screenshot(rrd, tmp_path / "empty.png", display)
+    png = viewer.screenshot(rrd, tmp_path / "empty.png")
     failures = check(png, DEFAULT)
     assert len(failures) == sum(
         len(arg) if kind == "colors" else 1 for _, _, kind, arg in DEFAULT
     ), failures
+
+
+def test_a_missing_recording_is_named_and_nothing_is_written(tmp_path, viewer):
+    png = tmp_path / "missing.png"
+    with pytest.raises(ViewerError, match="no recording at .*nowhere.rrd"):
+        viewer.screenshot(tmp_path / "nowhere.rrd", png)
+    assert not png.exists()
+
+
+def test_a_viewer_that_does_not_start_raises_viewer_error(monkeypatch):
+    # an executable that exits at once, as a viewer without a graphics adapter does
+    monkeypatch.setattr(viewer_module, "viewer_executable", lambda: "/bin/false")
+    with pytest.raises(ViewerError, match="exited with status 1 at start-up"):
+        with Viewer():
+            pass
