@@ -24,24 +24,24 @@ def pytest_collection_finish(session):
 # last, one worker runs it alone while the other idles. Longest first keeps both busy to the end.
 # Order measured with --durations (per-file totals); a file not listed keeps its place after them.
 LONGEST_FIRST = (
-    "test_viewer.py",
-    "test_sweep_cluster.py",
     "test_fuzz.py",
     "test_reproduce.py",
-    "test_controllers.py",
+    "test_viewer.py",
     "test_sweep.py",
-    "test_sweep_resume.py",
+    "test_controllers.py",
     "test_callback_cache.py",
-    "test_video.py",
+    "test_sweep_cluster.py",
     "test_live_view.py",
+    "test_video.py",
+    "test_sweep_resume.py",
     "test_sweep_recording.py",
-    "test_batch.py",
     "test_fit_joints.py",
-    "test_fuzz_inputs.py",
+    "test_batch.py",
     "test_rerun_compare.py",
-    "test_docs.py",
+    "test_fuzz_inputs.py",
+    "test_reference_plant.py",
     "test_fit.py",
-    "test_scheduled_gain.py",
+    "test_docs.py",
 )
 
 

@@ -94,13 +94,15 @@ def test_closing_the_window_ends_the_run_keeping_its_samples(reference):
 
 
 class Timed(live.LiveRun):
-    """LiveRun noting the wall time of its first and last sample (the run without its set-up)."""
+    """LiveRun noting the wall time of its first and last sample (the run without its set-up):
+    ``first`` when the first call begins (the pacing clock starts inside it), ``last`` when the
+    last call returns."""
 
     def __call__(self, k, plant):
+        if not hasattr(self, "first"):
+            self.first = time.perf_counter()
         super().__call__(k, plant)
-        now = time.perf_counter()
-        self.first = getattr(self, "first", now)
-        self.last = now
+        self.last = time.perf_counter()
 
 
 def test_real_time_pacing_never_runs_ahead():
