@@ -53,8 +53,14 @@ def coupling(x, theta, A1, A2, V10, V20, m1RT, m2RT, C, P_atm, n=1.0):
     """
     V1 = V10 - A1 * x + C * theta
     V2 = V20 + A2 * x - C * theta
-    P1 = m1RT * (V10 / V1) ** (n - 1.0) / V1
-    P2 = m2RT * (V20 / V2) ** (n - 1.0) / V2
+    if n == 1.0:
+        # (V0 / V)^0 is exactly 1 for every V (IEEE pow, NaN and inf included), so these are
+        # the same numbers without the two powers: a third of the compiled callback's time
+        P1 = m1RT / V1
+        P2 = m2RT / V2
+    else:
+        P1 = m1RT * (V10 / V1) ** (n - 1.0) / V1
+        P2 = m2RT * (V20 / V2) ** (n - 1.0) / V2
     return -P1 * A1 + P2 * A2 + P_atm * (A1 - A2), C * (P1 - P2), V1, V2
 
 
