@@ -9,8 +9,10 @@ scaling with the number of units (``bench_units.py``), the sweep throughput
 Prints us/step for bare ``mujoco.mj_step`` on the bundled model (no callback, same number of
 steps, stepped in the same blocks of ten) and for the full closed-loop ``simulate`` of the
 default scenario (TDE, 10 s, friction + disturbances, sensors, recording), then
-``overhead_ratio X`` = closed-loop seconds / bare seconds. Best of ``--repeats`` for each,
-interleaved, so a busy machine affects both alike. The callback is compiled before timing.
+``overhead_ratio X`` = closed-loop seconds / bare seconds. Best of ``--overhead-repeats`` (9)
+for each, interleaved, so a busy machine affects both alike: a run takes about a second, and
+with three of each the best of either side still moved by 0.05 between bench runs on this
+host's changing speed. The callback is compiled before timing.
 
 Then the batched engine (``batch.run_batch``): ``batch_ratio X`` = seconds per simulation-step
 of the batched closed loop (default scenario, ``--batch-sims`` simulations, all cores,
@@ -186,7 +188,13 @@ def measure_startup(runs=5):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="runs per batch figure (median)")
+    ap.add_argument(
+        "--overhead-repeats",
+        type=int,
+        default=9,
+        help="interleaved bare and closed-loop runs behind overhead_ratio (best of each)",
+    )
     ap.add_argument(
         "--core-only", action="store_true", help="skip the Rerun, N-unit and environment benchmarks"
     )
@@ -208,7 +216,7 @@ def main(argv=None):
     block = int(round(settings.control_period_s / pm.timestep))
     nsteps = int(round(args.duration / pm.timestep))
     bare, loop = [], []
-    for _ in range(args.repeats):
+    for _ in range(args.overhead_repeats):
         bare.append(bare_seconds(pm, nsteps, block))
         loop.append(closed_loop_seconds(pm, settings))
     b, c = min(bare), min(loop)
