@@ -53,8 +53,23 @@ from .schema import BY_NAME, GROUPS, OPTIONAL, slot
 
 # Per-unit layout columns, written into the userdata block as float64 (exact small integers):
 # joint addresses, then each parameter group's numeric id, address and size (a group's optional
-# values are read only where its numeric has their slots).
+# values are read only where its numeric has their slots). Then the callback's own memo of the
+# unit's disturbance: the time and the six parameters it was evaluated at, and its two values.
+# RK4's second and third stages share their time, and so do a step's last stage and the next
+# step's first, so half of the calls find it and skip the two sines (the same numbers: the
+# values are reused, not approximated). ``prepare`` writes a NaN time: no call matches it.
 _GROUP_NAMES = tuple(GROUPS)
+MEMO = (
+    "memo_time_s",
+    "memo_hinge_amplitude_nm",
+    "memo_hinge_omega_rad_s",
+    "memo_hinge_phase_rad",
+    "memo_piston_amplitude_n",
+    "memo_piston_omega_rad_s",
+    "memo_piston_phase_rad",
+    "memo_hinge_disturbance_nm",
+    "memo_piston_disturbance_n",
+)
 LAYOUT = (
     "slide_qpos",
     "slide_dof",
@@ -63,6 +78,7 @@ LAYOUT = (
     *(f"{g}_id" for g in _GROUP_NAMES),
     *(f"{g}_adr" for g in _GROUP_NAMES),
     *(f"{g}_size" for g in _GROUP_NAMES),
+    *MEMO,
 )
 NLAYOUT = len(LAYOUT)
 
@@ -114,6 +130,7 @@ def layout_table(pmodel):
                 *ids,
                 *(int(m.numeric_adr[i]) for i in ids),
                 *(int(m.numeric_size[i]) for i in ids),
+                *(np.nan if name == "memo_time_s" else 0.0 for name in MEMO),
             )
         )
     return np.array(rows, dtype=np.float64).reshape(len(rows), NLAYOUT)
@@ -151,6 +168,7 @@ def kernel_constants():
         L_ID=LAYOUT.index(f"{_GROUP_NAMES[0]}_id"),
         L_ADR=LAYOUT.index(f"{_GROUP_NAMES[0]}_adr"),
         L_SIZE=LAYOUT.index(f"{_GROUP_NAMES[0]}_size"),
+        L_MEMO=LAYOUT.index(MEMO[0]),
     )
     for key, name in (
         ("U_PREP", "prepared"),

@@ -132,6 +132,7 @@ def kernel(c):
     )
     SQ, SD, HQ, HD = c["L_SQ"], c["L_SD"], c["L_HQ"], c["L_HD"]
     L_ID, L_ADR, L_SIZE = c["L_ID"], c["L_ADR"], c["L_SIZE"]  # first column of each triple
+    L_MEMO = c["L_MEMO"]  # the disturbance memo: time, six parameters, two values
     NGROUPS, G_GAS, G_FRIC, G_DIST = c["NGROUPS"], c["G_GAS"], c["G_FRIC"], c["G_DIST"]
     A1, A2, V10, V20 = c["A1"], c["A2"], c["V10"], c["V20"]
     M1, M2, R, T = c["M1"], c["M2"], c["R"], c["T"]
@@ -237,8 +238,25 @@ def kernel(c):
                 fx += friction_force(qvel[sd], num[f + PV], coulomb * num[f + PC])
             if dist_on:
                 dd = int(layout[lo + L_ADR + G_DIST])
-                tau += disturbance_force(t, num[dd + HA], num[dd + HW], num[dd + HP])
-                fx += disturbance_force(t, num[dd + PA], num[dd + PW], num[dd + PP])
+                ha, hw, hp = num[dd + HA], num[dd + HW], num[dd + HP]
+                pa, pw, pp = num[dd + PA], num[dd + PW], num[dd + PP]
+                k = lo + L_MEMO
+                if not (
+                    layout[k] == t
+                    and layout[k + 1] == ha
+                    and layout[k + 2] == hw
+                    and layout[k + 3] == hp
+                    and layout[k + 4] == pa
+                    and layout[k + 5] == pw
+                    and layout[k + 6] == pp
+                ):
+                    layout[k] = t
+                    layout[k + 1], layout[k + 2], layout[k + 3] = ha, hw, hp
+                    layout[k + 4], layout[k + 5], layout[k + 6] = pa, pw, pp
+                    layout[k + 7] = disturbance_force(t, ha, hw, hp)
+                    layout[k + 8] = disturbance_force(t, pa, pw, pp)
+                tau += layout[k + 7]
+                fx += layout[k + 8]
             qfrc[hd] += tau
             qfrc[sd] += fx
 

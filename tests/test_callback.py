@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pneuseal_mj import gas, runner
+from pneuseal_mj import gas, mjcf, runner
 from pneuseal_mj.callback import PneumaticForces, userdata_size
 from pneuseal_mj.errors import CallbackSlotError, ChamberCollapseError
 from pneuseal_mj.model import PneumaticModel, model_path
@@ -417,3 +417,27 @@ def test_loading_reserves_the_polytropic_slot():
         mujoco.mj_forward(adiabatic.model, d)
     F, _, scale = gas_forces(iso.units[0].params, 0.03, -0.4, n=1.4)
     assert d.qfrc_passive[0] == pytest.approx(F, abs=1e-12 * scale)
+
+
+@pytest.mark.parametrize("k", range(6))
+def test_a_disturbance_parameter_changed_at_one_time_reaches_the_forces(k):
+    # The callback keeps the disturbance it last evaluated (time and parameters) in the data; a
+    # parameter changed in place between two calls at the same time must not be served from
+    # that memo. Against a data prepared anew (an empty memo) at the same state.
+    pm = PneumaticModel.load()  # its own copy: its numerics are changed below
+    m, u = pm.model, pm.units[0]
+    adr = int(m.numeric_adr[mjcf.numeric_id(m, u.name, "disturbance")])
+    with PneumaticForces(pm) as forces:
+        d = pm.make_data()
+        forces.prepare(d)
+        d.time, d.qpos[[u.slide_qpos, u.hinge_qpos]] = 0.7, (0.01, 0.3)
+        mujoco.mj_forward(m, d)
+        before = d.qfrc_passive.copy()
+        m.numeric_data[adr + k] += 0.25  # amplitude, omega or phase of the hinge or the piston
+        mujoco.mj_forward(m, d)
+        fresh = pm.make_data()
+        forces.prepare(fresh)
+        fresh.time, fresh.qpos[:] = d.time, d.qpos
+        mujoco.mj_forward(m, fresh)
+        assert not np.array_equal(d.qfrc_passive, before)
+        assert np.array_equal(d.qfrc_passive, fresh.qfrc_passive)
