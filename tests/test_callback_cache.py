@@ -150,9 +150,17 @@ def test_a_damaged_cache_file_is_recompiled_not_run(tmp_path, monkeypatch):
         "overwritten with something else": b"\0" * len(good),
         "another key's file under this name": good.replace(b"mujoco", b"mujocO", 1),
     }
-    for what, blob in damages.items():
+    # Each damage is caught where the file is read: rejected (counted), nothing returned, so
+    # ``compiled`` compiles afresh. The path after a rejection is the same for every damage, so
+    # it runs whole (compile, replace, load again) for the first; the others are read only.
+    key_text = callback_cache.key(c)
+    for n, (what, blob) in enumerate(damages.items()):
         path.write_bytes(blob)
         before = dict(stats)
+        if n:
+            assert callback_cache.load_code(key_text) is None, what
+            assert stats["rejected"] - before["rejected"] == 1, what
+            continue
         assert np.array_equal(direct_forces(callback_cache.compiled(c), pm, qpos, qvel), right), (
             what
         )
@@ -164,6 +172,11 @@ def test_a_damaged_cache_file_is_recompiled_not_run(tmp_path, monkeypatch):
         after = dict(stats)
         callback_cache.compiled(c)
         assert stats["loaded"] - after["loaded"] == 1, what
+    # the intact file put back is read, not rejected: the checks above reject damage only
+    path.write_bytes(good)
+    before = dict(stats)
+    assert callback_cache.load_code(key_text) == good[code_start:]
+    assert stats["rejected"] == before["rejected"]
 
 
 def _read_only_runner(folder):

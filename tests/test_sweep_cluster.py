@@ -45,6 +45,9 @@ def text(path):
 def cluster():
     from ray.cluster_utils import Cluster
 
+    # Ray's node start installs its own SIGTERM handler and shutdown leaves it; a later sweep
+    # test in this process checks that a sweep restores the handler it found
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     # A node is declared dead after 3 missed health checks 0.5 s apart (Ray's default: 5 x 3 s,
     # which would make the node-removal test wait 15 s for nothing).
     c = Cluster(
@@ -65,6 +68,8 @@ def cluster():
         yield c, nodes
     finally:
         c.shutdown()
+        for s, handler in handlers.items():
+            signal.signal(s, handler)
 
 
 @pytest.fixture(scope="module")
