@@ -81,16 +81,18 @@ def raw_batch_seconds(pm, nsim, nthread, nsamples, block):
         return time.perf_counter() - t0
 
 
-def measure_batch(pm, nsim=256, duration=1.0, repeats=3):
+def measure_batch(pm, nsim=256, duration=1.0, repeats=3, overhead_repeats=5):
     """Print batch_ratio (all cores) and the scaling with nthread, each against bare mj_step,
     and batch_loop_overhead, the batched loop's wall time over the raw physics'.
 
     Each batch run is bracketed by two bare runs (their mean is its reference), so a load that
     changes during the benchmark affects both sides of each ratio alike; the median ratio over
     the repeats is printed. At all cores the loop runs alternate with raw runs (raw, loop, raw,
-    loop, ..., raw), and each loop run is divided by the mean of the two raw runs next to it:
-    the overhead then compares runs seconds apart, not through the single-threaded bare
-    reference, whose own noise would enter twice.
+    loop, ..., raw), ``overhead_repeats`` loop runs, and each loop run is divided by the mean of
+    the two raw runs next to it: the overhead then compares runs seconds apart, not through the
+    single-threaded bare reference, whose own noise would enter twice. Five, not three: on this
+    host the three of one bench run spread by up to 0.13 (0.986 to 1.122) at its usual speed, so
+    one slow neighbour of either kind set the median of three.
     """
     settings = Settings(duration_s=duration)
     block = int(round(settings.control_period_s / pm.timestep))
@@ -118,11 +120,14 @@ def measure_batch(pm, nsim=256, duration=1.0, repeats=3):
             run_raw(n)
         user.append(ratio(lambda: batch_seconds(pm, settings, nsim, cores, USER_CONTROLLER)))
     run_raw(cores)
-    for _ in range(repeats):
+    for _ in range(overhead_repeats):
         run_loop(cores)
         run_raw(cores)
     med = lambda pairs: sorted(pairs)[len(pairs) // 2]  # noqa: E731
-    print(f"batch: {nsim} simulations x {nsteps} steps, {cores} cores, median of {repeats}")
+    print(
+        f"batch: {nsim} simulations x {nsteps} steps, {cores} cores, median of {repeats} "
+        f"({overhead_repeats} at all cores)"
+    )
     for n in threads:
         r, per = med(loop[n])
         print(
@@ -198,6 +203,13 @@ def main(argv=None):
     ap.add_argument(
         "--core-only", action="store_true", help="skip the Rerun, N-unit and environment benchmarks"
     )
+    ap.add_argument(
+        "--batch-overhead-repeats",
+        type=int,
+        default=5,
+        help="loop runs at all cores, each between two raw runs, behind batch_loop_overhead "
+        "and batch_ratio (median)",
+    )
     ap.add_argument("--batch-sims", type=int, default=256)
     ap.add_argument(
         "--batch-duration", type=float, default=1.0, help="simulated seconds per batch run"
@@ -227,7 +239,9 @@ def main(argv=None):
     print(f"overhead_ratio {c / b:.3f}")
     if not args.no_batch:
         print()
-        measure_batch(pm, args.batch_sims, args.batch_duration, args.repeats)
+        measure_batch(
+            pm, args.batch_sims, args.batch_duration, args.repeats, args.batch_overhead_repeats
+        )
     if not args.core_only:
         import bench_envs
         import bench_rerun
