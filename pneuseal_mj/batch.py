@@ -117,6 +117,7 @@ class BatchPlant(Failures):
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
         self._gear = base.actuator_gear[self._act, 0].copy()
         self.limits = ActuatorLimits(base, self._act)
+        self.clamps = self.limits.any  # whether force_limited has anything to say
         b = self.batch
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._time, self._userdata = b.bind("time"), b.bind("userdata")
@@ -260,38 +261,56 @@ class BatchPlant(Failures):
                 self.fail(i, collapse_error(self.pmodel, blocks[j]))
 
 
+def _as_slice(index):
+    """A slice for an ascending run of consecutive indexes (one unit's column, every row), else
+    the index array itself. On (nsim, n) arrays a slice and a copy cost a quarter of a fancy
+    index: 0.76 against 3.1 us for a (256, 1) column, measured."""
+    index = np.asarray(index)
+    if index.ndim == 1 and index.size and (np.diff(index) == 1).all():
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return index
+
+
 class BatchGroup:
     """The simulations ``ids`` of a ``BatchPlant`` as a plant of their own: simulation j of the
     group is ``ids[j]`` of the batch. Reads and writes touch only the group's rows, so one group
-    can be measured and commanded while another steps."""
+    can be measured and commanded while another steps. ``whole``: the group is every simulation
+    of the batch, in order (one group: the default with every core stepping); its rows are then
+    addressed as slices. ``clamps``: whether the model's limits can clamp a command."""
 
     def __init__(self, plant, ids):
         self.plant = plant
         self.ids = np.asarray(ids, dtype=np.int32)
         self.unit_names, self.physics_dt = plant.unit_names, plant.physics_dt
-        self._rows = self.ids[:, None]
+        self.whole = len(self.ids) == plant.nsim and bool((self.ids == np.arange(plant.nsim)).all())
+        self.clamps = plant.limits.any
+        self._rows = slice(None) if self.whole else self.ids[:, None]
         self._local = np.full(plant.nsim, -1, dtype=np.int64)
         self._local[self.ids] = np.arange(len(self.ids))
+        # the units' columns; for the whole batch as slices where they are consecutive, and
+        # then a read is a view that ``observe`` copies (the hold overwrites the plant's arrays).
+        # With rows picked by an index, the columns stay index arrays (both broadcast).
+        cols = (plant._hq, plant._hd, plant._sq, plant._sd, plant._act)
+        self._cols = tuple(_as_slice(c) for c in cols) if self.whole else cols
+        self._views = self.whole and all(isinstance(c, slice) for c in self._cols)
 
     def observe(self):
         p, r = self.plant, self._rows
-        return Observation(
-            p._qpos[r, p._hq],
-            p._qvel[r, p._hd],
-            p._qacc[r, p._hd],
-            p._qpos[r, p._sq],
-            p._qvel[r, p._sd],
-        )
+        hq, hd, sq, sd, _ = self._cols
+        arrays = (p._qpos[r, hq], p._qvel[r, hd], p._qacc[r, hd], p._qpos[r, sq], p._qvel[r, sd])
+        if self._views:
+            arrays = (a.copy() for a in arrays)
+        return Observation(*arrays)
 
     def set_command(self, force_n):
-        self.plant._ctrl[self._rows, self.plant._act] = force_n
+        self.plant._ctrl[self._rows, self._cols[4]] = force_n
 
     def advance(self, nsteps, ids):
-        self.plant.advance(nsteps, self.ids[ids])
+        self.plant.advance(nsteps, ids if self.whole else self.ids[ids])
 
     def applied_force(self):
         p = self.plant
-        return p.limits.joint_force(p._actuator_force[self._rows, p._act] * p._gear)
+        return p.limits.joint_force(p._actuator_force[self._rows, self._cols[4]] * p._gear)
 
     def force_limited(self, ids, command_n, applied_force_n):
         return self.plant.force_limited(self.ids[ids], command_n, applied_force_n)
@@ -473,9 +492,13 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
             if not kept.all():
                 active, force, state = active[kept], force[kept], tuple(a[kept] for a in state)
                 limited = None if limited is None else limited[kept]
-        sims = view.ids[active]
-        metrics.add_sample(sims, k * L, loop.ref[0, active] - state[0], force.copy(), limited)
-        done[sims] = k + 1
+        if active is loop.every:  # every simulation of the group: its rows in order
+            sims, ref = view.ids, loop.ref[0]
+        else:
+            sims, ref = view.ids[active], loop.ref[0, active]
+        every = view.whole and active is loop.every
+        metrics.add_sample(sims, k * L, ref - state[0], force.copy(), limited, every=every)
+        done[slice(None) if every else sims] = k + 1
         if series is not None:
             _store_rows(series, signals, loop, view.ids, active, sims, k, state, force, done)
 
@@ -498,14 +521,20 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
                 if active.size:
                     obs = loop.measure(k)
                     loop.decide(k)
-                    active = active[loop.running[active]]
-                    # the state at t_k, before the hold overwrites the plant's arrays
+                    if not loop.running.all():
+                        active = active[loop.running[active]]
+                    # the state at t_k, before the hold overwrites the plant's arrays (observe
+                    # copied it: with every simulation running it is kept as it is)
                     state = (
-                        obs.theta[active],
-                        obs.theta_dot[active],
-                        obs.theta_ddot[active],
-                        obs.x[active],
-                        obs.x_dot[active],
+                        (obs.theta, obs.theta_dot, obs.theta_ddot, obs.x, obs.x_dot)
+                        if active is loop.every
+                        else (
+                            obs.theta[active],
+                            obs.theta_dot[active],
+                            obs.theta_ddot[active],
+                            obs.x[active],
+                            obs.x_dot[active],
+                        )
                     )
                     loop.hold_start(active)
                 if pending is not None:

@@ -42,23 +42,29 @@ class RunningMetrics:
             self.max_e[sim] = np.maximum(self.max_e[sim], np.max(np.abs(e), axis=0))
             self.max_f[sim] = np.maximum(self.max_f[sim], np.max(np.abs(f), axis=0))
 
-    def add_sample(self, ids, tk, error, force, limited=None):
+    def add_sample(self, ids, tk, error, force, limited=None, every=False):
         """The sample at time ``tk`` [s] of simulations ``ids`` (k,): ``error``, ``force``
-        (k, n_units), both overwritten, and ``limited`` (k, n_units) bool or None (no limits)."""
-        self.simulated[ids] += 1
+        (k, n_units), both overwritten, and ``limited`` (k, n_units) bool or None (no limits).
+        ``every``: ``ids`` are all the simulations, in order (whole arrays, no index copies)."""
+        rows = slice(None) if every else ids
+        self.simulated[rows] += 1
         if limited is not None:
-            self.limited[ids] += limited
-        mask = tk >= self.settle_time_s[ids]
-        keep = ids[mask]
-        if keep.size:
+            self.limited[rows] += limited
+        mask = tk >= self.settle_time_s[rows]
+        if every and mask.all():
+            keep, e, f = rows, error, force
+        else:
+            keep = ids[mask]
+            if not keep.size:
+                return
             e, f = error[mask], force[mask]
-            self.after_settle[keep] += 1
-            self.sum_e2[keep] += e * e
-            self.sum_f2[keep] += f * f
-            np.maximum(self.max_e[keep], np.abs(e), out=e)
-            self.max_e[keep] = e
-            np.maximum(self.max_f[keep], np.abs(f), out=f)
-            self.max_f[keep] = f
+        self.after_settle[keep] += 1
+        self.sum_e2[keep] += e * e
+        self.sum_f2[keep] += f * f
+        np.maximum(self.max_e[keep], np.abs(e), out=e)
+        self.max_e[keep] = e
+        np.maximum(self.max_f[keep], np.abs(f), out=f)
+        self.max_f[keep] = f
 
     def copy(self):
         other = RunningMetrics(self.sum_e2.shape[1], self.settle_time_s, len(self.simulated))

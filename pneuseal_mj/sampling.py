@@ -207,7 +207,7 @@ class SinglePlant(Failures):
 class _Lane:
     """Controllers of one unit over a group of simulations ``ids``."""
 
-    __slots__ = ("unit", "ids", "controller", "instances", "group")
+    __slots__ = ("unit", "ids", "controller", "instances", "group", "every")
 
 
 class Loop:
@@ -258,6 +258,7 @@ class Loop:
         self.scalar = isinstance(plant, SinglePlant)
         self.max_force = np.array([s.max_abs_force_n for s in settings])
         self.max_angle = np.array([s.max_abs_angle_rad for s in settings])
+        self._max_force_col, self._max_angle_col = self.max_force[:, None], self.max_angle[:, None]
         self._max_force = [float(v) for v in self.max_force]
         self._max_angle = [float(v) for v in self.max_angle]
         self.references = references
@@ -275,7 +276,11 @@ class Loop:
             settings[0].chunk_samples,
             [int(round(s.duration_s / L)) + 1 for s in settings],
         )
-        self.k, self.ids = 0, np.arange(nsim)
+        # ``ids`` is this very array while every simulation runs (``begin``): the phases then
+        # address whole arrays and slices, where an index of all the rows would copy them at
+        # several times the cost (0.5-5.7 us each at 256 simulations, measured)
+        self.every = np.arange(nsim)
+        self.k, self.ids = 0, self.every
         sensors = [
             [DifferentiatingSensor(L, s.velocity_estimate, s.sensor_startup) for s in settings]
             for _ in units
@@ -300,6 +305,11 @@ class Loop:
                 ]
             )
             self._ref_groups.append([(ids, references[ids[0]][u]) for ids in groups.values()])
+        # where each group's values go in ``ref``: its ids, or every row (one group of all)
+        self._ref_rows = [
+            [slice(None) if len(ids) == nsim else ids for ids, _ in groups]
+            for groups in self._ref_groups
+        ]
         self.ref_values = [[None] * len(g) for g in self._ref_groups]
         self._ref_index = [np.zeros(nsim, dtype=np.intp) for _ in units]
         for u, groups in enumerate(self._ref_groups):
@@ -357,6 +367,7 @@ class Loop:
         lane = _Lane()
         lane.unit, lane.ids, lane.controller, lane.instances = u, ids, stacked, instance
         lane.group = int(self._ref_index[u][ids[0]])
+        lane.every = len(ids) == self.nsim  # the ids of ``_groups`` ascend: then all, in order
         return lane
 
     @property
@@ -393,7 +404,7 @@ class Loop:
             for i, err in self.plant.failed().items():
                 self._stop(i, MEASURE, err)
         self.running &= self.n_of > k
-        self.ids = np.flatnonzero(self.running)
+        self.ids = self.every if self.running.all() else np.flatnonzero(self.running)
         return self.ids
 
     def measure(self, k):
@@ -405,11 +416,17 @@ class Loop:
         th, thdd = obs.theta, obs.theta_ddot
         npos, nacc = self.noise.rows(k)
         act = self.ids
-        bad = ~(np.abs(th[act]) <= self.max_angle[act, None])
-        for j in np.flatnonzero(bad.any(axis=1)):
-            i = int(act[j])
-            u = int(np.flatnonzero(bad[j])[0])
-            self._stop(i, MEASURE, _angle_error(self.units[u], th[i, u], tk, self._max_angle[i]))
+        if act is self.every:
+            bad = ~(np.abs(th) <= self._max_angle_col)
+        else:
+            bad = ~(np.abs(th[act]) <= self.max_angle[act, None])
+        if bad.any():
+            for j in np.flatnonzero(bad.any(axis=1)):
+                i = int(act[j])
+                u = int(np.flatnonzero(bad[j])[0])
+                self._stop(
+                    i, MEASURE, _angle_error(self.units[u], th[i, u], tk, self._max_angle[i])
+                )
         self.measurements = [
             s.measure(th[:, u] + npos[:, u], thdd[:, u] + nacc[:, u])
             for u, s in enumerate(self.sensors)
@@ -417,10 +434,10 @@ class Loop:
         for u, y in enumerate(self.measurements):
             self.meas[:, u] = y.position
         for u, groups in enumerate(self._ref_groups):
-            values = self.ref_values[u]
-            for g, (ids, r) in enumerate(groups):
+            values, rows = self.ref_values[u], self._ref_rows[u]
+            for g, (_, r) in enumerate(groups):
                 values[g] = v = r.derivatives(tk)
-                self.ref[:, ids, u] = np.asarray(v, dtype=float)[:, None]
+                self.ref[:, rows[g], u] = np.asarray(v, dtype=float)[:, None]
         return obs
 
     def measure_one(self, k):
@@ -544,10 +561,15 @@ class Loop:
             else:  # one stacked controller over its simulations, on arrays
                 ids = lane.ids
                 y = self.measurements[u]
-                y = Measurement(*(a[ids] for a in y))
+                if lane.every:  # copies all the same: the controller may keep what it is given
+                    rows = slice(None)
+                    y, ref = Measurement(*(a.copy() for a in y)), tuple(self.ref[:, :, u].copy())
+                else:
+                    rows = ids
+                    y, ref = Measurement(*(a[ids] for a in y)), tuple(self.ref[:, ids, u])
                 t0 = perf()
                 try:
-                    f = lane.controller.update(tk, y, tuple(self.ref[:, ids, u]))
+                    f = lane.controller.update(tk, y, ref)
                     if not (
                         type(f) is np.ndarray and f.shape == ids.shape and f.dtype == np.float64
                     ):
@@ -559,8 +581,8 @@ class Loop:
                         self._stop(int(i), DECIDE, err)
                     continue
                 spent[u] += perf() - t0
-                cmd[ids, u] = f
-                bad = ~(np.abs(f) <= self.max_force[ids])
+                cmd[rows, u] = f
+                bad = ~(np.abs(f) <= self.max_force[rows])
                 if bad.any():
                     for j in np.flatnonzero(bad & self.running[ids]):
                         i = int(ids[j])
@@ -590,8 +612,15 @@ class Loop:
     def hold_finish(self, ids):
         """The second half of ``hold``, after the plant advanced ``ids``."""
         plant = self.plant
-        applied = plant.applied_force()[ids]
-        limited = plant.force_limited(ids, self.command[ids], applied)
+        every = ids is self.every
+        applied = plant.applied_force()
+        if not every:
+            applied = applied[ids]
+        limited = (
+            plant.force_limited(ids, self.command[ids], applied)
+            if getattr(plant, "clamps", True)
+            else None
+        )
         # the plant's new failures among ids (a few, and rarely: no per-id pass every sample)
         failed = plant.failed()
         new = [i for i in failed if i not in self.failures]
@@ -606,7 +635,7 @@ class Loop:
                     applied[j] = self.command[i]
                     if limited is not None:
                         limited[j] = False
-        bad = ~(np.abs(applied) <= self.max_force[ids, None])
+        bad = ~(np.abs(applied) <= (self._max_force_col if every else self.max_force[ids, None]))
         if bad.any():
             for j in np.flatnonzero(bad.any(axis=1)):
                 i = int(ids[j])

@@ -184,20 +184,28 @@ def test_bad_batches_raise_before_simulating():
         batch.run_batch(None, [batch.BatchJob(controller="pid")])
 
 
-def test_a_two_unit_arm_batch_equals_single_runs():
+@pytest.mark.parametrize("stacked", [False, True])
+def test_a_two_unit_arm_batch_equals_single_runs(stacked):
     from pneuseal_mj.model import model_path
 
     arm = PneumaticModel.load(model_path("arm2/arm2.xml"))
     names = arm.unit_names
+    # stacked: one controller class per unit in every job, so each unit's controllers serve the
+    # whole batch as one stack (the batch loop's whole-array paths, per unit); otherwise one
+    # controller per simulation and unit
+    # and each unit its own reference, so a unit given another's would show
+    second = ["tde", "tde-learning"] if stacked else ["tde-lpf", "tde"]
     jobs = [
         batch.BatchJob(
             controller=["tde", "tde-learning"],
+            references=["cosine:0.3:6.0", "cosine:0.1:2.0"] if stacked else None,
             settings=Settings(duration_s=0.3, noise=True, seed=9),
         ),
         batch.BatchJob(
-            controller=["tde-lpf", "tde"],
-            controller_options=[{}, {"beta_bar": 300.0}],
+            controller=second,
+            controller_options=[{}, {"beta_bar": 300.0}] if not stacked else [{}, {"gamma": 0.02}],
             settings=Settings(duration_s=0.3),
+            references=["cosine:0.3:6.0", "cosine:0.1:2.0"] if stacked else None,
             overrides={f"{names[0]}.air_mass_back_kg": 4e-4},
         ),
     ]
@@ -207,6 +215,7 @@ def test_a_two_unit_arm_batch_equals_single_runs():
             arm,
             controller=job.controller,
             controller_options=job.controller_options,
+            references=job.references,
             settings=job.settings,
             overrides=job.overrides,
         )
