@@ -1,4 +1,5 @@
-"""`pneuseal fit` on models nobody here wrote, and why the issue's UR5e elbow diverged.
+"""`pneuseal fit` on models nobody here wrote, and why TDE diverged on a UR5e
+elbow with a 9x unit.
 
     python scripts/external_models.py ur5e PATH/universal_robots_ur5e/ur5e.xml -o /tmp/ur5e_arm.xml
     python scripts/external_models.py myoelbow PATH/myo_sim/elbow/assets -o /tmp/myoelbow_arm.xml

@@ -126,7 +126,7 @@ def test_lpf_equals_plain_form_in_closed_loop():
     )
     b = runner.run(controller="tde", controller_options={"beta_bar": 250.0}, settings=s)
     # rounding differences fed back through the loop stay at ~1e-13 relative over 1e4 samples
-    # (measured 3e-13 over 10 s); 1e-9 relative is the tolerance
+    # (measured 3e-13 over 10 s); 1e-9 relative is the required tolerance
     assert np.abs(a.force - b.force).max() <= 1e-9 * np.abs(b.force).max()
 
 

@@ -13,7 +13,7 @@ DT = Settings().control_period_s  # the loop's sample period: controllers are gi
 def test_default_scenario_tracks_well_below_a_milliradian():
     r = runner.run()  # 10 s, tde, friction + disturbances on, no noise
     m = r.metrics()[0]
-    # The floor is 1e-3 rad. Measured: 6.4e-4 rad. The residual is the TDE error of
+    # The required bound is 1e-3 rad. Measured: 6.4e-4 rad. The residual is the TDE error of
     # the one-sample delay (it scales with L, see the next test), not a modelling artefact.
     assert m["rms_error_rad"] < 1e-3
     assert m["max_abs_error_rad"] < 2e-3

@@ -100,7 +100,7 @@ def test_the_help_states_every_controllers_true_default():
         assert all(name in text for name in defaults), (keyword, text)
 
 
-def test_the_two_helps_the_issue_found_wrong_now_say_the_truth():
+def test_the_helps_that_were_wrong_now_say_the_truth():
     helps = _help(_simulate_parser())
     assert "default 1/15; tde-learning 1/20" in helps["--tau-c"]
     assert "default 250; tde-lpf 150" in helps["--beta-bar"]

@@ -1,9 +1,9 @@
-"""`pneuseal fit` on models nobody here wrote, and why the issue's UR5e elbow diverged
-(docs/MULTIJOINT.md, "Models nobody here wrote").
+"""`pneuseal fit` on models nobody here wrote, and why TDE diverged on a UR5e elbow with a 9x
+unit (docs/MULTIJOINT.md, "Models nobody here wrote").
 
 Fits a unit to the bundled single joint and to both joints of the two-joint arm, and, given
 their stripped copies (``scripts/external_models.py``), to MyoSuite's elbow and to the UR5e's
-elbow, the latter also on a slow reference and in the issue's scenario. Writes each fit's report
+elbow, the latter also on a slow reference and in the diverging scenario. Writes each fit's report
 (``fit_<case>.fit.md/.csv``); ``study`` yields the report's lines as they are computed, which
 ``scripts/fit_external.py`` prints. ``joint_study`` fits several joints at once with the
 controller chosen by the check: arm2 (against its hand-chosen settings), the UR5e elbow and,
@@ -42,8 +42,8 @@ def fit_case(label, model, joint, name, rng, outdir, reference=None, options=Non
     ), r
 
 
-def issue_scenario(path):
-    """The issue's UR5e: a 9x unit on the elbow, beta_bar 250 / 1000, from rest and from
+def diverging_scenario(path):
+    """The diverging UR5e: a 9x unit on the elbow, beta_bar 250 / 1000, from rest and from
     equilibrium; yields the lines of its tables."""
     spec = fit.load_spec(path)
     fit.prepare(spec, "elbow_joint", "elbow")
@@ -142,7 +142,7 @@ def study(outdir, ur5e=None, myoelbow=None):
             "cosine:0.15:0.314159",
             fit.FitOptions(check_duration_s=20.0, controllers=("tde",)),
         )[0]
-        yield from issue_scenario(ur5e)
+        yield from diverging_scenario(ur5e)
 
 
 def _rho_at(pm, angles, dt):
