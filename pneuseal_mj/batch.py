@@ -59,7 +59,8 @@ class BatchPlant(Failures):
     ``friction``/``disturbance``: one value or one per simulation. ``advance`` steps the
     listed (default: all live) simulations and ends with ``mj_forward``'s stages, so
     ``observe`` reads exact accelerations; a simulation that fails is recorded in ``failed()``
-    and left out of later calls.
+    and left out of later calls. ``clamps``: whether the model's limits can clamp a command
+    (``force_limited`` then has something to say), as the loop's plants all tell it.
     """
 
     def __init__(
@@ -492,13 +493,14 @@ def run_batch(model, jobs, nthread=None, keep_series=False, progress=None, overl
             if not kept.all():
                 active, force, state = active[kept], force[kept], tuple(a[kept] for a in state)
                 limited = None if limited is None else limited[kept]
-        if active is loop.every:  # every simulation of the group: its rows in order
+        group_whole = active is loop.every  # every simulation of the group: its rows in order
+        if group_whole:
             sims, ref = view.ids, loop.ref[0]
         else:
             sims, ref = view.ids[active], loop.ref[0, active]
-        every = view.whole and active is loop.every
+        every = view.whole and group_whole
         metrics.add_sample(sims, k * L, ref - state[0], force.copy(), limited, every=every)
-        done[slice(None) if every else sims] = k + 1
+        done[sims] = k + 1
         if series is not None:
             _store_rows(series, signals, loop, view.ids, active, sims, k, state, force, done)
 

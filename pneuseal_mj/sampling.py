@@ -304,16 +304,18 @@ class Loop:
                     for r in references
                 ]
             )
-            self._ref_groups.append([(ids, references[ids[0]][u]) for ids in groups.values()])
-        # where each group's values go in ``ref``: its ids, or every row (one group of all)
-        self._ref_rows = [
-            [slice(None) if len(ids) == nsim else ids for ids, _ in groups]
-            for groups in self._ref_groups
-        ]
+            # per group: its ids, where its values go in ``ref`` (its ids, or every row for one
+            # group of all), and its reference
+            self._ref_groups.append(
+                [
+                    (ids, slice(None) if len(ids) == nsim else ids, references[ids[0]][u])
+                    for ids in groups.values()
+                ]
+            )
         self.ref_values = [[None] * len(g) for g in self._ref_groups]
         self._ref_index = [np.zeros(nsim, dtype=np.intp) for _ in units]
         for u, groups in enumerate(self._ref_groups):
-            for g, (ids, _) in enumerate(groups):
+            for g, (ids, _, _) in enumerate(groups):
                 self._ref_index[u][ids] = g
         self.n_of = np.array([int(round(s.duration_s / L)) for s in settings])
         self.lanes = []
@@ -356,7 +358,7 @@ class Loop:
             # per unit: its sensor, its reference (one group per unit) and where its
             # acceleration is in ``state``
             self._per_unit = [
-                (u, self.sensors[u], self._ref_groups[u][0][1], 2 * nu + u) for u in range(nu)
+                (u, self.sensors[u], self._ref_groups[u][0][2], 2 * nu + u) for u in range(nu)
             ]
             self._one = [(lane.unit, lane.instances) for lane in self.lanes]
             self._spent = [0.0] * nu
@@ -434,10 +436,10 @@ class Loop:
         for u, y in enumerate(self.measurements):
             self.meas[:, u] = y.position
         for u, groups in enumerate(self._ref_groups):
-            values, rows = self.ref_values[u], self._ref_rows[u]
-            for g, (_, r) in enumerate(groups):
+            values = self.ref_values[u]
+            for g, (_, rows, r) in enumerate(groups):
                 values[g] = v = r.derivatives(tk)
-                self.ref[:, rows[g], u] = np.asarray(v, dtype=float)[:, None]
+                self.ref[:, rows, u] = np.asarray(v, dtype=float)[:, None]
         return obs
 
     def measure_one(self, k):
@@ -616,11 +618,7 @@ class Loop:
         applied = plant.applied_force()
         if not every:
             applied = applied[ids]
-        limited = (
-            plant.force_limited(ids, self.command[ids], applied)
-            if getattr(plant, "clamps", True)
-            else None
-        )
+        limited = plant.force_limited(ids, self.command[ids], applied) if plant.clamps else None
         # the plant's new failures among ids (a few, and rarely: no per-id pass every sample)
         failed = plant.failed()
         new = [i for i in failed if i not in self.failures]
