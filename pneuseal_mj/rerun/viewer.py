@@ -38,10 +38,12 @@ TIMEOUT_S = 120.0  # for the viewer to come up, and for one screenshot to settle
 NOTICE_S = 6.0
 SETTLE_S = 0.25  # two captures this far apart must be identical for the view to count as drawn
 LAVAPIPE_DIR = "/usr/share/vulkan/icd.d"
-INSTALL_HINT = (
-    "install the Debian packages xvfb and mesa-vulkan-drivers "
-    "(as root: bash scripts/setup.sh --viewer)"
-)
+
+
+def install_hint(package):
+    """What to install for a missing system ``package`` (the headless viewer needs only
+    mesa-vulkan-drivers; ``VirtualDisplay`` needs xvfb)."""
+    return f"install the Debian package {package} (as root: bash scripts/setup.sh --viewer)"
 
 
 class ViewerError(PneusealError):
@@ -61,7 +63,10 @@ def lavapipe():
     """Path of the Vulkan driver manifest of Mesa's software renderer."""
     found = sorted(Path(LAVAPIPE_DIR).glob("lvp_icd*.json"))
     if not found:
-        raise ViewerError(f"Mesa's software Vulkan driver (lavapipe) not found: {INSTALL_HINT}")
+        raise ViewerError(
+            "Mesa's software Vulkan driver (lavapipe) not found: "
+            + install_hint("mesa-vulkan-drivers")
+        )
     return str(found[0])
 
 
@@ -77,7 +82,7 @@ class VirtualDisplay:
     def __enter__(self):
         xvfb = shutil.which("Xvfb")
         if xvfb is None:
-            raise ViewerError(f"Xvfb not found: {INSTALL_HINT}")
+            raise ViewerError(f"Xvfb not found: {install_hint('xvfb')}")
         read, write = os.pipe()
         w, h = self.size
         # -displayfd: Xvfb picks a free display number and writes it to the pipe once ready.
