@@ -16,11 +16,10 @@ Both expose the same small interface, so every controller runs unchanged on eith
     plant.hold(force_n, n)        optional: set_command then advance in one call
 """
 
-from operator import itemgetter
-
 import mujoco
 import numpy as np
 
+from . import native_step
 from .callback import PneumaticForces
 from .errors import DivergenceError
 from .observation import Observation, state_lists
@@ -86,11 +85,6 @@ def direct_actuators(m, act):
     )
 
 
-# mj_forwardSkip's stage as a plain int: the binding converts an mjtStage member each call, a
-# quarter of a microsecond per sample (measured: 0.75 us with the member, 0.54 with the int).
-_SKIP_TO_ACTUATION = int(mujoco.mjtStage.mjSTAGE_VEL)
-
-
 class Failures:
     """Which simulations of a plant stopped, and why: ``live()`` ids, ``failed()`` {id: error},
     ``fail(id, error)`` (the first error of a simulation is kept). ``errors`` is that record
@@ -135,16 +129,18 @@ class MuJoCoPlant:
         self._sq, self._sd, self._hq, self._hd, self._act = pmodel.index_arrays()
         # Per sample the loop reads five values per unit and writes one. ``data.qpos`` makes a
         # new array object at every access and a numpy element read or write costs about twice
-        # a memoryview's, so the arrays are wrapped once; ``observe_state`` picks the units'
-        # values out of qpos + qvel + qacc (as one list) with one itemgetter.
+        # a memoryview's, so the arrays are wrapped once; ``observe_state`` has the units'
+        # values (the indexes ``picks`` of qpos + qvel + qacc) copied into one buffer.
         d = self.data
-        self._qpos, self._qvel, self._qacc = (memoryview(a) for a in (d.qpos, d.qvel, d.qacc))
         self._userdata = memoryview(d.userdata)
         self._ctrl = memoryview(d.ctrl)
         nq, nv = self.model.nq, self.model.nv
         hq, hd, sq, sd = (a.tolist() for a in (self._hq, self._hd, self._sq, self._sd))
         picks = hq + [nq + i for i in hd] + [nq + nv + i for i in hd] + sq + [nq + i for i in sd]
-        self._pick = itemgetter(*picks)  # five or more: always a tuple
+        # the sample's calls into MuJoCo as two native builtins (native_step says why)
+        self._native = native_step.Stepper(self.model, d, picks)
+        self._values = memoryview(self._native.values)
+        self._steps_set = None  # (nsteps, decomposed) the stepper holds
         self._act_list = self._act.tolist()
         self._ctrl_of = list(enumerate(self._act_list))  # (unit, actuator); a zip costs more
         self.limits = ActuatorLimits(self.model, self._act)
@@ -191,11 +187,11 @@ class MuJoCoPlant:
         what the single-run loop works on (``sampling.SinglePlant``) and records."""
         # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
         # acceleration of the current state, which is what an accelerometer reads at t_k.
-        d = self.data
-        mujoco.mj_forward(self.model, d)
+        if self._native.observe():  # mj_forward, then the picked values into _values
+            raise self._native.fatal_error()
         self._forwarded = True
-        self.forces.check(d, self._userdata)
-        return self._pick(self._qpos.tolist() + self._qvel.tolist() + self._qacc.tolist())
+        self.forces.check(self.data, self._userdata)
+        return tuple(self._values.tolist())
 
     def set_command(self, force_n):
         """Motor forces [N] (one per unit, array or sequence), held from now on."""
@@ -232,26 +228,20 @@ class MuJoCoPlant:
                     )
         if not nsteps:
             return
-        m, t0, forwarded = self.model, d.time, self._forwarded
-        t_end = t0 + nsteps * self.physics_dt
+        t_end = d.time + nsteps * self.physics_dt
+        # the first step as mj_step does it, from the actuation stage on, right after
+        # observe_state's forward pass (__init__ says why)
+        steps = (nsteps, self._forwarded and self._reuse_forward)
         self._forwarded = False
-        if forwarded and self._reuse_forward:  # the first step as mj_step does it
-            mujoco.mj_checkPos(m, d)
-            mujoco.mj_checkVel(m, d)
-            if d.time == t0:
-                mujoco.mj_forwardSkip(m, d, _SKIP_TO_ACTUATION, 0)
-            else:  # a check reset the data: nothing of the earlier forward pass holds
-                mujoco.mj_forward(m, d)
-            mujoco.mj_checkAcc(m, d)
-            mujoco.mj_RungeKutta(m, d, 4)
-            if nsteps > 1:
-                mujoco.mj_step(m, d, nsteps - 1)
-        else:
-            mujoco.mj_step(m, d, nsteps)
+        if steps != self._steps_set:
+            self._native.set_steps(*steps)
+            self._steps_set = steps
+        t = self._native.hold()  # the time after the steps [s]; NaN: MuJoCo raised an error
+        if t != t:
+            raise self._native.fatal_error()
         # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0,
         # userdata zeroed: checked before the callback's status) and only warns; the clock not
         # arriving where it should is the cheap way to notice.
-        t = d.time
         if not abs(t - t_end) <= 1e-9 * (t_end if t_end > 1.0 else 1.0):
             bad = [
                 w.name[7:]

@@ -33,7 +33,7 @@ LAYERS = {
         "build",
         "equilibrium",
     },
-    "plants": {"observation", "reference_plant", "plants"},
+    "plants": {"observation", "reference_plant", "native_step", "plants"},
     "loop": {
         "sensors",
         "registry",

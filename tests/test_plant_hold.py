@@ -122,3 +122,91 @@ def test_a_hold_without_a_fresh_observation_steps_in_full(sea):
             plant.hold([f], 10)
         assert np.array_equal(plant.data.qpos, want[0])
         assert np.array_equal(plant.data.qvel, want[1])
+
+
+def test_the_observation_is_the_picked_state():
+    """``observe_state`` (the native forward pass and copy) gives theta, theta_dot,
+    theta_ddot, x, x_dot of every unit as MuJoCo's arrays hold them after ``mj_forward``."""
+    pm = PneumaticModel.load(ARM2)
+    plant = MuJoCoPlant(pm)
+    with plant:
+        plant.hold([25.0, -15.0], 37)
+        state = plant.observe_state()
+        d = plant.data
+        want = [d.qpos[u.hinge_qpos] for u in pm.units]
+        want += [d.qvel[u.hinge_dof] for u in pm.units] + [d.qacc[u.hinge_dof] for u in pm.units]
+        want += [d.qpos[u.slide_qpos] for u in pm.units] + [d.qvel[u.slide_dof] for u in pm.units]
+        assert state == tuple(float(v) for v in want)
+        mujoco.mj_forward(pm.model, d)  # the bindings' forward pass: the same acceleration
+        assert state[4:6] == tuple(float(d.qacc[u.hinge_dof]) for u in pm.units)
+
+
+def test_mujocos_errors_raise_as_through_the_bindings_and_the_process_goes_on(sea):
+    """An ``mju_error`` inside the native hold (here: an integrator MuJoCo does not know) is
+    ``mujoco.FatalError`` with the bindings' message, not MuJoCo's default of printing and
+    exiting; afterwards both the plant's and the bindings' calls work and report errors."""
+    m = sea.model
+    d = sea.make_data()
+    with pytest.raises(mujoco.FatalError) as bindings:
+        m.opt.integrator = 99
+        try:
+            mujoco.mj_step(m, d)
+        finally:
+            m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    plant = MuJoCoPlant(sea)
+    with plant:
+        plant.observe_state()
+        plant.hold([5.0], 10)
+        m.opt.integrator = 99
+        try:
+            with pytest.raises(mujoco.FatalError) as native:
+                plant.hold([5.0], 10)  # its first step is RK4's own call; the rest mj_step's
+        finally:
+            m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        assert str(native.value) == str(bindings.value) == "mj_step: invalid integrator"
+        t = plant.time
+        plant.observe_state()
+        plant.hold([5.0], 10)
+        assert plant.time == pytest.approx(t + 10 * sea.timestep)
+    with pytest.raises(mujoco.FatalError, match="supported RK orders"):
+        mujoco.mj_RungeKutta(m, d, 3)  # the bindings' own interception still in place
+
+
+def test_warnings_inside_the_native_hold_reach_the_warning_handler(sea):
+    """MuJoCo's warnings pass on to the handler that was active (here ``mju_user_warning``),
+    as they do through the bindings."""
+    got = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(got.append)
+    try:
+        plant = MuJoCoPlant(sea)
+        with plant:
+            plant.advance(10)
+            plant.data.qvel[sea.units[0].slide_dof] = np.nan
+            with pytest.raises(DivergenceError):
+                plant.hold([0.0], 10)
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    assert len(got) == 1 and got[0].startswith("Nan, Inf or huge value in QVEL")
+
+
+def test_two_plants_in_one_process_step_their_own_data(sea):
+    """Each plant's native calls are bound to its own model and data: two plants held
+    alternately end where each ends alone."""
+    alone = []
+    for f in (30.0, -30.0):
+        plant = MuJoCoPlant(sea)
+        with plant:
+            for _ in range(50):
+                plant.observe_state()
+                plant.hold([f], 10)
+            alone.append(plant.data.qpos.copy())
+    a, b = MuJoCoPlant(sea), MuJoCoPlant(PneumaticModel.load())
+    with a, b:
+        for _ in range(50):
+            a.observe_state()
+            b.observe_state()
+            a.hold([30.0], 10)
+            b.hold([-30.0], 10)
+    assert np.array_equal(a.data.qpos, alone[0]) and np.array_equal(b.data.qpos, alone[1])
+    assert not np.array_equal(alone[0], alone[1])
