@@ -1,12 +1,13 @@
-"""A single plant's per-sample calls into MuJoCo as two native functions: the hold and the look.
+"""A single plant's per-sample calls into MuJoCo as two native functions: hold and observe.
 
 A single run's sample makes seven calls into MuJoCo (the observation's ``mj_forward``, then the
 hold's ``mj_checkPos``, ``mj_checkVel``, ``mj_forwardSkip``, ``mj_checkAcc``, ``mj_RungeKutta``
 and ``mj_step`` for the rest of the period) and reads ``data.time`` twice. Through the Python
 bindings each call costs about 0.4 us besides its work (argument conversion, the error
-interception, the GIL), 3 us of a 1 ms sample whose physics is 70 us: a twentieth of it.
+interception, the GIL): 2.7 us of a 1 ms sample whose physics is 70 us (measured: the seven
+calls 72.2 us per sample, the same calls from machine code 69.4 us).
 Here the same calls, in the same order on the same ``mjData``, are made from machine code
-built once per process (LLVM IR through llvmlite, a few milliseconds) and reached as two
+built once per process (LLVM IR through llvmlite, about 20 ms) and reached as two
 Python builtins without arguments, which cost what a call of ``len`` does:
 
     ``hold()``     the period's integration steps (``plants.MuJoCoPlant.hold`` says which);

@@ -12,8 +12,9 @@ applies to nothing would count as a survivor of nothing.
     .venv/bin/python scripts/mutations.py gas-volume-sign ...    # some, by name
 
 Exit status 0 when every mutation is killed, 1 when one survived (or its tests errored).
-Not part of CI (one pytest run per mutation, 23 min on a loaded 2-core machine); the list and
-the last result are in docs/TESTING.md.
+Not part of CI (one pytest run per mutation: 77 s on the idle 2-core machine, 23 min once on
+a loaded one); ``tests/test_mutation_list.py`` checks in CI that every snippet is found. The
+list and the last result are in docs/TESTING.md.
 """
 
 import argparse
@@ -37,15 +38,15 @@ MUTATIONS = [
     (
         "gas-volume-sign",
         "pneuseal_mj/gas.py",
-        "    V1 = V10 - A1 * x + C * theta\n    V2 = V20 + A2 * x - C * theta\n    P1 = m1RT",
-        "    V1 = V10 + A1 * x + C * theta\n    V2 = V20 + A2 * x - C * theta\n    P1 = m1RT",
+        "    V1 = V10 - A1 * x + C * theta\n    V2 = V20 + A2 * x - C * theta\n    if n == 1.0:",
+        "    V1 = V10 + A1 * x + C * theta\n    V2 = V20 + A2 * x - C * theta\n    if n == 1.0:",
         GAS,
     ),
     (
         "gas-hinge-volume-sign",
         "pneuseal_mj/gas.py",
-        "    V1 = V10 - A1 * x + C * theta\n    V2 = V20 + A2 * x - C * theta\n    P1 = m1RT",
-        "    V1 = V10 - A1 * x + C * theta\n    V2 = V20 + A2 * x + C * theta\n    P1 = m1RT",
+        "    V1 = V10 - A1 * x + C * theta\n    V2 = V20 + A2 * x - C * theta\n    if n == 1.0:",
+        "    V1 = V10 - A1 * x + C * theta\n    V2 = V20 + A2 * x + C * theta\n    if n == 1.0:",
         GAS,
     ),
     (
@@ -86,8 +87,8 @@ MUTATIONS = [
     (
         "gas-stiffness-x-area",
         "pneuseal_mj/gas.py",
-        "    return (n * gas_product(m1RT, V10, V1, n) * A1**2 / V1**2\n",
-        "    return (n * gas_product(m1RT, V10, V1, n) * A1 / V1**2\n",
+        "        n * gas_product(m1RT, V10, V1, n) * A1**2 / V1**2\n",
+        "        n * gas_product(m1RT, V10, V1, n) * A1 / V1**2\n",
         ["tests/test_gas.py", "tests/test_linearize.py"],
     ),
     # --- friction and disturbances ---------------------------------------------------------
@@ -159,8 +160,8 @@ MUTATIONS = [
     (
         "tde-no-memory",
         "controllers/tde.py",
-        "command = self.previous_command + self.increment(y, ref) / self.beta_bar",
-        "command = self.increment(y, ref) / self.beta_bar",
+        "command = self.previous_command + self.increment(y, ref) / self._gain",
+        "command = self.increment(y, ref) / self._gain",
         ["tests/test_tde.py"],
     ),
     (
@@ -180,15 +181,15 @@ MUTATIONS = [
     (
         "learning-unit-lead-gains",
         "controllers/tde_learning.py",
-        "return (1.0, *g[:4])   # unit-lead",
-        "return (1.0, *g[1:5])   # unit-lead",
+        "return (1.0, *g[:4])  # unit-lead",
+        "return (1.0, *g[1:5])  # unit-lead",
         ["tests/test_controllers.py", "tests/test_linearize.py"],
     ),
     (
         "learning-position-term-sign",
         "controllers/tde_learning.py",
-        "k5 * (ref[0] - y.position))",
-        "k5 * (ref[0] + y.position))",
+        "+ k5 * (ref[0] - y.position)\n",
+        "+ k5 * (ref[0] + y.position)\n",
         ["tests/test_controllers.py", "tests/test_linearize.py"],
     ),
     # --- the ESO ---------------------------------------------------------------------------
@@ -209,8 +210,8 @@ MUTATIONS = [
     (
         "eso-lumped-term-sign",
         "controllers/eso.py",
-        "u = (ref[4] - z5 + k1",
-        "u = (ref[4] + z5 + k1",
+        "            ref[4]\n            - z5\n",
+        "            ref[4]\n            + z5\n",
         ["tests/test_eso.py", "tests/test_linearize.py"],
     ),
     (
@@ -238,8 +239,8 @@ MUTATIONS = [
     (
         "rerun-error-sign",
         "pneuseal_mj/rerun/log.py",
-        'scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]))',
-        'scalars(scalars=result.series["theta"][sl, i] - result.series["theta_ref"][sl, i]))',
+        'scalars(scalars=result.series["theta_ref"][sl, i] - result.series["theta"][sl, i]),',
+        'scalars(scalars=result.series["theta"][sl, i] - result.series["theta_ref"][sl, i]),',
         ["tests/test_rerun.py", "-m", "not slow"],
     ),
     (
@@ -254,8 +255,8 @@ MUTATIONS = [
     (
         "loop-hold-one-step-short",
         "pneuseal_mj/sampling.py",
-        "        plant.set_command(self.command)\n        plant.advance(self.nsub)\n",
-        "        plant.set_command(self.command)\n        plant.advance(self.nsub - 1)\n",
+        "plant.hold(command, 0 if plant.errors else self.nsub)",
+        "plant.hold(command, 0 if plant.errors else self.nsub - 1)",
         SENSORS + ["tests/test_tde.py"],
     ),
     (
@@ -289,9 +290,31 @@ MUTATIONS = [
     (
         "batch-instance-controller-sees-another-simulation",
         "pneuseal_mj/sampling.py",
-        "y = Measurement(*(float(a[i]) for a in y))",
-        "y = Measurement(*(float(a[0]) for a in y))",
+        "y = Measurement(*(float(a[i]) for a in self.measurements[u]))",
+        "y = Measurement(*(float(a[0]) for a in self.measurements[u]))",
         ["tests/test_own_controllers.py"],
+    ),
+    # --- the single plant's native calls into MuJoCo (native_step.py) -----------------------
+    (
+        "native-hold-one-step-more",
+        "pneuseal_mj/native_step.py",
+        "steps(b, m, d, b.sub(n, ir.Constant(i64, 1)))",
+        "steps(b, m, d, n)",
+        ["tests/test_plant_hold.py"],
+    ),
+    (
+        "native-observe-first-pick-only",
+        "pneuseal_mj/native_step.py",
+        "source = b.inttoptr(b.load(b.gep(picks, [j])), f64.as_pointer())",
+        "source = b.inttoptr(b.load(b.gep(picks, [zero64])), f64.as_pointer())",
+        ["tests/test_plant_hold.py"],
+    ),
+    (
+        "native-no-error-handler",  # MuJoCo's default handler then ends the test process
+        "pneuseal_mj/native_step.py",
+        "old = b.call(set_tls, [b.bitcast(log, p8)])",
+        "old = b.call(set_tls, [ir.Constant(p8, None)])",
+        ["tests/test_plant_hold.py"],
     ),
 ]
 
