@@ -50,6 +50,11 @@ class DivergenceError(SimulationError):
     """The state or the command became non-finite or left its plausible range."""
 
 
+class MuJoCoError(SimulationError):
+    """MuJoCo stopped a step with an error of its own (``mju_error``: an exhausted arena, an
+    option it does not know); the message is MuJoCo's, as ``mujoco.FatalError`` would give it."""
+
+
 class FitError(PneusealError):
     """No unit size or controller setting meets the fit's conditions.
 

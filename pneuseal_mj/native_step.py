@@ -21,11 +21,13 @@ MuJoCo's errors (``mju_error``: an exhausted arena, an invalid option) must not 
 process: without the bindings, MuJoCo's default handler prints and exits. So, as the bindings
 do, each call installs a thread-local log handler (``_mjPRIVATE_setTlsLogHandler``, what the
 bindings use) and ``setjmp``s; the handler ``longjmp``s back on an error and passes warnings
-on to the handler that was active. The caller turns a NaN into ``mujoco.FatalError`` with the
-message the bindings would give (``error_message``). The jump buffer and the message are
-globals of this code: the functions keep the GIL (they are called with it, like any builtin),
-so one thread at a time is inside them. A run's physics then holds the GIL as MuJoCo's
-``mj_step`` does not; nothing of this package runs Python threads alongside a single run.
+on to the handler that was active. The caller turns a NaN into an error carrying the message
+the bindings' ``mujoco.FatalError`` would (``error_message``): ``plants.MuJoCoPlant`` raises
+``errors.MuJoCoError``, a ``SimulationError``, so the run keeps its samples as for any stop.
+The jump buffer and the message are globals of this code: the functions keep the GIL (they
+are called with it, like any builtin), so one thread at a time is inside them. A run's physics
+then holds the GIL as MuJoCo's ``mj_step`` does not; nothing of this package runs Python
+threads alongside a single run.
 
 Each ``Stepper`` has its own parameter block (model, data, steps, picks) and its own two
 builtins bound to it, so two plants in one process never share one.
@@ -38,7 +40,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .errors import CallbackSlotError, DivergenceError
+from .errors import CallbackSlotError
 
 _SKIP_TO_ACTUATION = int(mujoco.mjtStage.mjSTAGE_VEL)
 _LOG_ERROR = 3  # mjLOG_ERROR
@@ -371,10 +373,8 @@ class Stepper:
         self._params[P_NSTEPS] = int(nsteps)
         self._params[P_FIRST] = 1 if decomposed else 0
 
-    def fatal_error(self):
-        """The error of the call that returned NaN: ``mujoco.FatalError`` with MuJoCo's
-        message, or a ``DivergenceError`` if MuJoCo raised none (the clock itself became NaN)."""
+    def error_message(self):
+        """MuJoCo's message (as ``mujoco.FatalError`` gives it) if the last call that returned
+        NaN ended in a MuJoCo error; None if MuJoCo raised none (the clock itself was NaN)."""
         c = code()
-        if not c.failed():
-            return DivergenceError("the simulation time became NaN")
-        return mujoco.FatalError(c.error_message())
+        return c.error_message() if c.failed() else None

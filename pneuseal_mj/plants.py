@@ -13,6 +13,7 @@ Both expose the same small interface, so every controller runs unchanged on eith
                                   what the model's limits and gear let through) and
     plant.force_limited           whether the model's limits clamped it (bool per unit)
     plant.advance(n)              n integration steps; raises ChamberCollapseError/DivergenceError
+                                  (MuJoCoError: MuJoCo stopped the step with its own error)
     plant.hold(force_n, n)        optional: set_command then advance in one call
 """
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from . import native_step
 from .callback import PneumaticForces
-from .errors import DivergenceError
+from .errors import DivergenceError, MuJoCoError
 from .observation import Observation, state_lists
 from .reference_plant import ReferencePlant
 
@@ -188,10 +189,16 @@ class MuJoCoPlant:
         # After an RK4 step qacc is the stage-weighted average; mj_forward gives the exact
         # acceleration of the current state, which is what an accelerometer reads at t_k.
         if self._native.observe():  # mj_forward, then the picked values into _values
-            raise self._native.fatal_error()
+            raise self._mujoco_error("forward pass")
         self._forwarded = True
         self.forces.check(self.data, self._userdata)
         return tuple(self._values.tolist())
+
+    def _mujoco_error(self, what):
+        message = self._native.error_message()
+        if message is None:
+            return DivergenceError(f"the simulation time became NaN in the {what}")
+        return MuJoCoError(f"MuJoCo stopped the {what} with an error: {message}")
 
     def set_command(self, force_n):
         """Motor forces [N] (one per unit, array or sequence), held from now on."""
@@ -238,7 +245,7 @@ class MuJoCoPlant:
             self._steps_set = steps
         t = self._native.hold()  # the time after the steps [s]; NaN: MuJoCo raised an error
         if t != t:
-            raise self._native.fatal_error()
+            raise self._mujoco_error(f"steps to t = {t_end:.4f} s")
         # On a non-finite or huge acceleration/state MuJoCo resets the data (time back to 0,
         # userdata zeroed: checked before the callback's status) and only warns; the clock not
         # arriving where it should is the cheap way to notice.

@@ -15,10 +15,12 @@ import mujoco
 import numpy as np
 import pytest
 
+from pneuseal_mj import runner
 from pneuseal_mj.callback import PneumaticForces
-from pneuseal_mj.errors import DivergenceError
+from pneuseal_mj.errors import DivergenceError, MuJoCoError
 from pneuseal_mj.model import PneumaticModel, model_path
 from pneuseal_mj.plants import MuJoCoPlant
+from pneuseal_mj.simulation import Settings
 
 MOTOR = '<motor name="piston_motor" joint="piston_slide" gear="1"/>'
 ARM2 = model_path("arm2/arm2.xml")
@@ -142,9 +144,9 @@ def test_the_observation_is_the_picked_state():
 
 
 def test_mujocos_errors_raise_as_through_the_bindings_and_the_process_goes_on(sea):
-    """An ``mju_error`` inside the native hold (here: an integrator MuJoCo does not know) is
-    ``mujoco.FatalError`` with the bindings' message, not MuJoCo's default of printing and
-    exiting; afterwards both the plant's and the bindings' calls work and report errors."""
+    """An ``mju_error`` inside the native hold (here: an integrator MuJoCo does not know) is a
+    ``MuJoCoError`` with the bindings' message, not MuJoCo's default of printing and exiting;
+    afterwards both the plant's and the bindings' calls work and report errors."""
     m = sea.model
     d = sea.make_data()
     with pytest.raises(mujoco.FatalError) as bindings:
@@ -153,23 +155,46 @@ def test_mujocos_errors_raise_as_through_the_bindings_and_the_process_goes_on(se
             mujoco.mj_step(m, d)
         finally:
             m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    assert str(bindings.value) == "mj_step: invalid integrator"
     plant = MuJoCoPlant(sea)
     with plant:
         plant.observe_state()
         plant.hold([5.0], 10)
         m.opt.integrator = 99
         try:
-            with pytest.raises(mujoco.FatalError) as native:
+            with pytest.raises(MuJoCoError) as native:
                 plant.hold([5.0], 10)  # its first step is RK4's own call; the rest mj_step's
         finally:
             m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-        assert str(native.value) == str(bindings.value) == "mj_step: invalid integrator"
+        assert str(native.value) == (
+            "MuJoCo stopped the steps to t = 0.0020 s with an error: mj_step: invalid integrator"
+        )
         t = plant.time
         plant.observe_state()
         plant.hold([5.0], 10)
         assert plant.time == pytest.approx(t + 10 * sea.timestep)
     with pytest.raises(mujoco.FatalError, match="supported RK orders"):
         mujoco.mj_RungeKutta(m, d, 3)  # the bindings' own interception still in place
+
+
+def test_a_mujoco_error_stops_a_single_run_with_its_samples_kept(sea):
+    """A run whose model MuJoCo refuses to step on (the integrator made invalid after sample
+    10) stops with ``MuJoCoError``; its rows up to the failing hold are kept (that hold's row
+    holds the state at t_11 and its command) and the status names MuJoCo's message."""
+
+    def spoil(k, plant):
+        if k == 10:
+            plant.model.opt.integrator = 99
+
+    try:
+        with pytest.raises(MuJoCoError) as stop:
+            runner.run(sea, settings=Settings(duration_s=0.1), on_sample=spoil)
+    finally:
+        sea.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    result = stop.value.result
+    assert result.n_samples == 12
+    assert np.isfinite(result.series["theta"]).all()
+    assert "mj_step: invalid integrator" in result.status
 
 
 def test_warnings_inside_the_native_hold_reach_the_warning_handler(sea):
