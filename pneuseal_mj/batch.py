@@ -284,7 +284,7 @@ class BatchGroup:
         self.ids = np.asarray(ids, dtype=np.int32)
         self.unit_names, self.physics_dt = plant.unit_names, plant.physics_dt
         self.whole = len(self.ids) == plant.nsim and bool((self.ids == np.arange(plant.nsim)).all())
-        self.clamps = plant.limits.any
+        self.clamps = plant.clamps
         self._rows = slice(None) if self.whole else self.ids[:, None]
         self._local = np.full(plant.nsim, -1, dtype=np.int64)
         self._local[self.ids] = np.arange(len(self.ids))

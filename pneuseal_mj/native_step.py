@@ -8,7 +8,7 @@ interception, the GIL): 2.7 us of a 1 ms sample whose physics is 70 us (measured
 calls 72.2 us per sample, the same calls from machine code 69.4 us).
 Here the same calls, in the same order on the same ``mjData``, are made from machine code
 built once per process (LLVM IR through llvmlite, about 20 ms) and reached as two
-Python builtins without arguments, which cost what a call of ``len`` does:
+Python builtins without arguments:
 
     ``hold()``     the period's integration steps (``plants.MuJoCoPlant.hold`` says which);
                    returns the time after them [s], NaN if MuJoCo raised an error
@@ -43,7 +43,7 @@ import numpy as np
 from .errors import CallbackSlotError
 
 _SKIP_TO_ACTUATION = int(mujoco.mjtStage.mjSTAGE_VEL)
-_LOG_ERROR = 3  # mjLOG_ERROR
+_LOG_ERROR = int(mujoco.mjtLogLevel.mjLOG_ERROR)
 _SUBJECT_AT, _SUBJECT_SIZE, _FUNC_AT = (
     8,
     1024,
@@ -194,21 +194,25 @@ def _module_ir(time_offset):
     def time_of(b, d):
         return b.load(b.bitcast(b.gep(d, [ir.Constant(i64, time_offset)]), f64.as_pointer()))
 
-    def steps(b, m, d, count):
-        """``count`` calls of mj_step (an i64, may be 0)."""
+    def repeat(b, count, body):
+        """``body(builder, i)`` for i = 0 .. count - 1 (``count`` an i64, may be 0 or less)."""
         fn = b.function
-        head, body, done = (fn.append_basic_block(n) for n in ("steps", "step", "stepped"))
+        head, step_block, done = (fn.append_basic_block(n) for n in ("head", "body", "done"))
         before = b.block
         b.branch(head)
         b.position_at_end(head)
         i = b.phi(i64)
         i.add_incoming(zero64, before)
-        b.cbranch(b.icmp_signed("<", i, count), body, done)
-        b.position_at_end(body)
-        b.call(step, [m, d])
-        i.add_incoming(b.add(i, ir.Constant(i64, 1)), body)
+        b.cbranch(b.icmp_signed("<", i, count), step_block, done)
+        b.position_at_end(step_block)
+        body(b, i)
+        i.add_incoming(b.add(i, ir.Constant(i64, 1)), b.block)
         b.branch(head)
         b.position_at_end(done)
+
+    def steps(b, m, d, count):
+        """``count`` calls of mj_step."""
+        repeat(b, count, lambda b, _: b.call(step, [m, d]))
 
     def hold_body(b, params):
         m, d = model_data(b, params)
@@ -239,20 +243,12 @@ def _module_ir(time_offset):
         npick = word(b, params, P_NPICK)
         values = b.inttoptr(word(b, params, P_VALUES), f64.as_pointer())
         picks = b.inttoptr(word(b, params, P_PICKS), p64)
-        fn = b.function
-        head, body, done = (fn.append_basic_block(n) for n in ("picks", "pick", "picked"))
-        before = b.block
-        b.branch(head)
-        b.position_at_end(head)
-        j = b.phi(i64)
-        j.add_incoming(zero64, before)
-        b.cbranch(b.icmp_signed("<", j, npick), body, done)
-        b.position_at_end(body)
-        source = b.inttoptr(b.load(b.gep(picks, [j])), f64.as_pointer())
-        b.store(b.load(source), b.gep(values, [j]))
-        j.add_incoming(b.add(j, ir.Constant(i64, 1)), body)
-        b.branch(head)
-        b.position_at_end(done)
+
+        def copy(b, j):
+            source = b.inttoptr(b.load(b.gep(picks, [j])), f64.as_pointer())
+            b.store(b.load(source), b.gep(values, [j]))
+
+        repeat(b, npick, copy)
         return ir.Constant(f64, 0.0)
 
     guarded("pn_hold", hold_body)
@@ -344,28 +340,20 @@ class Stepper:
     def __init__(self, model, data, picks):
         c = code()
         self._model, self._data = model, data  # alive as long as the addresses are used
-        nq, nv = model.nq, model.nv
-        sources = []
-        for p in picks:
-            array, i = (
-                (data.qpos, p)
-                if p < nq
-                else (data.qvel, p - nq)
-                if p < nq + nv
-                else (data.qacc, p - nq - nv)
-            )
-            sources.append(array.ctypes.data + 8 * i)
-        self._picks = np.array(sources, dtype=np.int64)
-        self.values = np.zeros(len(picks))
-        self._params = np.zeros(NPARAM, dtype=np.int64)
-        p = self._params
-        p[P_MODEL], p[P_DATA] = model._address, data._address
-        p[P_NPICK], p[P_VALUES], p[P_PICKS] = (
-            len(picks),
-            self.values.ctypes.data,
-            self._picks.ctypes.data,
+        # the address of every entry of qpos + qvel + qacc, in that order; then the picked ones
+        addresses = np.concatenate(
+            [
+                a.ctypes.data + 8 * np.arange(a.size, dtype=np.int64)
+                for a in (data.qpos, data.qvel, data.qacc)
+            ]
         )
-        address = int(p.ctypes.data)
+        self._picks = addresses[np.asarray(picks, dtype=np.intp)]
+        self.values = np.zeros(len(picks))
+        params = self._params = np.zeros(NPARAM, dtype=np.int64)
+        params[P_MODEL], params[P_DATA] = model._address, data._address
+        params[P_NPICK] = len(picks)
+        params[P_VALUES], params[P_PICKS] = self.values.ctypes.data, self._picks.ctypes.data
+        address = int(params.ctypes.data)
         self.hold = c.builtin("pn_hold", address)
         self.observe = c.builtin("pn_observe", address)
 
